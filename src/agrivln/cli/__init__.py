@@ -1,0 +1,41 @@
+"""The ``agrivln`` command line: a thin layer that parses flags and calls one library function.
+
+Each command group lives in its own module with a ``register(app)`` function; library
+imports happen inside the commands so that ``agrivln --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from agrivln.cli import _agents, _data, _demo, _eval, _view, _world
+
+app = typer.Typer(
+    name="agrivln",
+    help="Vision-and-language navigation for agricultural robots: A2A benchmark, agents, world.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", help="Print the version and exit."),
+) -> None:
+    if version:
+        from agrivln import __version__
+
+        typer.echo(__version__)
+        raise typer.Exit(0)
+
+
+for _module in (_data, _agents, _eval, _world, _demo, _view):
+    _module.register(app)
+
+__all__ = ["app", "main"]
+
+
+def main() -> None:
+    """Entry point of the ``agrivln`` console script."""
+    app()

@@ -1,0 +1,100 @@
+"""The in-memory records of an A2A episode (``specs/a2a-protocol.md`` section 1)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+from agrivln.actions import Action
+
+SCENES: tuple[str, ...] = ("farm", "greenhouse", "forest", "mountain", "garden", "village")
+"""The six A2A scene kinds, in the paper's order."""
+
+
+@dataclass(frozen=True, slots=True)
+class LabelInterval:
+    """One interval of the expert's actions: ``action`` on ``start_ms <= t < end_ms``."""
+
+    action: Action
+    start_ms: int
+    end_ms: int
+
+    @property
+    def duration_ms(self) -> int:
+        """Length of the interval in milliseconds."""
+        return self.end_ms - self.start_ms
+
+    def covers(self, time_ms: int) -> bool:
+        """Whether ``start <= time < end`` (section 3 of the spec)."""
+        return self.start_ms <= time_ms < self.end_ms
+
+
+@runtime_checkable
+class FrameSource(Protocol):
+    """Where the camera images of one episode come from; nothing is decoded until asked."""
+
+    def jpeg(self, time_ms: int) -> bytes:
+        """The JPEG bytes of the frame at ``time_ms`` (a multiple of 200)."""
+        ...
+
+    def has(self, time_ms: int) -> bool:
+        """Whether a frame exists for ``time_ms``."""
+        ...
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """What an agent sees at one step: the frame at ``time_ms`` of episode ``episode_id``."""
+
+    episode_id: str
+    time_ms: int
+    step: int
+    image_jpeg: bytes
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def time_s(self) -> float:
+        """The step's time in seconds."""
+        return self.time_ms / 1000
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode: instruction, expert labels, length and (lazy) frames.
+
+    Attributes:
+        id: the folder name, ``<scene>_<number>`` (``farm_12``).
+        scene: one of :data:`SCENES` (or another name in a non-A2A dataset).
+        instruction: the spoken-style instruction.
+        labels: the expert's intervals, in time order, touching.
+        length_m: metres walked by the expert; ``None`` when info.json has no ``length``.
+        subtask_quantity: the number of subtasks when the dataset gives it.
+        extra: every other info.json key, kept as read.
+        path: the episode folder, when loaded from disk.
+        frames: the frame source; ``None`` when frames are not available.
+    """
+
+    id: str
+    scene: str
+    instruction: str
+    labels: tuple[LabelInterval, ...]
+    length_m: float | None = None
+    subtask_quantity: int | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+    path: Path | None = None
+    frames: FrameSource | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def t_stop_ms(self) -> int:
+        """T_stop: the start of the first ``[STOP]`` interval (section 1)."""
+        for interval in self.labels:
+            if interval.action is Action.STOP:
+                return interval.start_ms
+        raise ValueError(f"episode {self.id} has no [STOP] interval")
+
+    @property
+    def instruction_words(self) -> int:
+        """Number of words of the instruction."""
+        return len(self.instruction.split())

@@ -1,0 +1,92 @@
+"""The one interface every chat model sits behind."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol, runtime_checkable
+
+Role = Literal["system", "user", "assistant"]
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    """One chat message: text and, optionally, images as encoded bytes (JPEG or PNG)."""
+
+    role: Role
+    text: str
+    images: tuple[bytes, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class GenerationConfig:
+    """Generation settings sent with a call; ``None`` leaves the server's default."""
+
+    temperature: float | None = 0.0
+    """Sampling temperature; 0 for the paper's deterministic runs."""
+    max_tokens: int | None = 1024
+    """Most tokens the reply may have."""
+    top_p: float | None = None
+    """Nucleus sampling mass."""
+    seed: int | None = None
+    """Sampling seed, where the server supports one."""
+    stop: tuple[str, ...] = ()
+    """Strings that end the reply."""
+
+
+@dataclass(frozen=True, slots=True)
+class Usage:
+    """Tokens, latency and cost of one call (or a sum of calls)."""
+
+    input_tokens: int = 0
+    output_tokens: int = 0
+    cached_tokens: int = 0
+    reasoning_tokens: int = 0
+    calls: int = 1
+    cache_hits: int = 0
+    latency_s: float = 0.0
+    cost_usd: float | None = 0.0
+    """``None`` when no price is known for the model (never guessed)."""
+
+    def __add__(self, other: Usage) -> Usage:
+        cost = None if self.cost_usd is None or other.cost_usd is None else self.cost_usd + other.cost_usd
+        return Usage(
+            input_tokens=self.input_tokens + other.input_tokens,
+            output_tokens=self.output_tokens + other.output_tokens,
+            cached_tokens=self.cached_tokens + other.cached_tokens,
+            reasoning_tokens=self.reasoning_tokens + other.reasoning_tokens,
+            calls=self.calls + other.calls,
+            cache_hits=self.cache_hits + other.cache_hits,
+            latency_s=self.latency_s + other.latency_s,
+            cost_usd=cost,
+        )
+
+
+NO_USAGE = Usage(calls=0)
+"""The usage of no call at all (the start of a sum)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ChatReply:
+    """What a model answered."""
+
+    text: str
+    finish_reason: str | None = "stop"
+    usage: Usage = field(default_factory=Usage)
+    latency_s: float = 0.0
+    cached: bool = False
+    model: str = ""
+    """The model id that answered, as the backend names it."""
+
+
+@runtime_checkable
+class ChatModel(Protocol):
+    """Anything that answers a list of messages."""
+
+    name: str
+    """A readable id, such as ``openai:gpt-4.1-mini``; goes into run manifests."""
+
+    async def chat(
+        self, messages: list[Message], *, config: GenerationConfig | None = None
+    ) -> ChatReply:
+        """Answer ``messages``; raises a ``ModelError`` subclass after retries are spent."""
+        ...

@@ -1,0 +1,27 @@
+"""Shared fixtures: an episode factory writing A2A datasets into a temporary folder."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).parent))
+
+import factory  # noqa: E402
+
+
+@pytest.fixture
+def episode_factory(tmp_path: Path):
+    """``episode_factory(episode_id, **kwargs)`` writes an episode under ``tmp_path / 'a2a'``."""
+    root = tmp_path / "a2a"
+    root.mkdir(exist_ok=True)
+
+    def make(episode_id: str = "farm_1", **kwargs) -> Path:
+        return factory.write_episode(root, episode_id, **kwargs)
+
+    make.root = root  # type: ignore[attr-defined]
+    return make

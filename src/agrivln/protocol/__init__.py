@@ -1,1 +1,46 @@
-"""protocol"""
+"""The A2A replay protocol (``specs/a2a-protocol.md``): configuration, judging, the online
+session with early termination, per-episode scoring and aggregation.
+
+Everything here is a pure function of recorded data, except :class:`ReplaySession`, which
+only holds the answers of one episode as they arrive.
+"""
+
+from agrivln.protocol._aggregate import Aggregate, aggregate, group_rows, subtask_quantity
+from agrivln.protocol._config import PRESETS, ProtocolConfig
+from agrivln.protocol._rules import (
+    Answer,
+    Outcome,
+    StateRecord,
+    decision_times_ms,
+    forward_overlap_ms,
+    judge_answer,
+    loop_continues,
+    navigation_error_m,
+    scan_times_ms,
+    t_stop_ms,
+)
+from agrivln.protocol._score import EpisodeScore, score_episode
+from agrivln.protocol._session import ReplaySession, SessionFinishedError
+
+__all__ = [
+    "PRESETS",
+    "Aggregate",
+    "Answer",
+    "EpisodeScore",
+    "Outcome",
+    "ProtocolConfig",
+    "ReplaySession",
+    "SessionFinishedError",
+    "StateRecord",
+    "aggregate",
+    "decision_times_ms",
+    "forward_overlap_ms",
+    "group_rows",
+    "judge_answer",
+    "loop_continues",
+    "navigation_error_m",
+    "scan_times_ms",
+    "score_episode",
+    "subtask_quantity",
+    "t_stop_ms",
+]

@@ -1,1 +1,65 @@
-"""evaluation"""
+"""Evaluation at scale: the concurrent runner, the run folder (manifest, per-episode records,
+results.jsonl, resume and repair) and the import of official AgriVLN run folders.
+
+A run is ``store.open(build_manifest(...))`` then ``evaluate(dataset, factory, store=store)``;
+the same two calls on the same folder resume it.
+"""
+
+from agrivln.evaluation._files import jsonable
+from agrivln.evaluation._progress import RunProgress
+from agrivln.evaluation._runner import (
+    AgentFactory,
+    RunSummary,
+    SessionFactory,
+    evaluate,
+    evaluate_async,
+    subtask_records,
+)
+from agrivln.evaluation._store import (
+    CLOSED_LOOP_KEYS,
+    RESULT_KEYS,
+    RUNTIME_KEYS,
+    SCHEMA,
+    OpenReport,
+    RunMismatchError,
+    RunStore,
+    RunStoreError,
+    build_manifest,
+    compare_manifests,
+    git_revision,
+    result_row,
+)
+
+__all__ = [
+    "CLOSED_LOOP_KEYS",
+    "RESULT_KEYS",
+    "RUNTIME_KEYS",
+    "SCHEMA",
+    "AgentFactory",
+    "OpenReport",
+    "RunMismatchError",
+    "RunProgress",
+    "RunStore",
+    "RunStoreError",
+    "RunSummary",
+    "SessionFactory",
+    "build_manifest",
+    "compare_manifests",
+    "evaluate",
+    "evaluate_async",
+    "git_revision",
+    "jsonable",
+    "result_row",
+    "subtask_records",
+]
+
+try:  # The data engineer's module; re-exported once it exists.
+    from agrivln.evaluation._official import (
+        read_official_episode,
+        rescore_official,
+        write_official_episode,
+    )
+except ImportError:  # pragma: no cover - while it is being written
+    pass
+else:
+    __all__ += ["read_official_episode", "rescore_official", "write_official_episode"]

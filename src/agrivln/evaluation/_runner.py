@@ -1,0 +1,499 @@
+"""The runner: many episodes at once, the steps of one episode in order, records on disk.
+
+One asyncio task per episode in flight, at most ``concurrency`` of them; each builds a fresh
+agent from the factory, starts it on the instruction, then loops
+``while not session.finished``: ``observation()``, ``agent.act``, ``submit``. The replay
+session ends as soon as the outcome is settled (spec §8), so no model call is made past that
+point, and ``score()`` applies the full rules to the answers given (the scores of the full
+loop). Any exception of an episode (a ``ModelError`` after the backend's retries, a bug) is
+recorded as that episode's error, never as a score; the run goes on.
+
+SIGINT / SIGTERM: no new episode starts, the episodes in flight are cancelled (their
+records are not written; they run again on resume), the manifest says ``interrupted`` and
+:attr:`RunSummary.exit_code` is 130 (SIGINT) or 143 (SIGTERM). A second signal exits the
+process at once; every file is written atomically, so nothing is corrupted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from agrivln._time import frame_name
+from agrivln.data import Episode
+from agrivln.evaluation._files import jsonable, write_bytes_atomic
+from agrivln.evaluation._progress import RunProgress
+from agrivln.evaluation._store import OpenReport, RunStore
+from agrivln.models import NO_USAGE, Usage
+from agrivln.protocol import ProtocolConfig, ReplaySession, judge_answer
+
+AgentFactory = Callable[[Episode], Any]
+"""Builds a fresh agent for one episode."""
+
+SessionFactory = Callable[[Episode, Any], Any]
+"""Builds the session of one episode from ``(episode, agent)``; replay by default."""
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What one call of :func:`evaluate` did.
+
+    Attributes:
+        run_dir: the run folder.
+        selected: episodes asked for.
+        already_finished: of those, finished before this call (not run again).
+        finished: episodes scored by this call.
+        errors: episodes that ended with an error in this call.
+        interrupted: whether a signal stopped the run.
+        signal_number: the signal that stopped it, if any.
+        sr: mean SR over every finished episode of the selection (``None`` if none).
+        ne_m: mean NE over the same episodes.
+        model_calls: model calls made by this call.
+        decision_calls: steps answered by this call (one decision each).
+        input_tokens: input tokens of this call.
+        output_tokens: output tokens of this call.
+        cost_usd: cost of this call; ``None`` when a price is unknown.
+        wall_s: wall-clock seconds.
+    """
+
+    run_dir: Path
+    selected: int
+    already_finished: int
+    finished: int
+    errors: int
+    interrupted: bool
+    signal_number: int | None
+    sr: float | None
+    ne_m: float | None
+    model_calls: int
+    decision_calls: int
+    input_tokens: int
+    output_tokens: int
+    cost_usd: float | None
+    wall_s: float
+
+    @property
+    def exit_code(self) -> int:
+        """0 when every episode finished; 130/143 after SIGINT/SIGTERM; 1 when any erred."""
+        if self.interrupted:
+            return 128 + (self.signal_number or signal.SIGINT)
+        return 1 if self.errors else 0
+
+
+def _usage_record(usage: Usage) -> dict[str, Any]:
+    return {
+        "input_tokens": usage.input_tokens,
+        "output_tokens": usage.output_tokens,
+        "latency_s": round(usage.latency_s, 4),
+        "cost_usd": usage.cost_usd,
+        "cached": usage.cache_hits > 0 and usage.cache_hits >= usage.calls,
+    }
+
+
+def subtask_records(value: Any) -> list[dict[str, Any]]:
+    """An agent's subtask list as ``[{"step", "subtask", "start_condition", "end_condition"}]``."""
+    if value is None:
+        return []
+    for attr in ("to_records", "as_records", "to_list"):
+        method = getattr(value, attr, None)
+        if callable(method):
+            return [dict(jsonable(item)) for item in method()]
+    items = getattr(value, "subtasks", None) or getattr(value, "items", None)
+    if items is not None and not callable(items):
+        value = items
+    out: list[dict[str, Any]] = []
+    for index, item in enumerate(value, start=1):
+        data = jsonable(item)
+        if isinstance(data, str):
+            data = {"step": index, "subtask": data, "start_condition": "", "end_condition": ""}
+        if isinstance(data, dict):
+            data.setdefault("step", index)
+            out.append(data)
+    return out
+
+
+def _expert_action(episode: Episode, time_ms: int) -> str | None:
+    for interval in episode.labels:
+        if interval.covers(time_ms):
+            return interval.action.value
+    return None
+
+
+class _Interrupt:
+    """SIGINT/SIGTERM handling for the duration of one run (main thread only)."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, on_first: Callable[[int], None]) -> None:
+        self.loop = loop
+        self.on_first = on_first
+        self.signal_number: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def _handler(self, signum: int, _frame: Any) -> None:
+        if self.signal_number is not None:
+            # Second signal: leave at once. Records are atomic; a torn results line is repaired.
+            os._exit(128 + signum)
+        self.signal_number = signum
+        self.loop.call_soon_threadsafe(self.on_first, signum)
+
+    def __enter__(self) -> _Interrupt:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+async def _run_one(
+    episode: Episode,
+    agent_factory: AgentFactory,
+    session_factory: SessionFactory | None,
+    protocol: ProtocolConfig,
+    store: RunStore,
+    method: str | None,
+    progress: RunProgress,
+    official_layout: bool,
+) -> dict[str, Any]:
+    """Run one episode to its end and write its record; returns the results.jsonl line."""
+    steps: list[dict[str, Any]] = []
+    step_usage = NO_USAGE
+    agent: Any = None
+    session: Any = None
+    error: str | None = None
+    score_record: dict[str, Any] | None = None
+    closed_loop: Any = None
+    closed = session_factory is not None
+    try:
+        agent = agent_factory(episode)
+        await agent.start(episode.instruction)
+        subtasks = getattr(agent, "subtask_list", None)
+        count = len(subtask_records(subtasks)) if subtasks is not None else None
+        if session_factory is not None:
+            session = session_factory(episode, agent)
+        else:
+            session = ReplaySession(episode, protocol, subtask_count=count or None)
+        while not session.finished:
+            observation = session.observation()
+            decision = await agent.act(observation)
+            session.submit(decision.action, decision.subtask_states)
+            step_usage = step_usage + decision.usage
+            progress.on_step(decision.usage)
+            steps.append(_step_record(episode, observation, decision, store, closed))
+        score = session.score()
+        score_record = dict(score.to_record())
+        warnings = getattr(score, "warnings", ())
+        if warnings:
+            score_record["warnings"] = list(warnings)
+        closed_loop = getattr(score, "closed_loop", None)
+    except Exception as exc:
+        error = f"{type(exc).__name__}: {exc}"[:2000]
+        score_record = None
+    total = _agent_usage(agent, step_usage)
+    progress.add_usage(_minus(total, step_usage))
+    record = {
+        "episode": episode.id,
+        "scene": episode.scene,
+        "instruction": episode.instruction,
+        "instruction_words": episode.instruction_words,
+        "subtask_quantity": episode.subtask_quantity,
+        "method": method,
+        "error": error,
+        "labels": [
+            {"action": i.action.value, "start_s": i.start_ms / 1000, "end_s": i.end_ms / 1000}
+            for i in episode.labels
+        ],
+        "t_stop_s": _t_stop_s(episode),
+        "subtask_list": subtask_records(getattr(agent, "subtask_list", None)),
+        "agent": _agent_record(agent),
+        "steps": steps,
+        "score": score_record,
+        "usage": {
+            "model_calls": total.calls,
+            "decision_calls": len(steps),
+            "input_tokens": total.input_tokens,
+            "output_tokens": total.output_tokens,
+            "cost_usd": total.cost_usd,
+            "cache_hits": total.cache_hits,
+        },
+        "closed_loop": jsonable(closed_loop) if closed_loop is not None else None,
+    }
+    row = store.record_episode(record)
+    if official_layout and score_record is not None and session is not None:
+        _write_official(store, episode, session, record["subtask_list"])
+    return row
+
+
+def _t_stop_s(episode: Episode) -> float | None:
+    try:
+        return episode.t_stop_ms / 1000
+    except ValueError:
+        return None
+
+
+def _agent_usage(agent: Any, step_usage: Usage) -> Usage:
+    """The episode's whole usage: the agent's own total when it keeps one, else its steps'."""
+    for attr in ("total_usage", "usage"):
+        value = getattr(agent, attr, None)
+        if isinstance(value, Usage) and value.calls >= step_usage.calls:
+            return value
+    start = getattr(agent, "start_usage", None)
+    if isinstance(start, Usage):
+        return start + step_usage
+    return step_usage
+
+
+def _minus(a: Usage, b: Usage) -> Usage:
+    cost = None if a.cost_usd is None or b.cost_usd is None else a.cost_usd - b.cost_usd
+    return Usage(
+        input_tokens=a.input_tokens - b.input_tokens,
+        output_tokens=a.output_tokens - b.output_tokens,
+        calls=a.calls - b.calls,
+        cache_hits=a.cache_hits - b.cache_hits,
+        latency_s=a.latency_s - b.latency_s,
+        cost_usd=cost,
+    )
+
+
+def _agent_record(agent: Any) -> dict[str, Any]:
+    if agent is None:
+        return {}
+    record: dict[str, Any] = {}
+    method = getattr(agent, "episode_record", None)
+    if callable(method):
+        try:
+            record = dict(jsonable(method()))
+        except Exception as exc:
+            record = {"episode_record_error": f"{type(exc).__name__}: {exc}"}
+    hashes = getattr(agent, "prompt_hashes", None)
+    if hashes and "prompt_hashes" not in record:
+        record["prompt_hashes"] = jsonable(hashes)
+    return record
+
+
+def _step_record(
+    episode: Episode, observation: Any, decision: Any, store: RunStore, closed: bool
+) -> dict[str, Any]:
+    time_ms = observation.time_ms
+    name = frame_name(time_ms)
+    if closed and observation.image_jpeg:
+        write_bytes_atomic(store.run_dir / "frames" / episode.id / name, observation.image_jpeg)
+    action = decision.action
+    states = decision.subtask_states
+    return {
+        "step": observation.step,
+        "time_ms": time_ms,
+        "time_s": time_ms / 1000,
+        "frame": name,
+        "prompt_hash": decision.prompt_hash,
+        "raw_reply": decision.raw_text,
+        "action": action.value if action is not None else None,
+        "thought": decision.thought,
+        "subtask_states": list(states) if states is not None else None,
+        "expert_action": _expert_action(episode, time_ms),
+        "correct": judge_answer(episode.labels, time_ms, action),
+        "usage": _usage_record(decision.usage),
+        "notes": list(decision.notes),
+        **({"observation": jsonable(observation.extra)} if observation.extra else {}),
+    }
+
+
+def _write_official(store: RunStore, episode: Episode, session: Any, subtask_list: list) -> None:
+    try:
+        from agrivln.evaluation._official import write_official_episode
+    except ImportError:  # pragma: no cover - until the data engineer's module lands
+        return
+    answers = getattr(session, "answers", None)
+    if answers is None:
+        return
+    write_official_episode(
+        store.run_dir / "official" / episode.id,
+        answers,
+        getattr(session, "state_records", ()),
+        subtask_list,
+    )
+
+
+def _episodes_of(dataset: Any) -> list[Episode]:
+    episodes = getattr(dataset, "episodes", dataset)
+    return list(episodes)
+
+
+async def evaluate_async(
+    dataset: Any,
+    agent_factory: AgentFactory,
+    *,
+    store: RunStore,
+    concurrency: int = 8,
+    protocol: ProtocolConfig | None = None,
+    session_factory: SessionFactory | None = None,
+    progress: bool = True,
+    method: str | None = None,
+    official_layout: bool = False,
+    open_report: OpenReport | None = None,
+    handle_signals: bool = True,
+) -> RunSummary:
+    """The coroutine behind :func:`evaluate` (use it from inside an event loop)."""
+    if concurrency < 1:
+        raise ValueError(f"concurrency must be at least 1 (got {concurrency})")
+    protocol = protocol or ProtocolConfig()
+    open_report = open_report or store.last_open
+    if store.manifest is None or open_report is None:
+        raise ValueError("open the run store first: store.open(manifest)")
+    episodes = _episodes_of(dataset)
+    by_id = {e.id: e for e in episodes}
+    todo_ids = store.plan([e.id for e in episodes], open_report)
+    todo = [by_id[i] for i in todo_ids]
+    already = len(episodes) - len(todo)
+    method = method or (store.manifest or {}).get("method")
+
+    prior_rows = {r["episode"]: r for r in store.read_results() if r["episode"] in by_id}
+    bar = RunProgress(
+        total=len(episodes),
+        done=already,
+        rows=[r for r in prior_rows.values() if r.get("error") is None],
+        enabled=progress,
+    )
+    started = time.monotonic()
+    queue: asyncio.Queue[Episode] = asyncio.Queue()
+    for episode in todo:
+        queue.put_nowait(episode)
+    stop = asyncio.Event()
+    tasks: set[asyncio.Task[Any]] = set()
+    counts = {"finished": 0, "errors": 0}
+
+    async def worker() -> None:
+        while not stop.is_set():
+            try:
+                episode = queue.get_nowait()
+            except asyncio.QueueEmpty:
+                return
+            bar.on_start()
+            try:
+                row = await _run_one(
+                    episode,
+                    agent_factory,
+                    session_factory,
+                    protocol,
+                    store,
+                    method,
+                    bar,
+                    official_layout,
+                )
+            finally:
+                bar.on_leave()
+            counts["errors" if row.get("error") else "finished"] += 1
+            prior_rows[row["episode"]] = row
+            bar.on_done(row)
+
+    def interrupt(_signum: int) -> None:
+        stop.set()
+        for task in tasks:
+            task.cancel()
+
+    loop = asyncio.get_running_loop()
+    handler = _Interrupt(loop, interrupt) if handle_signals else contextlib.nullcontext()
+    with handler, bar:
+        for _ in range(min(concurrency, len(todo))):
+            tasks.add(asyncio.create_task(worker()))
+        results = await asyncio.gather(*tasks, return_exceptions=True)
+    signum = getattr(handler, "signal_number", None)
+    interrupted = signum is not None
+    for result in results:
+        if isinstance(result, BaseException) and not isinstance(result, asyncio.CancelledError):
+            store.set_status("interrupted", failure=f"{type(result).__name__}: {result}")
+            raise result
+    store.set_status("interrupted" if interrupted else "finished")
+    scored = [r for r in prior_rows.values() if r.get("error") is None and r.get("sr") is not None]
+    usage = bar.usage
+    return RunSummary(
+        run_dir=store.run_dir,
+        selected=len(episodes),
+        already_finished=already,
+        finished=counts["finished"],
+        errors=counts["errors"],
+        interrupted=interrupted,
+        signal_number=signum,
+        sr=sum(r["sr"] for r in scored) / len(scored) if scored else None,
+        ne_m=sum(r["ne_m"] for r in scored) / len(scored) if scored else None,
+        model_calls=usage.calls,
+        decision_calls=bar.steps,
+        input_tokens=usage.input_tokens,
+        output_tokens=usage.output_tokens,
+        cost_usd=usage.cost_usd,
+        wall_s=time.monotonic() - started,
+    )
+
+
+def evaluate(
+    dataset: Any,
+    agent_factory: AgentFactory,
+    *,
+    store: RunStore,
+    concurrency: int = 8,
+    protocol: ProtocolConfig | None = None,
+    session_factory: SessionFactory | None = None,
+    progress: bool = True,
+    method: str | None = None,
+    official_layout: bool = False,
+    manifest: Mapping[str, Any] | None = None,
+    force: bool = False,
+    handle_signals: bool = True,
+) -> RunSummary:
+    """Run every episode of ``dataset`` not yet finished in ``store``; resume-safe.
+
+    Args:
+        dataset: a ``Dataset`` or a sequence of ``Episode``.
+        agent_factory: ``factory(episode) -> Agent``; called once per episode (fresh agent).
+        store: the run folder. Opened here with ``manifest`` unless already opened.
+        concurrency: episodes in flight at once.
+        protocol: the protocol configuration (``a2a`` by default).
+        session_factory: ``factory(episode, agent) -> session`` for closed loop; replay
+            (:class:`agrivln.protocol.ReplaySession` with early termination) by default.
+        progress: show a progress bar (only on a terminal).
+        method: the method name written into each episode record.
+        official_layout: also write the authors' per-episode files under ``RUN_DIR/official``.
+        manifest: the manifest of this run (:func:`build_manifest`); needed when ``store``
+            has not been opened.
+        force: continue even when ``manifest`` differs from the folder's.
+        handle_signals: catch SIGINT/SIGTERM as the module docstring says.
+
+    Returns:
+        A :class:`RunSummary`; its ``exit_code`` is what a command should exit with.
+
+    Raises:
+        RunMismatchError: the folder was made with other settings and ``force`` is false.
+    """
+    report = _open(store, manifest, force)
+    return asyncio.run(
+        evaluate_async(
+            dataset,
+            agent_factory,
+            store=store,
+            concurrency=concurrency,
+            protocol=protocol,
+            session_factory=session_factory,
+            progress=progress,
+            method=method,
+            official_layout=official_layout,
+            open_report=report,
+            handle_signals=handle_signals,
+        )
+    )
+
+
+def _open(store: RunStore, manifest: Mapping[str, Any] | None, force: bool) -> OpenReport:
+    if manifest is not None:
+        return store.open(dict(manifest), force=force)
+    if store.last_open is not None:
+        return store.last_open
+    raise ValueError("pass manifest= (build_manifest(...)) or call store.open(manifest) first")

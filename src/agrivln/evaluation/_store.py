@@ -1,0 +1,499 @@
+"""The run folder: manifest, one record per episode, results.jsonl, resume and repair.
+
+Layout (``docs/HELPERS.md``, "The run folder")::
+
+    RUN_DIR/manifest.json        what was run, with what, status
+    RUN_DIR/episodes/<id>.json   the whole story of one episode (written atomically)
+    RUN_DIR/results.jsonl        one line per ended episode (appended, synced line by line)
+    RUN_DIR/official/<id>/       the authors' predict.json, log.json, STL.json (optional)
+    RUN_DIR/frames/<id>/         frames rendered in closed loop
+
+An episode is *finished* when results.jsonl holds a valid line for it without an error AND
+``episodes/<id>.json`` holds a score. Errored and unfinished episodes are run again. Nothing
+here assumes one process owns the folder: records are per episode and atomic, and the few
+read-modify-write steps on results.jsonl hold a lock on ``RUN_DIR/.lock``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from agrivln.evaluation._files import (
+    append_line_durable,
+    folder_lock,
+    jsonable,
+    repair_torn_tail,
+    write_json_atomic,
+)
+
+SCHEMA = "agrivln.run/1"
+"""The schema id written into every manifest."""
+
+RUNTIME_KEYS: frozenset[str] = frozenset(
+    {
+        "concurrency",
+        "progress",
+        "request_timeout_s",
+        "use_cache",
+        "cache_path",
+        "base_url",
+        "scenes",
+        "episodes",
+        "limit",
+        "official_layout",
+    }
+)
+"""``config`` keys that change how a run goes, not what it answers; not compared on resume.
+
+Selection keys (``scenes``, ``episodes``, ``limit``) are among them so that a run can be
+continued, or shared between runners, by episode ranges.
+"""
+
+RESULT_KEYS: tuple[str, ...] = (
+    "episode",
+    "scene",
+    "subtask_quantity",
+    "instruction_words",
+    "outcome",
+    "sr",
+    "ne_m",
+    "stop_time_s",
+    "isr_done",
+    "isr_total",
+    "model_calls",
+    "input_tokens",
+    "output_tokens",
+    "cost_usd",
+    "error",
+)
+"""The keys of every results.jsonl line (closed-loop runs add ``cl_*`` keys)."""
+
+CLOSED_LOOP_KEYS: tuple[str, ...] = (
+    "success",
+    "ne_m",
+    "path_length_m",
+    "spl",
+    "ndtw",
+    "collisions",
+    "steps",
+)
+"""Closed-loop metrics copied into results.jsonl with a ``cl_`` prefix."""
+
+
+class RunStoreError(RuntimeError):
+    """A run folder that cannot be used (unreadable manifest, wrong schema)."""
+
+
+class RunMismatchError(RunStoreError):
+    """The run folder was made with other settings; ``differences`` names each one."""
+
+    def __init__(self, run_dir: Path, differences: list[str]) -> None:
+        self.run_dir = run_dir
+        self.differences = differences
+        listed = "\n".join(f"  - {d}" for d in differences)
+        super().__init__(
+            f"run folder {run_dir} was made with other settings:\n{listed}\n"
+            "Use another --out folder, or pass --force to continue this run with the new "
+            "settings (finished episodes are kept)."
+        )
+
+
+def now_iso() -> str:
+    """The current time, ISO-8601 in UTC, to the second."""
+    return datetime.now(UTC).replace(microsecond=0).isoformat()
+
+
+def git_revision(start: Path | None = None) -> str | None:
+    """``git rev-parse HEAD`` of the folder holding agrivln, or ``None`` when unknown."""
+    folder = start or Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=folder,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    rev = out.stdout.strip()
+    return rev if out.returncode == 0 and rev else None
+
+
+def build_manifest(
+    *,
+    dataset_path: str | Path,
+    dataset_fingerprint: str,
+    dataset_episodes: int,
+    method: str,
+    models: Mapping[str, str | None],
+    protocol: Any,
+    config: Mapping[str, Any],
+    prompt_hashes: Mapping[str, str] | None = None,
+    closed_loop: bool = False,
+    skipped: Iterable[Mapping[str, Any]] = (),
+) -> dict[str, Any]:
+    """The manifest of a new run (``status`` ``running``).
+
+    Args:
+        dataset_path: the dataset folder (made absolute).
+        dataset_fingerprint: :func:`agrivln.data.dataset_fingerprint` of the whole dataset.
+        dataset_episodes: number of episodes loaded (skipped ones not counted).
+        method: the method name (``agrivln``, ``vlm``, ``random`` ...).
+        models: ``{"llm": spec or None, "vlm": spec or None}``.
+        protocol: the ``ProtocolConfig`` (every field is recorded) or a dict of it.
+        config: every other setting (seed, concurrency, options ...).
+        prompt_hashes: the hash of each prompt template the agent uses.
+        closed_loop: whether episodes run in the synthetic world.
+        skipped: the dataset's skipped episodes, each ``{"episode", "problem"}``.
+    """
+    from agrivln import __version__
+
+    proto = jsonable(protocol)
+    if isinstance(proto, dict) and "name" not in proto:
+        proto["name"] = getattr(protocol, "name", None)
+    skipped_list = [jsonable(s) for s in skipped]
+    return {
+        "schema": SCHEMA,
+        "status": "running",
+        "dataset": {
+            "path": str(Path(dataset_path).resolve()),
+            "fingerprint": dataset_fingerprint,
+            "episodes": dataset_episodes,
+            "skipped": len(skipped_list),
+            "skipped_episodes": skipped_list,
+        },
+        "method": method,
+        "models": dict(jsonable(dict(models))),
+        "protocol": proto,
+        "config": dict(jsonable(dict(config)), closed_loop=closed_loop),
+        "prompt_hashes": dict(prompt_hashes or {}),
+        "agrivln_version": __version__,
+        "git_revision": git_revision(),
+        "started_at": now_iso(),
+        "finished_at": None,
+        "closed_loop": closed_loop,
+    }
+
+
+def compare_manifests(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
+    """Every setting that differs between two manifests, as ``"field: old -> new"`` lines.
+
+    Compared: method, models, every protocol field, every config value except
+    :data:`RUNTIME_KEYS`, the dataset fingerprint, closed loop, and prompt hashes (when both
+    manifests know them).
+    """
+    diffs: list[str] = []
+
+    def cmp(name: str, a: Any, b: Any) -> None:
+        if a != b:
+            diffs.append(f"{name}: {json.dumps(a)} -> {json.dumps(b)}")
+
+    cmp("method", old.get("method"), new.get("method"))
+    for group in ("models", "protocol"):
+        a, b = old.get(group) or {}, new.get(group) or {}
+        for key in sorted(set(a) | set(b)):
+            cmp(f"{group}.{key}", a.get(key), b.get(key))
+    a_cfg, b_cfg = old.get("config") or {}, new.get("config") or {}
+    for key in sorted((set(a_cfg) | set(b_cfg)) - RUNTIME_KEYS):
+        cmp(f"config.{key}", a_cfg.get(key), b_cfg.get(key))
+    cmp(
+        "dataset.fingerprint",
+        (old.get("dataset") or {}).get("fingerprint"),
+        (new.get("dataset") or {}).get("fingerprint"),
+    )
+    cmp("closed_loop", bool(old.get("closed_loop")), bool(new.get("closed_loop")))
+    a_ph, b_ph = old.get("prompt_hashes") or {}, new.get("prompt_hashes") or {}
+    if a_ph and b_ph:
+        for key in sorted(set(a_ph) | set(b_ph)):
+            cmp(f"prompt_hashes.{key}", a_ph.get(key), b_ph.get(key))
+    return diffs
+
+
+def result_row(record: Mapping[str, Any]) -> dict[str, Any]:
+    """The results.jsonl line of one episode record (pure; rebuilt from the record on repair)."""
+    score = record.get("score") or {}
+    usage = record.get("usage") or {}
+    row: dict[str, Any] = {
+        "episode": record.get("episode"),
+        "scene": record.get("scene"),
+        "subtask_quantity": record.get("subtask_quantity"),
+        "instruction_words": record.get("instruction_words"),
+        "outcome": score.get("outcome"),
+        "sr": score.get("sr"),
+        "ne_m": score.get("ne_m"),
+        "stop_time_s": score.get("stop_time_s"),
+        "isr_done": score.get("isr_done"),
+        "isr_total": score.get("isr_total"),
+        "model_calls": usage.get("model_calls", 0),
+        "input_tokens": usage.get("input_tokens", 0),
+        "output_tokens": usage.get("output_tokens", 0),
+        "cost_usd": usage.get("cost_usd"),
+        "error": record.get("error"),
+    }
+    closed = record.get("closed_loop")
+    if isinstance(closed, Mapping):
+        for key in CLOSED_LOOP_KEYS:
+            row[f"cl_{key}"] = closed.get(key)
+    return row
+
+
+def _valid_row(row: Any) -> bool:
+    return isinstance(row, dict) and isinstance(row.get("episode"), str) and "error" in row
+
+
+@dataclass
+class OpenReport:
+    """What opening a run folder found and repaired."""
+
+    finished: set[str] = field(default_factory=set)
+    errored: set[str] = field(default_factory=set)
+    repairs: list[str] = field(default_factory=list)
+    resumed: bool = False
+    overrides: list[str] = field(default_factory=list)
+
+
+class RunStore:
+    """The run folder of one run; see the module docstring for the layout and the rules.
+
+    Args:
+        run_dir: the folder (created when missing).
+    """
+
+    def __init__(self, run_dir: str | Path) -> None:
+        self.run_dir = Path(run_dir)
+        self.manifest: dict[str, Any] | None = None
+        self.last_open: OpenReport | None = None
+        """What the last :meth:`open` found (used by ``evaluate`` to resume)."""
+
+    # ---------------------------------------------------------------- paths
+    @property
+    def manifest_path(self) -> Path:
+        """``RUN_DIR/manifest.json``."""
+        return self.run_dir / "manifest.json"
+
+    @property
+    def results_path(self) -> Path:
+        """``RUN_DIR/results.jsonl``."""
+        return self.run_dir / "results.jsonl"
+
+    @property
+    def episodes_dir(self) -> Path:
+        """``RUN_DIR/episodes``."""
+        return self.run_dir / "episodes"
+
+    def episode_path(self, episode_id: str) -> Path:
+        """``RUN_DIR/episodes/<id>.json``."""
+        return self.episodes_dir / f"{episode_id}.json"
+
+    # ---------------------------------------------------------------- reading
+    def read_manifest(self) -> dict[str, Any] | None:
+        """The manifest on disk, or ``None`` when there is none.
+
+        Raises:
+            RunStoreError: when it cannot be read or has another schema.
+        """
+        try:
+            text = self.manifest_path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            return None
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise RunStoreError(
+                f"{self.manifest_path}: not valid JSON ({exc}); move the folder away or pick "
+                "another --out"
+            ) from None
+        if not isinstance(data, dict) or data.get("schema") != SCHEMA:
+            raise RunStoreError(
+                f"{self.manifest_path}: not an agrivln run manifest (schema "
+                f"{data.get('schema') if isinstance(data, dict) else None!r}, expected {SCHEMA!r})"
+            )
+        return data
+
+    def read_episode(self, episode_id: str) -> dict[str, Any] | None:
+        """The record of one episode, or ``None`` when missing or unreadable."""
+        try:
+            data = json.loads(self.episode_path(episode_id).read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+            return None
+        return data if isinstance(data, dict) else None
+
+    def read_results(self) -> list[dict[str, Any]]:
+        """Every valid line of results.jsonl, in file order (torn or broken lines left out)."""
+        rows: list[dict[str, Any]] = []
+        try:
+            lines = self.results_path.read_text(encoding="utf-8", errors="replace").splitlines()
+        except FileNotFoundError:
+            return rows
+        for line in lines:
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if _valid_row(row):
+                rows.append(row)
+        return rows
+
+    # ---------------------------------------------------------------- opening
+    def open(self, manifest: dict[str, Any], *, force: bool = False) -> OpenReport:
+        """Create the run folder, or check and resume an existing one.
+
+        Args:
+            manifest: the manifest of this invocation (:func:`build_manifest`).
+            force: continue even when the settings differ from the folder's manifest.
+
+        Raises:
+            RunMismatchError: the settings differ and ``force`` is false.
+            RunStoreError: the folder's manifest is unreadable.
+        """
+        report = OpenReport()
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.episodes_dir.mkdir(exist_ok=True)
+        old = self.read_manifest()
+        merged = dict(manifest)
+        if old is not None:
+            report.resumed = True
+            diffs = compare_manifests(old, manifest)
+            if diffs and not force:
+                raise RunMismatchError(self.run_dir, diffs)
+            merged["started_at"] = old.get("started_at", manifest.get("started_at"))
+            history = list(old.get("overrides") or [])
+            if diffs:
+                history.append({"at": now_iso(), "differences": diffs})
+                report.overrides = diffs
+            if history:
+                merged["overrides"] = history
+            merged["resumed_at"] = now_iso()
+        merged["status"] = "running"
+        merged["finished_at"] = None
+        write_json_atomic(self.manifest_path, merged)
+        self.manifest = merged
+        self._remove_stale_tmp()
+        with folder_lock(self.run_dir):
+            self._repair(report)
+        self.last_open = report
+        return report
+
+    def _remove_stale_tmp(self, older_than_s: float = 60.0) -> None:
+        cutoff = time.time() - older_than_s
+        for folder in (self.run_dir, self.episodes_dir):
+            for tmp in folder.glob(".*.tmp"):
+                try:
+                    if tmp.stat().st_mtime < cutoff:
+                        tmp.unlink()
+                except OSError:
+                    pass
+
+    def _repair(self, report: OpenReport) -> None:
+        """Make results.jsonl agree with the episode records (lock held)."""
+        if repair_torn_tail(self.results_path):
+            report.repairs.append("results.jsonl: cut a torn last line (from a crash)")
+        raw_lines = 0
+        if self.results_path.exists():
+            raw_lines = sum(
+                1
+                for ln in self.results_path.read_text(
+                    encoding="utf-8", errors="replace"
+                ).splitlines()
+                if ln.strip()
+            )
+        rows = self.read_results()
+        if len(rows) != raw_lines:
+            report.repairs.append(
+                f"results.jsonl: dropped {raw_lines - len(rows)} unreadable line(s)"
+            )
+        kept: dict[str, dict[str, Any]] = {}
+        for row in rows:
+            episode = row["episode"]
+            if episode in kept and kept[episode].get("error") is None:
+                report.repairs.append(f"results.jsonl: dropped a second line for {episode}")
+                continue
+            if episode in kept:
+                report.repairs.append(f"results.jsonl: dropped an older error line for {episode}")
+            kept[episode] = row
+        for episode, row in list(kept.items()):
+            if row.get("error") is not None:
+                report.errored.add(episode)
+                continue
+            record = self.read_episode(episode)
+            if record is None or not record.get("score"):
+                report.repairs.append(
+                    f"results.jsonl: {episode} has no scored episode record; it will run again"
+                )
+                del kept[episode]
+                continue
+            report.finished.add(episode)
+        # A crash between writing the record and appending its line: rebuild the line.
+        for path in sorted(self.episodes_dir.glob("*.json")):
+            episode = path.stem
+            if episode in kept:
+                continue
+            record = self.read_episode(episode)
+            if record is not None and record.get("score") and record.get("error") is None:
+                kept[episode] = result_row(record)
+                report.finished.add(episode)
+                report.repairs.append(
+                    f"results.jsonl: rebuilt the line of {episode} from its record"
+                )
+        if len(kept) != len(rows) or any(
+            not r.startswith("results.jsonl: cut") for r in report.repairs
+        ):
+            self._rewrite_results(list(kept.values()))
+
+    def _rewrite_results(self, rows: list[dict[str, Any]]) -> None:
+        tmp = self.results_path.with_name(".results.jsonl.rewrite.tmp")
+        with open(tmp, "w", encoding="utf-8") as handle:
+            for row in rows:
+                handle.write(json.dumps(row, ensure_ascii=False) + "\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, self.results_path)
+
+    def plan(self, episode_ids: Iterable[str], report: OpenReport) -> list[str]:
+        """The episodes of ``episode_ids`` still to run, in order; drops their error lines.
+
+        An errored episode's line is removed from results.jsonl before it runs again, so that
+        every episode has exactly one line at the end.
+        """
+        ids = list(episode_ids)
+        rerun = [e for e in ids if e in report.errored]
+        if rerun:
+            with folder_lock(self.run_dir):
+                drop = set(rerun)
+                rows = [r for r in self.read_results() if r["episode"] not in drop]
+                self._rewrite_results(rows)
+        return [e for e in ids if e not in report.finished]
+
+    # ---------------------------------------------------------------- writing
+    def record_episode(self, record: Mapping[str, Any]) -> dict[str, Any]:
+        """Write ``episodes/<id>.json`` atomically, then append its results.jsonl line.
+
+        Returns:
+            The results.jsonl line written.
+        """
+        data = jsonable(record)
+        write_json_atomic(self.episode_path(data["episode"]), data)
+        row = result_row(data)
+        line = json.dumps(row, ensure_ascii=False, allow_nan=False)
+        with folder_lock(self.run_dir):
+            append_line_durable(self.results_path, line)
+        return row
+
+    def set_status(self, status: str, **extra: Any) -> None:
+        """Set the manifest's ``status`` (``running``, ``finished``, ``interrupted``)."""
+        manifest = self.manifest or self.read_manifest() or {}
+        manifest = dict(manifest, status=status, **extra)
+        if status in ("finished", "interrupted"):
+            manifest["finished_at"] = now_iso()
+        write_json_atomic(self.manifest_path, manifest)
+        self.manifest = manifest

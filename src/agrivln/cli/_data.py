@@ -1,9 +1,303 @@
-"""Command group (filled in by its owner)."""
+"""``agrivln data check|stats|frames`` and ``agrivln rescore``.
+
+Exit status: 0 when all went well; 1 when ``data check`` found an error, ``data frames``
+could not read a video, or ``rescore`` met a broken run folder; 2 for bad arguments (a missing
+folder, a bad ``--size`` or ``--protocol``).
+"""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import typer
+
+data_app = typer.Typer(
+    name="data",
+    help="Check, describe and prepare A2A-format datasets.",
+    no_args_is_help=True,
+)
+
+_PROTOCOL_HELP = (
+    "Protocol preset whose decision loop decides which frames are needed: a2a or a2a-tara."
+)
+
+
+def _console():
+    from rich.console import Console
+
+    return Console(highlight=False, soft_wrap=True)
+
+
+def _config(name: str):
+    from agrivln.protocol import ProtocolConfig
+
+    try:
+        return ProtocolConfig.preset(name)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--protocol") from None
+
+
+def _fail_usage(message: str) -> None:
+    typer.echo(f"Error: {message}", err=True)
+    raise typer.Exit(2)
+
+
+@data_app.command("check")
+def check(
+    directory: Path = typer.Argument(..., help="The dataset folder (holding farm_1/, ...)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the problems as a JSON list."),
+    protocol: str = typer.Option("a2a", "--protocol", help=_PROTOCOL_HELP),
+) -> None:
+    """Report every problem of every episode; exit 0 only when there is no error.
+
+    Every frame the decision loop needs is decoded. Warnings (a missing 'length', a scene
+    outside A2A's six) are printed but do not fail the check.
+    """
+    from agrivln.data import DatasetError, check_dataset
+
+    config = _config(protocol)
+    try:
+        dataset = check_dataset(directory, config=config)
+    except DatasetError as exc:
+        _fail_usage(str(exc))
+    if as_json:
+        typer.echo(json.dumps([p.to_dict() for p in dataset.problems], indent=2))
+    else:
+        console = _console()
+        for problem in dataset.problems:
+            style = "red" if problem.is_error else "yellow"
+            console.print(f"[{style}]{problem.severity}[/]: {problem}", markup=True)
+        n_err, n_warn = len(dataset.errors), len(dataset.warnings)
+        console.print(
+            f"{len(dataset.episodes)} episode(s) loaded, {len(dataset.skipped)} skipped; "
+            f"{n_err} error(s), {n_warn} warning(s) (protocol {config.name})"
+        )
+    raise typer.Exit(1 if dataset.errors else 0)
+
+
+def _summary_row(table, name: str, summary, unit: str, digits: int = 1) -> None:
+    if summary.n == 0:
+        table.add_row(name, "0", "-", "-", "-")
+        return
+    table.add_row(
+        name,
+        str(summary.n),
+        f"{summary.min:.{digits}f}{unit}",
+        f"{summary.mean:.{digits}f}{unit}",
+        f"{summary.max:.{digits}f}{unit}",
+    )
+
+
+def print_stats(stats, console) -> None:
+    """Print :class:`~agrivln.data.DatasetStats` as rich tables and a text histogram."""
+    from rich.table import Table
+
+    scenes = Table(title=f"Episodes per scene ({stats.episodes} in all)")
+    scenes.add_column("scene")
+    scenes.add_column("episodes", justify="right")
+    for scene, count in stats.episodes_per_scene.items():
+        scenes.add_row(scene, str(count))
+    console.print(scenes)
+
+    figures = Table(title="Figures")
+    for column in ("figure", "n", "min", "mean", "max"):
+        figures.add_column(column, justify="left" if column == "figure" else "right")
+    _summary_row(figures, "instruction (words)", stats.instruction_words, "")
+    _summary_row(figures, "trajectory length (m)", stats.length_m, "", 2)
+    _summary_row(figures, "duration T_stop (s)", stats.duration_s, "", 1)
+    console.print(figures)
+    if stats.length_missing:
+        console.print(f"{stats.length_missing} episode(s) have no 'length'.")
+
+    console.print("Instruction length (words):")
+    peak = max((b.count for b in stats.instruction_histogram), default=0)
+    for b in stats.instruction_histogram:
+        bar = "#" * (round(b.count / peak * 40) if peak else 0)
+        label = f"{b.low}" if b.low == b.high else f"{b.low}-{b.high}"
+        console.print(f"  {label:>9} | {bar} {b.count}")
+
+    if stats.subtask_quantity:
+        quantities = Table(title="Subtask quantity")
+        quantities.add_column("subtasks", justify="right")
+        quantities.add_column("episodes", justify="right")
+        for quantity, count in stats.subtask_quantity.items():
+            quantities.add_row(quantity, str(count))
+        if stats.subtask_quantity_missing:
+            quantities.add_row("not given", str(stats.subtask_quantity_missing))
+        console.print(quantities)
+    else:
+        console.print("Subtask quantity: not given by this dataset.")
+
+    actions = Table(title="Share of labelled time per action")
+    actions.add_column("action")
+    actions.add_column("time (s)", justify="right")
+    actions.add_column("share", justify="right")
+    for action, share in stats.action_share.items():
+        actions.add_row(action, f"{stats.action_time_s[action]:.1f}", f"{share:.1%}")
+    console.print(actions)
+
+
+@data_app.command("stats")
+def stats(
+    directory: Path = typer.Argument(..., help="The dataset folder."),
+    as_json: bool = typer.Option(False, "--json", help="Print the statistics as JSON."),
+    bin_words: int = typer.Option(
+        0, "--bin-words", help="Histogram bin width in words (0: automatic).", min=0
+    ),
+) -> None:
+    """Episodes per scene, instruction length, subtask quantity, length, duration, actions.
+
+    Only info.json and label.json are read; episodes with an error there are left out (run
+    `agrivln data check` to see why).
+    """
+    from agrivln.data import DatasetError, dataset_stats, load_dataset
+
+    try:
+        dataset = load_dataset(directory, require_frames=False)
+    except DatasetError as exc:
+        _fail_usage(str(exc))
+    result = dataset_stats(dataset, bin_words=bin_words or None)
+    if as_json:
+        typer.echo(result.model_dump_json(indent=2))
+        return
+    console = _console()
+    print_stats(result, console)
+    if dataset.skipped:
+        console.print(
+            f"{len(dataset.skipped)} episode(s) left out because of errors: "
+            f"{', '.join(dataset.skipped[:10])}{' ...' if len(dataset.skipped) > 10 else ''}"
+        )
+
+
+@data_app.command("frames")
+def frames(
+    directory: Path = typer.Argument(..., help="The dataset folder (or one episode folder)."),
+    size: str = typer.Option("640x360", "--size", help="Frame size WIDTHxHEIGHT."),
+    quality: int = typer.Option(90, "--quality", min=1, max=100, help="JPEG quality."),
+) -> None:
+    """Extract the 0.2 s frames of each episode video into frames/frame_S'D.jpg.
+
+    Idempotent: frames already there, readable and of the requested size are kept.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from agrivln.data import DatasetError, extract_frames, parse_size
+
+    try:
+        frame_size = parse_size(size)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--size") from None
+    console = _console()
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    ) as bar:
+        task = bar.add_task("frames", total=None)
+
+        def advance(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        try:
+            result = extract_frames(directory, frame_size, jpeg_quality=quality, progress=advance)
+        except DatasetError as exc:
+            bar.stop()
+            _fail_usage(str(exc))
+    for problem in result.problems:
+        console.print(f"error: {problem}")
+    console.print(
+        f"{len(result.episodes)} video(s): {result.written} frame(s) written, "
+        f"{result.kept} already present, at {frame_size[0]}x{frame_size[1]}"
+    )
+    if not result.episodes and not result.problems:
+        console.print("No episode folder holds a video (.mp4, .avi or .mov).")
+    raise typer.Exit(1 if result.problems else 0)
+
+
+def print_rescore(result, console) -> None:
+    """The aggregate table of a re-scoring: all, by subtask quantity (2 / 3 / 4+), by scene."""
+    from rich.table import Table
+
+    from agrivln.protocol import aggregate, group_rows
+
+    rows = [e.to_group_row() for e in result.scored]
+    table = Table(title=f"Re-scored official run (protocol {result.config.name})")
+    for column in ("group", "episodes", "SR", "NE (m)", "ISR"):
+        table.add_column(column, justify="left" if column == "group" else "right")
+
+    def add(name: str, group: list) -> None:
+        agg = aggregate(group)
+        table.add_row(
+            name,
+            str(agg.n),
+            "-" if agg.sr is None else f"{agg.sr:.3f}",
+            "-" if agg.ne_m is None else f"{agg.ne_m:.3f}",
+            agg.isr_text(),
+        )
+
+    add("all", rows)
+    if any(r["subtask_quantity"] is None for r in rows):
+        note = "subtask quantity from the agent's list (STL.json) where the dataset gives none"
+    else:
+        note = "subtask quantity from the dataset"
+    table.add_section()
+    for name, group in group_rows(rows, by="subtasks4").items():
+        add(f"subtasks {name}", group)
+    table.add_section()
+    for name, group in group_rows(rows, by="scene").items():
+        add(name, group)
+    table.caption = note
+    console.print(table)
+
+
+def rescore(
+    runs: Path = typer.Argument(
+        ..., help="runs/<experiment>/: one <scene>_<n> folder per episode."
+    ),
+    dataset: Path = typer.Option(
+        ..., "--dataset", help="The dataset folder (labels and info only)."
+    ),
+    protocol: str = typer.Option("a2a", "--protocol", help="Protocol preset: a2a or a2a-tara."),
+    output: Path | None = typer.Option(
+        None, "--output", help="Write one JSON line per episode here (default: table only)."
+    ),
+) -> None:
+    """Re-score official AgriVLN run folders against a dataset; print SR, NE and ISR.
+
+    Exit status 1 when any run folder is broken (its error is printed; the others are still
+    scored and written).
+    """
+    from agrivln.data import DatasetError
+    from agrivln.evaluation._official import rescore_official, write_rescore_jsonl
+
+    config = _config(protocol)
+    try:
+        result = rescore_official(runs, dataset, config)
+    except (DatasetError, FileNotFoundError) as exc:
+        _fail_usage(str(exc))
+    console = _console()
+    err = _console()
+    err.stderr = True
+    for warning in result.warnings:
+        err.print(f"warning: {warning}")
+    for problem in result.problems:
+        err.print(f"error: {problem}")
+    print_rescore(result, console)
+    if output is not None:
+        write_rescore_jsonl(result.rows, output)
+        console.print(f"{len(result.rows)} episode(s) written to {output}")
+    if result.problems:
+        console.print(
+            f"{len(result.problems)} run folder(s) could not be scored (see the errors above)."
+        )
+    raise typer.Exit(1 if result.problems else 0)
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to ``app``."""
+    """Add ``data`` and ``rescore`` to ``app``."""
+    app.add_typer(data_app, name="data")
+    app.command("rescore")(rescore)

@@ -1,5 +1,56 @@
-"""A2A episodes on disk: loading, validation, frames and statistics."""
+"""A2A episodes on disk: loading, validation, frames and statistics.
 
+``load_dataset(path)`` reads a dataset folder (``specs/a2a-protocol.md`` §1), reports every
+problem of every episode (:class:`DatasetProblem`) and skips the bad ones; frames come lazily
+from a ``frames/`` folder (:class:`FolderFrames`) or from the episode video
+(:class:`VideoFrames`). ``dataset_stats`` gives the figures of the paper's dataset table.
+"""
+
+from agrivln.data._dataset import (
+    Dataset,
+    check_dataset,
+    dataset_fingerprint,
+    load_dataset,
+    load_episode,
+    parse_episode_name,
+)
 from agrivln.data._episode import SCENES, Episode, FrameSource, LabelInterval, Observation
+from agrivln.data._extract import ExtractResult, extract_frames
+from agrivln.data._frames import (
+    DEFAULT_FRAME_SIZE,
+    VIDEO_SUFFIXES,
+    FolderFrames,
+    VideoFrames,
+    find_video,
+    parse_size,
+)
+from agrivln.data._problems import DatasetError, DatasetProblem
+from agrivln.data._stats import DatasetStats, HistogramBin, Summary, dataset_stats
 
-__all__ = ["SCENES", "Episode", "FrameSource", "LabelInterval", "Observation"]
+__all__ = [
+    "DEFAULT_FRAME_SIZE",
+    "SCENES",
+    "VIDEO_SUFFIXES",
+    "Dataset",
+    "DatasetError",
+    "DatasetProblem",
+    "DatasetStats",
+    "Episode",
+    "ExtractResult",
+    "FolderFrames",
+    "FrameSource",
+    "HistogramBin",
+    "LabelInterval",
+    "Observation",
+    "Summary",
+    "VideoFrames",
+    "check_dataset",
+    "dataset_fingerprint",
+    "dataset_stats",
+    "extract_frames",
+    "find_video",
+    "load_dataset",
+    "load_episode",
+    "parse_episode_name",
+    "parse_size",
+]

@@ -1,0 +1,526 @@
+"""Loading an A2A dataset folder, episode by episode, reporting what is wrong.
+
+A bad episode is reported (every problem it has) and skipped; the rest of the dataset loads.
+Rules decided here, beyond ``specs/a2a-protocol.md`` §1 (documented in ``docs/data.md``):
+
+- Episode folders are named ``<scene>_<number>``; the id is the scene, ``_`` and the number
+  without leading zeros (``farm_012`` is read as ``farm_12``, with a warning). A folder
+  whose name has no ``_<number>`` ending is an error when it holds an info.json or
+  label.json, and ignored with a warning otherwise. A scene outside :data:`SCENES` is allowed
+  (other datasets) with a warning.
+- Two folders with the same id: the one whose name is exactly the id (else the first by
+  name) is loaded, the other is an error and skipped.
+- info.json's ``episode_id`` that names another episode is a warning: the folder name wins,
+  as in the official evaluator, which only looks at folder names.
+- Frames: a ``frames/`` folder wins over a video; every time of the full decision loop
+  (``agrivln.protocol.decision_times_ms``) must have a frame. Images are decoded only when
+  ``check_images`` is set (``agrivln data check``); otherwise they are read when asked for.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from agrivln._time import time_label
+from agrivln.data._episode import SCENES, Episode, FrameSource
+from agrivln.data._frames import (
+    DEFAULT_FRAME_SIZE,
+    FolderFrames,
+    VideoFrames,
+    decode_check,
+    find_video,
+)
+from agrivln.data._problems import DatasetError, DatasetProblem
+from agrivln.data._validate import check_info, check_labels, episode_id_agrees, read_json
+
+if TYPE_CHECKING:
+    from agrivln.protocol import ProtocolConfig
+
+_FOLDER_NAME = re.compile(r"^(?P<scene>.+)_(?P<number>\d+)$")
+
+
+def parse_episode_name(name: str) -> tuple[str, str, int] | None:
+    """``"farm_012"`` -> ``("farm_12", "farm", 12)``; ``None`` when not ``<scene>_<number>``."""
+    match = _FOLDER_NAME.match(name)
+    if not match:
+        return None
+    scene = match.group("scene").lower()
+    number = int(match.group("number"))
+    return f"{scene}_{number}", scene, number
+
+
+def _sort_key(episode_id: str) -> tuple[int, str, int]:
+    parsed = parse_episode_name(episode_id)
+    if parsed is None:
+        return (len(SCENES) + 1, episode_id, 0)
+    _, scene, number = parsed
+    order = SCENES.index(scene) if scene in SCENES else len(SCENES)
+    return (order, scene, number)
+
+
+@dataclass
+class Dataset:
+    """A loaded dataset.
+
+    Attributes:
+        root: the dataset folder.
+        episodes: the episodes that loaded, sorted by scene (in :data:`SCENES` order, other
+            scenes after, by name) then number.
+        problems: every error and warning found, in folder order.
+        skipped: ids (or folder names) of the episodes that were skipped because of an error.
+    """
+
+    root: Path
+    episodes: list[Episode] = field(default_factory=list)
+    problems: list[DatasetProblem] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+
+    @property
+    def errors(self) -> list[DatasetProblem]:
+        """The problems that made an episode be skipped."""
+        return [p for p in self.problems if p.is_error]
+
+    @property
+    def warnings(self) -> list[DatasetProblem]:
+        """The problems that did not stop an episode from loading."""
+        return [p for p in self.problems if not p.is_error]
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def __iter__(self) -> Iterator[Episode]:
+        return iter(self.episodes)
+
+    def get(self, episode_id: str) -> Episode | None:
+        """The episode with this id (leading zeros of the number ignored), or ``None``."""
+        parsed = parse_episode_name(episode_id)
+        wanted = parsed[0] if parsed else episode_id
+        for episode in self.episodes:
+            if episode.id == wanted:
+                return episode
+        return None
+
+    def __getitem__(self, episode_id: str) -> Episode:
+        episode = self.get(episode_id)
+        if episode is None:
+            raise KeyError(f"episode {episode_id!r} is not in the dataset {self.root}")
+        return episode
+
+
+def _needed_times_ms(t_stop_ms: int, config: ProtocolConfig | None) -> list[int]:
+    # Imported here: agrivln.protocol imports agrivln.data.
+    from agrivln.protocol import ProtocolConfig, decision_times_ms
+
+    return decision_times_ms(t_stop_ms, config or ProtocolConfig())
+
+
+def _frame_source(folder: Path, frame_size: tuple[int, int]) -> FrameSource | None:
+    frames_dir = folder / "frames"
+    if frames_dir.is_dir():
+        return FolderFrames(frames_dir)
+    video = find_video(folder)
+    if video is not None:
+        return VideoFrames(video, frame_size)
+    return None
+
+
+def _short_list(times: Sequence[int], limit: int = 6) -> str:
+    shown = ", ".join(time_label(t) for t in times[:limit])
+    return shown + (f" and {len(times) - limit} more" if len(times) > limit else "")
+
+
+def _check_frames(
+    episode_id: str,
+    folder: Path,
+    source: FrameSource | None,
+    needed: Sequence[int],
+    config_name: str,
+    check_images: bool,
+) -> list[DatasetProblem]:
+    problems: list[DatasetProblem] = []
+    if source is None:
+        problems.append(
+            DatasetProblem(
+                episode_id,
+                folder / "frames",
+                None,
+                "has no frames/ folder and no video (.mp4, .avi or .mov)",
+                "add the frames as frames/frame_S'D.jpg, or put the episode video in the folder",
+            )
+        )
+        return problems
+    missing = [t for t in needed if not source.has(t)]
+    if missing:
+        video = find_video(folder)
+        if isinstance(source, FolderFrames):
+            fix = (
+                f"run `agrivln data frames {folder.parent}` to extract them from {video.name}"
+                if video is not None
+                else "add the missing frame files"
+            )
+            where, file = f"frame {time_label(missing[0])}", source.folder
+            what = f"frames {_short_list(missing)} are missing"
+        else:
+            assert isinstance(source, VideoFrames)
+            fix = "use a longer recording, or add the frames as frames/frame_S'D.jpg"
+            where, file = f"time {time_label(missing[0])}", source.path
+            try:
+                lasts = f"it lasts {source.duration_ms / 1000:.3f} s"
+            except OSError as exc:
+                lasts = str(exc)
+            what = f"the video has no frames for {_short_list(missing)} ({lasts})"
+        problems.append(
+            DatasetProblem(
+                episode_id,
+                file,
+                where,
+                f"{what}; the decision loop of preset {config_name} asks for 0'0 to "
+                f"{time_label(needed[-1])}",
+                fix,
+            )
+        )
+    if not check_images:
+        return problems
+    for t in needed:
+        if t in missing:
+            continue
+        if isinstance(source, FolderFrames):
+            path = source.path(t)
+            try:
+                reason = decode_check(path.read_bytes())
+            except OSError as exc:
+                reason = f"cannot be read ({exc})"
+            if reason is not None:
+                problems.append(
+                    DatasetProblem(
+                        episode_id,
+                        path,
+                        f"frame {time_label(t)}",
+                        f"cannot be decoded as an image ({reason})",
+                        "replace it with a valid JPEG of the camera image at that time",
+                    )
+                )
+        else:
+            try:
+                reason = decode_check(source.jpeg(t))
+            except OSError as exc:
+                reason = str(exc)
+            if reason is not None:
+                problems.append(
+                    DatasetProblem(
+                        episode_id,
+                        getattr(source, "path", folder),
+                        f"time {time_label(t)}",
+                        f"the frame at {t / 1000:.1f} s cannot be decoded ({reason})",
+                        "re-encode the video, or extract good frames into frames/",
+                    )
+                )
+                break  # one broken video is one problem
+    return problems
+
+
+def _read_episode(
+    folder: Path,
+    *,
+    config: ProtocolConfig | None,
+    check_images: bool,
+    require_frames: bool,
+    frame_size: tuple[int, int],
+) -> tuple[Episode | None, list[DatasetProblem]]:
+    parsed = parse_episode_name(folder.name)
+    problems: list[DatasetProblem] = []
+    if parsed is None:
+        problems.append(
+            DatasetProblem(
+                folder.name,
+                folder,
+                None,
+                f"the folder name {folder.name!r} is not of the form <scene>_<number>",
+                "rename the folder, for example to farm_12",
+            )
+        )
+        return None, problems
+    episode_id, scene, number = parsed
+    if episode_id != folder.name:
+        problems.append(
+            DatasetProblem(
+                episode_id,
+                folder,
+                None,
+                f"the folder {folder.name!r} is read as episode {episode_id}",
+                f"rename it to {episode_id}",
+                "warning",
+            )
+        )
+    if scene not in SCENES:
+        problems.append(
+            DatasetProblem(
+                episode_id,
+                folder,
+                None,
+                f"scene {scene!r} is not an A2A scene ({', '.join(SCENES)})",
+                "fine for another dataset; check the spelling for A2A",
+                "warning",
+            )
+        )
+
+    info_path, label_path = folder / "info.json", folder / "label.json"
+    info_data, info_problems = read_json(info_path, episode_id)
+    problems += info_problems
+    info = None
+    if not info_problems:
+        info, more = check_info(info_data, info_path, episode_id)
+        problems += more
+        if info.episode_id is not None and not episode_id_agrees(
+            info.episode_id, episode_id, number
+        ):
+            problems.append(
+                DatasetProblem(
+                    episode_id,
+                    info_path,
+                    "key 'episode_id'",
+                    f"'episode_id' is {info.episode_id!r} but the folder is {folder.name!r}; "
+                    "the folder name is used",
+                    f"set 'episode_id' to {episode_id!r} or rename the folder",
+                    "warning",
+                )
+            )
+    label_data, label_problems = read_json(label_path, episode_id)
+    problems += label_problems
+    labels = None
+    if not label_problems:
+        labels, more = check_labels(label_data, label_path, episode_id)
+        problems += more
+
+    source = _frame_source(folder, frame_size)
+    if labels is not None and require_frames:
+        t_stop = next(i.start_ms for i in labels if i.action.value == "[STOP]")
+        from agrivln.protocol import ProtocolConfig
+
+        cfg = config or ProtocolConfig()
+        problems += _check_frames(
+            episode_id, folder, source, _needed_times_ms(t_stop, cfg), cfg.name, check_images
+        )
+
+    if any(p.is_error for p in problems) or info is None or labels is None:
+        return None, problems
+    assert info.instruction is not None
+    episode = Episode(
+        id=episode_id,
+        scene=scene,
+        instruction=info.instruction,
+        labels=labels,
+        length_m=info.length_m,
+        subtask_quantity=info.subtask_quantity,
+        extra=info.extra,
+        path=folder,
+        frames=source,
+    )
+    return episode, problems
+
+
+def load_episode(
+    folder: str | Path,
+    *,
+    config: ProtocolConfig | None = None,
+    check_images: bool = False,
+    require_frames: bool = True,
+    frame_size: tuple[int, int] = DEFAULT_FRAME_SIZE,
+) -> Episode:
+    """Load one episode folder (``.../farm_12``).
+
+    Args:
+        folder: the episode folder.
+        config: the protocol whose decision loop decides which frames are needed (``a2a``).
+        check_images: decode every needed frame (slow; ``agrivln data check`` does it).
+        require_frames: check that frames exist for every time of the decision loop; off for
+            re-scoring, which needs only the labels.
+        frame_size: (width, height) of frames decoded from a video.
+
+    Raises:
+        DatasetError: when the episode has an error; ``.problems`` lists them all.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DatasetError(f"episode folder {folder} does not exist or is not a folder")
+    episode, problems = _read_episode(
+        folder,
+        config=config,
+        check_images=check_images,
+        require_frames=require_frames,
+        frame_size=frame_size,
+    )
+    if episode is None:
+        errors = tuple(p for p in problems if p.is_error)
+        lines = "\n".join(f"  {p}" for p in errors)
+        raise DatasetError(f"episode {folder.name} cannot be loaded:\n{lines}", errors)
+    return episode
+
+
+def load_dataset(
+    path: str | Path,
+    *,
+    scenes: Iterable[str] | None = None,
+    episodes: Iterable[str] | None = None,
+    config: ProtocolConfig | None = None,
+    strict: bool = False,
+    check_images: bool = False,
+    require_frames: bool = True,
+    frame_size: tuple[int, int] = DEFAULT_FRAME_SIZE,
+) -> Dataset:
+    """Load an A2A-format dataset folder (one sub-folder per episode, spec §1).
+
+    Args:
+        path: the dataset folder.
+        scenes: load only these scenes.
+        episodes: load only these episode ids; an id not found is an error problem.
+        config: the protocol whose decision loop decides which frames are needed (``a2a``).
+        strict: raise :class:`DatasetError` when any episode has an error, instead of
+            skipping it.
+        check_images: decode every needed frame (slow; ``agrivln data check`` does it).
+        require_frames: check that frames exist for the decision loop (off for re-scoring).
+        frame_size: (width, height) of frames decoded from a video.
+
+    Returns:
+        The :class:`Dataset`: loaded episodes, problems, skipped ids.
+
+    Raises:
+        DatasetError: when ``path`` is missing or not a folder, or ``strict`` and an episode
+            has an error.
+    """
+    root = Path(path)
+    if not root.exists():
+        raise DatasetError(
+            f"dataset folder {root} does not exist (pass the folder that holds farm_1/, ...)"
+        )
+    if not root.is_dir():
+        raise DatasetError(f"dataset path {root} is not a folder")
+    if (root / "label.json").exists() or (root / "info.json").exists():
+        raise DatasetError(
+            f"{root} is one episode folder, not a dataset: pass its parent folder {root.parent}"
+        )
+    dataset = Dataset(root=root)
+    scene_filter = {s.lower() for s in scenes} if scenes is not None else None
+    wanted: dict[str, str] | None = None
+    if episodes is not None:
+        wanted = {}
+        for name in episodes:
+            parsed = parse_episode_name(name)
+            wanted[parsed[0] if parsed else name] = name
+
+    # Which folder holds which id; duplicates are found before anything is read.
+    holders: dict[str, list[Path]] = {}
+    for folder in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        parsed = parse_episode_name(folder.name)
+        if parsed is None:
+            if (folder / "info.json").exists() or (folder / "label.json").exists():
+                holders.setdefault(folder.name, []).append(folder)
+            else:
+                dataset.problems.append(
+                    DatasetProblem(
+                        None,
+                        folder,
+                        None,
+                        f"folder {folder.name!r} is not an episode folder and is ignored",
+                        "episode folders are named <scene>_<number> and hold info.json and label.json",
+                        "warning",
+                    )
+                )
+            continue
+        holders.setdefault(parsed[0], []).append(folder)
+
+    for episode_id in sorted(holders, key=_sort_key):
+        folders = holders[episode_id]
+        parsed = parse_episode_name(episode_id)
+        scene = parsed[1] if parsed else None
+        if scene_filter is not None and scene not in scene_filter:
+            continue
+        if wanted is not None and episode_id not in wanted:
+            continue
+        chosen = next((f for f in folders if f.name == episode_id), folders[0])
+        for other in folders:
+            if other is not chosen:
+                dataset.problems.append(
+                    DatasetProblem(
+                        episode_id,
+                        other,
+                        None,
+                        f"folders {chosen.name!r} and {other.name!r} both hold episode "
+                        f"{episode_id}; {chosen.name!r} is loaded and {other.name!r} skipped",
+                        "remove or renumber one of them",
+                    )
+                )
+                dataset.skipped.append(other.name)
+        episode, problems = _read_episode(
+            chosen,
+            config=config,
+            check_images=check_images,
+            require_frames=require_frames,
+            frame_size=frame_size,
+        )
+        dataset.problems += problems
+        if episode is None:
+            dataset.skipped.append(episode_id)
+        else:
+            dataset.episodes.append(episode)
+
+    if wanted is not None:
+        for episode_id, name in wanted.items():
+            if episode_id not in holders:
+                dataset.problems.append(
+                    DatasetProblem(
+                        name,
+                        None,
+                        None,
+                        f"episode {name} is not in the dataset {root}",
+                        "check the id (folders are named <scene>_<number>)",
+                    )
+                )
+                dataset.skipped.append(name)
+    if not holders and not dataset.problems:
+        dataset.problems.append(
+            DatasetProblem(
+                None,
+                root,
+                None,
+                "holds no episode folders",
+                "pass the folder that holds the <scene>_<number> folders",
+                "warning",
+            )
+        )
+    if strict and dataset.errors:
+        lines = "\n".join(f"  {p}" for p in dataset.errors)
+        raise DatasetError(
+            f"dataset {root} has {len(dataset.errors)} error(s):\n{lines}", tuple(dataset.errors)
+        )
+    return dataset
+
+
+def check_dataset(path: str | Path, *, config: ProtocolConfig | None = None) -> Dataset:
+    """Load ``path`` with every check on (images decoded); see :func:`load_dataset`."""
+    return load_dataset(path, config=config, check_images=True)
+
+
+def dataset_fingerprint(dataset: Dataset | Sequence[Episode]) -> str:
+    """A sha256 (hex) of the episodes' ids, instructions, labels and lengths (not frames).
+
+    Two datasets with the same fingerprint score every run identically.
+    """
+    episodes = dataset.episodes if isinstance(dataset, Dataset) else list(dataset)
+    payload = [
+        {
+            "id": e.id,
+            "instruction": e.instruction,
+            "labels": [[i.action.value, i.start_ms, i.end_ms] for i in e.labels],
+            "length_m": e.length_m,
+        }
+        for e in sorted(episodes, key=lambda e: e.id)
+    ]
+    text = json.dumps(payload, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()

@@ -1,0 +1,292 @@
+"""Frame sources: a ``frames/`` folder of A2A-named JPEGs, or the episode's video.
+
+Nothing is read or decoded until a frame is asked for. A video is decoded with OpenCV at the
+0.2 s times of the benchmark: for a time t the frame whose timestamp (index / fps) is nearest
+to t is taken, resized to the configured size and JPEG-encoded.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import threading
+from collections import OrderedDict
+from pathlib import Path
+
+from agrivln._time import STEP_MS, frame_name
+
+VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".avi", ".mov")
+"""File endings of the episode videos that are recognised (any case)."""
+
+DEFAULT_FRAME_SIZE: tuple[int, int] = (640, 360)
+"""(width, height) of the frames A2A ships."""
+
+
+def find_video(folder: Path) -> Path | None:
+    """The first video file (by name) directly inside ``folder``, or ``None``."""
+    try:
+        videos = sorted(
+            p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES
+        )
+    except OSError:
+        return None
+    return videos[0] if videos else None
+
+
+def decode_check(data: bytes) -> str | None:
+    """``None`` when ``data`` decodes fully as an image, else the reason it does not."""
+    from PIL import Image
+
+    try:
+        with Image.open(io.BytesIO(data)) as image:
+            image.load()
+    except Exception as exc:  # PIL raises many kinds for a broken file
+        return f"{type(exc).__name__}: {exc}"
+    return None
+
+
+class FolderFrames:
+    """Frames read from ``frames/frame_S'D.jpg`` files; bytes are read when asked for.
+
+    Args:
+        folder: the ``frames/`` folder of one episode.
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = Path(folder)
+        self._names: frozenset[str] | None = None
+        self._lock = threading.Lock()
+
+    def path(self, time_ms: int) -> Path:
+        """The file that holds the frame at ``time_ms``."""
+        return self.folder / frame_name(time_ms)
+
+    def _listing(self) -> frozenset[str]:
+        with self._lock:
+            if self._names is None:
+                try:
+                    self._names = frozenset(p.name for p in self.folder.iterdir())
+                except OSError:
+                    self._names = frozenset()
+            return self._names
+
+    def has(self, time_ms: int) -> bool:
+        """Whether ``frames/`` holds a file for ``time_ms``."""
+        if time_ms < 0 or time_ms % 100:
+            return False
+        return frame_name(time_ms) in self._listing()
+
+    def jpeg(self, time_ms: int) -> bytes:
+        """The bytes of the frame at ``time_ms``.
+
+        Raises:
+            FileNotFoundError: when the file is missing (the message names it).
+        """
+        path = self.path(time_ms)
+        try:
+            return path.read_bytes()
+        except FileNotFoundError:
+            raise FileNotFoundError(
+                f"frame {path} is missing (time {time_ms / 1000:.1f} s); "
+                "run `agrivln data frames` to extract frames from the episode video"
+            ) from None
+
+    def __repr__(self) -> str:
+        return f"FolderFrames({str(self.folder)!r})"
+
+
+class VideoFrames:
+    """Frames decoded from a video file at the benchmark's 0.2 s times.
+
+    Decoding runs forward through the file; the JPEGs of the 0.2 s times passed on the way are
+    kept in a bounded cache (most recent ``cache_frames``), so a replay that asks for times in
+    order decodes the video once. Asking for an earlier time that has left the cache reopens
+    the file. Safe to share between threads (one lock per source).
+
+    Args:
+        path: the video file.
+        size: (width, height) of the frames handed out.
+        jpeg_quality: the JPEG quality (0 to 100).
+        cache_frames: how many encoded frames to keep.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        size: tuple[int, int] = DEFAULT_FRAME_SIZE,
+        *,
+        jpeg_quality: int = 90,
+        cache_frames: int = 256,
+    ) -> None:
+        self.path = Path(path)
+        self.size = size
+        self.jpeg_quality = jpeg_quality
+        self.cache_frames = cache_frames
+        self._lock = threading.RLock()
+        self._cache: OrderedDict[int, bytes] = OrderedDict()
+        self._capture = None
+        self._next_index = 0  # index of the frame the open capture reads next
+        self._meta: tuple[float, int] | None = None
+
+    # -- metadata ---------------------------------------------------------------------------
+    def _open(self):
+        import cv2
+
+        capture = cv2.VideoCapture(str(self.path))
+        if not capture.isOpened():
+            capture.release()
+            raise OSError(f"video {self.path} cannot be opened by OpenCV")
+        return capture
+
+    def _metadata(self) -> tuple[float, int]:
+        """(fps, frame count), read from the header once."""
+        import cv2
+
+        with self._lock:
+            if self._meta is None:
+                capture = self._open()
+                try:
+                    fps = float(capture.get(cv2.CAP_PROP_FPS) or 0.0)
+                    count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+                    if count <= 0:  # some containers do not say: count by reading
+                        count = 0
+                        while capture.grab():
+                            count += 1
+                finally:
+                    capture.release()
+                if fps <= 0 or not math.isfinite(fps):
+                    raise OSError(f"video {self.path} does not state its frame rate")
+                self._meta = (fps, count)
+            return self._meta
+
+    @property
+    def fps(self) -> float:
+        """Frames per second, as the file states."""
+        return self._metadata()[0]
+
+    @property
+    def frame_count(self) -> int:
+        """Number of frames in the file."""
+        return self._metadata()[1]
+
+    @property
+    def duration_ms(self) -> int:
+        """Frame count / fps, in whole milliseconds (rounded down)."""
+        fps, count = self._metadata()
+        return math.floor(count * 1000 / fps)
+
+    def grid_times_ms(self) -> list[int]:
+        """Every 0.2 s time the video covers (0, 200, ... up to :attr:`duration_ms`)."""
+        return list(range(0, self.duration_ms + 1, STEP_MS))
+
+    def frame_index(self, time_ms: int) -> int:
+        """Index of the frame whose timestamp (index / fps) is nearest to ``time_ms``."""
+        fps, count = self._metadata()
+        index = math.floor(time_ms * fps / 1000 + 0.5)
+        return max(0, min(index, count - 1))
+
+    def has(self, time_ms: int) -> bool:
+        """Whether ``time_ms`` lies on the 0.2 s grid within the video's duration."""
+        if time_ms < 0 or time_ms % STEP_MS:
+            return False
+        try:
+            return self.frame_count > 0 and time_ms <= self.duration_ms
+        except OSError:
+            return False
+
+    # -- decoding ---------------------------------------------------------------------------
+    def _encode(self, frame) -> bytes:
+        import cv2
+
+        if (frame.shape[1], frame.shape[0]) != tuple(self.size):
+            frame = cv2.resize(frame, tuple(self.size), interpolation=cv2.INTER_AREA)
+        ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, int(self.jpeg_quality)])
+        if not ok:
+            raise OSError(f"could not JPEG-encode a frame of {self.path}")
+        return buf.tobytes()
+
+    def _remember(self, time_ms: int, data: bytes) -> None:
+        self._cache[time_ms] = data
+        self._cache.move_to_end(time_ms)
+        while len(self._cache) > self.cache_frames:
+            self._cache.popitem(last=False)
+
+    def jpeg(self, time_ms: int) -> bytes:
+        """The JPEG of the frame nearest to ``time_ms``, at :attr:`size`.
+
+        Raises:
+            FileNotFoundError: when ``time_ms`` is off the grid or past the video's end.
+            OSError: when the video cannot be decoded.
+        """
+        with self._lock:
+            cached = self._cache.get(time_ms)
+            if cached is not None:
+                self._cache.move_to_end(time_ms)
+                return cached
+            if not self.has(time_ms):
+                raise FileNotFoundError(
+                    f"video {self.path} has no frame for {time_ms / 1000:.1f} s "
+                    f"(it lasts {self.duration_ms / 1000:.3f} s; frames are taken every 0.2 s)"
+                )
+            target = self.frame_index(time_ms)
+            if self._capture is None or self._next_index > target:
+                self.close()
+                self._capture = self._open()
+                self._next_index = 0
+            # The grid times whose nearest frame we will pass on the way, by frame index.
+            wanted: dict[int, list[int]] = {}
+            grid = time_ms
+            while grid >= 0 and self.frame_index(grid) >= self._next_index:
+                wanted.setdefault(self.frame_index(grid), []).append(grid)
+                grid -= STEP_MS
+            result: bytes | None = None
+            while self._next_index <= target:
+                index = self._next_index
+                if index in wanted:
+                    ok, frame = self._capture.read()
+                else:
+                    ok, frame = self._capture.grab(), None
+                if not ok:
+                    self.close()
+                    raise OSError(f"video {self.path} ends early: frame {index} cannot be read")
+                self._next_index += 1
+                if frame is not None:
+                    data = self._encode(frame)
+                    for t in wanted[index]:
+                        self._remember(t, data)
+                        if t == time_ms:
+                            result = data
+            assert result is not None
+            return result
+
+    def close(self) -> None:
+        """Release the open video file (the cache is kept)."""
+        with self._lock:
+            if self._capture is not None:
+                self._capture.release()
+                self._capture = None
+
+    def __del__(self) -> None:  # pragma: no cover - best effort
+        with contextlib.suppress(Exception):
+            self.close()
+
+    def __repr__(self) -> str:
+        return f"VideoFrames({str(self.path)!r}, size={self.size})"
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """Read ``640x360`` as ``(640, 360)``.
+
+    Raises:
+        ValueError: when ``text`` is not ``<width>x<height>`` with two positive whole numbers.
+    """
+    parts = text.lower().replace(" ", "").split("x")
+    if len(parts) == 2 and all(p.isdigit() for p in parts):
+        width, height = int(parts[0]), int(parts[1])
+        if width > 0 and height > 0:
+            return width, height
+    raise ValueError(
+        f"size {text!r} is not of the form WIDTHxHEIGHT with positive whole numbers "
+        "(for example 640x360)"
+    )

@@ -25,3 +25,4 @@ def episode_factory(tmp_path: Path):
 
     make.root = root  # type: ignore[attr-defined]
     return make
+from chat_server import chat_server  # noqa: E402, F401  (local OpenAI-compatible server, tests/chat_server.py)

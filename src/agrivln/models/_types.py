@@ -48,7 +48,11 @@ class Usage:
     """``None`` when no price is known for the model (never guessed)."""
 
     def __add__(self, other: Usage) -> Usage:
-        cost = None if self.cost_usd is None or other.cost_usd is None else self.cost_usd + other.cost_usd
+        cost = (
+            None
+            if self.cost_usd is None or other.cost_usd is None
+            else self.cost_usd + other.cost_usd
+        )
         return Usage(
             input_tokens=self.input_tokens + other.input_tokens,
             output_tokens=self.output_tokens + other.output_tokens,
@@ -76,6 +80,8 @@ class ChatReply:
     cached: bool = False
     model: str = ""
     """The model id that answered, as the backend names it."""
+    attempts: int = 1
+    """Requests sent for this reply (1 without retries; 0 for a cache hit)."""
 
 
 @runtime_checkable

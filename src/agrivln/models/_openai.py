@@ -1,0 +1,393 @@
+"""OpenAI-compatible backend (OpenAI, Ollama, vLLM, SGLang, OpenRouter, Gemini) on the SDK.
+
+The SDK's retries are off (``max_retries=0``); :mod:`agrivln.models._retry` is the only
+retry layer. Empty replies: a response with no ``choices``, or with an empty text that did
+not stop for length, is retried ``ModelSettings.empty_reply_retries`` times (servers under
+load do send those) and then raises :class:`ModelEmptyReplyError`. A reply cut by
+``max_tokens`` (``finish_reason="length"``) is returned to the caller, never cached.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import re
+import threading
+import time
+import weakref
+from dataclasses import dataclass
+from typing import Any
+
+from agrivln.models._errors import (
+    ModelEmptyReplyError,
+    ModelQuotaError,
+    ModelRequestError,
+    ModelUnavailableError,
+)
+from agrivln.models._images import encode_image_jpeg, to_data_url
+from agrivln.models._prices import PriceTable
+from agrivln.models._retry import (
+    backoff_delay_s,
+    is_retryable_status,
+    parse_retry_after,
+    shared_limiter,
+)
+from agrivln.models._settings import ModelSettings
+from agrivln.models._types import ChatReply, GenerationConfig, Message, Usage
+
+log = logging.getLogger(__name__)
+
+_REJECT_WORDS = re.compile(
+    r"unsupported|not supported|does not support|isn't supported|unrecognized|unknown (?:parameter|field|argument)|not allowed|extra inputs are not permitted|not permitted",
+    re.IGNORECASE,
+)
+_ADAPTABLE = ("max_tokens", "max_completion_tokens", "temperature", "top_p", "seed", "stop")
+
+
+@dataclass
+class _ParamFixes:
+    """What a model was found to reject, remembered for every later call to it."""
+
+    dropped: set[str]
+    max_completion_tokens: bool = False
+
+
+_fixes: dict[tuple[str, str], _ParamFixes] = {}
+_fixes_lock = threading.Lock()
+
+
+def _fixes_for(base_url: str, model: str) -> _ParamFixes:
+    with _fixes_lock:
+        return _fixes.setdefault((base_url.rstrip("/"), model), _ParamFixes(set()))
+
+
+class _TransientFault(Exception):
+    """A retryable fault seen by this layer (bad body, empty reply, timeout, ...)."""
+
+    def __init__(self, what: str, retry_after_s: float | None = None, empty: bool = False) -> None:
+        super().__init__(what)
+        self.retry_after_s = retry_after_s
+        self.empty = empty
+
+
+def _error_info(exc: Any) -> tuple[str, str | None, str | None, str]:
+    """(message, code, param, type) from an ``APIStatusError`` body, any server flavour."""
+    body = getattr(exc, "body", None)
+    err: Any = body
+    if isinstance(body, dict):
+        err = body.get("error", body)
+    if isinstance(err, list) and err and isinstance(err[0], dict):  # Gemini wraps errors in a list
+        err = err[0].get("error", err[0])
+    if isinstance(err, dict):
+        message = err.get("message") or err.get("detail") or json.dumps(err)[:300]
+        code = err.get("code")
+        return (
+            str(message),
+            None if code is None else str(code),
+            None if err.get("param") is None else str(err.get("param")),
+            str(err.get("type") or err.get("status") or ""),
+        )
+    text = body if isinstance(body, str) else getattr(exc, "message", str(exc))
+    return str(text)[:300], None, None, ""
+
+
+class OpenAICompatModel:
+    """A chat model behind an OpenAI-compatible ``/chat/completions`` endpoint.
+
+    Args:
+        kind: The spec prefix (``openai``, ``ollama``, ``vllm``, ``openrouter``, ``gemini``).
+        model: The model id the server knows.
+        base_url: The server's API root (ending in ``/v1`` or the provider's equivalent).
+        api_key: The key sent as a bearer token.
+        key_env: The environment variable the key comes from (named in error messages).
+        settings: Timeouts, retries, in-flight bound, image size.
+        prices: The price table for ``usage.cost_usd``.
+    """
+
+    def __init__(
+        self,
+        kind: str,
+        model: str,
+        *,
+        base_url: str,
+        api_key: str,
+        key_env: str,
+        settings: ModelSettings,
+        prices: PriceTable,
+    ) -> None:
+        self.kind = kind
+        self.model = model
+        self.name = f"{kind}:{model}"
+        self.base_url = base_url.rstrip("/")
+        self.key_env = key_env
+        self.settings = settings
+        self.prices = prices
+        self._api_key = api_key
+        self._clients: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, Any] = (
+            weakref.WeakKeyDictionary()
+        )
+        self.limiter = shared_limiter(self.name, self.base_url, settings.max_in_flight)
+        self._fixes = _fixes_for(self.base_url, model)
+
+    def __repr__(self) -> str:
+        return f"OpenAICompatModel({self.name!r}, base_url={self.base_url!r})"
+
+    def cache_identity(self) -> dict[str, Any]:
+        """What, besides messages and settings, decides the reply (enters the cache key)."""
+        return {
+            "kind": self.kind,
+            "base_url": self.base_url,
+            "model": self.model,
+            "extra": {"image_max_side_px": self.settings.image_max_side_px},
+        }
+
+    # -- request building -----------------------------------------------------------------
+    def _client(self) -> Any:
+        # The SDK's HTTP pool belongs to one event loop: keep one client per loop.
+        loop = asyncio.get_running_loop()
+        client = self._clients.get(loop)
+        if client is None:
+            from openai import AsyncOpenAI
+
+            client = AsyncOpenAI(
+                api_key=self._api_key,
+                base_url=self.base_url,
+                max_retries=0,
+                timeout=self.settings.request_timeout_s,
+            )
+            self._clients[loop] = client
+        return client
+
+    def _content(self, message: Message) -> Any:
+        if not message.images:
+            return message.text
+        parts: list[dict[str, Any]] = []
+        if message.text:
+            parts.append({"type": "text", "text": message.text})
+        for image in message.images:
+            jpeg = encode_image_jpeg(image, self.settings.image_max_side_px)
+            parts.append({"type": "image_url", "image_url": {"url": to_data_url(jpeg)}})
+        return parts
+
+    def build_body(self, messages: list[Message], config: GenerationConfig) -> dict[str, Any]:
+        """The JSON body of one request, with the parameters this model rejects left out."""
+        body: dict[str, Any] = {
+            "model": self.model,
+            "messages": [{"role": m.role, "content": self._content(m)} for m in messages],
+        }
+        fixes = self._fixes
+        if config.max_tokens is not None:
+            name = "max_completion_tokens" if fixes.max_completion_tokens else "max_tokens"
+            if name not in fixes.dropped:
+                body[name] = config.max_tokens
+        for name in ("temperature", "top_p", "seed"):
+            value = getattr(config, name)
+            if value is not None and name not in fixes.dropped:
+                body[name] = value
+        if config.stop and "stop" not in fixes.dropped:
+            body["stop"] = list(config.stop)
+        return body
+
+    def _adapt(self, message: str, param: str | None, body: dict[str, Any]) -> bool:
+        """Learn from a 400 that rejects a parameter; returns whether a retry makes sense."""
+        if not _REJECT_WORDS.search(message) and not (param and param in body):
+            return False
+        fixes = self._fixes
+        named = [
+            p for p in _ADAPTABLE if p in body and (p == param or re.search(rf"\b{p}\b", message))
+        ]
+        if not named:
+            return False
+        changed = False
+        for p in named:
+            if p == "max_tokens" and not fixes.max_completion_tokens:
+                fixes.max_completion_tokens = True
+                changed = True
+            elif p not in fixes.dropped:
+                fixes.dropped.add(p)
+                changed = True
+            if changed:
+                log.info("%s rejects %r; retrying without it (remembered)", self.name, p)
+        return changed
+
+    # -- one attempt ------------------------------------------------------------------------
+    async def _attempt(
+        self, body: dict[str, Any], timeout_s: float
+    ) -> tuple[dict[str, Any], dict[str, str]]:
+        client = self._client()
+        raw = await asyncio.wait_for(
+            client.chat.completions.with_raw_response.create(**body, timeout=timeout_s),
+            timeout=timeout_s + 0.5,
+        )
+        headers = dict(raw.headers)
+        content = raw.content
+        ctype = headers.get("content-type", "")
+        try:
+            data = json.loads(content)
+        except (ValueError, UnicodeDecodeError):
+            snippet = content[:80].decode("utf-8", "replace").strip()
+            raise _TransientFault(
+                f"status {raw.status_code} with a body that is not JSON ({ctype or 'no content-type'}: {snippet!r})",
+                parse_retry_after(headers),
+            ) from None
+        if not isinstance(data, dict):
+            raise _TransientFault("the body is JSON but not an object")
+        if "error" in data and "choices" not in data:
+            raise _TransientFault(
+                f"status {raw.status_code} with an error body: {str(data['error'])[:200]}"
+            )
+        return data, headers
+
+    def _reply(self, data: dict[str, Any], latency_s: float, attempts: int) -> ChatReply:
+        choices = data.get("choices")
+        if not isinstance(choices, list) or not choices or not isinstance(choices[0], dict):
+            raise _TransientFault("the reply has no choices", empty=True)
+        choice = choices[0]
+        message = choice.get("message") or {}
+        content = message.get("content") if isinstance(message, dict) else None
+        if isinstance(content, list):  # some servers send content parts
+            content = "".join(p.get("text", "") for p in content if isinstance(p, dict))
+        text = content if isinstance(content, str) else ""
+        finish = choice.get("finish_reason")
+        if not text.strip() and finish != "length":
+            raise _TransientFault("the reply text is empty", empty=True)
+        u = data.get("usage") or {}
+        inp = int(u.get("prompt_tokens") or 0)
+        out = int(u.get("completion_tokens") or 0)
+        cached = int(((u.get("prompt_tokens_details") or {}).get("cached_tokens")) or 0)
+        reasoning = int(((u.get("completion_tokens_details") or {}).get("reasoning_tokens")) or 0)
+        usage = Usage(
+            input_tokens=inp,
+            output_tokens=out,
+            cached_tokens=cached,
+            reasoning_tokens=reasoning,
+            calls=1,
+            cache_hits=0,
+            latency_s=latency_s,
+            cost_usd=self.prices.cost_usd(self.kind, self.model, inp, out, cached),
+        )
+        return ChatReply(
+            text=text,
+            finish_reason=finish,
+            usage=usage,
+            latency_s=latency_s,
+            cached=False,
+            model=str(data.get("model") or self.model),
+            attempts=attempts,
+        )
+
+    # -- the retry loop ---------------------------------------------------------------------
+    async def chat(
+        self, messages: list[Message], *, config: GenerationConfig | None = None
+    ) -> ChatReply:
+        """Answer ``messages``, retrying transient faults (see :mod:`agrivln.models._retry`).
+
+        Raises:
+            ModelRequestError: 400/401/403/404/422 (not retried), with what to fix.
+            ModelQuotaError: The account's quota is spent.
+            ModelUnavailableError: Retries or the call's time budget ran out.
+            ModelEmptyReplyError: The server kept sending empty replies.
+        """
+        from openai import APIConnectionError, APIStatusError, APITimeoutError
+
+        config = config or GenerationConfig()
+        s = self.settings
+        start = time.monotonic()
+        deadline = start + s.total_timeout_s
+        retries = 0
+        empties = 0
+        adaptations = 0
+        attempts = 0
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise ModelUnavailableError(
+                    f"{self.name} at {self.base_url}: no answer within the call budget of "
+                    f"{s.total_timeout_s:g} s after {attempts} attempts (raise total_timeout_s)"
+                )
+            body = self.build_body(messages, config)
+            timeout_s = min(s.request_timeout_s, remaining)
+            retry_after: float | None = None
+            empty_fault = False
+            attempts += 1
+            try:
+                async with self.limiter:
+                    data, _headers = await self._attempt(body, timeout_s)
+                return self._reply(data, time.monotonic() - start, attempts)
+            except APIStatusError as exc:
+                status = exc.status_code
+                url = str(exc.response.request.url) if exc.response is not None else self.base_url
+                message, code, param, etype = _error_info(exc)
+                if (
+                    status == 400
+                    and adaptations < len(_ADAPTABLE)
+                    and self._adapt(message, param, body)
+                ):
+                    adaptations += 1
+                    attempts -= 1
+                    continue
+                if status == 402 or (status == 429 and "insufficient_quota" in (code or "", etype)):
+                    raise ModelQuotaError(
+                        f"{status} from {url}: quota or credit exhausted ({message}); add credit to "
+                        f"the account behind {self.key_env} or use another key",
+                        status_code=status,
+                        url=url,
+                    ) from None
+                if not is_retryable_status(status):
+                    raise ModelRequestError(
+                        self._explain(status, url, message), status_code=status, url=url
+                    ) from None
+                retry_after = parse_retry_after(
+                    exc.response.headers if exc.response is not None else None
+                )
+                last = f"HTTP {status} ({message[:120]})"
+            except (APITimeoutError, TimeoutError):
+                last = f"no answer within the per-attempt timeout of {timeout_s:.3g} s"
+            except APIConnectionError as exc:
+                last = f"connection failed ({exc.__cause__ or exc})"
+            except _TransientFault as exc:
+                if exc.empty:
+                    empty_fault = True
+                    empties += 1
+                    if empties > s.empty_reply_retries:
+                        raise ModelEmptyReplyError(
+                            f"{self.name} at {self.base_url}: {exc} on {empties} tries; the server "
+                            "may be overloaded or the model may refuse this input"
+                        ) from None
+                last = str(exc)
+                retry_after = exc.retry_after_s
+            if not empty_fault:
+                retries += 1
+            if retries > s.max_retries:
+                raise ModelUnavailableError(
+                    f"{self.name} at {self.base_url}: gave up after {attempts} attempts; last fault: "
+                    f"{last} (raise max_retries, or check the server)"
+                )
+            if retry_after is not None:
+                delay = min(retry_after, s.retry_after_max_s)
+            else:
+                delay = backoff_delay_s(retries + empties - 1, s.backoff_base_s, s.backoff_max_s)
+            if time.monotonic() + delay >= deadline:
+                raise ModelUnavailableError(
+                    f"{self.name} at {self.base_url}: the call budget of {s.total_timeout_s:g} s "
+                    f"would be spent waiting {delay:.3g} s to retry; last fault: {last}"
+                )
+            log.warning("%s: %s; retry in %.2f s", self.name, last, delay)
+            await asyncio.sleep(delay)
+
+    def _explain(self, status: int, url: str, message: str) -> str:
+        base = f"{status} from {url}: "
+        if status == 401:
+            return base + f"check {self.key_env} (the server rejected the key: {message})"
+        if status == 403:
+            return base + f"the key in {self.key_env} may not use model {self.model!r} ({message})"
+        if status == 404:
+            return base + (
+                f"model {self.model!r} or the endpoint was not found; check the model id and the "
+                f"base URL ({message})"
+            )
+        return base + f"{message} (check the model id, the generation settings and the messages)"
+
+
+__all__ = ["OpenAICompatModel"]

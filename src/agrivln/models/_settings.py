@@ -1,0 +1,61 @@
+"""How a model backend connects, retries, caches and prices (one frozen config)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+CACHE_ENV = "AGRIVLN_CACHE"
+"""Environment variable naming the default response-cache file."""
+
+
+def default_cache_path() -> Path:
+    """The default response-cache file: ``$AGRIVLN_CACHE`` or ``<user cache dir>/responses.sqlite``."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser()
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("agrivln")) / "responses.sqlite"
+
+
+@dataclass(frozen=True, slots=True)
+class ModelSettings:
+    """Connection, retry, cache and price settings of one model backend."""
+
+    base_url: str | None = None
+    """Server URL (``--base-url``); ``None`` takes the prefix's environment variable or default."""
+    api_key: str | None = None
+    """API key; ``None`` takes the prefix's environment variable."""
+    request_timeout_s: float = 60.0
+    """Per-attempt timeout (``--request-timeout``), well under the SDK's ten minutes."""
+    total_timeout_s: float = 600.0
+    """Budget for one call including every retry and wait."""
+    max_retries: int = 6
+    """Retries after the first attempt for transient faults (429, 5xx, timeouts, ...)."""
+    max_in_flight: int = 8
+    """Most requests in flight per backend (same spec and base URL), shared by a whole run."""
+    cache_path: Path | None = None
+    """Response-cache file (``--cache``); ``None`` is :func:`default_cache_path`."""
+    use_cache: bool = True
+    """Read and write the response cache (``--no-cache`` turns it off)."""
+    price_file: Path | None = None
+    """JSON price table merged over the built-in one."""
+    image_max_side_px: int = 1024
+    """Images with a longer side are downscaled to it before sending; smaller ones are kept."""
+    backoff_base_s: float = 0.5
+    """First retry delay; it doubles per retry (with jitter) up to ``backoff_max_s``."""
+    backoff_max_s: float = 20.0
+    """Longest delay between retries without a ``Retry-After``."""
+    retry_after_max_s: float = 60.0
+    """Cap on a server's ``Retry-After``."""
+    empty_reply_retries: int = 2
+    """Extra tries when a server answers with no choices or an empty text."""
+
+    def resolved_cache_path(self) -> Path:
+        """The cache file these settings use."""
+        return Path(self.cache_path) if self.cache_path is not None else default_cache_path()
+
+
+__all__ = ["CACHE_ENV", "ModelSettings", "default_cache_path"]

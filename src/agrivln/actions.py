@@ -12,7 +12,7 @@ from enum import Enum
 __all__ = ["AGENT_ACTIONS", "Action", "parse_action"]
 
 
-class Action(str, Enum):
+class Action(str, Enum):  # noqa: UP042 (str mixin kept: json.dumps writes the value)
     """One action, spelled as the benchmark spells it."""
 
     FORWARD = "[FORWARD]"
@@ -73,6 +73,17 @@ _SYNONYMS: tuple[tuple[str, Action], ...] = (
     ("stop", Action.STOP),
     ("halt", Action.STOP),
     ("stay", Action.STOP),
+    ("stopping", Action.STOP),
+    ("turning left", Action.LEFT_ROTATE),
+    ("rotating left", Action.LEFT_ROTATE),
+    ("counterclockwise", Action.LEFT_ROTATE),
+    ("anticlockwise", Action.LEFT_ROTATE),
+    ("turning right", Action.RIGHT_ROTATE),
+    ("rotating right", Action.RIGHT_ROTATE),
+    ("clockwise", Action.RIGHT_ROTATE),
+    ("moving forward", Action.FORWARD),
+    ("keep going", Action.FORWARD),
+    ("go ahead", Action.FORWARD),
     ("left", Action.LEFT_ROTATE),
     ("right", Action.RIGHT_ROTATE),
 )
@@ -81,7 +92,11 @@ _SPACES = re.compile(r"[\s_\-]+")
 _PUNCT = re.compile(r"[^a-z ]+")
 
 
+_INVISIBLE = re.compile("[\u200b-\u200d\u2060\ufeff\x00-\x08\x0b-\x1f\x7f]")
+
+
 def _normalise(text: str) -> str:
+    text = _INVISIBLE.sub("", text)
     return _SPACES.sub(" ", _PUNCT.sub(" ", _SPACES.sub(" ", text.lower()))).strip()
 
 

@@ -1,5 +1,99 @@
-"""Agents: AgriVLN (Subtask List + decision making), the paper's baselines, the registry."""
+"""Agents: AgriVLN (Subtask List + decision making), the paper's baselines, the registry.
+
+``make_agent("agrivln", llm=..., vlm=...)`` gives a fresh agent for one episode;
+:data:`METHODS` names every method, :func:`method_info` says which models each needs,
+:func:`check_agent` is the conformance check every agent passes, and :class:`ScriptedModel`
+is an in-process chat model that answers from a script. See ``docs/agents.md``.
+"""
 
 from agrivln.agents._base import Agent, Decision, SubtaskState
+from agrivln.agents._check import (
+    DECISION_BATTERY,
+    DECOMPOSITION_BATTERY,
+    AgentCheckError,
+    CheckReport,
+    check_agent,
+    check_agent_async,
+)
+from agrivln.agents._decompose import (
+    Decomposition,
+    decompose_dillm,
+    decompose_sia,
+    decompose_stl,
+    fallback_subtasks,
+    split_instruction,
+    subtasks_from_pieces,
+)
+from agrivln.agents._methods import AgriVLNAgent, DILLMAgent, RandomAgent, SIAAgent, VLMAgent
+from agrivln.agents._options import AgentOptions
+from agrivln.agents._prompts import PromptTemplate, list_prompts, load_prompt
+from agrivln.agents._read_decision import ReadDecision, read_decision, read_state_changes
+from agrivln.agents._read_subtasks import (
+    ReadSubtasks,
+    read_plain_list,
+    read_subtask_list,
+    wording_warnings,
+)
+from agrivln.agents._registry import METHODS, MethodInfo, make_agent, method_info
+from agrivln.agents._scripted import ScriptedCall, ScriptedModel
+from agrivln.agents._subtasks import (
+    STATES,
+    ChangeResult,
+    StateChange,
+    StepResult,
+    Subtask,
+    SubtaskList,
+    apply_changes,
+    check_state_sequence,
+    check_transition,
+)
 
-__all__ = ["Agent", "Decision", "SubtaskState"]
+__all__ = [
+    "DECISION_BATTERY",
+    "DECOMPOSITION_BATTERY",
+    "METHODS",
+    "STATES",
+    "Agent",
+    "AgentCheckError",
+    "AgentOptions",
+    "AgriVLNAgent",
+    "ChangeResult",
+    "CheckReport",
+    "DILLMAgent",
+    "Decision",
+    "Decomposition",
+    "MethodInfo",
+    "PromptTemplate",
+    "RandomAgent",
+    "ReadDecision",
+    "ReadSubtasks",
+    "SIAAgent",
+    "ScriptedCall",
+    "ScriptedModel",
+    "StateChange",
+    "StepResult",
+    "Subtask",
+    "SubtaskList",
+    "SubtaskState",
+    "VLMAgent",
+    "apply_changes",
+    "check_agent",
+    "check_agent_async",
+    "check_state_sequence",
+    "check_transition",
+    "decompose_dillm",
+    "decompose_sia",
+    "decompose_stl",
+    "fallback_subtasks",
+    "list_prompts",
+    "load_prompt",
+    "make_agent",
+    "method_info",
+    "read_decision",
+    "read_plain_list",
+    "read_state_changes",
+    "read_subtask_list",
+    "split_instruction",
+    "subtasks_from_pieces",
+    "wording_warnings",
+]

@@ -1,0 +1,22 @@
+"""One model call as agents make it: an empty reply is a bad answer, not a failure."""
+
+from __future__ import annotations
+
+from agrivln import models as _models
+from agrivln.models import NO_USAGE, ChatModel, ChatReply, GenerationConfig, Message
+
+__all__ = ["ask"]
+
+# The backends raise this when a server keeps sending nothing; for an agent that is one more
+# unreadable reply (the step is judged wrong), while outages and auth errors still propagate.
+_EMPTY: type[Exception] | None = getattr(_models, "ModelEmptyReplyError", None)
+
+
+async def ask(model: ChatModel, messages: list[Message], config: GenerationConfig) -> ChatReply:
+    """``model.chat``, with an empty-reply error turned into an empty reply."""
+    if _EMPTY is None:
+        return await model.chat(messages, config=config)
+    try:
+        return await model.chat(messages, config=config)
+    except _EMPTY:
+        return ChatReply(text="", finish_reason="empty", usage=NO_USAGE, model=model.name)

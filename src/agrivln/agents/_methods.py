@@ -1,0 +1,316 @@
+"""The agents: AgriVLN and the paper's baselines, all on one decision maker."""
+
+from __future__ import annotations
+
+import random
+from dataclasses import asdict
+from typing import Any
+
+from agrivln.actions import AGENT_ACTIONS, Action
+from agrivln.agents._base import Decision
+from agrivln.agents._calls import ask
+from agrivln.agents._decompose import (
+    Decomposition,
+    decompose_dillm,
+    decompose_sia,
+    decompose_stl,
+)
+from agrivln.agents._options import AgentOptions
+from agrivln.agents._prompts import load_prompt
+from agrivln.agents._read_decision import read_decision
+from agrivln.agents._subtasks import SubtaskList
+from agrivln.data import Observation
+from agrivln.models import NO_USAGE, ChatModel, GenerationConfig, Usage
+
+__all__ = ["AgriVLNAgent", "DILLMAgent", "RandomAgent", "SIAAgent", "VLMAgent"]
+
+
+def _usage_record(usage: Usage) -> dict[str, Any]:
+    return asdict(usage)
+
+
+class _BaseAgent:
+    """What every agent here shares: the episode record and the prompt hashes."""
+
+    method: str = ""
+    _prompt_names: tuple[str, ...] = ()
+
+    def __init__(
+        self,
+        *,
+        llm: ChatModel | None = None,
+        vlm: ChatModel | None = None,
+        options: AgentOptions | None = None,
+    ) -> None:
+        self.llm = llm
+        self.vlm = vlm
+        self.options = options or AgentOptions()
+        self.instruction: str | None = None
+        self.subtask_list: SubtaskList | None = None
+        self.decomposition: Decomposition | None = None
+        self.steps_taken = 0
+
+    @property
+    def prompt_hashes(self) -> dict[str, str]:
+        """SHA-256 of every prompt template this method uses, by name."""
+        return {name: load_prompt(name).sha256 for name in self._prompt_names}
+
+    @property
+    def prompt_versions(self) -> dict[str, str]:
+        """The version of every prompt template this method uses, by name."""
+        return {name: load_prompt(name).version for name in self._prompt_names}
+
+    def _require_started(self) -> None:
+        if self.instruction is None:
+            raise RuntimeError(f"{type(self).__name__}.act called before start(instruction)")
+
+    def episode_record(self) -> dict[str, Any]:
+        """Everything about the episode outside its steps, JSON-ready.
+
+        Keys: ``method``, ``models``, ``options``, ``subtask_list`` (or ``None``),
+        ``decomposition_source``, ``decomposition_raw_reply``, ``decomposition_thought``,
+        ``decomposition_attempts``, ``warnings``, ``fallback_used``, ``fallback_reason``,
+        ``prompt_hashes``, ``prompt_versions``, ``start_usage``, ``final_states``,
+        ``state_changes_applied``, ``state_changes_rejected``, ``steps``.
+        """
+        dec = self.decomposition
+        stl = self.subtask_list
+        applied = sum(1 for r in stl.history if r.applied is not None) if stl else 0
+        return {
+            "method": self.method,
+            "models": {
+                "llm": getattr(self.llm, "name", None),
+                "vlm": getattr(self.vlm, "name", None),
+            },
+            "options": self.options.to_record(),
+            "subtask_list": stl.to_records() if stl else None,
+            "decomposition_source": dec.source if dec else None,
+            "decomposition_raw_reply": dec.raw_reply if dec else None,
+            "decomposition_thought": dec.thought if dec else None,
+            "decomposition_attempts": list(dec.attempts) if dec else [],
+            "warnings": list(dec.warnings) if dec else [],
+            "fallback_used": dec.fallback_used if dec else False,
+            "fallback_reason": dec.fallback_reason if dec else None,
+            "prompt_hashes": self.prompt_hashes,
+            "prompt_versions": self.prompt_versions,
+            "start_usage": _usage_record(dec.usage if dec else NO_USAGE),
+            "final_states": list(stl.states) if stl else None,
+            "state_changes_applied": applied,
+            "state_changes_rejected": stl.rejected_count() if stl else 0,
+            "steps": self.steps_taken,
+        }
+
+
+class _ListAgent(_BaseAgent):
+    """An agent that keeps a subtask list and asks the VLM with the decision prompt."""
+
+    _decision_prompt = "decision"
+
+    def __init__(
+        self,
+        *,
+        vlm: ChatModel,
+        llm: ChatModel | None = None,
+        options: AgentOptions | None = None,
+    ) -> None:
+        super().__init__(llm=llm, vlm=vlm, options=options)
+
+    async def _decompose(self, instruction: str) -> Decomposition:
+        raise NotImplementedError
+
+    async def start(self, instruction: str) -> None:
+        """Decompose ``instruction`` (every subtask starts pending)."""
+        self.instruction = instruction
+        self.steps_taken = 0
+        self.decomposition = await self._decompose(instruction)
+        self.subtask_list = SubtaskList(self.decomposition.subtasks)
+
+    async def act(self, observation: Observation) -> Decision:
+        """Ask the VLM with the frame and the list; apply a legal state change."""
+        self._require_started()
+        assert self.subtask_list is not None and self.vlm is not None
+        stl = self.subtask_list
+        template = load_prompt(self._decision_prompt)
+        messages = template.render(
+            images=(observation.image_jpeg,), subtask_list=stl.render(with_states=True)
+        )
+        config = GenerationConfig(
+            temperature=self.options.temperature, max_tokens=self.options.max_tokens
+        )
+        reply = await ask(self.vlm, messages, config)
+        self.steps_taken += 1
+        read = read_decision(reply.text, with_states=True)
+        result = stl.step(read.changes)
+        notes = list(read.notes)
+        for rejected in result.rejected:
+            notes.append(f"state change rejected: {rejected.change} ({rejected.reason})")
+        if not read.changes:
+            notes.append("no state change proposed")
+        action = read.action
+        if action is None:
+            notes.append("no action could be read; the step counts as wrong")
+        if action is Action.STOP and self.options.stop_guard and not stl.all_done:
+            notes.append(
+                f"stop guard: [STOP] refused with {stl.done_count} of {len(stl)} subtasks done; "
+                "[FORWARD] sent instead"
+            )
+            action = Action.FORWARD
+        applied = result.applied
+        return Decision(
+            action=action,
+            thought=read.thought,
+            subtask_states=stl.states,
+            raw_text=reply.text,
+            usage=reply.usage,
+            prompt_hash=template.sha256,
+            notes=tuple(notes),
+            extra={
+                "state_change": str(applied) if applied else None,
+                "rejected_changes": [r.to_record() for r in result.rejected],
+                "action_source": read.action_source,
+                "finish_reason": reply.finish_reason,
+            },
+        )
+
+
+class AgriVLNAgent(_ListAgent):
+    """AgriVLN: the LLM builds the Subtask List (STL), the VLM decides step by step.
+
+    Args:
+        llm: the model that decomposes the instruction.
+        vlm: the model that sees the frames and decides.
+        options: agent settings.
+    """
+
+    method = "agrivln"
+    _prompt_names = ("stl", "stl_retry", "decision")
+
+    def __init__(
+        self, *, llm: ChatModel, vlm: ChatModel, options: AgentOptions | None = None
+    ) -> None:
+        super().__init__(llm=llm, vlm=vlm, options=options)
+
+    async def _decompose(self, instruction: str) -> Decomposition:
+        assert self.llm is not None
+        return await decompose_stl(self.llm, instruction, self.options)
+
+
+class DILLMAgent(_ListAgent):
+    """The DILLM baseline: the LLM lists sub-instructions from a one-line prompt, then the
+    same decision maker as AgriVLN."""
+
+    method = "dillm"
+    _prompt_names = ("dillm", "decision")
+
+    def __init__(
+        self, *, llm: ChatModel, vlm: ChatModel, options: AgentOptions | None = None
+    ) -> None:
+        super().__init__(llm=llm, vlm=vlm, options=options)
+
+    async def _decompose(self, instruction: str) -> Decomposition:
+        assert self.llm is not None
+        return await decompose_dillm(self.llm, instruction, self.options)
+
+
+class SIAAgent(_ListAgent):
+    """The SIA baseline: sub-instructions split by fixed rules (no model), then the same
+    decision maker as AgriVLN.
+
+    The rules (:func:`agrivln.agents.split_instruction`): sentences end at ``.``, ``!``,
+    ``?``, ``;`` followed by whitespace; within a sentence a new piece begins before each of
+    ``and then``, ``after that``, ``afterwards``, ``then``, ``once``, ``until``,
+    ``when you see``, ``when you reach``, ``when you get to``, ``as soon as`` (whole words, any
+    case); the sequencing words (``and then``, ``after that``, ``afterwards``, ``then``) are
+    dropped, the condition words are kept at the start of their piece; pieces are trimmed of
+    commas, a leading ``and`` and final punctuation, and pieces without a letter are dropped.
+    Subtask k ends when its piece is carried out; subtask k+1 starts on that condition.
+    """
+
+    method = "sia"
+    _prompt_names = ("decision",)
+
+    def __init__(
+        self, *, vlm: ChatModel, options: AgentOptions | None = None, llm: ChatModel | None = None
+    ) -> None:
+        super().__init__(llm=None, vlm=vlm, options=options)
+
+    async def _decompose(self, instruction: str) -> Decomposition:
+        return decompose_sia(instruction)
+
+
+class VLMAgent(_BaseAgent):
+    """The ``vlm`` baseline: the decision maker with the whole instruction and no subtask list
+    (the paper's "GPT-4.1 mini with prompt" row, and the ablation without STL)."""
+
+    method = "vlm"
+    _prompt_names = ("decision_instruction",)
+
+    def __init__(
+        self, *, vlm: ChatModel, options: AgentOptions | None = None, llm: ChatModel | None = None
+    ) -> None:
+        super().__init__(llm=None, vlm=vlm, options=options)
+
+    async def start(self, instruction: str) -> None:
+        """Remember the instruction (no decomposition)."""
+        self.instruction = instruction
+        self.steps_taken = 0
+
+    async def act(self, observation: Observation) -> Decision:
+        """Ask the VLM with the frame and the instruction."""
+        self._require_started()
+        assert self.vlm is not None and self.instruction is not None
+        template = load_prompt("decision_instruction")
+        messages = template.render(images=(observation.image_jpeg,), instruction=self.instruction)
+        config = GenerationConfig(
+            temperature=self.options.temperature, max_tokens=self.options.max_tokens
+        )
+        reply = await ask(self.vlm, messages, config)
+        self.steps_taken += 1
+        read = read_decision(reply.text, with_states=False)
+        notes = list(read.notes)
+        if read.action is None:
+            notes.append("no action could be read; the step counts as wrong")
+        return Decision(
+            action=read.action,
+            thought=read.thought,
+            subtask_states=None,
+            raw_text=reply.text,
+            usage=reply.usage,
+            prompt_hash=template.sha256,
+            notes=tuple(notes),
+            extra={"action_source": read.action_source, "finish_reason": reply.finish_reason},
+        )
+
+
+class RandomAgent(_BaseAgent):
+    """Uniform over the four agent actions, with no model.
+
+    The generator is seeded at :meth:`start` from ``seed`` and the instruction, so an episode
+    gets the same actions on every run with the same seed, and different episodes differ.
+    """
+
+    method = "random"
+
+    def __init__(self, *, seed: int = 0, options: AgentOptions | None = None) -> None:
+        super().__init__(options=options)
+        self.seed = seed
+        self._rng = random.Random(seed)
+
+    async def start(self, instruction: str) -> None:
+        """Seed the generator from ``seed`` and ``instruction``."""
+        self.instruction = instruction
+        self.steps_taken = 0
+        self._rng = random.Random(f"{self.seed}\x00{instruction}")
+
+    async def act(self, observation: Observation) -> Decision:
+        """One uniformly drawn action."""
+        self._require_started()
+        self.steps_taken += 1
+        action = self._rng.choice(AGENT_ACTIONS)
+        return Decision(action=action, raw_text="", usage=NO_USAGE)
+
+    def episode_record(self) -> dict[str, Any]:
+        """As for every agent, plus the seed."""
+        record = super().episode_record()
+        record["seed"] = self.seed
+        return record

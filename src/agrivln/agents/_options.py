@@ -1,0 +1,48 @@
+"""The settings every agent accepts (``make_agent(..., options=...)``)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+__all__ = ["AgentOptions"]
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    """Agent settings; the defaults are the paper's behaviour."""
+
+    stop_guard: bool = False
+    """Refuse ``[STOP]`` before every subtask is done (``[FORWARD]`` is sent instead); off as in the paper."""
+    temperature: float | None = 0.0
+    """Sampling temperature of every call."""
+    max_tokens: int | None = 1024
+    """Most tokens of a decision reply."""
+    stl_max_tokens: int | None = 2048
+    """Most tokens of a decomposition reply."""
+    stl_retries: int = 1
+    """How many times an unusable STL reply is asked again before the fallback."""
+
+    @classmethod
+    def from_value(cls, value: AgentOptions | Mapping[str, Any] | None) -> AgentOptions:
+        """Options from ``None``, a mapping of field names, or options.
+
+        Raises:
+            ValueError: naming every unknown key and the known ones.
+        """
+        if value is None:
+            return cls()
+        if isinstance(value, cls):
+            return value
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(value) - known)
+        if unknown:
+            raise ValueError(
+                f"unknown agent option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
+            )
+        return cls(**dict(value))
+
+    def to_record(self) -> dict[str, Any]:
+        """A JSON-ready dict."""
+        return asdict(self)

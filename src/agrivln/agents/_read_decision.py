@@ -1,0 +1,235 @@
+"""Reading the decision maker's answer: thought, action and state change.
+
+The expected answer is the paper's::
+
+    <thought>...</thought> <action>[FORWARD]</action>
+    <state>Subtask NO.2 changes from pending to doing</state>
+
+Models deviate from it in every possible way; :func:`read_decision` takes what it can and
+never raises. The rules, in order:
+
+1. ``<think>...</think>`` blocks (reasoning models) are removed first.
+2. The thought is the text of the first ``<thought>`` tag; a missing ``</thought>`` ends at the
+   next ``<action>`` or ``<state>`` tag (or the end of the reply). Words inside the thought never
+   decide the action: the tag beats the thought.
+3. The action is read from the ``<action>`` tags outside the thought. When there are several,
+   the **first readable one wins**: a model that goes on writing after its answer (inventing
+   the next turn, repeating the format as an example) puts the real answer first. A second tag
+   naming another action is recorded in the notes. A missing ``</action>`` ends at the next tag
+   or line break.
+4. Without a readable action tag, the text outside the thought is searched, in order, for a
+   bracketed action (``[LEFT ROTATE]``), then an ``Action: ...`` line; a short reply (under 60
+   characters) is read whole. Nothing else is guessed: no action means the step is judged wrong.
+5. State changes are read from the ``<state>`` tags outside the thought, or, when there is no
+   such tag, from sentences of the form ``Subtask NO.k changes from X to Y`` /
+   ``Subtask NO.k keeps state of X`` outside the thought. Case, spacing, ``No.``/``number``/``#``
+   and state synonyms (``in progress`` = doing, ``completed`` = done, ``not started`` = pending)
+   are tolerated.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from agrivln.actions import Action, parse_action
+from agrivln.agents._subtasks import StateChange
+
+__all__ = ["ReadDecision", "read_decision", "read_state_changes"]
+
+MAX_READ_CHARS = 200_000
+"""Replies are cut to this length before reading (a runaway model must not stall a run)."""
+
+_THINK = re.compile(r"<think(?:ing)?>.*?</think(?:ing)?>", re.S | re.I)
+_OPEN_TAG = re.compile(r"<\s*(thought|action|state)\s*>", re.I)
+_BRACKETED = re.compile(r"\[\s*([A-Za-z][A-Za-z _\-]{0,30}?)\s*\]")
+_ACTION_LINE = re.compile(r"(?im)^\W*(?:final\s+)?action\s*[:=\-]\s*(.{1,60})$")
+_SHORT_REPLY_CHARS = 60
+
+_STATE_WORDS: tuple[tuple[re.Pattern[str], str], ...] = (
+    (re.compile(r"\bin[\s_\-]*progress\b"), "doing"),
+    (re.compile(r"\bon[\s_\-]*going\b"), "doing"),
+    (re.compile(r"\bnot[\s_\-]*(?:yet[\s_\-]*)?started\b"), "pending"),
+    (re.compile(r"\bto[\s_\-]*do\b"), "pending"),
+    (re.compile(r"\b(?:completed?|finished|complete)\b"), "done"),
+    (re.compile(r"\bactive\b"), "doing"),
+)
+_SUBTASK_REF = r"sub[\s_\-]*task\s*(?:no\.?|number|num\.?|#)?\s*\.?\s*(\d{1,4})"
+_ST = r"(pending|doing|done)"
+_CHANGE = re.compile(
+    _SUBTASK_REF
+    + r"[\s:,'\"]*(?:state\s*)?(?:has\s*|is\s*)?(?:changes?|changed|changing|moves?|moved|goes|went|"
+    r"transitions?|transitioned|switch(?:es)?|switched|updates?|updated|becomes?|became)?\s*"
+    r"(?:its\s*state\s*|state\s*)?(?:from\s*" + _ST + r"\s*)?(?:to|into|->|→|=>|-->)\s*" + _ST
+)
+_CHANGE_BARE = re.compile(_SUBTASK_REF + r"[\s:,'\"]*" + _ST + r"\s*(?:->|→|=>|-->|to)\s*" + _ST)
+_KEEP = re.compile(
+    _SUBTASK_REF + r"[\s:,'\"]*(?:keeps?|kept|remains?|remained|stays?|stayed|is\s*still|still)\s*"
+    r"(?:in\s*)?(?:the\s*|its\s*)?(?:state\s*)?(?:of\s*|as\s*|in\s*)?" + _ST
+)
+
+
+@dataclass(frozen=True, slots=True)
+class ReadDecision:
+    """What could be read from one decision reply.
+
+    Attributes:
+        action: the action, or ``None`` when none could be read.
+        thought: the thought (empty when there is none).
+        changes: the state proposals, in the order given.
+        notes: problems met while reading (recorded with the step).
+        action_source: where the action came from: ``tag``, ``bracket``, ``line``, ``whole``
+            or ``none``.
+    """
+
+    action: Action | None
+    thought: str = ""
+    changes: tuple[StateChange, ...] = ()
+    notes: tuple[str, ...] = ()
+    action_source: str = "none"
+
+
+def _tag_spans(text: str, name: str, stop_names: tuple[str, ...]) -> list[tuple[int, int, str]]:
+    """Every ``<name>...</name>`` (closing tag optional) as (start, end, content)."""
+    spans: list[tuple[int, int, str]] = []
+    open_re = re.compile(rf"<\s*{name}\s*>", re.I)
+    close_re = re.compile(rf"<\s*/\s*{name}\s*>", re.I)
+    stop_re = re.compile(r"<\s*/?\s*(?:" + "|".join(stop_names) + r")\s*>", re.I)
+    pos = 0
+    while True:
+        m = open_re.search(text, pos)
+        if m is None:
+            return spans
+        close = close_re.search(text, m.end())
+        stop = stop_re.search(text, m.end())
+        if close is not None and (stop is None or close.start() <= stop.start()):
+            spans.append((m.start(), close.end(), text[m.end() : close.start()]))
+            pos = close.end()
+        else:
+            end = stop.start() if stop is not None else len(text)
+            content = text[m.end() : end]
+            if name != "thought":
+                # An unclosed short tag ends at the line break.
+                content = content.split("\n", 1)[0]
+                end = m.end() + len(content)
+            spans.append((m.start(), end, content))
+            pos = max(end, m.end())
+
+
+def _normalise_states(text: str) -> str:
+    low = text.lower()
+    for pattern, word in _STATE_WORDS:
+        low = pattern.sub(word, low)
+    return low
+
+
+def read_state_changes(text: str) -> tuple[StateChange, ...]:
+    """Every state proposal in ``text``, in order (``Subtask NO.2 changes from pending to doing``)."""
+    low = _normalise_states(text)
+    found: list[tuple[int, StateChange]] = []
+    taken: list[tuple[int, int]] = []
+
+    def free(m: re.Match[str]) -> bool:
+        return all(m.end() <= a or m.start() >= b for a, b in taken)
+
+    for m in _CHANGE.finditer(low):
+        k, old, new = int(m.group(1)), m.group(2), m.group(3)
+        found.append((m.start(), StateChange(k, new, old)))  # type: ignore[arg-type]
+        taken.append(m.span())
+    for m in _CHANGE_BARE.finditer(low):
+        if free(m):
+            found.append((m.start(), StateChange(int(m.group(1)), m.group(3), m.group(2))))  # type: ignore[arg-type]
+            taken.append(m.span())
+    for m in _KEEP.finditer(low):
+        if free(m):
+            found.append((m.start(), StateChange(int(m.group(1)), m.group(2), keep=True)))  # type: ignore[arg-type]
+            taken.append(m.span())
+    found.sort(key=lambda item: item[0])
+    return tuple(change for _, change in found)
+
+
+def _outside(text: str, spans: list[tuple[int, int, str]]) -> str:
+    parts, pos = [], 0
+    for start, end, _ in spans:
+        parts.append(text[pos:start])
+        pos = max(pos, end)
+    parts.append(text[pos:])
+    return " ".join(parts)
+
+
+def read_decision(text: str | None, *, with_states: bool = True) -> ReadDecision:
+    """Read thought, action and state proposals from one reply; never raises.
+
+    Args:
+        text: the model's whole reply (``None`` is read as empty).
+        with_states: whether to look for state proposals (off for agents without a list).
+
+    Returns:
+        A :class:`ReadDecision`; its ``action`` is ``None`` when nothing could be read.
+    """
+    notes: list[str] = []
+    raw = text or ""
+    if not raw.strip():
+        return ReadDecision(None, notes=("empty reply",))
+    if len(raw) > MAX_READ_CHARS:
+        notes.append(f"reply of {len(raw)} characters cut to {MAX_READ_CHARS}")
+        raw = raw[:MAX_READ_CHARS]
+    body = _THINK.sub(" ", raw)
+
+    thought_spans = _tag_spans(body, "thought", ("action", "state"))[:1]
+    thought = thought_spans[0][2].strip() if thought_spans else ""
+    outside = _outside(body, thought_spans)
+
+    action: Action | None = None
+    source = "none"
+    action_spans = _tag_spans(outside, "action", ("action", "state", "thought"))
+    readable = [a for a in (parse_action(c) for _, _, c in action_spans) if a is not None]
+    if action_spans:
+        if readable:
+            action, source = readable[0], "tag"
+            others = {a for a in readable[1:] if a is not action}
+            if others:
+                notes.append(
+                    f"{len(action_spans)} action tags; the first readable one ({action.value}) "
+                    f"was taken over {', '.join(sorted(a.value for a in others))}"
+                )
+        else:
+            contents = "; ".join(repr(c.strip()[:40]) for _, _, c in action_spans[:3])
+            notes.append(f"no action could be read from the action tag ({contents})")
+    if action is None:
+        rest = _OPEN_TAG.sub(" ", re.sub(r"<\s*/\s*(?:thought|action|state)\s*>", " ", outside))
+        if with_states:
+            # State sentences name no actions, but keep them out of the fallbacks anyway.
+            rest = re.sub(r"(?i)sub[\s_\-]*task[^\n<]*", " ", rest)
+        for m in _BRACKETED.finditer(rest):
+            candidate = parse_action(m.group(1))
+            if candidate is not None:
+                action, source = candidate, "bracket"
+                break
+        if action is None:
+            for m in _ACTION_LINE.finditer(rest):
+                candidate = parse_action(m.group(1))
+                if candidate is not None:
+                    action, source = candidate, "line"
+                    break
+        if action is None and not thought_spans and len(raw.strip()) < _SHORT_REPLY_CHARS:
+            action = parse_action(raw)
+            source = "whole" if action is not None else "none"
+        if action is not None and not action_spans:
+            notes.append(f"no action tag; {action.value} read from the text ({source})")
+        if action is None and not action_spans:
+            notes.append("no action tag and no action in the text")
+
+    changes: tuple[StateChange, ...] = ()
+    if with_states:
+        state_spans = _tag_spans(outside, "state", ("action", "state", "thought"))
+        if state_spans:
+            changes = tuple(c for _, _, content in state_spans for c in read_state_changes(content))
+            if not changes:
+                snippet = "; ".join(repr(c.strip()[:60]) for _, _, c in state_spans[:2])
+                notes.append(f"state tag could not be read ({snippet})")
+        else:
+            changes = read_state_changes(outside)
+            if changes:
+                notes.append("no state tag; state read from the text")
+    return ReadDecision(action, thought, changes, tuple(notes), source)

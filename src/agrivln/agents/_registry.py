@@ -1,0 +1,130 @@
+"""The registry of methods: names, the models each needs, and a cheap factory."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from agrivln.agents._base import Agent
+from agrivln.agents._methods import AgriVLNAgent, DILLMAgent, RandomAgent, SIAAgent, VLMAgent
+from agrivln.agents._options import AgentOptions
+from agrivln.models import ChatModel
+
+__all__ = ["METHODS", "MethodInfo", "make_agent", "method_info"]
+
+
+@dataclass(frozen=True)
+class MethodInfo:
+    """What a method is and which models it needs.
+
+    Attributes:
+        name: the method's name (``--method``).
+        needs_llm: whether ``--llm`` is required.
+        needs_vlm: whether ``--vlm`` is required.
+        has_subtask_list: whether the agent keeps a subtask list (and so gets an ISR).
+        prompts: the prompt templates it uses.
+        summary: one line for help texts.
+    """
+
+    name: str
+    needs_llm: bool
+    needs_vlm: bool
+    has_subtask_list: bool
+    prompts: tuple[str, ...]
+    summary: str
+
+
+_INFO: dict[str, MethodInfo] = {
+    "agrivln": MethodInfo(
+        "agrivln",
+        True,
+        True,
+        True,
+        AgriVLNAgent._prompt_names,
+        "AgriVLN: LLM Subtask List + VLM decision making",
+    ),
+    "vlm": MethodInfo(
+        "vlm",
+        False,
+        True,
+        False,
+        VLMAgent._prompt_names,
+        "VLM prompted with the whole instruction, no subtask list",
+    ),
+    "sia": MethodInfo(
+        "sia",
+        False,
+        True,
+        True,
+        SIAAgent._prompt_names,
+        "sub-instructions split by rules (no model) + VLM decision making",
+    ),
+    "dillm": MethodInfo(
+        "dillm",
+        True,
+        True,
+        True,
+        DILLMAgent._prompt_names,
+        "LLM plain list of sub-instructions (one-line prompt) + VLM decision making",
+    ),
+    "random": MethodInfo(
+        "random", False, False, False, (), "uniform over the four actions, seeded"
+    ),
+}
+
+METHODS: tuple[str, ...] = tuple(_INFO)
+"""Every method name, in the paper's order of presentation."""
+
+
+def method_info(method: str) -> MethodInfo:
+    """What ``method`` needs.
+
+    Raises:
+        ValueError: for an unknown name (the message lists the known ones).
+    """
+    try:
+        return _INFO[method]
+    except KeyError:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}") from None
+
+
+def make_agent(
+    method: str,
+    *,
+    llm: ChatModel | None = None,
+    vlm: ChatModel | None = None,
+    seed: int = 0,
+    options: AgentOptions | Mapping[str, Any] | None = None,
+) -> Agent:
+    """A fresh agent for one episode (cheap: nothing is loaded or called here).
+
+    Args:
+        method: one of :data:`METHODS`.
+        llm: the decomposition model (``agrivln``, ``dillm``).
+        vlm: the decision model (every method but ``random``).
+        seed: the seed of ``random``.
+        options: :class:`AgentOptions` or a mapping of its fields.
+
+    Raises:
+        ValueError: for an unknown method or option, or a model the method needs but was
+            not given (the message names the flag to set).
+    """
+    info = method_info(method)
+    opts = AgentOptions.from_value(options)
+    if info.needs_llm and llm is None:
+        raise ValueError(
+            f"method {method!r} needs an LLM: pass --llm (for example openai:gpt-4.1-mini)"
+        )
+    if info.needs_vlm and vlm is None:
+        raise ValueError(
+            f"method {method!r} needs a VLM: pass --vlm (for example openai:gpt-4.1-mini)"
+        )
+    factories: dict[str, Callable[[], Agent]] = {
+        "agrivln": lambda: AgriVLNAgent(llm=llm, vlm=vlm, options=opts),  # type: ignore[arg-type]
+        "vlm": lambda: VLMAgent(vlm=vlm, options=opts),  # type: ignore[arg-type]
+        "sia": lambda: SIAAgent(vlm=vlm, options=opts),  # type: ignore[arg-type]
+        "dillm": lambda: DILLMAgent(llm=llm, vlm=vlm, options=opts),  # type: ignore[arg-type]
+        "random": lambda: RandomAgent(seed=seed, options=opts),
+    }
+    return factories[method]()

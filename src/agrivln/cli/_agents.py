@@ -1,9 +1,58 @@
-"""Command group (filled in by its owner)."""
+"""``agrivln prompts``: the prompt templates the agents send, with their versions and hashes."""
 
 from __future__ import annotations
 
+import sys
+
 import typer
+
+prompts_app = typer.Typer(
+    name="prompts",
+    help="List the agents' prompt templates (name, version, sha256) or print one exactly.",
+    invoke_without_command=True,
+    no_args_is_help=False,
+)
+
+
+def _list() -> None:
+    from agrivln.agents import list_prompts, load_prompt
+
+    rows = [load_prompt(name) for name in list_prompts()]
+    width = max(len(p.name) for p in rows)
+    typer.echo(f"{'name':<{width}}  version  sha256")
+    for p in rows:
+        typer.echo(f"{p.name:<{width}}  {p.version:<7}  {p.sha256}")
+
+
+@prompts_app.callback()
+def _prompts(ctx: typer.Context) -> None:
+    """With no sub-command, list the templates."""
+    if ctx.invoked_subcommand is None:
+        _list()
+
+
+@prompts_app.command("list")
+def list_command() -> None:
+    """List every template: name, version, sha256 of the file."""
+    _list()
+
+
+@prompts_app.command("show")
+def show_command(
+    name: str = typer.Argument(..., help="Template name, as `agrivln prompts` lists it."),
+) -> None:
+    """Print one template exactly as shipped (header lines `#:` included)."""
+    from agrivln.agents import load_prompt
+
+    try:
+        template = load_prompt(name)
+    except KeyError as exc:
+        typer.echo(f"error: {exc.args[0]}", err=True)
+        raise typer.Exit(2) from None
+    sys.stdout.write(template.text)
+    sys.stdout.flush()
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to ``app``."""
+    """Add ``agrivln prompts`` to ``app``."""
+    app.add_typer(prompts_app, name="prompts")

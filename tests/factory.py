@@ -20,7 +20,9 @@ DEFAULT_LABELS: tuple[LabelSpec, ...] = (
 )
 
 
-def jpeg_bytes(width: int = 64, height: int = 36, colour: tuple[int, int, int] = (90, 140, 60)) -> bytes:
+def jpeg_bytes(
+    width: int = 64, height: int = 36, colour: tuple[int, int, int] = (90, 140, 60)
+) -> bytes:
     """A small solid-colour JPEG."""
     buf = io.BytesIO()
     Image.new("RGB", (width, height), colour).save(buf, format="JPEG", quality=80)
@@ -80,3 +82,26 @@ def write_dataset(root: Path, episodes: dict[str, dict[str, Any]] | None = None)
     for episode_id, kwargs in (episodes or {"farm_1": {}, "greenhouse_2": {}}).items():
         write_episode(root, episode_id, **kwargs)
     return root
+
+
+def write_video(
+    folder: Path,
+    *,
+    name: str = "video.mp4",
+    fps: float = 14.0,
+    n_frames: int = 28,
+    size: tuple[int, int] = (64, 36),
+    step: int = 9,
+) -> Path:
+    """Write a small mp4 whose frame i is a flat grey of value ``i * step`` (to tell frames apart)."""
+    import cv2
+    import numpy as np
+
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    assert writer.isOpened(), "OpenCV cannot write mp4v here"
+    for i in range(n_frames):
+        writer.write(np.full((size[1], size[0], 3), min(255, i * step), np.uint8))
+    writer.release()
+    return path

@@ -1,0 +1,151 @@
+"""Frames from a video: nearest frame at the 0.2 s times, extraction into frames/, idempotence."""
+
+from __future__ import annotations
+
+import io
+import threading
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import factory
+from agrivln.data import (
+    FolderFrames,
+    VideoFrames,
+    check_dataset,
+    extract_frames,
+    load_dataset,
+    parse_size,
+)
+
+# A 14 fps video of 28 frames (2.0 s); frame i is grey i * 9.
+FPS, N_FRAMES, STEP = 14.0, 28, 9
+
+
+def _grey(jpeg: bytes) -> float:
+    return float(np.asarray(Image.open(io.BytesIO(jpeg)).convert("L")).mean())
+
+
+def _video_episode(episode_factory, name="farm_1"):
+    # T_stop = 1.0 s: the a2a loop asks while floor(t) < 1.4, i.e. 0.0 to 1.8 s.
+    folder = episode_factory(
+        name, labels=[("[FORWARD]", 0.0, 1.0), ("[STOP]", 1.0, 2.0)], frames=False
+    )
+    factory.write_video(folder, fps=FPS, n_frames=N_FRAMES, step=STEP)
+    return folder
+
+
+def test_video_nearest_frame_and_size(episode_factory):
+    folder = _video_episode(episode_factory)
+    frames = VideoFrames(folder / "video.mp4", (32, 18))
+    assert frames.fps == FPS and frames.frame_count == N_FRAMES and frames.duration_ms == 2000
+    assert frames.has(2000) and not frames.has(2200) and not frames.has(300)
+    # t = 0.4 s -> index 0.4 * 14 = 5.6 -> 6; t = 1.0 -> 14; t = 1.8 -> 25.2 -> 25.
+    for time_ms, index in [(400, 6), (1000, 14), (1800, 25), (0, 0), (2000, 27)]:
+        assert frames.frame_index(time_ms) == index
+        jpeg = frames.jpeg(time_ms)
+        assert Image.open(io.BytesIO(jpeg)).size == (32, 18)
+        assert abs(_grey(jpeg) - index * STEP) < 4, (time_ms, _grey(jpeg))
+    with pytest.raises(FileNotFoundError, match=r"has no frame for 2\.2 s"):
+        frames.jpeg(2200)
+    frames.close()
+
+
+def test_video_is_thread_safe(episode_factory):
+    folder = _video_episode(episode_factory)
+    frames = VideoFrames(folder / "video.mp4", (32, 18))
+    results: dict[int, float] = {}
+
+    def work(t: int) -> None:
+        results[t] = _grey(frames.jpeg(t))
+
+    threads = [threading.Thread(target=work, args=(t,)) for t in range(1800, -1, -200)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    for t, grey in results.items():
+        assert abs(grey - frames.frame_index(t) * STEP) < 4
+
+
+def test_dataset_with_only_a_video_loads(episode_factory):
+    _video_episode(episode_factory)
+    dataset = load_dataset(episode_factory.root, frame_size=(32, 18))
+    assert dataset.errors == []
+    (episode,) = dataset.episodes
+    assert isinstance(episode.frames, VideoFrames)
+    assert Image.open(io.BytesIO(episode.frames.jpeg(1800))).size == (32, 18)
+    assert check_dataset(episode_factory.root).errors == []
+
+
+def test_video_too_short_is_reported(episode_factory):
+    folder = episode_factory(
+        "farm_1", labels=[("[FORWARD]", 0.0, 3.0), ("[STOP]", 3.0, 4.0)], frames=False
+    )
+    factory.write_video(folder, fps=FPS, n_frames=N_FRAMES)
+    (problem,) = load_dataset(episode_factory.root).errors
+    assert problem.file.name == "video.mp4" and problem.location == "time 2'2"
+    assert "the video has no frames for 2'2, 2'4" in problem.message
+    assert "it lasts 2.000 s" in problem.message
+
+
+def test_frames_folder_wins_over_video(episode_factory):
+    folder = episode_factory("farm_1")
+    factory.write_video(folder)
+    (episode,) = load_dataset(episode_factory.root).episodes
+    assert isinstance(episode.frames, FolderFrames)
+
+
+def test_extract_frames_names_and_idempotence(episode_factory):
+    folder = _video_episode(episode_factory)
+    episode_factory("farm_2")  # frames only, no video: untouched
+    seen: list[tuple[int, int]] = []
+    result = extract_frames(
+        episode_factory.root, (32, 18), progress=lambda d, t: seen.append((d, t))
+    )
+    assert result.episodes == ["farm_1"] and result.written == 11 and result.kept == 0
+    assert seen[-1] == (11, 11)
+    names = sorted(p.name for p in (folder / "frames").iterdir())
+    expected = sorted(f"frame_{s}'{d}.jpg" for s in (0, 1) for d in (0, 2, 4, 6, 8)) + [
+        "frame_2'0.jpg"
+    ]
+    assert names == sorted(expected)
+    assert abs(_grey((folder / "frames" / "frame_1'0.jpg").read_bytes()) - 14 * STEP) < 4
+    stamp = (folder / "frames" / "frame_0'4.jpg").stat().st_mtime_ns
+
+    again = extract_frames(episode_factory.root, (32, 18))
+    assert again.written == 0 and again.kept == 11
+    assert (folder / "frames" / "frame_0'4.jpg").stat().st_mtime_ns == stamp
+
+    (folder / "frames" / "frame_0'4.jpg").write_bytes(b"broken")
+    (folder / "frames" / "frame_1'2.jpg").unlink()
+    repaired = extract_frames(episode_factory.root, (32, 18))
+    assert repaired.written == 2 and repaired.kept == 9
+    assert abs(_grey((folder / "frames" / "frame_0'4.jpg").read_bytes()) - 6 * STEP) < 4
+
+    resized = extract_frames(episode_factory.root, (16, 10))
+    assert resized.written == 11
+    assert Image.open(folder / "frames" / "frame_0'0.jpg").size == (16, 10)
+    # Now the frames folder wins and the dataset loads from it.
+    assert load_dataset(episode_factory.root).errors == []
+
+
+def test_broken_video_is_a_problem(episode_factory):
+    folder = episode_factory("farm_1", frames=False)
+    (folder / "video.mp4").write_bytes(b"not a video")
+    result = extract_frames(episode_factory.root, (32, 18))
+    assert result.written == 0
+    (problem,) = result.problems
+    assert "video.mp4 of farm_1: cannot be read" in str(problem)
+
+
+@pytest.mark.parametrize("text, size", [("640x360", (640, 360)), ("32X18", (32, 18))])
+def test_parse_size(text, size):
+    assert parse_size(text) == size
+
+
+@pytest.mark.parametrize("text", ["640", "0x360", "640x", "axb", "640x360x3", "-1x5"])
+def test_parse_size_rejects(text):
+    with pytest.raises(ValueError, match="WIDTHxHEIGHT"):
+        parse_size(text)

@@ -1,1 +1,45 @@
-"""report"""
+"""Everything a person reads: the paper's tables, figures and the HTML viewer, built only from
+run folders (never from the in-memory state of a run).
+"""
+
+from agrivln.report._tables import (
+    CONVENTION,
+    RENDERERS,
+    Cell,
+    Column,
+    ReportError,
+    Run,
+    Table,
+    Tables,
+    build_tables,
+    load_run,
+    render_csv,
+    render_json,
+    render_latex,
+    render_markdown,
+    tables_to_dict,
+)
+
+__all__ = [
+    "CONVENTION",
+    "RENDERERS",
+    "Cell",
+    "Column",
+    "ReportError",
+    "Run",
+    "Table",
+    "Tables",
+    "build_tables",
+    "load_run",
+    "render_csv",
+    "render_json",
+    "render_latex",
+    "render_markdown",
+    "tables_to_dict",
+]
+
+# Viewer and figures (issue 8).
+from agrivln.report._html import render_site
+from agrivln.report._run_folder import RunFolder, RunFolderError, read_run
+
+__all__ += ["RunFolder", "RunFolderError", "read_run", "render_site"]

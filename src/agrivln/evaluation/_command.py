@@ -1,0 +1,309 @@
+"""``agrivln eval`` as a library call: options in, a finished (or resumed) run out.
+
+:class:`EvalOptions` maps the command's flags one to one; :func:`run_eval` loads the dataset,
+checks the method against its models, builds the models and the agent factory, opens the run
+folder (refusing a mismatch unless ``force``) and calls :func:`~agrivln.evaluation.evaluate`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from agrivln.evaluation._runner import RunSummary, evaluate
+from agrivln.evaluation._store import RunStore, build_manifest
+
+
+class EvalSetupError(RuntimeError):
+    """A run that cannot start (bad flags, unknown method, empty selection); says what to do."""
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """The settings of one ``agrivln eval`` invocation (one field per flag)."""
+
+    dataset: Path
+    """The A2A-format dataset folder (``--dataset``)."""
+    method: str
+    """The method name (``--method``): ``agrivln``, ``vlm``, ``sia``, ``dillm``, ``random``."""
+    out: Path
+    """The run folder (``--out``); an existing one is resumed."""
+    llm: str | None = None
+    """Model spec of the decomposition LLM (``--llm``)."""
+    vlm: str | None = None
+    """Model spec of the decision VLM (``--vlm``)."""
+    concurrency: int = 8
+    """Episodes in flight at once (``--concurrency``)."""
+    protocol: str = "a2a"
+    """Protocol preset (``--protocol``): ``a2a`` or ``a2a-tara``."""
+    scenes: tuple[str, ...] = ()
+    """Only these scenes (``--scenes``)."""
+    episodes: tuple[str, ...] = ()
+    """Only these episode ids (``--episodes``)."""
+    limit: int | None = None
+    """At most this many episodes, after the other filters (``--limit``)."""
+    seed: int = 0
+    """Run seed (``--seed``); each episode's agent gets a seed derived from it and the id."""
+    use_cache: bool = True
+    """Use the response cache (``--no-cache`` turns it off)."""
+    cache_path: Path | None = None
+    """Response-cache file (``--cache``)."""
+    request_timeout_s: float | None = None
+    """Per-attempt model timeout (``--request-timeout``); the backend's default when None."""
+    base_url: str | None = None
+    """Server URL for every model (``--base-url``)."""
+    official_layout: bool = False
+    """Also write the authors' predict.json, log.json, STL.json (``--official-layout``)."""
+    closed_loop: bool = False
+    """Run in the synthetic world instead of replay (``--closed-loop``)."""
+    force: bool = False
+    """Continue a run folder made with other settings (``--force``)."""
+    progress: bool = True
+    """Show the progress bar on a terminal (``--no-progress`` turns it off)."""
+    agent_options: Mapping[str, Any] = field(default_factory=dict)
+    """Extra agent options (library use)."""
+
+
+def episode_seed(seed: int, episode_id: str) -> int:
+    """The seed of one episode's agent: stable, independent of order and of resumes."""
+    digest = hashlib.sha256(f"{seed}:{episode_id}".encode()).hexdigest()
+    return int(digest[:8], 16)
+
+
+def _split(values: Sequence[str]) -> list[str]:
+    return [v.strip() for value in values for v in value.split(",") if v.strip()]
+
+
+def _method_needs(method: str) -> tuple[bool, bool] | None:
+    """(needs llm, needs vlm) of a method, from the agents' registry."""
+    from agrivln import agents
+
+    info_fn = getattr(agents, "method_info", None)
+    if info_fn is None:  # registry not available: use what was given
+        return None
+    try:
+        info = info_fn(method)
+    except (KeyError, ValueError) as exc:
+        raise EvalSetupError(str(exc).strip("'\"")) from None
+
+    def flag(*names: str) -> bool:
+        for name in names:
+            value = info.get(name) if isinstance(info, Mapping) else getattr(info, name, None)
+            if value is not None:
+                return bool(value)
+        return False
+
+    return flag("needs_llm", "llm"), flag("needs_vlm", "vlm")
+
+
+def _select(dataset: Any, options: EvalOptions) -> list[Any]:
+    episodes = list(dataset.episodes)
+    scenes = {s.lower() for s in _split(options.scenes)}
+    if scenes:
+        known = sorted({e.scene for e in episodes})
+        unknown = sorted(scenes - set(known))
+        if unknown:
+            raise EvalSetupError(
+                f"--scenes {', '.join(unknown)}: not in {options.dataset} "
+                f"(scenes there: {', '.join(known)})"
+            )
+        episodes = [e for e in episodes if e.scene in scenes]
+    wanted = _split(options.episodes)
+    if wanted:
+        by_id = {e.id: e for e in episodes}
+        missing = [w for w in wanted if dataset.get(w) is None]
+        if missing:
+            raise EvalSetupError(
+                f"--episodes {', '.join(missing)}: not loaded from {options.dataset} "
+                "(run `agrivln data check` on it)"
+            )
+        keep = {dataset.get(w).id for w in wanted}
+        episodes = [e for e in episodes if e.id in keep and e.id in by_id]
+    if options.limit is not None:
+        if options.limit < 1:
+            raise EvalSetupError(f"--limit must be at least 1 (got {options.limit})")
+        episodes = episodes[: options.limit]
+    if not episodes:
+        raise EvalSetupError(f"no episode of {options.dataset} matches the selection")
+    return episodes
+
+
+def _models(options: EvalOptions, needs_llm: bool, needs_vlm: bool) -> dict[str, Any]:
+    from agrivln.models import ModelSettings, load_model
+
+    kwargs: dict[str, Any] = {
+        "base_url": options.base_url,
+        "use_cache": options.use_cache,
+        "cache_path": options.cache_path,
+        "max_in_flight": max(1, options.concurrency),
+    }
+    if options.request_timeout_s is not None:
+        kwargs["request_timeout_s"] = options.request_timeout_s
+    settings = ModelSettings(**kwargs)
+    built: dict[str, Any] = {}
+    cache: dict[str, Any] = {}
+    for role, spec, needed in (("llm", options.llm, needs_llm), ("vlm", options.vlm, needs_vlm)):
+        if spec is None or not needed:
+            built[role] = None
+            continue
+        if spec not in cache:
+            cache[spec] = load_model(spec, settings)
+        built[role] = cache[spec]
+    return built
+
+
+def _check_method(options: EvalOptions) -> tuple[bool, bool]:
+    needs = _method_needs(options.method)
+    if needs is None:
+        return bool(options.llm), bool(options.vlm)
+    needs_llm, needs_vlm = needs
+    example = "openai:gpt-4.1-mini"
+    if needs_vlm and not options.vlm:
+        raise EvalSetupError(
+            f"method {options.method!r} needs a vision-language model: add --vlm SPEC "
+            f"(for example --vlm {example}, or ollama:qwen2.5vl:7b)"
+        )
+    if needs_llm and not options.llm:
+        raise EvalSetupError(
+            f"method {options.method!r} needs a language model for decomposition: add "
+            f"--llm SPEC (for example --llm {example})"
+        )
+    return needs_llm, needs_vlm
+
+
+def agent_factory_for(options: EvalOptions, models: Mapping[str, Any]) -> Callable[[Any], Any]:
+    """``factory(episode) -> Agent``: a fresh agent per episode, seeded from the run seed."""
+    from agrivln.agents import make_agent
+
+    def factory(episode: Any) -> Any:
+        return make_agent(
+            options.method,
+            llm=models.get("llm"),
+            vlm=models.get("vlm"),
+            seed=episode_seed(options.seed, episode.id),
+            options=dict(options.agent_options) or None,
+        )
+
+    return factory
+
+
+def _session_factory(options: EvalOptions) -> Callable[[Any, Any], Any] | None:
+    if not options.closed_loop:
+        return None
+    try:
+        from agrivln.world import ClosedLoopSession, WorldEnv
+    except ImportError as exc:
+        raise EvalSetupError(
+            f"--closed-loop needs agrivln.world's ClosedLoopSession and WorldEnv ({exc})"
+        ) from None
+
+    def factory(episode: Any, _agent: Any) -> Any:
+        return ClosedLoopSession(episode, WorldEnv())
+
+    return factory
+
+
+def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
+    """Run (or resume) ``agrivln eval`` with ``options``.
+
+    Raises:
+        EvalSetupError: bad flags, an unknown method, a missing model, nothing to run.
+        RunMismatchError: the run folder was made with other settings (and not ``force``).
+        agrivln.models.ModelConfigError: a model spec that cannot be used (key, prefix).
+    """
+    from agrivln.data import dataset_fingerprint, load_dataset
+    from agrivln.protocol import ProtocolConfig
+
+    log = log or sys.stderr
+    if options.concurrency < 1:
+        raise EvalSetupError(f"--concurrency must be at least 1 (got {options.concurrency})")
+    try:
+        protocol = ProtocolConfig.preset(options.protocol)
+    except ValueError as exc:
+        raise EvalSetupError(str(exc)) from None
+    needs_llm, needs_vlm = _check_method(options)
+    if not Path(options.dataset).is_dir():
+        raise EvalSetupError(f"--dataset {options.dataset}: no such folder")
+    dataset = load_dataset(options.dataset, config=protocol)
+    errors = [p for p in dataset.problems if getattr(p, "is_error", True)]
+    if errors:
+        print(
+            f"{len(dataset.skipped)} episode(s) of {options.dataset} skipped "
+            f"({len(errors)} problem(s)); details: agrivln data check {options.dataset}",
+            file=log,
+        )
+        for problem in errors[:20]:
+            print(f"  - {problem}", file=log)
+        if len(errors) > 20:
+            print(f"  ... and {len(errors) - 20} more", file=log)
+    if not dataset.episodes:
+        raise EvalSetupError(f"no usable episode in {options.dataset}")
+    episodes = _select(dataset, options)
+    session_factory = _session_factory(options)
+    models = _models(options, needs_llm, needs_vlm)
+    factory = agent_factory_for(options, models)
+    probe = factory(episodes[0])
+    prompt_hashes = dict(getattr(probe, "prompt_hashes", None) or {})
+    skipped = [{"episode": p.episode, "problem": str(p)} for p in errors]
+    config = {
+        "seed": options.seed,
+        "concurrency": options.concurrency,
+        "scenes": _split(options.scenes),
+        "episodes": _split(options.episodes),
+        "limit": options.limit,
+        "use_cache": options.use_cache,
+        "cache_path": str(options.cache_path) if options.cache_path else None,
+        "request_timeout_s": options.request_timeout_s,
+        "base_url": options.base_url,
+        "official_layout": options.official_layout,
+        "agent_options": dict(options.agent_options),
+        "seed_rule": "episode seed = int(sha256(f'{seed}:{episode_id}')[:8], 16)",
+    }
+    manifest = build_manifest(
+        dataset_path=options.dataset,
+        dataset_fingerprint=dataset_fingerprint(dataset),
+        dataset_episodes=len(dataset.episodes),
+        method=options.method,
+        models={
+            "llm": options.llm if needs_llm else None,
+            "vlm": options.vlm if needs_vlm else None,
+        },
+        protocol=protocol,
+        config=config,
+        prompt_hashes=prompt_hashes,
+        closed_loop=options.closed_loop,
+        skipped=skipped,
+    )
+    store = RunStore(options.out)
+    report = store.open(manifest, force=options.force)
+    for line in report.repairs:
+        print(f"repaired: {line}", file=log)
+    if report.overrides:
+        print("--force: continuing despite " + "; ".join(report.overrides), file=log)
+    if report.resumed:
+        print(
+            f"resuming {options.out}: {len(report.finished & {e.id for e in episodes})} of "
+            f"{len(episodes)} selected episode(s) already finished",
+            file=log,
+        )
+    return evaluate(
+        episodes,
+        factory,
+        store=store,
+        concurrency=options.concurrency,
+        protocol=protocol,
+        session_factory=session_factory,
+        progress=options.progress,
+        method=options.method,
+        official_layout=options.official_layout,
+    )
+
+
+def options_record(options: EvalOptions) -> dict[str, Any]:
+    """The options as JSON data (for logs)."""
+    data = asdict(options)
+    return {k: str(v) if isinstance(v, Path) else v for k, v in data.items()}

@@ -1,0 +1,551 @@
+"""The paper's tables, built from run folders only, and their renderers (md, csv, json, latex).
+
+:func:`load_run` reads one run folder (``manifest.json`` and ``results.jsonl``);
+:func:`build_tables` turns runs into :class:`Tables`:
+
+- ``comparison``: one row per run (method, models); column groups "subtask = 2",
+  "subtask >= 3" and "all", each with SR, NE, ISR (``mean done / mean N``) and N (episodes,
+  with errors counted) — the layout of the AgriVLN paper's main table;
+- ``subtasks``: the same with groups 2 / 3 / 4+;
+- ``scene``: one column group per scene, headed with the mean instruction length there;
+- ``closed_loop``: closed-loop runs only: success, NE, SPL, nDTW, collisions.
+
+Aggregates come from :func:`agrivln.protocol.aggregate` (spec §6) over the episodes without
+an error; errored episodes are counted per cell, never scored. Values have two decimals.
+Markdown and LaTeX mark the best value of a column in bold and the worst in italics (SR, ISR,
+success, SPL and nDTW: higher is better; NE and collisions: lower is better), when at least
+two runs have a value and they differ.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from agrivln.protocol import aggregate, group_rows, subtask_quantity
+
+Better = Literal["high", "low"] | None
+Mark = Literal["best", "worst"] | None
+
+CONVENTION = (
+    "Best value of a column in bold, worst in italics; SR, ISR, success, SPL and nDTW: higher "
+    "is better; NE and collisions: lower is better. ISR is mean done / mean subtasks. "
+    "N counts scored episodes (errors in brackets, never scored)."
+)
+
+
+class ReportError(ValueError):
+    """A folder that cannot be reported on; says which and why."""
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run folder, as the report sees it.
+
+    Attributes:
+        path: the folder.
+        manifest: its manifest.json.
+        rows: the results.jsonl line of each episode (the last valid one), in file order.
+    """
+
+    path: Path
+    manifest: Mapping[str, Any]
+    rows: tuple[Mapping[str, Any], ...]
+
+    @property
+    def method(self) -> str:
+        """The method name."""
+        return str(self.manifest.get("method") or "?")
+
+    @property
+    def closed_loop(self) -> bool:
+        """Whether the run was closed loop."""
+        config = self.manifest.get("config") or {}
+        return bool(self.manifest.get("closed_loop") or config.get("closed_loop"))
+
+    @property
+    def method_label(self) -> str:
+        """The method, marked ``[closed loop]`` for closed-loop runs."""
+        return f"{self.method} [closed loop]" if self.closed_loop else self.method
+
+    @property
+    def models_text(self) -> str:
+        """``llm / vlm`` model specs (one when both are the same, ``-`` when none)."""
+        models = self.manifest.get("models") or {}
+        llm, vlm = models.get("llm"), models.get("vlm")
+        if llm and vlm and llm != vlm:
+            return f"{llm} / {vlm}"
+        return str(llm or vlm or "-")
+
+    @property
+    def protocol_name(self) -> str:
+        """The protocol preset the run used."""
+        return str((self.manifest.get("protocol") or {}).get("name") or "a2a")
+
+    @property
+    def status(self) -> str:
+        """``running``, ``finished`` or ``interrupted``."""
+        return str(self.manifest.get("status") or "?")
+
+    @property
+    def scored(self) -> list[Mapping[str, Any]]:
+        """Rows without an error."""
+        return [r for r in self.rows if r.get("error") is None and r.get("sr") is not None]
+
+
+def load_run(run_dir: str | Path) -> Run:
+    """Read a run folder's manifest.json and results.jsonl (torn or broken lines skipped).
+
+    Raises:
+        ReportError: no readable manifest.json.
+    """
+    path = Path(run_dir)
+    manifest_path = path / "manifest.json"
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ReportError(
+            f"{path}: no manifest.json (is this a run folder of agrivln eval?)"
+        ) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ReportError(f"{manifest_path}: unreadable ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise ReportError(f"{manifest_path}: not a JSON object")
+    rows: dict[str, Mapping[str, Any]] = {}
+    try:
+        lines = (path / "results.jsonl").read_text(encoding="utf-8", errors="replace").splitlines()
+    except FileNotFoundError:
+        lines = []
+    for line in lines:
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict) and isinstance(row.get("episode"), str):
+            rows.pop(row["episode"], None)
+            rows[row["episode"]] = row
+    return Run(path, manifest, tuple(rows.values()))
+
+
+# ---------------------------------------------------------------------------- table model
+@dataclass(frozen=True)
+class Column:
+    """One column: its group ("" for label columns), its name and which way is better."""
+
+    group: str
+    name: str
+    better: Better = None
+
+
+@dataclass
+class Cell:
+    """One cell: the text shown, the value compared (``None`` for text), the mark."""
+
+    text: str
+    value: float | None = None
+    mark: Mark = None
+
+
+@dataclass
+class Table:
+    """A table of the report."""
+
+    key: str
+    title: str
+    columns: list[Column]
+    rows: list[list[Cell]]
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Tables:
+    """Every table of a report, the runs they came from and notes on how they were built."""
+
+    runs: list[Run]
+    tables: list[Table]
+    notes: list[str]
+
+    def get(self, key: str) -> Table | None:
+        """The table with this key (``comparison``, ``subtasks``, ``scene``, ``closed_loop``)."""
+        return next((t for t in self.tables if t.key == key), None)
+
+
+def _num(value: float | None, digits: int = 2) -> Cell:
+    if value is None:
+        return Cell("-")
+    return Cell(f"{value:.{digits}f}", round(value, digits))
+
+
+def _metric_cells(rows: Sequence[Mapping[str, Any]]) -> list[Cell]:
+    """SR, NE, ISR and N cells of one group of rows (errors counted, not scored)."""
+    scored = [r for r in rows if r.get("error") is None and r.get("sr") is not None]
+    errors = len(rows) - len(scored)
+    agg = aggregate(scored)
+    isr = Cell(agg.isr_text(2), None if agg.isr_ratio is None else round(agg.isr_ratio, 4))
+    n_text = f"{agg.n} ({errors} err)" if errors else str(agg.n)
+    return [_num(agg.sr), _num(agg.ne_m), isr, Cell(n_text)]
+
+
+_METRICS: tuple[Column, ...] = (
+    Column("", "SR", "high"),
+    Column("", "NE", "low"),
+    Column("", "ISR", "high"),
+    Column("", "N"),
+)
+
+
+def _group_columns(groups: Iterable[str]) -> list[Column]:
+    return [Column(g, c.name, c.better) for g in groups for c in _METRICS]
+
+
+def _label_columns() -> list[Column]:
+    return [Column("", "method"), Column("", "models")]
+
+
+def _grouped_table(
+    key: str,
+    title: str,
+    runs: Sequence[Run],
+    groups: Sequence[tuple[str, Callable[[Run], list[Mapping[str, Any]]]]],
+) -> Table:
+    rows = []
+    for run in runs:
+        cells = [Cell(run.method_label), Cell(run.models_text)]
+        for _name, pick in groups:
+            cells.extend(_metric_cells(pick(run)))
+        rows.append(cells)
+    columns = _label_columns() + _group_columns(name for name, _ in groups)
+    return Table(key, title, columns, rows)
+
+
+def _subtask_picker(by: str, *keys: str) -> Callable[[Run], list[Mapping[str, Any]]]:
+    def pick(run: Run) -> list[Mapping[str, Any]]:
+        grouped = group_rows(run.rows, by=by)  # type: ignore[arg-type]
+        return [row for k in keys for row in grouped.get(k, [])]
+
+    return pick
+
+
+def _scene_picker(scene: str) -> Callable[[Run], list[Mapping[str, Any]]]:
+    return lambda run: [r for r in run.rows if (r.get("scene") or "unknown") == scene]
+
+
+def _closed_loop_table(runs: Sequence[Run]) -> Table | None:
+    closed = [r for r in runs if r.closed_loop]
+    if not closed:
+        return None
+    columns = [
+        *_label_columns(),
+        Column("closed loop", "success", "high"),
+        Column("closed loop", "NE", "low"),
+        Column("closed loop", "SPL", "high"),
+        Column("closed loop", "nDTW", "high"),
+        Column("closed loop", "collisions", "low"),
+        Column("closed loop", "N"),
+    ]
+    rows = []
+    for run in closed:
+        scored = [r for r in run.scored if r.get("cl_success") is not None]
+        errors = len(run.rows) - len(scored)
+
+        def mean(key: str, rows: list[Mapping[str, Any]] = scored) -> float | None:
+            values = [float(r[key]) for r in rows if r.get(key) is not None]
+            return sum(values) / len(values) if values else None
+
+        n_text = f"{len(scored)} ({errors} err)" if errors else str(len(scored))
+        rows.append(
+            [
+                Cell(run.method_label),
+                Cell(run.models_text),
+                _num(mean("cl_success")),
+                _num(mean("cl_ne_m")),
+                _num(mean("cl_spl")),
+                _num(mean("cl_ndtw")),
+                _num(mean("cl_collisions")),
+                Cell(n_text),
+            ]
+        )
+    return Table("closed_loop", "Closed loop in the synthetic world", columns, rows)
+
+
+def _mark(table: Table) -> None:
+    for index, column in enumerate(table.columns):
+        if column.better is None:
+            continue
+        values = [row[index].value for row in table.rows if row[index].value is not None]
+        if len(values) < 2 or len(set(values)) < 2:
+            continue
+        best = max(values) if column.better == "high" else min(values)
+        worst = min(values) if column.better == "high" else max(values)
+        for row in table.rows:
+            cell = row[index]
+            if cell.value == best:
+                cell.mark = "best"
+            elif cell.value == worst:
+                cell.mark = "worst"
+
+
+def _grouping_notes(runs: Sequence[Run]) -> list[str]:
+    notes = []
+    for run in runs:
+        sources: dict[str, int] = {}
+        for row in run.rows:
+            _, source = subtask_quantity(row)
+            sources[source] = sources.get(source, 0) + 1
+        if set(sources) - {"dataset"}:
+            parts = []
+            if sources.get("agent"):
+                parts.append(
+                    f"{sources['agent']} episode(s) grouped by the agent's own subtask count "
+                    "(the dataset gives no subtask quantity)"
+                )
+            if sources.get("none"):
+                parts.append(
+                    f"{sources['none']} episode(s) with no subtask quantity at all, counted "
+                    "only under 'all'"
+                )
+            if sources.get("dataset"):
+                parts.append(f"{sources['dataset']} by the dataset's subtask quantity")
+            notes.append(f"{run.path.name} ({run.method}): " + "; ".join(parts) + ".")
+    return notes
+
+
+def build_tables(runs: Sequence[Run]) -> Tables:
+    """Every table of the report for ``runs`` (see the module docstring)."""
+    runs = list(runs)
+    comparison = _grouped_table(
+        "comparison",
+        "Comparison (paper layout)",
+        runs,
+        [
+            ("subtask = 2", _subtask_picker("subtasks", "2")),
+            ("subtask >= 3", _subtask_picker("subtasks", "3+")),
+            ("all", lambda run: list(run.rows)),
+        ],
+    )
+    by_quantity = _grouped_table(
+        "subtasks",
+        "By subtask quantity (2 / 3 / 4+)",
+        runs,
+        [
+            ("2", _subtask_picker("subtasks4", "2")),
+            ("3", _subtask_picker("subtasks4", "3")),
+            ("4+", _subtask_picker("subtasks4", "4+")),
+        ],
+    )
+    words: dict[str, dict[str, float]] = {}
+    for run in runs:
+        for row in run.rows:
+            if row.get("instruction_words") is not None:
+                scene = str(row.get("scene") or "unknown")
+                words.setdefault(scene, {})[str(row["episode"])] = float(row["instruction_words"])
+    all_rows = [row for run in runs for row in run.rows]
+    scenes = list(group_rows(all_rows, by="scene"))
+    scene_groups = []
+    for scene in scenes:
+        per = words.get(scene) or {}
+        head = f"{scene} ({sum(per.values()) / len(per):.1f} words)" if per else scene
+        scene_groups.append((head, _scene_picker(scene)))
+    by_scene = _grouped_table("scene", "By scene (mean instruction length)", runs, scene_groups)
+    tables = [comparison, by_quantity, by_scene]
+    closed = _closed_loop_table(runs)
+    if closed is not None:
+        tables.append(closed)
+    for table in tables:
+        _mark(table)
+    presets = sorted({run.protocol_name for run in runs})
+    notes = [f"Protocol preset: {', '.join(presets)}."]
+    if len(presets) > 1:
+        notes.append("Runs use different protocol presets: their numbers do not compare.")
+    notes.extend(_grouping_notes(runs))
+    for run in runs:
+        if run.status != "finished":
+            notes.append(f"{run.path.name}: status {run.status} (not every episode may be in).")
+    if any(run.closed_loop for run in runs):
+        notes.append(
+            "Runs marked [closed loop] ran in the synthetic world; their SR/NE/ISR apply the "
+            "replay rules to their answers, and their own metrics are in the closed-loop table."
+        )
+    notes.append(CONVENTION)
+    return Tables(runs, tables, notes)
+
+
+# ---------------------------------------------------------------------------- renderers
+_SELECTION = {
+    "subtasks": ("comparison", "subtasks", "closed_loop"),
+    "scene": ("scene", "closed_loop"),
+    "all": ("comparison", "subtasks", "scene", "closed_loop"),
+}
+
+
+def _selected(tables: Tables, by: str) -> list[Table]:
+    keys = _SELECTION.get(by, _SELECTION["all"])
+    return [t for t in tables.tables if t.key in keys]
+
+
+def _header(column: Column) -> str:
+    return f"{column.group} {column.name}".strip()
+
+
+def render_markdown(tables: Tables, *, by: str = "all") -> str:
+    """GitHub-flavoured Markdown: one table per section, best **bold**, worst *italic*."""
+    out: list[str] = []
+    for table in _selected(tables, by):
+        out.append(f"### {table.title}\n")
+        out.append("| " + " | ".join(_header(c) for c in table.columns) + " |")
+        out.append(
+            "|" + "|".join(" --- " if not c.better else " ---: " for c in table.columns) + "|"
+        )
+        for row in table.rows:
+            texts = []
+            for cell in row:
+                text = cell.text.replace("|", "\\|")
+                if cell.mark == "best":
+                    text = f"**{text}**"
+                elif cell.mark == "worst":
+                    text = f"*{text}*"
+                texts.append(text)
+            out.append("| " + " | ".join(texts) + " |")
+        out.append("")
+    out.extend(f"- {note}" for note in tables.notes)
+    return "\n".join(out) + "\n"
+
+
+_LATEX_ESCAPE = {
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    "\\": r"\textbackslash{}",
+}
+
+
+def _tex(text: str) -> str:
+    return "".join(_LATEX_ESCAPE.get(ch, ch) for ch in text).replace(">=", r"$\geq$")
+
+
+def render_latex(tables: Tables, *, by: str = "all") -> str:
+    """LaTeX ``tabular`` blocks (booktabs), best ``\\textbf``, worst ``\\textit``."""
+    out: list[str] = []
+    for table in _selected(tables, by):
+        spec = "".join("l" if not c.group else "r" for c in table.columns)
+        out.append(f"% {table.title}")
+        out.append(r"\begin{tabular}{" + spec + "}")
+        out.append(r"\toprule")
+        spans: list[tuple[str, int, int]] = []
+        for index, column in enumerate(table.columns, start=1):
+            if spans and spans[-1][0] == column.group:
+                spans[-1] = (column.group, spans[-1][1], index)
+            else:
+                spans.append((column.group, index, index))
+        heads, rules = [], []
+        for group, first, last in spans:
+            width = last - first + 1
+            if group:
+                heads.append(rf"\multicolumn{{{width}}}{{c}}{{{_tex(group)}}}")
+                rules.append(rf"\cmidrule(lr){{{first}-{last}}}")
+            else:
+                heads.extend([""] * width)
+        out.append(" & ".join(heads) + r" \\")
+        if rules:
+            out.append(" ".join(rules))
+        out.append(" & ".join(_tex(c.name) for c in table.columns) + r" \\")
+        out.append(r"\midrule")
+        for row in table.rows:
+            texts = []
+            for cell in row:
+                text = _tex(cell.text)
+                if cell.mark == "best":
+                    text = rf"\textbf{{{text}}}"
+                elif cell.mark == "worst":
+                    text = rf"\textit{{{text}}}"
+                texts.append(text)
+            out.append(" & ".join(texts) + r" \\")
+        out.append(r"\bottomrule")
+        out.append(r"\end{tabular}")
+        out.append("")
+    out.extend(f"% {note}" for note in tables.notes)
+    return "\n".join(out) + "\n"
+
+
+def render_csv(tables: Tables, *, by: str = "all") -> str:
+    """Tidy CSV: one line per (table, run, column group, metric) with the value and its text."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(["table", "method", "models", "group", "metric", "value", "text", "mark"])
+    for table in _selected(tables, by):
+        for row in table.rows:
+            method, models = row[0].text, row[1].text
+            for column, cell in zip(table.columns[2:], row[2:], strict=True):
+                value = "" if cell.value is None else cell.value
+                writer.writerow(
+                    [
+                        table.key,
+                        method,
+                        models,
+                        column.group,
+                        column.name,
+                        value,
+                        cell.text,
+                        cell.mark or "",
+                    ]
+                )
+    return buffer.getvalue()
+
+
+def tables_to_dict(tables: Tables, *, by: str = "all") -> dict[str, Any]:
+    """The report as JSON data: runs, tables (columns, rows of cells) and notes."""
+    return {
+        "runs": [
+            {
+                "path": str(run.path),
+                "method": run.method,
+                "models": dict(run.manifest.get("models") or {}),
+                "protocol": run.protocol_name,
+                "closed_loop": run.closed_loop,
+                "status": run.status,
+                "episodes": len(run.rows),
+                "errors": len(run.rows) - len(run.scored),
+            }
+            for run in tables.runs
+        ],
+        "tables": [
+            {
+                "key": table.key,
+                "title": table.title,
+                "columns": [
+                    {"group": c.group, "name": c.name, "better": c.better} for c in table.columns
+                ],
+                "rows": [
+                    [{"text": c.text, "value": c.value, "mark": c.mark} for c in row]
+                    for row in table.rows
+                ],
+            }
+            for table in _selected(tables, by)
+        ],
+        "notes": list(tables.notes),
+    }
+
+
+def render_json(tables: Tables, *, by: str = "all") -> str:
+    """:func:`tables_to_dict` as indented JSON."""
+    return json.dumps(tables_to_dict(tables, by=by), indent=2) + "\n"
+
+
+RENDERERS: dict[str, Callable[..., str]] = {
+    "md": render_markdown,
+    "csv": render_csv,
+    "json": render_json,
+    "latex": render_latex,
+}
+"""``--format`` name to renderer ``(tables, by=...) -> str``."""

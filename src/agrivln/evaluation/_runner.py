@@ -247,6 +247,8 @@ def _agent_usage(agent: Any, step_usage: Usage) -> Usage:
         if isinstance(value, Usage) and value.calls >= step_usage.calls:
             return value
     start = getattr(agent, "start_usage", None)
+    if not isinstance(start, Usage):
+        start = getattr(getattr(agent, "decomposition", None), "usage", None)
     if isinstance(start, Usage):
         return start + step_usage
     return step_usage

@@ -1,0 +1,152 @@
+"""The runner: scores equal the full official loop's with fewer calls; errors; concurrency."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+import eval_testkit as kit
+import pytest
+
+from agrivln.data import dataset_fingerprint, load_dataset
+from agrivln.evaluation import RunStore, build_manifest, evaluate
+from agrivln.protocol import ProtocolConfig, score_episode
+
+
+def _manifest(ds, root, protocol, **config):
+    return build_manifest(
+        dataset_path=root,
+        dataset_fingerprint=dataset_fingerprint(ds),
+        dataset_episodes=len(ds.episodes),
+        method="time-agent",
+        models={"llm": None, "vlm": None},
+        protocol=protocol,
+        config={"seed": 0, **config},
+    )
+
+
+@pytest.mark.parametrize("preset", ["a2a", "a2a-tara"])
+def test_scores_equal_full_loop_with_fewer_calls(tmp_path, preset):
+    root = kit.write_varied_dataset(tmp_path / "ds", n_copies=2)
+    protocol = ProtocolConfig.preset(preset)
+    ds = load_dataset(root, config=protocol)
+    assert len(ds.episodes) == 10
+    store = RunStore(tmp_path / "run")
+    summary = evaluate(
+        ds,
+        kit.TimeAgent,
+        store=store,
+        concurrency=3,
+        protocol=protocol,
+        manifest=_manifest(ds, root, protocol),
+        progress=False,
+    )
+    assert summary.finished == 10 and summary.errors == 0 and not summary.interrupted
+    rows = {r["episode"]: r for r in store.read_results()}
+    assert len(rows) == 10
+    full_calls = 0
+    for episode in ds.episodes:
+        full = kit.full_loop_answers(episode, protocol)
+        full_calls += len(full)
+        expected = score_episode(episode.labels, episode.length_m, full, config=protocol)
+        row = rows[episode.id]
+        for key, value in expected.to_record().items():
+            assert row[key] == value, (episode.id, key)
+        record = store.read_episode(episode.id)
+        assert record["score"]["sr"] == expected.sr
+        assert len(record["steps"]) == row["model_calls"] <= len(full)
+        for step, answer in zip(record["steps"], full, strict=False):
+            assert step["time_ms"] == answer.time_ms
+            assert step["action"] == (answer.action.value if answer.action else None)
+        assert all(isinstance(s["correct"], bool) for s in record["steps"])
+    assert summary.decision_calls < full_calls
+    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert manifest["status"] == "finished" and manifest["protocol"]["name"] == preset
+
+
+def test_step_record_fields(tmp_path):
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    ds = load_dataset(root)
+    store = RunStore(tmp_path / "run")
+    evaluate(
+        ds,
+        kit.TimeAgent,
+        store=store,
+        manifest=_manifest(ds, root, ProtocolConfig()),
+        progress=False,
+    )
+    record = store.read_episode("garden_1")
+    step = record["steps"][0]
+    assert step["frame"] == "frame_0'0.jpg" and step["expert_action"] == "[WAIT]"
+    assert set(step) >= {
+        "step",
+        "time_ms",
+        "time_s",
+        "prompt_hash",
+        "raw_reply",
+        "action",
+        "thought",
+        "subtask_states",
+        "correct",
+        "usage",
+        "notes",
+    }
+    assert record["subtask_quantity"] == 4 and record["t_stop_s"] == 7.0
+    assert record["usage"]["input_tokens"] == 10 * len(record["steps"])
+
+
+def test_error_episode_recorded_then_rerun(tmp_path):
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    ds = load_dataset(root)
+    manifest = _manifest(ds, root, ProtocolConfig())
+
+    def flaky(episode):
+        return kit.TimeAgent(episode, fail_at_ms=1000 if episode.id == "forest_1" else None)
+
+    store = RunStore(tmp_path / "run")
+    summary = evaluate(ds, flaky, store=store, manifest=manifest, progress=False)
+    assert summary.errors == 1 and summary.finished == 4 and summary.exit_code == 1
+    rows = {r["episode"]: r for r in store.read_results()}
+    assert rows["forest_1"]["error"].startswith("RuntimeError: backend down")
+    assert rows["forest_1"]["sr"] is None and rows["forest_1"]["ne_m"] is None
+    record = store.read_episode("forest_1")
+    assert record["score"] is None and len(record["steps"]) == 5
+    # The same run again: only the errored episode runs, and it now has exactly one line.
+    calls = []
+
+    def counting(episode):
+        calls.append(episode.id)
+        return kit.TimeAgent(episode)
+
+    store2 = RunStore(tmp_path / "run")
+    summary2 = evaluate(ds, counting, store=store2, manifest=manifest, progress=False)
+    assert calls == ["forest_1"] and summary2.errors == 0 and summary2.exit_code == 0
+    lines = store2.read_results()
+    assert sorted(r["episode"] for r in lines) == sorted(e.id for e in ds.episodes)
+    assert all(r["error"] is None for r in lines)
+
+
+def test_concurrency_runs_episodes_at_once(tmp_path):
+    root = kit.write_varied_dataset(tmp_path / "ds", n_copies=2)
+    ds = load_dataset(root)
+
+    class Slow(kit.TimeAgent):
+        async def act(self, observation):
+            await asyncio.sleep(0.01)
+            return await super().act(observation)
+
+    walls = {}
+    for n in (1, 10):
+        store = RunStore(tmp_path / f"run{n}")
+        t0 = time.monotonic()
+        evaluate(
+            ds,
+            Slow,
+            store=store,
+            concurrency=n,
+            progress=False,
+            manifest=_manifest(ds, root, ProtocolConfig()),
+        )
+        walls[n] = time.monotonic() - t0
+    assert walls[10] < walls[1] / 3

@@ -1,0 +1,170 @@
+"""The run folder: atomic records, torn-line repair, resume rules, manifest mismatch."""
+
+from __future__ import annotations
+
+import json
+
+import eval_testkit as kit
+import pytest
+
+from agrivln.data import dataset_fingerprint, load_dataset
+from agrivln.evaluation import (
+    RunMismatchError,
+    RunStore,
+    RunStoreError,
+    build_manifest,
+    compare_manifests,
+    evaluate,
+)
+from agrivln.protocol import ProtocolConfig
+
+
+def _manifest(ds, root, **overrides):
+    kwargs = dict(
+        dataset_path=root,
+        dataset_fingerprint=dataset_fingerprint(ds),
+        dataset_episodes=len(ds.episodes),
+        method="time-agent",
+        models={"llm": None, "vlm": "openai:m"},
+        protocol=ProtocolConfig(),
+        config={"seed": 0, "concurrency": 4},
+    )
+    kwargs.update(overrides)
+    return build_manifest(**kwargs)
+
+
+@pytest.fixture
+def finished_run(tmp_path):
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    ds = load_dataset(root)
+    store = RunStore(tmp_path / "run")
+    evaluate(ds, kit.TimeAgent, store=store, manifest=_manifest(ds, root), progress=False)
+    return ds, root, tmp_path / "run"
+
+
+def _count_agent():
+    made = []
+
+    def factory(episode):
+        made.append(episode.id)
+        return kit.TimeAgent(episode)
+
+    return made, factory
+
+
+def test_manifest_contents(finished_run):
+    _, root, run = finished_run
+    m = json.loads((run / "manifest.json").read_text())
+    assert m["schema"] == "agrivln.run/1" and m["status"] == "finished"
+    assert m["dataset"]["path"] == str(root.resolve()) and len(m["dataset"]["fingerprint"]) == 64
+    assert m["protocol"]["first_scan_ms"] == 2000 and m["protocol"]["name"] == "a2a"
+    assert m["agrivln_version"] and "git_revision" in m and m["finished_at"]
+
+
+def test_resume_runs_nothing_when_finished(finished_run):
+    ds, root, run = finished_run
+    made, factory = _count_agent()
+    before = (run / "results.jsonl").read_text()
+    summary = evaluate(
+        ds, factory, store=RunStore(run), manifest=_manifest(ds, root), progress=False
+    )
+    assert made == [] and summary.already_finished == 5 and summary.model_calls == 0
+    assert (run / "results.jsonl").read_text() == before
+
+
+def test_runtime_settings_do_not_block_resume(finished_run):
+    ds, root, run = finished_run
+    other = _manifest(ds, root, config={"seed": 0, "concurrency": 64, "limit": 2})
+    RunStore(run).open(other)  # no error
+
+
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ({"method": "other"}, "method"),
+        ({"models": {"llm": None, "vlm": "openai:bigger"}}, "models.vlm"),
+        ({"config": {"seed": 1, "concurrency": 4}}, "config.seed"),
+        ({"protocol": ProtocolConfig.preset("a2a-tara")}, "protocol.first_scan_ms"),
+        ({"dataset_fingerprint": "0" * 64}, "dataset.fingerprint"),
+    ],
+)
+def test_mismatch_refused_with_fields_named_then_forced(finished_run, change, field):
+    ds, root, run = finished_run
+    new = _manifest(ds, root, **change)
+    with pytest.raises(RunMismatchError) as info:
+        RunStore(run).open(new)
+    assert any(d.startswith(field) for d in info.value.differences)
+    assert field in str(info.value) and "--force" in str(info.value)
+    report = RunStore(run).open(new, force=True)
+    assert report.overrides and len(report.finished) == 5
+    assert json.loads((run / "manifest.json").read_text())["overrides"]
+
+
+def test_compare_ignores_prompt_hashes_when_unknown():
+    a = {"method": "x", "prompt_hashes": {}}
+    b = {"method": "x", "prompt_hashes": {"decision": "abc"}}
+    assert compare_manifests(a, b) == []
+    assert compare_manifests(dict(a, prompt_hashes={"decision": "old"}), b)
+
+
+def test_torn_last_line_is_repaired_and_episode_rerun(finished_run):
+    ds, root, run = finished_run
+    results = run / "results.jsonl"
+    lines = results.read_text().splitlines()
+    last = json.loads(lines[-1])
+    # Simulate a crash mid-append: the last line is cut and its record lost too.
+    (run / "episodes" / f"{last['episode']}.json").unlink()
+    results.write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:25])
+    made, factory = _count_agent()
+    store = RunStore(run)
+    report = store.open(_manifest(ds, root))
+    assert any("torn" in r for r in report.repairs)
+    evaluate(ds, factory, store=store, progress=False)
+    assert made == [last["episode"]]
+    rows = [json.loads(x) for x in results.read_text().splitlines()]
+    assert sorted(r["episode"] for r in rows) == sorted(e.id for e in ds.episodes)
+    assert rows[-1] == last
+
+
+def test_line_missing_but_record_present_is_rebuilt_not_rerun(finished_run):
+    ds, root, run = finished_run
+    results = run / "results.jsonl"
+    lines = results.read_text().splitlines()
+    results.write_text("\n".join(lines[:-1]) + "\n")
+    made, factory = _count_agent()
+    evaluate(ds, factory, store=RunStore(run), manifest=_manifest(ds, root), progress=False)
+    assert made == []
+    assert sorted(results.read_text().splitlines()) == sorted(lines)
+
+
+def test_line_without_scored_record_is_rerun_once(finished_run):
+    ds, root, run = finished_run
+    (run / "episodes" / "farm_2.json").write_text('{"episode": "farm_2", "score": nul')
+    made, factory = _count_agent()
+    evaluate(ds, factory, store=RunStore(run), manifest=_manifest(ds, root), progress=False)
+    assert made == ["farm_2"]
+    episodes = [json.loads(x)["episode"] for x in (run / "results.jsonl").read_text().splitlines()]
+    assert sorted(episodes) == sorted(e.id for e in ds.episodes)
+
+
+def test_unreadable_manifest_is_a_clear_error(tmp_path):
+    (tmp_path / "manifest.json").write_text("{broken")
+    with pytest.raises(RunStoreError, match="not valid JSON"):
+        RunStore(tmp_path).read_manifest()
+
+
+def test_records_are_written_atomically(finished_run, monkeypatch):
+    _, _, run = finished_run
+    store = RunStore(run)
+    before = (run / "episodes" / "farm_1.json").read_bytes()
+    import agrivln.evaluation._files as files
+
+    def boom(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(files.os, "replace", boom)
+    with pytest.raises(OSError):
+        files.write_json_atomic(run / "episodes" / "farm_1.json", {"episode": "farm_1"})
+    assert (run / "episodes" / "farm_1.json").read_bytes() == before
+    assert not list((run / "episodes").glob(".*.tmp"))
+    assert store.read_episode("farm_1")["score"] is not None

@@ -1,0 +1,221 @@
+"""The decision reader, case by case: real-looking replies, good and bad."""
+
+from __future__ import annotations
+
+import pytest
+
+from agrivln.actions import Action
+from agrivln.agents import StateChange, read_decision, read_state_changes
+
+F, L, R, S = Action.FORWARD, Action.LEFT_ROTATE, Action.RIGHT_ROTATE, Action.STOP
+
+# (reply, expected action, expected (subtask_no, old, new, keep) of the first change or None)
+CASES = [
+    # The paper's format, exactly.
+    (
+        "<thought>The crop row runs straight ahead.</thought> <action>[FORWARD]</action> "
+        "<state>Subtask NO.1 keeps state of doing</state>",
+        F,
+        (1, None, "doing", True),
+    ),
+    (
+        "<thought>The shed is right beside me now.</thought>\n<action>[LEFT ROTATE]</action>\n"
+        "<state>Subtask NO.2 changes from pending to doing</state>",
+        L,
+        (2, "pending", "doing", False),
+    ),
+    (
+        "<thought>I am at the door.</thought><action>[STOP]</action>"
+        "<state>Subtask NO.3 changes from doing to done</state>",
+        S,
+        (3, "doing", "done", False),
+    ),
+    # Case and spacing.
+    (
+        "<THOUGHT>ok</THOUGHT><ACTION> [right rotate] </ACTION><STATE>subtask no.1 keeps state of doing</STATE>",
+        R,
+        (1, None, "doing", True),
+    ),
+    ("< action >forward</ action >", F, None),
+    ("<action>[ Forward ]</action>", F, None),
+    ("<action>LEFT_ROTATE</action>", L, None),
+    ("<action>[RIGHT-ROTATE]</action>", R, None),
+    # Missing brackets and synonyms.
+    ("<action>turn left</action>", L, None),
+    ("<action>rotate right</action>", R, None),
+    ("<action>move forward</action>", F, None),
+    ("<action>halt</action>", S, None),
+    ("<action>Stop.</action>", S, None),
+    ("<action>[[FORWARD]]</action>", F, None),
+    ("<action>I choose [FORWARD]</action>", F, None),
+    # The tag beats words in the thought.
+    (
+        "<thought>I could turn left or stop, but the path continues.</thought><action>[FORWARD]</action>",
+        F,
+        None,
+    ),
+    (
+        "<thought>Not yet at the tree, so no [STOP]; [RIGHT ROTATE] later.</thought>"
+        "<action>[FORWARD]</action>",
+        F,
+        None,
+    ),
+    # A second action tag: the first readable one wins.
+    ("<action>[LEFT ROTATE]</action><action>[FORWARD]</action>", L, None),
+    ("<action>[WAIT]</action><action>[FORWARD]</action>", F, None),
+    ("<action>[FORWARD]</action> Next step: <action>[STOP]</action>", F, None),
+    # Prose outside the tags.
+    (
+        "Sure! Here is my answer.\n<thought>Path ahead.</thought>\n<action>[FORWARD]</action>\nHope this helps.",
+        F,
+        None,
+    ),
+    ("<thought>Path ahead.</thought>\nAction: [FORWARD]", F, None),
+    ("<thought>Path ahead.</thought>\nAction: turn right", R, None),
+    ("<thought>Path ahead.</thought> So the answer is [LEFT ROTATE].", L, None),
+    ("[FORWARD]", F, None),
+    ("forward", F, None),
+    ("STOP", S, None),
+    # Missing closing tags.
+    ("<thought>Path ahead.<action>[FORWARD]", F, None),
+    (
+        "<thought>Path ahead.</thought><action>[FORWARD]\n<state>Subtask NO.1 keeps state of doing",
+        F,
+        (1, None, "doing", True),
+    ),
+    (
+        "<action>[STOP]<state>Subtask NO.2 changes from doing to done</state>",
+        S,
+        (2, "doing", "done", False),
+    ),
+    # Code fences and markdown.
+    ("```\n<thought>x</thought>\n<action>[RIGHT ROTATE]</action>\n```", R, None),
+    ("**Action:** <action>**[FORWARD]**</action>", F, None),
+    # Reasoning-model think blocks are removed.
+    (
+        "<think>Maybe <action>[STOP]</action>? no.</think><thought>go</thought><action>[FORWARD]</action>",
+        F,
+        None,
+    ),
+    # Unreadable: no action.
+    ("", None, None),
+    ("   \n ", None, None),
+    ("<html><body><h1>502 Bad Gateway</h1></body></html>", None, None),
+    ("<thought>The row continues and the shed is still far away, so I will", None, None),
+    ("<thought>I should turn left now.</thought>", None, None),
+    ("<action>[WAIT]</action>", None, None),
+    ("<action>[BACKWARD]</action>", None, None),
+    ("<action></action>", None, None),
+    ("<action>turn left or forward</action>", None, None),
+    ("I am a language model and cannot see images.", None, None),
+    ("<answer>maybe</answer>", None, None),
+    # State sentences in other spellings.
+    (
+        "<action>[FORWARD]</action><state>Subtask 2 changes from pending to doing</state>",
+        F,
+        (2, "pending", "doing", False),
+    ),
+    (
+        "<action>[FORWARD]</action><state>Subtask NO. 2: pending -> doing</state>",
+        F,
+        (2, "pending", "doing", False),
+    ),
+    (
+        "<action>[FORWARD]</action><state>subtask #1 changed from in progress to completed</state>",
+        F,
+        (1, "doing", "done", False),
+    ),
+    (
+        "<action>[FORWARD]</action><state>Subtask NO.1 changes to done</state>",
+        F,
+        (1, None, "done", False),
+    ),
+    (
+        "<action>[FORWARD]</action><state>Subtask number 3 remains pending</state>",
+        F,
+        (3, None, "pending", True),
+    ),
+    (
+        "<action>[FORWARD]</action><state>Subtask NO.1 is still in progress</state>",
+        F,
+        (1, None, "doing", True),
+    ),
+    (
+        "<action>[FORWARD]</action>\nSubtask NO.1 changes from pending to doing",
+        F,
+        (1, "pending", "doing", False),
+    ),
+    ("<action>[FORWARD]</action><state>unchanged</state>", F, None),
+]
+
+
+@pytest.mark.parametrize(("reply", "action", "change"), CASES)
+def test_read_decision_table(reply: str, action: Action | None, change: tuple | None) -> None:
+    read = read_decision(reply)
+    assert read.action is action
+    if change is None:
+        assert read.changes == ()
+    else:
+        k, old, new, keep = change
+        assert read.changes[0] == StateChange(k, new, old, keep)
+
+
+def test_thought_is_kept_and_notes_explain_problems() -> None:
+    read = read_decision("<thought> Path ahead. </thought><action>[FORWARD]</action>")
+    assert read.thought == "Path ahead."
+    assert read.action_source == "tag"
+    assert read_decision("").notes == ("empty reply",)
+    two = read_decision("<action>[LEFT ROTATE]</action><action>[FORWARD]</action>")
+    assert any("first readable" in n for n in two.notes)
+    bad = read_decision("<action>[BACKWARD]</action>")
+    assert any("could be read" in n for n in bad.notes)
+
+
+def test_unreadable_state_tag_is_noted() -> None:
+    read = read_decision("<action>[FORWARD]</action><state>unchanged</state>")
+    assert read.changes == ()
+    assert any("state tag could not be read" in n for n in read.notes)
+
+
+def test_without_states_nothing_is_proposed() -> None:
+    read = read_decision(
+        "<action>[FORWARD]</action><state>Subtask NO.1 changes from pending to doing</state>",
+        with_states=False,
+    )
+    assert read.action is F and read.changes == ()
+
+
+def test_several_state_tags_keep_their_order() -> None:
+    read = read_decision(
+        "<action>[FORWARD]</action><state>Subtask NO.1 changes from doing to done</state>"
+        "<state>Subtask NO.2 changes from pending to doing</state>"
+    )
+    assert [c.subtask_no for c in read.changes] == [1, 2]
+
+
+def test_state_in_the_thought_is_not_a_proposal() -> None:
+    read = read_decision(
+        "<thought>Subtask NO.3 changes from pending to doing would be wrong.</thought>"
+        "<action>[FORWARD]</action><state>Subtask NO.1 keeps state of doing</state>"
+    )
+    assert read.changes == (StateChange(1, "doing", keep=True),)
+
+
+def test_a_100_kb_reply_is_read_quickly() -> None:
+    import time
+
+    reply = "<thought>" + "the row goes on " * 6500 + "</thought><action>[FORWARD]</action>"
+    assert len(reply) > 100_000
+    t0 = time.perf_counter()
+    assert read_decision(reply).action is F
+    garbage = "<" * 50_000 + "[" * 50_000 + "subtask " * 2000
+    assert read_decision(garbage).action is None
+    assert time.perf_counter() - t0 < 2.0
+
+
+def test_read_state_changes_in_plain_text() -> None:
+    text = "First subtask 1 changes from doing to done, then Subtask NO.2 keeps state of pending."
+    assert read_state_changes(text) == (
+        StateChange(1, "done", "doing"),
+        StateChange(2, "pending", keep=True),
+    )

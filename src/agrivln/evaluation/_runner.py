@@ -229,7 +229,7 @@ async def _run_one(
     }
     row = store.record_episode(record)
     if official_layout and score_record is not None and session is not None:
-        _write_official(store, episode, session, record["subtask_list"])
+        _write_official(store, episode, session, record)
     return row
 
 
@@ -309,10 +309,11 @@ def _step_record(
     }
 
 
-def _write_official(store: RunStore, episode: Episode, session: Any, subtask_list: list) -> None:
+def _write_official(store: RunStore, episode: Episode, session: Any, record: dict) -> None:
+    """The authors' predict.json, log.json, STL.json under ``RUN_DIR/official/<id>/``."""
     try:
         from agrivln.evaluation._official import write_official_episode
-    except ImportError:  # pragma: no cover - until the data engineer's module lands
+    except ImportError:  # pragma: no cover - the data engineer's module
         return
     answers = getattr(session, "answers", None)
     if answers is None:
@@ -321,7 +322,8 @@ def _write_official(store: RunStore, episode: Episode, session: Any, subtask_lis
         store.run_dir / "official" / episode.id,
         answers,
         getattr(session, "state_records", ()),
-        subtask_list,
+        record["subtask_list"] or None,
+        thoughts=[step["thought"] for step in record["steps"]],
     )
 
 

@@ -1,0 +1,178 @@
+"""``agrivln eval`` and ``agrivln report`` end to end against the local chat server."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "evaluation"))
+import eval_testkit as kit
+from typer.testing import CliRunner
+
+from agrivln.cli import app
+from agrivln.evaluation import rescore_official
+
+STL_REPLY = (
+    "<thought>two parts</thought><subtask_list>["
+    '{"step": 1, "subtask": "walk down the row", "start_condition": "always", '
+    '"end_condition": "at the gate"}, '
+    '{"step": 2, "subtask": "stop at the gate", "start_condition": "at the gate", '
+    '"end_condition": "stopped"}]</subtask_list>'
+)
+DECISION_REPLY = (
+    "<thought>the row goes on</thought> <action>[FORWARD]</action> "
+    "<state>Subtask NO.1 changes from pending to doing</state>"
+)
+
+
+def responder(request):
+    return DECISION_REPLY if request.image_urls else STL_REPLY
+
+
+@pytest.fixture
+def env(monkeypatch):
+    monkeypatch.setenv("OPENAI_API_KEY", "test-key")
+    monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
+
+
+def _eval(args):
+    return CliRunner().invoke(app, ["eval", *args], catch_exceptions=False)
+
+
+def _base(root, out, server, *extra):
+    return [
+        "--dataset",
+        str(root),
+        "--method",
+        "agrivln",
+        "--llm",
+        "openai:test-llm",
+        "--vlm",
+        "openai:test-vlm",
+        "--out",
+        str(out),
+        "--base-url",
+        server.url,
+        "--no-cache",
+        "--no-progress",
+        "--concurrency",
+        "3",
+        *extra,
+    ]
+
+
+def test_agrivln_run_official_layout_and_resume(tmp_path, chat_server, env):
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    out = tmp_path / "run"
+    chat_server.responder = responder
+    result = _eval(_base(root, out, chat_server, "--official-layout"))
+    assert result.exit_code == 0, result.output
+    rows = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
+    assert len(rows) == 5 and all(r["error"] is None for r in rows)
+    assert all(r["isr_total"] == 2 for r in rows)
+    assert sum(r["model_calls"] for r in rows) == chat_server.request_count
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["models"] == {"llm": "openai:test-llm", "vlm": "openai:test-vlm"}
+    assert manifest["prompt_hashes"] and manifest["status"] == "finished"
+    record = json.loads((out / "episodes" / "farm_1.json").read_text())
+    assert len(record["subtask_list"]) == 2 and record["agent"]["decomposition_raw_reply"]
+    assert record["steps"][0]["subtask_states"] == ["doing", "pending"]
+    assert record["steps"][0]["raw_reply"] == DECISION_REPLY
+    # The authors' tools score the official files exactly as the run did.
+    rescored = rescore_official(out / "official", root)
+    assert not rescored.problems
+    by_id = {r["episode"]: r for r in rows}
+    for item in rescored.scored:
+        for key, value in item.score.to_record().items():
+            assert by_id[item.episode][key] == value, (item.episode, key)
+    # Same command again: nothing is asked of the server.
+    chat_server.reset()
+    chat_server.responder = responder
+    again = _eval(_base(root, out, chat_server, "--official-layout"))
+    assert again.exit_code == 0, again.output
+    assert chat_server.request_count == 0
+    assert len((out / "results.jsonl").read_text().splitlines()) == 5
+
+
+def test_method_needing_vlm_without_it(tmp_path, env):
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    result = CliRunner().invoke(
+        app, ["eval", "--dataset", str(root), "--method", "vlm", "--out", str(tmp_path / "r")]
+    )
+    assert result.exit_code == 2
+    assert "--vlm" in result.output and "needs" in result.output
+
+
+def test_unknown_method_and_bad_protocol(tmp_path):
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    base = ["eval", "--dataset", str(root), "--out", str(tmp_path / "r")]
+    result = CliRunner().invoke(app, [*base, "--method", "nope"])
+    assert result.exit_code == 2 and "unknown method" in result.output
+    result = CliRunner().invoke(app, [*base, "--method", "random", "--protocol", "x"])
+    assert result.exit_code == 2 and "a2a-tara" in result.output
+
+
+def test_mismatch_refused_then_forced_and_filters(tmp_path):
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    out = tmp_path / "run"
+    base = ["--dataset", str(root), "--method", "random", "--out", str(out), "--no-progress"]
+    first = _eval([*base, "--scenes", "farm,forest", "--limit", "2"])
+    assert first.exit_code == 0, first.output
+    rows = (out / "results.jsonl").read_text().splitlines()
+    assert [json.loads(r)["episode"] for r in rows] == ["farm_1", "farm_2"]
+    refused = _eval([*base, "--seed", "7"])
+    assert refused.exit_code == 2
+    assert "config.seed: 0 -> 7" in refused.output and "--force" in refused.output
+    forced = _eval([*base, "--seed", "7", "--force", "--episodes", "village_1"])
+    assert forced.exit_code == 0, forced.output
+    assert len((out / "results.jsonl").read_text().splitlines()) == 3
+
+
+def test_dataset_problems_listed_and_counted(tmp_path):
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    (root / "farm_2" / "label.json").write_text('[{"action": "[JUMP]", "time_range": [0, 1]}]')
+    out = tmp_path / "run"
+    result = _eval(
+        ["--dataset", str(root), "--method", "random", "--out", str(out), "--no-progress"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "skipped" in result.output and "farm_2" in result.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["dataset"]["skipped"] >= 1 and manifest["dataset"]["episodes"] == 4
+
+
+def test_report_formats_from_run_folders(tmp_path):
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    runs = []
+    for seed in (1, 2):
+        out = tmp_path / f"run{seed}"
+        assert (
+            _eval(
+                [
+                    "--dataset",
+                    str(root),
+                    "--method",
+                    "random",
+                    "--out",
+                    str(out),
+                    "--seed",
+                    str(seed),
+                    "--no-progress",
+                ]
+            ).exit_code
+            == 0
+        )
+        runs.append(str(out))
+    runner = CliRunner()
+    md = runner.invoke(app, ["report", *runs])
+    assert (
+        md.exit_code == 0 and "subtask >= 3 SR" in md.output and "Protocol preset: a2a" in md.output
+    )
+    for fmt, marker in (("csv", "table,method"), ("json", '"tables"'), ("latex", "\\toprule")):
+        res = runner.invoke(app, ["report", *runs, "--format", fmt, "--by", "scene"])
+        assert res.exit_code == 0 and marker in res.output, res.output
+    bad = runner.invoke(app, ["report", str(tmp_path / "nothing")])
+    assert bad.exit_code == 2 and "manifest.json" in bad.output

@@ -76,16 +76,17 @@ def check(
     raise typer.Exit(1 if dataset.errors else 0)
 
 
-def _summary_row(table, name: str, summary, unit: str, digits: int = 1) -> None:
+def _summary_row(table, name: str, summary, digits: int = 1, whole: bool = False) -> None:
     if summary.n == 0:
         table.add_row(name, "0", "-", "-", "-")
         return
+    ends = 0 if whole else digits
     table.add_row(
         name,
         str(summary.n),
-        f"{summary.min:.{digits}f}{unit}",
-        f"{summary.mean:.{digits}f}{unit}",
-        f"{summary.max:.{digits}f}{unit}",
+        f"{summary.min:.{ends}f}",
+        f"{summary.mean:.{digits}f}",
+        f"{summary.max:.{ends}f}",
     )
 
 
@@ -103,9 +104,9 @@ def print_stats(stats, console) -> None:
     figures = Table(title="Figures")
     for column in ("figure", "n", "min", "mean", "max"):
         figures.add_column(column, justify="left" if column == "figure" else "right")
-    _summary_row(figures, "instruction (words)", stats.instruction_words, "")
-    _summary_row(figures, "trajectory length (m)", stats.length_m, "", 2)
-    _summary_row(figures, "duration T_stop (s)", stats.duration_s, "", 1)
+    _summary_row(figures, "instruction (words)", stats.instruction_words, 1, whole=True)
+    _summary_row(figures, "trajectory length (m)", stats.length_m, 2)
+    _summary_row(figures, "duration T_stop (s)", stats.duration_s, 1)
     console.print(figures)
     if stats.length_missing:
         console.print(f"{stats.length_missing} episode(s) have no 'length'.")

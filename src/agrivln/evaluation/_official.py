@@ -420,7 +420,7 @@ def rescore_official(
             None if official.subtask_list is None else len(official.subtask_list),
             config,
         )
-        if episode.length_m is None:
+        if episode.length_m is None and score.outcome != "no_stop":
             result.warnings.append(
                 f"info.json of {episode.id} has no 'length': scored with the walking-speed rule "
                 f"(NE = F_left x {config.walking_speed_mps} m/s)"

@@ -1,0 +1,186 @@
+"""``agrivln data check|stats|frames`` and ``agrivln rescore`` through typer's CliRunner."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+import factory
+from agrivln.actions import Action
+from agrivln.cli import app
+from agrivln.evaluation._official import write_official_episode
+from agrivln.protocol import Answer, StateRecord
+
+ENV = {"COLUMNS": "200", "NO_COLOR": "1"}
+
+
+@pytest.fixture
+def runner() -> CliRunner:
+    return CliRunner()
+
+
+def invoke(runner, *args):
+    return runner.invoke(app, [str(a) for a in args], env=ENV)
+
+
+def test_check_clean_dataset(runner, episode_factory):
+    episode_factory("farm_1")
+    result = invoke(runner, "data", "check", episode_factory.root)
+    assert result.exit_code == 0, result.output
+    assert (
+        "1 episode(s) loaded, 0 skipped; 0 error(s), 0 warning(s) (protocol a2a)" in result.output
+    )
+
+
+def test_check_reports_every_problem(runner, episode_factory):
+    episode_factory("farm_1")
+    episode_factory("farm_2", labels=[("[FORWARD]", 0, 3), ("[STOP]", 3.5, 4)])
+    episode_factory("farm_3", length=None)
+    result = invoke(runner, "data", "check", episode_factory.root)
+    assert result.exit_code == 1
+    assert (
+        "error: label.json of farm_2: interval 0 ends at 3.0 but interval 1 starts at 3.5 "
+        "(intervals must touch: make interval 1 start at 3.0)" in result.output
+    )
+    assert "warning: info.json of farm_3: has no 'length'" in result.output
+    assert "2 episode(s) loaded, 1 skipped; 1 error(s), 1 warning(s)" in result.output
+
+
+def test_check_json_and_protocol(runner, episode_factory):
+    # T_stop 5.8 s: frames up to 5.8 suffice for a2a-tara but not for a2a.
+    folder = episode_factory("farm_1", labels=[("[FORWARD]", 0, 5.8), ("[STOP]", 5.8, 6)])
+    for name in ("frame_6'0.jpg", "frame_6'2.jpg"):
+        (folder / "frames" / name).unlink()
+    result = invoke(runner, "data", "check", episode_factory.root, "--json")
+    assert result.exit_code == 1
+    (problem,) = json.loads(result.output)
+    assert problem["episode"] == "farm_1" and problem["location"] == "frame 6'0"
+    assert problem["severity"] == "error" and "missing" in problem["message"]
+    tara = invoke(runner, "data", "check", episode_factory.root, "--json", "--protocol", "a2a-tara")
+    assert tara.exit_code == 0 and json.loads(tara.output) == []
+    bad = invoke(runner, "data", "check", episode_factory.root, "--protocol", "nope")
+    assert bad.exit_code == 2 and "unknown protocol preset 'nope'" in bad.output
+
+
+def test_check_missing_folder(runner, tmp_path):
+    result = invoke(runner, "data", "check", tmp_path / "nowhere")
+    assert result.exit_code == 2 and "does not exist" in result.output
+
+
+def test_stats_tables_and_json(runner, episode_factory):
+    episode_factory("farm_1", instruction="go to the barn", info_extra={"subtask_quantity": 2})
+    episode_factory(
+        "forest_2", instruction="walk along the row and stop", info_extra={"subtask_quantity": 3}
+    )
+    result = invoke(runner, "data", "stats", episode_factory.root)
+    assert result.exit_code == 0, result.output
+    out = result.output
+    for text in (
+        "Episodes per scene (2 in all)",
+        "farm",
+        "forest",
+        "instruction (words)",
+        "Subtask quantity",
+    ):
+        assert text in out
+    assert "| # 1" in out or "# 1" in out  # the text histogram
+    assert "[FORWARD]" in out and "71.4%" in out  # 10 of 14 labelled seconds
+    data = json.loads(invoke(runner, "data", "stats", episode_factory.root, "--json").output)
+    assert data["episodes_per_scene"] == {"farm": 1, "forest": 1}
+    assert data["instruction_words"]["mean"] == 5.0
+    assert data["subtask_quantity"] == {"2": 1, "3": 1}
+
+
+def test_frames_command(runner, episode_factory):
+    folder = episode_factory("farm_1", frames=False, labels=[("[FORWARD]", 0, 1), ("[STOP]", 1, 2)])
+    factory.write_video(folder, fps=10.0, n_frames=12)  # 1.2 s -> 0.0 .. 1.2: 7 frames
+    result = invoke(runner, "data", "frames", episode_factory.root, "--size", "32x18")
+    assert result.exit_code == 0, result.output
+    assert "1 video(s): 7 frame(s) written, 0 already present, at 32x18" in result.output
+    assert sorted(p.name for p in (folder / "frames").iterdir())[:2] == [
+        "frame_0'0.jpg",
+        "frame_0'2.jpg",
+    ]
+    again = invoke(runner, "data", "frames", episode_factory.root, "--size", "32x18")
+    assert "0 frame(s) written, 7 already present" in again.output
+
+
+@pytest.mark.parametrize("size", ["640", "640x", "0x360", "big"])
+def test_frames_bad_size(runner, episode_factory, size):
+    result = invoke(runner, "data", "frames", episode_factory.root, "--size", size)
+    assert result.exit_code == 2
+    assert "WIDTHxHEIGHT" in result.output
+
+
+def _runs(episode_factory):
+    for name in ("farm_1", "garden_2"):
+        episode_factory(name, frames=False, info_extra={"subtask_quantity": 2})
+    runs = episode_factory.root.parent / "runs" / "exp"
+    expert = [
+        Action.LEFT_ROTATE if 3000 <= t < 4000 else Action.FORWARD for t in range(0, 6000, 200)
+    ]
+    states = [StateRecord(0, ("pending", "pending")), StateRecord(2000, ("done", "doing"))]
+    # farm_1: perfect, stops at 6.0 -> SR 1, NE 0, ISR 2/2.
+    perfect = [Answer(t, a) for t, a in zip(range(0, 6000, 200), expert, strict=True)]
+    perfect += [Answer(6000, Action.STOP)] * 1
+    write_official_episode(runs / "farm_1", perfect, states, ["a", "b"])
+    # garden_2: right until 1.8, STOP at 2.0 -> stop, NE 3/5 x 7 = 4.2, SR 0, ISR 1/2 (record 2.0).
+    early = [Answer(t, Action.FORWARD) for t in range(0, 2000, 200)] + [Answer(2000, Action.STOP)]
+    write_official_episode(runs / "garden_2", early, states, ["a", "b"])
+    return runs
+
+
+def test_rescore_table_and_output(runner, episode_factory, tmp_path):
+    runs = _runs(episode_factory)
+    out = tmp_path / "rescored.jsonl"
+    result = invoke(runner, "rescore", runs, "--dataset", episode_factory.root, "--output", out)
+    assert result.exit_code == 0, result.output
+    text = result.output
+    assert "protocol a2a" in text
+    assert "0.500" in text and "2.100" in text and "1.50 / 2.00" in text  # all
+    assert "subtasks 2" in text and "garden" in text
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert rows == [
+        {
+            "episode": "farm_1",
+            "outcome": "stop",
+            "sr": 1,
+            "ne_m": 0.0,
+            "stop_time_s": 6.0,
+            "isr_done": 2,
+            "isr_total": 2,
+        },
+        {
+            "episode": "garden_2",
+            "outcome": "stop",
+            "sr": 0,
+            "ne_m": 4.2,
+            "stop_time_s": 2.0,
+            "isr_done": 1,
+            "isr_total": 2,
+        },
+    ]
+    # Without --output only the table is printed.
+    assert invoke(runner, "rescore", runs, "--dataset", episode_factory.root).exit_code == 0
+
+
+def test_rescore_broken_folder_exit_status(runner, episode_factory, tmp_path):
+    runs = _runs(episode_factory)
+    (runs / "garden_2" / "predict.json").write_text('[{"time": "0\'0", "action": "[JUMP]"}]')
+    out = tmp_path / "rows.jsonl"
+    result = invoke(runner, "rescore", runs, "--dataset", episode_factory.root, "--output", out)
+    assert result.exit_code == 1
+    assert (
+        "error: predict.json of garden_2: entry 0 (time 0'0) has action '[JUMP]'" in result.output
+    )
+    assert [json.loads(line)["episode"] for line in out.read_text().splitlines()] == ["farm_1"]
+
+
+def test_rescore_bad_arguments(runner, episode_factory, tmp_path):
+    result = invoke(runner, "rescore", tmp_path / "none", "--dataset", episode_factory.root)
+    assert result.exit_code == 2 and "does not exist" in result.output
+    runs = _runs(episode_factory)
+    result = invoke(runner, "rescore", runs, "--dataset", tmp_path / "nodata")
+    assert result.exit_code == 2 and "does not exist" in result.output

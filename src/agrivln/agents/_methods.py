@@ -60,6 +60,11 @@ class _BaseAgent:
         """The version of every prompt template this method uses, by name."""
         return {name: load_prompt(name).version for name in self._prompt_names}
 
+    @property
+    def start_usage(self) -> Usage:
+        """The usage of the calls made by :meth:`start` (the decomposition)."""
+        return self.decomposition.usage if self.decomposition else NO_USAGE
+
     def _require_started(self) -> None:
         if self.instruction is None:
             raise RuntimeError(f"{type(self).__name__}.act called before start(instruction)")
@@ -93,7 +98,7 @@ class _BaseAgent:
             "fallback_reason": dec.fallback_reason if dec else None,
             "prompt_hashes": self.prompt_hashes,
             "prompt_versions": self.prompt_versions,
-            "start_usage": _usage_record(dec.usage if dec else NO_USAGE),
+            "start_usage": _usage_record(self.start_usage),
             "final_states": list(stl.states) if stl else None,
             "state_changes_applied": applied,
             "state_changes_rejected": stl.rejected_count() if stl else 0,

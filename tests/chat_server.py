@@ -310,7 +310,9 @@ class ChatServer:
         httpd.daemon_threads = True
         self._httpd = httpd
         self.port = httpd.server_address[1]
-        self._thread = threading.Thread(target=httpd.serve_forever, name="chat-server", daemon=True)
+        self._thread = threading.Thread(
+            target=httpd.serve_forever, args=(0.02,), name="chat-server", daemon=True
+        )
         self._thread.start()
         return self
 

@@ -1,0 +1,222 @@
+"""The response cache: key coverage, replay at zero cost, what is never stored, corruption, processes."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import io
+import json
+import multiprocessing
+import sqlite3
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from agrivln.models import (
+    ChatReply,
+    GenerationConfig,
+    Message,
+    ModelSettings,
+    ModelUnavailableError,
+    ResponseCache,
+    Usage,
+    cache_key,
+    load_model,
+)
+from chat_server import Fault, Reply
+
+
+def png(seed: int = 0) -> bytes:
+    rng = np.random.default_rng(seed)
+    buf = io.BytesIO()
+    Image.fromarray(rng.integers(0, 255, (24, 32, 3), dtype=np.uint8)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+BASE = dict(
+    kind="openai",
+    base_url="http://127.0.0.1:1/v1",
+    model="gpt-4.1-mini",
+    config=GenerationConfig(),
+    messages=[Message("system", "rules"), Message("user", "go", (png(0), png(1)))],
+    extra={"image_max_side_px": 1024},
+)
+
+
+def variants():
+    img = bytearray(png(1))
+    img[len(img) // 2] ^= 1
+    msgs = BASE["messages"]
+    yield "kind", {"kind": "vllm"}
+    yield "base_url", {"base_url": "http://127.0.0.1:2/v1"}
+    yield "model", {"model": "gpt-4.1"}
+    for name, value in [
+        ("temperature", 0.7),
+        ("max_tokens", 10),
+        ("top_p", 0.5),
+        ("seed", 1),
+        ("stop", ("x",)),
+    ]:
+        yield name, {"config": dataclasses.replace(GenerationConfig(), **{name: value})}
+    yield "system text", {"messages": [Message("system", "rules!"), msgs[1]]}
+    yield "user text", {"messages": [msgs[0], Message("user", "go ", msgs[1].images)]}
+    yield "role", {"messages": [Message("user", "rules"), msgs[1]]}
+    yield "image byte", {"messages": [msgs[0], Message("user", "go", (png(0), bytes(img)))]}
+    yield "image order", {"messages": [msgs[0], Message("user", "go", (png(1), png(0)))]}
+    yield "image dropped", {"messages": [msgs[0], Message("user", "go", (png(0),))]}
+    yield "extra message", {"messages": [*msgs, Message("assistant", "")]}
+    yield "image size cap", {"extra": {"image_max_side_px": 512}}
+
+
+def test_key_changes_with_every_input():
+    base = cache_key(**BASE)
+    assert base == cache_key(**BASE)
+    seen = {base}
+    for name, change in variants():
+        key = cache_key(**{**BASE, **change})
+        assert key not in seen, name
+        seen.add(key)
+
+
+def settings(server, tmp_path, **kw) -> ModelSettings:
+    return ModelSettings(
+        base_url=server.url,
+        api_key="sk-test",
+        cache_path=tmp_path / "cache.sqlite",
+        backoff_base_s=0.005,
+        **kw,
+    )
+
+
+def test_replay_makes_no_request_and_costs_nothing(chat_server, tmp_path):
+    chat_server.responder = lambda req: Reply(
+        f"answer to {req.text}", prompt_tokens=1000, completion_tokens=100
+    )
+    work = [[Message("user", f"q{i}", (png(i),))] for i in range(5)]
+
+    async def run(model):
+        return await asyncio.gather(*(model.chat(m) for m in work))
+
+    first = asyncio.run(run(load_model("openai:gpt-4.1-mini", settings(chat_server, tmp_path))))
+    assert chat_server.request_count == 5
+    assert all(not r.cached and r.usage.cost_usd > 0 for r in first)
+    second = asyncio.run(run(load_model("openai:gpt-4.1-mini", settings(chat_server, tmp_path))))
+    assert chat_server.request_count == 5
+    assert [r.text for r in second] == [r.text for r in first]
+    total = sum((r.usage for r in second), Usage(calls=0))
+    assert total.cost_usd == 0.0 and total.cache_hits == 5 and total.calls == 5
+    assert all(r.cached and r.attempts == 0 for r in second)
+    assert total.input_tokens == 5000  # the original call's tokens are kept for the record
+
+
+def test_different_setting_misses(chat_server, tmp_path):
+    model = load_model("vllm:m", settings(chat_server, tmp_path))
+    msgs = [Message("user", "q")]
+    asyncio.run(model.chat(msgs))
+    asyncio.run(model.chat(msgs, config=GenerationConfig(temperature=0.5)))
+    asyncio.run(model.chat(msgs))
+    assert chat_server.request_count == 2
+
+
+def test_length_and_empty_and_errors_are_never_cached(chat_server, tmp_path):
+    model = load_model("vllm:m", settings(chat_server, tmp_path, max_retries=0))
+    msgs = [Message("user", "q")]
+    chat_server.push(Fault.length("[FOR"), Fault.length("[FOR"))
+    assert asyncio.run(model.chat(msgs)).finish_reason == "length"
+    assert asyncio.run(model.chat(msgs)).finish_reason == "length"
+    assert chat_server.request_count == 2
+    chat_server.push(Fault.status(500))
+    with pytest.raises(ModelUnavailableError):
+        asyncio.run(model.chat(msgs))
+    assert asyncio.run(model.chat(msgs)).text == "[FORWARD]"
+    assert chat_server.request_count == 4
+    cache = ResponseCache(tmp_path / "other.sqlite")
+    assert not cache.put_sync("k", ChatReply(text="  "))
+    assert not cache.put_sync("k", ChatReply(text="x", finish_reason="length"))
+    assert cache.put_sync("k", ChatReply(text="x"))
+    assert len(cache) == 1
+
+
+def test_corrupt_file_is_a_warning_and_a_miss(chat_server, tmp_path):
+    path = tmp_path / "cache.sqlite"
+    path.write_bytes(b"this is not a database, just garbage " * 100)
+    model = load_model("vllm:m", settings(chat_server, tmp_path))
+    with pytest.warns(RuntimeWarning, match="continuing without the cache"):
+        reply = asyncio.run(model.chat([Message("user", "q")]))
+    assert reply.text == "[FORWARD]" and not reply.cached
+    asyncio.run(model.chat([Message("user", "q")]))
+    assert chat_server.request_count == 2
+
+
+def test_corrupt_entry_is_a_warning_and_a_miss(tmp_path):
+    path = tmp_path / "c.sqlite"
+    cache = ResponseCache(path)
+    assert cache.put_sync("good", ChatReply(text="fine"))
+    cache.close()
+    with sqlite3.connect(path) as conn:
+        conn.execute("INSERT INTO responses VALUES ('bad', '{\"text\": ', 0)")
+        conn.execute("INSERT INTO responses VALUES ('wrong', '{\"text\": 42}', 0)")
+    cache = ResponseCache(path)
+    assert cache.get_sync("good").text == "fine"
+    for key in ("bad", "wrong"):
+        with pytest.warns(RuntimeWarning, match="corrupt"):
+            assert cache.get_sync(key) is None
+    assert cache.put_sync("bad", ChatReply(text="repaired"))
+    assert cache.get_sync("bad").text == "repaired"
+
+
+def test_unwritable_location_is_a_warning(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    cache = ResponseCache(blocker / "sub" / "c.sqlite")
+    with pytest.warns(RuntimeWarning):
+        assert cache.get_sync("k") is None
+    assert not cache.put_sync("k", ChatReply(text="x"))
+
+
+def _writer(path: str, worker: int, n: int, queue) -> None:
+    cache = ResponseCache(path)
+    errors = 0
+    for i in range(n):
+        key = f"key{i}"
+        try:
+            cache.put_sync(key, ChatReply(text=f"w{worker}-{i}", usage=Usage(input_tokens=i)))
+            got = cache.get_sync(key)
+            if got is None or not got.text.endswith(f"-{i}"):
+                errors += 1
+        except Exception:
+            errors += 1
+    queue.put(errors)
+
+
+def test_two_processes_write_the_same_keys(tmp_path):
+    path = str(tmp_path / "shared.sqlite")
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    procs = [ctx.Process(target=_writer, args=(path, w, 150, queue)) for w in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(30)
+    assert [p.exitcode for p in procs] == [0, 0]
+    assert [queue.get(timeout=5), queue.get(timeout=5)] == [0, 0]
+    cache = ResponseCache(path)
+    assert len(cache) == 150
+    for i in range(150):
+        assert cache.get_sync(f"key{i}").text in {f"w0-{i}", f"w1-{i}"}
+    with sqlite3.connect(path) as conn:
+        assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+        value = conn.execute("SELECT value FROM responses LIMIT 1").fetchone()[0]
+    assert json.loads(value)["usage"]["input_tokens"] >= 0  # JSON values, no pickle
+
+
+def test_many_tasks_share_one_cache(tmp_path):
+    cache = ResponseCache(tmp_path / "c.sqlite")
+
+    async def run():
+        await asyncio.gather(*(cache.put(f"k{i}", ChatReply(text=str(i))) for i in range(40)))
+        return await asyncio.gather(*(cache.get(f"k{i}") for i in range(40)))
+
+    replies = asyncio.run(run())
+    assert [r.text for r in replies] == [str(i) for i in range(40)]

@@ -1,9 +1,40 @@
-"""Command group (filled in by its owner)."""
+"""``agrivln view``: the static HTML viewer of run folders."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import typer
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to ``app``."""
+    """Add ``view`` to ``app``."""
+
+    @app.command("view")
+    def view(
+        run_dirs: list[Path] = typer.Argument(
+            ...,
+            help="One or more run folders (written by `agrivln eval`); two are compared side by side.",
+        ),
+        out: Path | None = typer.Option(
+            None,
+            "--out",
+            help="Folder to write the site into (default: RUN_DIR/site of the first run).",
+        ),
+        open_browser: bool = typer.Option(
+            False, "--open", help="Open the site in the default browser."
+        ),
+    ) -> None:
+        """Write a self-contained HTML site of runs: tables, charts, and every episode step by step."""
+        from agrivln.report import RunFolderError, render_site
+
+        try:
+            index = render_site(run_dirs, out)
+        except RunFolderError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(2) from None
+        typer.echo(f"wrote {index}")
+        if open_browser:
+            import webbrowser
+
+            webbrowser.open(index.resolve().as_uri())

@@ -1,0 +1,730 @@
+"""The static HTML viewer of run folders: a run page, one page per episode, compare pages.
+
+``render_site(run_dirs, out_dir)`` reads only run folders (``manifest.json``,
+``episodes/*.json``, ``results.jsonl``) and the frames their steps name, and writes a site
+that works from ``file://``: the stylesheet and script are copied next to the pages, frames
+are downscaled into ``frames/``, nothing is fetched from anywhere. Every piece of text from a
+record is escaped (HTML, or JSON with ``<``, ``>`` and ``&`` written as ``\\u`` escapes), and
+the page script only ever sets ``textContent``.
+
+Site layout, one run: ``index.html``, ``episodes/<id>.html``. Several runs: ``index.html``
+(the comparison), ``run-<k>/index.html``, ``run-<k>/episodes/<id>.html`` and
+``compare/<id>.html`` for the episodes the first two runs share.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import shutil
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from html import escape
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from agrivln.report import _svg
+from agrivln.report._run_folder import RunFolder, read_run
+
+__all__ = ["render_site"]
+
+_ABBREV = {
+    "[FORWARD]": "FWD",
+    "[LEFT ROTATE]": "LEFT",
+    "[RIGHT ROTATE]": "RIGHT",
+    "[STOP]": "STOP",
+    "[WAIT]": "WAIT",
+}
+_SAFE = re.compile(r"[^A-Za-z0-9_.-]")
+KEY_HELP = (
+    "<kbd>←</kbd> <kbd>→</kbd> step · <kbd>Home</kbd> <kbd>End</kbd> · "
+    "<kbd>[</kbd> <kbd>]</kbd> or <kbd>p</kbd> <kbd>n</kbd> episode · <kbd>u</kbd> up"
+)
+
+
+def _page_name(episode_id: str) -> str:
+    return _SAFE.sub("_", episode_id) + ".html"
+
+
+def _json_script(data: Any, css_class: str) -> str:
+    # Inside <script>, only "</" could end the element; escaping < > & makes that impossible.
+    text = json.dumps(data, ensure_ascii=False).replace("<", "\\u003c").replace(">", "\\u003e")
+    text = text.replace("&", "\\u0026")
+    return f'<script type="application/json" class="{css_class}">{text}</script>'
+
+
+def _fmt(value: Any, digits: int = 2) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return escape(str(value))
+
+
+def _abbrev(action: Any) -> str:
+    if action is None:
+        return "—"
+    return _ABBREV.get(str(action), str(action)[:8])
+
+
+@dataclass
+class _FrameCopier:
+    """Downscaled JPEG copies of frames inside the site, made once per source file."""
+
+    site: Path
+    width_px: int = 320
+    quality: int = 75
+
+    def url(self, source: Path | None, depth: int) -> str | None:
+        """The frame's address relative to a page ``depth`` folders below the site root."""
+        if source is None:
+            return None
+        digest = hashlib.sha1(str(source.parent.resolve()).encode()).hexdigest()[:10]
+        rel = f"frames/{digest}/{_SAFE.sub('-', source.stem)}.jpg"
+        dest = self.site / rel
+        if not dest.exists() and not self._copy(source, dest):
+            return None
+        return "../" * depth + rel
+
+    def _copy(self, source: Path, dest: Path) -> bool:
+        from PIL import Image, UnidentifiedImageError
+
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            with Image.open(source) as img:
+                img.draft("RGB", (self.width_px, self.width_px))  # JPEG: decode at reduced size
+                img = img.convert("RGB")
+                if img.width > self.width_px:
+                    height = max(1, round(img.height * self.width_px / img.width))
+                    img = img.resize((self.width_px, height), Image.Resampling.BILINEAR)
+                tmp = dest.with_suffix(".tmp")
+                img.save(tmp, format="JPEG", quality=self.quality)
+                tmp.replace(dest)
+            return True
+        except (OSError, UnidentifiedImageError, ValueError):
+            return False
+
+
+def _page(title: str, body: str, depth: int, attrs: dict[str, str] | None = None) -> str:
+    up = "../" * depth
+    extra = "".join(f' data-{k}="{escape(v)}"' for k, v in (attrs or {}).items() if v)
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        '<meta name="viewport" content="width=device-width, initial-scale=1">'
+        '<meta http-equiv="Content-Security-Policy" content="default-src \'self\'; '
+        "img-src 'self' data:; script-src 'self'; style-src 'self' 'unsafe-inline'\">"
+        f"<title>{escape(title)}</title>"
+        f'<link rel="stylesheet" href="{up}assets/viewer.css">'
+        f'<script src="{up}assets/viewer.js"></script></head>'
+        f"<body{extra}>{body}</body></html>\n"
+    )
+
+
+def _header(title: str, links: Sequence[tuple[str, str]], keys: bool) -> str:
+    nav = " ".join(f'<a href="{escape(href)}">{escape(text)}</a>' for text, href in links if href)
+    help_ = f'<span class="keys">{KEY_HELP}</span>' if keys else ""
+    return f'<header class="top"><h1>{escape(title)}</h1><nav>{nav}</nav>{help_}</header>'
+
+
+# ----------------------------------------------------------------------------- tables
+
+
+def _agg_cells(rows: Sequence[dict[str, Any]]) -> str:
+    from agrivln.protocol import aggregate
+
+    agg = aggregate(rows)
+    errors = sum(1 for r in rows if r.get("error"))
+    title = f"{agg.n} scored" + (f", {errors} errors" if errors else "")
+    return (
+        f'<td title="{title}">{_fmt(agg.sr)}</td><td>{_fmt(agg.ne_m)}</td>'
+        f"<td>{escape(agg.isr_text())}</td><td>{agg.n}</td>"
+    )
+
+
+def _grouped_table(
+    caption: str, runs: Sequence[RunFolder], rows_of: dict[int, list], by: str
+) -> str:
+    from agrivln.protocol import group_rows
+
+    groups: list[str] = []
+    per_run = []
+    for k in range(len(runs)):
+        grouped = group_rows(rows_of[k], by=by)  # type: ignore[arg-type]
+        per_run.append(grouped)
+        groups.extend(g for g in grouped if g not in groups)
+    if by != "scene":
+        groups = [g for g in ("1", "2", "3", "3+", "4+", "unknown") if g in groups]
+    labels = {"2": "subtask = 2", "3": "subtask = 3", "3+": "subtask ≥ 3", "4+": "subtask ≥ 4"}
+    head1 = "".join(f'<th colspan="4">{escape(labels.get(g, g))}</th>' for g in [*groups, "all"])
+    head2 = "<th>SR</th><th>NE</th><th>ISR</th><th>n</th>" * (len(groups) + 1)
+    body = []
+    for k, run in enumerate(runs):
+        cells = "".join(_agg_cells(per_run[k].get(g, [])) for g in groups)
+        body.append(
+            f'<tr><td class="text">{escape(run.label)}</td>{cells}{_agg_cells(rows_of[k])}</tr>'
+        )
+    return (
+        f'<table class="report"><caption>{escape(caption)}</caption>'
+        f'<thead><tr><th rowspan="2" class="text">method</th>{head1}</tr><tr>{head2}</tr></thead>'
+        f"<tbody>{''.join(body)}</tbody></table>"
+    )
+
+
+def _scene_table(run: RunFolder, rows: Sequence[dict[str, Any]]) -> str:
+    from agrivln.protocol import group_rows
+
+    body = []
+    for scene, group in group_rows(rows, by="scene").items():
+        words = [
+            r["instruction_words"] for r in group if isinstance(r.get("instruction_words"), int)
+        ]
+        mean_words = sum(words) / len(words) if words else None
+        body.append(
+            f'<tr><td class="text">{escape(scene)}</td>{_agg_cells(group)}<td>{_fmt(mean_words, 1)}</td></tr>'
+        )
+    return (
+        '<table class="report"><caption>By scene</caption><thead><tr><th class="text">scene</th>'
+        "<th>SR</th><th>NE</th><th>ISR</th><th>n</th><th>words</th></tr></thead>"
+        f"<tbody>{''.join(body)}</tbody></table>"
+    )
+
+
+def _tables(runs: Sequence[RunFolder], rows_of: dict[int, list]) -> str:
+    from agrivln.protocol import subtask_quantity
+
+    sources = {subtask_quantity(r)[1] for k in rows_of for r in rows_of[k]}
+    note = ""
+    if sources - {"dataset"}:
+        note = (
+            '<p class="muted">Some episodes have no subtask quantity in the dataset; they are '
+            "grouped by the length of the agent's own subtask list (or as unknown).</p>"
+        )
+    parts = [
+        _grouped_table("Comparison (the paper's layout)", runs, rows_of, "subtasks"),
+        _grouped_table("By subtask quantity", runs, rows_of, "subtasks4"),
+    ]
+    if len(runs) == 1:
+        parts.append(_scene_table(runs[0], rows_of[0]))
+    protocols = sorted({str((r.manifest.get("protocol") or {}).get("name", "?")) for r in runs})
+    return (
+        f'<div class="tables">{"".join(parts)}</div>{note}'
+        f'<p class="muted">Protocol preset: {escape(", ".join(protocols))}. '
+        "SR and NE are means over scored episodes; ISR is mean done / mean subtasks; "
+        "errored episodes are counted apart, never scored.</p>"
+    )
+
+
+def _charts(runs: Sequence[RunFolder], rows_of: dict[int, list]) -> str:
+    from agrivln.protocol import aggregate, group_rows
+
+    out = []
+    for by, title in (("scene", "SR by scene"), ("subtasks4", "SR by subtask quantity")):
+        grouped = [group_rows(rows_of[k], by=by) for k in range(len(runs))]  # type: ignore[arg-type]
+        cats: list[str] = []
+        for g in grouped:
+            cats.extend(c for c in g if c not in cats)
+        series = [
+            (run.label, [aggregate(grouped[k].get(c, [])).sr for c in cats])
+            for k, run in enumerate(runs)
+        ]
+        notes = [f"n={sum(aggregate(g.get(c, [])).n for g in grouped)}" for c in cats]
+        out.append(_svg.bar_chart(title, cats, series, max_value=1.0, notes=notes))
+    grouped = [group_rows(rows_of[k], by="scene") for k in range(len(runs))]
+    cats = list(dict.fromkeys(c for g in grouped for c in g))
+    series = [
+        (run.label, [aggregate(grouped[k].get(c, [])).ne_m for c in cats])
+        for k, run in enumerate(runs)
+    ]
+    out.append(_svg.bar_chart("NE (m) by scene", cats, series))
+    return f'<div class="charts">{"".join(out)}</div>'
+
+
+def _usage(rows: Sequence[dict[str, Any]]) -> str:
+    def total(key: str) -> float:
+        return sum(float(r.get(key) or 0) for r in rows)
+
+    scored = sum(1 for r in rows if r.get("sr") is not None)
+    errors = sum(1 for r in rows if r.get("error"))
+    items = [
+        (f"{len(rows)}", "episodes"),
+        (f"{scored}", "scored"),
+        (f"{errors}", "errors"),
+        (f"{total('model_calls'):,.0f}", "model calls"),
+        (f"{total('input_tokens'):,.0f}", "input tokens"),
+        (f"{total('output_tokens'):,.0f}", "output tokens"),
+        (f"${total('cost_usd'):,.4f}", "cost"),
+    ]
+    return (
+        '<div class="numbers">'
+        + "".join(f"<div><b>{v}</b><span>{t}</span></div>" for v, t in items)
+        + "</div>"
+    )
+
+
+# ----------------------------------------------------------------------------- run page
+
+
+def _outcome(row: dict[str, Any]) -> str:
+    if row.get("error"):
+        return "error"
+    if row.get("outcome"):
+        return str(row["outcome"])
+    return "unfinished"
+
+
+def _episode_list(
+    rows: Sequence[dict[str, Any]], hrefs: dict[str, str], search: dict[str, str]
+) -> str:
+    scenes = sorted({str(r.get("scene") or "") for r in rows} - {""})
+    outcomes = sorted({_outcome(r) for r in rows})
+    body = []
+    for r in rows:
+        eid = str(r["episode"])
+        outcome = _outcome(r)
+        isr = "–" if r.get("isr_total") is None else f"{r.get('isr_done') or 0} / {r['isr_total']}"
+        isr_val = (
+            "" if not r.get("isr_total") else f"{(r.get('isr_done') or 0) / r['isr_total']:.4f}"
+        )
+        attrs = {
+            "episode": eid,
+            "scene": str(r.get("scene") or ""),
+            "outcome": outcome,
+            "sr": "" if r.get("sr") is None else str(r["sr"]),
+            "ne": "" if r.get("ne_m") is None else str(r["ne_m"]),
+            "isr": isr_val,
+            "words": str(r.get("instruction_words") or ""),
+            "subtasks": str(r.get("subtask_quantity") or ""),
+            "calls": str(r.get("model_calls") or ""),
+            "search": f"{eid} {r.get('scene') or ''} {outcome} {search.get(eid, '')}".lower(),
+        }
+        data = "".join(f' data-{k}="{escape(v)}"' for k, v in attrs.items())
+        link = f'<a href="{escape(hrefs[eid])}">{escape(eid)}</a>' if eid in hrefs else escape(eid)
+        err = f' title="{escape(str(r.get("error")))}"' if r.get("error") else ""
+        body.append(
+            f'<tr{data}><td>{link}</td><td class="text">{escape(attrs["scene"])}</td>'
+            f'<td class="text"><span class="badge {escape(outcome)}"{err}>{escape(outcome)}</span></td>'
+            f"<td>{_fmt(r.get('sr'))}</td><td>{_fmt(r.get('ne_m'))}</td><td>{escape(isr)}</td>"
+            f"<td>{_fmt(r.get('instruction_words'))}</td><td>{_fmt(r.get('subtask_quantity'))}</td>"
+            f"<td>{_fmt(r.get('model_calls'))}</td><td>{_fmt(r.get('cost_usd'), 4)}</td></tr>"
+        )
+
+    def opts(values):
+        return "".join(f'<option value="{escape(v)}">{escape(v)}</option>' for v in values)
+
+    cols = [
+        ("episode", "episode"), ("scene", "scene"), ("outcome", "outcome"), ("sr", "SR"),
+        ("ne", "NE (m)"), ("isr", "ISR"), ("words", "words"), ("subtasks", "subtasks"),
+        ("calls", "calls"), ("cost", "cost ($)"),
+    ]  # fmt: skip
+    head = "".join(
+        f'<th data-key="{k}">{escape(t)}</th>' if k != "cost" else f"<th>{escape(t)}</th>"
+        for k, t in cols
+    )
+    return (
+        '<div class="filters"><input id="filter-text" type="search" placeholder="filter: id, scene, '
+        'words of the instruction" size="34"><select id="filter-scene"><option value="">all scenes'
+        f'</option>{opts(scenes)}</select><select id="filter-outcome"><option value="">all outcomes'
+        f'</option>{opts(outcomes)}</select><span id="filter-count" class="muted"></span></div>'
+        f'<table id="episodes"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+        '<p class="muted">Click a column head to sort; click again to reverse.</p>'
+    )
+
+
+def _manifest_block(run: RunFolder) -> str:
+    m = run.manifest
+    dataset = m.get("dataset") or {}
+    models = m.get("models") or {}
+    items = [
+        ("run folder", str(run.path.resolve())),
+        ("status", m.get("status")),
+        ("method", m.get("method")),
+        (
+            "models",
+            ", ".join(f"{k}: {v}" for k, v in models.items())
+            if isinstance(models, dict)
+            else models,
+        ),
+        ("protocol", (m.get("protocol") or {}).get("name")),
+        (
+            "dataset",
+            f"{dataset.get('path')} ({dataset.get('episodes')} episodes)" if dataset else None,
+        ),
+        ("closed loop", "yes" if run.closed_loop else "no"),
+        ("started", m.get("started_at")),
+        ("finished", m.get("finished_at")),
+        (
+            "version",
+            f"agrivln {m.get('agrivln_version')} · git {m.get('git_revision') or 'unknown'}",
+        ),
+    ]
+    return (
+        '<dl class="meta">'
+        + "".join(f"<dt>{escape(k)}</dt><dd>{_fmt(v)}</dd>" for k, v in items)
+        + "</dl>"
+    )
+
+
+def _errors(rows: Sequence[dict[str, Any]], hrefs: dict[str, str]) -> str:
+    bad = [r for r in rows if r.get("error")]
+    if not bad:
+        return '<p class="muted">No errors.</p>'
+    items = "".join(
+        f'<li><a href="{escape(hrefs.get(str(r["episode"]), "#"))}">{escape(str(r["episode"]))}</a>: '
+        f'<span class="error-text">{escape(str(r["error"]))}</span></li>'
+        for r in bad
+    )
+    return f"<ul>{items}</ul>"
+
+
+# ----------------------------------------------------------------------------- episode panel
+
+
+def _step_card(
+    i: int, step: dict[str, Any], url: str | None, flags: dict[int, list[tuple[str, str]]]
+) -> str:
+    time_s = float(step.get("time_s", i * 0.2))
+    img = (
+        f'<img loading="lazy" src="{escape(url)}" alt="frame at {time_s:.1f} s">'
+        if url
+        else '<div class="missing">frame missing</div>'
+    )
+    ok = bool(step.get("correct"))
+    dots = "".join(
+        f'<span class="dot {escape(str(s))}" title="subtask {k + 1}: {escape(str(s))}"></span>'
+        for k, s in enumerate(step.get("subtask_states") or [])
+    )
+    flag = "".join(
+        f'<span class="flag {cls}">{escape(text)}</span>' for cls, text in flags.get(i, [])
+    )
+    return (
+        f'<div class="card" data-step="{i}">{flag}{img}<div class="t">{time_s:.1f} s</div>'
+        f'<div class="acts"><span title="expert">E {escape(_abbrev(step.get("expert_action")))}</span>'
+        f'<span class="{"ok" if ok else "bad"}" title="agent">A {escape(_abbrev(step.get("action")))} '
+        f'{"✓" if ok else "✗"}</span></div><div class="dots">{dots}</div></div>'
+    )
+
+
+def _legend() -> str:
+    acts = "".join(
+        f'<span><i style="background:{c}"></i>{escape(_abbrev(a))}</span>'
+        for a, c in _svg.ACTION_COLOURS.items()
+    )
+    states = "".join(f'<span><span class="dot {s}"></span> {s}</span>' for s in _svg.STATE_COLOURS)
+    return (
+        f'<div class="legend">{acts}<span><i style="background:{_svg.RIGHT}"></i>right</span>'
+        f'<span><i style="background:{_svg.WRONG}"></i>wrong</span>{states}'
+        "<span>dots: subtask states after each step</span></div>"
+    )
+
+
+def _panel(
+    run: RunFolder, record: dict[str, Any], frames: _FrameCopier, depth: int, title: str = ""
+) -> str:
+    """The timeline, frame strip and step detail of one episode of one run."""
+    eid = str(record.get("episode"))
+    steps = [s for s in record.get("steps") or [] if isinstance(s, dict)]
+    t_stop = record.get("t_stop_s")
+    last_ms = max([int(s.get("time_ms", 0)) for s in steps] + [0])
+    axis_ms = max(last_ms, round(float(t_stop) * 1000) if t_stop is not None else 0)
+    axis_steps = max(len(steps), axis_ms // _svg.STEP_MS + 1)
+    cw = max(7.0, min(22.0, 1100 / max(axis_steps, 1)))
+    x0 = 92
+    flags: dict[int, list[tuple[str, str]]] = {}
+    for time_s, text, _ in _svg.markers(record):
+        cls = "expert" if text.startswith("expert") else ("stop" if "STOP" in text else "")
+        flags.setdefault(round(time_s * 5), []).append(
+            (cls, text.split(" ")[0] + " " + text.split(" ")[1])
+        )
+    cards, data_steps = [], []
+    for i, step in enumerate(steps):
+        url = frames.url(run.frame_path(eid, step.get("frame")), depth)
+        cards.append(_step_card(i, step, url, flags))
+        usage = step.get("usage") or {}
+        data_steps.append(
+            {
+                "step": step.get("step", i),
+                "time_s": float(step.get("time_s", i * 0.2)),
+                "frame": step.get("frame"),
+                "frame_url": url,
+                "action": step.get("action"),
+                "expert_action": step.get("expert_action"),
+                "correct": bool(step.get("correct")),
+                "thought": step.get("thought") or "",
+                "raw_reply": step.get("raw_reply") or "",
+                "subtask_states": list(step.get("subtask_states") or []),
+                "prompt_hash": step.get("prompt_hash"),
+                "usage": ", ".join(f"{k} {v}" for k, v in usage.items())
+                if isinstance(usage, dict)
+                else str(usage),
+                "notes": "; ".join(map(str, step.get("notes") or [])) or "none",
+            }
+        )
+    traj_html, poses = "", []
+    if isinstance(record.get("closed_loop"), dict):
+        cl = record["closed_loop"]
+        svg, poses = _svg.trajectory_svg(cl)
+        summary = ", ".join(
+            f"{k} {_fmt(cl.get(k))}"
+            for k in ("success", "ne_m", "path_length_m", "spl", "ndtw", "collisions")
+        )
+        traj_html = (
+            f"<h3>Closed loop: trajectory (blue) against the expert path (dashed)</h3>{svg}"
+            f'<p class="muted">{summary}</p>'
+        )
+    data = {
+        "x0": x0,
+        "cw": cw,
+        "axis_steps": axis_steps,
+        "subtasks": [str(s.get("subtask", "")) for s in record.get("subtask_list") or []],
+        "steps": data_steps,
+        "poses": poses,
+    }
+    first = data_steps[0] if data_steps else {}
+    big = (
+        f'<img src="{escape(first["frame_url"])}" alt="frame of the current step">'
+        if first.get("frame_url")
+        else '<img alt="frame of the current step" hidden>'
+    )
+    field = lambda name: f'<span data-field="{name}"></span>'  # noqa: E731
+    detail = (
+        f'<div class="detail"><div class="big">{big}<div class="missing" hidden>frame missing</div>'
+        f"{traj_html}</div><div>"
+        '<dl class="meta">'
+        f"<dt>step</dt><dd>{field('step')}</dd><dt>time</dt><dd>{field('time')}</dd>"
+        f"<dt>expert</dt><dd>{field('expert')}</dd><dt>agent</dt><dd>{field('action')} "
+        f"({field('judgement')})</dd><dt>prompt</dt><dd>{field('prompt_hash')}</dd>"
+        f"<dt>usage</dt><dd>{field('usage')}</dd><dt>notes</dt><dd>{field('notes')}</dd></dl>"
+        '<h3>Subtask states after the step</h3><ul class="states"></ul>'
+        f'<h3>Thought</h3><pre data-field="thought"></pre>'
+        f'<h3>Raw reply</h3><pre data-field="raw"></pre></div></div>'
+    )
+    head = f"<h2>{title}</h2>" if title else ""
+    timeline = _svg.timeline_svg(record, steps, axis_steps, x0=x0, cw=cw)
+    return (
+        f'<section class="viewer">{head}<div class="timeline-wrap">{timeline}</div>{_legend()}'
+        f'<div class="strip">{"".join(cards) or "<p class=muted>No steps recorded.</p>"}</div>'
+        f"{detail}{_json_script(data, 'viewer-data')}</section>"
+    )
+
+
+def _score_line(record: dict[str, Any]) -> str:
+    score = record.get("score") or {}
+    if record.get("error"):
+        return f'<span class="badge error">error</span> <span class="error-text">{escape(str(record["error"]))}</span>'
+    if not score:
+        return '<span class="badge unfinished">unfinished</span>'
+    outcome = str(score.get("outcome"))
+    isr = (
+        "–"
+        if score.get("isr_total") is None
+        else f"{score.get('isr_done')} / {score.get('isr_total')}"
+    )
+    return (
+        f'<span class="badge {escape(outcome)}">{escape(outcome)}</span> SR {_fmt(score.get("sr"))} · '
+        f"NE {_fmt(score.get('ne_m'))} m · ISR {escape(isr)} · stop time {_fmt(score.get('stop_time_s'), 1)} s"
+    )
+
+
+def _instruction_block(record: dict[str, Any]) -> str:
+    items = "".join(
+        f'<li>{escape(str(s.get("subtask", "")))} <span class="cond">(from: '
+        f"{escape(str(s.get('start_condition', '')))}; until: {escape(str(s.get('end_condition', '')))})</span></li>"
+        for s in record.get("subtask_list") or []
+        if isinstance(s, dict)
+    )
+    agent = record.get("agent") or {}
+    warnings = agent.get("warnings") if isinstance(agent, dict) else None
+    warn = (
+        f'<p class="error-text">Agent warnings: {escape("; ".join(map(str, warnings)))}</p>'
+        if warnings
+        else ""
+    )
+    raw = json.dumps(agent, indent=2, ensure_ascii=False) if agent else ""
+    return (
+        f'<p class="instruction">{escape(str(record.get("instruction", "")))}</p>'
+        f"<p>{_score_line(record)}</p>"
+        f'<h3>Subtask list</h3><ol class="subtasks">{items or "<li class=muted>none</li>"}</ol>{warn}'
+        + (
+            f"<details><summary>Agent record</summary><pre>{escape(raw)}</pre></details>"
+            if raw
+            else ""
+        )
+    )
+
+
+# ----------------------------------------------------------------------------- site
+
+
+def _neighbours(ids: Sequence[str], k: int, prefix: str = "") -> tuple[str, str]:
+    prev = prefix + _page_name(ids[k - 1]) if k > 0 else ""
+    nxt = prefix + _page_name(ids[k + 1]) if k + 1 < len(ids) else ""
+    return prev, nxt
+
+
+def _write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text, encoding="utf-8")
+
+
+def _copy_assets(site: Path) -> None:
+    target = site / "assets"
+    target.mkdir(parents=True, exist_ok=True)
+    folder = resources.files("agrivln.report") / "assets"
+    for name in ("viewer.css", "viewer.js"):
+        with resources.as_file(folder / name) as source:
+            shutil.copyfile(source, target / name)
+
+
+def _render_run(
+    run: RunFolder,
+    site: Path,
+    base: str,
+    frames: _FrameCopier,
+    up_link: str,
+    compare: set[str],
+    multi: bool,
+) -> list[dict[str, Any]]:
+    """Write the episode pages and the run page of one run under ``site / base``; return its rows."""
+    depth = base.count("/")
+    ids = run.episode_ids
+    rows, search, hrefs = [], {}, {}
+    for k, eid in enumerate(ids):
+        record = run.episode(eid)
+        row = run.row(eid)
+        rows.append(row)
+        if record is None:
+            continue
+        hrefs[eid] = f"episodes/{_page_name(eid)}"
+        search[eid] = str(record.get("instruction", ""))
+        prev, nxt = _neighbours(ids, k)
+        links = [("run", "../index.html")]
+        if up_link:
+            links.append(("all runs", "../" + up_link))
+        if eid in compare:
+            links.append(("compare runs", "../" * (depth + 1) + f"compare/{_page_name(eid)}"))
+        links += [("◀ previous", prev), ("next ▶", nxt)]
+        title = f"{eid} · {record.get('scene', '')}"
+        body = _header(title, links, keys=True) + (
+            f"<main><section>{_instruction_block(record)}</section>"
+            f"{_panel(run, record, frames, depth + 1)}</main>"
+        )
+        attrs = {"prev": prev, "next": nxt, "up": "../index.html"}
+        _write(
+            site / base / "episodes" / _page_name(eid),
+            _page(f"{eid} · {run.label}", body, depth + 1, attrs),
+        )
+        run.forget(eid)
+    rows_of = {0: rows}
+    links = [("all runs", up_link)] if up_link else []
+    body = _header(f"Run · {run.label}", links, keys=False) + (
+        f"<main><section><h2>Run</h2>{_manifest_block(run)}</section>"
+        f"<section><h2>Results</h2>{_tables([run], rows_of)}</section>"
+        f"<section><h2>Charts</h2>{_charts([run], rows_of)}</section>"
+        f"<section><h2>Cost, tokens and calls</h2>{_usage(rows)}</section>"
+        f"<section><h2>Errors</h2>{_errors(rows, hrefs)}</section>"
+        f"<section><h2>Episodes</h2>{_episode_list(rows, hrefs, search)}</section></main>"
+    )
+    _write(site / base / "index.html", _page(f"Run · {run.label}", body, depth, {"up": up_link}))
+    del multi
+    return rows
+
+
+def _render_compare(
+    runs: Sequence[RunFolder], site: Path, shared: list[str], frames: _FrameCopier
+) -> None:
+    for k, eid in enumerate(shared):
+        records = [run.episode(eid) for run in runs]
+        prev, nxt = _neighbours(shared, k)
+        panels, first = [], next(r for r in records if r)
+        for n, (run, record) in enumerate(zip(runs, records, strict=True)):
+            if record is None:
+                continue
+            title = f"run {n + 1}: {escape(run.label)} — {_score_line(record)}"
+            panels.append(_panel(run, record, frames, 1, title=title))
+            run.forget(eid)
+        body = _header(
+            f"{eid} · compare",
+            [("all runs", "../index.html"), ("◀ previous", prev), ("next ▶", nxt)],
+            keys=True,
+        ) + (
+            f'<main><section><p class="instruction">{escape(str(first.get("instruction", "")))}</p>'
+            '<p class="muted">The cursor moves both runs to the same step.</p></section>'
+            f'<div class="compare">{"".join(panels)}</div></main>'
+        )
+        _write(
+            site / "compare" / _page_name(eid),
+            _page(f"{eid} · compare", body, 1, {"prev": prev, "next": nxt, "up": "../index.html"}),
+        )
+
+
+def _overview(runs: Sequence[RunFolder], rows_of: dict[int, list], shared: list[str]) -> str:
+    run_links = "".join(
+        f'<li><a href="run-{k + 1}/index.html">run {k + 1}: {escape(run.label)}</a> '
+        f'<span class="muted">{escape(str(run.path.resolve()))}</span></li>'
+        for k, run in enumerate(runs)
+    )
+    index = {k: {str(r["episode"]): r for r in rows_of[k]} for k in rows_of}
+    heads = "".join(f"<th>run {k + 1}</th>" for k in range(len(runs)))
+    lines = []
+    for eid in shared:
+        cells = "".join(
+            f'<td class="text"><span class="badge {escape(_outcome(index[k][eid]))}">'
+            f"{escape(_outcome(index[k][eid]))}</span></td>"
+            if eid in index[k] else "<td>–</td>"
+            for k in range(len(runs))
+        )  # fmt: skip
+        lines.append(
+            f'<tr><td><a href="compare/{escape(_page_name(eid))}">{escape(eid)}</a></td>{cells}</tr>'
+        )
+    return _header("Runs compared", [], keys=False) + (
+        f"<main><section><h2>Runs</h2><ol>{run_links}</ol></section>"
+        f"<section><h2>Results</h2>{_tables(runs, rows_of)}</section>"
+        f"<section><h2>Charts</h2>{_charts(runs, rows_of)}</section>"
+        f"<section><h2>Episodes in both runs (side by side)</h2><table><thead><tr><th>episode</th>{heads}"
+        f"</tr></thead><tbody>{''.join(lines)}</tbody></table></section></main>"
+    )
+
+
+def render_site(
+    run_dirs: str | Path | Iterable[str | Path],
+    out_dir: str | Path | None = None,
+    *,
+    frame_width_px: int = 320,
+) -> Path:
+    """Write the static viewer site of one or more run folders.
+
+    Args:
+        run_dirs: one run folder or several; with several, the first two are also compared
+            episode by episode (``compare/<id>.html``).
+        out_dir: where to write the site (default: ``<first run>/site``). Frames already
+            copied there by an earlier call are reused.
+        frame_width_px: width of the JPEG copies of the frames.
+
+    Returns:
+        The path of the site's ``index.html``.
+
+    Raises:
+        RunFolderError: when a folder has no readable ``manifest.json``.
+    """
+    dirs = [run_dirs] if isinstance(run_dirs, str | Path) else list(run_dirs)
+    if not dirs:
+        raise ValueError("render_site needs at least one run folder")
+    runs = [read_run(d) for d in dirs]
+    site = Path(out_dir) if out_dir is not None else runs[0].path / "site"
+    site.mkdir(parents=True, exist_ok=True)
+    _copy_assets(site)
+    frames = _FrameCopier(site, frame_width_px)
+    if len(runs) == 1:
+        _render_run(runs[0], site, "", frames, "", set(), multi=False)
+        return site / "index.html"
+    shared = [e for e in runs[0].episode_ids if e in set(runs[1].episode_ids)]
+    rows_of = {}
+    for k, run in enumerate(runs):
+        rows_of[k] = _render_run(
+            run, site, f"run-{k + 1}/", frames, "../index.html", set(shared), multi=True
+        )
+    _render_compare(runs[:2], site, shared, frames)
+    _write(site / "index.html", _page("Runs compared", _overview(runs, rows_of, shared), 0))
+    return site / "index.html"

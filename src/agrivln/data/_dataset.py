@@ -165,7 +165,11 @@ def _check_frames(
                 else "add the missing frame files"
             )
             where, file = f"frame {time_label(missing[0])}", source.folder
-            what = f"frames {_short_list(missing)} are missing"
+            what = (
+                f"frames {_short_list(missing)} are missing"
+                if len(missing) > 1
+                else f"frame {time_label(missing[0])} is missing"
+            )
         else:
             assert isinstance(source, VideoFrames)
             fix = "use a longer recording, or add the frames as frames/frame_S'D.jpg"

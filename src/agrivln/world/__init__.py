@@ -1,1 +1,58 @@
-"""world"""
+"""A procedural MuJoCo world that writes A2A-format episodes, and closed-loop evaluation in it.
+
+Six scene kinds (farm, greenhouse, forest, mountain, garden, village) are pure functions of
+(scene, seed, params); :func:`plan_episode` plans an expert route, its labels and a spoken
+instruction without rendering; :func:`generate_dataset` renders and writes datasets;
+:class:`WorldEnv` and :class:`ClosedLoopSession` let an agent really move the robot.
+"""
+
+from agrivln.world._config import (
+    DEFAULT_CONSTANTS,
+    GENERATOR_NAME,
+    GENERATOR_VERSION,
+    SceneParams,
+    WorldConstants,
+)
+from agrivln.world._env import StepResult, WorldEnv, WorldTask
+from agrivln.world._generate import GenerationResult, generate_dataset, write_episode
+from agrivln.world._layout import Landmark, Prim, SceneLayout
+from agrivln.world._metrics import ClosedLoopScore, closed_loop_metrics, ndtw, path_length_m
+from agrivln.world._plan import (
+    EpisodePlan,
+    episode_names,
+    frame_times_ms,
+    plan_dataset,
+    plan_episode,
+)
+from agrivln.world._scenes import SCENE_BUILDERS, build_layout
+from agrivln.world._session import ClosedLoopEpisodeScore, ClosedLoopSession
+
+__all__ = [
+    "DEFAULT_CONSTANTS",
+    "GENERATOR_NAME",
+    "GENERATOR_VERSION",
+    "SCENE_BUILDERS",
+    "ClosedLoopEpisodeScore",
+    "ClosedLoopScore",
+    "ClosedLoopSession",
+    "EpisodePlan",
+    "GenerationResult",
+    "Landmark",
+    "Prim",
+    "SceneLayout",
+    "SceneParams",
+    "StepResult",
+    "WorldConstants",
+    "WorldEnv",
+    "WorldTask",
+    "build_layout",
+    "closed_loop_metrics",
+    "episode_names",
+    "frame_times_ms",
+    "generate_dataset",
+    "ndtw",
+    "path_length_m",
+    "plan_dataset",
+    "plan_episode",
+    "write_episode",
+]

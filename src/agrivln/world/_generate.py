@@ -1,0 +1,147 @@
+"""Write synthetic episodes to disk in the A2A layout, spread over worker processes."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from agrivln._time import frame_name
+from agrivln.world._config import SceneParams
+from agrivln.world._plan import EpisodePlan, episode_names, plan_episode
+
+
+@dataclass(frozen=True)
+class GenerationResult:
+    """What :func:`generate_dataset` wrote."""
+
+    root: Path
+    episodes: tuple[str, ...]
+    frames: int
+    seconds: float
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+    with os.fdopen(fd, "wb") as handle:
+        handle.write(data)
+    os.replace(tmp, path)
+
+
+def write_episode(plan: EpisodePlan, out: Path, size=(640, 360), video: bool = False) -> int:
+    """Render and write one episode folder under ``out``; returns the number of frames."""
+    from agrivln.world._render import SceneRenderer
+
+    folder = Path(out) / plan.episode_id
+    frames_dir = folder / "frames"
+    frames_dir.mkdir(parents=True, exist_ok=True)
+    times = plan.frame_times_ms()
+    writer = None
+    with SceneRenderer(plan.layout, size) as renderer:
+        if video:
+            import cv2
+
+            writer = cv2.VideoWriter(
+                str(folder / f"{plan.episode_id}.mp4"),
+                cv2.VideoWriter_fourcc(*"mp4v"),
+                5.0,
+                tuple(size),
+            )
+        from agrivln.world._render import encode_jpeg
+
+        for t in times:
+            rgb = renderer.rgb(*plan.pose_at(t))
+            _atomic_write(frames_dir / frame_name(t), encode_jpeg(rgb))
+            if writer is not None:
+                import cv2
+
+                writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if writer is not None:
+        writer.release()
+    _atomic_write(folder / "label.json", plan.label_json().encode())
+    _atomic_write(folder / "info.json", plan.info_json().encode())
+    return len(times)
+
+
+def _work(job: tuple) -> tuple[str, int]:
+    scene, number, seed, params, out, size, video = job
+    plan = plan_episode(scene, number, seed, params)
+    return plan.episode_id, write_episode(plan, Path(out), size, video)
+
+
+def generate_dataset(
+    out: str | Path,
+    episodes: int,
+    scenes: Sequence[str] | None = None,
+    seed: int = 0,
+    size: tuple[int, int] = (640, 360),
+    video: bool = False,
+    workers: int | None = None,
+    progress: bool = True,
+    params: SceneParams | None = None,
+) -> GenerationResult:
+    """Generate ``episodes`` synthetic episodes under ``out`` (A2A layout).
+
+    Episodes go round robin over ``scenes`` (all six by default) and are named
+    ``<scene>_<n>``. The JSON files depend only on ``seed`` (byte-identical on a rerun).
+
+    Args:
+        out: the dataset folder (created).
+        episodes: how many episodes.
+        scenes: scene kinds to use; ``None`` for all six.
+        seed: dataset seed.
+        size: frame ``(width, height)``.
+        video: also write ``<episode>.mp4`` (5 fps, one frame per 0.2 s step).
+        workers: processes to render with; ``None`` uses every core (at most one per episode).
+        progress: show a progress bar.
+        params: scene parameters.
+    """
+    import time
+
+    start = time.perf_counter()
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    names = episode_names(episodes, scenes)
+    jobs = [(s, n, int(seed), params, str(root), tuple(size), bool(video)) for s, n in names]
+    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
+    done: list[str] = []
+    frames = 0
+
+    def consume(results) -> None:
+        nonlocal frames
+        if progress:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeRemainingColumn,
+            )
+
+            with Progress(
+                TextColumn("world"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn()
+            ) as bar:
+                task = bar.add_task("episodes", total=len(jobs))
+                for episode_id, count in results:
+                    done.append(episode_id)
+                    frames += count
+                    bar.advance(task)
+        else:
+            for episode_id, count in results:
+                done.append(episode_id)
+                frames += count
+
+    if workers == 1:
+        consume(_work(job) for job in jobs)
+    else:
+        methods = mp.get_all_start_methods()
+        ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
+        with ctx.Pool(workers) as pool:
+            consume(pool.imap_unordered(_work, jobs))
+    order = {f"{s}_{n}": i for i, (s, n) in enumerate(names)}
+    return GenerationResult(
+        root, tuple(sorted(done, key=order.__getitem__)), frames, time.perf_counter() - start
+    )

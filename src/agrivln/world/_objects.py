@@ -1,0 +1,404 @@
+"""Small builders of recognisable things out of primitives (sheds, crates, benches, trees...).
+
+Every builder takes the ground-height function ``g``, a position, a yaw (the object's front
+faces ``yaw``), colours and a landmark ``group``; it returns a list of :class:`Prim`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from agrivln.world._layout import RGBA, Prim
+
+Ground = Callable[[float, float], float]
+
+COLOURS: dict[str, tuple[float, float, float]] = {
+    "red": (0.82, 0.12, 0.1),
+    "blue": (0.12, 0.3, 0.85),
+    "yellow": (0.97, 0.82, 0.1),
+    "orange": (0.98, 0.5, 0.08),
+    "white": (0.93, 0.93, 0.9),
+    "purple": (0.55, 0.18, 0.65),
+}
+"""Landmark colours: the words an instruction may use and their RGB."""
+
+WOOD: RGBA = (0.5, 0.33, 0.18, 1.0)
+DARK: RGBA = (0.15, 0.15, 0.15, 1.0)
+METAL: RGBA = (0.55, 0.57, 0.6, 1.0)
+LEAF: RGBA = (0.2, 0.5, 0.15, 1.0)
+
+
+def rgba(name: str) -> RGBA:
+    """The opaque RGBA of a landmark colour name."""
+    r, g, b = COLOURS[name]
+    return (r, g, b, 1.0)
+
+
+def _local(x: float, y: float, yaw: float, fx: float, fy: float) -> tuple[float, float]:
+    """World position of the point ``(fx, fy)`` given in the object's frame (front = +x)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return x + c * fx - s * fy, y + s * fx + c * fy
+
+
+def box(g: Ground, x, y, yaw, hx, hy, hz, colour, *, z=0.0, solid=False, group="", mat="") -> Prim:
+    """A box standing on the ground (bottom at ``z`` above it)."""
+    return Prim(
+        "box", (x, y, g(x, y) + z + hz), (hx, hy, hz), colour, yaw, 0.0, 0.0, solid, group, mat
+    )
+
+
+def part(g, x, y, yaw, fx, fy, kind, size, colour, z, *, pitch=0.0, roll=0.0, group="") -> Prim:
+    """A non-solid decorative prim at offset ``(fx, fy)`` in the object's frame, centre height ``z``."""
+    px, py = _local(x, y, yaw, fx, fy)
+    return Prim(kind, (px, py, g(x, y) + z), size, colour, yaw, pitch, roll, False, group)
+
+
+def shed(g, x, y, yaw, door: RGBA, wall: RGBA, roof: RGBA, group="") -> list[Prim]:
+    """A small shed with a door on its front face."""
+    prims = [box(g, x, y, yaw, 1.1, 1.4, 1.1, wall, solid=True, group=group)]
+    prims.append(part(g, x, y, yaw, 1.12, 0.0, "box", (0.03, 0.45, 0.85), door, 0.85, group=group))
+    for side in (-1, 1):
+        prims.append(
+            part(
+                g,
+                x,
+                y,
+                yaw,
+                side * 0.6,
+                0.0,
+                "box",
+                (0.7, 1.5, 0.06),
+                roof,
+                2.45,
+                pitch=side * 0.55,
+                group=group,
+            )
+        )
+    return prims
+
+
+def tractor(g, x, y, yaw, body: RGBA, group="") -> list[Prim]:
+    """A tractor: body, cabin, two big and two small wheels (front = +x)."""
+    prims = [box(g, x, y, yaw, 1.2, 0.55, 0.35, body, z=0.45, solid=True, group=group)]
+    prims.append(part(g, x, y, yaw, -0.5, 0, "box", (0.45, 0.5, 0.45), body, 1.55, group=group))
+    prims.append(
+        part(
+            g, x, y, yaw, -0.5, 0, "box", (0.4, 0.52, 0.3), (0.6, 0.75, 0.85, 1.0), 1.6, group=group
+        )
+    )
+    for fx, r in ((-0.6, 0.6), (0.75, 0.38)):
+        for side in (-1, 1):
+            prims.append(
+                part(
+                    g,
+                    x,
+                    y,
+                    yaw,
+                    fx,
+                    side * 0.72,
+                    "cylinder",
+                    (r, 0.15),
+                    DARK,
+                    r,
+                    roll=math.pi / 2,
+                    group=group,
+                )
+            )
+    return prims
+
+
+def tank(g, x, y, colour: RGBA, group="") -> list[Prim]:
+    """A round water tank on short legs."""
+    return [
+        Prim("cylinder", (x, y, g(x, y) + 1.0), (0.8, 0.8), colour, 0, 0, 0, True, group),
+        Prim("cylinder", (x, y, g(x, y) + 1.85), (0.82, 0.05), METAL, 0, 0, 0, False, group),
+    ]
+
+
+def barrel(g, x, y, colour: RGBA, group="") -> list[Prim]:
+    """An oil barrel with a dark rim."""
+    return [
+        Prim("cylinder", (x, y, g(x, y) + 0.45), (0.3, 0.45), colour, 0, 0, 0, True, group),
+        Prim("cylinder", (x, y, g(x, y) + 0.92), (0.31, 0.02), DARK, 0, 0, 0, False, group),
+    ]
+
+
+def crate(g, x, y, yaw, colour: RGBA, plants: bool = True, group="") -> list[Prim]:
+    """A crate, optionally with a few green plants on top."""
+    prims = [box(g, x, y, yaw, 0.4, 0.3, 0.25, colour, solid=True, group=group)]
+    if plants:
+        for fx in (-0.2, 0.2):
+            prims.append(part(g, x, y, yaw, fx, 0, "sphere", (0.17,), LEAF, 0.6, group=group))
+    return prims
+
+
+def cart(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+    """A hand cart or wheelbarrow: a tub on wheels with a handle."""
+    prims = [box(g, x, y, yaw, 0.55, 0.35, 0.2, colour, z=0.25, solid=True, group=group)]
+    for side in (-1, 1):
+        prims.append(
+            part(
+                g,
+                x,
+                y,
+                yaw,
+                0.3,
+                side * 0.4,
+                "cylinder",
+                (0.22, 0.05),
+                DARK,
+                0.22,
+                roll=math.pi / 2,
+                group=group,
+            )
+        )
+    prims.append(
+        part(
+            g, x, y, yaw, -0.8, 0, "capsule", (0.03, 0.3), WOOD, 0.6, pitch=math.pi / 2, group=group
+        )
+    )
+    return prims
+
+
+def bench(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+    """A park bench whose seat faces ``yaw``."""
+    prims = [box(g, x, y, yaw, 0.25, 0.8, 0.04, colour, z=0.42, solid=True, group=group)]
+    prims.append(part(g, x, y, yaw, -0.25, 0, "box", (0.03, 0.8, 0.22), colour, 0.72, group=group))
+    for fy in (-0.7, 0.7):
+        prims.append(
+            part(g, x, y, yaw, 0.0, fy, "box", (0.22, 0.04, 0.21), DARK, 0.21, group=group)
+        )
+    return prims
+
+
+def sign(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+    """A signboard on a post, its face towards ``yaw``."""
+    return [
+        Prim("cylinder", (x, y, g(x, y) + 0.7), (0.06, 0.7), WOOD, 0, 0, 0, True, group),
+        part(g, x, y, yaw, 0.08, 0, "box", (0.03, 0.45, 0.3), colour, 1.25, group=group),
+    ]
+
+
+def flag(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+    """A tall pole with a flag."""
+    return [
+        Prim("cylinder", (x, y, g(x, y) + 0.75), (0.05, 0.75), METAL, 0, 0, 0, True, group),
+        part(
+            g,
+            x,
+            y,
+            yaw + math.pi / 2,
+            0.45,
+            0,
+            "box",
+            (0.42, 0.02, 0.25),
+            colour,
+            1.22,
+            group=group,
+        ),
+    ]
+
+
+def tent(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+    """A ridge tent opening towards ``yaw``."""
+    prims = [box(g, x, y, yaw, 0.9, 0.7, 0.3, colour, solid=True, group=group)]
+    for side in (-1, 1):
+        prims.append(
+            part(
+                g,
+                x,
+                y,
+                yaw,
+                0,
+                side * 0.38,
+                "box",
+                (0.9, 0.5, 0.03),
+                colour,
+                0.45,
+                roll=side * 0.85,
+                group=group,
+            )
+        )
+    return prims
+
+
+def can(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+    """A big watering can."""
+    return [
+        Prim("cylinder", (x, y, g(x, y) + 0.3), (0.22, 0.3), colour, 0, 0, 0, True, group),
+        part(g, x, y, yaw, 0.35, 0, "capsule", (0.04, 0.22), colour, 0.45, pitch=0.9, group=group),
+    ]
+
+
+def parasol(g, x, y, colour: RGBA, group="") -> list[Prim]:
+    """A garden parasol with a table under it."""
+    return [
+        Prim("cylinder", (x, y, g(x, y) + 1.1), (0.04, 1.1), METAL, 0, 0, 0, True, group),
+        Prim("ellipsoid", (x, y, g(x, y) + 2.1), (1.2, 1.2, 0.3), colour, 0, 0, 0, False, group),
+        Prim(
+            "cylinder",
+            (x, y, g(x, y) + 0.7),
+            (0.5, 0.03),
+            (0.9, 0.9, 0.9, 1.0),
+            0,
+            0,
+            0,
+            True,
+            group,
+        ),
+    ]
+
+
+def cabinet(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+    """A tall tool cabinet."""
+    return [
+        box(g, x, y, yaw, 0.3, 0.5, 0.9, colour, solid=True, group=group),
+        part(g, x, y, yaw, 0.31, 0, "box", (0.01, 0.01, 0.5), DARK, 0.9, group=group),
+    ]
+
+
+def well(g, x, y, roof: RGBA, group="") -> list[Prim]:
+    """A stone well with two posts and a coloured roof."""
+    stone: RGBA = (0.6, 0.58, 0.55, 1.0)
+    prims = [Prim("cylinder", (x, y, g(x, y) + 0.4), (0.7, 0.4), stone, 0, 0, 0, True, group)]
+    for side in (-1, 1):
+        prims.append(
+            part(g, x, y, 0, 0, side * 0.65, "box", (0.05, 0.05, 0.8), WOOD, 0.8, group=group)
+        )
+        prims.append(
+            part(
+                g,
+                x,
+                y,
+                0,
+                side * 0.45,
+                0,
+                "box",
+                (0.5, 0.9, 0.04),
+                roof,
+                1.75,
+                pitch=side * 0.6,
+                group=group,
+            )
+        )
+    return prims
+
+
+def gate(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+    """A closed farm gate (bars between two posts), its face towards ``yaw``."""
+    base = box(g, x, y, yaw, 0.06, 1.3, 0.5, colour, z=0.1, solid=True, group=group)
+    prims = [Prim("box", base.pos, base.size, (0, 0, 0, 0), yaw, 0, 0, True, group)]
+    for z in (0.25, 0.6, 0.95):
+        prims.append(part(g, x, y, yaw, 0, 0, "box", (0.04, 1.3, 0.05), colour, z, group=group))
+    for fy in (-1.35, 1.35):
+        prims.append(part(g, x, y, yaw, 0, fy, "box", (0.08, 0.08, 0.65), WOOD, 0.65, group=group))
+    return prims
+
+
+def hay(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+    """Two round bales wrapped in coloured film, side by side (an invisible box carries the collision)."""
+    prims = [
+        Prim("box", (x, y, g(x, y) + 0.5), (0.55, 1.15, 0.5), (0, 0, 0, 0), yaw, 0, 0, True, group)
+    ]
+    for fy in (-0.58, 0.58):
+        px, py = _local(x, y, yaw, 0, fy)
+        prims.append(
+            Prim(
+                "cylinder",
+                (px, py, g(x, y) + 0.55),
+                (0.55, 0.5),
+                colour,
+                yaw,
+                0,
+                math.pi / 2,
+                False,
+                group,
+            )
+        )
+    return prims
+
+
+def tree(g, x, y, trunk_r, height, leaf: RGBA, *, solid=True, round_top=True) -> list[Prim]:
+    """A tree: a trunk and a canopy (round, or a cone-like stack for conifers)."""
+    z0 = g(x, y)
+    prims = [Prim("cylinder", (x, y, z0 + height / 2), (trunk_r, height / 2), WOOD, 0, 0, 0, solid)]
+    if round_top:
+        prims.append(
+            Prim(
+                "ellipsoid",
+                (x, y, z0 + height),
+                (height * 0.32, height * 0.32, height * 0.28),
+                leaf,
+            )
+        )
+    else:
+        for i, frac in enumerate((0.45, 0.7, 0.92)):
+            r = height * (0.3 - 0.08 * i)
+            prims.append(Prim("ellipsoid", (x, y, z0 + height * frac), (r, r, height * 0.14), leaf))
+    return prims
+
+
+def rock(g, x, y, r, colour: RGBA, *, solid=True) -> Prim:
+    """A flattened boulder."""
+    return Prim(
+        "ellipsoid", (x, y, g(x, y) + r * 0.35), (r, r * 0.8, r * 0.6), colour, 0, 0, 0, solid
+    )
+
+
+def bush(g, x, y, r, colour: RGBA) -> Prim:
+    """A low bush the robot can brush through (not solid)."""
+    return Prim("ellipsoid", (x, y, g(x, y) + r * 0.5), (r, r, r * 0.7), colour)
+
+
+LANDMARK_KINDS: dict[str, tuple[str, float]] = {
+    "shed": ("the {c} shed", 1.8),
+    "tractor": ("the {c} tractor", 1.6),
+    "tank": ("the {c} water tank", 0.85),
+    "barrel": ("the {c} barrel", 0.35),
+    "crate": ("the {c} crate with plants on it", 0.5),
+    "cart": ("the {c} cart", 0.9),
+    "bench": ("the {c} bench", 0.85),
+    "sign": ("the {c} sign", 0.5),
+    "flag": ("the {c} flag", 0.5),
+    "tent": ("the {c} tent", 1.1),
+    "can": ("the {c} watering can", 0.6),
+    "parasol": ("the {c} parasol", 0.6),
+    "cabinet": ("the tall {c} cabinet", 0.6),
+    "well": ("the well with the {c} roof", 1.0),
+    "gate": ("the {c} gate", 1.4),
+    "door": ("the {c} door", 0.3),
+    "hay": ("the {c} wrapped bales", 1.2),
+    "hut": ("the hut with the {c} door", 1.8),
+}
+"""Landmark kinds: how an instruction names one, and the radius of its footprint (m)."""
+
+
+def landmark_prims(
+    kind: str, g: Ground, x: float, y: float, yaw: float, colour: str, group: str
+) -> list[Prim]:
+    """The prims of a landmark of ``kind`` whose front faces ``yaw``."""
+    c = rgba(colour)
+    if kind in ("shed", "hut"):
+        wall = (0.75, 0.7, 0.6, 1.0) if kind == "hut" else (0.55, 0.42, 0.3, 1.0)
+        return shed(g, x, y, yaw, c, wall, (0.35, 0.3, 0.28, 1.0), group)
+    makers = {
+        "tractor": lambda: tractor(g, x, y, yaw, c, group),
+        "tank": lambda: tank(g, x, y, c, group),
+        "barrel": lambda: barrel(g, x, y, c, group),
+        "crate": lambda: crate(g, x, y, yaw, c, True, group),
+        "cart": lambda: cart(g, x, y, yaw, c, group),
+        "bench": lambda: bench(g, x, y, yaw, c, group),
+        "sign": lambda: sign(g, x, y, yaw, c, group),
+        "flag": lambda: flag(g, x, y, yaw, c, group),
+        "tent": lambda: tent(g, x, y, yaw, c, group),
+        "can": lambda: can(g, x, y, yaw, c, group),
+        "parasol": lambda: parasol(g, x, y, c, group),
+        "cabinet": lambda: cabinet(g, x, y, yaw, c, group),
+        "well": lambda: well(g, x, y, c, group),
+        "gate": lambda: gate(g, x, y, yaw, c, group),
+        "hay": lambda: hay(g, x, y, yaw, c, group),
+    }
+    if kind not in makers:
+        raise KeyError(f"unknown landmark kind {kind!r}; known: {sorted(LANDMARK_KINDS)}")
+    return makers[kind]()

@@ -1,0 +1,670 @@
+"""The six scene kinds, each a pure function of (seed, params) returning a :class:`SceneLayout`."""
+
+from __future__ import annotations
+
+import math
+import zlib
+from collections.abc import Callable
+
+import numpy as np
+
+from agrivln.world import _objects as ob
+from agrivln.world._config import SceneParams
+from agrivln.world._layout import (
+    Landmark,
+    Look,
+    Placer,
+    Prim,
+    SceneLayout,
+    Terrain,
+    footprint,
+    jitter,
+    with_footprints,
+)
+
+_FLAT = lambda x, y: 0.0  # noqa: E731
+_AXES4 = (0.0, math.pi / 2, math.pi, -math.pi / 2)
+Slot = tuple[float, float, float]  # x, y, facing
+
+
+def _rng(scene: str, seed: int) -> np.random.Generator:
+    return np.random.default_rng([zlib.crc32(scene.encode()), int(seed)])
+
+
+def _look(rng: np.random.Generator, ground1, ground2, **kw) -> Look:
+    """A seeded look: ground colours jittered, sky and sun varied."""
+    g1, g2 = jitter(rng, ground1, 0.05)[:3], jitter(rng, ground2, 0.05)[:3]
+    az = rng.uniform(0, 2 * math.pi)
+    el = rng.uniform(0.5, 1.2)
+    sun = (
+        round(math.cos(az) * math.cos(el), 3),
+        round(math.sin(az) * math.cos(el), 3),
+        round(-math.sin(el), 3),
+    )
+    sky_top = kw.pop("sky_top", jitter(rng, (0.3, 0.5, 0.85), 0.08)[:3])
+    sky_bottom = kw.pop("sky_bottom", jitter(rng, (0.82, 0.88, 0.95), 0.05)[:3])
+    return Look(
+        ground_rgb1=g1,
+        ground_rgb2=g2,
+        sky_top=sky_top,
+        sky_bottom=sky_bottom,
+        light_dir=sun,
+        light_diffuse=round(float(rng.uniform(0.55, 0.85)), 3),
+        ambient=round(float(rng.uniform(0.3, 0.45)), 3),
+        **kw,
+    )
+
+
+def _place_landmarks(
+    rng: np.random.Generator,
+    g: Callable[[float, float], float],
+    slots: list[Slot],
+    kinds: list[str],
+    n: int,
+    placer: Placer | None = None,
+) -> tuple[list[Prim], list[Landmark]]:
+    """Put ``n`` landmarks of distinct kinds and colours on distinct slots."""
+    order = rng.permutation(len(slots))[: min(n, len(slots), len(kinds))]
+    chosen_kinds = [kinds[i] for i in rng.permutation(len(kinds))]
+    colours = [list(ob.COLOURS)[i] for i in rng.permutation(len(ob.COLOURS))]
+    prims: list[Prim] = []
+    marks: list[Landmark] = []
+    for k, slot_index in enumerate(order):
+        x, y, facing = slots[int(slot_index)]
+        kind, colour = chosen_kinds[k % len(chosen_kinds)], colours[k % len(colours)]
+        lid = f"lm{k}"
+        prims += ob.landmark_prims(kind, g, x, y, facing, colour, lid)
+        name, radius = ob.LANDMARK_KINDS[kind]
+        marks.append(Landmark(lid, name.format(c=colour), colour, kind, x, y, facing, radius))
+        if placer is not None:
+            placer.reserve(x, y, radius + 0.3)
+            for d in (1.5, 2.7, 3.9):
+                placer.reserve(x + d * math.cos(facing), y + d * math.sin(facing), 0.9)
+    return prims, marks
+
+
+def _horizon_trees(rng, g, radius_m: float, count: int, leaf) -> list[Prim]:
+    prims: list[Prim] = []
+    for i in range(count):
+        a = 2 * math.pi * (i + rng.uniform(0, 0.6)) / count
+        r = radius_m + rng.uniform(1, 6)
+        prims += ob.tree(
+            g,
+            r * math.cos(a),
+            r * math.sin(a),
+            0.25,
+            float(rng.uniform(4, 7)),
+            jitter(rng, leaf, 0.06),
+            solid=False,
+        )
+    return prims
+
+
+def _clutter(rng, placer: Placer, g, count: int, makers: list[Callable], feet) -> list[Prim]:
+    prims: list[Prim] = []
+    for _ in range(count):
+        spot = placer.spot(0.45, feet=feet)
+        if spot is None:
+            continue
+        make = makers[int(rng.integers(len(makers)))]
+        prims += make(spot[0], spot[1])
+    return prims
+
+
+def _feet(prims: list[Prim]) -> tuple[tuple[float, ...], ...]:
+    return tuple(f for f in (footprint(p) for p in prims) if f is not None)
+
+
+def _small_things(rng, g) -> list[Callable]:
+    def bucket(x, y):
+        return [
+            Prim(
+                "cylinder",
+                (x, y, g(x, y) + 0.18),
+                (0.16, 0.18),
+                jitter(rng, (0.4, 0.4, 0.45)),
+                0,
+                0,
+                0,
+                True,
+            )
+        ]
+
+    def sack(x, y):
+        return [
+            Prim(
+                "ellipsoid",
+                (x, y, g(x, y) + 0.2),
+                (0.3, 0.22, 0.22),
+                jitter(rng, (0.75, 0.68, 0.5)),
+                float(rng.uniform(0, 3)),
+                0,
+                0,
+                True,
+            )
+        ]
+
+    def stone(x, y):
+        return [ob.rock(g, x, y, float(rng.uniform(0.15, 0.35)), jitter(rng, (0.5, 0.5, 0.48)))]
+
+    def pallet(x, y):
+        return [
+            ob.box(
+                g,
+                x,
+                y,
+                float(rng.uniform(0, 3)),
+                0.5,
+                0.4,
+                0.07,
+                jitter(rng, (0.6, 0.45, 0.28)),
+                solid=True,
+            )
+        ]
+
+    return [bucket, sack, stone, pallet]
+
+
+def farm(seed: int, params: SceneParams) -> SceneLayout:
+    """Crop rows and furrows, a dirt track, landmarks such as a shed or a tractor, fenced edges."""
+    rng, g, h = _rng("farm", seed), _FLAT, params.half_size_m
+    placer = Placer(rng, h)
+    prims: list[Prim] = []
+    crop = (0.3, 0.62, 0.15)
+    for y0, count in ((4.6, 9), (-9.4, 4)):
+        step = -1.0 if y0 < 0 else 1.0
+        for k in range(count):
+            y = y0 + step * k
+            prims.append(
+                Prim(
+                    "capsule",
+                    (0.0, y, 0.1),
+                    (0.26, h - 1.0),
+                    jitter(rng, crop, 0.05),
+                    0,
+                    math.pi / 2,
+                    0,
+                )
+            )
+            prims.append(
+                ob.box(
+                    g,
+                    0.0,
+                    y + step * 0.5,
+                    0,
+                    h - 1.0,
+                    0.22,
+                    0.004,
+                    jitter(rng, (0.33, 0.22, 0.13), 0.03),
+                )
+            )
+    prims.append(ob.box(g, 0.0, -2.0, 0, h, 2.6, 0.003, jitter(rng, (0.62, 0.52, 0.38), 0.04)))
+    for side in (-1, 1):
+        for x in np.arange(-h + 0.5, h, 3.0):
+            prims.append(
+                ob.box(g, float(x), side * (h - 0.3), 0, 0.06, 0.06, 0.55, ob.WOOD, solid=True)
+            )
+        prims.append(ob.box(g, 0.0, side * (h - 0.3), 0, h, 0.03, 0.05, ob.WOOD, z=0.7))
+    slots: list[Slot] = [
+        (float(x + rng.uniform(-1, 1)), 2.4, -math.pi / 2) for x in (-10, -5, 0, 5, 10)
+    ]
+    slots += [(float(x + rng.uniform(-1, 1)), -6.8, math.pi / 2) for x in (-9, -3, 3, 9)]
+    lp, marks = _place_landmarks(
+        rng,
+        g,
+        slots,
+        ["shed", "tractor", "tank", "hay", "barrel", "cart"],
+        params.landmarks,
+        placer,
+    )
+    prims += lp
+    for x, y, _ in slots:
+        placer.reserve(x, y, 1.5)
+    n = round(8 * params.clutter)
+    prims += _clutter(rng, placer, g, n, _small_things(rng, g), _feet(prims))
+    prims += _horizon_trees(rng, g, h + 3, 14, (0.2, 0.45, 0.15))
+    look = _look(
+        rng, (0.45, 0.32, 0.2), (0.4, 0.28, 0.17), ground_texture="checker", ground_repeat=60.0
+    )
+    return with_footprints(
+        SceneLayout("farm", seed, h, tuple(prims), tuple(marks), look, None, _AXES4, "field")
+    )
+
+
+def greenhouse(seed: int, params: SceneParams) -> SceneLayout:
+    """Benches with plants in rows, aisles between them, crates; plastic walls on a metal frame."""
+    rng, g = _rng("greenhouse", seed), _FLAT
+    h = min(params.half_size_m, 10.0)
+    placer = Placer(rng, h)
+    prims: list[Prim] = []
+    bench_top = jitter(rng, (0.55, 0.55, 0.58), 0.05)
+    plant = (0.2, 0.55, 0.18)
+    fruit = ob.rgba(["red", "orange", "yellow"][int(rng.integers(3))])
+    for bx in (-4.6, 4.6):
+        for by in (-5.0, 0.0, 5.0):
+            prims.append(ob.box(g, bx, by, 0, 3.2, 0.6, 0.04, bench_top, z=0.56, solid=True))
+            for fx in (-3.0, 3.0):
+                prims.append(ob.box(g, bx + fx, by, 0, 0.05, 0.55, 0.28, ob.METAL))
+            for i in range(7):
+                px, py = bx - 2.8 + i * 0.93, by + rng.uniform(-0.25, 0.25)
+                r = float(rng.uniform(0.28, 0.4))
+                prims.append(
+                    Prim(
+                        "ellipsoid",
+                        (px, py, 0.6 + r * 0.9),
+                        (r, r, r * 1.3),
+                        jitter(rng, plant, 0.08),
+                    )
+                )
+                if i % 2 == 0:
+                    prims.append(
+                        Prim("sphere", (px + 0.1, py - 0.25, 0.6 + r * 1.2), (0.07,), fruit)
+                    )
+    film = (0.9, 0.95, 0.92, 0.3)
+    for side in (-1, 1):
+        prims.append(Prim("box", (side * (h + 0.05), 0, 1.8), (0.03, h, 1.8), film, 0, 0, 0, True))
+        prims.append(Prim("box", (0, side * (h + 0.05), 1.8), (h, 0.03, 1.8), film, 0, 0, 0, True))
+    prims.append(Prim("box", (0, 0, 3.7), (h, h, 0.02), (0.92, 0.96, 0.95, 0.25)))
+    for k in np.arange(-h, h + 0.1, 2.5):
+        for side in (-1, 1):
+            prims.append(Prim("box", (float(k), side * h, 1.8), (0.04, 0.04, 1.8), ob.METAL))
+            prims.append(Prim("box", (side * h, float(k), 1.8), (0.04, 0.04, 1.8), ob.METAL))
+        prims.append(Prim("box", (float(k), 0, 3.6), (0.04, h, 0.05), ob.METAL))
+    slots: list[Slot] = []
+    for y in (-7.8, -2.5, 2.5, 7.8):
+        slots += [(-h + 1.3, y, 0.0), (h - 1.3, y, math.pi)]
+    slots += [(0.0, h - 1.3, -math.pi / 2), (0.0, -h + 1.3, math.pi / 2)]
+    lp, marks = _place_landmarks(
+        rng, g, slots, ["crate", "barrel", "cart", "cabinet", "can"], params.landmarks, placer
+    )
+    prims += lp
+    for x, y, _ in slots:
+        placer.reserve(x, y, 1.2)
+
+    def pot(x, y):
+        return [
+            Prim(
+                "cylinder", (x, y, 0.15), (0.15, 0.15), jitter(rng, (0.7, 0.35, 0.2)), 0, 0, 0, True
+            ),
+            Prim("sphere", (x, y, 0.4), (0.18,), jitter(rng, plant, 0.08)),
+        ]
+
+    def hose(x, y):
+        return [
+            Prim(
+                "capsule",
+                (x, y, 0.03),
+                (0.03, 0.8),
+                jitter(rng, (0.2, 0.5, 0.25)),
+                float(rng.uniform(0, 3)),
+                math.pi / 2,
+                0,
+            )
+        ]
+
+    n = round(7 * params.clutter)
+    prims += _clutter(rng, placer, g, n, [pot, hose, *_small_things(rng, g)[:2]], _feet(prims))
+    look = _look(
+        rng,
+        (0.62, 0.62, 0.6),
+        (0.55, 0.55, 0.53),
+        ground_texture="checker",
+        ground_repeat=40.0,
+        sky_top=(0.75, 0.82, 0.88),
+        sky_bottom=(0.92, 0.94, 0.95),
+    )
+    return with_footprints(
+        SceneLayout(
+            "greenhouse", seed, h, tuple(prims), tuple(marks), look, None, _AXES4, "greenhouse"
+        )
+    )
+
+
+def forest(seed: int, params: SceneParams) -> SceneLayout:
+    """Tree trunks and canopies, undergrowth, fallen logs, a misty light."""
+    rng, g, h = _rng("forest", seed), _FLAT, params.half_size_m
+    placer = Placer(rng, h)
+    slots: list[Slot] = []
+    for _ in range(12):
+        spot = placer.spot(1.0)
+        if spot:
+            slots.append((spot[0], spot[1], float(rng.uniform(-math.pi, math.pi))))
+    prims, marks = _place_landmarks(
+        rng, g, slots, ["tent", "barrel", "sign", "flag", "crate"], params.landmarks, placer
+    )
+    conifer = bool(rng.integers(2))
+    leaf = (0.12, 0.35, 0.12) if conifer else (0.22, 0.45, 0.14)
+    for _ in range(30):
+        spot = placer.spot(0.9)
+        if spot:
+            prims += ob.tree(
+                g,
+                *spot,
+                float(rng.uniform(0.15, 0.35)),
+                float(rng.uniform(4.5, 8)),
+                jitter(rng, leaf, 0.06),
+                round_top=not conifer,
+            )
+    for _ in range(4):
+        spot = placer.spot(1.6)
+        if spot:
+            prims.append(
+                Prim(
+                    "capsule",
+                    (spot[0], spot[1], 0.2),
+                    (0.2, 1.3),
+                    ob.WOOD,
+                    float(rng.uniform(0, 3)),
+                    math.pi / 2,
+                    0,
+                    True,
+                )
+            )
+    for _ in range(round(22 * params.clutter)):
+        spot = placer.spot(0.4)
+        if spot:
+            prims.append(
+                ob.bush(
+                    g, *spot, float(rng.uniform(0.2, 0.45)), jitter(rng, (0.2, 0.42, 0.15), 0.08)
+                )
+            )
+    prims += _horizon_trees(rng, g, h + 1, 26, leaf)
+    look = _look(
+        rng,
+        (0.28, 0.24, 0.13),
+        (0.22, 0.3, 0.12),
+        ground_texture="checker",
+        ground_repeat=50.0,
+        sky_top=(0.55, 0.62, 0.6),
+        sky_bottom=(0.75, 0.8, 0.75),
+        fog_rgb=(0.62, 0.68, 0.62),
+        fog_start_m=8.0,
+        fog_end_m=32.0,
+    )
+    return with_footprints(
+        SceneLayout("forest", seed, h, tuple(prims), tuple(marks), look, None, (), "woods")
+    )
+
+
+def _mountain_height(seed: int) -> Callable[[float, float], float]:
+    rng = _rng("mountain-terrain", seed)
+    step_m, width_m = float(rng.uniform(0.35, 0.55)), float(rng.uniform(3.0, 4.5))
+    ax, ph = float(rng.uniform(0.15, 0.35)), float(rng.uniform(0, 6.28))
+    tilt = float(rng.uniform(-0.04, 0.04))
+
+    def height(x: float, y: float) -> float:
+        t = (y + 20.0) / width_m + 0.15 * math.sin(0.25 * x + ph)
+        k, f = math.floor(t), t - math.floor(t)
+        riser = min(1.0, max(0.0, (f - 0.8) / 0.2))
+        smooth = riser * riser * (3 - 2 * riser)
+        return step_m * (k + smooth) + ax * math.sin(0.3 * x + ph) + tilt * x
+
+    return height
+
+
+def mountain(seed: int, params: SceneParams) -> SceneLayout:
+    """A terraced slope (a height field) with rocks, shrubs, landmarks and far peaks."""
+    rng, h = _rng("mountain", seed), params.half_size_m
+    g = _mountain_height(seed)
+    placer = Placer(rng, h)
+    slots: list[Slot] = []
+    for _ in range(12):
+        spot = placer.spot(1.2)
+        if spot:
+            slots.append((spot[0], spot[1], float(rng.uniform(-math.pi, math.pi))))
+    prims, marks = _place_landmarks(
+        rng, g, slots, ["hut", "flag", "tank", "sign", "barrel"], params.landmarks, placer
+    )
+    for _ in range(round(16 * params.clutter)):
+        spot = placer.spot(0.7)
+        if spot:
+            prims.append(
+                ob.rock(
+                    g, *spot, float(rng.uniform(0.25, 0.6)), jitter(rng, (0.5, 0.48, 0.45), 0.06)
+                )
+            )
+    for _ in range(round(14 * params.clutter)):
+        spot = placer.spot(0.4)
+        if spot:
+            prims.append(
+                ob.bush(
+                    g, *spot, float(rng.uniform(0.2, 0.4)), jitter(rng, (0.35, 0.45, 0.2), 0.06)
+                )
+            )
+    top = g(0.0, h)
+    for i in range(7):
+        a = math.pi * (0.1 + 0.8 * i / 6) + rng.uniform(-0.1, 0.1)
+        r = float(rng.uniform(45, 70))
+        hx = float(rng.uniform(12, 22))
+        hz = float(rng.uniform(10, 20))
+        px, py = r * math.cos(a), r * math.sin(a)
+        prims.append(
+            Prim(
+                "ellipsoid",
+                (px, py, top - 2),
+                (hx, hx * 0.8, hz),
+                jitter(rng, (0.42, 0.42, 0.45), 0.05),
+            )
+        )
+        prims.append(
+            Prim(
+                "ellipsoid",
+                (px, py, top - 2 + hz * 0.72),
+                (hx * 0.45, hx * 0.36, hz * 0.32),
+                (0.95, 0.95, 0.97, 1.0),
+            )
+        )
+    terrain = Terrain(h + 6.0, g, 96)
+    look = _look(
+        rng,
+        (0.35, 0.5, 0.22),
+        (0.42, 0.46, 0.28),
+        ground_texture="checker",
+        ground_repeat=40.0,
+        sky_top=jitter(rng, (0.25, 0.45, 0.85), 0.05)[:3],
+    )
+    return with_footprints(
+        SceneLayout("mountain", seed, h, tuple(prims), tuple(marks), look, terrain, (), "slope")
+    )
+
+
+def garden(seed: int, params: SceneParams) -> SceneLayout:
+    """Lawn, gravel paths, flower beds, hedges and a bench among the landmarks."""
+    rng, g = _rng("garden", seed), _FLAT
+    h = min(params.half_size_m, 12.0)
+    placer = Placer(rng, h)
+    gravel = jitter(rng, (0.78, 0.72, 0.6), 0.04)
+    prims: list[Prim] = [
+        ob.box(g, 0, 0, 0, h, 1.4, 0.004, gravel),
+        ob.box(g, 0, 0, 0, 1.4, h, 0.005, gravel),
+    ]
+    flower_colours = [ob.rgba(c) for c in ("red", "yellow", "purple", "white", "orange")]
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            cx, cy = sx * 6.4, sy * 6.4
+            prims.append(ob.box(g, cx, cy, 0, 2.6, 2.6, 0.12, (0.36, 0.25, 0.15, 1.0), solid=True))
+            for _ in range(9):
+                fx, fy = cx + rng.uniform(-2.3, 2.3), cy + rng.uniform(-2.3, 2.3)
+                prims.append(
+                    Prim(
+                        "sphere",
+                        (fx, fy, 0.38),
+                        (float(rng.uniform(0.12, 0.2)),),
+                        flower_colours[int(rng.integers(5))],
+                    )
+                )
+                prims.append(
+                    Prim("ellipsoid", (fx, fy, 0.24), (0.22, 0.22, 0.1), (0.2, 0.5, 0.18, 1.0))
+                )
+    hedge = jitter(rng, (0.12, 0.38, 0.12), 0.04)
+    for side in (-1, 1):
+        prims.append(ob.box(g, 0, side * (h - 0.4), 0, h, 0.4, 0.6, hedge, solid=True))
+        prims.append(ob.box(g, side * (h - 0.4), 0, 0, 0.4, h, 0.6, hedge, solid=True))
+    slots: list[Slot] = []
+    for d in (-9.8, -3.0, 3.0, 9.8):
+        for side in (-1, 1):
+            slots.append((d, side * 2.4, -side * math.pi / 2))
+            slots.append((side * 2.4, d, math.pi if side > 0 else 0.0))
+    slots = [s for s in slots if abs(s[0]) < 9 or abs(s[1]) < 9]
+    lp, marks = _place_landmarks(
+        rng, g, slots, ["bench", "cart", "parasol", "can", "sign"], params.landmarks, placer
+    )
+    prims += lp
+    for x, y, _ in slots:
+        placer.reserve(x, y, 1.0)
+    for sx, sy in ((-1, -1), (1, 1)):
+        prims += ob.tree(
+            g, sx * 10.2, sy * 2.8, 0.2, float(rng.uniform(3.5, 5)), jitter(rng, (0.2, 0.5, 0.15))
+        )
+    prims += _horizon_trees(rng, g, h + 2, 14, (0.2, 0.5, 0.15))
+    look = _look(
+        rng, (0.3, 0.6, 0.2), (0.27, 0.55, 0.18), ground_texture="checker", ground_repeat=80.0
+    )
+    return with_footprints(
+        SceneLayout("garden", seed, h, tuple(prims), tuple(marks), look, None, _AXES4, "garden")
+    )
+
+
+def village(seed: int, params: SceneParams) -> SceneLayout:
+    """A street with house walls and coloured doors, a fence with a gate, a well and carts."""
+    rng, g, h = _rng("village", seed), _FLAT, params.half_size_m
+    placer = Placer(rng, h)
+    prims: list[Prim] = [
+        ob.box(g, 0, -0.5, 0, h, 3.0, 0.004, jitter(rng, (0.55, 0.52, 0.48), 0.04))
+    ]
+    colours = [list(ob.COLOURS)[i] for i in rng.permutation(len(ob.COLOURS))]
+    marks: list[Landmark] = []
+    n_doors = 2 if params.landmarks >= 4 else 1
+    wall_colours = [(0.92, 0.88, 0.78), (0.85, 0.7, 0.5), (0.75, 0.73, 0.7)]
+    for i, hx in enumerate((-8.5, 0.0, 8.5)):
+        width = float(rng.uniform(2.6, 3.4))
+        front_y = 3.6
+        wall = jitter(rng, wall_colours[int(rng.integers(3))], 0.04)
+        prims.append(Prim("box", (hx, front_y + 2.5, 1.6), (width, 2.5, 1.6), wall, 0, 0, 0, True))
+        roof = jitter(rng, (0.55, 0.25, 0.18), 0.05)
+        for side in (-1, 1):
+            prims.append(
+                Prim(
+                    "box",
+                    (hx, front_y + 2.5 + side * 1.35, 3.85),
+                    (width + 0.2, 1.55, 0.08),
+                    roof,
+                    0,
+                    0,
+                    side * -0.62,
+                )
+            )
+        dx = hx + float(rng.uniform(-width + 0.9, width - 0.9))
+        lid = f"lm{len(marks)}" if i < n_doors else ""
+        door_rgba = ob.rgba(colours[i]) if lid else ob.WOOD
+        prims.append(
+            Prim("box", (dx, front_y - 0.02, 1.0), (0.5, 0.04, 1.0), door_rgba, 0, 0, 0, False, lid)
+        )
+        for wx in (dx - 1.3, dx + 1.3):
+            if abs(wx - hx) < width - 0.5:
+                prims.append(
+                    Prim("box", (wx, front_y - 0.02, 1.9), (0.4, 0.03, 0.4), (0.2, 0.25, 0.3, 1.0))
+                )
+        if lid:
+            marks.append(
+                Landmark(
+                    lid,
+                    f"the {colours[i]} door",
+                    colours[i],
+                    "door",
+                    dx,
+                    front_y,
+                    -math.pi / 2,
+                    0.3,
+                )
+            )
+            for d in (1.2, 2.4, 3.6):
+                placer.reserve(dx, front_y - d, 0.9)
+        placer.reserve(hx, front_y + 2.5, width + 0.5)
+    gate_x = float(rng.uniform(-6, 6))
+    fence_y = -6.5
+    for x in np.arange(-h + 0.5, h, 2.0):
+        if abs(x - gate_x) > 1.6:
+            prims.append(ob.box(g, float(x), fence_y, 0, 0.07, 0.07, 0.6, ob.WOOD, solid=True))
+            prims.append(
+                ob.box(
+                    g,
+                    float(x) + 1.0,
+                    fence_y,
+                    0,
+                    1.0,
+                    0.1,
+                    0.04,
+                    ob.WOOD,
+                    z=0.8,
+                    solid=abs(x + 1.0 - gate_x) > 2.1,
+                )
+            )
+    placer.reserve(0, fence_y, 0.0)
+    slots = [(gate_x, fence_y, math.pi / 2)]
+    extra_slots: list[Slot] = [
+        (float(x + rng.uniform(-1, 1)), -3.8, math.pi / 2) for x in (-10, -4, 4, 10)
+    ]
+    extra_slots = [s for s in extra_slots if abs(s[0] - gate_x) > 2.5]
+    for x in np.arange(-h, h, 1.0):
+        placer.reserve(float(x), fence_y, 0.2)
+    offset = len(marks)
+    gp, gm = _place_landmarks(rng, g, slots, ["gate"], 1, placer)
+    wp, wm = _place_landmarks(
+        rng,
+        g,
+        extra_slots,
+        ["well", "cart", "barrel"],
+        max(0, params.landmarks - n_doors - 1),
+        placer,
+    )
+    used = set(m.colour for m in marks)
+    for m_list, p_list in ((gm, gp), (wm, wp)):
+        for m, p in _recolour(m_list, p_list, used, offset):
+            marks.append(m)
+            prims += p
+            used.add(m.colour)
+            offset += 1
+    n = round(6 * params.clutter)
+    prims += _clutter(rng, placer, g, n, _small_things(rng, g), _feet(prims))
+    prims += _horizon_trees(rng, g, h + 3, 12, (0.2, 0.45, 0.15))
+    look = _look(
+        rng, (0.5, 0.45, 0.38), (0.45, 0.4, 0.33), ground_texture="checker", ground_repeat=60.0
+    )
+    return with_footprints(
+        SceneLayout("village", seed, h, tuple(prims), tuple(marks), look, None, _AXES4, "village")
+    )
+
+
+def _recolour(marks: list[Landmark], prims: list[Prim], used: set[str], offset: int):
+    """Renumber landmarks placed in a second pass and give them colours not used yet."""
+    free = [c for c in ob.COLOURS if c not in used]
+    for k, m in enumerate(marks):
+        colour = m.colour if m.colour not in used else free[k % len(free)]
+        lid = f"lm{offset + k}"
+        mine = [p for p in prims if p.group == m.id]
+        new = ob.landmark_prims(m.kind, _FLAT, m.x, m.y, m.approach_rad, colour, lid)
+        del mine
+        name = ob.LANDMARK_KINDS[m.kind][0].format(c=colour)
+        yield Landmark(lid, name, colour, m.kind, m.x, m.y, m.approach_rad, m.radius_m), new
+
+
+SCENE_BUILDERS: dict[str, Callable[[int, SceneParams], SceneLayout]] = {
+    "farm": farm,
+    "greenhouse": greenhouse,
+    "forest": forest,
+    "mountain": mountain,
+    "garden": garden,
+    "village": village,
+}
+
+
+def build_layout(scene: str, seed: int, params: SceneParams | None = None) -> SceneLayout:
+    """The layout of ``scene`` for ``seed`` (a pure function of its arguments).
+
+    Raises:
+        ValueError: when ``scene`` is not one of the six kinds.
+    """
+    if scene not in SCENE_BUILDERS:
+        raise ValueError(f"unknown scene kind {scene!r}; choose one of {', '.join(SCENE_BUILDERS)}")
+    return SCENE_BUILDERS[scene](int(seed), params or SceneParams())

@@ -1,0 +1,153 @@
+"""``ClosedLoopSession``: the session protocol of the runner, on top of :class:`WorldEnv`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from agrivln.actions import Action
+from agrivln.data import Observation
+from agrivln.world._env import WorldEnv
+from agrivln.world._metrics import ClosedLoopScore, closed_loop_metrics
+
+
+@dataclass(frozen=True)
+class ClosedLoopEpisodeScore:
+    """A closed-loop episode's score, shaped like the replay :class:`EpisodeScore`.
+
+    ``sr`` is closed-loop success and ``ne_m`` the final distance to the goal; ``outcome`` is
+    ``stop`` when the agent answered STOP, else ``no_stop`` (step limit). ISR counts the agent's
+    subtasks: all of them on success, else the ``done`` ones of its last state record.
+    """
+
+    outcome: str
+    sr: int
+    ne_m: float
+    stop_time_ms: int
+    isr_done: int | None
+    isr_total: int | None
+    metrics: ClosedLoopScore
+    closed_loop: dict[str, Any]
+    judgements: tuple[bool, ...] = ()
+    warnings: tuple[str, ...] = field(default=())
+
+    @property
+    def stop_time_s(self) -> float:
+        """Time of the STOP (or of the last step) in seconds."""
+        return self.stop_time_ms / 1000
+
+    def to_record(self) -> dict[str, Any]:
+        """The keys of ``results.jsonl`` and of a run record's ``score``."""
+        return {
+            "outcome": self.outcome,
+            "sr": self.sr,
+            "ne_m": self.ne_m,
+            "stop_time_s": self.stop_time_s,
+            "isr_done": self.isr_done,
+            "isr_total": self.isr_total,
+        }
+
+
+class ClosedLoopSession:
+    """Drive one synthetic episode in closed loop: the agent's actions move the robot.
+
+    Args:
+        episode: an :class:`~agrivln.data.Episode` written by the generator (or anything
+            :meth:`WorldEnv.reset` takes).
+        env: the environment to use (it is reset here); a new one at 640x360 when ``None``.
+    """
+
+    def __init__(self, episode: Any, env: WorldEnv | None = None) -> None:
+        self.env = env or WorldEnv()
+        self._observation = self.env.reset(episode)
+        self._frames: list[tuple[str, bytes]] = [
+            (self._observation.extra["frame"], self._observation.image_jpeg)
+        ]
+        self.answers: list[tuple[int, Action | None]] = []
+        self.state_records: list[tuple[int, tuple[str, ...]]] = []
+        self._stop_ms: int | None = None
+
+    @property
+    def finished(self) -> bool:
+        """Whether the episode is over (STOP answered or step limit reached)."""
+        return self.env.done
+
+    @property
+    def steps_taken(self) -> int:
+        """Answers submitted so far."""
+        return len(self.answers)
+
+    @property
+    def peek_time_ms(self) -> int:
+        """Time of the current observation."""
+        return self._observation.time_ms
+
+    def observation(self) -> Observation:
+        """The current frame, rendered from where the robot really is."""
+        return self._observation
+
+    def submit(self, action: Action | None, subtask_states=None) -> None:
+        """Record the answer for the current step and move the robot.
+
+        Raises:
+            RuntimeError: when the episode is already finished.
+        """
+        if self.finished:
+            raise RuntimeError(f"episode {self._observation.episode_id}: session already finished")
+        if action is Action.WAIT:
+            action = None
+        t = self._observation.time_ms
+        self.answers.append((t, action))
+        if subtask_states is not None:
+            self.state_records.append(
+                (t + self.env.constants.step_ms, tuple(str(s) for s in subtask_states))
+            )
+        if action is Action.STOP:
+            self._stop_ms = t
+        result = self.env.step(action)
+        self._observation = result.observation
+        self._frames.append((result.observation.extra["frame"], result.observation.image_jpeg))
+
+    def frames(self) -> list[tuple[str, bytes]]:
+        """``(file name, JPEG bytes)`` of every frame shown, in order (``frame_S'D.jpg``)."""
+        return list(self._frames)
+
+    def score(self) -> ClosedLoopEpisodeScore:
+        """The closed-loop score so far (final once :attr:`finished`)."""
+        env, task = self.env, self.env.task
+        assert task is not None
+        metrics = closed_loop_metrics(
+            env.trajectory,
+            task.expert_path,
+            task.goal,
+            env.stopped,
+            collisions=env.collisions,
+            steps=env.steps,
+            success_distance_m=env.constants.success_distance_m,
+        )
+        total = len(self.state_records[-1][1]) if self.state_records else None
+        done = None
+        if total is not None:
+            done = (
+                total
+                if metrics.success
+                else sum(1 for s in self.state_records[-1][1] if s == "done")
+            )
+        closed = {
+            **metrics.to_dict(),
+            "trajectory": [
+                [round(x, 3), round(y, 3), round(yaw, 4)] for x, y, yaw in env.trajectory
+            ],
+            "expert_path": [list(p) for p in task.expert_path],
+            "goal": list(task.goal),
+        }
+        return ClosedLoopEpisodeScore(
+            outcome="stop" if env.stopped else "no_stop",
+            sr=metrics.success,
+            ne_m=metrics.ne_m,
+            stop_time_ms=self._stop_ms if self._stop_ms is not None else env.time_ms,
+            isr_done=done,
+            isr_total=total,
+            metrics=metrics,
+            closed_loop=closed,
+        )

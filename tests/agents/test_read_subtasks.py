@@ -145,7 +145,9 @@ PLAIN = [
     ("Walk along the row\nStop by the door", 2),
     ("```\n1. Walk\n2. Stop\n```", 2),
     ("", 0),
-    ("<html></html>\n", 1),
+    ("<html></html>\n", 0),
+    ("<html><head><title>502 Bad Gateway</title></head><body></body></html>", 0),
+    ("<thought>Three parts.</thought>\n1. Walk\n2. <b>Stop</b>", 2),
     ("1.\n2.\n", 0),
 ]
 

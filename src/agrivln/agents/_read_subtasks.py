@@ -354,9 +354,13 @@ def read_plain_list(text: str | None) -> list[str]:
 
     Accepts numbered (``1.``, ``2)``), bulleted (``-``, ``*``) or ``Step 1:`` lines, a JSON list
     of strings, or, failing those, one sub-instruction per non-empty line. Lines that look like
-    a preamble (ending with ``:``) are dropped.
+    a preamble (ending with ``:``) are dropped, and so is markup (tags, ``<thought>`` blocks,
+    an HTML page's head).
     """
-    raw = _THINK.sub(" ", (text or "")[:_MAX_READ_CHARS]).strip()
+    raw = _THINK.sub(" ", (text or "")[:_MAX_READ_CHARS])
+    # Markup is never a sub-instruction: drop thoughts, HTML heads and scripts, then the tags.
+    raw = re.sub(r"(?is)<\s*(thought|head|script|style)\b[^>]*>.*?<\s*/\s*\1\s*>", " ", raw)
+    raw = re.sub(r"<[^<>\n]{0,200}>", " ", raw).strip()
     if not raw:
         return []
     candidate, closed = _outer_brackets(raw)

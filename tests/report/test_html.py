@@ -121,9 +121,7 @@ def test_model_text_cannot_inject_html(site: Path) -> None:
 
 def test_run_page_tables_errors_and_episode_list(site: Path) -> None:
     text = (site / "index.html").read_text(encoding="utf-8")
-    assert (
-        "Comparison (the paper&#x27;s layout)" in text or "Comparison (the paper's layout)" in text
-    )
+    assert "Comparison (paper layout)" in text and "By scene" in text
     assert ">0.25<" in text  # SR over the four scored episodes
     assert "APITimeoutError after 3 retries" in text
     rows = [a for t, a in parse(site / "index.html").tags if t == "tr" and "data-episode" in a]

@@ -131,89 +131,44 @@ def _header(title: str, links: Sequence[tuple[str, str]], keys: bool) -> str:
 # ----------------------------------------------------------------------------- tables
 
 
-def _agg_cells(rows: Sequence[dict[str, Any]]) -> str:
-    from agrivln.protocol import aggregate
+def _tables(runs: Sequence[RunFolder]) -> str:
+    """The report's tables (:func:`agrivln.report.build_tables`) as HTML, marks kept."""
+    from agrivln.report._tables import build_tables, load_run
 
-    agg = aggregate(rows)
-    errors = sum(1 for r in rows if r.get("error"))
-    title = f"{agg.n} scored" + (f", {errors} errors" if errors else "")
-    return (
-        f'<td title="{title}">{_fmt(agg.sr)}</td><td>{_fmt(agg.ne_m)}</td>'
-        f"<td>{escape(agg.isr_text())}</td><td>{agg.n}</td>"
-    )
-
-
-def _grouped_table(
-    caption: str, runs: Sequence[RunFolder], rows_of: dict[int, list], by: str
-) -> str:
-    from agrivln.protocol import group_rows
-
-    groups: list[str] = []
-    per_run = []
-    for k in range(len(runs)):
-        grouped = group_rows(rows_of[k], by=by)  # type: ignore[arg-type]
-        per_run.append(grouped)
-        groups.extend(g for g in grouped if g not in groups)
-    if by != "scene":
-        groups = [g for g in ("1", "2", "3", "3+", "4+", "unknown") if g in groups]
-    labels = {"2": "subtask = 2", "3": "subtask = 3", "3+": "subtask ≥ 3", "4+": "subtask ≥ 4"}
-    head1 = "".join(f'<th colspan="4">{escape(labels.get(g, g))}</th>' for g in [*groups, "all"])
-    head2 = "<th>SR</th><th>NE</th><th>ISR</th><th>n</th>" * (len(groups) + 1)
-    body = []
-    for k, run in enumerate(runs):
-        cells = "".join(_agg_cells(per_run[k].get(g, [])) for g in groups)
-        body.append(
-            f'<tr><td class="text">{escape(run.label)}</td>{cells}{_agg_cells(rows_of[k])}</tr>'
+    tables = build_tables([load_run(run.path) for run in runs])
+    parts = []
+    for table in tables.tables:
+        groups: list[tuple[str, int]] = []
+        for column in table.columns:
+            if groups and groups[-1][0] == column.group:
+                groups[-1] = (column.group, groups[-1][1] + 1)
+            else:
+                groups.append((column.group, 1))
+        head1 = "".join(f'<th colspan="{n}">{escape(g)}</th>' for g, n in groups)
+        head2 = "".join(f"<th>{escape(c.name)}</th>" for c in table.columns)
+        body = []
+        for row in table.rows:
+            cells = []
+            for k, cell in enumerate(row):
+                text = escape(cell.text)
+                if cell.mark == "best":
+                    text = f"<b>{text}</b>"
+                elif cell.mark == "worst":
+                    text = f"<i>{text}</i>"
+                cells.append(
+                    f'<td class="text">{text}</td>'
+                    if cell.value is None and k < 2
+                    else f"<td>{text}</td>"
+                )
+            body.append(f"<tr>{''.join(cells)}</tr>")
+        notes = "".join(f'<p class="muted">{escape(n)}</p>' for n in table.notes)
+        parts.append(
+            f'<div><table class="report"><caption>{escape(table.title)}</caption>'
+            f"<thead><tr>{head1}</tr><tr>{head2}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+            f"{notes}</div>"
         )
-    return (
-        f'<table class="report"><caption>{escape(caption)}</caption>'
-        f'<thead><tr><th rowspan="2" class="text">method</th>{head1}</tr><tr>{head2}</tr></thead>'
-        f"<tbody>{''.join(body)}</tbody></table>"
-    )
-
-
-def _scene_table(run: RunFolder, rows: Sequence[dict[str, Any]]) -> str:
-    from agrivln.protocol import group_rows
-
-    body = []
-    for scene, group in group_rows(rows, by="scene").items():
-        words = [
-            r["instruction_words"] for r in group if isinstance(r.get("instruction_words"), int)
-        ]
-        mean_words = sum(words) / len(words) if words else None
-        body.append(
-            f'<tr><td class="text">{escape(scene)}</td>{_agg_cells(group)}<td>{_fmt(mean_words, 1)}</td></tr>'
-        )
-    return (
-        '<table class="report"><caption>By scene</caption><thead><tr><th class="text">scene</th>'
-        "<th>SR</th><th>NE</th><th>ISR</th><th>n</th><th>words</th></tr></thead>"
-        f"<tbody>{''.join(body)}</tbody></table>"
-    )
-
-
-def _tables(runs: Sequence[RunFolder], rows_of: dict[int, list]) -> str:
-    from agrivln.protocol import subtask_quantity
-
-    sources = {subtask_quantity(r)[1] for k in rows_of for r in rows_of[k]}
-    note = ""
-    if sources - {"dataset"}:
-        note = (
-            '<p class="muted">Some episodes have no subtask quantity in the dataset; they are '
-            "grouped by the length of the agent's own subtask list (or as unknown).</p>"
-        )
-    parts = [
-        _grouped_table("Comparison (the paper's layout)", runs, rows_of, "subtasks"),
-        _grouped_table("By subtask quantity", runs, rows_of, "subtasks4"),
-    ]
-    if len(runs) == 1:
-        parts.append(_scene_table(runs[0], rows_of[0]))
-    protocols = sorted({str((r.manifest.get("protocol") or {}).get("name", "?")) for r in runs})
-    return (
-        f'<div class="tables">{"".join(parts)}</div>{note}'
-        f'<p class="muted">Protocol preset: {escape(", ".join(protocols))}. '
-        "SR and NE are means over scored episodes; ISR is mean done / mean subtasks; "
-        "errored episodes are counted apart, never scored.</p>"
-    )
+    notes = "".join(f'<p class="muted">{escape(n)}</p>' for n in tables.notes)
+    return f'<div class="tables">{"".join(parts)}</div>{notes}'
 
 
 def _charts(runs: Sequence[RunFolder], rows_of: dict[int, list]) -> str:
@@ -620,7 +575,7 @@ def _render_run(
     links = [("all runs", up_link)] if up_link else []
     body = _header(f"Run · {run.label}", links, keys=False) + (
         f"<main><section><h2>Run</h2>{_manifest_block(run)}</section>"
-        f"<section><h2>Results</h2>{_tables([run], rows_of)}</section>"
+        f"<section><h2>Results</h2>{_tables([run])}</section>"
         f"<section><h2>Charts</h2>{_charts([run], rows_of)}</section>"
         f"<section><h2>Cost, tokens and calls</h2>{_usage(rows)}</section>"
         f"<section><h2>Errors</h2>{_errors(rows, hrefs)}</section>"
@@ -680,7 +635,7 @@ def _overview(runs: Sequence[RunFolder], rows_of: dict[int, list], shared: list[
         )
     return _header("Runs compared", [], keys=False) + (
         f"<main><section><h2>Runs</h2><ol>{run_links}</ol></section>"
-        f"<section><h2>Results</h2>{_tables(runs, rows_of)}</section>"
+        f"<section><h2>Results</h2>{_tables(runs)}</section>"
         f"<section><h2>Charts</h2>{_charts(runs, rows_of)}</section>"
         f"<section><h2>Episodes in both runs (side by side)</h2><table><thead><tr><th>episode</th>{heads}"
         f"</tr></thead><tbody>{''.join(lines)}</tbody></table></section></main>"

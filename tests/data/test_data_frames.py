@@ -75,6 +75,7 @@ def test_dataset_with_only_a_video_loads(episode_factory):
     assert dataset.errors == []
     (episode,) = dataset.episodes
     assert isinstance(episode.frames, VideoFrames)
+    assert len(episode.frames._cache) == 0  # nothing decoded while loading
     assert Image.open(io.BytesIO(episode.frames.jpeg(1800))).size == (32, 18)
     assert check_dataset(episode_factory.root).errors == []
 

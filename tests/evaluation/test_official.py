@@ -10,8 +10,10 @@ import json
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from agrivln.actions import Action
+from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.evaluation._official import (
     RESCORE_KEYS,
     OfficialRunError,
@@ -309,3 +311,25 @@ def test_write_then_read_round_trip(tmp_path):
     bare = write_official_episode(tmp_path / "garden_4", answers[:1], [], None)
     assert sorted(p.name for p in bare.iterdir()) == ["predict.json"]
     assert read_official_episode(bare).subtask_list is None
+
+
+_grid = st.integers(min_value=0, max_value=300).map(lambda k: k * 200)
+_answer = st.builds(Answer, _grid, st.sampled_from([*AGENT_ACTIONS, None]))
+_record = st.builds(
+    StateRecord,
+    _grid,
+    st.lists(st.sampled_from(["pending", "doing", "done"]), min_size=3, max_size=3).map(tuple),
+)
+
+
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(answers=st.lists(_answer, max_size=30), states=st.lists(_record, max_size=10))
+def test_round_trip_property(tmp_path_factory, answers, states):
+    folder = tmp_path_factory.mktemp("run") / "farm_1"
+    write_official_episode(folder, answers, states, stl(3))
+    read = read_official_episode(folder)
+    assert read.answers == tuple(answers)
+    assert read.state_records == tuple(states)
+    assert len(read.subtask_list) == 3

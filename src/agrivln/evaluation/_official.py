@@ -389,10 +389,11 @@ def rescore_official(
     result = RescoreResult(config=config)
     scored: list[tuple[int, RescoredEpisode]] = []
     order = {e.id: i for i, e in enumerate(dataset.episodes)}
+    by_id = {e.id: e for e in dataset.episodes}
     for folder in _run_folders(runs_dir):
         parsed = parse_episode_name(folder.name)
         episode_id = parsed[0] if parsed else folder.name
-        episode: Episode | None = dataset.get(episode_id)
+        episode: Episode | None = by_id.get(episode_id)
         if episode is None:
             if episode_id in invalid:
                 message = (

@@ -23,7 +23,7 @@ An item is a ``str`` (reply text), a :class:`Reply`, or a :class:`Fault`; constr
     Fault.status(400, "Unsupported parameter: 'temperature' ...", param="temperature")
     Fault.rate_limit(retry_after="1")       # 429 with Retry-After (seconds or HTTP date)
     Fault.quota()                           # 429 insufficient_quota
-    Fault.hang()                            # never answers (until the client gives up)
+    Fault.hang()                            # never answers (until the client hangs up)
     Fault.truncated_json()                  # 200, body cut in the middle of the JSON
     Fault.html_200()                        # 200 with an HTML page (a proxy's error page)
     Fault.empty_choices()                   # 200 with "choices": []
@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import select
 import socket
 import threading
 import time
@@ -270,7 +271,7 @@ class ChatServer:
                     }
                     self._send(item.status_code, {"error": err}, item.headers)
                 elif kind == "hang":
-                    server._stop.wait(server.hang_s)
+                    self._hang()
                     self.close_connection = True
                 elif kind == "truncated":
                     text = json.dumps(_completion(Reply(), req))
@@ -288,6 +289,19 @@ class ChatServer:
                         self.connection.shutdown(socket.SHUT_RDWR)
                 else:
                     raise ValueError(f"unknown fault {kind!r}")
+
+            def _hang(self) -> None:
+                # Until the server stops, hang_s passes, or the client hangs up (so that the
+                # in-flight gauge counts only requests a client still waits for).
+                deadline = time.monotonic() + server.hang_s
+                while not server._stop.is_set() and time.monotonic() < deadline:
+                    readable, _, _ = select.select([self.connection], [], [], 0.02)
+                    if readable:
+                        try:
+                            if not self.connection.recv(1, socket.MSG_PEEK):
+                                return
+                        except OSError:
+                            return
 
             def _send(self, status: int, data: Any, headers: dict[str, str] | None = None) -> None:
                 self._send_raw(status, json.dumps(data).encode(), "application/json", headers)

@@ -158,8 +158,9 @@ def test_slow_server_within_timeout_is_fine(chat_server):
 
 def test_in_flight_bound_with_20_concurrent_calls_under_faults(chat_server):
     chat_server.delay_s = 0.05
-    chat_server.push(Fault.rate_limit("0"), Fault.status(503), Fault.status(500))
-    settings = fast(chat_server, max_in_flight=3)
+    chat_server.push(Fault.rate_limit("0"), Fault.status(503), Fault.hang(), Fault.status(500))
+    chat_server.responder = lambda req: f"answer to {req.text}"
+    settings = fast(chat_server, max_in_flight=3, request_timeout_s=0.5)
 
     async def run():
         # Two models of the same spec and URL share one limiter, as episodes of a run do.
@@ -168,9 +169,9 @@ def test_in_flight_bound_with_20_concurrent_calls_under_faults(chat_server):
         return await asyncio.gather(*calls)
 
     replies = asyncio.run(run())
-    assert [r.text for r in replies] == ["[FORWARD]"] * 20
+    assert [r.text for r in replies] == [f"answer to q{i}" for i in range(20)]
     assert chat_server.max_in_flight == 3
-    assert chat_server.request_count == 23
+    assert chat_server.request_count == 24
 
 
 @pytest.mark.parametrize(

@@ -373,7 +373,7 @@ class OpenAICompatModel:
                     f"{self.name} at {self.base_url}: the call budget of {s.total_timeout_s:g} s "
                     f"would be spent waiting {delay:.3g} s to retry; last fault: {last}"
                 )
-            log.warning("%s: %s; retry in %.2f s", self.name, last, delay)
+            log.info("%s: %s; retry in %.2f s", self.name, last, delay)
             await asyncio.sleep(delay)
 
     def _explain(self, status: int, url: str, message: str) -> str:

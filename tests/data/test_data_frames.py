@@ -150,3 +150,22 @@ def test_parse_size(text, size):
 def test_parse_size_rejects(text):
     with pytest.raises(ValueError, match="WIDTHxHEIGHT"):
         parse_size(text)
+
+
+def test_open_videos_are_bounded(episode_factory, monkeypatch):
+    from agrivln.data import _frames
+
+    monkeypatch.setattr(_frames, "MAX_OPEN_VIDEOS", 2)
+    sources = []
+    for n in range(3):
+        folder = _video_episode(episode_factory, f"farm_{n + 1}")
+        sources.append(VideoFrames(folder / "video.mp4", (16, 10)))
+    for source in sources:
+        source.jpeg(400)
+    assert _frames.open_video_count() == 2
+    assert sources[0]._capture is None  # the least recently used was closed
+    # It reopens on demand and still gives the right frame.
+    assert abs(_grey(sources[0].jpeg(1000)) - 14 * STEP) < 4
+    for source in sources:
+        source.close()
+    assert _frames.open_video_count() == 0

@@ -23,6 +23,35 @@ DEFAULT_FRAME_SIZE: tuple[int, int] = (640, 360)
 """(width, height) of the frames A2A ships."""
 
 
+MAX_OPEN_VIDEOS = 16
+"""At most this many video files are kept open at once across all :class:`VideoFrames`; the
+least recently used one is closed (and reopened when asked again). A dataset of 1,560 video
+episodes thus never holds 1,560 decoders."""
+
+_OPEN_LOCK = threading.Lock()
+_OPEN: OrderedDict[int, VideoFrames] = OrderedDict()
+
+
+def _touch_open(source: VideoFrames) -> list[VideoFrames]:
+    """Mark ``source`` as recently used; return the sources to close to stay within the bound."""
+    with _OPEN_LOCK:
+        _OPEN[id(source)] = source
+        _OPEN.move_to_end(id(source))
+        extra = len(_OPEN) - MAX_OPEN_VIDEOS
+        return [v for v in list(_OPEN.values())[: max(0, extra)] if v is not source]
+
+
+def _forget_open(source: VideoFrames) -> None:
+    with _OPEN_LOCK:
+        _OPEN.pop(id(source), None)
+
+
+def open_video_count() -> int:
+    """How many :class:`VideoFrames` hold an open file now."""
+    with _OPEN_LOCK:
+        return len(_OPEN)
+
+
 def find_video(folder: Path) -> Path | None:
     """The first video file (by name) directly inside ``folder``, or ``None``."""
     try:
@@ -234,6 +263,14 @@ class VideoFrames:
                 self.close()
                 self._capture = self._open()
                 self._next_index = 0
+            # Sources other than this one are closed only if their lock is free right now,
+            # so two threads never wait on each other's source.
+            for victim in _touch_open(self):
+                if victim._lock.acquire(blocking=False):
+                    try:
+                        victim.close()
+                    finally:
+                        victim._lock.release()
             # The grid times whose nearest frame we will pass on the way, by frame index.
             wanted: dict[int, list[int]] = {}
             grid = time_ms
@@ -266,6 +303,7 @@ class VideoFrames:
             if self._capture is not None:
                 self._capture.release()
                 self._capture = None
+            _forget_open(self)
 
     def __del__(self) -> None:  # pragma: no cover - best effort
         with contextlib.suppress(Exception):

@@ -333,3 +333,10 @@ def test_round_trip_property(tmp_path_factory, answers, states):
     assert read.answers == tuple(answers)
     assert read.state_records == tuple(states)
     assert len(read.subtask_list) == 3
+
+
+def test_runs_folder_one_level_too_high(official):
+    runs, dataset = official
+    result = rescore_official(runs.parent, dataset)
+    (problem,) = result.problems
+    assert "run folder exp holds episode folders itself: pass" in problem.message

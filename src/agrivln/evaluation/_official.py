@@ -395,7 +395,14 @@ def rescore_official(
         episode_id = parsed[0] if parsed else folder.name
         episode: Episode | None = by_id.get(episode_id)
         if episode is None:
-            if episode_id in invalid:
+            if parsed is None and any(
+                (sub / "predict.json").is_file() for sub in _run_folders(folder)
+            ):
+                message = (
+                    f"run folder {folder.name} holds episode folders itself: pass "
+                    f"{folder} as RUNS (one experiment at a time)"
+                )
+            elif episode_id in invalid:
                 message = (
                     f"run folder {folder.name}: the dataset's episode is invalid, so it cannot be "
                     f"scored: {invalid[episode_id]}"

@@ -1,9 +1,110 @@
-"""Command group (filled in by its owner)."""
+"""``agrivln world generate|preview``: synthetic A2A-format episodes from the MuJoCo world.
+
+Exit status: 0 on success; 2 for bad arguments (an unknown scene, a bad ``--size``).
+"""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
+
+world_app = typer.Typer(
+    name="world",
+    help="Generate synthetic A2A-format episodes in procedural MuJoCo scenes.",
+    no_args_is_help=True,
+)
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise typer.BadParameter(
+            f"{text!r} is not WIDTHxHEIGHT (for example 640x360)", param_hint="--size"
+        ) from None
+    if not (16 <= width <= 1280 and 16 <= height <= 720):
+        raise typer.BadParameter(
+            f"{width}x{height} is outside 16x16 .. 1280x720", param_hint="--size"
+        )
+    return width, height
+
+
+def _scenes(values: list[str] | None) -> list[str] | None:
+    from agrivln.data import SCENES
+
+    if not values:
+        return None
+    names = [name.strip() for value in values for name in value.split(",") if name.strip()]
+    unknown = [n for n in names if n not in SCENES]
+    if unknown:
+        raise typer.BadParameter(
+            f"unknown scene(s) {', '.join(unknown)}; choose among {', '.join(SCENES)}",
+            param_hint="--scenes",
+        )
+    return names
+
+
+@world_app.command("generate")
+def generate(
+    out: Path = typer.Option(..., "--out", help="Dataset folder to write (created)."),
+    episodes: int = typer.Option(..., "--episodes", min=1, help="Number of episodes."),
+    scenes: list[str] = typer.Option(
+        None, "--scenes", help="Scene kinds (repeat or comma-separate); all six by default."
+    ),
+    seed: int = typer.Option(
+        0, "--seed", help="Dataset seed: the same seed writes byte-identical JSON."
+    ),
+    size: str = typer.Option(
+        "640x360", "--size", help="Frame size WIDTHxHEIGHT (at most 1280x720)."
+    ),
+    video: bool = typer.Option(
+        False, "--video", help="Also write <episode>.mp4 in each episode folder."
+    ),
+    workers: int = typer.Option(
+        0, "--workers", min=0, help="Rendering processes (0: one per core)."
+    ),
+    no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
+) -> None:
+    """Write EPISODES episodes in the A2A layout (info.json, label.json, frames/)."""
+    from agrivln.world import generate_dataset
+
+    result = generate_dataset(
+        out,
+        episodes,
+        scenes=_scenes(scenes),
+        seed=seed,
+        size=_size(size),
+        video=video,
+        workers=workers or None,
+        progress=not no_progress,
+    )
+    rate = result.frames / result.seconds if result.seconds > 0 else 0.0
+    typer.echo(
+        f"wrote {len(result.episodes)} episode(s), {result.frames} frames to {result.root} "
+        f"in {result.seconds:.1f} s ({rate:.1f} frames/s)"
+    )
+
+
+@world_app.command("preview")
+def preview(
+    out: Path = typer.Option(
+        Path("world_preview.png"), "--out", help="Image to write (.png or .jpg)."
+    ),
+    scene: list[str] = typer.Option(None, "--scene", help="Scene kind(s); all six by default."),
+    seed: int = typer.Option(1, "--seed", help="Seed of the episode shown for each scene."),
+    views: int = typer.Option(
+        3, "--views", min=1, max=8, help="Frames per scene (start ... goal)."
+    ),
+    size: str = typer.Option("320x180", "--size", help="Size of each frame WIDTHxHEIGHT."),
+) -> None:
+    """Write a contact sheet: one row per scene, frames from start to goal."""
+    from agrivln.world import save_contact_sheet
+
+    path = save_contact_sheet(out, _scenes(scene), seed, views=views, tile_size=_size(size))
+    typer.echo(f"wrote {path}")
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to ``app``."""
+    """Add the ``world`` command group to ``app``."""
+    app.add_typer(world_app)

@@ -24,6 +24,7 @@ from agrivln.world._plan import (
     plan_dataset,
     plan_episode,
 )
+from agrivln.world._preview import contact_sheet, save_contact_sheet
 from agrivln.world._scenes import SCENE_BUILDERS, build_layout
 from agrivln.world._session import ClosedLoopEpisodeScore, ClosedLoopSession
 
@@ -47,6 +48,7 @@ __all__ = [
     "WorldTask",
     "build_layout",
     "closed_loop_metrics",
+    "contact_sheet",
     "episode_names",
     "frame_times_ms",
     "generate_dataset",
@@ -54,5 +56,6 @@ __all__ = [
     "path_length_m",
     "plan_dataset",
     "plan_episode",
+    "save_contact_sheet",
     "write_episode",
 ]

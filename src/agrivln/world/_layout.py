@@ -75,7 +75,8 @@ class Look:
     ground_rgb1: tuple[float, float, float]
     ground_rgb2: tuple[float, float, float]
     ground_texture: str = "checker"
-    ground_repeat: float = 30.0
+    ground_repeat: float = 2.0
+    """Side of one ground texture tile, in metres."""
     sky_top: tuple[float, float, float] = (0.35, 0.55, 0.85)
     sky_bottom: tuple[float, float, float] = (0.85, 0.9, 0.95)
     light_dir: tuple[float, float, float] = (0.3, 0.2, -1.0)
@@ -132,6 +133,8 @@ def footprint(prim: Prim) -> tuple[float, ...] | None:
     if prim.kind in ("cylinder", "sphere"):
         return (0.0, x, y, prim.size[0])
     if prim.kind == "ellipsoid":
+        if max(prim.size[:2]) > 1.5 * min(prim.size[:2]):
+            return (1.0, x, y, prim.size[0], prim.size[1], prim.yaw_rad)
         return (0.0, x, y, max(prim.size[0], prim.size[1]))
     if prim.kind == "capsule":
         half = prim.size[1] * abs(math.sin(prim.pitch_rad))

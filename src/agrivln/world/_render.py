@@ -81,7 +81,7 @@ def model_xml(
   <asset>
     <texture name="sky" type="skybox" builtin="gradient" rgb1="{_f(lk.sky_top)}" rgb2="{_f(lk.sky_bottom)}" width="64" height="64"/>
     <texture name="ground" type="2d" builtin="{lk.ground_texture}" rgb1="{_f(lk.ground_rgb1)}" rgb2="{_f(lk.ground_rgb2)}" mark="random" random="0.15" markrgb="{_f(np.clip(np.array(lk.ground_rgb1) * 0.7, 0, 1))}" width="256" height="256"/>
-    <material name="ground" texture="ground" texrepeat="{lk.ground_repeat:.4g} {lk.ground_repeat:.4g}" specular="0" shininess="0" reflectance="0"/>
+    <material name="ground" texture="ground" texuniform="true" texrepeat="{1 / lk.ground_repeat:.4g} {1 / lk.ground_repeat:.4g}" specular="0" shininess="0" reflectance="0"/>
     {hfield}
   </asset>
   <worldbody>

@@ -33,7 +33,11 @@ def _rng(scene: str, seed: int) -> np.random.Generator:
 
 def _look(rng: np.random.Generator, ground1, ground2, **kw) -> Look:
     """A seeded look: ground colours jittered, sky and sun varied."""
-    g1, g2 = jitter(rng, ground1, 0.05)[:3], jitter(rng, ground2, 0.05)[:3]
+    g1 = jitter(rng, ground1, 0.05)[:3]
+    # the second checker colour follows the first, so the ground reads as one surface
+    g2 = tuple(
+        round(max(0.0, c + (b - a)), 3) for c, a, b in zip(g1, ground1, ground2, strict=True)
+    )
     az = rng.uniform(0, 2 * math.pi)
     el = rng.uniform(0.5, 1.2)
     sun = (
@@ -166,49 +170,52 @@ def _small_things(rng, g) -> list[Callable]:
 
 
 def farm(seed: int, params: SceneParams) -> SceneLayout:
-    """Crop rows and furrows, a dirt track, landmarks such as a shed or a tractor, fenced edges."""
+    """Crop rows and furrows on both sides of a dirt track, a shed or a tractor, fenced edges.
+
+    The rows are solid (the robot keeps to the track and the headlands); landmarks stand on
+    the track's south edge and at its ends.
+    """
     rng, g, h = _rng("farm", seed), _FLAT, params.half_size_m
     placer = Placer(rng, h)
     prims: list[Prim] = []
-    crop = (0.3, 0.62, 0.15)
-    for y0, count in ((4.6, 9), (-9.4, 4)):
-        step = -1.0 if y0 < 0 else 1.0
+    crop = jitter(rng, (0.3, 0.6, 0.15), 0.05)[:3]
+    spacing = float(rng.uniform(1.2, 1.45))
+    row_half = h - 2.2
+    for y0, count, step in ((1.9, 9, spacing), (-7.4, 4, -spacing)):
         for k in range(count):
             y = y0 + step * k
+            if abs(y) > h - 0.8:
+                break
             prims.append(
                 Prim(
-                    "capsule",
-                    (0.0, y, 0.1),
-                    (0.26, h - 1.0),
-                    jitter(rng, crop, 0.05),
-                    0,
-                    math.pi / 2,
-                    0,
+                    "ellipsoid",
+                    (0.0, y, 0.04),
+                    (row_half, 0.3, 0.42),
+                    jitter(rng, crop, 0.04),
+                    solid=True,
                 )
             )
             prims.append(
                 ob.box(
                     g,
                     0.0,
-                    y + step * 0.5,
+                    y + step / 2,
                     0,
-                    h - 1.0,
-                    0.22,
+                    row_half,
+                    0.25,
                     0.004,
-                    jitter(rng, (0.33, 0.22, 0.13), 0.03),
+                    jitter(rng, (0.3, 0.2, 0.12), 0.03),
                 )
             )
-    prims.append(ob.box(g, 0.0, -2.0, 0, h, 2.6, 0.003, jitter(rng, (0.62, 0.52, 0.38), 0.04)))
+    prims.append(ob.box(g, 0.0, -1.35, 0, h, 1.6, 0.003, jitter(rng, (0.62, 0.52, 0.38), 0.04)))
     for side in (-1, 1):
         for x in np.arange(-h + 0.5, h, 3.0):
             prims.append(
                 ob.box(g, float(x), side * (h - 0.3), 0, 0.06, 0.06, 0.55, ob.WOOD, solid=True)
             )
         prims.append(ob.box(g, 0.0, side * (h - 0.3), 0, h, 0.03, 0.05, ob.WOOD, z=0.7))
-    slots: list[Slot] = [
-        (float(x + rng.uniform(-1, 1)), 2.4, -math.pi / 2) for x in (-10, -5, 0, 5, 10)
-    ]
-    slots += [(float(x + rng.uniform(-1, 1)), -6.8, math.pi / 2) for x in (-9, -3, 3, 9)]
+    slots: list[Slot] = [(float(x + rng.uniform(-1, 1)), -4.9, math.pi / 2) for x in (-9, -3, 3, 9)]
+    slots += [(-h + 1.9, -1.3, 0.0), (h - 1.9, -1.3, math.pi)]
     lp, marks = _place_landmarks(
         rng,
         g,
@@ -220,11 +227,13 @@ def farm(seed: int, params: SceneParams) -> SceneLayout:
     prims += lp
     for x, y, _ in slots:
         placer.reserve(x, y, 1.5)
-    n = round(8 * params.clutter)
+    for x in np.arange(-h, h, 1.0):
+        placer.reserve(float(x), -1.3, 0.6)
+    n = round(6 * params.clutter)
     prims += _clutter(rng, placer, g, n, _small_things(rng, g), _feet(prims))
     prims += _horizon_trees(rng, g, h + 3, 14, (0.2, 0.45, 0.15))
     look = _look(
-        rng, (0.45, 0.32, 0.2), (0.4, 0.28, 0.17), ground_texture="checker", ground_repeat=60.0
+        rng, (0.45, 0.32, 0.2), (0.41, 0.29, 0.18), ground_texture="checker", ground_repeat=2.0
     )
     return with_footprints(
         SceneLayout("farm", seed, h, tuple(prims), tuple(marks), look, None, _AXES4, "field")
@@ -309,7 +318,7 @@ def greenhouse(seed: int, params: SceneParams) -> SceneLayout:
         (0.62, 0.62, 0.6),
         (0.55, 0.55, 0.53),
         ground_texture="checker",
-        ground_repeat=40.0,
+        ground_repeat=1.2,
         sky_top=(0.75, 0.82, 0.88),
         sky_bottom=(0.92, 0.94, 0.95),
     )
@@ -374,7 +383,7 @@ def forest(seed: int, params: SceneParams) -> SceneLayout:
         (0.28, 0.24, 0.13),
         (0.22, 0.3, 0.12),
         ground_texture="checker",
-        ground_repeat=50.0,
+        ground_repeat=2.5,
         sky_top=(0.55, 0.62, 0.6),
         sky_bottom=(0.75, 0.8, 0.75),
         fog_rgb=(0.62, 0.68, 0.62),
@@ -460,7 +469,7 @@ def mountain(seed: int, params: SceneParams) -> SceneLayout:
         (0.35, 0.5, 0.22),
         (0.42, 0.46, 0.28),
         ground_texture="checker",
-        ground_repeat=40.0,
+        ground_repeat=1.2,
         sky_top=jitter(rng, (0.25, 0.45, 0.85), 0.05)[:3],
     )
     return with_footprints(
@@ -518,7 +527,7 @@ def garden(seed: int, params: SceneParams) -> SceneLayout:
         )
     prims += _horizon_trees(rng, g, h + 2, 14, (0.2, 0.5, 0.15))
     look = _look(
-        rng, (0.3, 0.6, 0.2), (0.27, 0.55, 0.18), ground_texture="checker", ground_repeat=80.0
+        rng, (0.3, 0.6, 0.2), (0.27, 0.55, 0.18), ground_texture="checker", ground_repeat=1.5
     )
     return with_footprints(
         SceneLayout("garden", seed, h, tuple(prims), tuple(marks), look, None, _AXES4, "garden")
@@ -629,7 +638,7 @@ def village(seed: int, params: SceneParams) -> SceneLayout:
     prims += _clutter(rng, placer, g, n, _small_things(rng, g), _feet(prims))
     prims += _horizon_trees(rng, g, h + 3, 12, (0.2, 0.45, 0.15))
     look = _look(
-        rng, (0.5, 0.45, 0.38), (0.45, 0.4, 0.33), ground_texture="checker", ground_repeat=60.0
+        rng, (0.5, 0.45, 0.38), (0.45, 0.4, 0.33), ground_texture="checker", ground_repeat=2.0
     )
     return with_footprints(
         SceneLayout("village", seed, h, tuple(prims), tuple(marks), look, None, _AXES4, "village")

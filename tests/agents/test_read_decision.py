@@ -109,6 +109,12 @@ CASES = [
     ("<action>turn left or forward</action>", None, None),
     ("I am a language model and cannot see images.", None, None),
     ("<answer>maybe</answer>", None, None),
+    # Wrong tag names still say the action.
+    ("<answer>FORWARD</answer><status>Subtask 1 is now doing</status>", F, None),
+    ("<thought>x</thought><decision>[LEFT ROTATE]</decision>", L, None),
+    ("<next_action>rotate right</next_action>", R, None),
+    # Prose about a subtask around a bracketed action.
+    ("<thought>x</thought> For subtask 1 I pick [RIGHT ROTATE].", R, None),
     # State sentences in other spellings.
     (
         "<action>[FORWARD]</action><state>Subtask 2 changes from pending to doing</state>",

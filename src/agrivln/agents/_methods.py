@@ -148,7 +148,8 @@ class _ListAgent(_BaseAgent):
         result = stl.step(read.changes)
         notes = list(read.notes)
         for rejected in result.rejected:
-            notes.append(f"state change rejected: {rejected.change} ({rejected.reason})")
+            kind = "state claim wrong" if rejected.change.keep else "state change rejected"
+            notes.append(f"{kind}: {rejected.change} ({rejected.reason})")
         if not read.changes:
             notes.append("no state change proposed")
         action = read.action

@@ -18,8 +18,9 @@ never raises. The rules, in order:
    naming another action is recorded in the notes. A missing ``</action>`` ends at the next tag
    or line break.
 4. Without a readable action tag, the text outside the thought is searched, in order, for a
-   bracketed action (``[LEFT ROTATE]``), then an ``Action: ...`` line; a short reply (under 60
-   characters) is read whole. Nothing else is guessed: no action means the step is judged wrong.
+   tag of another name (``<answer>``, ``<decision>``, ``<next_action>``, ``<final_action>``,
+   ``<act>``), a bracketed action (``[LEFT ROTATE]``), then an ``Action: ...`` line; a short
+   reply (under 60 characters) is read whole. Nothing else is guessed: no action means the step is judged wrong.
 5. State changes are read from the ``<state>`` tags outside the thought, or, when there is no
    such tag, from sentences of the form ``Subtask NO.k changes from X to Y`` /
    ``Subtask NO.k keeps state of X`` outside the thought. Case, spacing, ``No.``/``number``/``#``
@@ -45,6 +46,7 @@ _OPEN_TAG = re.compile(r"<\s*(thought|action|state)\s*>", re.I)
 _BRACKETED = re.compile(r"\[\s*([A-Za-z][A-Za-z _\-]{0,30}?)\s*\]")
 _ACTION_LINE = re.compile(r"(?im)^\W*(?:final\s+)?action\s*[:=\-]\s*(.{1,60})$")
 _SHORT_REPLY_CHARS = 60
+_ACTION_ALIASES = ("answer", "decision", "next_action", "final_action", "act")
 
 _STATE_WORDS: tuple[tuple[re.Pattern[str], str], ...] = (
     (re.compile(r"\bin[\s_\-]*progress\b"), "doing"),
@@ -197,11 +199,14 @@ def read_decision(text: str | None, *, with_states: bool = True) -> ReadDecision
             contents = "; ".join(repr(c.strip()[:40]) for _, _, c in action_spans[:3])
             notes.append(f"no action could be read from the action tag ({contents})")
     if action is None:
+        for alias in _ACTION_ALIASES:
+            spans = _tag_spans(outside, alias, ("action", "state", "thought", alias))
+            found = [a for a in (parse_action(c) for _, _, c in spans) if a is not None]
+            if found:
+                action, source = found[0], "alias"
+                break
         rest = _OPEN_TAG.sub(" ", re.sub(r"<\s*/\s*(?:thought|action|state)\s*>", " ", outside))
-        if with_states:
-            # State sentences name no actions, but keep them out of the fallbacks anyway.
-            rest = re.sub(r"(?i)sub[\s_\-]*task[^\n<]*", " ", rest)
-        for m in _BRACKETED.finditer(rest):
+        for m in _BRACKETED.finditer(rest if action is None else ""):
             candidate = parse_action(m.group(1))
             if candidate is not None:
                 action, source = candidate, "bracket"

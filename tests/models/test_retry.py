@@ -296,10 +296,27 @@ def test_generation_settings_are_sent(chat_server):
 
 
 def test_sdk_retries_are_off(chat_server):
-    chat_server.push(Fault.status(401))
+    chat_server.push(Fault.status(500), "ok", Fault.status(401))
+    chat(load_model("vllm:m", fast(chat_server)))
     with pytest.raises(ModelRequestError):
         chat(load_model("vllm:m", fast(chat_server)))
-    assert chat_server.request_count == 1
-    assert "x-stainless-retry-count" not in chat_server.requests[0].headers or (
-        chat_server.requests[0].headers["x-stainless-retry-count"] == "0"
-    )
+    assert chat_server.request_count == 3
+    # Each attempt is a fresh SDK call that the SDK itself never retried.
+    assert [r.headers["x-stainless-retry-count"] for r in chat_server.requests] == ["0", "0", "0"]
+
+
+def test_retry_after_http_date(chat_server):
+    when = email.utils.formatdate(time.time() + 2, usegmt=True)
+    chat_server.push(Fault.status(503, headers={"Retry-After": when}), "ok")
+    start = time.monotonic()
+    assert chat(load_model("vllm:m", fast(chat_server))).text == "ok"
+    assert 0.5 <= time.monotonic() - start <= 3.5
+
+
+def test_undecodable_image_is_a_request_error(chat_server):
+    with pytest.raises(ModelRequestError, match=r"message 1 \(user\), image 0: cannot decode"):
+        chat(
+            load_model("vllm:m", fast(chat_server)),
+            [Message("system", "s"), Message("user", "u", (b"xx",))],
+        )
+    assert chat_server.request_count == 0

@@ -159,23 +159,37 @@ class OpenAICompatModel:
             self._clients[loop] = client
         return client
 
-    def _content(self, message: Message) -> Any:
+    def _content(self, message: Message, index: int) -> Any:
         if not message.images:
             return message.text
         parts: list[dict[str, Any]] = []
         if message.text:
             parts.append({"type": "text", "text": message.text})
-        for image in message.images:
-            jpeg = encode_image_jpeg(image, self.settings.image_max_side_px)
+        for j, image in enumerate(message.images):
+            try:
+                jpeg = encode_image_jpeg(image, self.settings.image_max_side_px)
+            except ValueError as exc:
+                raise ModelRequestError(
+                    f"message {index} ({message.role}), image {j}: {exc}"
+                ) from None
             parts.append({"type": "image_url", "image_url": {"url": to_data_url(jpeg)}})
         return parts
 
-    def build_body(self, messages: list[Message], config: GenerationConfig) -> dict[str, Any]:
+    def encode_messages(self, messages: list[Message]) -> list[dict[str, Any]]:
+        """The ``messages`` field of a request: text, and images as JPEG data URLs."""
+        return [{"role": m.role, "content": self._content(m, i)} for i, m in enumerate(messages)]
+
+    def build_body(
+        self,
+        messages: list[Message] | list[dict[str, Any]],
+        config: GenerationConfig,
+    ) -> dict[str, Any]:
         """The JSON body of one request, with the parameters this model rejects left out."""
-        body: dict[str, Any] = {
-            "model": self.model,
-            "messages": [{"role": m.role, "content": self._content(m)} for m in messages],
-        }
+        if all(isinstance(m, dict) for m in messages):
+            encoded = list(messages)
+        else:
+            encoded = self.encode_messages(messages)  # type: ignore[arg-type]
+        body: dict[str, Any] = {"model": self.model, "messages": encoded}
         fixes = self._fixes
         if config.max_tokens is not None:
             name = "max_completion_tokens" if fixes.max_completion_tokens else "max_tokens"
@@ -299,6 +313,11 @@ class OpenAICompatModel:
         empties = 0
         adaptations = 0
         attempts = 0
+        # Encoded once, not per retry; in a thread when there is image work to do.
+        if any(m.images for m in messages):
+            encoded = await asyncio.to_thread(self.encode_messages, messages)
+        else:
+            encoded = self.encode_messages(messages)
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -306,7 +325,7 @@ class OpenAICompatModel:
                     f"{self.name} at {self.base_url}: no answer within the call budget of "
                     f"{s.total_timeout_s:g} s after {attempts} attempts (raise total_timeout_s)"
                 )
-            body = self.build_body(messages, config)
+            body = self.build_body(encoded, config)
             timeout_s = min(s.request_timeout_s, remaining)
             retry_after: float | None = None
             empty_fault = False

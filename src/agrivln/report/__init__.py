@@ -39,7 +39,24 @@ __all__ = [
 ]
 
 # Viewer and figures (issue 8).
+from agrivln.report._figures import (
+    dataset_figure,
+    qualitative_figure,
+    scene_figure,
+    write_dataset_figures,
+    write_run_figures,
+)
 from agrivln.report._html import render_site
 from agrivln.report._run_folder import RunFolder, RunFolderError, read_run
 
-__all__ += ["RunFolder", "RunFolderError", "read_run", "render_site"]
+__all__ += [
+    "RunFolder",
+    "RunFolderError",
+    "dataset_figure",
+    "qualitative_figure",
+    "read_run",
+    "render_site",
+    "scene_figure",
+    "write_dataset_figures",
+    "write_run_figures",
+]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from agrivln import models as _models
-from agrivln.models import NO_USAGE, ChatModel, ChatReply, GenerationConfig, Message
+from agrivln.models import ChatModel, ChatReply, GenerationConfig, Message, Usage
 
 __all__ = ["ask"]
 
@@ -19,4 +19,4 @@ async def ask(model: ChatModel, messages: list[Message], config: GenerationConfi
     try:
         return await model.chat(messages, config=config)
     except _EMPTY:
-        return ChatReply(text="", finish_reason="empty", usage=NO_USAGE, model=model.name)
+        return ChatReply(text="", finish_reason="empty", usage=Usage(calls=1), model=model.name)

@@ -147,6 +147,8 @@ class _ListAgent(_BaseAgent):
         read = read_decision(reply.text, with_states=True)
         result = stl.step(read.changes)
         notes = list(read.notes)
+        if reply.finish_reason == "length":
+            notes.append("the reply was cut at the token limit")
         for rejected in result.rejected:
             kind = "state claim wrong" if rejected.change.keep else "state change rejected"
             notes.append(f"{kind}: {rejected.change} ({rejected.reason})")
@@ -274,6 +276,8 @@ class VLMAgent(_BaseAgent):
         self.steps_taken += 1
         read = read_decision(reply.text, with_states=False)
         notes = list(read.notes)
+        if reply.finish_reason == "length":
+            notes.append("the reply was cut at the token limit")
         if read.action is None:
             notes.append("no action could be read; the step counts as wrong")
         return Decision(

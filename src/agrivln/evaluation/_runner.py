@@ -150,6 +150,9 @@ class _Interrupt:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        if self.signal_number is not None:
+            # Interrupted: keep "a second signal exits at once" until the process ends.
+            return
         for sig, old in self._old.items():
             signal.signal(sig, old)
 

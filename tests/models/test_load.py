@@ -82,6 +82,18 @@ def test_ollama_host_forms(monkeypatch):
     assert load_model("ollama:qwen2.5vl:7b", NOCACHE).model == "qwen2.5vl:7b"
     monkeypatch.setenv("OLLAMA_HOST", "0.0.0.0:11500")
     assert load_model("ollama:m", NOCACHE).base_url == "http://0.0.0.0:11500/v1"
+    monkeypatch.setenv("OLLAMA_HOST", "gpu-box")
+    assert load_model("ollama:m", NOCACHE).base_url == "http://gpu-box:11434/v1"
+    monkeypatch.setenv("OLLAMA_HOST", "https://ollama.example.org/")
+    assert load_model("ollama:m", NOCACHE).base_url == "https://ollama.example.org/v1"
+
+
+def test_invalid_settings_are_named():
+    with pytest.raises(
+        ModelConfigError,
+        match=r"max_in_flight must be >= 1.*request_timeout_s|request_timeout_s must be > 0.*max_in_flight",
+    ):
+        load_model("ollama:m", ModelSettings(use_cache=False, max_in_flight=0, request_timeout_s=0))
 
 
 def test_vllm_needs_a_url(monkeypatch):

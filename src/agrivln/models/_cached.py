@@ -32,6 +32,12 @@ class CachedModel:
         """The wrapped backend's identity."""
         return self.inner.cache_identity()
 
+    async def aclose(self) -> None:
+        """Close the wrapped backend's connections, if it has any."""
+        close = getattr(self.inner, "aclose", None)
+        if close is not None:
+            await close()
+
     def key(self, messages: list[Message], config: GenerationConfig | None = None) -> str:
         """The cache key of a call."""
         return cache_key(

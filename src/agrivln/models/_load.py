@@ -122,6 +122,7 @@ def load_model(spec: str, settings: ModelSettings | None = None) -> ChatModel:
             or the ``hf`` extra is not installed.
     """
     settings = settings or ModelSettings()
+    _check_settings(settings)
     prefix, model_id = parse_spec(spec)
     prices = load_price_table(settings.price_file)
     if prefix == "hf":
@@ -138,6 +139,31 @@ def load_model(spec: str, settings: ModelSettings | None = None) -> ChatModel:
     return model  # type: ignore[return-value]
 
 
+def _check_settings(s: ModelSettings) -> None:
+    problems = []
+    if not s.request_timeout_s > 0:
+        problems.append(f"request_timeout_s must be > 0 (got {s.request_timeout_s})")
+    if not s.total_timeout_s > 0:
+        problems.append(f"total_timeout_s must be > 0 (got {s.total_timeout_s})")
+    if s.max_retries < 0:
+        problems.append(f"max_retries must be >= 0 (got {s.max_retries})")
+    if s.max_in_flight < 1:
+        problems.append(f"max_in_flight must be >= 1 (got {s.max_in_flight})")
+    if s.image_max_side_px is not None and s.image_max_side_px < 0:
+        problems.append(f"image_max_side_px must be >= 0 (got {s.image_max_side_px})")
+    if problems:
+        raise ModelConfigError("invalid model settings: " + "; ".join(problems))
+
+
+def _ollama_root(url: str) -> str:
+    """``OLLAMA_HOST`` as Ollama reads it: ``host``, ``host:port`` or a URL; port 11434 by default."""
+    bare = "://" not in url
+    parsed = urlparse(_with_scheme(url.strip()))
+    if bare and parsed.port is None and parsed.hostname:
+        url = f"http://{parsed.hostname}:11434{parsed.path}"
+    return _api_root(url)
+
+
 def _openai_model(prefix: str, model_id: str, settings: ModelSettings, prices):
     from agrivln.models._openai import OpenAICompatModel
 
@@ -152,7 +178,9 @@ def _openai_model(prefix: str, model_id: str, settings: ModelSettings, prices):
             f"{prefix}:{model_id} needs a server URL: pass --base-url URL or set {info.url_env} "
             "(for example http://localhost:8000/v1)"
         )
-    if prefix == "ollama" or prefix == "vllm":
+    if prefix == "ollama":
+        url = _ollama_root(url)
+    elif prefix == "vllm":
         url = _api_root(url)
     else:
         url = _with_scheme(url).rstrip("/")

@@ -159,6 +159,12 @@ class OpenAICompatModel:
             self._clients[loop] = client
         return client
 
+    async def aclose(self) -> None:
+        """Close the HTTP connections of the current event loop (optional; tidy shutdown)."""
+        client = self._clients.pop(asyncio.get_running_loop(), None)
+        if client is not None:
+            await client.close()
+
     def _content(self, message: Message, index: int) -> Any:
         if not message.images:
             return message.text

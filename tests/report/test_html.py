@@ -419,3 +419,25 @@ def test_browser_compare_page_moves_both_runs(browser: Chromium, tmp_path: Path)
     browser.press("ArrowRight", "ArrowRight", 39)
     assert browser.js("document.querySelectorAll('.card.current[data-step=\"1\"]').length") == 2
     browser.screenshot(ARTIFACTS / "compare_page.png")
+
+
+def test_view_a_real_run_of_the_random_method(tmp_path: Path) -> None:
+    pytest.importorskip("agrivln.evaluation")
+    dataset = run_fixture.write_dataset(tmp_path / "a2a")
+    run = tmp_path / "run"
+    result = CliRunner().invoke(
+        app,
+        ["eval", "--dataset", str(dataset), "--method", "random", "--out", str(run), "--seed", "3"],
+    )
+    assert result.exit_code == 0, result.output
+    site = render_site(run).parent
+    records = sorted((run / "episodes").glob("*.json"))
+    assert records
+    for path in records:
+        record = json.loads(path.read_text(encoding="utf-8"))
+        page = site / "episodes" / f"{record['episode']}.html"
+        data = panel_data(page)[0]
+        assert len(data["steps"]) == len(record["steps"]) > 0
+        assert all(s["frame_url"] for s in data["steps"])  # every frame found in the dataset
+    rows = [a for t, a in parse(site / "index.html").tags if t == "tr" and "data-episode" in a]
+    assert len(rows) == len(records)

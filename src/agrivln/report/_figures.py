@@ -238,7 +238,7 @@ def _distributions(stats_or_dataset: Any) -> tuple[list[int], dict[int, int], in
 
     source = stats_or_dataset
     if isinstance(source, str | Path):
-        source = load_dataset(source)
+        source = load_dataset(source, require_frames=False)
     episodes = None
     if not isinstance(source, DatasetStats):
         episodes = list(getattr(source, "episodes", source))

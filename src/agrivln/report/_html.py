@@ -388,10 +388,11 @@ def _panel(
     x0 = 92
     flags: dict[int, list[tuple[str, str]]] = {}
     for time_s, text, _ in _svg.markers(record):
-        cls = "expert" if text.startswith("expert") else ("stop" if "STOP" in text else "")
-        flags.setdefault(round(time_s * 5), []).append(
-            (cls, text.split(" ")[0] + " " + text.split(" ")[1])
-        )
+        if text.startswith("expert"):
+            flag = ("expert", "expert STOP")
+        else:
+            flag = ("stop", "STOP") if "STOP" in text else ("", "DEVIATION")
+        flags.setdefault(round(time_s * 5), []).append(flag)
     cards, data_steps = [], []
     for i, step in enumerate(steps):
         url = frames.url(run.frame_path(eid, step.get("frame")), depth)
@@ -500,7 +501,12 @@ def _instruction_block(record: dict[str, Any]) -> str:
     return (
         f'<p class="instruction">{escape(str(record.get("instruction", "")))}</p>'
         f"<p>{_score_line(record)}</p>"
-        f'<h3>Subtask list</h3><ol class="subtasks">{items or "<li class=muted>none</li>"}</ol>{warn}'
+        + (
+            f'<h3>Subtask list</h3><ol class="subtasks">{items}</ol>'
+            if items
+            else '<p class="muted">No subtask list (this agent keeps none).</p>'
+        )
+        + warn
         + (
             f"<details><summary>Agent record</summary><pre>{escape(raw)}</pre></details>"
             if raw

@@ -68,7 +68,9 @@
   // ---------------------------------------------------------------- episode and compare pages
   function setText(root, name, value) {
     all('[data-field="' + name + '"]', root).forEach(function (el) {
-      el.textContent = value === null || value === undefined ? "–" : String(value);
+      if (value === null || value === undefined) el.textContent = "–";
+      else if (value === "") el.textContent = "(empty)";
+      else el.textContent = String(value);
     });
   }
 

@@ -400,3 +400,14 @@ def test_check_agent_catches_a_broken_agent() -> None:
 
     with pytest.raises(AgentCheckError, match="raw reply was not recorded"):
         check_agent(lambda llm, vlm: Forgetful(vlm))
+
+
+def test_options_given_as_text_take_their_types() -> None:
+    opts = AgentOptions.from_value(
+        {"stop_guard": "true", "max_tokens": "64", "temperature": "none"}
+    )
+    assert opts == AgentOptions(stop_guard=True, max_tokens=64, temperature=None)
+    with pytest.raises(ValueError, match="expected a bool"):
+        AgentOptions.from_value({"stop_guard": "maybe"})
+    with pytest.raises(ValueError, match="expected a int"):
+        AgentOptions.from_value({"stl_retries": "two"})

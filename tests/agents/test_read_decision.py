@@ -76,6 +76,9 @@ CASES = [
     ("[FORWARD]", F, None),
     ("forward", F, None),
     ("STOP", S, None),
+    # A lost opening tag: the text before </thought> is the thought.
+    ("I should turn left soon. </thought><action>[FORWARD]</action>", F, None),
+    ("turn left </thought> hmm", None, None),
     # Missing closing tags.
     ("<thought>Path ahead.<action>[FORWARD]", F, None),
     (

@@ -41,8 +41,38 @@ class AgentOptions:
             raise ValueError(
                 f"unknown agent option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
             )
-        return cls(**dict(value))
+        return cls(**{k: _coerce(k, v) for k, v in value.items()})
 
     def to_record(self) -> dict[str, Any]:
         """A JSON-ready dict."""
         return asdict(self)
+
+
+_TYPES: dict[str, type] = {
+    "stop_guard": bool,
+    "temperature": float,
+    "max_tokens": int,
+    "stl_max_tokens": int,
+    "stl_retries": int,
+}
+_TRUE, _FALSE = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
+
+
+def _coerce(name: str, value: Any) -> Any:
+    """Values given as text (``stop_guard=true`` on a command line) become their field's type."""
+    if not isinstance(value, str):
+        return value
+    text = value.strip().lower()
+    if text in ("none", "null", ""):
+        return None
+    kind = _TYPES.get(name)
+    try:
+        if kind is bool:
+            if text in _TRUE | _FALSE:
+                return text in _TRUE
+            raise ValueError
+        if kind is not None:
+            return kind(text)
+    except ValueError:
+        raise ValueError(f"agent option {name}={value!r}: expected a {kind.__name__}") from None
+    return value

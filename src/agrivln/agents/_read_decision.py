@@ -179,6 +179,11 @@ def read_decision(text: str | None, *, with_states: bool = True) -> ReadDecision
     body = _THINK.sub(" ", raw)
 
     thought_spans = _tag_spans(body, "thought", ("action", "state"))[:1]
+    if not thought_spans:
+        # A reply that lost its opening tag: everything before "</thought>" is the thought.
+        close = re.search(r"<\s*/\s*thought\s*>", body, re.I)
+        if close is not None:
+            thought_spans = [(0, close.end(), body[: close.start()])]
     thought = thought_spans[0][2].strip() if thought_spans else ""
     outside = _outside(body, thought_spans)
 

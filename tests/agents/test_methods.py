@@ -407,7 +407,7 @@ def test_options_given_as_text_take_their_types() -> None:
         {"stop_guard": "true", "max_tokens": "64", "temperature": "none"}
     )
     assert opts == AgentOptions(stop_guard=True, max_tokens=64, temperature=None)
-    with pytest.raises(ValueError, match="expected a bool"):
+    with pytest.raises(ValueError, match="expected true or false"):
         AgentOptions.from_value({"stop_guard": "maybe"})
-    with pytest.raises(ValueError, match="expected a int"):
+    with pytest.raises(ValueError, match="expected an integer"):
         AgentOptions.from_value({"stl_retries": "two"})

@@ -74,5 +74,6 @@ def _coerce(name: str, value: Any) -> Any:
         if kind is not None:
             return kind(text)
     except ValueError:
-        raise ValueError(f"agent option {name}={value!r}: expected a {kind.__name__}") from None
+        wanted = {bool: "true or false", int: "an integer", float: "a number"}.get(kind, "a value")
+        raise ValueError(f"agent option {name}={value!r}: expected {wanted}") from None
     return value

@@ -27,6 +27,16 @@ from typing import Any
 
 from agrivln.report import _svg
 from agrivln.report._run_folder import RunFolder, read_run
+from agrivln.report._run_page import (
+    charts_html,
+    episode_list_html,
+    errors_html,
+    fmt,
+    manifest_html,
+    outcome_of,
+    tables_html,
+    usage_html,
+)
 
 __all__ = ["render_site"]
 
@@ -53,14 +63,6 @@ def _json_script(data: Any, css_class: str) -> str:
     text = json.dumps(data, ensure_ascii=False).replace("<", "\\u003c").replace(">", "\\u003e")
     text = text.replace("&", "\\u0026")
     return f'<script type="application/json" class="{css_class}">{text}</script>'
-
-
-def _fmt(value: Any, digits: int = 2) -> str:
-    if value is None:
-        return "–"
-    if isinstance(value, float):
-        return f"{value:.{digits}f}"
-    return escape(str(value))
 
 
 def _abbrev(action: Any) -> str:
@@ -126,211 +128,6 @@ def _header(title: str, links: Sequence[tuple[str, str]], keys: bool) -> str:
     nav = " ".join(f'<a href="{escape(href)}">{escape(text)}</a>' for text, href in links if href)
     help_ = f'<span class="keys">{KEY_HELP}</span>' if keys else ""
     return f'<header class="top"><h1>{escape(title)}</h1><nav>{nav}</nav>{help_}</header>'
-
-
-# ----------------------------------------------------------------------------- tables
-
-
-def _tables(runs: Sequence[RunFolder]) -> str:
-    """The report's tables (:func:`agrivln.report.build_tables`) as HTML, marks kept."""
-    from agrivln.report._tables import build_tables, load_run
-
-    tables = build_tables([load_run(run.path) for run in runs])
-    parts = []
-    for table in tables.tables:
-        groups: list[tuple[str, int]] = []
-        for column in table.columns:
-            if groups and groups[-1][0] == column.group:
-                groups[-1] = (column.group, groups[-1][1] + 1)
-            else:
-                groups.append((column.group, 1))
-        head1 = "".join(f'<th colspan="{n}">{escape(g)}</th>' for g, n in groups)
-        head2 = "".join(f"<th>{escape(c.name)}</th>" for c in table.columns)
-        body = []
-        for row in table.rows:
-            cells = []
-            for k, cell in enumerate(row):
-                text = escape(cell.text)
-                if cell.mark == "best":
-                    text = f"<b>{text}</b>"
-                elif cell.mark == "worst":
-                    text = f"<i>{text}</i>"
-                cells.append(
-                    f'<td class="text">{text}</td>'
-                    if cell.value is None and k < 2
-                    else f"<td>{text}</td>"
-                )
-            body.append(f"<tr>{''.join(cells)}</tr>")
-        notes = "".join(f'<p class="muted">{escape(n)}</p>' for n in table.notes)
-        parts.append(
-            f'<div><table class="report"><caption>{escape(table.title)}</caption>'
-            f"<thead><tr>{head1}</tr><tr>{head2}</tr></thead><tbody>{''.join(body)}</tbody></table>"
-            f"{notes}</div>"
-        )
-    notes = "".join(f'<p class="muted">{escape(n)}</p>' for n in tables.notes)
-    return f'<div class="tables">{"".join(parts)}</div>{notes}'
-
-
-def _charts(runs: Sequence[RunFolder], rows_of: dict[int, list]) -> str:
-    from agrivln.protocol import aggregate, group_rows
-
-    out = []
-    for by, title in (("scene", "SR by scene"), ("subtasks4", "SR by subtask quantity")):
-        grouped = [group_rows(rows_of[k], by=by) for k in range(len(runs))]  # type: ignore[arg-type]
-        cats: list[str] = []
-        for g in grouped:
-            cats.extend(c for c in g if c not in cats)
-        series = [
-            (run.label, [aggregate(grouped[k].get(c, [])).sr for c in cats])
-            for k, run in enumerate(runs)
-        ]
-        notes = [f"n={sum(aggregate(g.get(c, [])).n for g in grouped)}" for c in cats]
-        out.append(_svg.bar_chart(title, cats, series, max_value=1.0, notes=notes))
-    grouped = [group_rows(rows_of[k], by="scene") for k in range(len(runs))]
-    cats = list(dict.fromkeys(c for g in grouped for c in g))
-    series = [
-        (run.label, [aggregate(grouped[k].get(c, [])).ne_m for c in cats])
-        for k, run in enumerate(runs)
-    ]
-    out.append(_svg.bar_chart("NE (m) by scene", cats, series))
-    return f'<div class="charts">{"".join(out)}</div>'
-
-
-def _usage(rows: Sequence[dict[str, Any]]) -> str:
-    def total(key: str) -> float:
-        return sum(float(r.get(key) or 0) for r in rows)
-
-    scored = sum(1 for r in rows if r.get("sr") is not None)
-    errors = sum(1 for r in rows if r.get("error"))
-    items = [
-        (f"{len(rows)}", "episodes"),
-        (f"{scored}", "scored"),
-        (f"{errors}", "errors"),
-        (f"{total('model_calls'):,.0f}", "model calls"),
-        (f"{total('input_tokens'):,.0f}", "input tokens"),
-        (f"{total('output_tokens'):,.0f}", "output tokens"),
-        (f"${total('cost_usd'):,.4f}", "cost"),
-    ]
-    return (
-        '<div class="numbers">'
-        + "".join(f"<div><b>{v}</b><span>{t}</span></div>" for v, t in items)
-        + "</div>"
-    )
-
-
-# ----------------------------------------------------------------------------- run page
-
-
-def _outcome(row: dict[str, Any]) -> str:
-    if row.get("error"):
-        return "error"
-    if row.get("outcome"):
-        return str(row["outcome"])
-    return "unfinished"
-
-
-def _episode_list(
-    rows: Sequence[dict[str, Any]], hrefs: dict[str, str], search: dict[str, str]
-) -> str:
-    scenes = sorted({str(r.get("scene") or "") for r in rows} - {""})
-    outcomes = sorted({_outcome(r) for r in rows})
-    body = []
-    for r in rows:
-        eid = str(r["episode"])
-        outcome = _outcome(r)
-        isr = "–" if r.get("isr_total") is None else f"{r.get('isr_done') or 0} / {r['isr_total']}"
-        isr_val = (
-            "" if not r.get("isr_total") else f"{(r.get('isr_done') or 0) / r['isr_total']:.4f}"
-        )
-        attrs = {
-            "episode": eid,
-            "scene": str(r.get("scene") or ""),
-            "outcome": outcome,
-            "sr": "" if r.get("sr") is None else str(r["sr"]),
-            "ne": "" if r.get("ne_m") is None else str(r["ne_m"]),
-            "isr": isr_val,
-            "words": str(r.get("instruction_words") or ""),
-            "subtasks": str(r.get("subtask_quantity") or ""),
-            "calls": str(r.get("model_calls") or ""),
-            "search": f"{eid} {r.get('scene') or ''} {outcome} {search.get(eid, '')}".lower(),
-        }
-        data = "".join(f' data-{k}="{escape(v)}"' for k, v in attrs.items())
-        link = f'<a href="{escape(hrefs[eid])}">{escape(eid)}</a>' if eid in hrefs else escape(eid)
-        err = f' title="{escape(str(r.get("error")))}"' if r.get("error") else ""
-        body.append(
-            f'<tr{data}><td>{link}</td><td class="text">{escape(attrs["scene"])}</td>'
-            f'<td class="text"><span class="badge {escape(outcome)}"{err}>{escape(outcome)}</span></td>'
-            f"<td>{_fmt(r.get('sr'))}</td><td>{_fmt(r.get('ne_m'))}</td><td>{escape(isr)}</td>"
-            f"<td>{_fmt(r.get('instruction_words'))}</td><td>{_fmt(r.get('subtask_quantity'))}</td>"
-            f"<td>{_fmt(r.get('model_calls'))}</td><td>{_fmt(r.get('cost_usd'), 4)}</td></tr>"
-        )
-
-    def opts(values):
-        return "".join(f'<option value="{escape(v)}">{escape(v)}</option>' for v in values)
-
-    cols = [
-        ("episode", "episode"), ("scene", "scene"), ("outcome", "outcome"), ("sr", "SR"),
-        ("ne", "NE (m)"), ("isr", "ISR"), ("words", "words"), ("subtasks", "subtasks"),
-        ("calls", "calls"), ("cost", "cost ($)"),
-    ]  # fmt: skip
-    head = "".join(
-        f'<th data-key="{k}">{escape(t)}</th>' if k != "cost" else f"<th>{escape(t)}</th>"
-        for k, t in cols
-    )
-    return (
-        '<div class="filters"><input id="filter-text" type="search" placeholder="filter: id, scene, '
-        'words of the instruction" size="34"><select id="filter-scene"><option value="">all scenes'
-        f'</option>{opts(scenes)}</select><select id="filter-outcome"><option value="">all outcomes'
-        f'</option>{opts(outcomes)}</select><span id="filter-count" class="muted"></span></div>'
-        f'<table id="episodes"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
-        '<p class="muted">Click a column head to sort; click again to reverse.</p>'
-    )
-
-
-def _manifest_block(run: RunFolder) -> str:
-    m = run.manifest
-    dataset = m.get("dataset") or {}
-    models = m.get("models") or {}
-    items = [
-        ("run folder", str(run.path.resolve())),
-        ("status", m.get("status")),
-        ("method", m.get("method")),
-        (
-            "models",
-            ", ".join(f"{k}: {v}" for k, v in models.items())
-            if isinstance(models, dict)
-            else models,
-        ),
-        ("protocol", (m.get("protocol") or {}).get("name")),
-        (
-            "dataset",
-            f"{dataset.get('path')} ({dataset.get('episodes')} episodes)" if dataset else None,
-        ),
-        ("closed loop", "yes" if run.closed_loop else "no"),
-        ("started", m.get("started_at")),
-        ("finished", m.get("finished_at")),
-        (
-            "version",
-            f"agrivln {m.get('agrivln_version')} · git {m.get('git_revision') or 'unknown'}",
-        ),
-    ]
-    return (
-        '<dl class="meta">'
-        + "".join(f"<dt>{escape(k)}</dt><dd>{_fmt(v)}</dd>" for k, v in items)
-        + "</dl>"
-    )
-
-
-def _errors(rows: Sequence[dict[str, Any]], hrefs: dict[str, str]) -> str:
-    bad = [r for r in rows if r.get("error")]
-    if not bad:
-        return '<p class="muted">No errors.</p>'
-    items = "".join(
-        f'<li><a href="{escape(hrefs.get(str(r["episode"]), "#"))}">{escape(str(r["episode"]))}</a>: '
-        f'<span class="error-text">{escape(str(r["error"]))}</span></li>'
-        for r in bad
-    )
-    return f"<ul>{items}</ul>"
 
 
 # ----------------------------------------------------------------------------- episode panel
@@ -422,7 +219,7 @@ def _panel(
         cl = record["closed_loop"]
         svg, poses = _svg.trajectory_svg(cl)
         summary = ", ".join(
-            f"{k} {_fmt(cl.get(k))}"
+            f"{k} {fmt(cl.get(k))}"
             for k in ("success", "ne_m", "path_length_m", "spl", "ndtw", "collisions")
         )
         traj_html = (
@@ -478,8 +275,8 @@ def _score_line(record: dict[str, Any]) -> str:
         else f"{score.get('isr_done')} / {score.get('isr_total')}"
     )
     return (
-        f'<span class="badge {escape(outcome)}">{escape(outcome)}</span> SR {_fmt(score.get("sr"))} · '
-        f"NE {_fmt(score.get('ne_m'))} m · ISR {escape(isr)} · stop time {_fmt(score.get('stop_time_s'), 1)} s"
+        f'<span class="badge {escape(outcome)}">{escape(outcome)}</span> SR {fmt(score.get("sr"))} · '
+        f"NE {fmt(score.get('ne_m'))} m · ISR {escape(isr)} · stop time {fmt(score.get('stop_time_s'), 1)} s"
     )
 
 
@@ -580,12 +377,12 @@ def _render_run(
     rows_of = {0: rows}
     links = [("all runs", up_link)] if up_link else []
     body = _header(f"Run · {run.label}", links, keys=False) + (
-        f"<main><section><h2>Run</h2>{_manifest_block(run)}</section>"
-        f"<section><h2>Results</h2>{_tables([run])}</section>"
-        f"<section><h2>Charts</h2>{_charts([run], rows_of)}</section>"
-        f"<section><h2>Cost, tokens and calls</h2>{_usage(rows)}</section>"
-        f"<section><h2>Errors</h2>{_errors(rows, hrefs)}</section>"
-        f"<section><h2>Episodes</h2>{_episode_list(rows, hrefs, search)}</section></main>"
+        f"<main><section><h2>Run</h2>{manifest_html(run)}</section>"
+        f"<section><h2>Results</h2>{tables_html([run])}</section>"
+        f"<section><h2>Charts</h2>{charts_html([run], rows_of)}</section>"
+        f"<section><h2>Cost, tokens and calls</h2>{usage_html(rows)}</section>"
+        f"<section><h2>Errors</h2>{errors_html(rows, hrefs)}</section>"
+        f"<section><h2>Episodes</h2>{episode_list_html(rows, hrefs, search)}</section></main>"
     )
     _write(site / base / "index.html", _page(f"Run · {run.label}", body, depth, {"up": up_link}))
     del multi
@@ -631,8 +428,8 @@ def _overview(runs: Sequence[RunFolder], rows_of: dict[int, list], shared: list[
     lines = []
     for eid in shared:
         cells = "".join(
-            f'<td class="text"><span class="badge {escape(_outcome(index[k][eid]))}">'
-            f"{escape(_outcome(index[k][eid]))}</span></td>"
+            f'<td class="text"><span class="badge {escape(outcome_of(index[k][eid]))}">'
+            f"{escape(outcome_of(index[k][eid]))}</span></td>"
             if eid in index[k] else "<td>–</td>"
             for k in range(len(runs))
         )  # fmt: skip
@@ -641,8 +438,8 @@ def _overview(runs: Sequence[RunFolder], rows_of: dict[int, list], shared: list[
         )
     return _header("Runs compared", [], keys=False) + (
         f"<main><section><h2>Runs</h2><ol>{run_links}</ol></section>"
-        f"<section><h2>Results</h2>{_tables(runs)}</section>"
-        f"<section><h2>Charts</h2>{_charts(runs, rows_of)}</section>"
+        f"<section><h2>Results</h2>{tables_html(runs)}</section>"
+        f"<section><h2>Charts</h2>{charts_html(runs, rows_of)}</section>"
         f"<section><h2>Episodes in both runs (side by side)</h2><table><thead><tr><th>episode</th>{heads}"
         f"</tr></thead><tbody>{''.join(lines)}</tbody></table></section></main>"
     )

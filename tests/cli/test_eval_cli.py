@@ -176,3 +176,34 @@ def test_report_formats_from_run_folders(tmp_path):
         assert res.exit_code == 0 and marker in res.output, res.output
     bad = runner.invoke(app, ["report", str(tmp_path / "nothing")])
     assert bad.exit_code == 2 and "manifest.json" in bad.output
+
+
+def test_closed_loop_run_and_report(tmp_path):
+    from agrivln.world import generate_dataset
+
+    root = tmp_path / "syn"
+    generate_dataset(root, 2, scenes=["farm"], size=(64, 36), workers=1, progress=False)
+    out = tmp_path / "cl"
+    result = _eval(
+        [
+            "--dataset",
+            str(root),
+            "--method",
+            "random",
+            "--out",
+            str(out),
+            "--closed-loop",
+            "--no-progress",
+        ]
+    )
+    assert result.exit_code == 0, result.output
+    rows = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
+    assert len(rows) == 2 and all("cl_spl" in r and "cl_ndtw" in r for r in rows)
+    record = json.loads((out / "episodes" / "farm_1.json").read_text())
+    assert record["closed_loop"]["trajectory"] and record["closed_loop"]["goal"]
+    for step in record["steps"]:
+        assert (out / "frames" / "farm_1" / step["frame"]).is_file()
+    assert json.loads((out / "manifest.json").read_text())["closed_loop"] is True
+    report = CliRunner().invoke(app, ["report", str(out)])
+    assert report.exit_code == 0
+    assert "[closed loop]" in report.output and "nDTW" in report.output

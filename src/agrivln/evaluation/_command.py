@@ -202,9 +202,22 @@ def _session_factory(options: EvalOptions) -> Callable[[Any, Any], Any] | None:
         ) from None
 
     def factory(episode: Any, _agent: Any) -> Any:
-        return ClosedLoopSession(episode, WorldEnv())
+        return ClosedLoopSession(episode, WorldEnv(size=_frame_size(episode)))
 
     return factory
+
+
+def _frame_size(episode: Any, default: tuple[int, int] = (640, 360)) -> tuple[int, int]:
+    """The size of the dataset's frames, so closed-loop frames match what the agent saw."""
+    import io
+
+    from PIL import Image
+
+    try:
+        with Image.open(io.BytesIO(episode.frames.jpeg(0))) as image:
+            return image.size
+    except Exception:
+        return default
 
 
 def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:

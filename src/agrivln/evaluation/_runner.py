@@ -231,7 +231,7 @@ async def _run_one(
         "closed_loop": jsonable(closed_loop) if closed_loop is not None else None,
     }
     row = store.record_episode(record)
-    if official_layout and score_record is not None and session is not None:
+    if official_layout and not closed and score_record is not None and session is not None:
         _write_official(store, episode, session, record)
     return row
 

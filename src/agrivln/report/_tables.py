@@ -368,8 +368,9 @@ def build_tables(runs: Sequence[Run]) -> Tables:
             notes.append(f"{run.path.name}: status {run.status} (not every episode may be in).")
     if any(run.closed_loop for run in runs):
         notes.append(
-            "Runs marked [closed loop] ran in the synthetic world; their SR/NE/ISR apply the "
-            "replay rules to their answers, and their own metrics are in the closed-loop table."
+            "Runs marked [closed loop] ran in the synthetic world: their SR is closed-loop "
+            "success (STOP within 2 m of the goal) and NE the final distance to the goal; SPL, "
+            "nDTW and collisions are in the closed-loop table."
         )
     notes.append(CONVENTION)
     return Tables(runs, tables, notes)

@@ -149,6 +149,24 @@ def test_corrupt_file_is_a_warning_and_a_miss(chat_server, tmp_path):
     assert chat_server.request_count == 2
 
 
+def test_damaged_pages_are_a_warning_not_a_crash(tmp_path):
+    path = tmp_path / "c.sqlite"
+    cache = ResponseCache(path)
+    for i in range(200):
+        cache.put_sync(f"k{i}", ChatReply(text="x" * 500))
+    cache.close()
+    for suffix in ("-wal", "-shm"):
+        (tmp_path / f"c.sqlite{suffix}").unlink(missing_ok=True)
+    data = bytearray(path.read_bytes())
+    data[4096 : len(data) - 4096] = b"\xff" * (len(data) - 8192)
+    path.write_bytes(bytes(data))
+    cache = ResponseCache(path)
+    with pytest.warns(RuntimeWarning):
+        results = [cache.get_sync(f"k{i}") for i in range(200)]
+        cache.put_sync("new", ChatReply(text="y"))
+    assert all(r is None or r.text == "x" * 500 for r in results)
+
+
 def test_corrupt_entry_is_a_warning_and_a_miss(tmp_path):
     path = tmp_path / "c.sqlite"
     cache = ResponseCache(path)

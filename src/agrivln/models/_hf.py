@@ -157,7 +157,13 @@ class HFModel:
         start = time.monotonic()
         loaded = _load(self.path)
         with loaded.lock:
-            reply = self._generate(loaded, messages, config)
+            try:
+                reply = self._generate(loaded, messages, config)
+            except ModelRequestError:
+                raise
+            except (RuntimeError, ValueError, IndexError, TypeError) as exc:
+                # Context overflow, image/token mismatch, out of memory: not retryable here.
+                raise ModelRequestError(f"{self.name}: generation failed: {exc}") from exc
         latency = time.monotonic() - start
         usage = Usage(
             input_tokens=reply[1],

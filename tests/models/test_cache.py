@@ -24,6 +24,7 @@ from agrivln.models import (
     cache_key,
     load_model,
 )
+from agrivln.models._cache import shared_cache
 from chat_server import Fault, Reply
 
 
@@ -194,7 +195,7 @@ def test_unwritable_location_is_a_warning(tmp_path):
 
 
 def _writer(path: str, worker: int, n: int, queue) -> None:
-    cache = ResponseCache(path)
+    cache = shared_cache(path)  # the parent's object, inherited through fork
     errors = 0
     for i in range(n):
         key = f"key{i}"
@@ -210,6 +211,7 @@ def _writer(path: str, worker: int, n: int, queue) -> None:
 
 def test_two_processes_write_the_same_keys(tmp_path):
     path = str(tmp_path / "shared.sqlite")
+    shared_cache(path).put_sync("parent", ChatReply(text="opened before the fork"))
     ctx = multiprocessing.get_context("fork")
     queue = ctx.Queue()
     procs = [ctx.Process(target=_writer, args=(path, w, 150, queue)) for w in range(2)]
@@ -220,7 +222,7 @@ def test_two_processes_write_the_same_keys(tmp_path):
     assert [p.exitcode for p in procs] == [0, 0]
     assert [queue.get(timeout=5), queue.get(timeout=5)] == [0, 0]
     cache = ResponseCache(path)
-    assert len(cache) == 150
+    assert len(cache) == 151
     for i in range(150):
         assert cache.get_sync(f"key{i}").text in {f"w0-{i}", f"w1-{i}"}
     with sqlite3.connect(path) as conn:

@@ -10,6 +10,7 @@ import asyncio
 import hashlib
 import json
 import logging
+import os
 import sqlite3
 import threading
 import time
@@ -135,6 +136,7 @@ class ResponseCache:
         self.path = Path(path)
         self._lock = threading.Lock()
         self._conn: sqlite3.Connection | None = None
+        self._pid = os.getpid()
         self._disabled = False
         self.hits = 0
         self.misses = 0
@@ -142,6 +144,9 @@ class ResponseCache:
 
     # -- connection -------------------------------------------------------------------------
     def _connect(self) -> sqlite3.Connection | None:
+        if self._pid != os.getpid():
+            # A forked child must not use its parent's SQLite connection: open its own.
+            self._conn, self._pid = None, os.getpid()
         if self._conn is not None or self._disabled:
             return self._conn
         try:

@@ -11,7 +11,7 @@ from agrivln._time import frame_name
 from agrivln.actions import Action
 from agrivln.data import SCENES, Episode, Observation
 from agrivln.world._config import DEFAULT_CONSTANTS, SceneParams, WorldConstants
-from agrivln.world._layout import SceneLayout, segment_free
+from agrivln.world._layout import SceneLayout, blocked
 from agrivln.world._plan import EpisodePlan, plan_episode
 from agrivln.world._route import Pose, step_pose
 from agrivln.world._scenes import build_layout
@@ -187,9 +187,7 @@ class WorldEnv:
             action = Action.from_label(action)
         collided = False
         new = step_pose(self.pose, action, self.constants)
-        if action is Action.FORWARD and not segment_free(
-            self.layout, self.pose[:2], new[:2], self.constants.robot_radius_m
-        ):
+        if action is Action.FORWARD and self._blocked(new):
             new, collided = self.pose, True
             self.collisions += 1
         self.pose = (round(new[0], 6), round(new[1], 6), new[2])
@@ -208,6 +206,13 @@ class WorldEnv:
             "time_ms": self.time_ms,
         }
         return StepResult(obs, self.done, info)
+
+    def _blocked(self, new: Pose) -> bool:
+        """Whether the robot's disc would touch a solid at the middle or the end of the step."""
+        assert self.layout is not None
+        r = self.constants.robot_radius_m
+        mid = ((self.pose[0] + new[0]) / 2, (self.pose[1] + new[1]) / 2)
+        return blocked(self.layout, *mid, r) or blocked(self.layout, new[0], new[1], r)
 
     def _observe(self, collided: bool) -> Observation:
         image = b""

@@ -87,6 +87,18 @@ def _place_landmarks(
     return prims, marks
 
 
+def _free_slots(rng, placer: Placer, h: float, r: float, count: int = 12) -> list[Slot]:
+    """Landmark spots away from the edge, each facing roughly towards the middle of the area."""
+    slots: list[Slot] = []
+    inner = h - 3.0
+    for _ in range(count):
+        spot = placer.spot(r, (-inner, inner, -inner, inner))
+        if spot:
+            facing = math.atan2(-spot[1], -spot[0]) + float(rng.uniform(-1.0, 1.0))
+            slots.append((spot[0], spot[1], round(facing, 4)))
+    return slots
+
+
 def _horizon_trees(rng, g, radius_m: float, count: int, leaf) -> list[Prim]:
     prims: list[Prim] = []
     for i in range(count):
@@ -333,11 +345,7 @@ def forest(seed: int, params: SceneParams) -> SceneLayout:
     """Tree trunks and canopies, undergrowth, fallen logs, a misty light."""
     rng, g, h = _rng("forest", seed), _FLAT, params.half_size_m
     placer = Placer(rng, h)
-    slots: list[Slot] = []
-    for _ in range(12):
-        spot = placer.spot(1.0)
-        if spot:
-            slots.append((spot[0], spot[1], float(rng.uniform(-math.pi, math.pi))))
+    slots = _free_slots(rng, placer, h, 1.0)
     prims, marks = _place_landmarks(
         rng, g, slots, ["tent", "barrel", "sign", "flag", "crate"], params.landmarks, placer
     )
@@ -416,11 +424,7 @@ def mountain(seed: int, params: SceneParams) -> SceneLayout:
     rng, h = _rng("mountain", seed), params.half_size_m
     g = _mountain_height(seed)
     placer = Placer(rng, h)
-    slots: list[Slot] = []
-    for _ in range(12):
-        spot = placer.spot(1.2)
-        if spot:
-            slots.append((spot[0], spot[1], float(rng.uniform(-math.pi, math.pi))))
+    slots = _free_slots(rng, placer, h, 1.2)
     prims, marks = _place_landmarks(
         rng, g, slots, ["hut", "flag", "tank", "sign", "barrel"], params.landmarks, placer
     )

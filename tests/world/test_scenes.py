@@ -1,0 +1,73 @@
+"""Every scene kind builds, is deterministic, and renders recognisable (non-blank) frames."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agrivln.data import SCENES
+from agrivln.world import SceneParams, build_layout
+from agrivln.world._layout import blocked
+
+
+@pytest.mark.parametrize("scene", SCENES)
+def test_scene_builds_deterministically_with_named_landmarks(scene):
+    a, b = build_layout(scene, 5), build_layout(scene, 5)
+    assert a.prims == b.prims and a.landmarks == b.landmarks
+    assert build_layout(scene, 6).prims != a.prims
+    names = [lm.name for lm in a.landmarks]
+    assert len(names) >= 3 and len(set(names)) == len(names)
+    assert len({lm.colour for lm in a.landmarks}) == len(names)
+    assert 20 < len(a.prims) < 400
+    for lm in a.landmarks:
+        assert lm.name.startswith("the ") and lm.colour in lm.name
+        # the approach side of every landmark is open, so a robot can stop in front of it
+        d = lm.radius_m + 0.9
+        assert not blocked(
+            a, lm.x + d * math.cos(lm.approach_rad), lm.y + d * math.sin(lm.approach_rad), 0.25
+        )
+
+
+def test_unknown_scene_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown scene kind 'moon'"):
+        build_layout("moon", 1)
+
+
+def test_params_change_the_scene():
+    few = build_layout("forest", 3, SceneParams(clutter=0.0, landmarks=3))
+    many = build_layout("forest", 3)
+    assert len(few.landmarks) == 3 and len(few.prims) < len(many.prims)
+
+
+def test_every_scene_renders_varied_pixels():
+    from agrivln.world._render import SceneRenderer
+
+    means = []
+    for scene in SCENES:
+        layout = build_layout(scene, 2)
+        lm = layout.landmarks[0]
+        x = lm.x + 3 * math.cos(lm.approach_rad)
+        y = lm.y + 3 * math.sin(lm.approach_rad)
+        with SceneRenderer(layout, (160, 90)) as renderer:
+            rgb = renderer.rgb(x, y, lm.approach_rad + math.pi)
+        assert rgb.shape == (90, 160, 3) and rgb.dtype == np.uint8
+        assert rgb.std() > 12, f"{scene} frame is nearly uniform"
+        assert len(np.unique(rgb.reshape(-1, 3) // 16, axis=0)) > 20
+        # sky above, ground below: the top and bottom rows differ
+        assert np.abs(rgb[:10].mean((0, 1)) - rgb[-10:].mean((0, 1))).sum() > 20
+        means.append(rgb.mean((0, 1)))
+    # the six kinds do not all look alike
+    spread = np.ptp(np.array(means), axis=0).max()
+    assert spread > 25
+
+
+def test_camera_fov_is_120_degrees_horizontally():
+    from agrivln.world import DEFAULT_CONSTANTS
+
+    fovy = DEFAULT_CONSTANTS.fovy_deg(640, 360)
+    assert fovy == pytest.approx(88.5, abs=0.2)
+    assert 2 * math.degrees(
+        math.atan(math.tan(math.radians(fovy / 2)) * 640 / 360)
+    ) == pytest.approx(120)

@@ -14,6 +14,12 @@ sys.path.insert(0, str(Path(__file__).parent))
 import factory  # noqa: E402
 
 
+@pytest.fixture(autouse=True)
+def _isolated_user_cache(tmp_path_factory, monkeypatch):
+    """Every test gets its own response-cache file, never the user's (subprocesses inherit it)."""
+    monkeypatch.setenv("AGRIVLN_CACHE", str(tmp_path_factory.mktemp("cache") / "responses.sqlite"))
+
+
 @pytest.fixture
 def episode_factory(tmp_path: Path):
     """``episode_factory(episode_id, **kwargs)`` writes an episode under ``tmp_path / 'a2a'``."""

@@ -16,9 +16,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import shutil
+import threading
 from collections.abc import Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from html import escape
 from importlib import resources
@@ -79,12 +82,34 @@ class _FrameCopier:
     width_px: int = 320
     quality: int = 75
 
+    def _rel(self, source: Path) -> str:
+        digest = hashlib.sha1(str(source.parent.resolve()).encode()).hexdigest()[:10]
+        return f"frames/{digest}/{_SAFE.sub('-', source.stem)}.jpg"
+
+    def prepare(self, sources: Iterable[Path | None]) -> None:
+        """Copy the frames not yet in the site, a few at a time (decoding releases the GIL)."""
+        todo = {}
+        for source in sources:
+            if source is not None:
+                dest = self.site / self._rel(source)
+                if not dest.exists():
+                    todo[dest] = source
+        if not todo:
+            return
+        workers = min(len(todo), max(1, min(4, os.cpu_count() or 1)))
+        if workers == 1:
+            for dest, source in todo.items():
+                self._copy(source, dest)
+            return
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(self._copy, todo.values(), todo.keys()))
+
     def url(self, source: Path | None, depth: int) -> str | None:
-        """The frame's address relative to a page ``depth`` folders below the site root."""
+        """The frame's address relative to a page ``depth`` folders below the site root
+        (``None`` when the frame is missing or unreadable)."""
         if source is None:
             return None
-        digest = hashlib.sha1(str(source.parent.resolve()).encode()).hexdigest()[:10]
-        rel = f"frames/{digest}/{_SAFE.sub('-', source.stem)}.jpg"
+        rel = self._rel(source)
         dest = self.site / rel
         if not dest.exists() and not self._copy(source, dest):
             return None
@@ -96,12 +121,15 @@ class _FrameCopier:
         dest.parent.mkdir(parents=True, exist_ok=True)
         try:
             with Image.open(source) as img:
-                img.draft("RGB", (self.width_px, self.width_px))  # JPEG: decode at reduced size
+                # JPEG: let the decoder scale down by 2, 4 or 8 while staying above the target.
+                img.draft(
+                    "RGB", (self.width_px, max(1, self.width_px * img.height // max(1, img.width)))
+                )
                 img = img.convert("RGB")
                 if img.width > self.width_px:
                     height = max(1, round(img.height * self.width_px / img.width))
                     img = img.resize((self.width_px, height), Image.Resampling.BILINEAR)
-                tmp = dest.with_suffix(".tmp")
+                tmp = dest.with_suffix(f".{threading.get_ident()}.tmp")
                 img.save(tmp, format="JPEG", quality=self.quality)
                 tmp.replace(dest)
             return True
@@ -191,6 +219,7 @@ def _panel(
             flag = ("stop", "STOP") if "STOP" in text else ("", "DEVIATION")
         flags.setdefault(round(time_s * 5), []).append(flag)
     cards, data_steps = [], []
+    frames.prepare(run.frame_path(eid, step.get("frame")) for step in steps)
     for i, step in enumerate(steps):
         url = frames.url(run.frame_path(eid, step.get("frame")), depth)
         cards.append(_step_card(i, step, url, flags))

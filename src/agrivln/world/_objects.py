@@ -347,8 +347,8 @@ def rock(g, x, y, r, colour: RGBA, *, solid=True) -> Prim:
 
 
 def bush(g, x, y, r, colour: RGBA) -> Prim:
-    """A low bush the robot can brush through (not solid)."""
-    return Prim("ellipsoid", (x, y, g(x, y) + r * 0.5), (r, r, r * 0.7), colour)
+    """A low bush (solid: the robot goes round it)."""
+    return Prim("ellipsoid", (x, y, g(x, y) + r * 0.5), (r, r, r * 0.7), colour, solid=True)
 
 
 LANDMARK_KINDS: dict[str, tuple[str, float]] = {

@@ -38,15 +38,14 @@ def contact_sheet(
             tiles = [renderer.rgb(*pose) for pose in picks]
         goal = plan.layout.landmark(plan.route.landmark_id).name
         label = f"{scene}: goal {goal}"
-        cv2.putText(
-            tiles[0], label, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 2, cv2.LINE_AA
-        )
+        band = tiles[0][:22]
+        band[:] = (band * 0.35).astype(np.uint8)
         cv2.putText(
             tiles[0],
             label,
-            (6, 16),
+            (6, 15),
             cv2.FONT_HERSHEY_SIMPLEX,
-            0.45,
+            0.42,
             (255, 255, 255),
             1,
             cv2.LINE_AA,
@@ -56,18 +55,16 @@ def contact_sheet(
 
 
 def save_contact_sheet(path: str | Path, scenes=None, seed: int = 1, **kwargs) -> Path:
-    """Write :func:`contact_sheet` to ``path`` (PNG or JPEG by suffix)."""
-    import cv2
+    """Write :func:`contact_sheet` to ``path``: a 256-colour PNG (small), or JPEG by suffix."""
+    from PIL import Image
 
-    image = contact_sheet(scenes, seed, **kwargs)
+    image = Image.fromarray(contact_sheet(scenes, seed, **kwargs))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    params = (
-        [cv2.IMWRITE_JPEG_QUALITY, 85]
-        if path.suffix.lower() in (".jpg", ".jpeg")
-        else [cv2.IMWRITE_PNG_COMPRESSION, 9]
-    )
-    if not cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR), params):
-        raise OSError(f"could not write the contact sheet to {path} (unknown image suffix?)")
-
+    if path.suffix.lower() in (".jpg", ".jpeg"):
+        image.save(path, quality=85)
+    elif path.suffix.lower() == ".png":
+        image.quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
+    else:
+        raise ValueError(f"contact sheet {path}: use a .png or .jpg file name")
     return path

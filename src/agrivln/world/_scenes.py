@@ -202,8 +202,8 @@ def farm(seed: int, params: SceneParams) -> SceneLayout:
                 Prim(
                     "ellipsoid",
                     (0.0, y, 0.04),
-                    (row_half, 0.3, 0.42),
-                    jitter(rng, crop, 0.04),
+                    (row_half, 0.32, 0.56),
+                    jitter(rng, crop if k % 2 else tuple(c * 0.8 for c in crop), 0.03),
                     solid=True,
                 )
             )
@@ -382,7 +382,7 @@ def forest(seed: int, params: SceneParams) -> SceneLayout:
         if spot:
             prims.append(
                 ob.bush(
-                    g, *spot, float(rng.uniform(0.2, 0.45)), jitter(rng, (0.2, 0.42, 0.15), 0.08)
+                    g, *spot, float(rng.uniform(0.15, 0.35)), jitter(rng, (0.2, 0.42, 0.15), 0.08)
                 )
             )
     prims += _horizon_trees(rng, g, h + 1, 26, leaf)

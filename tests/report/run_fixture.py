@@ -442,6 +442,118 @@ def write_run(
     return run
 
 
+_ACTION_WORDS = ("forward", "left", "right", "stop", "turn", "straight", "ahead", "walk", "head")
+
+
+def write_run_from_dataset(
+    dataset: Path, root: Path, *, name: str = "demo", wrong_from_s: dict[str, float] | None = None
+) -> Path:
+    """A plausible run over any A2A dataset (the synthetic world's, for the docs' pictures).
+
+    The agent answers the expert's action (``[FORWARD]`` instead of ``[WAIT]``) and says
+    ``[STOP]`` from T_stop on; in the episodes of ``wrong_from_s`` it answers
+    ``[RIGHT ROTATE]`` from that time on. Its subtasks are the pieces of the instruction that
+    name a movement, each done when its share of the expert's movement intervals ends. Scores
+    come from :func:`agrivln.protocol.score_episode`.
+    """
+    from agrivln.actions import Action
+    from agrivln.agents import split_instruction
+    from agrivln.data import load_dataset
+    from agrivln.protocol import (
+        Answer,
+        ProtocolConfig,
+        StateRecord,
+        decision_times_ms,
+        score_episode,
+    )
+
+    config = ProtocolConfig()
+    data = load_dataset(dataset)
+    run = root / name
+    (run / "episodes").mkdir(parents=True, exist_ok=True)
+    lines = []
+    for episode in data.episodes:
+        pieces = [
+            p
+            for p in split_instruction(episode.instruction)
+            if any(w in p.lower() for w in _ACTION_WORDS)
+        ]
+        pieces = pieces or [episode.instruction]
+        moves = [iv for iv in episode.labels if iv.start_ms < episode.t_stop_ms]
+        ends = [
+            moves[min(len(moves) - 1, -(-(k + 1) * len(moves) // len(pieces)) - 1)].end_ms
+            for k in range(len(pieces))
+        ]
+        wrong_ms = round((wrong_from_s or {}).get(episode.id, 1e9) * 1000)
+        steps, answers, records = [], [], [StateRecord(0, ("pending",) * len(pieces))]
+        for i, t in enumerate(decision_times_ms(episode.t_stop_ms, config)):
+            expert = next((iv.action for iv in episode.labels if iv.covers(t)), Action.STOP)
+            before = next((iv.action for iv in episode.labels if iv.covers(t - 200)), expert)
+            late = t > 0 and before is not expert and t < episode.t_stop_ms  # reacts a step late
+            action = before if late else expert
+            if t >= episode.t_stop_ms:
+                action = Action.STOP
+            if t >= wrong_ms:
+                action = Action.RIGHT_ROTATE
+            action = Action.FORWARD if action is Action.WAIT else action
+            done = sum(1 for e in ends if t + 200 >= e)
+            states = tuple(
+                "done" if k < done else ("doing" if k == done else "pending")
+                for k in range(len(pieces))
+            )
+            answers.append(Answer(t, action))
+            records.append(StateRecord(t + 200, states))
+            thought = (
+                f"Subtask {min(done + 1, len(pieces))} of {len(pieces)}: "
+                f"{pieces[min(done, len(pieces) - 1)]!r}. The view matches, so {action.value}."
+            )
+            steps.append({
+                "step": i, "time_ms": t, "time_s": t / 1000, "frame": frame_label(t),
+                "prompt_hash": "sha256:demo", "action": action.value, "thought": thought,
+                "raw_reply": f"<thought>{thought}</thought>\n<action>{action.value}</action>",
+                "subtask_states": list(states), "expert_action": expert.value,
+                "correct": action is expert or (expert is Action.WAIT and action is Action.FORWARD),
+                "usage": {"input_tokens": 1500, "output_tokens": 70, "latency_s": 0.9, "cost_usd": 0.0007, "cached": False},
+                "notes": [],
+            })  # fmt: skip
+            score = score_episode(
+                episode.labels, episode.length_m, answers, records, len(pieces), config
+            )
+            if sum(a.action is Action.STOP for a in answers) >= 3:
+                break
+        record = {
+            "episode": episode.id, "scene": episode.scene, "instruction": episode.instruction,
+            "instruction_words": episode.instruction_words, "subtask_quantity": episode.subtask_quantity,
+            "method": "agrivln", "error": None,
+            "labels": [{"action": iv.action.value, "start_s": iv.start_ms / 1000, "end_s": iv.end_ms / 1000} for iv in episode.labels],
+            "t_stop_s": episode.t_stop_ms / 1000,
+            "subtask_list": [{"step": k + 1, "subtask": p, "start_condition": "", "end_condition": ""} for k, p in enumerate(pieces)],
+            "agent": {"warnings": []}, "steps": steps, "score": score.to_record(),
+            "usage": {"model_calls": len(steps) + 1, "input_tokens": 1500 * len(steps), "output_tokens": 70 * len(steps),
+                      "cost_usd": round(0.0007 * len(steps), 6), "cache_hits": 0},
+            "closed_loop": None,
+        }  # fmt: skip
+        (run / "episodes" / f"{episode.id}.json").write_text(
+            json.dumps(record, indent=1), encoding="utf-8"
+        )
+        lines.append(json.dumps(_results_line(record)))
+    (run / "results.jsonl").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    manifest = {
+        "schema": "agrivln.run/1", "status": "finished",
+        "dataset": {"path": str(Path(dataset).resolve()), "fingerprint": "sha256:demo", "episodes": len(lines)},
+        "method": "agrivln", "models": {"llm": "openai:gpt-4.1-mini", "vlm": "openai:gpt-4.1-mini"},
+        "protocol": {"name": "a2a"}, "config": {"seed": 0, "closed_loop": False}, "prompt_hashes": {},
+        "agrivln_version": "0.1.0", "git_revision": None, "started_at": "2026-12-13T10:00:00+00:00",
+        "finished_at": "2026-12-13T10:02:00+00:00", "closed_loop": False,
+    }  # fmt: skip
+    (run / "manifest.json").write_text(json.dumps(manifest, indent=2), encoding="utf-8")
+    return run
+
+
 if __name__ == "__main__":
+    # python tests/report/run_fixture.py OUT [DATASET]: the fixture run, or a run over DATASET
     out = Path(sys.argv[1] if len(sys.argv) > 1 else "runs/fixture")
-    print(write_run(out))
+    if len(sys.argv) > 2:
+        print(write_run_from_dataset(Path(sys.argv[2]), out))
+    else:
+        print(write_run(out))

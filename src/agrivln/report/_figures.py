@@ -159,12 +159,12 @@ def qualitative_figure(
     plt = _pyplot()
     cols = len(picks)
     fig_w = 1.9 * cols + 2.6
-    fig_h = 1.55 + 0.24 * n_sub + 0.55
+    fig_h = 1.55 + 0.24 * n_sub + 0.75
     fig = plt.figure(figsize=(fig_w, fig_h))
     label_w = 2.6 / fig_w
     grid = fig.add_gridspec(
         2, cols, height_ratios=[1.07, 0.24 * n_sub + 0.35], left=label_w, right=0.995,
-        top=0.80, bottom=0.02, wspace=0.06, hspace=0.05,
+        top=0.74, bottom=0.02, wspace=0.06, hspace=0.05,
     )  # fmt: skip
     for c, i in enumerate(picks):
         step = steps[i]
@@ -208,10 +208,12 @@ def qualitative_figure(
     outcome = (
         f"{score.get('outcome', '?')}, SR {score.get('sr', '?')}, NE {score.get('ne_m', '?')} m"
     )
+    width_chars = int(fig_w * 15)
     instruction = textwrap.shorten(
-        str(record.get("instruction", "")), width=int(fig_w * 16), placeholder=" …"
+        str(record.get("instruction", "")), width=2 * width_chars, placeholder=" …"
     )
-    fig.suptitle(f"{eid} ({outcome}): “{instruction}”", fontsize=9, x=0.01, y=0.985, ha="left")
+    title = textwrap.fill(f"{eid} ({outcome}): “{instruction}”", width=width_chars)
+    fig.suptitle(title, fontsize=9, x=0.01, y=0.995, ha="left", va="top")
     handles = [
         plt.Line2D([], [], marker="o", ls="", color=colour, label=state, markersize=6)
         for state, colour in STATE_COLOURS.items()
@@ -222,7 +224,7 @@ def qualitative_figure(
         ncol=3,
         fontsize=7,
         frameon=False,
-        bbox_to_anchor=(0.995, 0.93),
+        bbox_to_anchor=(0.995, 0.86),
     )
     run.forget(eid)
     return _save(fig, Path(out_stem))

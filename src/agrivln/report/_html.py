@@ -309,10 +309,18 @@ def _score_line(record: dict[str, Any]) -> str:
     )
 
 
+def _conditions(subtask: dict[str, Any]) -> str:
+    parts = [
+        f"{word}: {escape(str(subtask[key]))}"
+        for word, key in (("from", "start_condition"), ("until", "end_condition"))
+        if subtask.get(key)
+    ]
+    return f' <span class="cond">({"; ".join(parts)})</span>' if parts else ""
+
+
 def _instruction_block(record: dict[str, Any]) -> str:
     items = "".join(
-        f'<li>{escape(str(s.get("subtask", "")))} <span class="cond">(from: '
-        f"{escape(str(s.get('start_condition', '')))}; until: {escape(str(s.get('end_condition', '')))})</span></li>"
+        f"<li>{escape(str(s.get('subtask', '')))}{_conditions(s)}</li>"
         for s in record.get("subtask_list") or []
         if isinstance(s, dict)
     )

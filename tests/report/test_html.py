@@ -388,7 +388,12 @@ def test_browser_episode_page_strip_dots_and_keys(browser: Chromium, site: Path)
     browser.press("End", "End", 35)
     assert browser.js("document.body.getAttribute('data-step')") == "30"
     assert "STOP" in browser.js("document.querySelector('[data-field=action]').textContent")
-    browser.js("window.agrivlnViewer.go(16)")
+    browser.js(
+        "document.querySelector('svg.timeline .col[data-step=\"7\"]').dispatchEvent(new MouseEvent('click'))"
+    )
+    assert browser.js("document.body.getAttribute('data-step')") == "7"
+    browser.js("document.querySelector('.card[data-step=\"16\"]').click()")
+    assert browser.js("location.hash") == "#step-16"
     browser.screenshot(ARTIFACTS / "episode_page.png")
     browser.press("]", "BracketRight", 221)
     assert _wait_for(

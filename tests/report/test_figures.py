@@ -92,3 +92,20 @@ def test_dataset_figures_from_folder_dataset_or_stats(run: Path, tmp_path: Path,
     assert png.name == "dataset_distributions.png"
     assert_not_blank(png)
     assert_pdf(pdf)
+
+
+def test_report_and_data_stats_write_figures(run: Path, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from agrivln.cli import app
+
+    result = CliRunner().invoke(app, ["report", str(run), "--figures", str(tmp_path / "r")])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "r" / "scene_sr_ne.png").is_file()
+    assert (tmp_path / "r" / "qualitative_farm_1.pdf").is_file()
+    dataset = Path(run).parent / "a2a"
+    result = CliRunner().invoke(
+        app, ["data", "stats", str(dataset), "--figures", str(tmp_path / "d")]
+    )
+    assert result.exit_code == 0, result.output
+    assert_not_blank(tmp_path / "d" / "dataset_distributions.png")

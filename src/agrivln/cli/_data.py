@@ -146,6 +146,12 @@ def stats(
     bin_words: int = typer.Option(
         0, "--bin-words", help="Histogram bin width in words (0: automatic).", min=0
     ),
+    figures: Path | None = typer.Option(
+        None,
+        "--figures",
+        help="Also write the distributions of instruction length and subtask quantity "
+        "(PNG and PDF) into DIR.",
+    ),
 ) -> None:
     """Episodes per scene, instruction length, subtask quantity, length, duration, actions.
 
@@ -159,6 +165,11 @@ def stats(
     except DatasetError as exc:
         _fail_usage(str(exc))
     result = dataset_stats(dataset, bin_words=bin_words or None)
+    if figures is not None:
+        from agrivln.report import write_dataset_figures
+
+        written = write_dataset_figures(dataset, figures)
+        typer.echo(f"wrote {len(written)} figure file(s) to {figures}", err=True)
     if as_json:
         typer.echo(result.model_dump_json(indent=2))
         return

@@ -116,6 +116,11 @@ def report_command(
     run_dirs: list[Path] = typer.Argument(..., help="One or more run folders."),
     fmt: str = typer.Option("md", "--format", help="md, csv, json or latex."),
     by: str = typer.Option("all", "--by", help="subtasks, scene or all."),
+    figures: Path | None = typer.Option(
+        None,
+        "--figures",
+        help="Also write the figures (SR/NE by scene, qualitative strips; PNG and PDF) into DIR.",
+    ),
 ) -> None:
     """Print the paper's tables from run folders (nothing is recomputed from the models)."""
     from agrivln.report._tables import RENDERERS, ReportError, build_tables, load_run
@@ -133,3 +138,8 @@ def report_command(
         raise typer.Exit(2) from None
     tables = build_tables(runs)
     typer.echo(RENDERERS[fmt](tables, by=by), nl=False)
+    if figures is not None:
+        from agrivln.report import write_run_figures
+
+        written = write_run_figures(run_dirs, figures)
+        typer.echo(f"wrote {len(written)} figure file(s) to {figures}", err=True)

@@ -6,6 +6,7 @@ named); filler and vague remarks come from seeded choices among phrases written 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -202,6 +203,25 @@ def _pick(rng: np.random.Generator, options: tuple[str, ...]) -> str:
     return options[int(rng.integers(len(options)))]
 
 
+_CUES = ("when you get near {lm}, ", "right by {lm}, ", "once you're close to {lm}, ", "at {lm}, ")
+
+
+def _turn_cues(route: Route, others, rng: np.random.Generator) -> list[str]:
+    """For each leg, a phrase naming a landmark near the corner where its turn happens (or "")."""
+    cues = [""]
+    index = 0
+    for leg in route.legs[:-1]:
+        index += leg.wait_steps + abs(leg.turn_steps) + leg.forward_steps
+        x, y, _ = route.poses[index]
+        near = [(math.hypot(lm.x - x, lm.y - y), lm.name) for lm in others]
+        near = [item for item in near if item[0] < 4.0]
+        if near and rng.random() < 0.7:
+            cues.append(_pick(rng, _CUES).format(lm=min(near)[1]))
+        else:
+            cues.append("")
+    return cues
+
+
 def write_instruction(
     layout: SceneLayout,
     route: Route,
@@ -219,19 +239,19 @@ def write_instruction(
     if first.turn_steps:
         parts.append(_pick(rng, _TURN_FIRST).format(turn=_turn(rng, first.turn_steps, constants)))
         subtasks.append(f"turn {'left' if first.turn_steps > 0 else 'right'} on the spot")
+    cues = _turn_cues(route, others, rng)
     for i, leg in enumerate(legs[:-1]):
         dist = _distance(rng, leg.forward_steps * fstep)
         if i == 0:
             parts.append(_pick(rng, _FIRST_WALK).format(dist=dist))
         else:
-            parts.append(
-                _pick(rng, _NEXT_WALK).format(turn=_turn(rng, leg.turn_steps, constants), dist=dist)
-            )
+            turn = cues[i] + _turn(rng, leg.turn_steps, constants)
+            parts.append(_pick(rng, _NEXT_WALK).format(turn=turn, dist=dist))
         subtasks.append(f"walk forward about {leg.forward_steps * fstep:.0f} m")
     last = legs[-1]
     turn_then = ""
     if len(legs) > 1:
-        turn_then = f"then {_turn(rng, last.turn_steps, constants)} and "
+        turn_then = f"then {cues[len(legs) - 1]}{_turn(rng, last.turn_steps, constants)} and "
     elif first.turn_steps:
         turn_then = "then "
     last_dist = _distance(rng, last.forward_steps * fstep)

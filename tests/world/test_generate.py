@@ -117,3 +117,16 @@ def test_cli_rejects_bad_arguments(tmp_path, args):
         app, ["world", "generate", "--out", str(tmp_path / "x"), "--episodes", "1", *args]
     )
     assert result.exit_code == 2
+
+
+def test_worker_processes_write_the_same_json(tmp_path):
+    result = generate_dataset(
+        tmp_path, 2, scenes=["village"], seed=1, size=(64, 36), workers=2, progress=False
+    )
+    assert result.episodes == ("village_1", "village_2") and result.frames > 20
+    for number in (1, 2):
+        folder = tmp_path / f"village_{number}"
+        assert (folder / "info.json").read_text() == plan_episode(
+            "village", number, seed=1
+        ).info_json()
+        assert any((folder / "frames").iterdir())

@@ -352,9 +352,9 @@ def _instruction_block(record: dict[str, Any]) -> str:
 # ----------------------------------------------------------------------------- site
 
 
-def _neighbours(ids: Sequence[str], k: int, prefix: str = "") -> tuple[str, str]:
-    prev = prefix + _page_name(ids[k - 1]) if k > 0 else ""
-    nxt = prefix + _page_name(ids[k + 1]) if k + 1 < len(ids) else ""
+def _neighbours(ids: Sequence[str], k: int) -> tuple[str, str]:
+    prev = _page_name(ids[k - 1]) if k > 0 else ""
+    nxt = _page_name(ids[k + 1]) if k + 1 < len(ids) else ""
     return prev, nxt
 
 
@@ -379,7 +379,6 @@ def _render_run(
     frames: _FrameCopier,
     up_link: str,
     compare: set[str],
-    multi: bool,
 ) -> list[dict[str, Any]]:
     """Write the episode pages and the run page of one run under ``site / base``; return its rows."""
     depth = base.count("/")
@@ -422,7 +421,6 @@ def _render_run(
         f"<section><h2>Episodes</h2>{episode_list_html(rows, hrefs, search)}</section></main>"
     )
     _write(site / base / "index.html", _page(f"Run · {run.label}", body, depth, {"up": up_link}))
-    del multi
     return rows
 
 
@@ -512,14 +510,12 @@ def render_site(
     _copy_assets(site)
     frames = _FrameCopier(site, frame_width_px)
     if len(runs) == 1:
-        _render_run(runs[0], site, "", frames, "", set(), multi=False)
+        _render_run(runs[0], site, "", frames, "", set())
         return site / "index.html"
     shared = [e for e in runs[0].episode_ids if e in set(runs[1].episode_ids)]
     rows_of = {}
     for k, run in enumerate(runs):
-        rows_of[k] = _render_run(
-            run, site, f"run-{k + 1}/", frames, "../index.html", set(shared), multi=True
-        )
+        rows_of[k] = _render_run(run, site, f"run-{k + 1}/", frames, "../index.html", set(shared))
     _render_compare(runs[:2], site, shared, frames)
     _write(site / "index.html", _page("Runs compared", _overview(runs, rows_of, shared), 0))
     return site / "index.html"

@@ -14,6 +14,7 @@ from agrivln.report._run_folder import RunFolder
 
 
 def fmt(value: Any, digits: int = 2) -> str:
+    """A value for a table cell: floats with ``digits`` decimals, ``–`` for none, escaped."""
     if value is None:
         return "–"
     if isinstance(value, float):
@@ -65,6 +66,7 @@ def tables_html(runs: Sequence[RunFolder]) -> str:
 
 
 def charts_html(runs: Sequence[RunFolder], rows_of: dict[int, list]) -> str:
+    """SR by scene, SR by subtask quantity and NE by scene as inline SVG bar charts."""
     from agrivln.protocol import aggregate, group_rows
 
     out = []
@@ -90,6 +92,8 @@ def charts_html(runs: Sequence[RunFolder], rows_of: dict[int, list]) -> str:
 
 
 def usage_html(rows: Sequence[dict[str, Any]]) -> str:
+    """Episodes, scored, errors, model calls, tokens and cost of a run, summed."""
+
     def total(key: str) -> float:
         return sum(float(r.get(key) or 0) for r in rows)
 
@@ -115,6 +119,7 @@ def usage_html(rows: Sequence[dict[str, Any]]) -> str:
 
 
 def outcome_of(row: dict[str, Any]) -> str:
+    """``stop``, ``deviation``, ``no_stop``, ``error`` or ``unfinished``."""
     if row.get("error"):
         return "error"
     if row.get("outcome"):
@@ -125,6 +130,7 @@ def outcome_of(row: dict[str, Any]) -> str:
 def episode_list_html(
     rows: Sequence[dict[str, Any]], hrefs: dict[str, str], search: dict[str, str]
 ) -> str:
+    """The sortable, filterable table of episodes (sorting and filtering in viewer.js)."""
     scenes = sorted({str(r.get("scene") or "") for r in rows} - {""})
     outcomes = sorted({outcome_of(r) for r in rows})
     body = []
@@ -181,6 +187,7 @@ def episode_list_html(
 
 
 def manifest_html(run: RunFolder) -> str:
+    """The manifest facts of a run as a definition list."""
     m = run.manifest
     dataset = m.get("dataset") or {}
     models = m.get("models") or {}
@@ -215,6 +222,7 @@ def manifest_html(run: RunFolder) -> str:
 
 
 def errors_html(rows: Sequence[dict[str, Any]], hrefs: dict[str, str]) -> str:
+    """The episodes that ended with an error, with the reason."""
     bad = [r for r in rows if r.get("error")]
     if not bad:
         return '<p class="muted">No errors.</p>'

@@ -45,7 +45,7 @@ def farm(seed: int, params: SceneParams) -> SceneLayout:
     crop = jitter(rng, (0.3, 0.6, 0.15), 0.05)[:3]
     spacing = float(rng.uniform(1.2, 1.45))
     row_half = h - 2.2
-    for y0, count, step in ((1.9, 9, spacing), (-7.4, 4, -spacing)):
+    for y0, count, step in ((1.0, 10, spacing), (-7.4, 4, -spacing)):
         for k in range(count):
             y = y0 + step * k
             if abs(y) > h - 0.8:
@@ -59,6 +59,14 @@ def farm(seed: int, params: SceneParams) -> SceneLayout:
                     solid=True,
                 )
             )
+            if k < 2:  # the rows by the track get leafy plants, so the crop reads at a glance
+                leaf = jitter(rng, crop, 0.06)
+                for x in np.arange(-row_half + 0.8, row_half - 0.5, 1.7):
+                    px = float(x + rng.uniform(-0.3, 0.3))
+                    r = float(rng.uniform(0.3, 0.42))
+                    prims.append(
+                        Prim("ellipsoid", (px, y, 0.45), (r, r, r * 0.9), leaf, solid=True)
+                    )
             prims.append(
                 ob.box(
                     g,

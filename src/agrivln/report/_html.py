@@ -304,7 +304,7 @@ def _score_line(record: dict[str, Any]) -> str:
         else f"{score.get('isr_done')} / {score.get('isr_total')}"
     )
     return (
-        f'<span class="badge {escape(outcome)}">{escape(outcome)}</span> SR {fmt(score.get("sr"))} · '
+        f'<span class="badge {escape(outcome)}{" fail" if not score.get("sr") else ""}">{escape(outcome)}</span> SR {fmt(score.get("sr"))} · '
         f"NE {fmt(score.get('ne_m'))} m · ISR {escape(isr)} · stop time {fmt(score.get('stop_time_s'), 1)} s"
     )
 

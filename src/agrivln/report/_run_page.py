@@ -158,7 +158,7 @@ def episode_list_html(
         err = f' title="{escape(str(r.get("error")))}"' if r.get("error") else ""
         body.append(
             f'<tr{data}><td>{link}</td><td class="text">{escape(attrs["scene"])}</td>'
-            f'<td class="text"><span class="badge {escape(outcome)}"{err}>{escape(outcome)}</span></td>'
+            f'<td class="text"><span class="badge {escape(outcome)}{" fail" if r.get("sr") == 0 else ""}"{err}>{escape(outcome)}</span></td>'
             f"<td>{fmt(r.get('sr'))}</td><td>{fmt(r.get('ne_m'))}</td><td>{escape(isr)}</td>"
             f"<td>{fmt(r.get('instruction_words'))}</td><td>{fmt(r.get('subtask_quantity'))}</td>"
             f"<td>{fmt(r.get('model_calls'))}</td><td>{fmt(r.get('cost_usd'), 4)}</td></tr>"

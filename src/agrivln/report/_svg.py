@@ -271,7 +271,16 @@ def trajectory_svg(
         f'<svg class="trajectory" xmlns="http://www.w3.org/2000/svg" width="{size_px}" height="{size_px}" '
         'role="img" aria-label="trajectory against the expert path">'
     ]
-    grid = 10 ** math.floor(math.log10(span)) if span > 0 else 1
+    grid = 10 ** math.floor(math.log10(span)) if span > 0 else 1.0
+    if span / grid < 3:
+        grid /= 2
+    gx0 = math.floor((cx - size_px / 2 / scale) / grid) * grid
+    gy0 = math.floor((cy - size_px / 2 / scale) / grid) * grid
+    for k in range(int(size_px / scale / grid) + 2):
+        x, _ = px((gx0 + k * grid, cy))
+        _, y = px((cx, gy0 + k * grid))
+        out.append(f'<line x1="{x:.1f}" x2="{x:.1f}" y1="0" y2="{size_px}" stroke="#e2e8dc"/>')
+        out.append(f'<line x1="0" x2="{size_px}" y1="{y:.1f}" y2="{y:.1f}" stroke="#e2e8dc"/>')
     out.append(
         f'<text x="4" y="{size_px - 4}" font-size="10" fill="#66707a">grid {grid:g} m</text>'
     )

@@ -446,3 +446,36 @@ def test_view_a_real_run_of_the_random_method(tmp_path: Path) -> None:
         assert all(s["frame_url"] for s in data["steps"])  # every frame found in the dataset
     rows = [a for t, a in parse(site / "index.html").tags if t == "tr" and "data-episode" in a]
     assert len(rows) == len(records)
+
+
+def test_odd_records_never_crash_the_site(tmp_path: Path) -> None:
+    run = run_fixture.write_run(tmp_path)
+    episodes = run / "episodes"
+    (episodes / "village_7.json").write_text("[1, 2", encoding="utf-8")  # torn record
+    (episodes / "village_8.json").write_text(
+        json.dumps(
+            {
+                "episode": "village_8",
+                "steps": [
+                    {"step": 0, "action": None, "subtask_states": None, "usage": None},
+                    "not a step",
+                    {"frame": "../../etc/passwd", "time_s": 0.4, "raw_reply": None},
+                ],
+                "labels": [{"action": "[FORWARD]"}],
+                "subtask_list": None,
+                "score": None,
+            }
+        ),
+        encoding="utf-8",
+    )
+    site = render_site(run).parent
+    assert (site / "episodes" / "village_8.html").is_file()
+    assert not (site / "episodes" / "village_7.html").exists()
+    data = panel_data(site / "episodes" / "village_8.html")[0]
+    assert [s["frame_url"] for s in data["steps"]] == [None, None]
+    outcomes = {
+        a["data-episode"]: a["data-outcome"]
+        for t, a in parse(site / "index.html").tags
+        if t == "tr" and "data-episode" in a
+    }
+    assert outcomes["village_8"] == "unfinished" and outcomes["village_7"] == "unfinished"

@@ -32,8 +32,9 @@ def _rich_table(table: Any) -> Any:
     """A report table (:class:`agrivln.report.Table`) as a Markdown-looking rich table."""
     from rich import box
     from rich.table import Table
+    from rich.text import Text
 
-    view = Table(title=table.title, box=box.MARKDOWN, title_justify="left", pad_edge=False)
+    view = Table(title=table.title, box=box.MARKDOWN, title_justify="left")
     groups = {c.group for c in table.columns if c.group}
     # The group's name heads its first column only, as in the paper's tables; a single group
     # (closed loop) is already said by the title.
@@ -48,7 +49,7 @@ def _rich_table(table: Any) -> Any:
         cells = []
         for cell in row:
             style = {"best": "bold", "worst": "italic"}.get(cell.mark or "", "")
-            cells.append(f"[{style}]{cell.text}[/{style}]" if style else cell.text)
+            cells.append(Text(cell.text, style=style))  # Text: "[closed loop]" is no markup
         view.add_row(*cells)
     return view
 

@@ -1,0 +1,252 @@
+"""``agrivln demo`` run for real at a small size through the CLI (typer's CliRunner).
+
+The dataset is generated once per module (6 episodes at 160x90, one per scene) in a
+temporary demo cache and reused by the later runs, which is itself under test.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from agrivln.cli import app
+from agrivln.demo import DemoOptions, choose_model, pick_vision_model, probe_ollama
+
+SMALL = ["--episodes", "6", "--size", "160x90", "--no-progress"]
+
+
+def _closed_port() -> int:
+    """A loopback port nobody listens on (so the Ollama probe is refused at once)."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def demo_env(tmp_path_factory) -> dict[str, str | None]:
+    """No key, no base URL, a demo cache of this module, an Ollama probe that fails fast."""
+    root = tmp_path_factory.mktemp("demo-env")
+    return {
+        "OPENAI_API_KEY": None,
+        "OPENAI_BASE_URL": None,
+        "AGRIVLN_DEMO_CACHE": str(root / "demo-cache"),
+        "AGRIVLN_CACHE": str(root / "responses.sqlite"),
+        "AGRIVLN_DEMO_OLLAMA": f"http://127.0.0.1:{_closed_port()}",
+        "COLUMNS": "200",
+        "NO_COLOR": "1",
+    }
+
+
+def _invoke(env, *args):
+    result = CliRunner().invoke(app, ["demo", *[str(a) for a in args]], env=env)
+    assert result.exit_code == 0, result.output + repr(result.exception)
+    return result
+
+
+@pytest.fixture(scope="module")
+def first_run(demo_env, tmp_path_factory):
+    """The demo on a clean cache: (output, out folder, seconds)."""
+    out = tmp_path_factory.mktemp("demo-out") / "agrivln-demo"
+    start = time.perf_counter()
+    result = _invoke(demo_env, *SMALL, "--out", out)
+    return result.output, out, time.perf_counter() - start
+
+
+def _dataset_dir(demo_env) -> Path:
+    folders = [p for p in Path(demo_env["AGRIVLN_DEMO_CACHE"]).iterdir() if p.is_dir()]
+    assert len(folders) == 1, folders
+    return folders[0]
+
+
+def test_demo_prints_tables_and_writes_report(first_run, demo_env) -> None:
+    output, out, _ = first_run
+    assert "dataset: generating 6 episodes at 160x90" in output
+    assert "Replay (A2A protocol): Comparison (paper layout)" in output
+    assert "Closed loop in the synthetic world" in output
+    for header in ("subtask = 2", "subtask >= 3", "success", "SPL", "nDTW"):
+        assert header in output
+    assert "| random " in output and "| random [closed loop] " in output
+    for name in ("random-replay", "random-closed-loop"):
+        run = out / "runs" / name
+        manifest = json.loads((run / "manifest.json").read_text())
+        assert manifest["status"] == "finished"
+        assert manifest["dataset"]["episodes"] == 6
+        assert len((run / "results.jsonl").read_text().splitlines()) == 6
+    closed = json.loads((out / "runs" / "random-closed-loop" / "manifest.json").read_text())
+    assert closed["closed_loop"] is True
+    report = (out / "report.md").read_text()
+    assert "### Comparison (paper layout)" in report and "random [closed loop]" in report
+    data = json.loads((out / "report.json").read_text())
+    assert {r["mode"] for r in data["demo"]["runs"]} == {"replay", "closed-loop"}
+    assert (out / "site" / "index.html").is_file()
+    assert list((out / "figures").glob("*.png"))
+    assert f"open {out / 'site' / 'index.html'}" in output
+    dataset = _dataset_dir(demo_env)
+    assert dataset.name == "world-1.0.0-seed0-160x90-6ep" or dataset.name.endswith("-160x90-6ep")
+    assert (dataset / "agrivln-demo.json").is_file()
+
+
+def test_demo_names_skipped_agents_and_how_to_enable_them(first_run) -> None:
+    output, _, _ = first_run
+    assert "Skipped: agrivln, vlm, sia, dillm" in output
+    assert "OPENAI_API_KEY=sk-... agrivln demo" in output
+    assert "agrivln demo --vlm ollama:qwen2.5vl:7b --llm ollama:qwen2.5vl:7b" in output
+    assert "OPENAI_BASE_URL=http://localhost:8000/v1 agrivln demo --vlm openai:<model>" in output
+
+
+def test_second_run_reuses_dataset_and_resumes(first_run, demo_env) -> None:
+    _, out, _ = first_run
+    dataset = _dataset_dir(demo_env)
+    marker_mtime = (dataset / "agrivln-demo.json").stat().st_mtime_ns
+    frame = next((dataset / "farm_1" / "frames").iterdir())
+    frame_mtime = frame.stat().st_mtime_ns
+    result = _invoke(demo_env, *SMALL, "--out", out, "--no-view")
+    assert f"dataset: reusing {dataset}" in result.output
+    assert "generating" not in result.output
+    assert "6 of 6 selected episode(s) already finished" in result.output
+    assert (dataset / "agrivln-demo.json").stat().st_mtime_ns == marker_mtime
+    assert frame.stat().st_mtime_ns == frame_mtime
+    assert "Replay (A2A protocol)" in result.output
+
+
+def test_other_settings_set_old_runs_aside_and_broken_cache_regenerates(
+    first_run, demo_env
+) -> None:
+    _, out, _ = first_run
+    tiny = ["--episodes", "1", "--size", "64x36", "--no-progress", "--no-view"]
+    result = _invoke(demo_env, *tiny, "--out", out, "--no-closed-loop")
+    assert "made with other settings" in result.output
+    assert (out / "runs" / "random-replay.previous" / "manifest.json").is_file()
+    manifest = json.loads((out / "runs" / "random-replay" / "manifest.json").read_text())
+    assert manifest["dataset"]["episodes"] == 1
+    cache = Path(demo_env["AGRIVLN_DEMO_CACHE"])
+    (tiny_dir,) = [p for p in cache.iterdir() if p.name.endswith("64x36-1ep")]
+    (tiny_dir / "farm_1" / "label.json").unlink()
+    result = _invoke(demo_env, *tiny, "--out", out, "--no-closed-loop")
+    assert "dataset: generating 1 episodes at 64x36" in result.output
+    assert "incomplete" in result.output
+    assert (tiny_dir / "farm_1" / "label.json").is_file()
+
+
+def test_data_folder_that_is_not_a_demo_dataset_is_refused(demo_env, tmp_path) -> None:
+    (tmp_path / "mine.txt").write_text("keep me")
+    result = CliRunner().invoke(
+        app, ["demo", "--data", str(tmp_path), "--out", str(tmp_path / "o")], env=demo_env
+    )
+    assert result.exit_code == 2
+    assert "not a demo dataset" in result.output
+    assert (tmp_path / "mine.txt").read_text() == "keep me"
+
+
+STL_REPLY = (
+    "<thought>Two parts: walk, then stop at the target.</thought>\n<subtask_list>["
+    '{"step": 1, "subtask": "Walk forward along the path", "start_condition": "always", '
+    '"end_condition": "the target is close"}, '
+    '{"step": 2, "subtask": "Stop in front of the target", "start_condition": '
+    '"the target is close", "end_condition": "stopped at the target"}]</subtask_list>'
+)
+
+
+def test_demo_runs_agrivln_against_a_chat_server(first_run, demo_env, chat_server, tmp_path):
+    decisions = []
+
+    def respond(request):
+        if not request.image_urls:
+            return STL_REPLY
+        decisions.append(request)
+        action = "[STOP]" if len(decisions) % 5 == 0 else "[FORWARD]"
+        return (
+            f"<thought>The path is clear.</thought><action>{action}</action>"
+            "<state>Subtask NO.1 keeps state of doing</state>"
+        )
+
+    chat_server.responder = respond
+    env = dict(demo_env, OPENAI_BASE_URL=chat_server.url)
+    out = tmp_path / "demo"
+    result = _invoke(
+        env,
+        *SMALL,
+        "--out",
+        out,
+        "--no-view",
+        "--vlm",
+        "openai:test-vlm",
+        "--agents",
+        "random,agrivln",
+    )
+    assert "models from the flags: llm openai:test-vlm, vlm openai:test-vlm" in result.output
+    assert "reusing" in result.output  # the module's dataset
+    assert "| agrivln " in result.output and "openai:test-vlm" in result.output
+    assert "Skipped" not in result.output
+    for name in ("agrivln-replay", "agrivln-closed-loop"):
+        rows = [
+            json.loads(x) for x in (out / "runs" / name / "results.jsonl").read_text().splitlines()
+        ]
+        assert len(rows) == 6
+        assert all(r["error"] is None for r in rows), rows[0]["error"]
+        assert all(r["model_calls"] >= 2 for r in rows)
+    record = json.loads((out / "runs" / "agrivln-replay" / "episodes" / "farm_1.json").read_text())
+    assert [s["subtask"] for s in record["subtask_list"]][0] == "Walk forward along the path"
+    assert record["steps"][0]["raw_reply"].startswith("<thought>The path is clear.")
+    assert decisions and all(r.image_urls for r in decisions)
+    assert (out / "report.md").read_text().count("agrivln") >= 2
+
+
+# ------------------------------------------------------------------ model discovery (unit)
+def test_pick_vision_model_prefers_known_vision_models() -> None:
+    tags = [
+        {"name": "llama3.1:8b", "details": {"families": ["llama"]}},
+        {"name": "gemma3:1b"},
+        {"name": "llava:7b", "details": {"families": ["llama", "clip"]}},
+        {"name": "qwen2.5vl:7b"},
+    ]
+    assert pick_vision_model(tags) == "qwen2.5vl:7b"
+    assert pick_vision_model(tags[:3]) == "llava:7b"
+    assert pick_vision_model(tags[:2]) is None
+    assert pick_vision_model([{"name": "custom", "details": {"families": ["mllama"]}}]) == "custom"
+
+
+class _Tags(BaseHTTPRequestHandler):
+    body = b'{"models": [{"name": "llama3.1:8b"}, {"name": "llama3.2-vision:11b"}]}'
+
+    def do_GET(self) -> None:
+        ok = self.path == "/api/tags"
+        self.send_response(200 if ok else 404)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(self.body) if ok else 0))
+        self.end_headers()
+        if ok:
+            self.wfile.write(self.body)
+
+    def log_message(self, *args) -> None:
+        pass
+
+
+def test_ollama_probe_finds_a_local_server_and_fails_fast_without_one(monkeypatch) -> None:
+    server = ThreadingHTTPServer(("127.0.0.1", 0), _Tags)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}"
+        monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+        monkeypatch.setenv("AGRIVLN_DEMO_OLLAMA", url)
+        model, reason = choose_model(DemoOptions())
+        assert model is not None and model.vlm == "ollama:llama3.2-vision:11b"
+        assert model.llm == model.vlm and model.base_url == url and "Ollama" in reason
+    finally:
+        server.shutdown()
+        server.server_close()
+    start = time.perf_counter()
+    assert probe_ollama(f"http://127.0.0.1:{_closed_port()}") is None
+    assert probe_ollama("http://example.com:11434") is None  # never leaves the machine
+    assert time.perf_counter() - start < 1.0
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-test")
+    model, _ = choose_model(DemoOptions())
+    assert model is not None and model.vlm == "openai:gpt-4.1-mini"

@@ -143,8 +143,11 @@ def _page(title: str, body: str, depth: int, attrs: dict[str, str] | None = None
     return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
         '<meta name="viewport" content="width=device-width, initial-scale=1">'
-        '<meta http-equiv="Content-Security-Policy" content="default-src \'self\'; '
-        "img-src 'self' data:; script-src 'self'; style-src 'self' 'unsafe-inline'\">"
+        # No inline script, no network: a second line of defence behind the escaping. "file:"
+        # is listed because some browsers give every file:// page its own origin.
+        '<meta http-equiv="Content-Security-Policy" content="default-src \'self\' file:; '
+        "img-src 'self' file: data:; script-src 'self' file:; "
+        "style-src 'self' file: 'unsafe-inline'; connect-src 'none'\">"
         f"<title>{escape(title)}</title>"
         f'<link rel="stylesheet" href="{up}assets/viewer.css">'
         f'<script src="{up}assets/viewer.js"></script></head>'

@@ -327,7 +327,10 @@ def browser():
         import websockets.sync.client  # noqa: F401
     except ImportError:
         pytest.skip("the websockets package is needed to drive chromium")
-    chrome = Chromium(CHROMIUM)
+    try:
+        chrome = Chromium(CHROMIUM)
+    except (RuntimeError, OSError) as exc:  # a browser that cannot start here is not a viewer bug
+        pytest.skip(f"{CHROMIUM} did not start headless: {exc}")
     try:
         yield chrome
     finally:

@@ -122,7 +122,7 @@ def test_mismatch_refused_then_forced_and_filters(tmp_path):
     first = _eval([*base, "--scenes", "farm,forest", "--limit", "2"])
     assert first.exit_code == 0, first.output
     rows = (out / "results.jsonl").read_text().splitlines()
-    assert [json.loads(r)["episode"] for r in rows] == ["farm_1", "farm_2"]
+    assert sorted(json.loads(r)["episode"] for r in rows) == ["farm_1", "farm_2"]
     refused = _eval([*base, "--seed", "7"])
     assert refused.exit_code == 2
     assert "config.seed: 0 -> 7" in refused.output and "--force" in refused.output

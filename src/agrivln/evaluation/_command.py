@@ -313,6 +313,7 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
         progress=options.progress,
         method=options.method,
         official_layout=options.official_layout,
+        resources=list(models.values()),
     )
 
 

@@ -22,7 +22,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -192,6 +192,9 @@ async def _run_one(
             step_usage = step_usage + decision.usage
             progress.on_step(decision.usage)
             steps.append(_step_record(episode, observation, decision, store, closed))
+            # Yield once per step: an in-process model that never awaits must not hold the
+            # loop (other episodes, the progress bar and signals get their turn).
+            await asyncio.sleep(0)
         score = session.score()
         score_record = dict(score.to_record())
         warnings = getattr(score, "warnings", ())
@@ -330,6 +333,17 @@ def _write_official(store: RunStore, episode: Episode, session: Any, record: dic
     )
 
 
+async def _close_all(resources: Sequence[Any]) -> None:
+    seen: set[int] = set()
+    for resource in resources:
+        close = getattr(resource, "aclose", None)
+        if resource is None or id(resource) in seen or not callable(close):
+            continue
+        seen.add(id(resource))
+        with contextlib.suppress(Exception):
+            await close()
+
+
 def _episodes_of(dataset: Any) -> list[Episode]:
     episodes = getattr(dataset, "episodes", dataset)
     return list(episodes)
@@ -348,6 +362,7 @@ async def evaluate_async(
     official_layout: bool = False,
     open_report: OpenReport | None = None,
     handle_signals: bool = True,
+    resources: Sequence[Any] = (),
 ) -> RunSummary:
     """The coroutine behind :func:`evaluate` (use it from inside an event loop)."""
     if concurrency < 1:
@@ -413,6 +428,7 @@ async def evaluate_async(
         for _ in range(min(concurrency, len(todo))):
             tasks.add(asyncio.create_task(worker()))
         results = await asyncio.gather(*tasks, return_exceptions=True)
+        await _close_all(resources)
     signum = getattr(handler, "signal_number", None)
     interrupted = signum is not None
     for result in results:
@@ -455,6 +471,7 @@ def evaluate(
     manifest: Mapping[str, Any] | None = None,
     force: bool = False,
     handle_signals: bool = True,
+    resources: Sequence[Any] = (),
 ) -> RunSummary:
     """Run every episode of ``dataset`` not yet finished in ``store``; resume-safe.
 
@@ -473,6 +490,8 @@ def evaluate(
             has not been opened.
         force: continue even when ``manifest`` differs from the folder's.
         handle_signals: catch SIGINT/SIGTERM as the module docstring says.
+        resources: objects with an async ``aclose()`` (the models), closed at the end inside
+            the run's event loop.
 
     Returns:
         A :class:`RunSummary`; its ``exit_code`` is what a command should exit with.
@@ -494,6 +513,7 @@ def evaluate(
             official_layout=official_layout,
             open_report=report,
             handle_signals=handle_signals,
+            resources=resources,
         )
     )
 

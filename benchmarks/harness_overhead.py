@@ -1,0 +1,94 @@
+"""Harness overhead: steps/s and ms of harness time per step with a zero-latency agent, and
+memory over 1,560 synthetic episodes (goal: < 2 ms/step, flat memory).
+
+    python benchmarks/harness_overhead.py [--episodes 1560] [--concurrency 8]
+
+Everything but the agent is real: the replay session with early termination, the per-step
+records, the atomic episode files (fsync, rename) and results.jsonl (fsync per line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import resource
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _synthetic import ExpertAgent, make_episodes
+
+from agrivln.evaluation import RunStore, build_manifest, evaluate_async
+from agrivln.protocol import ProtocolConfig
+
+
+def _rss_mib() -> float:
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * resource.getpagesize() / 2**20
+
+
+async def main(n: int, concurrency: int, trace: bool) -> None:
+    episodes = make_episodes(n)
+    with tempfile.TemporaryDirectory() as tmp:
+        store = RunStore(Path(tmp) / "run")
+        store.open(
+            build_manifest(
+                dataset_path=tmp,
+                dataset_fingerprint="synthetic",
+                dataset_episodes=n,
+                method="expert-zero-latency",
+                models={},
+                protocol=ProtocolConfig(),
+                config={"seed": 0, "concurrency": concurrency},
+            )
+        )
+        samples: list[tuple[int, float, float]] = []
+
+        async def sample() -> None:
+            while True:
+                path = store.results_path
+                done = len(path.read_bytes().splitlines()) if path.exists() else 0
+                traced = tracemalloc.get_traced_memory()[0] / 2**20 if trace else float("nan")
+                samples.append((done, _rss_mib(), traced))
+                await asyncio.sleep(0.5)
+
+        if trace:
+            tracemalloc.start()
+        sampler = asyncio.create_task(sample())
+        t0 = time.perf_counter()
+        cpu0 = time.process_time()
+        summary = await evaluate_async(
+            episodes,
+            ExpertAgent,
+            store=store,
+            concurrency=concurrency,
+            progress=False,
+            handle_signals=False,
+        )
+        wall = time.perf_counter() - t0
+        cpu = time.process_time() - cpu0
+        sampler.cancel()
+        if trace:
+            tracemalloc.stop()
+    steps = summary.decision_calls
+    print(f"episodes {summary.finished}, steps {steps}, wall {wall:.2f} s, cpu {cpu:.2f} s")
+    print(
+        f"steps/s {steps / wall:,.0f}; harness time per step {wall / steps * 1000:.3f} ms "
+        f"(wall; cpu {cpu / steps * 1000:.3f} ms; tracemalloc {'on' if trace else 'off'})"
+    )
+    print("memory over the run (episodes done, RSS MiB, traced Python MiB):")
+    for done, rss, traced in samples[:: max(1, len(samples) // 8)] + samples[-1:]:
+        print(f"  {done:5d}  {rss:7.1f}  {traced:6.2f}")
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=1560)
+    parser.add_argument("--concurrency", type=int, default=8)
+    parser.add_argument("--tracemalloc", action="store_true", help="also trace Python memory")
+    args = parser.parse_args()
+    asyncio.run(main(args.episodes, args.concurrency, args.tracemalloc))

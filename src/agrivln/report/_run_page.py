@@ -151,6 +151,7 @@ def episode_list_html(
             "words": str(r.get("instruction_words") or ""),
             "subtasks": str(r.get("subtask_quantity") or ""),
             "calls": str(r.get("model_calls") or ""),
+            "cost": "" if r.get("cost_usd") is None else str(r["cost_usd"]),
             "search": f"{eid} {r.get('scene') or ''} {outcome} {search.get(eid, '')}".lower(),
         }
         data = "".join(f' data-{k}="{escape(v)}"' for k, v in attrs.items())
@@ -172,10 +173,7 @@ def episode_list_html(
         ("ne", "NE (m)"), ("isr", "ISR"), ("words", "words"), ("subtasks", "subtasks"),
         ("calls", "calls"), ("cost", "cost ($)"),
     ]  # fmt: skip
-    head = "".join(
-        f'<th data-key="{k}">{escape(t)}</th>' if k != "cost" else f"<th>{escape(t)}</th>"
-        for k, t in cols
-    )
+    head = "".join(f'<th data-key="{k}">{escape(t)}</th>' for k, t in cols)
     return (
         '<div class="filters"><input id="filter-text" type="search" placeholder="filter: id, scene, '
         'words of the instruction" size="34"><select id="filter-scene"><option value="">all scenes'

@@ -171,7 +171,7 @@ def test_report_formats_from_run_folders(tmp_path):
     assert (
         md.exit_code == 0 and "subtask >= 3 SR" in md.output and "Protocol preset: a2a" in md.output
     )
-    for fmt, marker in (("csv", "table,method"), ("json", '"tables"'), ("latex", "\\toprule")):
+    for fmt, marker in (("csv", "table,run,method"), ("json", '"tables"'), ("latex", "\\toprule")):
         res = runner.invoke(app, ["report", *runs, "--format", fmt, "--by", "scene"])
         assert res.exit_code == 0 and marker in res.output, res.output
     bad = runner.invoke(app, ["report", str(tmp_path / "nothing")])

@@ -95,8 +95,8 @@ def _cells(table, row, group):
 
 def test_comparison_values_counts_and_marks(two_runs):
     table = two_runs.get("comparison")
-    assert [c.text for c in table.rows[0][:2]] == ["agrivln", "openai:a"]
-    assert table.rows[1][1].text == "openai:b"
+    assert [c.text for c in table.rows[0][:3]] == ["a", "agrivln", "openai:a"]
+    assert table.rows[1][2].text == "openai:b"
     two = _cells(table, 0, "subtask = 2")
     assert (two["SR"].text, two["NE"].text, two["ISR"].text, two["N"].text) == (
         "0.50",
@@ -178,8 +178,8 @@ def test_closed_loop_runs_get_their_table(tmp_path):
     run = load_run(_run(tmp_path / "cl", "random", [row], closed=True))
     tables = build_tables([run])
     closed = tables.get("closed_loop")
-    assert closed.rows[0][0].text == "random [closed loop]"
-    assert [c.text for c in closed.rows[0][2:]] == ["1.00", "0.40", "0.80", "0.70", "2.00", "1"]
+    assert closed.rows[0][1].text == "random [closed loop]"
+    assert [c.text for c in closed.rows[0][3:]] == ["1.00", "0.40", "0.80", "0.70", "2.00", "1"]
     assert "nDTW" in render_markdown(tables)
 
 

@@ -204,7 +204,11 @@ def _group_columns(groups: Iterable[str]) -> list[Column]:
 
 
 def _label_columns() -> list[Column]:
-    return [Column("", "method"), Column("", "models")]
+    return [Column("", "run"), Column("", "method"), Column("", "models")]
+
+
+def _labels(run: Run) -> list[Cell]:
+    return [Cell(run.path.name), Cell(run.method_label), Cell(run.models_text)]
 
 
 def _grouped_table(
@@ -215,7 +219,7 @@ def _grouped_table(
 ) -> Table:
     rows = []
     for run in runs:
-        cells = [Cell(run.method_label), Cell(run.models_text)]
+        cells = _labels(run)
         for _name, pick in groups:
             cells.extend(_metric_cells(pick(run)))
         rows.append(cells)
@@ -260,8 +264,7 @@ def _closed_loop_table(runs: Sequence[Run]) -> Table | None:
         n_text = f"{len(scored)} ({errors} err)" if errors else str(len(scored))
         rows.append(
             [
-                Cell(run.method_label),
-                Cell(run.models_text),
+                *_labels(run),
                 _num(mean("cl_success")),
                 _num(mean("cl_ne_m")),
                 _num(mean("cl_spl")),
@@ -483,15 +486,18 @@ def render_csv(tables: Tables, *, by: str = "all") -> str:
     """Tidy CSV: one line per (table, run, column group, metric) with the value and its text."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(["table", "method", "models", "group", "metric", "value", "text", "mark"])
+    writer.writerow(
+        ["table", "run", "method", "models", "group", "metric", "value", "text", "mark"]
+    )
     for table in _selected(tables, by):
         for row in table.rows:
-            method, models = row[0].text, row[1].text
-            for column, cell in zip(table.columns[2:], row[2:], strict=True):
+            run, method, models = row[0].text, row[1].text, row[2].text
+            for column, cell in zip(table.columns[3:], row[3:], strict=True):
                 value = "" if cell.value is None else cell.value
                 writer.writerow(
                     [
                         table.key,
+                        run,
                         method,
                         models,
                         column.group,

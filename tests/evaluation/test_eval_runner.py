@@ -150,3 +150,19 @@ def test_concurrency_runs_episodes_at_once(tmp_path):
         )
         walls[n] = time.monotonic() - t0
     assert walls[10] < walls[1] / 3
+
+
+def test_progress_counters_and_line():
+    from agrivln.evaluation import RunProgress
+    from agrivln.models import Usage
+
+    bar = RunProgress(total=4, done=1, rows=[{"sr": 1, "ne_m": 0.5}], enabled=False)
+    bar.on_start()
+    bar.on_step(Usage(input_tokens=900, output_tokens=300, cost_usd=0.002))
+    bar.on_leave()
+    bar.on_done({"sr": 0, "ne_m": 3.5, "error": None})
+    bar.on_done({"sr": None, "error": "ModelUnavailableError: 503"})
+    line = bar.line()
+    assert bar.done == 3 and bar.errors == 1 and bar.in_flight == 0
+    assert "SR 0.50 NE 2.00" in line and "1.2k tok" in line and "$0.0020" in line
+    assert "err 1" in line and "ETA" in line

@@ -91,11 +91,12 @@ class RunProgress:
         ne = "-" if self.ne_m is None else f"{self.ne_m:.2f}"
         cost = "?" if self.usage.cost_usd is None else f"${self.usage.cost_usd:.4f}"
         tokens = self.usage.input_tokens + self.usage.output_tokens
+        tok = f"{tokens / 1000:.1f}k" if tokens >= 1000 else str(tokens)
         errors = f" err {self.errors}" if self.errors else ""
         return (
             f"in flight {self.in_flight}{errors} | SR {sr} NE {ne} | "
-            f"{self.usage.calls / elapsed:.1f} calls/s | {tokens:,} tok | {cost} | "
-            f"left {_fmt_duration(self.eta_s())}"
+            f"{self.usage.calls / elapsed:.1f} call/s {tok} tok {cost} | "
+            f"ETA {_fmt_duration(self.eta_s())}"
         )
 
     # ------------------------------------------------------------ events
@@ -144,8 +145,7 @@ class RunProgress:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
             self._progress = Progress(
-                TextColumn("[bold]episodes"),
-                BarColumn(),
+                BarColumn(bar_width=12),
                 MofNCompleteColumn(),
                 TextColumn("{task.fields[status]}"),
                 console=Console(stderr=True),

@@ -134,8 +134,8 @@ def crate(g, x, y, yaw, colour: RGBA, plants: bool = True, group="") -> list[Pri
 
 
 def cart(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
-    """A hand cart or wheelbarrow: a tub on wheels with a handle."""
-    prims = [box(g, x, y, yaw, 0.55, 0.35, 0.2, colour, z=0.25, solid=True, group=group)]
+    """A hand cart: a tub on two wheels, its long side towards ``yaw``, with a handle behind."""
+    prims = [box(g, x, y, yaw, 0.38, 0.62, 0.24, colour, z=0.25, solid=True, group=group)]
     for side in (-1, 1):
         prims.append(
             part(
@@ -143,8 +143,8 @@ def cart(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
                 x,
                 y,
                 yaw,
-                0.3,
-                side * 0.4,
+                0.0,
+                side * 0.68,
                 "cylinder",
                 (0.22, 0.05),
                 DARK,
@@ -189,12 +189,12 @@ def flag(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
             x,
             y,
             yaw + math.pi / 2,
-            0.45,
+            0.53,
             0,
             "box",
-            (0.42, 0.02, 0.25),
+            (0.5, 0.03, 0.32),
             colour,
-            1.22,
+            1.12,
             group=group,
         ),
     ]
@@ -226,8 +226,8 @@ def tent(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
 def can(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
     """A big watering can."""
     return [
-        Prim("cylinder", (x, y, g(x, y) + 0.3), (0.22, 0.3), colour, 0, 0, 0, True, group),
-        part(g, x, y, yaw, 0.35, 0, "capsule", (0.04, 0.22), colour, 0.45, pitch=0.9, group=group),
+        Prim("cylinder", (x, y, g(x, y) + 0.4), (0.3, 0.4), colour, 0, 0, 0, True, group),
+        part(g, x, y, yaw, 0.45, 0, "capsule", (0.05, 0.28), colour, 0.6, pitch=0.9, group=group),
     ]
 
 
@@ -357,12 +357,12 @@ LANDMARK_KINDS: dict[str, tuple[str, float]] = {
     "tank": ("the {c} water tank", 0.85),
     "barrel": ("the {c} barrel", 0.35),
     "crate": ("the {c} crate with plants on it", 0.5),
-    "cart": ("the {c} cart", 0.9),
+    "cart": ("the {c} cart", 0.95),
     "bench": ("the {c} bench", 0.85),
     "sign": ("the {c} sign", 0.5),
     "flag": ("the {c} flag", 0.5),
     "tent": ("the {c} tent", 1.1),
-    "can": ("the {c} watering can", 0.6),
+    "can": ("the {c} watering can", 0.75),
     "parasol": ("the {c} parasol", 0.6),
     "cabinet": ("the tall {c} cabinet", 0.6),
     "well": ("the well with the {c} roof", 1.0),

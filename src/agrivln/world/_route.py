@@ -136,7 +136,7 @@ def plan_route(
             length_m = max(3.2, length_m * 0.85)
             n_legs = max(1, n_legs - (attempt % 100 == 0))
         lm = layout.landmarks[int(rng.integers(len(layout.landmarks)))]
-        d_goal = lm.radius_m + constants.robot_radius_m + float(rng.uniform(0.6, 1.2))
+        d_goal = lm.radius_m + constants.robot_radius_m + float(rng.uniform(0.5, 1.0))
         gx, gy = (
             lm.x + d_goal * math.cos(lm.approach_rad),
             lm.y + d_goal * math.sin(lm.approach_rad),
@@ -162,6 +162,8 @@ def plan_route(
                 break
             pos = prev
         if not ok or math.dist(pos, (gx, gy)) < 2.8:
+            continue
+        if math.dist(pos, (lm.x, lm.y)) < d_goal + 2.0:  # the goal must look bigger at the end
             continue
         start_k = headings[0]
         if first_turn:

@@ -654,7 +654,7 @@ def run_demo(options: DemoOptions | None = None, *, log: TextIO | None = None) -
     out.mkdir(parents=True, exist_ok=True)
     dataset, reused = ensure_dataset(
         options.episodes, options.size, options.seed, data=options.data,
-        progress=options.progress, log=log,
+        progress=options.progress and sys.stderr.isatty(), log=log,
     )  # fmt: skip
     runs: list[DemoRun] = []
     modes = [False, True] if options.closed_loop else [False]

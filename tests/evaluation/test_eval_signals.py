@@ -130,27 +130,31 @@ def test_kill_9_then_rerun_loses_nothing_repeats_nothing(tmp_path, server):
     assert sorted(reference) == ids
 
     out = tmp_path / "run"
-    server.reset()
-    server.responder = _responder
-    server.delay_s = 0.05
-    proc = subprocess.Popen(
-        _command(root, out, server),
-        env=_env(),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        _wait_lines(out, 2, proc)
-        time.sleep(0.05)  # anywhere: mid-episode, mid-write
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == -signal.SIGKILL
-    finished_before = {r["episode"] for r in _lines(out) if r["error"] is None}
-    assert 2 <= len(finished_before) < len(ids)
-    assert json.loads((out / "manifest.json").read_text())["status"] == "running"
+    finished_before: set[str] = set()
+    # Two kills at different moments (after 1 and after 4 finished episodes, plus a jitter).
+    for n_lines, jitter_s in ((1, 0.07), (4, 0.02)):
+        server.reset()
+        server.responder = _responder
+        server.delay_s = 0.05
+        proc = subprocess.Popen(
+            _command(root, out, server),
+            env=_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        try:
+            _wait_lines(out, n_lines, proc)
+            time.sleep(jitter_s)  # anywhere: mid-episode, mid-write
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(timeout=10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        assert proc.returncode == -signal.SIGKILL
+        assert not (_asked(server) & finished_before)  # a restart asks nothing finished
+        finished_before = {r["episode"] for r in _lines(out) if r["error"] is None}
+        assert n_lines <= len(finished_before) < len(ids)
+        assert json.loads((out / "manifest.json").read_text())["status"] == "running"
 
     server.reset()
     server.responder = _responder

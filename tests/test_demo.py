@@ -133,6 +133,13 @@ def test_other_settings_set_old_runs_aside_and_broken_cache_regenerates(
     assert "dataset: generating 1 episodes at 64x36" in result.output
     assert "incomplete" in result.output
     assert (tiny_dir / "farm_1" / "label.json").is_file()
+    # A dataset written by another generator (here: an edited instruction) is not reused.
+    info = json.loads((tiny_dir / "farm_1" / "info.json").read_text())
+    info["instruction"] = "Walk to the red tractor and stop."
+    (tiny_dir / "farm_1" / "info.json").write_text(json.dumps(info))
+    result = _invoke(demo_env, *tiny, "--out", out, "--no-closed-loop")
+    assert "farm_1 differs from what this generator writes" in result.output
+    assert "red tractor and stop." not in (tiny_dir / "farm_1" / "info.json").read_text()
 
 
 def test_data_folder_that_is_not_a_demo_dataset_is_refused(demo_env, tmp_path) -> None:

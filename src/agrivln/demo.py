@@ -280,6 +280,20 @@ def _dataset_problem(path: Path, expected: Mapping[str, Any]) -> str | None:
     if dataset.errors or loaded != sorted(expected["episodes"]):
         missing = sorted(set(expected["episodes"]) - set(loaded))
         return f"incomplete ({len(loaded)} episode(s) load; missing {', '.join(missing) or '-'})"
+    # The JSON files are a pure function of the seed: a generator changed since (even without
+    # a version bump) plans other episodes, and the frames on disk would not match them.
+    from agrivln.world import plan_dataset
+
+    for plan in plan_dataset(len(expected["episodes"]), seed=expected["seed"]):
+        folder = path / plan.episode_id
+        try:
+            same = (folder / "info.json").read_text(encoding="utf-8") == plan.info_json() and (
+                folder / "label.json"
+            ).read_text(encoding="utf-8") == plan.label_json()
+        except OSError:
+            same = False
+        if not same:
+            return f"{plan.episode_id} differs from what this generator writes"
     try:
         with Image.open(io.BytesIO(dataset.episodes[0].frames.jpeg(0))) as image:
             if list(image.size) != list(expected["size"]):

@@ -207,3 +207,33 @@ def test_closed_loop_run_and_report(tmp_path):
     report = CliRunner().invoke(app, ["report", str(out)])
     assert report.exit_code == 0
     assert "[closed loop]" in report.output and "nDTW" in report.output
+
+
+def test_openai_base_url_from_the_environment(tmp_path, chat_server, monkeypatch):
+    monkeypatch.setenv("OPENAI_API_KEY", "test-key")
+    monkeypatch.setenv("OPENAI_BASE_URL", chat_server.url)
+    chat_server.responder = responder
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    out = tmp_path / "run"
+    result = _eval(
+        [
+            "--dataset",
+            str(root),
+            "--method",
+            "vlm",
+            "--vlm",
+            "openai:m",
+            "--out",
+            str(out),
+            "--episodes",
+            "farm_1",
+            "--no-cache",
+            "--no-progress",
+            "--request-timeout",
+            "5",
+        ]
+    )
+    assert result.exit_code == 0, result.output
+    row = json.loads((out / "results.jsonl").read_text())
+    assert row["episode"] == "farm_1" and row["model_calls"] == chat_server.request_count > 0
+    assert row["isr_total"] is None  # no subtask list for the vlm method

@@ -206,6 +206,25 @@ def test_demo_runs_agrivln_against_a_chat_server(first_run, demo_env, chat_serve
     assert (out / "report.md").read_text().count("agrivln") >= 2
 
 
+def test_a_model_that_does_not_answer_is_skipped_not_fatal(
+    first_run, demo_env, chat_server, tmp_path
+):
+    from chat_server import Fault
+
+    chat_server.responder = lambda request: Fault.status(404, "model 'gone' not found")
+    env = dict(demo_env, OPENAI_BASE_URL=chat_server.url)
+    out = tmp_path / "demo"
+    result = _invoke(
+        env, *SMALL, "--out", out, "--no-view", "--no-closed-loop", "--vlm", "openai:gone"
+    )
+    assert "openai:gone did not answer" in result.output
+    assert "Skipped: agrivln, vlm, sia, dillm" in result.output
+    assert "agrivln models check openai:gone --image" in result.output
+    assert len(chat_server.requests) == 1  # one question, not one per episode
+    assert (out / "runs" / "random-replay" / "manifest.json").is_file()
+    assert not (out / "runs" / "agrivln-replay").exists()
+
+
 # ------------------------------------------------------------------ model discovery (unit)
 def test_pick_vision_model_prefers_known_vision_models() -> None:
     tags = [

@@ -55,6 +55,7 @@ __all__ = [
     "DemoRun",
     "ModelChoice",
     "SkippedAgent",
+    "check_model",
     "choose_model",
     "dataset_key",
     "demo_cache_dir",
@@ -132,6 +133,8 @@ class DemoOptions:
     """Start every run folder over instead of resuming (``--fresh``)."""
     probe_ollama: bool = True
     """Look for a local Ollama server when no other model is given."""
+    check_model: bool = True
+    """Ask the model one tiny question first; skip the model agents if it cannot answer."""
     progress: bool = True
     """Progress bars on a terminal (``--no-progress`` turns them off)."""
 
@@ -455,7 +458,54 @@ def choose_model(options: DemoOptions) -> tuple[ModelChoice | None, str]:
     return ModelChoice(spec, spec, "ollama", base_url=url), f"Ollama at {url}: using {spec}"
 
 
+def check_model(model: ModelChoice, timeout_s: float = 120.0) -> str | None:
+    """Ask each model of ``model`` one tiny question; the error text, or ``None`` when it answers.
+
+    A model that cannot answer would make every episode of every model agent fail after its
+    retries; the demo skips those agents instead. In-process ``hf:`` models are not asked
+    (loading one twice costs more than it tells).
+
+    Raises:
+        agrivln.models.ModelConfigError: a spec that cannot be used (unknown prefix, no key).
+    """
+    import asyncio
+
+    from agrivln.models import GenerationConfig, Message, ModelError, ModelSettings, load_model
+
+    settings = ModelSettings(
+        base_url=model.base_url,
+        use_cache=False,
+        max_retries=1,
+        request_timeout_s=timeout_s,
+        total_timeout_s=2 * timeout_s + 5,
+    )
+    for spec in dict.fromkeys((model.llm, model.vlm)):
+        if spec.startswith("hf:"):
+            continue
+        chat_model = load_model(spec, settings)
+
+        async def ask(chat_model=chat_model) -> None:
+            try:
+                await chat_model.chat(
+                    [Message("user", "Reply with the single word OK.")],
+                    config=GenerationConfig(temperature=0.0, max_tokens=8),
+                )
+            finally:
+                close = getattr(chat_model, "aclose", None)
+                if close is not None:
+                    await close()
+
+        try:
+            asyncio.run(ask())
+        except ModelError as exc:
+            return f"{spec} did not answer: {exc}"
+    return None
+
+
 def _enable_lines(reason: str) -> tuple[str, ...]:
+    if " did not answer: " in reason:
+        spec = reason.split(" ", 1)[0]
+        return (f"agrivln models check {spec} --image", "OPENAI_API_KEY=sk-... agrivln demo")
     if "has no vision model" in reason:
         return (
             f"ollama pull {_SUGGESTED_OLLAMA_MODEL} && agrivln demo",
@@ -468,12 +518,16 @@ def _enable_lines(reason: str) -> tuple[str, ...]:
     )
 
 
+def _split_agents(values: Sequence[str]) -> list[str]:
+    return [a.strip().lower() for value in values for a in value.split(",") if a.strip()]
+
+
 def _plan_agents(
     options: DemoOptions, model: ModelChoice | None, reason: str
 ) -> tuple[list[str], list[SkippedAgent]]:
     from agrivln.agents import METHODS
 
-    wanted = [a.strip().lower() for value in options.agents for a in value.split(",") if a.strip()]
+    wanted = _split_agents(options.agents)
     unknown = [a for a in wanted if a not in METHODS]
     if unknown:
         raise DemoError(
@@ -662,8 +716,17 @@ def run_demo(options: DemoOptions | None = None, *, log: TextIO | None = None) -
     if not (16 <= width <= 1280 and 16 <= height <= 720):
         raise DemoError(f"--size {width}x{height} is outside 16x16 .. 1280x720")
     model, reason = choose_model(options)
-    methods, skipped = _plan_agents(options, model, reason)
     print(f"models: {reason}", file=log)
+    if (
+        model is not None
+        and options.check_model
+        and (not options.agents or any(a != "random" for a in _split_agents(options.agents)))
+    ):
+        problem = check_model(model)
+        if problem is not None:
+            print(f"models: {problem}", file=log)
+            model, reason = None, problem
+    methods, skipped = _plan_agents(options, model, reason)
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
     dataset, reused = ensure_dataset(

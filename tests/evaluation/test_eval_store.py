@@ -168,3 +168,36 @@ def test_records_are_written_atomically(finished_run, monkeypatch):
     assert (run / "episodes" / "farm_1.json").read_bytes() == before
     assert not list((run / "episodes").glob(".*.tmp"))
     assert store.read_episode("farm_1")["score"] is not None
+
+
+def test_two_runners_share_one_folder_by_episode_ranges(tmp_path):
+    import threading
+
+    root = kit.write_varied_dataset(tmp_path / "ds", n_copies=3)
+    ds = load_dataset(root)
+    run = tmp_path / "run"
+    halves = [ds.episodes[::2], ds.episodes[1::2]]
+    errors: list[BaseException] = []
+
+    def work(episodes):
+        try:
+            evaluate(
+                episodes,
+                kit.TimeAgent,
+                store=RunStore(run),
+                manifest=_manifest(ds, root),
+                progress=False,
+                handle_signals=False,
+                concurrency=2,
+            )
+        except BaseException as exc:  # surfaced below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(h,)) for h in halves]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert not errors
+    episodes = [json.loads(x)["episode"] for x in (run / "results.jsonl").read_text().splitlines()]
+    assert sorted(episodes) == sorted(e.id for e in ds.episodes)

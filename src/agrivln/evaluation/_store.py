@@ -482,10 +482,12 @@ class RunStore:
             The results.jsonl line written.
         """
         data = jsonable(record)
-        write_json_atomic(self.episode_path(data["episode"]), data)
         row = result_row(data)
         line = json.dumps(row, ensure_ascii=False, allow_nan=False)
+        # Both writes under the lock: a runner opening the folder meanwhile (its repair
+        # rebuilds lines from records) sees either both or neither.
         with folder_lock(self.run_dir):
+            write_json_atomic(self.episode_path(data["episode"]), data)
             append_line_durable(self.results_path, line)
         return row
 

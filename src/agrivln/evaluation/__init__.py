@@ -5,6 +5,7 @@ A run is ``store.open(build_manifest(...))`` then ``evaluate(dataset, factory, s
 the same two calls on the same folder resume it.
 """
 
+from agrivln.evaluation._command import EvalOptions, EvalSetupError, episode_seed, run_eval
 from agrivln.evaluation._files import jsonable
 from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._runner import (
@@ -36,6 +37,8 @@ __all__ = [
     "RUNTIME_KEYS",
     "SCHEMA",
     "AgentFactory",
+    "EvalOptions",
+    "EvalSetupError",
     "OpenReport",
     "RunMismatchError",
     "RunProgress",
@@ -45,11 +48,13 @@ __all__ = [
     "SessionFactory",
     "build_manifest",
     "compare_manifests",
+    "episode_seed",
     "evaluate",
     "evaluate_async",
     "git_revision",
     "jsonable",
     "result_row",
+    "run_eval",
     "subtask_records",
 ]
 

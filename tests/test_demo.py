@@ -175,7 +175,7 @@ def test_demo_runs_agrivln_against_a_chat_server(first_run, demo_env, chat_serve
         )
 
     chat_server.responder = respond
-    env = dict(demo_env, OPENAI_BASE_URL=chat_server.url)
+    env = dict(demo_env, OPENAI_BASE_URL=chat_server.url, AGRIVLN_CACHE=str(tmp_path / "r.sqlite"))
     out = tmp_path / "demo"
     result = _invoke(
         env,
@@ -212,7 +212,7 @@ def test_a_model_that_does_not_answer_is_skipped_not_fatal(
     from chat_server import Fault
 
     chat_server.responder = lambda request: Fault.status(404, "model 'gone' not found")
-    env = dict(demo_env, OPENAI_BASE_URL=chat_server.url)
+    env = dict(demo_env, OPENAI_BASE_URL=chat_server.url, AGRIVLN_CACHE=str(tmp_path / "r.sqlite"))
     out = tmp_path / "demo"
     result = _invoke(
         env, *SMALL, "--out", out, "--no-view", "--no-closed-loop", "--vlm", "openai:gone"

@@ -578,7 +578,7 @@ def _evaluate(
 ) -> tuple[DemoRun, bool]:
     """Run (or resume) one agent in one mode; returns the run and whether it was interrupted."""
     from agrivln.evaluation import RunStoreError
-    from agrivln.evaluation._command import EvalOptions, run_eval
+    from agrivln.evaluation import EvalOptions, run_eval
 
     name = f"{method}-{'closed-loop' if closed_loop else 'replay'}"
     run_dir = Path(options.out) / "runs" / name

@@ -119,6 +119,9 @@ def demo_command(
     except ValueError as exc:  # an agent option or method the registry refuses
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
+    except KeyboardInterrupt:  # during generation or the report (the runs handle it themselves)
+        typer.echo("interrupted: run the same command again to go on.", err=True)
+        raise typer.Exit(130) from None
     if result.interrupted:
         typer.echo(
             "interrupted: finished episodes are kept; run the same command again to resume.",

@@ -577,8 +577,7 @@ def _evaluate(
     log: TextIO,
 ) -> tuple[DemoRun, bool]:
     """Run (or resume) one agent in one mode; returns the run and whether it was interrupted."""
-    from agrivln.evaluation import RunStoreError
-    from agrivln.evaluation import EvalOptions, run_eval
+    from agrivln.evaluation import EvalOptions, RunStoreError, run_eval
 
     name = f"{method}-{'closed-loop' if closed_loop else 'replay'}"
     run_dir = Path(options.out) / "runs" / name
@@ -628,7 +627,7 @@ def _header(result_dataset: Path, runs: Sequence[DemoRun], skipped: Sequence[Ski
         + ".",
     ]
     if skipped:
-        lines.append("Skipped (no model reachable): " + ", ".join(s.method for s in skipped) + ".")
+        lines.append("Skipped (no usable model): " + ", ".join(s.method for s in skipped) + ".")
     return "\n".join(lines) + "\n\n"
 
 

@@ -11,7 +11,8 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).parent))
 
-import factory  # noqa: E402
+import factory
+from chat_server import chat_server  # noqa: F401  (local OpenAI-compatible server, tests/chat_server.py)
 
 
 @pytest.fixture(autouse=True)
@@ -31,4 +32,3 @@ def episode_factory(tmp_path: Path):
 
     make.root = root  # type: ignore[attr-defined]
     return make
-from chat_server import chat_server  # noqa: E402, F401  (local OpenAI-compatible server, tests/chat_server.py)

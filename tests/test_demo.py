@@ -276,3 +276,39 @@ def test_ollama_probe_finds_a_local_server_and_fails_fast_without_one(monkeypatc
     monkeypatch.setenv("OPENAI_API_KEY", "sk-test")
     model, _ = choose_model(DemoOptions())
     assert model is not None and model.vlm == "openai:gpt-4.1-mini"
+
+
+def test_model_flags_reach_the_runs_base_url_cache_and_timeout(
+    first_run, demo_env, chat_server, tmp_path
+) -> None:
+    """``--base-url``, ``--cache``, ``--no-cache`` and ``--request-timeout`` as ``agrivln eval``."""
+
+    def respond(request):
+        if not request.image_urls:
+            return STL_REPLY
+        return "<thought>Clear.</thought><action>[STOP]</action>"
+
+    chat_server.responder = respond
+    env = dict(demo_env, AGRIVLN_CACHE=str(tmp_path / "default.sqlite"))  # no OPENAI_BASE_URL
+    cache = tmp_path / "mine.sqlite"
+    flags = [*SMALL, "--no-view", "--no-closed-loop", "--vlm", "openai:flagged", "--agents"]
+    common = [*flags, "agrivln", "--base-url", chat_server.url, "--request-timeout", "7.5"]
+    _invoke(env, *common, "--out", tmp_path / "a", "--cache", cache)
+    first = len(chat_server.requests)
+    assert first > 6  # the probe, then every episode's calls went to --base-url
+    manifest = json.loads(
+        (tmp_path / "a" / "runs" / "agrivln-replay" / "manifest.json").read_text()
+    )
+    config = manifest["config"]
+    assert config["base_url"] == chat_server.url and config["request_timeout_s"] == 7.5
+    assert config["cache_path"] == str(cache) and config["use_cache"] is True
+    assert cache.is_file() and not (tmp_path / "default.sqlite").exists()
+
+    _invoke(env, *common, "--out", tmp_path / "b", "--cache", cache)
+    assert len(chat_server.requests) == first + 1  # only the probe: the rest came from --cache
+    _invoke(env, *common, "--out", tmp_path / "c", "--cache", cache, "--no-cache")
+    assert len(chat_server.requests) == 2 * first + 1  # --no-cache: the probe and every call
+    manifest = json.loads(
+        (tmp_path / "c" / "runs" / "agrivln-replay" / "manifest.json").read_text()
+    )
+    assert manifest["config"]["use_cache"] is False

@@ -89,6 +89,18 @@ def demo_command(
     concurrency: int = typer.Option(8, "--concurrency", help="Episodes in flight at once."),
     fresh: bool = typer.Option(False, "--fresh", help="Start every run over (no resume)."),
     no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
+    no_cache: bool = typer.Option(
+        False, "--no-cache", help="Do not read or write the model response cache."
+    ),
+    cache: Path | None = typer.Option(
+        None, "--cache", help="Model response-cache file (default: the user cache)."
+    ),
+    request_timeout: float | None = typer.Option(
+        None, "--request-timeout", min=0.1, help="Seconds per model request attempt."
+    ),
+    base_url: str | None = typer.Option(
+        None, "--base-url", help="Model server URL for both roles (e.g. http://host:8000/v1)."
+    ),
 ) -> None:
     """Generate a small synthetic dataset, evaluate every agent that can run here (replay and
     closed loop), print the paper-style tables and write a report. No network or key needed."""
@@ -110,6 +122,10 @@ def demo_command(
         concurrency=concurrency,
         fresh=fresh,
         progress=not no_progress,
+        use_cache=not no_cache,
+        cache_path=cache,
+        request_timeout_s=request_timeout,
+        base_url=base_url,
     )
     try:
         result = run_demo(options)

@@ -1,0 +1,155 @@
+"""The demo dataset: generated once into a keyed cache folder, checked, then reused."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TextIO
+
+from agrivln.demo._options import _MARKER, DEMO_CACHE_ENV, DemoError
+
+
+def demo_cache_dir() -> Path:
+    """Where cached demo datasets live: ``$AGRIVLN_DEMO_CACHE`` or ``<user cache>/agrivln/demo``."""
+    env = os.environ.get(DEMO_CACHE_ENV)
+    if env:
+        return Path(env).expanduser()
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("agrivln")) / "demo"
+
+
+def dataset_key(seed: int, size: tuple[int, int], episodes: int) -> str:
+    """The cache folder name of a demo dataset: generator version, seed, size and count."""
+    from agrivln.world import GENERATOR_VERSION
+
+    width, height = size
+    return f"world-{GENERATOR_VERSION}-seed{seed}-{width}x{height}-{episodes}ep"
+
+
+def _marker(seed: int, size: tuple[int, int], episodes: int) -> dict[str, Any]:
+    from agrivln.world import GENERATOR_NAME, GENERATOR_VERSION, episode_names
+
+    return {
+        "generator": {"name": GENERATOR_NAME, "version": GENERATOR_VERSION},
+        "seed": int(seed),
+        "size": [int(size[0]), int(size[1])],
+        "episodes": [f"{s}_{n}" for s, n in episode_names(episodes)],
+    }
+
+
+def _dataset_problem(path: Path, expected: Mapping[str, Any]) -> str | None:
+    """Why ``path`` is not a complete demo dataset for ``expected`` (``None``: it is)."""
+    import io
+
+    from PIL import Image
+
+    from agrivln.data import load_dataset
+
+    try:
+        marker = json.loads((path / _MARKER).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return f"no readable {_MARKER}"
+    if marker != expected:
+        return f"{_MARKER} describes another dataset"
+    try:
+        dataset = load_dataset(path)
+    except Exception as exc:  # any failure to load means: generate again
+        return f"does not load ({exc})"
+    loaded = sorted(e.id for e in dataset.episodes)
+    if dataset.errors or loaded != sorted(expected["episodes"]):
+        missing = sorted(set(expected["episodes"]) - set(loaded))
+        return f"incomplete ({len(loaded)} episode(s) load; missing {', '.join(missing) or '-'})"
+    # The JSON files are a pure function of the seed: a generator changed since (even without
+    # a version bump) plans other episodes, and the frames on disk would not match them.
+    from agrivln.world import plan_dataset
+
+    for plan in plan_dataset(len(expected["episodes"]), seed=expected["seed"]):
+        folder = path / plan.episode_id
+        try:
+            same = (folder / "info.json").read_text(encoding="utf-8") == plan.info_json() and (
+                folder / "label.json"
+            ).read_text(encoding="utf-8") == plan.label_json()
+        except OSError:
+            same = False
+        if not same:
+            return f"{plan.episode_id} differs from what this generator writes"
+    try:
+        with Image.open(io.BytesIO(dataset.episodes[0].frames.jpeg(0))) as image:
+            if list(image.size) != list(expected["size"]):
+                return f"frames are {image.size[0]}x{image.size[1]}"
+    except Exception as exc:
+        return f"first frame unreadable ({exc})"
+    return None
+
+
+def ensure_dataset(
+    episodes: int,
+    size: tuple[int, int],
+    seed: int,
+    *,
+    data: Path | None = None,
+    progress: bool = False,
+    log: TextIO | None = None,
+) -> tuple[Path, bool]:
+    """The demo dataset's folder, generated unless a complete one is already there.
+
+    The dataset is checked with :func:`agrivln.data.load_dataset` and a marker file
+    (``agrivln-demo.json``: generator, seed, size, episode ids); a broken or incomplete one is
+    generated again. Generation writes into a sibling temporary folder that is renamed into
+    place, so an interrupted run never leaves a half dataset behind.
+
+    Args:
+        episodes: how many episodes.
+        size: frame ``(width, height)``.
+        seed: dataset seed.
+        data: the folder to use; ``None`` is ``demo_cache_dir() / dataset_key(...)``.
+        progress: show the world's progress bar.
+        log: where to say what happens (stderr by default).
+
+    Returns:
+        ``(folder, reused)``.
+
+    Raises:
+        DemoError: ``data`` holds files that are not a demo dataset.
+    """
+    from agrivln.world import generate_dataset
+
+    log = log or sys.stderr
+    path = Path(data) if data is not None else demo_cache_dir() / dataset_key(seed, size, episodes)
+    expected = _marker(seed, size, episodes)
+    problem = _dataset_problem(path, expected) if path.exists() else "not generated yet"
+    if problem is None:
+        print(f"dataset: reusing {path} ({episodes} episodes, {size[0]}x{size[1]})", file=log)
+        return path, True
+    if path.exists() and any(path.iterdir()) and not (path / _MARKER).exists():
+        raise DemoError(
+            f"--data {path}: the folder holds files but no {_MARKER}, so it is not a demo "
+            "dataset; give an empty or new folder (or leave --data out to use the cache)"
+        )
+    print(
+        f"dataset: generating {episodes} episodes at {size[0]}x{size[1]} into {path} ({problem})",
+        file=log,
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.parent / f".{path.name}.partial-{os.getpid()}"
+    shutil.rmtree(partial, ignore_errors=True)
+    try:
+        result = generate_dataset(partial, episodes, seed=seed, size=size, progress=progress)
+        (partial / _MARKER).write_text(json.dumps(expected, indent=2) + "\n", encoding="utf-8")
+        if path.exists():
+            shutil.rmtree(path)
+        try:
+            os.replace(partial, path)
+        except OSError:
+            # Another demo finished the same dataset first: use it if it is good.
+            if _dataset_problem(path, expected) is not None:
+                raise
+    finally:
+        shutil.rmtree(partial, ignore_errors=True)
+    print(f"dataset: {result.frames} frames in {result.seconds:.1f} s", file=log)
+    return path, False

@@ -1,0 +1,181 @@
+"""The demo's settings, results and constants (the types every demo module shares)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from agrivln.report import Tables
+
+DEMO_CACHE_ENV = "AGRIVLN_DEMO_CACHE"
+"""Environment variable: the folder holding cached demo datasets (one sub-folder per key)."""
+DEMO_OLLAMA_ENV = "AGRIVLN_DEMO_OLLAMA"
+"""Environment variable: the Ollama URL the demo probes (loopback only), or ``off``."""
+OLLAMA_URL = "http://localhost:11434"
+"""Where the demo looks for a local Ollama server."""
+OPENAI_DEFAULT_SPEC = "openai:gpt-4.1-mini"
+"""The model used for both roles when only ``OPENAI_API_KEY`` is set."""
+MODEL_METHODS: tuple[str, ...] = ("agrivln", "vlm", "sia", "dillm")
+"""The agents that need a model, in the paper's order."""
+_MARKER = "agrivln-demo.json"
+_PROBE_TIMEOUT_S = 0.3
+_SUGGESTED_OLLAMA_MODEL = "qwen2.5vl:7b"
+# Substrings of Ollama model names that take images, best first.
+_VISION_NAMES = (
+    "qwen2.5vl",
+    "qwen2.5-vl",
+    "qwen3-vl",
+    "qwen2-vl",
+    "llama3.2-vision",
+    "llama4",
+    "gemma3",
+    "mistral-small3",
+    "minicpm-v",
+    "llava",
+    "granite3.2-vision",
+    "moondream",
+    "bakllava",
+    "vision",
+    "-vl",
+)
+_VISION_FAMILIES = ("clip", "mllama", "qwen25vl", "qwen2vl")
+
+
+class DemoError(RuntimeError):
+    """The demo cannot go on (a ``--data`` folder that is not ours, bad options); says why."""
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """The settings of one ``agrivln demo`` invocation (one field per flag)."""
+
+    episodes: int = 12
+    """Episodes of the synthetic dataset, round robin over the six scenes (``--episodes``)."""
+    size: tuple[int, int] = (640, 360)
+    """Frame ``(width, height)`` in pixels (``--size WxH``)."""
+    seed: int = 0
+    """Dataset and run seed (``--seed``)."""
+    out: Path = Path("agrivln-demo")
+    """The output folder: run folders, report, figures, site (``--out``)."""
+    data: Path | None = None
+    """The dataset folder; ``None`` is a keyed folder of :func:`demo_cache_dir` (``--data``)."""
+    vlm: str | None = None
+    """Decision model spec (``--vlm``); also the LLM when ``llm`` is not given."""
+    llm: str | None = None
+    """Decomposition model spec (``--llm``); also the VLM when ``vlm`` is not given."""
+    agents: tuple[str, ...] = ()
+    """Only these agents (``--agents``); empty: every agent that can run."""
+    closed_loop: bool = True
+    """Also run every agent in closed loop (``--no-closed-loop`` turns it off)."""
+    view: bool = True
+    """Write the figures and the viewer site (``--no-view`` turns it off)."""
+    concurrency: int = 8
+    """Episodes in flight at once per run (``--concurrency``)."""
+    fresh: bool = False
+    """Start every run folder over instead of resuming (``--fresh``)."""
+    probe_ollama: bool = True
+    """Look for a local Ollama server when no other model is given."""
+    check_model: bool = True
+    """Ask the model one tiny question first; skip the model agents if it cannot answer."""
+    progress: bool = True
+    """Progress bars on a terminal (``--no-progress`` turns them off)."""
+    use_cache: bool = True
+    """Use the model response cache (``--no-cache`` turns it off)."""
+    cache_path: Path | None = None
+    """Response-cache file (``--cache``); ``None`` is the models' default cache."""
+    request_timeout_s: float | None = None
+    """Per-attempt model timeout (``--request-timeout``); the backend's default when None."""
+    base_url: str | None = None
+    """Model server URL (``--base-url``) for both roles; it wins over a probed Ollama's URL."""
+
+
+@dataclass(frozen=True)
+class ModelChoice:
+    """The model the model agents use, and where it came from.
+
+    Attributes:
+        llm: decomposition model spec.
+        vlm: decision model spec.
+        source: ``flags``, ``OPENAI_API_KEY`` or ``ollama``.
+        base_url: server URL for both (set for Ollama found by the probe), else ``None``.
+    """
+
+    llm: str
+    vlm: str
+    source: str
+    base_url: str | None = None
+
+
+@dataclass(frozen=True)
+class SkippedAgent:
+    """An agent the demo did not run, why, and the command lines that would run it."""
+
+    method: str
+    reason: str
+    enable: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class DemoRun:
+    """One evaluated (agent, mode) pair.
+
+    Attributes:
+        method: the agent.
+        closed_loop: whether it ran in the world.
+        path: its run folder.
+        episodes: episodes finished (now and before).
+        errors: episodes that ended with an error in this call.
+        first_error: the first error text found in its results, if any.
+        resumed: whether the folder held a run with the same settings before.
+        wall_s: seconds this call spent on it.
+    """
+
+    method: str
+    closed_loop: bool
+    path: Path
+    episodes: int
+    errors: int
+    first_error: str | None
+    resumed: bool
+    wall_s: float
+
+    @property
+    def mode(self) -> str:
+        """``replay`` or ``closed-loop``."""
+        return "closed-loop" if self.closed_loop else "replay"
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    """What :func:`run_demo` did and wrote.
+
+    Attributes:
+        dataset: the dataset folder.
+        dataset_reused: whether it came from the cache (not generated now).
+        model: the model of the model agents, or ``None``.
+        runs: every run, replay ones first.
+        skipped: agents not run, with the lines that enable them.
+        tables: the report tables of every run (:func:`agrivln.report.build_tables`).
+        replay_tables: the tables of the replay runs only.
+        report_md: ``report.md``; report_json: ``report.json``.
+        site_index: the viewer's ``index.html`` (``None`` without the view).
+        figures: figure files written.
+        notes: anything that went wrong on the way but did not stop the demo.
+        interrupted: a signal stopped a run (finished episodes are kept).
+        wall_s: seconds of the whole call.
+    """
+
+    dataset: Path
+    dataset_reused: bool
+    model: ModelChoice | None
+    runs: tuple[DemoRun, ...]
+    skipped: tuple[SkippedAgent, ...]
+    tables: Tables | None
+    replay_tables: Tables | None
+    report_md: Path | None
+    report_json: Path | None
+    site_index: Path | None
+    figures: tuple[Path, ...] = ()
+    notes: tuple[str, ...] = ()
+    interrupted: bool = False
+    wall_s: float = 0.0

@@ -1,0 +1,248 @@
+"""The demo's runs (one per agent and mode), its report tables, figures and site; :func:`run_demo`."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TextIO
+
+from agrivln.demo._dataset import ensure_dataset
+from agrivln.demo._models import _plan_agents, _split_agents, check_model, choose_model
+from agrivln.demo._options import (
+    DemoError,
+    DemoOptions,
+    DemoResult,
+    DemoRun,
+    ModelChoice,
+    SkippedAgent,
+)
+from agrivln.report import Tables
+
+
+def _first_error(run_dir: Path) -> str | None:
+    try:
+        lines = (run_dir / "results.jsonl").read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        try:
+            error = json.loads(line).get("error")
+        except (ValueError, AttributeError):
+            continue
+        if error:
+            return str(error)
+    return None
+
+
+def _set_aside(run_dir: Path, why: str, log: TextIO) -> None:
+    previous = run_dir.with_name(run_dir.name + ".previous")
+    shutil.rmtree(previous, ignore_errors=True)
+    os.replace(run_dir, previous)
+    print(f"{run_dir}: made with other settings ({why}); moved to {previous.name}/", file=log)
+
+
+def _evaluate(
+    options: DemoOptions,
+    dataset: Path,
+    method: str,
+    closed_loop: bool,
+    model: ModelChoice | None,
+    log: TextIO,
+) -> tuple[DemoRun, bool]:
+    """Run (or resume) one agent in one mode; returns the run and whether it was interrupted."""
+    from agrivln.evaluation import EvalOptions, RunStoreError, run_eval
+
+    name = f"{method}-{'closed-loop' if closed_loop else 'replay'}"
+    run_dir = Path(options.out) / "runs" / name
+    if options.fresh and run_dir.exists():
+        shutil.rmtree(run_dir)
+    needs_model = method != "random"
+    eval_options = EvalOptions(
+        dataset=dataset,
+        method=method,
+        out=run_dir,
+        llm=model.llm if needs_model and model else None,
+        vlm=model.vlm if needs_model and model else None,
+        concurrency=options.concurrency,
+        seed=options.seed,
+        base_url=model.base_url if needs_model and model else None,
+        # The random agent calls no model: its run folder keeps the default model settings,
+        # so changing a model flag never sets its finished run aside.
+        use_cache=options.use_cache if needs_model else True,
+        cache_path=options.cache_path if needs_model else None,
+        request_timeout_s=options.request_timeout_s if needs_model else None,
+        closed_loop=closed_loop,
+        progress=options.progress,
+    )
+    resumed = (run_dir / "manifest.json").exists()
+    print(f"run: {method} ({'closed loop' if closed_loop else 'replay'}) -> {run_dir}", file=log)
+    try:
+        summary = run_eval(eval_options, log=log)
+    except RunStoreError as exc:  # a mismatch or an unreadable old folder: start afresh
+        _set_aside(run_dir, str(exc).splitlines()[0][:200], log)
+        resumed = False
+        summary = run_eval(eval_options, log=log)
+    run = DemoRun(
+        method=method,
+        closed_loop=closed_loop,
+        path=run_dir,
+        episodes=summary.already_finished + summary.finished,
+        errors=summary.errors,
+        first_error=_first_error(run_dir) if summary.errors else None,
+        resumed=resumed,
+        wall_s=summary.wall_s,
+    )
+    return run, summary.interrupted
+
+
+# ----------------------------------------------------------------------------- report
+def _header(result_dataset: Path, runs: Sequence[DemoRun], skipped: Sequence[SkippedAgent]) -> str:
+    lines = [
+        "# agrivln demo",
+        "",
+        f"Dataset: `{result_dataset}` (synthetic, agrivln.world). Runs: "
+        + ", ".join(f"`{r.path.name}`" for r in runs)
+        + ".",
+    ]
+    if skipped:
+        lines.append("Skipped (no usable model): " + ", ".join(s.method for s in skipped) + ".")
+    return "\n".join(lines) + "\n\n"
+
+
+def _write_report(
+    out: Path,
+    dataset: Path,
+    runs: Sequence[DemoRun],
+    skipped: Sequence[SkippedAgent],
+    model: ModelChoice | None,
+) -> tuple[Tables, Tables | None, Path, Path]:
+    from agrivln.report import build_tables, load_run, render_markdown, tables_to_dict
+
+    loaded = [load_run(r.path) for r in runs]
+    tables = build_tables(loaded)
+    replay = [run for run, demo in zip(loaded, runs, strict=True) if not demo.closed_loop]
+    replay_tables = build_tables(replay) if replay else None
+    report_md = out / "report.md"
+    report_md.write_text(
+        _header(dataset, runs, skipped) + render_markdown(tables), encoding="utf-8"
+    )
+    data = tables_to_dict(tables)
+    data["demo"] = {
+        "dataset": str(dataset),
+        "model": None
+        if model is None
+        else {"llm": model.llm, "vlm": model.vlm, "source": model.source},
+        "runs": [
+            {"method": r.method, "mode": r.mode, "path": str(r.path), "errors": r.errors}
+            for r in runs
+        ],
+        "skipped": [
+            {"method": s.method, "reason": s.reason, "enable": list(s.enable)} for s in skipped
+        ],
+    }
+    report_json = out / "report.json"
+    report_json.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    return tables, replay_tables, report_md, report_json
+
+
+def _write_view(
+    out: Path, dataset: Path, runs: Sequence[DemoRun], notes: list[str]
+) -> tuple[Path | None, tuple[Path, ...]]:
+    """Figures and the site; a failure there is a note, never the end of the demo."""
+    from agrivln.report import render_site, write_dataset_figures, write_run_figures
+
+    figures: list[Path] = []
+    dirs = [r.path for r in runs]
+    try:
+        from agrivln.data import load_dataset
+
+        figures += write_dataset_figures(load_dataset(dataset), out / "figures")
+        figures += write_run_figures(dirs, out / "figures")
+    except Exception as exc:
+        notes.append(f"figures not written: {type(exc).__name__}: {exc}")
+    try:
+        site = render_site(dirs, out / "site")
+    except Exception as exc:
+        notes.append(f"site not written: {type(exc).__name__}: {exc}")
+        site = None
+    return site, tuple(figures)
+
+
+def run_demo(options: DemoOptions | None = None, *, log: TextIO | None = None) -> DemoResult:
+    """Generate or reuse the demo dataset, evaluate every agent that can run, write a report.
+
+    Args:
+        options: the settings (see :class:`DemoOptions`).
+        log: where progress lines go (stderr by default).
+
+    Returns:
+        The :class:`DemoResult` (runs, tables, paths written, skipped agents).
+
+    Raises:
+        DemoError: bad options or a ``--data`` folder that is not a demo dataset.
+        agrivln.models.ModelConfigError: a ``--vlm``/``--llm`` spec that cannot be used.
+    """
+    start = time.perf_counter()
+    options = options or DemoOptions()
+    log = log or sys.stderr
+    if options.episodes < 1:
+        raise DemoError(f"--episodes must be at least 1 (got {options.episodes})")
+    if options.concurrency < 1:
+        raise DemoError(f"--concurrency must be at least 1 (got {options.concurrency})")
+    width, height = options.size
+    if not (16 <= width <= 1280 and 16 <= height <= 720):
+        raise DemoError(f"--size {width}x{height} is outside 16x16 .. 1280x720")
+    model, reason = choose_model(options)
+    print(f"models: {reason}", file=log)
+    if (
+        model is not None
+        and options.check_model
+        and (not options.agents or any(a != "random" for a in _split_agents(options.agents)))
+    ):
+        problem = check_model(model, options.request_timeout_s or 120.0)
+        if problem is not None:
+            print(f"models: {problem}", file=log)
+            model, reason = None, problem
+    methods, skipped = _plan_agents(options, model, reason)
+    out = Path(options.out)
+    out.mkdir(parents=True, exist_ok=True)
+    dataset, reused = ensure_dataset(
+        options.episodes, options.size, options.seed, data=options.data,
+        progress=options.progress and sys.stderr.isatty(), log=log,
+    )  # fmt: skip
+    runs: list[DemoRun] = []
+    modes = [False, True] if options.closed_loop else [False]
+    for closed_loop in modes:
+        for method in methods:
+            run, interrupted = _evaluate(options, dataset, method, closed_loop, model, log)
+            runs.append(run)
+            if interrupted:
+                return DemoResult(
+                    dataset, reused, model, tuple(runs), tuple(skipped), None, None, None, None,
+                    None, interrupted=True, wall_s=time.perf_counter() - start,
+                )  # fmt: skip
+    notes: list[str] = []
+    tables, replay_tables, report_md, report_json = _write_report(
+        out, dataset, runs, skipped, model
+    )
+    site, figures = _write_view(out, dataset, runs, notes) if options.view else (None, ())
+    return DemoResult(
+        dataset=dataset,
+        dataset_reused=reused,
+        model=model,
+        runs=tuple(runs),
+        skipped=tuple(skipped),
+        tables=tables,
+        replay_tables=replay_tables,
+        report_md=report_md,
+        report_json=report_json,
+        site_index=site,
+        figures=figures,
+        notes=tuple(notes),
+        wall_s=time.perf_counter() - start,
+    )

@@ -40,13 +40,11 @@ def dataset(root: Path, n: int) -> Path:
 
 
 def tune(server: ChatServer) -> ChatServer:
-    """Make the test server fit for load: no Nagle stalls, a listen backlog of 256.
+    """Make the test server fit for load: a listen backlog of 256.
 
-    ``http.server`` writes headers and body separately; with Nagle on, the client's delayed
-    ACK adds about 40 ms to every keep-alive call. Its listen backlog of 5 drops connections
-    when 64 clients connect at once (each drop costs a 1 s SYN retry).
+    ``http.server``'s listen backlog of 5 drops connections when 64 clients connect at once
+    (each drop costs a 1 s SYN retry). (The server itself turns Nagle off.)
     """
-    server._httpd.RequestHandlerClass.disable_nagle_algorithm = True
     server._httpd.socket.listen(256)
     return server
 

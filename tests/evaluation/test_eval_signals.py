@@ -105,11 +105,6 @@ def _responder(request):
 @pytest.fixture
 def server():
     with ChatServer() as srv:
-        # http.server writes headers and body apart: without TCP_NODELAY every keep-alive
-        # call waits ~40 ms for the client's delayed ACK.
-        handler = getattr(getattr(srv, "_httpd", None), "RequestHandlerClass", None)
-        if handler is not None:
-            handler.disable_nagle_algorithm = True
         srv.responder = _responder
         yield srv
 

@@ -95,14 +95,18 @@ def test_replay_makes_no_request_and_costs_nothing(chat_server, tmp_path):
         f"answer to {req.text}", prompt_tokens=1000, completion_tokens=100
     )
     work = [[Message("user", f"q{i}", (png(i),))] for i in range(5)]
+    # A local server is billed only through an explicit "openai:<model>" price.
+    prices = tmp_path / "prices.json"
+    prices.write_text('{"models": {"openai:gpt-4.1-mini": {"input": 0.4, "output": 1.6}}}')
+    s = dataclasses.replace(settings(chat_server, tmp_path), price_file=prices)
 
     async def run(model):
         return await asyncio.gather(*(model.chat(m) for m in work))
 
-    first = asyncio.run(run(load_model("openai:gpt-4.1-mini", settings(chat_server, tmp_path))))
+    first = asyncio.run(run(load_model("openai:gpt-4.1-mini", s)))
     assert chat_server.request_count == 5
     assert all(not r.cached and r.usage.cost_usd > 0 for r in first)
-    second = asyncio.run(run(load_model("openai:gpt-4.1-mini", settings(chat_server, tmp_path))))
+    second = asyncio.run(run(load_model("openai:gpt-4.1-mini", s)))
     assert chat_server.request_count == 5
     assert [r.text for r in second] == [r.text for r in first]
     total = sum((r.usage for r in second), Usage(calls=0))

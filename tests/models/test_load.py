@@ -133,6 +133,8 @@ def test_price_table_and_cost():
         table.cost_usd("vllm", "gpt-4o", 1000, 200) is None
     )  # a local server is not billed by OpenAI
     assert table.cost_usd("ollama", "qwen2.5vl:7b", 10, 10) is None
+    # openai: at another server than api.openai.com is not billed at OpenAI's prices.
+    assert table.cost_usd("openai", "gpt-4.1-mini", 1000, 200, official=False) is None
 
 
 def test_price_file_overrides(tmp_path):
@@ -158,14 +160,23 @@ def test_price_file_overrides(tmp_path):
         load_price_table(tmp_path / "missing.json")
 
 
-def test_usage_accounting_end_to_end(chat_server):
+def test_usage_accounting_end_to_end(chat_server, tmp_path):
+    prices = tmp_path / "prices.json"
+    prices.write_text(
+        '{"models": {"openai:gpt-4.1-mini": {"input": 0.4, "cached_input": 0.1, "output": 1.6}}}'
+    )
+    chat_server.push(Reply("local", prompt_tokens=1000, completion_tokens=200))
+    plain = ModelSettings(base_url=chat_server.url, api_key="k", use_cache=False)
+    # A compatible server answering as gpt-4.1-mini is not OpenAI: cost unknown, not guessed.
+    local = asyncio.run(load_model("openai:gpt-4.1-mini", plain).chat([Message("user", "w")]))
+    assert local.usage.cost_usd is None
     chat_server.push(
         Reply(
             "a", prompt_tokens=1000, completion_tokens=200, cached_tokens=400, reasoning_tokens=50
         )
     )
     chat_server.push(Reply("b", prompt_tokens=10, completion_tokens=5))
-    s = ModelSettings(base_url=chat_server.url, api_key="k", use_cache=False)
+    s = ModelSettings(base_url=chat_server.url, api_key="k", use_cache=False, price_file=prices)
     model = load_model("openai:gpt-4.1-mini", s)
     r1 = asyncio.run(model.chat([Message("user", "x")]))
     r2 = asyncio.run(model.chat([Message("user", "y")]))
@@ -230,3 +241,15 @@ def test_images_travel_as_data_urls(chat_server):
     assert len(req.image_urls) == 2
     data = base64.b64decode(req.image_urls[0].split(",", 1)[1])
     assert _jpeg_size(data) == (450, 150)
+
+
+def test_openai_prices_apply_at_the_official_api_only(monkeypatch):
+    monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
+    data = {
+        "choices": [{"message": {"content": "ok"}, "finish_reason": "stop"}],
+        "usage": {"prompt_tokens": 1000, "completion_tokens": 200},
+    }
+    hosted = load_model("openai:gpt-4.1-mini", ModelSettings(api_key="k", use_cache=False))
+    assert hosted._reply(data, 0.1, 1).usage.cost_usd == pytest.approx(7.2e-4)
+    local = ModelSettings(api_key="k", use_cache=False, base_url="http://127.0.0.1:9/v1")
+    assert load_model("openai:gpt-4.1-mini", local)._reply(data, 0.1, 1).usage.cost_usd is None

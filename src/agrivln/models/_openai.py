@@ -42,6 +42,7 @@ _REJECT_WORDS = re.compile(
     r"unsupported|not supported|does not support|isn't supported|unrecognized|unknown (?:parameter|field|argument)|not allowed|extra inputs are not permitted|not permitted",
     re.IGNORECASE,
 )
+_OPENAI_API_URL = "https://api.openai.com/v1"
 _ADAPTABLE = ("max_tokens", "max_completion_tokens", "temperature", "top_p", "seed", "stop")
 
 
@@ -129,6 +130,8 @@ class OpenAICompatModel:
         )
         self.limiter = shared_limiter(self.name, self.base_url, settings.max_in_flight)
         self._fixes = _fixes_for(self.base_url, model)
+        # OpenAI's prices apply only to OpenAI's own API, not to a compatible server elsewhere.
+        self._official = kind != "openai" or self.base_url == _OPENAI_API_URL
 
     def __repr__(self) -> str:
         return f"OpenAICompatModel({self.name!r}, base_url={self.base_url!r})"
@@ -285,7 +288,9 @@ class OpenAICompatModel:
             calls=1,
             cache_hits=0,
             latency_s=latency_s,
-            cost_usd=self.prices.cost_usd(self.kind, self.model, inp, out, cached),
+            cost_usd=self.prices.cost_usd(
+                self.kind, self.model, inp, out, cached, official=self._official
+            ),
         )
         return ChatReply(
             text=text,

@@ -31,24 +31,44 @@ class PriceTable:
     as_of: str = ""
     source: str = ""
 
-    def lookup(self, kind: str, model: str) -> Price | None:
+    def lookup(self, kind: str, model: str, *, official: bool = True) -> Price | None:
         """The price of ``model`` served through prefix ``kind``, or ``None`` when unknown.
 
-        Bare model ids apply to the ``openai`` prefix only (a local server's ``gpt-4o`` is
-        not billed by OpenAI); other prefixes need a ``"<kind>:<model>"`` key. A trailing
-        date (``gpt-4.1-mini-2025-04-14``) falls back to the undated id.
+        Bare model ids apply to the ``openai`` prefix at OpenAI's own API only
+        (``official``): a local or other compatible server answering as ``gpt-4o`` is not
+        billed by OpenAI, so it gets a price only from an explicit ``"openai:<model>"`` key
+        (a price file). Other prefixes need a ``"<kind>:<model>"`` key. A trailing date
+        (``gpt-4.1-mini-2025-04-14``) falls back to the undated id.
+
+        Args:
+            kind: The spec prefix.
+            model: The model id.
+            official: Whether an ``openai`` model is served by api.openai.com.
         """
         for name in (model, _DATE_SUFFIX.sub("", model)):
-            key = name if kind == "openai" else f"{kind}:{name}"
-            if key in self.prices:
-                return self.prices[key]
+            keys = [f"{kind}:{name}"]
+            if kind == "openai" and official:
+                keys.insert(0, name)
+            for key in keys:
+                if key in self.prices:
+                    return self.prices[key]
         return None
 
     def cost_usd(
-        self, kind: str, model: str, input_tokens: int, output_tokens: int, cached_tokens: int = 0
+        self,
+        kind: str,
+        model: str,
+        input_tokens: int,
+        output_tokens: int,
+        cached_tokens: int = 0,
+        *,
+        official: bool = True,
     ) -> float | None:
-        """Cost of one call, or ``None`` when the model has no known price (never guessed)."""
-        price = self.lookup(kind, model)
+        """Cost of one call, or ``None`` when the model has no known price (never guessed).
+
+        ``official`` is as in :meth:`lookup`.
+        """
+        price = self.lookup(kind, model, official=official)
         if price is None:
             return None
         cached = min(max(cached_tokens, 0), input_tokens)

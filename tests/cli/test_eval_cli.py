@@ -175,7 +175,10 @@ def test_report_formats_from_run_folders(tmp_path):
         res = runner.invoke(app, ["report", *runs, "--format", fmt, "--by", "scene"])
         assert res.exit_code == 0 and marker in res.output, res.output
     bad = runner.invoke(app, ["report", str(tmp_path / "nothing")])
-    assert bad.exit_code == 2 and "manifest.json" in bad.output
+    assert bad.exit_code == 2 and "no such folder" in bad.output
+    (tmp_path / "empty").mkdir()
+    empty = runner.invoke(app, ["report", str(tmp_path / "empty")])
+    assert empty.exit_code == 2 and "no manifest.json" in empty.output
 
 
 def test_closed_loop_run_and_report(tmp_path):

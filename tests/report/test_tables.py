@@ -186,3 +186,30 @@ def test_closed_loop_runs_get_their_table(tmp_path):
 def test_not_a_run_folder(tmp_path):
     with pytest.raises(ReportError, match=r"manifest\.json"):
         load_run(tmp_path)
+
+
+def test_quantity_below_two_and_mixed_presets_are_said(tmp_path):
+    # The agent's own list has one subtask (no dataset quantity): grouped by 1, which no
+    # column shows; the notes must say those episodes are only under 'all'.
+    one = _run(
+        tmp_path / "one",
+        "agrivln",
+        [_row("farm_1", "farm", None, 0, 2.5, 0, 1), _row("farm_2", "farm", 2, 1, 0.5, 2, 2)],
+        protocol="a2a-tara",
+    )
+    other = _run(tmp_path / "other", "vlm", [_row("farm_1", "farm", 2, 0, 1.0, None, None)])
+    tables = build_tables([load_run(one), load_run(other)])
+    text = " ".join(tables.notes)
+    assert "one (agrivln): 1 episode(s) grouped by the agent's own subtask count" in text
+    assert "1 by the dataset's subtask quantity" in text
+    assert "1 episode(s) with a subtask quantity below 2, counted only under 'all'" in text
+    assert "Protocol presets: a2a (other); a2a-tara (one)." in text
+    assert "other (vlm)" not in text  # nothing to say about a run grouped by the dataset
+    comparison = tables.get("comparison")
+    assert _cells(comparison, 0, "subtask = 2")["N"].text == "1"
+    assert _cells(comparison, 0, "all")["N"].text == "2"
+
+
+def test_missing_folder_is_named(tmp_path):
+    with pytest.raises(ReportError, match="no such folder"):
+        load_run(tmp_path / "nowhere")

@@ -109,6 +109,10 @@ def load_run(run_dir: str | Path) -> Run:
     try:
         manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
     except FileNotFoundError:
+        if not path.exists():
+            raise ReportError(
+                f"{path}: no such folder (pass a run folder of agrivln eval)"
+            ) from None
         raise ReportError(
             f"{path}: no manifest.json (is this a run folder of agrivln eval?)"
         ) from None
@@ -297,10 +301,12 @@ def _grouping_notes(runs: Sequence[Run]) -> list[str]:
     notes = []
     for run in runs:
         sources: dict[str, int] = {}
+        below_two = 0
         for row in run.rows:
-            _, source = subtask_quantity(row)
+            quantity, source = subtask_quantity(row)
             sources[source] = sources.get(source, 0) + 1
-        if set(sources) - {"dataset"}:
+            below_two += quantity is not None and quantity < 2
+        if set(sources) - {"dataset"} or below_two:
             parts = []
             if sources.get("agent"):
                 parts.append(
@@ -312,10 +318,29 @@ def _grouping_notes(runs: Sequence[Run]) -> list[str]:
                     f"{sources['none']} episode(s) with no subtask quantity at all, counted "
                     "only under 'all'"
                 )
-            if sources.get("dataset"):
+            if sources.get("dataset") and set(sources) - {"dataset"}:
                 parts.append(f"{sources['dataset']} by the dataset's subtask quantity")
+            if below_two:
+                parts.append(
+                    f"{below_two} episode(s) with a subtask quantity below 2, counted only "
+                    "under 'all'"
+                )
             notes.append(f"{run.path.name} ({run.method}): " + "; ".join(parts) + ".")
     return notes
+
+
+def _preset_notes(runs: Sequence[Run]) -> list[str]:
+    presets = sorted({run.protocol_name for run in runs})
+    if len(presets) < 2:
+        return [f"Protocol preset: {', '.join(presets)}."]
+    per_preset = "; ".join(
+        f"{name} ({', '.join(r.path.name for r in runs if r.protocol_name == name)})"
+        for name in presets
+    )
+    return [
+        f"Protocol presets: {per_preset}.",
+        "Runs use different protocol presets: their numbers do not compare.",
+    ]
 
 
 def build_tables(runs: Sequence[Run]) -> Tables:
@@ -361,10 +386,7 @@ def build_tables(runs: Sequence[Run]) -> Tables:
         tables.append(closed)
     for table in tables:
         _mark(table)
-    presets = sorted({run.protocol_name for run in runs})
-    notes = [f"Protocol preset: {', '.join(presets)}."]
-    if len(presets) > 1:
-        notes.append("Runs use different protocol presets: their numbers do not compare.")
+    notes = _preset_notes(runs)
     notes.extend(_grouping_notes(runs))
     for run in runs:
         if run.status != "finished":

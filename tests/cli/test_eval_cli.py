@@ -240,3 +240,59 @@ def test_openai_base_url_from_the_environment(tmp_path, chat_server, monkeypatch
     row = json.loads((out / "results.jsonl").read_text())
     assert row["episode"] == "farm_1" and row["model_calls"] == chat_server.request_count > 0
     assert row["isr_total"] is None  # no subtask list for the vlm method
+
+
+def test_scripted_server_scores_equal_full_loop_with_fewer_calls(tmp_path, chat_server, env):
+    """Issue 5, "done when": over real HTTP, the run's scores are those of the full official
+    loop for the same answers, with fewer decision calls."""
+    import re
+    import threading
+
+    from agrivln.actions import Action
+    from agrivln.data import load_dataset
+    from agrivln.protocol import Answer, decision_times_ms, score_episode
+
+    root = kit.write_varied_dataset(tmp_path / "ds", n_copies=2)
+    episodes = {e.id: e for e in load_dataset(root).episodes}
+
+    def answer(episode_id, time_ms):
+        action = kit.answer_at(episode_id, episodes[episode_id].labels, time_ms)
+        return action or Action.LEFT_ROTATE
+
+    asked: dict[str, int] = {}
+    lock = threading.Lock()
+    pattern = re.compile(r"\(episode (\w+)\)")
+
+    def scripted(request):
+        # The steps of one episode come in order, so the n-th request naming an episode is
+        # its decision at n x 0.2 s.
+        episode_id = pattern.search(request.text).group(1)
+        with lock:
+            step = asked.get(episode_id, 0)
+            asked[episode_id] = step + 1
+        return f"<thought>t</thought> <action>{answer(episode_id, step * 200).value}</action>"
+
+    chat_server.responder = scripted
+    out = tmp_path / "run"
+    args = ["--dataset", str(root), "--method", "vlm", "--vlm", "openai:test-vlm"]
+    args += ["--out", str(out), "--base-url", chat_server.url, "--no-cache", "--no-progress"]
+    result = _eval([*args, "--concurrency", "4"])
+    assert result.exit_code == 0, result.output
+    rows = {
+        r["episode"]: r
+        for r in map(json.loads, (out / "results.jsonl").read_text().split("\n")[:-1])
+    }
+    assert sorted(rows) == sorted(episodes)
+    full_calls = 0
+    for episode_id, episode in episodes.items():
+        full, stops = [], 0
+        for t in decision_times_ms(episode.t_stop_ms):
+            full.append(Answer(t, answer(episode_id, t)))
+            stops += full[-1].action is Action.STOP
+            if stops >= 3:
+                break
+        full_calls += len(full)
+        expected = score_episode(episode.labels, episode.length_m, full).to_record()
+        assert {k: rows[episode_id][k] for k in expected} == expected, episode_id
+        assert rows[episode_id]["model_calls"] == asked[episode_id] <= len(full)
+    assert sum(asked.values()) == chat_server.request_count < full_calls

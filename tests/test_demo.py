@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 
 from agrivln.cli import app
 from agrivln.demo import DemoOptions, choose_model, pick_vision_model, probe_ollama
+from agrivln.world import GENERATOR_VERSION
 
 SMALL = ["--episodes", "6", "--size", "160x90", "--no-progress"]
 
@@ -89,7 +90,7 @@ def test_demo_prints_tables_and_writes_report(first_run, demo_env) -> None:
     assert list((out / "figures").glob("*.png"))
     assert f"open {out / 'site' / 'index.html'}" in output
     dataset = _dataset_dir(demo_env)
-    assert dataset.name == "world-1.0.0-seed0-160x90-6ep" or dataset.name.endswith("-160x90-6ep")
+    assert dataset.name == f"world-{GENERATOR_VERSION}-seed0-160x90-6ep"
     assert (dataset / "agrivln-demo.json").is_file()
 
 

@@ -9,7 +9,7 @@ from typing import Any
 GENERATOR_NAME = "agrivln.world"
 """Name written into ``info.json`` under ``generator``."""
 
-GENERATOR_VERSION = "1.0.0"
+GENERATOR_VERSION = "1.1.0"
 """Bumped whenever the same seed would give different episodes."""
 
 

@@ -21,7 +21,7 @@ def _rng(scene: str, seed: int) -> np.random.Generator:
 
 
 def _look(rng: np.random.Generator, ground1, ground2, **kw) -> Look:
-    """A seeded look: ground colours jittered, sky and sun varied."""
+    """A seeded look: ground colours jittered, sky and sun varied (``ambient_add`` brightens)."""
     g1 = jitter(rng, ground1, 0.05)[:3]
     # the second checker colour follows the first, so the ground reads as one surface
     g2 = tuple(
@@ -36,6 +36,7 @@ def _look(rng: np.random.Generator, ground1, ground2, **kw) -> Look:
     )
     sky_top = kw.pop("sky_top", jitter(rng, (0.3, 0.5, 0.85), 0.08)[:3])
     sky_bottom = kw.pop("sky_bottom", jitter(rng, (0.82, 0.88, 0.95), 0.05)[:3])
+    ambient_add = float(kw.pop("ambient_add", 0.0))  # diffuse light under plastic film
     return Look(
         ground_rgb1=g1,
         ground_rgb2=g2,
@@ -43,7 +44,7 @@ def _look(rng: np.random.Generator, ground1, ground2, **kw) -> Look:
         sky_bottom=sky_bottom,
         light_dir=sun,
         light_diffuse=round(float(rng.uniform(0.55, 0.85)), 3),
-        ambient=round(float(rng.uniform(0.3, 0.45)), 3),
+        ambient=round(float(rng.uniform(0.3, 0.45)) + ambient_add, 3),
         **kw,
     )
 

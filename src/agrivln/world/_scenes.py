@@ -45,28 +45,36 @@ def farm(seed: int, params: SceneParams) -> SceneLayout:
     crop = jitter(rng, (0.3, 0.6, 0.15), 0.05)[:3]
     spacing = float(rng.uniform(1.2, 1.45))
     row_half = h - 2.2
+    soil = jitter(rng, (0.36, 0.25, 0.15), 0.03)
     for y0, count, step in ((1.0, 10, spacing), (-7.4, 4, -spacing)):
         for k in range(count):
             y = y0 + step * k
             if abs(y) > h - 0.8:
                 break
-            prims.append(
-                Prim(
-                    "ellipsoid",
-                    (0.0, y, 0.04),
-                    (row_half, 0.32, 0.56),
-                    jitter(rng, crop if k % 2 else tuple(c * 0.8 for c in crop), 0.03),
-                    solid=True,
-                )
-            )
-            if k < 2:  # the rows by the track get leafy plants, so the crop reads at a glance
-                leaf = jitter(rng, crop, 0.06)
-                for x in np.arange(-row_half + 0.8, row_half - 0.5, 1.7):
-                    px = float(x + rng.uniform(-0.3, 0.3))
-                    r = float(rng.uniform(0.3, 0.42))
+            # A raised soil ridge (solid) carrying a low band of crop: the rows stay under the
+            # 0.38 m camera, so a person sees the green rows and the dark furrows run off to the
+            # horizon instead of one green wall.
+            prims.append(Prim("ellipsoid", (0.0, y, 0.0), (row_half, 0.42, 0.16), soil, solid=True))
+            shade = crop if k % 2 else tuple(c * 0.75 for c in crop)
+            if k < 3:  # single plants at a regular spacing on the near rows: a crop, not a hedge
+                gap = float(rng.uniform(0.55, 0.7))
+                for x in np.arange(-row_half + 0.4, row_half - 0.2, gap):
+                    r = float(rng.uniform(0.19, 0.24))
                     prims.append(
-                        Prim("ellipsoid", (px, y, 0.45), (r, r, r * 0.9), leaf, solid=True)
+                        Prim(
+                            "ellipsoid",
+                            (float(x), y, 0.17),
+                            (r, r, r * 0.9),
+                            jitter(rng, shade, 0.04),
+                            solid=True,
+                        )
                     )
+            else:  # far rows: one band of crop (seen edge-on, single plants would not show)
+                prims.append(
+                    Prim(
+                        "ellipsoid", (0.0, y, 0.1), (row_half, 0.24, 0.2), jitter(rng, shade, 0.03)
+                    )
+                )
             prims.append(
                 ob.box(
                     g,
@@ -74,9 +82,9 @@ def farm(seed: int, params: SceneParams) -> SceneLayout:
                     y + step / 2,
                     0,
                     row_half,
-                    0.25,
+                    max(abs(step) / 2 - 0.42, 0.08),
                     0.004,
-                    jitter(rng, (0.3, 0.2, 0.12), 0.03),
+                    jitter(rng, (0.22, 0.14, 0.08), 0.02),
                 )
             )
     prims.append(ob.box(g, 0.0, -1.35, 0, h, 1.6, 0.003, jitter(rng, (0.62, 0.52, 0.38), 0.04)))
@@ -118,28 +126,32 @@ def greenhouse(seed: int, params: SceneParams) -> SceneLayout:
     h = min(params.half_size_m, 10.0)
     placer = Placer(rng, h)
     prims: list[Prim] = []
-    bench_top = jitter(rng, (0.55, 0.55, 0.58), 0.05)
+    bench_top = jitter(rng, (0.78, 0.8, 0.82), 0.04)  # galvanised, light: reads from below too
     plant = (0.2, 0.55, 0.18)
     fruit = ob.rgba(["red", "orange", "yellow"][int(rng.integers(3))])
+    tray = jitter(rng, (0.6, 0.62, 0.64), 0.03)
+    pots = jitter(rng, (0.2, 0.2, 0.22), 0.03)
     for bx in (-4.6, 4.6):
         for by in (-5.0, 0.0, 5.0):
-            prims.append(ob.box(g, bx, by, 0, 3.2, 0.6, 0.04, bench_top, z=0.56, solid=True))
-            for fx in (-3.0, 3.0):
-                prims.append(ob.box(g, bx + fx, by, 0, 0.05, 0.55, 0.28, ob.METAL))
+            # A low bench (top at 0.3 m, under the 0.38 m camera): its lit top, the trays and
+            # the plants on them show from the aisle; a light skirt closes the dark space below.
+            prims.append(ob.box(g, bx, by, 0, 3.2, 0.6, 0.03, bench_top, z=0.27, solid=True))
+            prims.append(ob.box(g, bx, by, 0, 3.15, 0.55, 0.135, tray, z=0.0))
             for i in range(7):
                 px, py = bx - 2.8 + i * 0.93, by + rng.uniform(-0.25, 0.25)
-                r = float(rng.uniform(0.28, 0.4))
+                prims.append(ob.box(g, px, py, 0, 0.2, 0.2, 0.06, pots, z=0.3))
+                r = float(rng.uniform(0.26, 0.36))
                 prims.append(
                     Prim(
                         "ellipsoid",
-                        (px, py, 0.6 + r * 0.9),
+                        (px, py, 0.36 + r * 0.9),
                         (r, r, r * 1.3),
                         jitter(rng, plant, 0.08),
                     )
                 )
                 if i % 2 == 0:
                     prims.append(
-                        Prim("sphere", (px + 0.1, py - 0.25, 0.6 + r * 1.2), (0.07,), fruit)
+                        Prim("sphere", (px + 0.1, py - 0.25, 0.36 + r * 1.2), (0.07,), fruit)
                     )
     film = (0.9, 0.95, 0.92, 0.3)
     for side in (-1, 1):
@@ -193,6 +205,7 @@ def greenhouse(seed: int, params: SceneParams) -> SceneLayout:
         ground_repeat=1.2,
         sky_top=(0.75, 0.82, 0.88),
         sky_bottom=(0.92, 0.94, 0.95),
+        ambient_add=0.12,
     )
     return with_footprints(
         SceneLayout(

@@ -296,3 +296,19 @@ def test_scripted_server_scores_equal_full_loop_with_fewer_calls(tmp_path, chat_
         assert {k: rows[episode_id][k] for k in expected} == expected, episode_id
         assert rows[episode_id]["model_calls"] == asked[episode_id] <= len(full)
     assert sum(asked.values()) == chat_server.request_count < full_calls
+
+
+def test_selection_and_timeout_errors_say_why(tmp_path):
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    (root / "farm_2" / "label.json").write_text('[{"action": "[JUMP]", "time_range": [0, 1]}]')
+    base = ["--dataset", str(root), "--method", "random", "--out", str(tmp_path / "r")]
+    absent = _eval([*base, "--episodes", "farm_99"])
+    assert absent.exit_code == 2 and "farm_99: no such episode" in absent.output
+    broken = _eval([*base, "--episodes", "farm_2,farm_1"])
+    assert broken.exit_code == 2
+    assert (
+        "farm_2: skipped because of errors" in broken.output
+        and "farm_1" not in (broken.output.split("--episodes")[-1])
+    )
+    timeout = _eval([*base, "--request-timeout", "0"])
+    assert timeout.exit_code == 2 and "--request-timeout must be a positive" in timeout.output

@@ -117,10 +117,18 @@ def _select(dataset: Any, options: EvalOptions) -> list[Any]:
         by_id = {e.id: e for e in episodes}
         missing = [w for w in wanted if dataset.get(w) is None]
         if missing:
-            raise EvalSetupError(
-                f"--episodes {', '.join(missing)}: not loaded from {options.dataset} "
-                "(run `agrivln data check` on it)"
-            )
+            skipped = set(getattr(dataset, "skipped", ()) or ())
+            bad = [w for w in missing if w in skipped]
+            absent = [w for w in missing if w not in skipped]
+            parts = []
+            if absent:
+                parts.append(f"{', '.join(absent)}: no such episode in {options.dataset}")
+            if bad:
+                parts.append(
+                    f"{', '.join(bad)}: skipped because of errors "
+                    f"(see `agrivln data check {options.dataset}`)"
+                )
+            raise EvalSetupError("--episodes " + "; ".join(parts))
         keep = {dataset.get(w).id for w in wanted}
         episodes = [e for e in episodes if e.id in keep and e.id in by_id]
     if options.limit is not None:
@@ -234,6 +242,11 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     log = log or sys.stderr
     if options.concurrency < 1:
         raise EvalSetupError(f"--concurrency must be at least 1 (got {options.concurrency})")
+    if options.request_timeout_s is not None and not options.request_timeout_s > 0:
+        raise EvalSetupError(
+            f"--request-timeout must be a positive number of seconds (got "
+            f"{options.request_timeout_s})"
+        )
     try:
         protocol = ProtocolConfig.preset(options.protocol)
     except ValueError as exc:

@@ -57,6 +57,14 @@ F, L, R, S = Action.FORWARD, Action.LEFT_ROTATE, Action.RIGHT_ROTATE, Action.STO
         ("[FORWARD] [STOP]", None),
         ("???", None),
         ("<html></html>", None),
+        # A negated action is no action.
+        ("do not stop", None),
+        ("Do not move forward.", None),
+        ("don't turn left", None),
+        ("never stop", None),
+        ("not yet stop", None),
+        ("no obstacles, go forward", F),
+        ("I cannot see the shed, turn left", L),
     ],
 )
 def test_parse_action(text: str | None, expected: Action | None) -> None:

@@ -95,6 +95,13 @@ _PUNCT = re.compile(r"[^a-z ]+")
 _INVISIBLE = re.compile("[\u200b-\u200d\u2060\ufeff\x00-\x08\x0b-\x1f\x7f]")
 
 
+# A negation right before an action phrase ("do not stop", "don't move forward", "never
+# turn left"): the text names an action it refuses, so no action is read from it.
+_NEGATED = re.compile(
+    r"\b(?:not|never|no|dont|don t|cannot|can t|avoid|without)(?: (?:yet|ever|just))? $"
+)
+
+
 def _normalise(text: str) -> str:
     text = _INVISIBLE.sub("", text)
     return _SPACES.sub(" ", _PUNCT.sub(" ", _SPACES.sub(" ", text.lower()))).strip()
@@ -106,7 +113,8 @@ def parse_action(text: str | None) -> Action | None:
     The text is the content of an ``<action>`` tag, or a whole short reply. Case, spacing,
     underscores, missing or doubled brackets and common synonyms are tolerated:
     ``[FORWARD]``, ``forward``, ``Left Rotate``, ``[turn_right]``, ``halt``. A text that names
-    two different actions, or none, gives ``None`` (the step is then judged wrong). ``[WAIT]``
+    two different actions, or none, or negates the action it names (``do not stop``,
+    ``don't move forward``), gives ``None`` (the step is then judged wrong). ``[WAIT]``
     is not an agent action and also gives ``None``.
 
     Args:
@@ -128,6 +136,10 @@ def parse_action(text: str | None) -> Action | None:
     for phrase, action in _SYNONYMS:
         needle = f" {phrase} "
         if needle in rest:
+            if any(
+                _NEGATED.search(rest[: m.start() + 1]) for m in re.finditer(re.escape(needle), rest)
+            ):
+                return None  # "do not stop", "don't move forward": no action can be read
             found.add(action)
             rest = rest.replace(needle, "  ")
     return found.pop() if len(found) == 1 else None

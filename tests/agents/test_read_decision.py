@@ -155,6 +155,36 @@ CASES = [
         (1, "pending", "doing", False),
     ),
     ("<action>[FORWARD]</action><state>unchanged</state>", F, None),
+    # Audit cases: real-looking deviations.
+    ("<action>FORWARD</action>", F, None),
+    ("Action: turn left", L, None),
+    ("**[STOP]**", S, None),
+    (
+        '{"action": "[LEFT ROTATE]", "state": "Subtask NO.1 keeps state of doing"}',
+        L,
+        (1, None, "doing", True),
+    ),
+    ('```json\n{"thought": "row ahead", "action": "RIGHT ROTATE"}\n```', R, None),
+    ("<action>[FORWARD]</action>\n<action>[STOP]</action>", F, None),
+    (
+        "<action>[FORWARD]</action><state>Subtask NO.7 changes from pending to doing</state>",
+        F,
+        (7, "pending", "doing", False),
+    ),
+    (
+        "<action>[FORWARD]</action><state>Subtask 2 changes from pending to doing</state>",
+        F,
+        (2, "pending", "doing", False),
+    ),
+    ('{"thought": "not at the [STOP] sign yet", "action": "[FORWARD]"}', F, None),
+    ("<action>[FORWARD] or [STOP]</action>", None, None),
+    ("Options: [FORWARD], [LEFT ROTATE]. Hard to say.", None, None),
+    ("<action>do not stop</action>", None, None),
+    ("Do not move forward.", None, None),
+    ("I think we should go forward toward the tree.", F, None),
+    ("<action>[WAIT]</action>", None, None),
+    ("<thought>Should I turn left? Maybe [STOP].</thought>", None, None),
+    ("<thought>x</thought>Options [FORWARD] [STOP]\nAction: [STOP]", S, None),
 ]
 
 

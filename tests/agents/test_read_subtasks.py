@@ -149,6 +149,10 @@ PLAIN = [
     ("<html><head><title>502 Bad Gateway</title></head><body></body></html>", 0),
     ("<thought>Three parts.</thought>\n1. Walk\n2. <b>Stop</b>", 2),
     ("1.\n2.\n", 0),
+    # Lists of objects, with the keys models pick.
+    ('[{"step": 1, "description": "Walk along the row"}, {"step": 2, "description": "Stop"}]', 2),
+    ('```json\n[{"subtask": "Walk"}, {"sub_instruction": "Turn left"}, {"text": "Stop"}]\n```', 3),
+    ('{"sub_instructions": [{"instruction": "Walk"}, {"instruction": "Stop"}]}', 2),
 ]
 
 
@@ -159,3 +163,8 @@ def test_read_plain_list_table(reply: str, count: int) -> None:
 
 def test_plain_list_items_lose_their_markers() -> None:
     assert read_plain_list("1. Walk along the row\n2) Stop.") == ["Walk along the row", "Stop."]
+
+
+def test_plain_list_of_objects_gives_their_descriptions() -> None:
+    reply = 'Sure: [{"step": 1, "description": "Walk along the row"}, {"step": 2, "description": "Stop"}]'
+    assert read_plain_list(reply) == ["Walk along the row", "Stop"]

@@ -19,7 +19,8 @@ never raises. The rules, in order:
    or line break.
 4. Without a readable action tag, the text outside the thought is searched, in order, for a
    tag of another name (``<answer>``, ``<decision>``, ``<next_action>``, ``<final_action>``,
-   ``<act>``), a bracketed action (``[LEFT ROTATE]``), then an ``Action: ...`` line; a short
+   ``<act>``), a JSON ``"action": "..."`` field, a bracketed action (``[LEFT ROTATE]``; only when every bracketed action outside
+   the thought is the same one), then an ``Action: ...`` line; a short
    reply (under 60 characters) is read whole. Nothing else is guessed: no action means the step is judged wrong.
 5. State changes are read from the ``<state>`` tags outside the thought, or, when there is no
    such tag, from sentences of the form ``Subtask NO.k changes from X to Y`` /
@@ -45,6 +46,7 @@ _THINK = re.compile(r"<think(?:ing)?>.*?</think(?:ing)?>", re.S | re.I)
 _OPEN_TAG = re.compile(r"<\s*(thought|action|state)\s*>", re.I)
 _BRACKETED = re.compile(r"\[\s*([A-Za-z][A-Za-z _\-]{0,30}?)\s*\]")
 _ACTION_LINE = re.compile(r"(?im)^\W*(?:final\s+)?action\s*[:=\-]\s*(.{1,60})$")
+_JSON_ACTION = re.compile(r"""["']action["']\s*:\s*["']([^"'\n]{1,40})["']""", re.I)
 _SHORT_REPLY_CHARS = 60
 _ACTION_ALIASES = ("answer", "decision", "next_action", "final_action", "act")
 
@@ -80,8 +82,8 @@ class ReadDecision:
         thought: the thought (empty when there is none).
         changes: the state proposals, in the order given.
         notes: problems met while reading (recorded with the step).
-        action_source: where the action came from: ``tag``, ``bracket``, ``line``, ``whole``
-            or ``none``.
+        action_source: where the action came from: ``tag``, ``alias`` (another tag name),
+            ``json``, ``bracket``, ``line``, ``whole`` or ``none``.
     """
 
     action: Action | None
@@ -210,12 +212,25 @@ def read_decision(text: str | None, *, with_states: bool = True) -> ReadDecision
             if found:
                 action, source = found[0], "alias"
                 break
+        if action is None:
+            # A JSON-style answer: {"thought": "...", "action": "[FORWARD]", ...}.
+            for m in _JSON_ACTION.finditer(outside):
+                candidate = parse_action(m.group(1))
+                if candidate is not None:
+                    action, source = candidate, "json"
+                    break
         rest = _OPEN_TAG.sub(" ", re.sub(r"<\s*/\s*(?:thought|action|state)\s*>", " ", outside))
-        for m in _BRACKETED.finditer(rest if action is None else ""):
-            candidate = parse_action(m.group(1))
-            if candidate is not None:
-                action, source = candidate, "bracket"
-                break
+        if action is None:
+            bracketed = [parse_action(m.group(1)) for m in _BRACKETED.finditer(rest)]
+            distinct = list(dict.fromkeys(a for a in bracketed if a is not None))
+            if len(distinct) == 1:
+                action, source = distinct[0], "bracket"
+            elif distinct:
+                notes.append(
+                    "bracketed actions disagree ("
+                    + ", ".join(a.value for a in distinct)
+                    + "); none was taken"
+                )
         if action is None:
             for m in _ACTION_LINE.finditer(rest):
                 candidate = parse_action(m.group(1))

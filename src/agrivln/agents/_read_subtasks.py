@@ -353,7 +353,7 @@ def read_plain_list(text: str | None) -> list[str]:
     """Read a plain list of sub-instructions (the DILLM baseline's reply); never raises.
 
     Accepts numbered (``1.``, ``2)``), bulleted (``-``, ``*``) or ``Step 1:`` lines, a JSON list
-    of strings, or, failing those, one sub-instruction per non-empty line. Lines that look like
+    of strings or of objects (their ``subtask``/``description``/``sub_instruction``... key), or, failing those, one sub-instruction per non-empty line. Lines that look like
     a preamble (ending with ``:``) are dropped, and so is markup (tags, ``<thought>`` blocks,
     an HTML page's head).
     """
@@ -371,6 +371,11 @@ def read_plain_list(text: str | None) -> list[str]:
             value = None
         if isinstance(value, list) and value and all(isinstance(v, str) for v in value):
             return [v.strip() for v in value if v.strip()]
+        if isinstance(value, list) and value and all(isinstance(v, (str, dict)) for v in value):
+            # Objects such as {"step": 1, "description": "..."}: their description key.
+            pieces = [s.description for s in _to_subtasks(value, [])]
+            if pieces:
+                return pieces
     lines = [
         line.strip()
         for line in raw.splitlines()

@@ -369,19 +369,30 @@ def garden(seed: int, params: SceneParams) -> SceneLayout:
         for sy in (-1, 1):
             cx, cy = sx * 6.4, sy * 6.4
             prims.append(ob.box(g, cx, cy, 0, 2.6, 2.6, 0.12, (0.36, 0.25, 0.15, 1.0), solid=True))
-            for _ in range(9):
-                fx, fy = cx + rng.uniform(-2.3, 2.3), cy + rng.uniform(-2.3, 2.3)
-                prims.append(
-                    Prim(
-                        "sphere",
-                        (fx, fy, 0.38),
-                        (float(rng.uniform(0.12, 0.2)),),
-                        flower_colours[int(rng.integers(5))],
+            # A clipped box-hedge edging round the bed, then a dense planting in two or three
+            # colours: from the path the bed reads as a flower bed, not as a patch of soil.
+            edging = jitter(rng, (0.14, 0.42, 0.14), 0.03)
+            for ex, ey, hx, hy in ((0, 2.5, 2.6, 0.12), (0, -2.5, 2.6, 0.12)):
+                prims.append(ob.box(g, cx + ex, cy + ey, 0, hx, hy, 0.16, edging))
+                prims.append(ob.box(g, cx + ey, cy + ex, 0, hy, hx, 0.16, edging))
+            bed_colours = [flower_colours[int(i)] for i in rng.choice(5, size=3, replace=False)]
+            for i in range(6):
+                for j in range(6):
+                    fx = cx - 2.0 + 0.8 * i + rng.uniform(-0.15, 0.15)
+                    fy = cy - 2.0 + 0.8 * j + rng.uniform(-0.15, 0.15)
+                    prims.append(
+                        Prim("ellipsoid", (fx, fy, 0.28), (0.3, 0.3, 0.12), (0.2, 0.5, 0.18, 1.0))
                     )
-                )
-                prims.append(
-                    Prim("ellipsoid", (fx, fy, 0.24), (0.22, 0.22, 0.1), (0.2, 0.5, 0.18, 1.0))
-                )
+                    prims.append(
+                        Prim(
+                            "sphere",
+                            (fx, fy, float(rng.uniform(0.4, 0.5))),
+                            (float(rng.uniform(0.16, 0.22)),),
+                            bed_colours[
+                                (i + j) % 3 if rng.random() < 0.8 else int(rng.integers(3))
+                            ],
+                        )
+                    )
     hedge = jitter(rng, (0.12, 0.38, 0.12), 0.04)
     for side in (-1, 1):
         prims.append(ob.box(g, 0, side * (h - 0.4), 0, h, 0.4, 0.6, hedge, solid=True))

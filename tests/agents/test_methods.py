@@ -271,6 +271,12 @@ def test_dillm_reads_a_plain_list_and_falls_back() -> None:
     agent = make_agent("dillm", llm=ScriptedModel([""]), vlm=ScriptedModel(default="[FORWARD]"))
     run(agent, 1)
     assert agent.episode_record()["fallback_used"] is True and len(agent.subtask_list) == 1
+    # An error page is no list: the whole instruction is used, not the page's words.
+    page = "<html><body><h1>502 Bad Gateway</h1>nginx</body></html>"
+    agent = make_agent("dillm", llm=ScriptedModel([page]), vlm=ScriptedModel(default="[FORWARD]"))
+    run(agent, 1)
+    assert agent.episode_record()["fallback_used"] is True
+    assert agent.subtask_list.subtasks[0].description == INSTRUCTION
 
 
 def test_random_is_seeded_and_uniform() -> None:

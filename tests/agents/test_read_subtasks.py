@@ -149,6 +149,15 @@ PLAIN = [
     ("<html><head><title>502 Bad Gateway</title></head><body></body></html>", 0),
     ("<thought>Three parts.</thought>\n1. Walk\n2. <b>Stop</b>", 2),
     ("1.\n2.\n", 0),
+    # Error pages and runaway text are no list.
+    ("<html>oops</html>", 0),
+    (
+        "<!DOCTYPE html><html><head><title>502 Bad Gateway</title></head><body><center>"
+        "<h1>502 Bad Gateway</h1></center><hr><center>nginx</center></body></html>",
+        0,
+    ),
+    ("x" * 5000, 0),
+    ("1. Walk along the row\n2. " + "a" * 300, 1),
     # Lists of objects, with the keys models pick.
     ('[{"step": 1, "description": "Walk along the row"}, {"step": 2, "description": "Stop"}]', 2),
     ('```json\n[{"subtask": "Walk"}, {"sub_instruction": "Turn left"}, {"text": "Stop"}]\n```', 3),

@@ -346,6 +346,9 @@ def read_subtask_list(text: str | None) -> ReadSubtasks:
     return ReadSubtasks(tuple(subtasks), thought, tuple(warnings))
 
 
+_HTML_PAGE = re.compile(r"<\s*(?:!doctype\s+html|html)\b", re.I)
+_RUNAWAY_WORD = re.compile(r"\S{40,}")
+"""One "word" of 40 characters or more is a runaway reply, not a sub-instruction."""
 _MARKER = re.compile(r"^\s*(?:\d{1,3}\s*[.):\-]|[-*•]|step\s*\d{1,3}\s*[.):\-]?)\s*", re.I)
 
 
@@ -353,11 +356,15 @@ def read_plain_list(text: str | None) -> list[str]:
     """Read a plain list of sub-instructions (the DILLM baseline's reply); never raises.
 
     Accepts numbered (``1.``, ``2)``), bulleted (``-``, ``*``) or ``Step 1:`` lines, a JSON list
-    of strings or of objects (their ``subtask``/``description``/``sub_instruction``... key), or, failing those, one sub-instruction per non-empty line. Lines that look like
-    a preamble (ending with ``:``) are dropped, and so is markup (tags, ``<thought>`` blocks,
-    an HTML page's head).
+    of strings or of objects (their ``subtask``/``description``/``sub_instruction``... key),
+    or, failing those, one sub-instruction per non-empty line. Lines that look like a
+    preamble (ending with ``:``) are dropped, and so is markup (tags, ``<thought>`` blocks,
+    an HTML page's head). An HTML page gives no item, nor does a line that is one run of 40 or
+    more characters without a space.
     """
     raw = _THINK.sub(" ", (text or "")[:_MAX_READ_CHARS])
+    if _HTML_PAGE.search(raw):
+        return []  # a proxy's or server's error page, not a list
     # Markup is never a sub-instruction: drop thoughts, HTML heads and scripts, then the tags.
     raw = re.sub(r"(?is)<\s*(thought|head|script|style)\b[^>]*>.*?<\s*/\s*\1\s*>", " ", raw)
     raw = re.sub(r"<[^<>\n]{0,200}>", " ", raw).strip()
@@ -386,6 +393,6 @@ def read_plain_list(text: str | None) -> list[str]:
     out = []
     for line in chosen:
         item = _MARKER.sub("", line, count=1).strip().strip('"').strip()
-        if item and re.search(r"[A-Za-z]", item):
+        if item and re.search(r"[A-Za-z]", item) and not _RUNAWAY_WORD.fullmatch(item):
             out.append(item)
     return out

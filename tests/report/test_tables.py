@@ -167,7 +167,18 @@ def test_csv_and_json(two_runs):
         ("agrivln", "0.5", "best"),
         ("vlm", "0.2", "worst"),
     ]
+    n_three = [
+        r
+        for r in rows
+        if r["table"] == "comparison" and r["group"] == "subtask >= 3" and r["metric"] == "N"
+    ]
+    assert [(r["value"], r["text"], r["errors"]) for r in n_three] == [
+        ("2", "2 (1 err)", "1"),
+        ("3", "3", "0"),
+    ]
     data = json.loads(render_json(two_runs, by="scene"))
+    forest_n = data["tables"][0]["rows"][0][-1]
+    assert forest_n == {"text": "2 (1 err)", "value": 2, "mark": None, "errors": 1}
     assert [t["key"] for t in data["tables"]] == ["scene"]
     assert data["runs"][0]["errors"] == 1 and data["runs"][0]["episodes"] == 5
 

@@ -148,11 +148,15 @@ class Column:
 
 @dataclass
 class Cell:
-    """One cell: the text shown, the value compared (``None`` for text), the mark."""
+    """One cell: the text shown, its value (``None`` for text), the mark.
+
+    N cells have the scored episodes as ``value`` and the errored ones as ``errors``.
+    """
 
     text: str
     value: float | None = None
     mark: Mark = None
+    errors: int | None = None
 
 
 @dataclass
@@ -192,7 +196,7 @@ def _metric_cells(rows: Sequence[Mapping[str, Any]]) -> list[Cell]:
     agg = aggregate(scored)
     isr = Cell(agg.isr_text(2), None if agg.isr_ratio is None else round(agg.isr_ratio, 4))
     n_text = f"{agg.n} ({errors} err)" if errors else str(agg.n)
-    return [_num(agg.sr), _num(agg.ne_m), isr, Cell(n_text)]
+    return [_num(agg.sr), _num(agg.ne_m), isr, Cell(n_text, agg.n, errors=errors)]
 
 
 _METRICS: tuple[Column, ...] = (
@@ -266,6 +270,7 @@ def _closed_loop_table(runs: Sequence[Run]) -> Table | None:
             return sum(values) / len(values) if values else None
 
         n_text = f"{len(scored)} ({errors} err)" if errors else str(len(scored))
+        n_cell = Cell(n_text, len(scored), errors=errors)
         rows.append(
             [
                 *_labels(run),
@@ -274,7 +279,7 @@ def _closed_loop_table(runs: Sequence[Run]) -> Table | None:
                 _num(mean("cl_spl")),
                 _num(mean("cl_ndtw")),
                 _num(mean("cl_collisions")),
-                Cell(n_text),
+                n_cell,
             ]
         )
     return Table("closed_loop", "Closed loop in the synthetic world", columns, rows)
@@ -505,11 +510,15 @@ def render_latex(tables: Tables, *, by: str = "all") -> str:
 
 
 def render_csv(tables: Tables, *, by: str = "all") -> str:
-    """Tidy CSV: one line per (table, run, column group, metric) with the value and its text."""
+    """Tidy CSV: one line per (table, run, column group, metric): value, text, mark, errors.
+
+    ``errors`` is set on N lines only: the errored episodes of that cell (``value`` is the
+    scored ones).
+    """
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(
-        ["table", "run", "method", "models", "group", "metric", "value", "text", "mark"]
+        ["table", "run", "method", "models", "group", "metric", "value", "text", "mark", "errors"]
     )
     for table in _selected(tables, by):
         for row in table.rows:
@@ -527,6 +536,7 @@ def render_csv(tables: Tables, *, by: str = "all") -> str:
                         value,
                         cell.text,
                         cell.mark or "",
+                        "" if cell.errors is None else cell.errors,
                     ]
                 )
     return buffer.getvalue()
@@ -556,7 +566,11 @@ def tables_to_dict(tables: Tables, *, by: str = "all") -> dict[str, Any]:
                     {"group": c.group, "name": c.name, "better": c.better} for c in table.columns
                 ],
                 "rows": [
-                    [{"text": c.text, "value": c.value, "mark": c.mark} for c in row]
+                    [
+                        {"text": c.text, "value": c.value, "mark": c.mark}
+                        | ({} if c.errors is None else {"errors": c.errors})
+                        for c in row
+                    ]
                     for row in table.rows
                 ],
             }

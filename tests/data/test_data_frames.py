@@ -141,6 +141,23 @@ def test_broken_video_is_a_problem(episode_factory):
     assert "video.mp4 of farm_1: cannot be read" in str(problem)
 
 
+def test_unreadable_video_is_one_clear_check_error_opened_once(episode_factory, monkeypatch):
+    import cv2
+
+    from agrivln.data import load_dataset
+
+    folder = episode_factory("farm_1", frames=False)
+    (folder / "video.mp4").write_bytes(b"not a video")
+    opened = []
+    real = cv2.VideoCapture
+    monkeypatch.setattr(cv2, "VideoCapture", lambda path: opened.append(path) or real(path))
+    ds = load_dataset(episode_factory.root, check_images=True)
+    (problem,) = ds.problems
+    assert str(problem).startswith("video.mp4 of farm_1: cannot be read (")
+    assert "re-encode the video" in str(problem) and "has no frames for" not in str(problem)
+    assert len(opened) == 1 and ds.skipped == ["farm_1"]
+
+
 @pytest.mark.parametrize("text, size", [("640x360", (640, 360)), ("32X18", (32, 18))])
 def test_parse_size(text, size):
     assert parse_size(text) == size

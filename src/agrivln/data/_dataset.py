@@ -155,6 +155,21 @@ def _check_frames(
             )
         )
         return problems
+    if isinstance(source, VideoFrames):
+        try:
+            source.duration_ms  # noqa: B018 - reads the header; raises when unreadable
+        except OSError as exc:
+            problems.append(
+                DatasetProblem(
+                    episode_id,
+                    source.path,
+                    None,
+                    f"cannot be read ({exc})",
+                    "re-encode the video (H.264 .mp4 works), or add the frames as "
+                    "frames/frame_S'D.jpg",
+                )
+            )
+            return problems
     missing = [t for t in needed if not source.has(t)]
     if missing:
         video = find_video(folder)

@@ -157,6 +157,7 @@ class VideoFrames:
         self._capture = None
         self._next_index = 0  # index of the frame the open capture reads next
         self._meta: tuple[float, int] | None = None
+        self._meta_error: str | None = None  # why the header could not be read (kept)
 
     # -- metadata ---------------------------------------------------------------------------
     def _open(self):
@@ -173,8 +174,16 @@ class VideoFrames:
         import cv2
 
         with self._lock:
+            if self._meta is None and self._meta_error is not None:
+                # Failed before: say so again without reopening the file (OpenCV prints a
+                # line of its own on every failed open).
+                raise OSError(self._meta_error)
             if self._meta is None:
-                capture = self._open()
+                try:
+                    capture = self._open()
+                except OSError as exc:
+                    self._meta_error = str(exc)
+                    raise
                 try:
                     fps = float(capture.get(cv2.CAP_PROP_FPS) or 0.0)
                     count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
@@ -185,7 +194,8 @@ class VideoFrames:
                 finally:
                     capture.release()
                 if fps <= 0 or not math.isfinite(fps):
-                    raise OSError(f"video {self.path} does not state its frame rate")
+                    self._meta_error = f"video {self.path} does not state its frame rate"
+                    raise OSError(self._meta_error)
                 self._meta = (fps, count)
             return self._meta
 

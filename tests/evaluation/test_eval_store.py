@@ -75,7 +75,8 @@ def test_resume_runs_nothing_when_finished(finished_run):
 def test_runtime_settings_do_not_block_resume(finished_run):
     ds, root, run = finished_run
     other = _manifest(ds, root, config={"seed": 0, "concurrency": 64, "limit": 2})
-    RunStore(run).open(other)  # no error
+    report = RunStore(run).open(other)  # no error
+    assert report.resumed and not report.overrides and len(report.finished) == 5
 
 
 @pytest.mark.parametrize(

@@ -8,7 +8,13 @@ import pytest
 
 from agrivln.actions import Action
 from agrivln.data import SCENES, load_dataset
-from agrivln.world import ClosedLoopSession, WorldEnv, generate_dataset, plan_episode
+from agrivln.world import (
+    GENERATOR_VERSION,
+    ClosedLoopSession,
+    WorldEnv,
+    generate_dataset,
+    plan_episode,
+)
 
 
 def _expert_actions(plan):
@@ -149,3 +155,19 @@ def test_reset_accepts_a_seed_and_rejects_replay_episodes(episode_factory):
     episode = load_episode(episode_factory("farm_1"))
     with pytest.raises(ValueError, match="no 'world' object"):
         env.reset(episode)
+
+
+def test_closed_loop_refuses_an_episode_of_another_generator_version(tmp_path):
+    import json
+
+    generate_dataset(tmp_path, 1, scenes=["farm"], seed=2, size=(48, 27), workers=1, progress=False)
+    info_path = tmp_path / "farm_1" / "info.json"
+    info = json.loads(info_path.read_text())
+    assert info["generator"]["version"] == GENERATOR_VERSION
+    WorldEnv(size=(48, 27)).reset(load_dataset(tmp_path).episodes[0])  # the same version: fine
+    info["generator"]["version"] = "0.0.1"
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(ValueError, match=r"farm_1: written by agrivln.world 0.0.1.*generate"):
+        WorldEnv(size=(48, 27)).reset(load_dataset(tmp_path).episodes[0])
+    with pytest.raises(ValueError, match=r"0\.0\.1"):
+        WorldEnv(size=(48, 27)).reset(info)

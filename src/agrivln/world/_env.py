@@ -10,7 +10,13 @@ from typing import Any, NamedTuple
 from agrivln._time import frame_name
 from agrivln.actions import Action
 from agrivln.data import SCENES, Episode, Observation
-from agrivln.world._config import DEFAULT_CONSTANTS, SceneParams, WorldConstants
+from agrivln.world._config import (
+    DEFAULT_CONSTANTS,
+    GENERATOR_NAME,
+    GENERATOR_VERSION,
+    SceneParams,
+    WorldConstants,
+)
 from agrivln.world._layout import SceneLayout, blocked
 from agrivln.world._plan import EpisodePlan, plan_episode
 from agrivln.world._route import Pose, step_pose
@@ -72,6 +78,20 @@ class WorldTask:
         return cls.from_world(plan.world(), plan.episode_id)
 
 
+def _check_generator(generator: Any, episode_id: str) -> None:
+    """Refuse an episode written by another generator version: its scene would be rebuilt
+    differently (other landmark colours and kinds than its instruction names)."""
+    if not isinstance(generator, Mapping) or generator.get("name") != GENERATOR_NAME:
+        return  # no record (hand-made world dicts): nothing to compare
+    version = generator.get("version")
+    if version != GENERATOR_VERSION:
+        raise ValueError(
+            f"episode {episode_id}: written by {GENERATOR_NAME} {version}, but this is "
+            f"{GENERATOR_VERSION}; its scene would not be the one its instruction describes. "
+            "Generate the dataset again with 'agrivln world generate' (same --seed)"
+        )
+
+
 def as_task(
     episode: Any, constants: WorldConstants = DEFAULT_CONSTANTS
 ) -> tuple[WorldTask, SceneLayout | None]:
@@ -87,8 +107,10 @@ def as_task(
                 f"episode {episode.id} has no 'world' object in info.json: closed loop runs only on "
                 "synthetic episodes from 'agrivln world generate'"
             )
+        _check_generator(episode.extra.get("generator"), episode.id)
         return WorldTask.from_world(world, episode.id), None
     if isinstance(episode, Mapping):
+        _check_generator(episode.get("generator"), str(episode.get("episode_id", "world")))
         world = episode.get("world", episode)
         return WorldTask.from_world(world, str(episode.get("episode_id", "world"))), None
     if isinstance(episode, int) and not isinstance(episode, bool):

@@ -166,3 +166,26 @@ def test_progress_counters_and_line():
     assert bar.done == 3 and bar.errors == 1 and bar.in_flight == 0
     assert "SR 0.50 NE 2.00" in line and "1.2k tok" in line and "$0.0020" in line
     assert "err 1" in line and "ETA" in line
+
+
+def test_non_finite_numbers_in_a_record_do_not_lose_the_episode(tmp_path):
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    ds = load_dataset(root)
+
+    class NaNAgent(kit.TimeAgent):
+        def episode_record(self):
+            return {"temperature": float("nan"), "budget": float("inf")}
+
+    store = RunStore(tmp_path / "run")
+    summary = evaluate(
+        ds,
+        NaNAgent,
+        store=store,
+        concurrency=2,
+        progress=False,
+        manifest=_manifest(ds, root, ProtocolConfig()),
+    )
+    assert summary.finished == 5 and summary.errors == 0 and not summary.interrupted
+    record = store.read_episode("farm_1")
+    assert record["agent"] == {"temperature": None, "budget": None}
+    assert record["score"] is not None and len(store.read_results()) == 5

@@ -13,6 +13,7 @@ import contextlib
 import dataclasses
 import enum
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator, Mapping
@@ -26,7 +27,13 @@ except ImportError:  # pragma: no cover - Windows
 
 
 def jsonable(value: Any) -> Any:
-    """``value`` as plain JSON data: dataclasses, pydantic models, enums, tuples, paths, bytes."""
+    """``value`` as plain JSON data: dataclasses, pydantic models, enums, tuples, paths, bytes.
+
+    NaN and infinities become ``None`` (JSON has no such numbers; writing one would fail the
+    whole record, and with it the episode's steps).
+    """
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
     if value is None or isinstance(value, bool | int | float | str):
         return value
     if isinstance(value, enum.Enum):

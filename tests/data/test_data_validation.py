@@ -226,6 +226,7 @@ def test_duplicate_ids(episode_factory):
     assert dataset.skipped == ["farm_01"]
     (error,) = dataset.errors
     assert "folders 'farm_1' and 'farm_01' both hold episode farm_1" in str(error)
+    assert "only 'farm_1' is read, 'farm_01' is skipped" in str(error)
 
 
 def test_zero_padded_name_alone_is_a_warning(episode_factory):

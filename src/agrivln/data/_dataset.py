@@ -471,7 +471,7 @@ def load_dataset(
                         other,
                         None,
                         f"folders {chosen.name!r} and {other.name!r} both hold episode "
-                        f"{episode_id}; {chosen.name!r} is loaded and {other.name!r} skipped",
+                        f"{episode_id}; only {chosen.name!r} is read, {other.name!r} is skipped",
                         "remove or renumber one of them",
                     )
                 )

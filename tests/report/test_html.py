@@ -482,3 +482,22 @@ def test_odd_records_never_crash_the_site(tmp_path: Path) -> None:
         if t == "tr" and "data-episode" in a
     }
     assert outcomes["village_8"] == "unfinished" and outcomes["village_7"] == "unfinished"
+
+
+def test_run_page_says_no_model_instead_of_none(tmp_path: Path) -> None:
+    from agrivln.report import load_run
+    from agrivln.report._run_page import manifest_html
+
+    run = run_fixture.write_run(tmp_path, method="random", models={"llm": None, "vlm": None})
+    text = manifest_html(load_run(run))
+    assert "none (no model)" in text and "None" not in text
+    mixed = run_fixture.write_run(tmp_path, name="mixed", models={"llm": None, "vlm": "openai:x"})
+    assert "vlm: openai:x" in manifest_html(load_run(mixed))
+    assert "llm:" not in manifest_html(load_run(mixed))
+
+
+def test_header_links_are_visibly_separated() -> None:
+    from importlib.resources import files
+
+    css = files("agrivln.report").joinpath("assets/viewer.css").read_text(encoding="utf-8")
+    assert "header.top nav a + a" in css  # "run | all runs | compare runs", not one phrase

@@ -195,7 +195,7 @@ def manifest_html(run: RunFolder) -> str:
         ("method", m.get("method")),
         (
             "models",
-            ", ".join(f"{k}: {v}" for k, v in models.items())
+            (", ".join(f"{k}: {v}" for k, v in models.items() if v) or "none (no model)")
             if isinstance(models, dict)
             else models,
         ),

@@ -312,3 +312,27 @@ def test_selection_and_timeout_errors_say_why(tmp_path):
     )
     timeout = _eval([*base, "--request-timeout", "0"])
     assert timeout.exit_code == 2 and "--request-timeout must be a positive" in timeout.output
+
+
+def test_ctrl_c_before_the_runner_starts_exits_130(tmp_path, monkeypatch):
+    # Ctrl-C while the dataset loads or right after the folder is opened (before the
+    # runner's own signal handling): exit 130 like a later Ctrl-C, never "Aborted!" / 1, and
+    # a manifest that says interrupted, not running.
+    import agrivln.data
+    import agrivln.evaluation._command as command
+
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    base = ["--dataset", str(root), "--method", "random", "--no-progress"]
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(agrivln.data, "load_dataset", interrupted)
+        early = CliRunner().invoke(app, ["eval", *base, "--out", str(tmp_path / "a")])
+    assert early.exit_code == 130 and "interrupted" in early.output
+    assert not (tmp_path / "a" / "manifest.json").exists()
+    monkeypatch.setattr(command, "evaluate", interrupted)
+    late = CliRunner().invoke(app, ["eval", *base, "--out", str(tmp_path / "b")])
+    assert late.exit_code == 130 and "interrupted" in late.output
+    assert json.loads((tmp_path / "b" / "manifest.json").read_text())["status"] == "interrupted"

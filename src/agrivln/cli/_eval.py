@@ -87,6 +87,9 @@ def eval_command(
     except ValueError as exc:  # unknown method or option from the agents' registry
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
+    except KeyboardInterrupt:  # Ctrl-C before the run began (loading, opening the folder)
+        typer.echo("interrupted before any episode ran; run the same command again.", err=True)
+        raise typer.Exit(130) from None
     sr = "-" if summary.sr is None else f"{summary.sr:.3f}"
     ne = "-" if summary.ne_m is None else f"{summary.ne_m:.3f}"
     cost = "unknown" if summary.cost_usd is None else f"${summary.cost_usd:.4f}"

@@ -306,28 +306,33 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     )
     store = RunStore(options.out)
     report = store.open(manifest, force=options.force)
-    for line in report.repairs:
-        print(f"repaired: {line}", file=log)
-    if report.overrides:
-        print("--force: continuing despite " + "; ".join(report.overrides), file=log)
-    if report.resumed:
-        print(
-            f"resuming {options.out}: {len(report.finished & {e.id for e in episodes})} of "
-            f"{len(episodes)} selected episode(s) already finished",
-            file=log,
+    try:
+        for line in report.repairs:
+            print(f"repaired: {line}", file=log)
+        if report.overrides:
+            print("--force: continuing despite " + "; ".join(report.overrides), file=log)
+        if report.resumed:
+            print(
+                f"resuming {options.out}: {len(report.finished & {e.id for e in episodes})} of "
+                f"{len(episodes)} selected episode(s) already finished",
+                file=log,
+            )
+        return evaluate(
+            episodes,
+            factory,
+            store=store,
+            concurrency=options.concurrency,
+            protocol=protocol,
+            session_factory=session_factory,
+            progress=options.progress,
+            method=options.method,
+            official_layout=options.official_layout,
+            resources=list(models.values()),
         )
-    return evaluate(
-        episodes,
-        factory,
-        store=store,
-        concurrency=options.concurrency,
-        protocol=protocol,
-        session_factory=session_factory,
-        progress=options.progress,
-        method=options.method,
-        official_layout=options.official_layout,
-        resources=list(models.values()),
-    )
+    except KeyboardInterrupt:
+        # Ctrl-C after the folder was opened but before the runner's signal handling began.
+        store.set_status("interrupted")
+        raise
 
 
 def options_record(options: EvalOptions) -> dict[str, Any]:

@@ -111,6 +111,12 @@ def test_missing_hf_extra_says_what_to_install(monkeypatch):
         load_model("hf:some/repo", NOCACHE)
 
 
+@pytest.mark.parametrize("path", ["/no/such/model", "./missing-vlm", "~/nope/x", "a/b/c"])
+def test_missing_hf_folder_is_named(path, tmp_path):
+    with pytest.raises(ModelConfigError, match="no such folder"):
+        load_model(f"hf:{path}", NOCACHE)
+
+
 def test_cache_wrapper_by_default(tmp_path, monkeypatch):
     monkeypatch.setenv("AGRIVLN_CACHE", str(tmp_path / "c.sqlite"))
     m = load_model("ollama:m")

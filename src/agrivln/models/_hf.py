@@ -102,6 +102,11 @@ def _load(path: str) -> _Loaded:
         return loaded
 
 
+def _looks_like_a_path(spec: str) -> bool:
+    """Whether ``spec`` is meant as a local folder (a Hub repo id is ``name`` or ``owner/name``)."""
+    return spec.startswith(("/", ".", "~")) or "\\" in spec or spec.count("/") > 1
+
+
 class HFModel:
     """A transformers model run in this process.
 
@@ -125,6 +130,11 @@ class HFModel:
             weakref.WeakKeyDictionary()
         )
         _import_hf()  # fail at load_model time, with the extra named
+        if not local.exists() and _looks_like_a_path(path):
+            raise ModelConfigError(
+                f"hf:{path}: no such folder ({local.resolve()}); give an existing local model "
+                "folder or a Hub repo id such as HuggingFaceTB/SmolVLM-256M-Instruct"
+            )
 
     def __repr__(self) -> str:
         return f"HFModel({self.path!r})"

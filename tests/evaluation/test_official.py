@@ -340,3 +340,21 @@ def test_runs_folder_one_level_too_high(official):
     result = rescore_official(runs.parent, dataset)
     (problem,) = result.problems
     assert "run folder exp holds episode folders itself: pass" in problem.message
+
+
+def test_runs_at_the_wrong_level_name_the_folder_to_pass(official, tmp_path):
+    runs, dataset = official
+    episode = next(p for p in sorted(runs.iterdir()) if (p / "predict.json").is_file())
+    with pytest.raises(FileNotFoundError, match=f"pass its parent {runs} as RUNS"):
+        rescore_official(episode, dataset)
+    run_dir = tmp_path / "run"
+    (run_dir / "official").mkdir(parents=True)
+    (run_dir / "manifest.json").write_text("{}")
+    with pytest.raises(FileNotFoundError, match=f"pass {run_dir / 'official'}"):
+        rescore_official(run_dir, dataset)
+    (run_dir / "official").rmdir()
+    with pytest.raises(FileNotFoundError, match="without --official-layout"):
+        rescore_official(run_dir, dataset)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="holds no episode folders"):
+        rescore_official(tmp_path / "empty", dataset)

@@ -354,6 +354,29 @@ def _run_folders(runs_dir: Path) -> list[Path]:
     return sorted(p for p in runs_dir.iterdir() if p.is_dir() and not p.name.startswith("."))
 
 
+def _check_runs_level(runs_dir: Path) -> None:
+    """Refuse, with the folder to pass instead, a RUNS that is not ``runs/<experiment>/``."""
+    if (runs_dir / "predict.json").is_file():
+        raise FileNotFoundError(
+            f"runs folder {runs_dir} is one episode's run folder (it holds predict.json): pass "
+            f"its parent {runs_dir.parent} as RUNS"
+        )
+    if (runs_dir / "manifest.json").is_file():
+        official = runs_dir / "official"
+        hint = (
+            f"pass {official} (its official-layout files) as RUNS"
+            if official.is_dir()
+            else "it was run without --official-layout; its scores are in results.jsonl "
+            "(agrivln report)"
+        )
+        raise FileNotFoundError(f"runs folder {runs_dir} is an agrivln eval run folder: {hint}")
+    if not _run_folders(runs_dir):
+        raise FileNotFoundError(
+            f"runs folder {runs_dir} holds no episode folders (expected one <scene>_<number> "
+            "folder per episode, each with predict.json)"
+        )
+
+
 def rescore_official(
     runs_dir: str | Path,
     dataset_dir: str | Path | Dataset,
@@ -373,13 +396,16 @@ def rescore_official(
         episode not in the dataset or invalid there), and warnings.
 
     Raises:
-        FileNotFoundError: when ``runs_dir`` is not a folder.
+        FileNotFoundError: when ``runs_dir`` is not a folder, holds no folders, or is one
+            level too deep (an episode folder) or an ``agrivln eval`` run folder; the
+            message names the folder to pass instead.
         agrivln.data.DatasetError: when the dataset folder is missing.
     """
     config = config or ProtocolConfig()
     runs_dir = Path(runs_dir)
     if not runs_dir.is_dir():
         raise FileNotFoundError(f"runs folder {runs_dir} does not exist or is not a folder")
+    _check_runs_level(runs_dir)
     dataset = (
         dataset_dir
         if isinstance(dataset_dir, Dataset)

@@ -180,9 +180,19 @@ def test_corrupt_entry_is_a_warning_and_a_miss(tmp_path):
     with sqlite3.connect(path) as conn:
         conn.execute("INSERT INTO responses VALUES ('bad', '{\"text\": ', 0)")
         conn.execute("INSERT INTO responses VALUES ('wrong', '{\"text\": 42}', 0)")
+        conn.execute("INSERT INTO responses VALUES ('list', '[1, 2]', 0)")
+        conn.execute("INSERT INTO responses VALUES ('empty', '{\"text\": \"  \"}', 0)")
+        conn.execute(
+            "INSERT INTO responses VALUES ('cut', "
+            '\'{"text": "part", "finish_reason": "length"}\', 0)'
+        )
+        conn.execute(
+            "INSERT INTO responses VALUES ('tokens', "
+            '\'{"text": "x", "usage": {"input_tokens": "many"}}\', 0)'
+        )
     cache = ResponseCache(path)
     assert cache.get_sync("good").text == "fine"
-    for key in ("bad", "wrong"):
+    for key in ("bad", "wrong", "list", "empty", "cut", "tokens"):
         with pytest.warns(RuntimeWarning, match="corrupt"):
             assert cache.get_sync(key) is None
     assert cache.put_sync("bad", ChatReply(text="repaired"))

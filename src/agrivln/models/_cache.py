@@ -94,6 +94,11 @@ def _reply_from_json(value: str, latency_s: float) -> ChatReply:
     text = data["text"]
     if not isinstance(text, str):
         raise ValueError("text is not a string")
+    # Never stored by put(): such an entry was not written by this cache.
+    if not text.strip():
+        raise ValueError("empty text")
+    if data.get("finish_reason") == "length":
+        raise ValueError("a truncated reply")
     u = data.get("usage") or {}
     usage = Usage(
         input_tokens=int(u.get("input_tokens", 0)),

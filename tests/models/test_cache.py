@@ -70,6 +70,20 @@ def variants():
     yield "image size cap", {"extra": {"image_max_side_px": 512}}
 
 
+def test_key_of_array_and_pil_images_covers_shape_and_pixels():
+    def key(image):
+        return cache_key(**{**BASE, "messages": [Message("user", "go", (image,))]})
+
+    flat = np.zeros((4, 6, 3), np.uint8)
+    assert key(flat) == key(flat.copy())
+    assert key(flat) != key(flat.reshape(6, 4, 3))  # same bytes, other shape
+    changed = flat.copy()
+    changed[0, 0, 0] = 1
+    assert key(flat) != key(changed)
+    assert key(Image.fromarray(flat)) != key(Image.fromarray(changed))
+    assert key(Image.fromarray(flat)) != key(flat)
+
+
 def test_key_changes_with_every_input():
     base = cache_key(**BASE)
     assert base == cache_key(**BASE)

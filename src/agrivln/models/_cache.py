@@ -66,8 +66,25 @@ def cache_key(
     for message in messages:
         put(json.dumps([message.role, message.text, len(message.images)]).encode())
         for image in message.images:
-            put(bytes(image))
+            put(_image_bytes(image))
     return h.hexdigest()
+
+
+def _image_bytes(image: object) -> bytes:
+    """The bytes of an image for the key: encoded bytes as they are; for an array or a PIL
+    image (which the encoder also takes) its shape, type and pixels, so that two different
+    pictures never share a key."""
+    if isinstance(image, (bytes, bytearray, memoryview)):
+        return bytes(image)
+    if hasattr(image, "tobytes") and hasattr(image, "shape"):  # numpy array
+        head = json.dumps(["array", list(image.shape), str(image.dtype)]).encode()
+        return head + b"\0" + image.tobytes()
+    if hasattr(image, "tobytes") and hasattr(image, "mode"):  # PIL image
+        head = json.dumps(["pil", list(image.size), image.mode]).encode()
+        return head + b"\0" + image.tobytes()
+    raise TypeError(
+        f"an image must be encoded bytes, a PIL image or an array, not {type(image).__name__}"
+    )
 
 
 def _reply_to_json(reply: ChatReply) -> str:

@@ -99,7 +99,7 @@ def test_demo_names_skipped_agents_and_how_to_enable_them(first_run) -> None:
     assert "Skipped: agrivln, vlm, sia, dillm" in output
     assert "OPENAI_API_KEY=sk-... agrivln demo" in output
     assert "agrivln demo --vlm ollama:qwen2.5vl:7b --llm ollama:qwen2.5vl:7b" in output
-    assert "OPENAI_BASE_URL=http://localhost:8000/v1 agrivln demo --vlm openai:<model>" in output
+    assert "agrivln demo --base-url http://localhost:8000/v1 --vlm openai:<model>" in output
 
 
 def test_second_run_reuses_dataset_and_resumes(first_run, demo_env) -> None:

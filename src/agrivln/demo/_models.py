@@ -168,7 +168,7 @@ def _enable_lines(reason: str) -> tuple[str, ...]:
     return (
         "OPENAI_API_KEY=sk-... agrivln demo",
         f"agrivln demo --vlm ollama:{_SUGGESTED_OLLAMA_MODEL} --llm ollama:{_SUGGESTED_OLLAMA_MODEL}",
-        "OPENAI_BASE_URL=http://localhost:8000/v1 agrivln demo --vlm openai:<model>",
+        "agrivln demo --base-url http://localhost:8000/v1 --vlm openai:<model>",
     )
 
 

@@ -224,3 +224,13 @@ def test_quantity_below_two_and_mixed_presets_are_said(tmp_path):
 def test_missing_folder_is_named(tmp_path):
     with pytest.raises(ReportError, match="no such folder"):
         load_run(tmp_path / "nowhere")
+
+
+def test_runs_with_the_same_folder_name_are_told_apart(tmp_path):
+    rows = [_row("farm_1", "farm", 2, 1, 0.5, 2, 2)]
+    first = _run(tmp_path / "gpt" / "agrivln", "agrivln", rows)
+    second = _run(tmp_path / "qwen" / "agrivln", "agrivln", rows)
+    alone = _run(tmp_path / "vlm", "vlm", rows)
+    tables = build_tables([load_run(first), load_run(second), load_run(alone)])
+    labels = [row[0].text for row in tables.get("comparison").rows]
+    assert labels == ["gpt/agrivln", "qwen/agrivln", "vlm"]

@@ -23,7 +23,7 @@ import csv
 import io
 import json
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -56,6 +56,12 @@ class Run:
     path: Path
     manifest: Mapping[str, Any]
     rows: tuple[Mapping[str, Any], ...]
+    name: str | None = None
+
+    @property
+    def label(self) -> str:
+        """The run's name in tables: the folder name, or more of its path when two match."""
+        return self.name or self.path.name
 
     @property
     def method(self) -> str:
@@ -216,7 +222,7 @@ def _label_columns() -> list[Column]:
 
 
 def _labels(run: Run) -> list[Cell]:
-    return [Cell(run.path.name), Cell(run.method_label), Cell(run.models_text)]
+    return [Cell(run.label), Cell(run.method_label), Cell(run.models_text)]
 
 
 def _grouped_table(
@@ -330,7 +336,7 @@ def _grouping_notes(runs: Sequence[Run]) -> list[str]:
                     f"{below_two} episode(s) with a subtask quantity below 2, counted only "
                     "under 'all'"
                 )
-            notes.append(f"{run.path.name} ({run.method}): " + "; ".join(parts) + ".")
+            notes.append(f"{run.label} ({run.method}): " + "; ".join(parts) + ".")
     return notes
 
 
@@ -339,7 +345,7 @@ def _preset_notes(runs: Sequence[Run]) -> list[str]:
     if len(presets) < 2:
         return [f"Protocol preset: {', '.join(presets)}."]
     per_preset = "; ".join(
-        f"{name} ({', '.join(r.path.name for r in runs if r.protocol_name == name)})"
+        f"{name} ({', '.join(r.label for r in runs if r.protocol_name == name)})"
         for name in presets
     )
     return [
@@ -348,9 +354,28 @@ def _preset_notes(runs: Sequence[Run]) -> list[str]:
     ]
 
 
+def _distinct_labels(runs: list[Run]) -> list[Run]:
+    """Runs whose folder names clash get as many trailing path parts as tell them apart."""
+    names = [run.path.name for run in runs]
+    if len(set(names)) == len(names):
+        return runs
+    parts = [run.path.resolve().parts for run in runs]
+    out = []
+    for run, mine in zip(runs, parts, strict=True):
+        if names.count(run.path.name) == 1:
+            out.append(run)
+            continue
+        others = [p for p in parts if p is not mine and p[-1] == mine[-1]]
+        depth = 1
+        while depth < len(mine) and any(p[-depth:] == mine[-depth:] for p in others):
+            depth += 1
+        out.append(replace(run, name="/".join(mine[-depth:])))
+    return out
+
+
 def build_tables(runs: Sequence[Run]) -> Tables:
     """Every table of the report for ``runs`` (see the module docstring)."""
-    runs = list(runs)
+    runs = _distinct_labels(list(runs))
     comparison = _grouped_table(
         "comparison",
         "Comparison (paper layout)",
@@ -395,7 +420,7 @@ def build_tables(runs: Sequence[Run]) -> Tables:
     notes.extend(_grouping_notes(runs))
     for run in runs:
         if run.status != "finished":
-            notes.append(f"{run.path.name}: status {run.status} (not every episode may be in).")
+            notes.append(f"{run.label}: status {run.status} (not every episode may be in).")
     if any(run.closed_loop for run in runs):
         notes.append(
             "Runs marked [closed loop] ran in the synthetic world: their SR is closed-loop "

@@ -56,6 +56,7 @@ def test_the_prompts_state_the_papers_rules() -> None:
         "turn the robot where it stands",
         "super-wide-angle",
         "0.38 m",
+        "four-legged",
         "<action>[FORWARD]</action>",
         "Subtask NO.2 changes from pending to doing",
         "keeps state of",

@@ -30,6 +30,17 @@ def test_check_reports_errors_clearly(chat_server):
     assert "401 from" in result.output and "check OPENAI_API_KEY" in result.output
 
 
+def test_check_uses_the_cache_only_when_asked(chat_server, tmp_path):
+    path = str(tmp_path / "c.sqlite")
+    base = ["models", "check", "vllm:tiny", "--base-url", chat_server.url]
+    for extra in ([], ["--cache", path, "--no-cache"], ["--cache", path], ["--cache", path]):
+        result = runner.invoke(app, [*base, *extra])
+        assert result.exit_code == 0, result.output
+    # No cache, cache refused, then one miss and one hit.
+    assert chat_server.request_count == 3
+    assert "cached: True" in result.output
+
+
 def test_prices_table():
     result = runner.invoke(app, ["models", "prices"])
     assert result.exit_code == 0, result.output

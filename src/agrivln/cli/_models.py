@@ -48,7 +48,7 @@ def check(
         None, "--cache", help="Use the response cache at PATH (off by default here)."
     ),
     no_cache: bool = typer.Option(
-        True, "--no-cache", help="Always ask the server (the default for a check)."
+        False, "--no-cache", help="Always ask the server (the default without --cache)."
     ),
     price_file: Path | None = typer.Option(
         None, "--price-file", help="JSON price table over the built-in one."
@@ -64,7 +64,7 @@ def check(
         request_timeout_s=request_timeout,
         total_timeout_s=max(request_timeout * (max_retries + 2), request_timeout),
         max_retries=max_retries,
-        use_cache=cache is not None,
+        use_cache=cache is not None and not no_cache,
         cache_path=cache,
         price_file=price_file,
     )

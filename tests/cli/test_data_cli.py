@@ -184,3 +184,17 @@ def test_rescore_bad_arguments(runner, episode_factory, tmp_path):
     runs = _runs(episode_factory)
     result = invoke(runner, "rescore", runs, "--dataset", tmp_path / "nodata")
     assert result.exit_code == 2 and "does not exist" in result.output
+
+
+def test_folder_one_level_too_high_or_empty_does_not_pass(runner, episode_factory, tmp_path):
+    episode_factory("farm_1")
+    parent = episode_factory.root.parent
+    check = invoke(runner, "data", "check", parent)
+    assert check.exit_code == 1
+    assert "holds no episode folders" in check.output
+    assert f"pass {episode_factory.root}" in check.output
+    stats = invoke(runner, "data", "stats", parent)
+    assert stats.exit_code == 1 and "nothing to describe" in stats.output
+    (tmp_path / "empty").mkdir()
+    empty = invoke(runner, "data", "check", tmp_path / "empty")
+    assert empty.exit_code == 1 and "holds no episode folders" in empty.output

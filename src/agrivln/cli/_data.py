@@ -164,6 +164,11 @@ def stats(
         dataset = load_dataset(directory, require_frames=False)
     except DatasetError as exc:
         _fail_usage(str(exc))
+    if not dataset.episodes:
+        for problem in dataset.errors:
+            typer.echo(f"error: {problem}", err=True)
+        typer.echo(f"error: no episode of {directory} could be read; nothing to describe", err=True)
+        raise typer.Exit(1)
     result = dataset_stats(dataset, bin_words=bin_words or None)
     if figures is not None:
         from agrivln.report import write_dataset_figures

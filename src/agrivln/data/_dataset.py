@@ -130,6 +130,24 @@ def _frame_source(folder: Path, frame_size: tuple[int, int]) -> FrameSource | No
     return None
 
 
+def _datasets_inside(root: Path) -> list[Path]:
+    """Sub-folders of ``root`` that hold episode folders (``root`` is one level too high)."""
+    found = []
+    for sub in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        try:
+            children = list(sub.iterdir())
+        except OSError:
+            continue
+        if any(
+            c.is_dir()
+            and parse_episode_name(c.name) is not None
+            and ((c / "info.json").exists() or (c / "label.json").exists())
+            for c in children
+        ):
+            found.append(sub)
+    return found
+
+
 def _short_list(times: Sequence[int], limit: int = 6) -> str:
     shown = ", ".join(time_label(t) for t in times[:limit])
     return shown + (f" and {len(times) - limit} more" if len(times) > limit else "")
@@ -502,17 +520,15 @@ def load_dataset(
                     )
                 )
                 dataset.skipped.append(name)
-    if not holders and not dataset.problems:
-        dataset.problems.append(
-            DatasetProblem(
-                None,
-                root,
-                None,
-                "holds no episode folders",
-                "pass the folder that holds the <scene>_<number> folders",
-                "warning",
-            )
+    if not holders and not dataset.errors:
+        # An error, not a warning: `data check` on the wrong folder must not pass.
+        inner = _datasets_inside(root)
+        fix = (
+            f"pass {inner[0]} (it holds <scene>_<number> folders)"
+            if inner
+            else "pass the folder that holds the <scene>_<number> folders"
         )
+        dataset.problems.append(DatasetProblem(None, root, None, "holds no episode folders", fix))
     if strict and dataset.errors:
         lines = "\n".join(f"  {p}" for p in dataset.errors)
         raise DatasetError(

@@ -525,12 +525,54 @@ def village(seed: int, params: SceneParams) -> SceneLayout:
     n = round(6 * params.clutter)
     prims += _clutter(rng, placer, g, n, _small_things(rng, g), _feet(prims))
     prims += _horizon_trees(rng, g, h + 3, 12, (0.2, 0.45, 0.15))
+    prims += _village_backdrop(_rng("village-backdrop", seed), h, wall_colours)
     look = _look(
         rng, (0.5, 0.45, 0.38), (0.45, 0.4, 0.33), ground_texture="checker", ground_repeat=2.0
     )
     return with_footprints(
         SceneLayout("village", seed, h, tuple(prims), tuple(marks), look, None, _AXES4, "village")
     )
+
+
+def _village_backdrop(rng: np.random.Generator, h: float, wall_colours) -> list[Prim]:
+    """Houses just outside the walkable square, facing in: whichever way the robot looks past
+    the fence or down the street, it sees a village (no effect on where it can walk)."""
+    prims: list[Prim] = []
+    for yaw in (0.0, math.pi / 2, -math.pi / 2):  # the south row, then the west and east ends
+        for t in (-9.0, -2.5, 4.0, 10.0):
+            if yaw != 0.0 and t > 6:
+                continue
+            width = float(rng.uniform(1.8, 2.6))
+            height = float(rng.uniform(1.3, 1.8))
+            depth = 2.0
+            wall = jitter(rng, wall_colours[int(rng.integers(len(wall_colours)))], 0.04)
+            roof = jitter(rng, (0.55, 0.25, 0.18), 0.05)
+            # house frame: local x along the row, local y outwards
+            ox, oy = -math.sin(yaw), -math.cos(yaw)  # outward unit vector (south first)
+            cx = t * math.cos(yaw) + ox * (h + 1.2 + depth)
+            cy = t * -math.sin(yaw) + oy * (h + 1.2 + depth)
+            prims.append(Prim("box", (cx, cy, height), (width, depth, height), wall, yaw))
+            for side in (-1, 1):
+                prims.append(
+                    Prim(
+                        "box",
+                        (cx + side * ox * 1.1, cy + side * oy * 1.1, 2 * height + 0.55),
+                        (width + 0.2, 1.25, 0.08),
+                        roof,
+                        yaw,
+                        0.0,
+                        side * 0.62,
+                    )
+                )
+            door = jitter(rng, (0.4, 0.26, 0.15), 0.04)
+            fx, fy = cx - ox * (depth + 0.02), cy - oy * (depth + 0.02)
+            prims.append(Prim("box", (fx, fy, 0.9), (0.45, 0.03, 0.9), door, yaw))
+            for wx in (-1.1, 1.1):
+                px, py = fx + wx * math.cos(yaw), fy - wx * math.sin(yaw)
+                prims.append(
+                    Prim("box", (px, py, 1.7), (0.35, 0.03, 0.3), (0.2, 0.25, 0.3, 1.0), yaw)
+                )
+    return prims
 
 
 def _recolour(marks: list[Landmark], prims: list[Prim], used: set[str], offset: int):

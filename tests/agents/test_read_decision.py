@@ -177,6 +177,12 @@ CASES = [
         (2, "pending", "doing", False),
     ),
     ('{"thought": "not at the [STOP] sign yet", "action": "[FORWARD]"}', F, None),
+    # Reasoning models: what is weighed inside <think> is never the answer.
+    ("<think>The door is far. Should I [STOP]? No, keep going", None, None),
+    ("<think>Let me think. Action: [STOP] would be prema", None, None),
+    ("Okay, [STOP] would be wrong.</think><action>[FORWARD]</action>", F, None),
+    ("The tree is close, maybe [STOP].</think>\n[LEFT ROTATE]", L, None),
+    ("<thinking>stop?</thinking>\nturn left", L, None),
     ("<action>[FORWARD] or [STOP]</action>", None, None),
     ("Options: [FORWARD], [LEFT ROTATE]. Hard to say.", None, None),
     ("<action>do not stop</action>", None, None),

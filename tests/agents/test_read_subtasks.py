@@ -22,6 +22,9 @@ CASES = [
     (f"<subtask_list>```json\n{GOOD}\n```</subtask_list>", 2),  # fence inside the tag
     (f"Here is the list:\n```json\n{GOOD}\n```\nLet me know!", 2),  # fence, no tag
     (f"<subtask_list>{TRAILING}</subtask_list>", 2),  # trailing comma
+    (f"<think>First draft: {GOOD}</think>\n<subtask_list>{GOOD}</subtask_list>", 2),
+    (f"<think>A draft: {GOOD} but maybe three parts", None),  # cut inside the reasoning
+    (f"draft {GOOD[:30]}</think>\n<subtask_list>{GOOD}</subtask_list>", 2),  # no <think>
     (f"<subtask_list>{SQUOTE}</subtask_list>", 2),  # single quotes
     (f"Sure. {GOOD} That is all.", 2),  # prose around, no tag
     (f'<subtask_list>{{"subtask_list": {GOOD}}}</subtask_list>', 2),  # wrapped in an object
@@ -157,6 +160,8 @@ PLAIN = [
         0,
     ),
     ("x" * 5000, 0),
+    ("<think>Maybe:\n1. Walk\n2. Stop", 0),  # cut inside the reasoning: a draft, not the answer
+    ("1. Walk</think>\n1. Walk along the row\n2. Turn left\n3. Stop", 3),
     ("1. Walk along the row\n2. " + "a" * 300, 1),
     # Lists of objects, with the keys models pick.
     ('[{"step": 1, "description": "Walk along the row"}, {"step": 2, "description": "Stop"}]', 2),

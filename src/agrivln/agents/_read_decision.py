@@ -8,7 +8,9 @@ The expected answer is the paper's::
 Models deviate from it in every possible way; :func:`read_decision` takes what it can and
 never raises. The rules, in order:
 
-1. ``<think>...</think>`` blocks (reasoning models) are removed first.
+1. ``<think>...</think>`` blocks (reasoning models) are removed first; so is reasoning whose
+   opening tag is missing (before a lone ``</think>``) or whose closing tag is missing (after
+   a lone ``<think>``: the reply was cut while the model was still weighing options).
 2. The thought is the text of the first ``<thought>`` tag; a missing ``</thought>`` ends at the
    next ``<action>`` or ``<state>`` tag (or the end of the reply). Words inside the thought never
    decide the action: the tag beats the thought.
@@ -35,6 +37,7 @@ import re
 from dataclasses import dataclass
 
 from agrivln.actions import Action, parse_action
+from agrivln.agents._reasoning import strip_reasoning
 from agrivln.agents._subtasks import StateChange
 
 __all__ = ["ReadDecision", "read_decision", "read_state_changes"]
@@ -42,7 +45,6 @@ __all__ = ["ReadDecision", "read_decision", "read_state_changes"]
 MAX_READ_CHARS = 200_000
 """Replies are cut to this length before reading (a runaway model must not stall a run)."""
 
-_THINK = re.compile(r"<think(?:ing)?>.*?</think(?:ing)?>", re.S | re.I)
 _OPEN_TAG = re.compile(r"<\s*(thought|action|state)\s*>", re.I)
 _BRACKETED = re.compile(r"\[\s*([A-Za-z][A-Za-z _\-]{0,30}?)\s*\]")
 _ACTION_LINE = re.compile(r"(?im)^\W*(?:final\s+)?action\s*[:=\-]\s*(.{1,60})$")
@@ -178,7 +180,9 @@ def read_decision(text: str | None, *, with_states: bool = True) -> ReadDecision
     if len(raw) > MAX_READ_CHARS:
         notes.append(f"reply of {len(raw)} characters cut to {MAX_READ_CHARS}")
         raw = raw[:MAX_READ_CHARS]
-    body = _THINK.sub(" ", raw)
+    body, reasoning_note = strip_reasoning(raw)
+    if reasoning_note:
+        notes.append(reasoning_note)
 
     thought_spans = _tag_spans(body, "thought", ("action", "state"))[:1]
     if not thought_spans:
@@ -237,8 +241,8 @@ def read_decision(text: str | None, *, with_states: bool = True) -> ReadDecision
                 if candidate is not None:
                     action, source = candidate, "line"
                     break
-        if action is None and not thought_spans and len(raw.strip()) < _SHORT_REPLY_CHARS:
-            action = parse_action(raw)
+        if action is None and not thought_spans and len(body.strip()) < _SHORT_REPLY_CHARS:
+            action = parse_action(body)
             source = "whole" if action is not None else "none"
         if action is not None and not action_spans:
             notes.append(f"no action tag; {action.value} read from the text ({source})")

@@ -22,11 +22,11 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+from agrivln.agents._reasoning import strip_reasoning
 from agrivln.agents._subtasks import Subtask
 
 __all__ = ["ReadSubtasks", "read_plain_list", "read_subtask_list", "wording_warnings"]
 
-_THINK = re.compile(r"<think(?:ing)?>.*?</think(?:ing)?>", re.S | re.I)
 _THOUGHT = re.compile(
     r"<\s*thought\s*>(.*?)(?:<\s*/\s*thought\s*>|<\s*subtask_list\s*>|$)", re.S | re.I
 )
@@ -292,7 +292,7 @@ def read_subtask_list(text: str | None) -> ReadSubtasks:
     raw = (text or "")[:_MAX_READ_CHARS]
     if not raw.strip():
         return ReadSubtasks((), problem="the reply was empty")
-    body = _THINK.sub(" ", raw)
+    body, _ = strip_reasoning(raw)
     m = _THOUGHT.search(body)
     thought = m.group(1).strip() if m else ""
     warnings: list[str] = []
@@ -362,7 +362,7 @@ def read_plain_list(text: str | None) -> list[str]:
     an HTML page's head). An HTML page gives no item, nor does a line that is one run of 40 or
     more characters without a space.
     """
-    raw = _THINK.sub(" ", (text or "")[:_MAX_READ_CHARS])
+    raw, _ = strip_reasoning((text or "")[:_MAX_READ_CHARS])
     if _HTML_PAGE.search(raw):
         return []  # a proxy's or server's error page, not a list
     # Markup is never a sub-instruction: drop thoughts, HTML heads and scripts, then the tags.

@@ -22,9 +22,6 @@ CASES = [
     (f"<subtask_list>```json\n{GOOD}\n```</subtask_list>", 2),  # fence inside the tag
     (f"Here is the list:\n```json\n{GOOD}\n```\nLet me know!", 2),  # fence, no tag
     (f"<subtask_list>{TRAILING}</subtask_list>", 2),  # trailing comma
-    (f"<think>First draft: {GOOD}</think>\n<subtask_list>{GOOD}</subtask_list>", 2),
-    (f"<think>A draft: {GOOD} but maybe three parts", None),  # cut inside the reasoning
-    (f"draft {GOOD[:30]}</think>\n<subtask_list>{GOOD}</subtask_list>", 2),  # no <think>
     (f"<subtask_list>{SQUOTE}</subtask_list>", 2),  # single quotes
     (f"Sure. {GOOD} That is all.", 2),  # prose around, no tag
     (f'<subtask_list>{{"subtask_list": {GOOD}}}</subtask_list>', 2),  # wrapped in an object
@@ -70,6 +67,10 @@ CASES = [
     ("I cannot help with that.", None),
     ("<subtask_list>[[[[</subtask_list>", None),
     ('<subtask_list>[{"step": 1, "subtask": , }}]]</subtask_list>', None),
+    # Reasoning models: drafts inside <think> are not the answer.
+    (f"<think>First draft: {GOOD}</think>\n<subtask_list>{GOOD}</subtask_list>", 2),
+    (f"<think>A draft: {GOOD} but maybe three parts", None),  # cut inside the reasoning
+    (f"draft {GOOD[:30]}</think>\n<subtask_list>{GOOD}</subtask_list>", 2),  # no <think>
 ]
 
 

@@ -321,6 +321,7 @@ def test_empty_reply_errors_from_the_backend_count_as_empty_replies() -> None:
     agent = make_agent("vlm", vlm=ScriptedModel(fail))
     (d,) = run(agent, 1)
     assert d.action is None and d.extra["finish_reason"] == "empty"
+    assert d.usage.calls == 1 and d.usage.cost_usd is None  # asked, cost not known
 
 
 def test_fresh_agents_share_one_model_concurrently() -> None:

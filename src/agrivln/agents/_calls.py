@@ -19,4 +19,7 @@ async def ask(model: ChatModel, messages: list[Message], config: GenerationConfi
     try:
         return await model.chat(messages, config=config)
     except _EMPTY:
-        return ChatReply(text="", finish_reason="empty", usage=Usage(calls=1), model=model.name)
+        # The server was asked (and may have billed the prompt) but said nothing about tokens:
+        # the cost of this call is unknown, not zero.
+        usage = Usage(calls=1, cost_usd=None)
+        return ChatReply(text="", finish_reason="empty", usage=usage, model=model.name)

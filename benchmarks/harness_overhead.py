@@ -72,6 +72,9 @@ async def main(n: int, concurrency: int, trace: bool) -> None:
         wall = time.perf_counter() - t0
         cpu = time.process_time() - cpu0
         sampler.cancel()
+        # The last sample is taken at the end (the sampler wakes every 0.5 s only).
+        traced = tracemalloc.get_traced_memory()[0] / 2**20 if trace else float("nan")
+        samples.append((summary.finished, _rss_mib(), traced))
         if trace:
             tracemalloc.stop()
     steps = summary.decision_calls
@@ -81,8 +84,10 @@ async def main(n: int, concurrency: int, trace: bool) -> None:
         f"(wall; cpu {cpu / steps * 1000:.3f} ms; tracemalloc {'on' if trace else 'off'})"
     )
     print("memory over the run (episodes done, RSS MiB, traced Python MiB):")
-    for done, rss, traced in samples[:: max(1, len(samples) // 8)] + samples[-1:]:
-        print(f"  {done:5d}  {rss:7.1f}  {traced:6.2f}")
+    shown = samples[:-1][:: max(1, (len(samples) - 1) // 8)] + samples[-1:]
+    for done, rss, traced in shown:
+        traced_text = f"{traced:6.2f}" if trace else "     -"
+        print(f"  {done:5d}  {rss:7.1f}  {traced_text}")
 
 
 if __name__ == "__main__":

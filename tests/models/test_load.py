@@ -257,5 +257,7 @@ def test_openai_prices_apply_at_the_official_api_only(monkeypatch):
     }
     hosted = load_model("openai:gpt-4.1-mini", ModelSettings(api_key="k", use_cache=False))
     assert hosted._reply(data, 0.1, 1).usage.cost_usd == pytest.approx(7.2e-4)
+    no_usage = {"choices": data["choices"]}
+    assert hosted._reply(no_usage, 0.1, 1).usage.cost_usd is None  # tokens unknown: cost too
     local = ModelSettings(api_key="k", use_cache=False, base_url="http://127.0.0.1:9/v1")
     assert load_model("openai:gpt-4.1-mini", local)._reply(data, 0.1, 1).usage.cost_usd is None

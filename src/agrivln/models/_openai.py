@@ -275,7 +275,8 @@ class OpenAICompatModel:
         finish = choice.get("finish_reason")
         if not text.strip() and finish != "length":
             raise _TransientFault("the reply text is empty", empty=True)
-        u = data.get("usage") or {}
+        reported = data.get("usage")
+        u = reported if isinstance(reported, dict) else {}
         inp = int(u.get("prompt_tokens") or 0)
         out = int(u.get("completion_tokens") or 0)
         cached = int(((u.get("prompt_tokens_details") or {}).get("cached_tokens")) or 0)
@@ -288,9 +289,12 @@ class OpenAICompatModel:
             calls=1,
             cache_hits=0,
             latency_s=latency_s,
+            # No usage in the reply: the tokens, hence the cost, are unknown (not zero).
             cost_usd=self.prices.cost_usd(
                 self.kind, self.model, inp, out, cached, official=self._official
-            ),
+            )
+            if u
+            else None,
         )
         return ChatReply(
             text=text,

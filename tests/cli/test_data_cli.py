@@ -198,3 +198,15 @@ def test_folder_one_level_too_high_or_empty_does_not_pass(runner, episode_factor
     (tmp_path / "empty").mkdir()
     empty = invoke(runner, "data", "check", tmp_path / "empty")
     assert empty.exit_code == 1 and "holds no episode folders" in empty.output
+
+
+def test_messages_with_brackets_are_printed_whole(runner, episode_factory, tmp_path):
+    # rich markup would swallow "[start, end]" or "[wait]" (lowercase bracketed words).
+    folder = episode_factory("farm_2")
+    (folder / "label.json").write_text('[{"action": "[STOP]", "time_range": ["0", "1"]}]')
+    check = invoke(runner, "data", "check", episode_factory.root)
+    assert "not [start, end] in seconds" in check.output
+    runs = _runs(episode_factory)
+    (runs / "garden_2" / "predict.json").write_text('[{"time": "0\'0", "action": "[wait]"}]')
+    rescore = invoke(runner, "rescore", runs, "--dataset", episode_factory.root)
+    assert "has action '[wait]'" in rescore.output

@@ -26,7 +26,8 @@ _PROTOCOL_HELP = (
 def _console():
     from rich.console import Console
 
-    return Console(highlight=False, soft_wrap=True)
+    # No markup: messages hold brackets ("[start, end]", "[FORWARD]") that rich would eat.
+    return Console(highlight=False, soft_wrap=True, markup=False)
 
 
 def _config(name: str):
@@ -54,6 +55,8 @@ def check(
     Every frame the decision loop needs is decoded. Warnings (a missing 'length', a scene
     outside A2A's six) are printed but do not fail the check.
     """
+    from rich.markup import escape
+
     from agrivln.data import DatasetError, check_dataset
 
     config = _config(protocol)
@@ -67,7 +70,7 @@ def check(
         console = _console()
         for problem in dataset.problems:
             style = "red" if problem.is_error else "yellow"
-            console.print(f"[{style}]{problem.severity}[/]: {problem}", markup=True)
+            console.print(f"[{style}]{problem.severity}[/]: {escape(str(problem))}", markup=True)
         n_err, n_warn = len(dataset.errors), len(dataset.warnings)
         console.print(
             f"{len(dataset.episodes)} episode(s) loaded, {len(dataset.skipped)} skipped; "

@@ -127,13 +127,11 @@ class CheckReport:
 
 
 def _jpeg() -> bytes:
-    import io
+    import numpy as np
 
-    from PIL import Image
+    from agrivln.models import encode_image_jpeg
 
-    buf = io.BytesIO()
-    Image.new("RGB", (32, 18), (90, 140, 60)).save(buf, format="JPEG")
-    return buf.getvalue()
+    return encode_image_jpeg(np.full((18, 32, 3), (90, 140, 60), np.uint8), 32)
 
 
 async def _run_case(

@@ -304,6 +304,7 @@ def test_unreadable_image_found_only_by_check(episode_factory):
     problem = _only_error(check_dataset(episode_factory.root), "farm_1")
     assert problem.location == "frame 3'4"
     assert str(problem).startswith("frame_3'4.jpg of farm_1: cannot be decoded as an image")
+    assert "cannot identify image file)" in str(problem) and "BytesIO" not in str(problem)
 
 
 def test_dataset_errors(episode_factory, tmp_path: Path):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import re
 import threading
 from collections import OrderedDict
 from pathlib import Path
@@ -71,7 +72,9 @@ def decode_check(data: bytes) -> str | None:
         with Image.open(io.BytesIO(data)) as image:
             image.load()
     except Exception as exc:  # PIL raises many kinds for a broken file
-        return f"{type(exc).__name__}: {exc}"
+        # PIL names the in-memory buffer ("<_io.BytesIO object at 0x...>"): leave it out.
+        text = re.sub(r"\s*<_io\.BytesIO object at 0x[0-9a-fA-F]+>", "", str(exc))
+        return f"{type(exc).__name__}: {text}"
     return None
 
 

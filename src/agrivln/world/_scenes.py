@@ -292,6 +292,35 @@ def _mountain_height(seed: int) -> Callable[[float, float], float]:
     return height
 
 
+def _terrace_facings(seed: int, h: float, g: Callable[[float, float], float]) -> list[Prim]:
+    """Dry-stone facings lying on each terrace riser of :func:`_mountain_height`: flat strips on
+    the slope itself (the robot walks over them as over the terrain), so the terraces read as
+    grey steps across the green slope."""
+    rng = _rng("mountain-terrain", seed)  # the same draws as _mountain_height
+    step_m, width_m = float(rng.uniform(0.35, 0.55)), float(rng.uniform(3.0, 4.5))
+    float(rng.uniform(0.15, 0.35))
+    ph = float(rng.uniform(0, 6.28))
+    colours = _rng("mountain-stone", seed)
+    run_m = 0.2 * width_m
+    half_slope = math.hypot(run_m, step_m) / 2
+    roll = math.atan2(step_m, run_m)
+    prims: list[Prim] = []
+    reach = h + 5.0
+    k_lo = math.floor((-reach + 20.0) / width_m) - 1
+    k_hi = math.ceil((reach + 20.0) / width_m) + 1
+    for k in range(k_lo, k_hi + 1):
+        for x in np.arange(-reach, reach, 1.6):
+            x = float(x)
+            y = (k + 0.9 - 0.15 * math.sin(0.25 * x + ph)) * width_m - 20.0
+            if abs(y) > reach:
+                continue
+            yaw = math.atan(-0.15 * 0.25 * width_m * math.cos(0.25 * x + ph))
+            z = g(x, y) + 0.03
+            stone = jitter(colours, (0.56, 0.5, 0.42), 0.08)
+            prims.append(Prim("box", (x, y, z), (0.82, half_slope, 0.02), stone, yaw, 0.0, roll))
+    return prims
+
+
 def mountain(seed: int, params: SceneParams) -> SceneLayout:
     """A terraced slope (a height field) with rocks, shrubs, landmarks and far peaks."""
     rng, h = _rng("mountain", seed), params.half_size_m
@@ -340,6 +369,7 @@ def mountain(seed: int, params: SceneParams) -> SceneLayout:
                 (0.95, 0.95, 0.97, 1.0),
             )
         )
+    prims += _terrace_facings(seed, h, g)
     terrain = Terrain(h + 6.0, g, 96)
     look = _look(
         rng,

@@ -312,6 +312,8 @@ def test_selection_and_timeout_errors_say_why(tmp_path):
     )
     timeout = _eval([*base, "--request-timeout", "0"])
     assert timeout.exit_code == 2 and "--request-timeout must be a positive" in timeout.output
+    cache = _eval([*base, "--no-cache", "--cache", str(tmp_path / "c.db")])
+    assert cache.exit_code == 2 and "contradict" in cache.output
 
 
 def test_ctrl_c_before_the_runner_starts_exits_130(tmp_path, monkeypatch):

@@ -177,6 +177,14 @@ CASES = [
         (2, "pending", "doing", False),
     ),
     ('{"thought": "not at the [STOP] sign yet", "action": "[FORWARD]"}', F, None),
+    ("**Action**: turn left\nbecause the shed is on the left side of the robot now.", L, None),
+    ("Next action - rotate right. The fence is to the right of the robot and far away.", R, None),
+    (
+        "Thought: the row continues.\nAction: move forward\nState: Subtask NO.1 keeps state of doing",
+        F,
+        (1, None, "doing", True),
+    ),
+    ("Action: it is hard to say whether to go forward or to stop here, honestly.", None, None),
     # Reasoning models: what is weighed inside <think> is never the answer.
     ("<think>The door is far. Should I [STOP]? No, keep going", None, None),
     ("<think>Let me think. Action: [STOP] would be prema", None, None),

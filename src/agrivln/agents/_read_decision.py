@@ -47,7 +47,11 @@ MAX_READ_CHARS = 200_000
 
 _OPEN_TAG = re.compile(r"<\s*(thought|action|state)\s*>", re.I)
 _BRACKETED = re.compile(r"\[\s*([A-Za-z][A-Za-z _\-]{0,30}?)\s*\]")
-_ACTION_LINE = re.compile(r"(?im)^\W*(?:final\s+)?action\s*[:=\-]\s*(.{1,60})$")
+# "Action: turn left", "**Action**: [STOP]", "Next action - rotate right. Because ..."
+_ACTION_LINE = re.compile(
+    r"(?im)^\W*(?:(?:final|next|chosen)\s+)?action[\s*_]*[:=\-]\s*([^\n]{1,200})$"
+)
+_SENTENCE_CUT = re.compile(r"[.;!?](?:\s|$)")
 _JSON_ACTION = re.compile(r"""["']action["']\s*:\s*["']([^"'\n]{1,40})["']""", re.I)
 _SHORT_REPLY_CHARS = 60
 _ACTION_ALIASES = ("answer", "decision", "next_action", "final_action", "act")
@@ -237,7 +241,9 @@ def read_decision(text: str | None, *, with_states: bool = True) -> ReadDecision
                 )
         if action is None:
             for m in _ACTION_LINE.finditer(rest):
-                candidate = parse_action(m.group(1))
+                # The first sentence of the line, at most 60 characters, names the action.
+                first = _SENTENCE_CUT.split(m.group(1), maxsplit=1)[0]
+                candidate = parse_action(first) if len(first) <= 60 else None
                 if candidate is not None:
                     action, source = candidate, "line"
                     break

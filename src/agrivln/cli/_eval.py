@@ -58,6 +58,9 @@ def eval_command(
     from agrivln.evaluation._command import EvalOptions, EvalSetupError, run_eval
     from agrivln.models import ModelConfigError
 
+    if no_cache and cache is not None:
+        typer.echo("error: --no-cache and --cache PATH contradict each other: drop one", err=True)
+        raise typer.Exit(2)
     options = EvalOptions(
         dataset=dataset,
         method=method,

@@ -242,8 +242,6 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     log = log or sys.stderr
     if options.concurrency < 1:
         raise EvalSetupError(f"--concurrency must be at least 1 (got {options.concurrency})")
-    if not options.use_cache and options.cache_path is not None:
-        raise EvalSetupError("--no-cache and --cache PATH contradict each other: drop one of them")
     if options.request_timeout_s is not None and not options.request_timeout_s > 0:
         raise EvalSetupError(
             f"--request-timeout must be a positive number of seconds (got "

@@ -83,3 +83,12 @@ def test_labels_round_trip_and_unknown_labels_say_what_is_known() -> None:
     assert json.dumps(F) == '"[FORWARD]"'
     with pytest.raises(ValueError, match=r"expected one of \[FORWARD\]"):
         Action.from_label("FORWARD")
+
+
+def test_long_texts_are_read_in_linear_time() -> None:
+    import time
+
+    start = time.perf_counter()
+    assert parse_action("go forward " * 20_000) is Action.FORWARD
+    assert parse_action("do not stop " * 20_000) is None
+    assert time.perf_counter() - start < 2.0

@@ -137,7 +137,9 @@ def parse_action(text: str | None) -> Action | None:
         needle = f" {phrase} "
         if needle in rest:
             if any(
-                _NEGATED.search(rest[: m.start() + 1]) for m in re.finditer(re.escape(needle), rest)
+                # Only the few words right before the phrase matter (and keep this linear).
+                _NEGATED.search(rest[max(0, m.start() - 24) : m.start() + 1])
+                for m in re.finditer(re.escape(needle), rest)
             ):
                 return None  # "do not stop", "don't move forward": no action can be read
             found.add(action)

@@ -266,6 +266,24 @@ def test_a_100_kb_reply_is_read_quickly() -> None:
     assert time.perf_counter() - t0 < 2.0
 
 
+@pytest.mark.parametrize(
+    "reply",
+    [
+        "<action>" * 20_000,  # thousands of unclosed tags (was quadratic: 5 s)
+        "<action>[FORWARD]</action>" + "<state>" * 20_000,
+        "<action>[FORWARD]</action>" + "Subtask NO.1 keeps state of doing. " * 5000,  # was 1.3 s
+    ],
+    ids=["unclosed actions", "unclosed states", "repeated states"],
+)
+def test_runaway_replies_are_read_in_linear_time(reply: str) -> None:
+    import time
+
+    t0 = time.perf_counter()
+    read = read_decision(reply)
+    assert time.perf_counter() - t0 < 0.8
+    assert len(read.changes) <= 64
+
+
 def test_read_state_changes_in_plain_text() -> None:
     text = "First subtask 1 changes from doing to done, then Subtask NO.2 keeps state of pending."
     assert read_state_changes(text) == (

@@ -33,6 +33,7 @@ never raises. The rules, in order:
 
 from __future__ import annotations
 
+import itertools
 import re
 from dataclasses import dataclass
 
@@ -42,6 +43,8 @@ from agrivln.agents._subtasks import StateChange
 
 __all__ = ["ReadDecision", "read_decision", "read_state_changes"]
 
+MAX_PROPOSALS = 64
+"""State proposals read from one reply at most (a runaway reply repeats them thousands of times)."""
 MAX_READ_CHARS = 200_000
 """Replies are cut to this length before reading (a runaway model must not stall a run)."""
 
@@ -106,12 +109,21 @@ def _tag_spans(text: str, name: str, stop_names: tuple[str, ...]) -> list[tuple[
     close_re = re.compile(rf"<\s*/\s*{name}\s*>", re.I)
     stop_re = re.compile(r"<\s*/?\s*(?:" + "|".join(stop_names) + r")\s*>", re.I)
     pos = 0
+    # The next closing and stopping tags are searched again only when passed (linear time
+    # even for thousands of unclosed tags).
+    close: re.Match[str] | None = None
+    stop: re.Match[str] | None = None
+    no_close = no_stop = False
     while True:
         m = open_re.search(text, pos)
         if m is None:
             return spans
-        close = close_re.search(text, m.end())
-        stop = stop_re.search(text, m.end())
+        if not no_close and (close is None or close.start() < m.end()):
+            close = close_re.search(text, m.end())
+            no_close = close is None
+        if not no_stop and (stop is None or stop.start() < m.end()):
+            stop = stop_re.search(text, m.end())
+            no_stop = stop is None
         if close is not None and (stop is None or close.start() <= stop.start()):
             spans.append((m.start(), close.end(), text[m.end() : close.start()]))
             pos = close.end()
@@ -134,7 +146,10 @@ def _normalise_states(text: str) -> str:
 
 
 def read_state_changes(text: str) -> tuple[StateChange, ...]:
-    """Every state proposal in ``text``, in order (``Subtask NO.2 changes from pending to doing``)."""
+    """Every state proposal in ``text``, in order (``Subtask NO.2 changes from pending to doing``).
+
+    At most :data:`MAX_PROPOSALS` are read (only the first legal change is ever applied).
+    """
     low = _normalise_states(text)
     found: list[tuple[int, StateChange]] = []
     taken: list[tuple[int, int]] = []
@@ -142,20 +157,20 @@ def read_state_changes(text: str) -> tuple[StateChange, ...]:
     def free(m: re.Match[str]) -> bool:
         return all(m.end() <= a or m.start() >= b for a, b in taken)
 
-    for m in _CHANGE.finditer(low):
+    for m in itertools.islice(_CHANGE.finditer(low), MAX_PROPOSALS):
         k, old, new = int(m.group(1)), m.group(2), m.group(3)
         found.append((m.start(), StateChange(k, new, old)))  # type: ignore[arg-type]
         taken.append(m.span())
-    for m in _CHANGE_BARE.finditer(low):
+    for m in itertools.islice(_CHANGE_BARE.finditer(low), MAX_PROPOSALS):
         if free(m):
             found.append((m.start(), StateChange(int(m.group(1)), m.group(3), m.group(2))))  # type: ignore[arg-type]
             taken.append(m.span())
-    for m in _KEEP.finditer(low):
+    for m in itertools.islice(_KEEP.finditer(low), MAX_PROPOSALS):
         if free(m):
             found.append((m.start(), StateChange(int(m.group(1)), m.group(2), keep=True)))  # type: ignore[arg-type]
             taken.append(m.span())
     found.sort(key=lambda item: item[0])
-    return tuple(change for _, change in found)
+    return tuple(change for _, change in found[:MAX_PROPOSALS])
 
 
 def _outside(text: str, spans: list[tuple[int, int, str]]) -> str:

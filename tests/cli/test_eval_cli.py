@@ -338,3 +338,32 @@ def test_ctrl_c_before_the_runner_starts_exits_130(tmp_path, monkeypatch):
     late = CliRunner().invoke(app, ["eval", *base, "--out", str(tmp_path / "b")])
     assert late.exit_code == 130 and "interrupted" in late.output
     assert json.loads((tmp_path / "b" / "manifest.json").read_text())["status"] == "interrupted"
+
+
+def test_official_layout_added_on_resume_matches_a_fresh_one(tmp_path, chat_server, env):
+    # Episodes finished without --official-layout get their files from their records when
+    # the run is resumed with it: the same files a run with the flag from the start writes.
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    chat_server.responder = responder
+    late, fresh = tmp_path / "late", tmp_path / "fresh"
+    assert _eval(_base(root, late, chat_server, "--limit", "3")).exit_code == 0
+    assert not (late / "official").exists()
+    chat_server.reset()
+    chat_server.responder = responder
+    assert _eval(_base(root, late, chat_server, "--official-layout")).exit_code == 0
+    assert _eval(_base(root, fresh, chat_server, "--official-layout")).exit_code == 0
+    ids = sorted(p.name for p in root.iterdir())
+    assert sorted(p.name for p in (late / "official").iterdir()) == ids
+    for episode_id in ids:
+        for name in ("predict.json", "log.json", "STL.json"):
+            got = json.loads((late / "official" / episode_id / name).read_text())
+            want = json.loads((fresh / "official" / episode_id / name).read_text())
+            assert got == want, (episode_id, name)
+    rescored = rescore_official(late / "official", root)
+    rows = {
+        r["episode"]: r for r in map(json.loads, (late / "results.jsonl").read_text().splitlines())
+    }
+    assert not rescored.problems and len(rescored.scored) == 5
+    for item in rescored.scored:
+        for key, value in item.score.to_record().items():
+            assert rows[item.episode][key] == value, (item.episode, key)

@@ -71,3 +71,43 @@ def test_camera_fov_is_120_degrees_horizontally():
     assert 2 * math.degrees(
         math.atan(math.tan(math.radians(fovy / 2)) * 640 / 360)
     ) == pytest.approx(120)
+
+
+def test_the_built_camera_has_the_documented_field_of_view():
+    from agrivln.world import DEFAULT_CONSTANTS
+    from agrivln.world._render import build_model
+
+    model = build_model(build_layout("farm", 1), size=(640, 360))
+    assert float(model.cam_fovy[0]) == pytest.approx(DEFAULT_CONSTANTS.fovy_deg(640, 360), abs=0.01)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_scene_features_are_built_to_be_seen_from_the_camera(seed):
+    """What makes each kind recognisable from 0.38 m: the farm's crop rows and greenhouse
+    benches stay under the camera, the garden's beds are densely planted, the village has houses
+    beyond its walkable square, the mountain's terraces carry stone facings."""
+    from agrivln.world import DEFAULT_CONSTANTS
+
+    eye = DEFAULT_CONSTANTS.camera_height_m
+    farm = build_layout("farm", seed)
+    plants = [p for p in farm.prims if p.kind == "ellipsoid" and p.solid and p.size[0] < 0.3]
+    assert len(plants) > 100  # single plants at a regular spacing on the near rows
+    assert max(p.pos[2] + p.size[2] for p in plants) < eye
+    ridges = [p for p in farm.prims if p.kind == "ellipsoid" and p.size[0] > 5]
+    assert len(ridges) >= 10 and max(p.pos[2] + p.size[2] for p in ridges) < eye
+
+    greenhouse = build_layout("greenhouse", seed)
+    benches = [p for p in greenhouse.prims if p.kind == "box" and p.solid and p.size[0] == 3.2]
+    assert len(benches) == 6 and all(p.pos[2] + p.size[2] < eye for p in benches)
+    assert all(min(p.rgba[:3]) > 0.6 for p in benches)  # light, so they do not read as holes
+
+    garden = build_layout("garden", seed)
+    assert sum(1 for p in garden.prims if p.kind == "sphere") >= 4 * 36
+
+    village = build_layout("village", seed)
+    outside = [p for p in village.prims if p.kind == "box" and max(map(abs, p.pos[:2])) > 14.5]
+    assert len(outside) >= 10 * 4 and not any(p.solid for p in outside)
+
+    mountain = build_layout("mountain", seed)
+    facings = [p for p in mountain.prims if p.kind == "box" and p.roll_rad > 0.2]
+    assert len(facings) > 100

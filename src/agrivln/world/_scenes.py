@@ -63,7 +63,7 @@ def farm(seed: int, params: SceneParams) -> SceneLayout:
                     prims.append(
                         Prim(
                             "ellipsoid",
-                            (float(x), y, 0.17),
+                            (float(x), y, 0.15),
                             (r, r, r * 0.9),
                             jitter(rng, shade, 0.04),
                             solid=True,

@@ -409,6 +409,39 @@ def test_check_agent_catches_a_broken_agent() -> None:
         check_agent(lambda llm, vlm: Forgetful(vlm))
 
 
+def test_check_agent_catches_agents_that_do_not_ignore_or_record_illegal_changes() -> None:
+    from agrivln.agents import read_decision
+
+    class Listless:
+        """Asks the VLM, keeps three states; advances legally every step, or never."""
+
+        def __init__(self, vlm, advance: bool):
+            self.vlm, self.advance = vlm, advance
+
+        async def start(self, instruction: str) -> None:
+            self.states = ["pending"] * 3
+
+        async def act(self, observation):
+            from agrivln.models import Message
+
+            reply = await self.vlm.chat([Message("user", "next?", (observation.image_jpeg,))])
+            if self.advance and "done" not in self.states[-1:]:
+                k = next(i for i, st in enumerate(self.states) if st != "done")
+                self.states[k] = "doing" if self.states[k] == "pending" else "done"
+            return Decision(
+                action=read_decision(reply.text).action,
+                subtask_states=tuple(self.states),
+                raw_text=reply.text,
+            )
+
+    # Moves a subtask (by a legal step) when the model proposed only an illegal change.
+    with pytest.raises(AgentCheckError, match="illegal proposal changed the states"):
+        check_agent(lambda llm, vlm: Listless(vlm, advance=True))
+    # Ignores it, but says nothing about it.
+    with pytest.raises(AgentCheckError, match=r"not recorded in Decision\.notes"):
+        check_agent(lambda llm, vlm: Listless(vlm, advance=False))
+
+
 def test_options_given_as_text_take_their_types() -> None:
     opts = AgentOptions.from_value(
         {"stop_guard": "true", "max_tokens": "64", "temperature": "none"}

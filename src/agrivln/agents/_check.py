@@ -4,7 +4,8 @@ The check runs an agent on scripted models that send it a battery of bad replies
 decomposition and for every step, and asserts that the agent never raises, always returns a
 :class:`Decision` with a known action or none, records the raw text of the reply it was given,
 keeps a consistent number of subtask states, never breaks the state rules
-(:func:`check_state_sequence`), and gives a JSON-ready ``episode_record()`` and
+(:func:`check_state_sequence`), ignores and records (in ``Decision.notes``) a proposal that
+is illegal, and gives a JSON-ready ``episode_record()`` and
 ``prompt_hashes``.
 """
 
@@ -112,6 +113,12 @@ DECISION_BATTERY: tuple[tuple[str, str], ...] = (
 )
 """(name, reply) pairs sent as step replies, in this order, in every episode."""
 
+ILLEGAL_ONLY = frozenset(
+    {"stop at first step", "illegal skip", "pending to done", "backwards", "no such subtask"}
+)
+"""Battery replies whose only state proposal is illegal whatever the states are: an agent
+with a subtask list must keep its states and say so in ``Decision.notes``."""
+
 
 class AgentCheckError(AssertionError):
     """An agent broke a rule of :func:`check_agent`; the message names the case."""
@@ -190,6 +197,17 @@ async def _run_case(
         ):
             raise AgentCheckError(f"{case}: subtask states changed shape: {states!r}")
         if states is not None:
+            if name in ILLEGAL_ONLY and len(vlm.calls) > calls_before:
+                # Only an illegal change was proposed: it is ignored, and recorded.
+                if tuple(states) != history[-1]:
+                    raise AgentCheckError(
+                        f"{case}: an illegal proposal changed the states "
+                        f"{history[-1]} -> {tuple(states)} (it must be ignored)"
+                    )
+                if not decision.notes:
+                    raise AgentCheckError(
+                        f"{case}: the illegal proposal was not recorded in Decision.notes"
+                    )
             history.append(tuple(states))
             problem = check_state_sequence(history)
             if problem:

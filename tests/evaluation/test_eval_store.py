@@ -97,8 +97,26 @@ def test_mismatch_refused_with_fields_named_then_forced(finished_run, change, fi
     assert any(d.startswith(field) for d in info.value.differences)
     assert field in str(info.value) and "--force" in str(info.value)
     report = RunStore(run).open(new, force=True)
-    assert report.overrides and len(report.finished) == 5
-    assert json.loads((run / "manifest.json").read_text())["overrides"]
+    overrides = json.loads((run / "manifest.json").read_text())["overrides"]
+    assert report.overrides and overrides
+    if field.startswith(("protocol", "dataset")):
+        # Scores made under other rules cannot stand beside new ones: set aside, re-run.
+        assert len(report.finished) == 0
+        aside = run / overrides[-1]["superseded"]
+        assert len((aside / "results.jsonl").read_text().splitlines()) == 5
+        assert len(list((aside / "episodes").glob("*.json"))) == 5
+    else:
+        assert len(report.finished) == 5 and "superseded" not in overrides[-1]
+
+
+def test_forced_protocol_change_reruns_every_episode_under_the_new_rules(finished_run):
+    ds, root, run = finished_run
+    tara = _manifest(ds, root, protocol=ProtocolConfig.preset("a2a-tara"))
+    made, factory = _count_agent()
+    evaluate(ds, factory, store=RunStore(run), manifest=tara, force=True, progress=False)
+    assert sorted(made) == sorted(e.id for e in ds.episodes)
+    rows = [json.loads(x) for x in (run / "results.jsonl").read_text().splitlines()]
+    assert len(rows) == len(ds.episodes)
 
 
 def test_compare_ignores_prompt_hashes_when_unknown():

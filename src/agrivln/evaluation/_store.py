@@ -88,6 +88,10 @@ CLOSED_LOOP_KEYS: tuple[str, ...] = (
 """Closed-loop metrics copied into results.jsonl with a ``cl_`` prefix."""
 
 
+SCORING_FIELDS: tuple[str, ...] = ("protocol.", "dataset.fingerprint", "closed_loop")
+"""Manifest differences under which finished scores no longer hold (``--force`` re-runs)."""
+
+
 class RunStoreError(RuntimeError):
     """A run folder that cannot be used (unreadable manifest, wrong schema)."""
 
@@ -102,7 +106,8 @@ class RunMismatchError(RunStoreError):
         super().__init__(
             f"run folder {run_dir} was made with other settings:\n{listed}\n"
             "Use another --out folder, or pass --force to continue this run with the new "
-            "settings (finished episodes are kept)."
+            "settings (finished episodes are kept; under a changed protocol, dataset or loop "
+            "kind they are moved to superseded/ and run again)."
         )
 
 
@@ -369,7 +374,10 @@ class RunStore:
             merged["started_at"] = old.get("started_at", manifest.get("started_at"))
             history = list(old.get("overrides") or [])
             if diffs:
-                history.append({"at": now_iso(), "differences": diffs})
+                entry: dict[str, Any] = {"at": now_iso(), "differences": diffs}
+                if any(d.startswith(SCORING_FIELDS) for d in diffs):
+                    entry["superseded"] = self._set_aside_scores()
+                history.append(entry)
                 report.overrides = diffs
             if history:
                 merged["overrides"] = history
@@ -383,6 +391,30 @@ class RunStore:
             self._repair(report)
         self.last_open = report
         return report
+
+    def _set_aside_scores(self) -> str | None:
+        """Move every finished record out of the way; they were scored under other rules.
+
+        Scores made under another protocol, dataset or loop kind cannot be mixed with new
+        ones, and early termination means their answers cannot be re-scored either: they
+        move, untouched, to ``superseded/<time>/`` and those episodes run again.
+        """
+        if not self.results_path.exists() and not any(self.episodes_dir.glob("*.json")):
+            return None
+        stamp = now_iso().replace(":", "").replace("+0000", "Z")
+        target = self.run_dir / "superseded" / stamp
+        target.mkdir(parents=True, exist_ok=True)
+        # What belongs to the old scores: records, lines, official files, closed-loop frames.
+        for path in (
+            self.results_path,
+            self.episodes_dir,
+            self.run_dir / "official",
+            self.run_dir / "frames",
+        ):
+            if path.exists():
+                os.replace(path, target / path.name)
+        self.episodes_dir.mkdir(exist_ok=True)
+        return str(target.relative_to(self.run_dir))
 
     def _remove_stale_tmp(self, older_than_s: float = 60.0) -> None:
         cutoff = time.time() - older_than_s

@@ -63,6 +63,10 @@ def _fixes_for(base_url: str, model: str) -> _ParamFixes:
         return _fixes.setdefault((base_url.rstrip("/"), model), _ParamFixes(set()))
 
 
+def _attempts(n: int) -> str:
+    return f"{n} attempt" if n == 1 else f"{n} attempts"
+
+
 class _TransientFault(Exception):
     """A retryable fault seen by this layer (bad body, empty reply, timeout, ...)."""
 
@@ -338,7 +342,7 @@ class OpenAICompatModel:
             if remaining <= 0:
                 raise ModelUnavailableError(
                     f"{self.name} at {self.base_url}: no answer within the call budget of "
-                    f"{s.total_timeout_s:g} s after {attempts} attempts (raise total_timeout_s)"
+                    f"{s.total_timeout_s:g} s after {_attempts(attempts)} (raise total_timeout_s)"
                 )
             body = self.build_body(encoded, config)
             timeout_s = min(s.request_timeout_s, remaining)
@@ -395,7 +399,7 @@ class OpenAICompatModel:
                 retries += 1
             if retries > s.max_retries:
                 raise ModelUnavailableError(
-                    f"{self.name} at {self.base_url}: gave up after {attempts} attempts; last fault: "
+                    f"{self.name} at {self.base_url}: gave up after {_attempts(attempts)}; last fault: "
                     f"{last} (raise max_retries, or check the server)"
                 )
             if retry_after is not None:

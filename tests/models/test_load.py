@@ -261,3 +261,15 @@ def test_openai_prices_apply_at_the_official_api_only(monkeypatch):
     assert hosted._reply(no_usage, 0.1, 1).usage.cost_usd is None  # tokens unknown: cost too
     local = ModelSettings(api_key="k", use_cache=False, base_url="http://127.0.0.1:9/v1")
     assert load_model("openai:gpt-4.1-mini", local)._reply(data, 0.1, 1).usage.cost_usd is None
+
+
+def test_hf_cache_identity_changes_when_the_folder_is_saved_again(tmp_path):
+    import os
+
+    (tmp_path / "config.json").write_text("{}")
+    model = load_model(f"hf:{tmp_path}", NOCACHE)  # nothing is loaded before the first call
+    before = model.cache_identity()
+    assert before == model.cache_identity()
+    (tmp_path / "model.safetensors").write_bytes(b"new weights")
+    os.utime(tmp_path / "config.json", ns=(1, 1))
+    assert model.cache_identity() != before

@@ -140,13 +140,20 @@ class HFModel:
         return f"HFModel({self.path!r})"
 
     def cache_identity(self) -> dict[str, Any]:
-        """What, besides messages and settings, decides the reply (enters the cache key)."""
-        return {
-            "kind": "hf",
-            "base_url": self.path,
-            "model": self.model,
-            "extra": {"image_max_side_px": self.settings.image_max_side_px},
-        }
+        """What, besides messages and settings, decides the reply (enters the cache key).
+
+        For a local folder this includes the name, size and modification time of each of its
+        files, so that a model saved again into the same folder is a cache miss.
+        """
+        extra: dict[str, Any] = {"image_max_side_px": self.settings.image_max_side_px}
+        folder = Path(self.path)
+        if folder.is_dir():
+            extra["files"] = sorted(
+                (f.name, st.st_size, st.st_mtime_ns)
+                for f in folder.iterdir()
+                if f.is_file() and (st := f.stat())
+            )
+        return {"kind": "hf", "base_url": self.path, "model": self.model, "extra": extra}
 
     def _lock(self) -> asyncio.Lock:
         loop = asyncio.get_running_loop()

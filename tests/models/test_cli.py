@@ -33,12 +33,15 @@ def test_check_reports_errors_clearly(chat_server):
 def test_check_uses_the_cache_only_when_asked(chat_server, tmp_path):
     path = str(tmp_path / "c.sqlite")
     base = ["models", "check", "vllm:tiny", "--base-url", chat_server.url]
-    for extra in ([], ["--cache", path, "--no-cache"], ["--cache", path], ["--cache", path]):
+    for extra in ([], ["--no-cache"], ["--cache", path], ["--cache", path]):
         result = runner.invoke(app, [*base, *extra])
         assert result.exit_code == 0, result.output
-    # No cache, cache refused, then one miss and one hit.
+    # No cache twice, then one miss and one hit.
     assert chat_server.request_count == 3
     assert "cached: True" in result.output
+    both = runner.invoke(app, [*base, "--cache", path, "--no-cache"])
+    assert both.exit_code == 2 and "contradict" in both.output
+    assert chat_server.request_count == 3
 
 
 def test_prices_table():

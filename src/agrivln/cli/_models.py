@@ -59,12 +59,15 @@ def check(
 
     from agrivln.models import GenerationConfig, Message, ModelError, ModelSettings, load_model
 
+    if no_cache and cache is not None:
+        typer.echo("error: --no-cache and --cache PATH contradict each other: drop one", err=True)
+        raise typer.Exit(2)
     settings = ModelSettings(
         base_url=base_url,
         request_timeout_s=request_timeout,
         total_timeout_s=max(request_timeout * (max_retries + 2), request_timeout),
         max_retries=max_retries,
-        use_cache=cache is not None and not no_cache,
+        use_cache=cache is not None,
         cache_path=cache,
         price_file=price_file,
     )

@@ -163,6 +163,20 @@ def greenhouse(seed: int, params: SceneParams) -> SceneLayout:
             prims.append(Prim("box", (float(k), side * h, 1.8), (0.04, 0.04, 1.8), ob.METAL))
             prims.append(Prim("box", (side * h, float(k), 1.8), (0.04, 0.04, 1.8), ob.METAL))
         prims.append(Prim("box", (float(k), 0, 3.6), (0.04, h, 0.05), ob.METAL))
+    # Hanging baskets under the trusses (own rng, out of the robot's way): a view towards a
+    # wall or down an empty aisle still shows plants growing under the frame.
+    baskets = _rng("greenhouse-baskets", seed)
+    for k in np.arange(-h + 1.25, h, 5.0):
+        for y in (-7.5, -2.5, 2.5, 7.5):
+            x, y = float(k), float(y + baskets.uniform(-0.6, 0.6))
+            z = float(baskets.uniform(2.3, 2.7))
+            prims.append(Prim("capsule", (x, y, (z + 3.55) / 2), (0.01, (3.55 - z) / 2), ob.METAL))
+            prims.append(
+                Prim("cylinder", (x, y, z), (0.22, 0.1), jitter(baskets, (0.45, 0.3, 0.18)))
+            )
+            prims.append(
+                Prim("ellipsoid", (x, y, z - 0.12), (0.32, 0.32, 0.3), jitter(baskets, plant, 0.08))
+            )
     slots: list[Slot] = []
     for y in (-7.8, -2.5, 2.5, 7.8):
         slots += [(-h + 1.3, y, 0.0), (h - 1.3, y, math.pi)]

@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 
 from agrivln.cli import app
 from agrivln.demo import DemoOptions, choose_model, pick_vision_model, probe_ollama
+from agrivln.demo._dataset import layout_digest
 from agrivln.world import GENERATOR_VERSION
 
 SMALL = ["--episodes", "6", "--size", "160x90", "--no-progress"]
@@ -141,6 +142,15 @@ def test_other_settings_set_old_runs_aside_and_broken_cache_regenerates(
     result = _invoke(demo_env, *tiny, "--out", out, "--no-closed-loop")
     assert "farm_1 differs from what this generator writes" in result.output
     assert "red tractor and stop." not in (tiny_dir / "farm_1" / "info.json").read_text()
+    # Scenes built otherwise with the same JSON (a changed layout digest) are not reused either.
+    marker_path = tiny_dir / "agrivln-demo.json"
+    marker = json.loads(marker_path.read_text())
+    assert len(marker["layouts"]) == 64
+    marker["layouts"] = "0" * 64
+    marker_path.write_text(json.dumps(marker))
+    result = _invoke(demo_env, *tiny, "--out", out, "--no-closed-loop")
+    assert "describes another dataset" in result.output and "dataset: generating" in result.output
+    assert json.loads(marker_path.read_text())["layouts"] == layout_digest(0, 1)
 
 
 def test_data_folder_that_is_not_a_demo_dataset_is_refused(demo_env, tmp_path) -> None:

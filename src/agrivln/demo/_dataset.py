@@ -31,6 +31,26 @@ def dataset_key(seed: int, size: tuple[int, int], episodes: int) -> str:
     return f"world-{GENERATOR_VERSION}-seed{seed}-{width}x{height}-{episodes}ep"
 
 
+def layout_digest(seed: int, episodes: int) -> str:
+    """A SHA-256 of the scenes the installed generator builds for a demo dataset.
+
+    The JSON files do not show every change of a scene (a house added behind a fence changes
+    the frames only), so the marker keeps this digest of every primitive, the look and the
+    terrain grid: a cache made by another build of the same generator version is regenerated.
+    """
+    import hashlib
+
+    from agrivln.world import plan_dataset
+
+    digest = hashlib.sha256()
+    for plan in plan_dataset(episodes, seed=seed):
+        layout = plan.layout
+        digest.update(repr((plan.episode_id, layout.prims, layout.look)).encode("utf-8"))
+        if layout.terrain is not None:
+            digest.update(layout.terrain.grid().tobytes())
+    return digest.hexdigest()
+
+
 def _marker(seed: int, size: tuple[int, int], episodes: int) -> dict[str, Any]:
     from agrivln.world import GENERATOR_NAME, GENERATOR_VERSION, episode_names
 
@@ -39,6 +59,7 @@ def _marker(seed: int, size: tuple[int, int], episodes: int) -> dict[str, Any]:
         "seed": int(seed),
         "size": [int(size[0]), int(size[1])],
         "episodes": [f"{s}_{n}" for s, n in episode_names(episodes)],
+        "layouts": layout_digest(seed, episodes),
     }
 
 

@@ -367,3 +367,27 @@ def test_official_layout_added_on_resume_matches_a_fresh_one(tmp_path, chat_serv
     for item in rescored.scored:
         for key, value in item.score.to_record().items():
             assert rows[item.episode][key] == value, (item.episode, key)
+
+
+def test_a_rejected_key_stops_the_run_instead_of_failing_every_episode(tmp_path, chat_server, env):
+    from chat_server import Fault
+
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    out = tmp_path / "run"
+    chat_server.responder = lambda request: Fault.status(401, "Incorrect API key provided")
+    args = _base(root, out, chat_server)
+    args[args.index("--concurrency") + 1] = "1"
+    result = CliRunner().invoke(app, ["eval", *args], catch_exceptions=False)
+    assert result.exit_code == 1
+    assert "stopped:" in result.output and "OPENAI_API_KEY" in result.output
+    rows = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
+    assert len(rows) == 1 and "401" in rows[0]["error"]  # one episode asked, not five
+    assert chat_server.request_count == 1  # 401 is never retried
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "interrupted" and "401" in manifest["failure"]
+    # Fixed key: the same command finishes every episode.
+    chat_server.responder = responder
+    result = CliRunner().invoke(app, ["eval", *args], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    rows = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
+    assert len(rows) == 5 and all(r["error"] is None for r in rows)

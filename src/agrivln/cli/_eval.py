@@ -108,6 +108,13 @@ def eval_command(
             "interrupted: finished episodes are kept; run the same command again to resume.",
             err=True,
         )
+    elif summary.stopped_by:
+        typer.echo(
+            f"stopped: {summary.stopped_by}\nThis error would fail every episode, so no new "
+            "episode was started. Fix it, then run the same command again: finished episodes "
+            "are kept and the stopped ones run again.",
+            err=True,
+        )
     elif summary.errors:
         typer.echo(
             f"{summary.errors} episode(s) ended with an error (see results.jsonl); run the same "

@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from agrivln._time import frame_name
 from agrivln.data import Episode
@@ -62,6 +62,9 @@ class RunSummary:
         output_tokens: output tokens of this call.
         cost_usd: cost of this call; ``None`` when a price is unknown.
         wall_s: wall-clock seconds.
+        stopped_by: the error that stopped the run early, when one episode failed in a way
+            every other episode would too (a rejected key, an unknown model, no quota):
+            no new episode starts after it. ``None`` otherwise.
     """
 
     run_dir: Path
@@ -79,6 +82,7 @@ class RunSummary:
     output_tokens: int
     cost_usd: float | None
     wall_s: float
+    stopped_by: str | None = None
 
     @property
     def exit_code(self) -> int:
@@ -166,8 +170,8 @@ async def _run_one(
     method: str | None,
     progress: RunProgress,
     official_layout: bool,
-) -> dict[str, Any]:
-    """Run one episode to its end and write its record; returns the results.jsonl line."""
+) -> _EpisodeDone:
+    """Run one episode to its end and write its record; returns its results.jsonl line."""
     steps: list[dict[str, Any]] = []
     step_usage = NO_USAGE
     agent: Any = None
@@ -176,6 +180,7 @@ async def _run_one(
     score_record: dict[str, Any] | None = None
     closed_loop: Any = None
     closed = session_factory is not None
+    stops_run = False
     try:
         agent = agent_factory(episode)
         await agent.start(episode.instruction)
@@ -204,6 +209,7 @@ async def _run_one(
     except Exception as exc:
         error = f"{type(exc).__name__}: {exc}"[:2000]
         score_record = None
+        stops_run = run_stopping_error(exc)
     total = _agent_usage(agent, step_usage)
     progress.add_usage(_minus(total, step_usage))
     record = {
@@ -236,7 +242,32 @@ async def _run_one(
     row = store.record_episode(record)
     if official_layout and not closed and score_record is not None and session is not None:
         _write_official(store, episode, session, record)
-    return row
+    return _EpisodeDone(row, stops_run)
+
+
+class _EpisodeDone(NamedTuple):
+    row: dict[str, Any]
+    """The episode's results.jsonl line."""
+    stops_run: bool
+    """Its error would fail every other episode too (see :func:`run_stopping_error`)."""
+
+
+_FATAL_STATUS = frozenset({401, 403, 404})
+
+
+def run_stopping_error(exc: BaseException) -> bool:
+    """Whether an episode's error would fail every other episode of the run too.
+
+    A rejected key (401), a forbidden model (403), an unknown model or URL (404), an exhausted
+    quota and a model that cannot be built are the same for every episode: the runner stops
+    starting new ones instead of recording the same error 1,560 times. Other errors (a 400 on
+    one long prompt, a server that stayed down past the retries) stay per episode.
+    """
+    from agrivln.models import ModelConfigError, ModelQuotaError, ModelRequestError
+
+    if isinstance(exc, ModelConfigError | ModelQuotaError):
+        return True
+    return isinstance(exc, ModelRequestError) and exc.status_code in _FATAL_STATUS
 
 
 def _t_stop_s(episode: Episode) -> float | None:
@@ -442,8 +473,10 @@ async def evaluate_async(
     stop = asyncio.Event()
     tasks: set[asyncio.Task[Any]] = set()
     counts = {"finished": 0, "errors": 0}
+    stopped_by: str | None = None
 
     async def worker() -> None:
+        nonlocal stopped_by
         while not stop.is_set():
             try:
                 episode = queue.get_nowait()
@@ -451,7 +484,7 @@ async def evaluate_async(
                 return
             bar.on_start()
             try:
-                row = await _run_one(
+                done = await _run_one(
                     episode,
                     agent_factory,
                     session_factory,
@@ -463,6 +496,10 @@ async def evaluate_async(
                 )
             finally:
                 bar.on_leave()
+            row = done.row
+            if done.stops_run and stopped_by is None:
+                stopped_by = row["error"]
+                stop.set()  # no new episode; those in flight end on their own
             counts["errors" if row.get("error") else "finished"] += 1
             prior_rows[row["episode"]] = row
             bar.on_done(row)
@@ -485,7 +522,10 @@ async def evaluate_async(
         if isinstance(result, BaseException) and not isinstance(result, asyncio.CancelledError):
             store.set_status("interrupted", failure=f"{type(result).__name__}: {result}")
             raise result
-    store.set_status("interrupted" if interrupted else "finished")
+    if stopped_by is not None and not interrupted:
+        store.set_status("interrupted", failure=stopped_by)
+    else:
+        store.set_status("interrupted" if interrupted else "finished")
     scored = [r for r in prior_rows.values() if r.get("error") is None and r.get("sr") is not None]
     usage = bar.usage
     return RunSummary(
@@ -504,6 +544,7 @@ async def evaluate_async(
         output_tokens=usage.output_tokens,
         cost_usd=usage.cost_usd,
         wall_s=time.monotonic() - started,
+        stopped_by=stopped_by,
     )
 
 

@@ -391,3 +391,20 @@ def test_a_rejected_key_stops_the_run_instead_of_failing_every_episode(tmp_path,
     assert result.exit_code == 0, result.output
     rows = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
     assert len(rows) == 5 and all(r["error"] is None for r in rows)
+
+
+def test_agent_options_reach_the_agent_and_the_manifest(tmp_path, chat_server, env):
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    out = tmp_path / "run"
+    chat_server.responder = responder
+    args = [*_base(root, out, chat_server), "--agent-option", "stop_guard=true", "--limit", "1"]
+    result = _eval(args)
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["agent_options"] == {"stop_guard": "true"}
+    record = json.loads(next((out / "episodes").glob("*.json")).read_text())
+    assert record["agent"]["options"]["stop_guard"] is True
+    bad = _eval([*_base(root, tmp_path / "r2", chat_server), "--agent-option", "stop_guard"])
+    assert bad.exit_code == 2 and "KEY=VALUE" in bad.output
+    unknown = _eval([*_base(root, tmp_path / "r3", chat_server), "--agent-option", "wings=2"])
+    assert unknown.exit_code == 2 and "unknown agent option" in unknown.output

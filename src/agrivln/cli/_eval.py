@@ -52,6 +52,11 @@ def eval_command(
         False, "--closed-loop", help="Run in the synthetic world (closed loop) instead of replay."
     ),
     no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
+    agent_option: list[str] = typer.Option(
+        [],
+        "--agent-option",
+        help="KEY=VALUE agent setting, repeatable (e.g. stop_guard=true, temperature=0.2).",
+    ),
 ) -> None:
     """Run METHOD on every episode of DATASET into the run folder OUT (resumable)."""
     from agrivln.evaluation import RunMismatchError, RunStoreError
@@ -61,6 +66,17 @@ def eval_command(
     if no_cache and cache is not None:
         typer.echo("error: --no-cache and --cache PATH contradict each other: drop one", err=True)
         raise typer.Exit(2)
+    agent_options: dict[str, str] = {}
+    for item in agent_option:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            typer.echo(
+                f"error: --agent-option {item!r} is not KEY=VALUE (e.g. --agent-option "
+                "stop_guard=true)",
+                err=True,
+            )
+            raise typer.Exit(2)
+        agent_options[key.strip()] = value.strip()
     options = EvalOptions(
         dataset=dataset,
         method=method,
@@ -81,6 +97,7 @@ def eval_command(
         closed_loop=closed_loop,
         force=force,
         progress=not no_progress,
+        agent_options=agent_options,
     )
     try:
         summary = run_eval(options)

@@ -317,9 +317,14 @@ def test_model_flags_reach_the_runs_base_url_cache_and_timeout(
 
     _invoke(env, *common, "--out", tmp_path / "b", "--cache", cache)
     assert len(chat_server.requests) == first + 1  # only the probe: the rest came from --cache
-    _invoke(env, *common, "--out", tmp_path / "c", "--cache", cache, "--no-cache")
+    _invoke(env, *common, "--out", tmp_path / "c", "--no-cache")
     assert len(chat_server.requests) == 2 * first + 1  # --no-cache: the probe and every call
     manifest = json.loads(
         (tmp_path / "c" / "runs" / "agrivln-replay" / "manifest.json").read_text()
     )
     assert manifest["config"]["use_cache"] is False
+    assert not (tmp_path / "default.sqlite").exists()  # --no-cache wrote no cache either
+    refused = CliRunner().invoke(
+        app, ["demo", *flags, "agrivln", "--no-cache", "--cache", str(cache)], env=env
+    )
+    assert refused.exit_code == 2 and "contradict" in refused.output

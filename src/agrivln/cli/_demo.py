@@ -108,6 +108,9 @@ def demo_command(
     from agrivln.evaluation import RunStoreError
     from agrivln.models import ModelConfigError
 
+    if no_cache and cache is not None:  # as agrivln eval and agrivln models check
+        typer.echo("error: --no-cache and --cache PATH contradict each other: drop one", err=True)
+        raise typer.Exit(2)
     options = DemoOptions(
         episodes=episodes,
         size=_size(size),

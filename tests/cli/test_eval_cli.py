@@ -408,3 +408,22 @@ def test_agent_options_reach_the_agent_and_the_manifest(tmp_path, chat_server, e
     assert bad.exit_code == 2 and "KEY=VALUE" in bad.output
     unknown = _eval([*_base(root, tmp_path / "r3", chat_server), "--agent-option", "wings=2"])
     assert unknown.exit_code == 2 and "unknown agent option" in unknown.output
+
+
+def test_closed_loop_refuses_episodes_the_world_cannot_rebuild(tmp_path):
+    from agrivln.world import generate_dataset
+
+    root = tmp_path / "syn"
+    generate_dataset(root, 2, scenes=["farm"], size=(64, 36), workers=1, progress=False)
+    info_path = root / "farm_2" / "info.json"
+    info = json.loads(info_path.read_text())
+    info["generator"]["version"] = "0.0.1"
+    info_path.write_text(json.dumps(info))
+    real = kit.write_varied_dataset(tmp_path / "real")  # hand-made: no world at all
+    for dataset, needle in ((root, "0.0.1"), (real, "no 'world' object")):
+        out = tmp_path / f"cl-{dataset.name}"
+        args = ["--dataset", str(dataset), "--method", "random", "--out", str(out)]
+        result = _eval([*args, "--closed-loop", "--no-progress"])
+        assert result.exit_code == 2, result.output
+        assert "cannot run in the world" in result.output and needle in result.output
+        assert not out.exists()  # refused before the run folder is made

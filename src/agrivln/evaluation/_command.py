@@ -215,6 +215,20 @@ def _session_factory(options: EvalOptions) -> Callable[[Any, Any], Any] | None:
     return factory
 
 
+def _check_closed_loop(episodes: list[Any], options: EvalOptions) -> None:
+    """Refuse up front a selection that cannot run closed loop (every episode would fail)."""
+    from agrivln.world import closed_loop_problem
+
+    problems = [p for p in (closed_loop_problem(e) for e in episodes) if p]
+    if problems:
+        shown = "\n".join(f"  - {p}" for p in problems[:5])
+        more = f"\n  ... and {len(problems) - 5} more" if len(problems) > 5 else ""
+        raise EvalSetupError(
+            f"--closed-loop: {len(problems)} of {len(episodes)} selected episode(s) of "
+            f"{options.dataset} cannot run in the world:\n{shown}{more}"
+        )
+
+
 def _frame_size(episode: Any, default: tuple[int, int] = (640, 360)) -> tuple[int, int]:
     """The size of the dataset's frames, so closed-loop frames match what the agent saw."""
     import io
@@ -270,6 +284,8 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
         raise EvalSetupError(f"no usable episode in {options.dataset}")
     episodes = _select(dataset, options)
     session_factory = _session_factory(options)
+    if session_factory is not None:
+        _check_closed_loop(episodes, options)
     models = _models(options, needs_llm, needs_vlm)
     factory = agent_factory_for(options, models)
     probe = factory(episodes[0])

@@ -13,7 +13,7 @@ from agrivln.world._config import (
     SceneParams,
     WorldConstants,
 )
-from agrivln.world._env import StepResult, WorldEnv, WorldTask
+from agrivln.world._env import StepResult, WorldEnv, WorldTask, closed_loop_problem
 from agrivln.world._generate import GenerationResult, generate_dataset, write_episode
 from agrivln.world._layout import Landmark, Prim, SceneLayout
 from agrivln.world._metrics import ClosedLoopScore, closed_loop_metrics, ndtw, path_length_m
@@ -48,6 +48,7 @@ __all__ = [
     "WorldTask",
     "build_layout",
     "closed_loop_metrics",
+    "closed_loop_problem",
     "contact_sheet",
     "episode_names",
     "frame_times_ms",

@@ -121,6 +121,16 @@ def as_task(
     )
 
 
+def closed_loop_problem(episode: Episode) -> str | None:
+    """Why ``episode`` cannot run closed loop (no ``world`` object, another generator version),
+    or ``None`` when it can. Cheap: nothing is built or rendered."""
+    try:
+        as_task(episode)
+    except (ValueError, TypeError, KeyError) as exc:
+        return str(exc)
+    return None
+
+
 class WorldEnv:
     """A gymnasium-style environment: the robot walks, turns and stops in a synthetic scene.
 

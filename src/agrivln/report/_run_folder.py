@@ -22,7 +22,7 @@ _ID = re.compile(r"^(.*?)_(\d+)$")
 
 
 class RunFolderError(ValueError):
-    """A folder that cannot be read as a run folder."""
+    """A folder that cannot be read as a run folder (``ReportError`` is the same class)."""
 
 
 def episode_sort_key(episode_id: str) -> tuple[int, str, int, str]:
@@ -133,7 +133,33 @@ class RunFolder:
         return None
 
 
-def _read_results(path: Path) -> dict[str, dict[str, Any]]:
+def read_manifest(folder: Path) -> dict[str, Any]:
+    """The parsed ``manifest.json`` of a run folder.
+
+    Raises:
+        RunFolderError: naming what is wrong (no such folder, no manifest, unreadable, not an
+            object) and what to pass instead.
+    """
+    manifest_path = folder / "manifest.json"
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        if not folder.exists():
+            raise RunFolderError(
+                f"{folder}: no such folder (pass a run folder of agrivln eval: the one holding manifest.json)"
+            ) from None
+        raise RunFolderError(
+            f"{folder}: no manifest.json (is this a run folder of agrivln eval?)"
+        ) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunFolderError(f"{manifest_path}: unreadable ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise RunFolderError(f"{manifest_path}: not a JSON object")
+    return manifest
+
+
+def read_results(path: Path) -> dict[str, dict[str, Any]]:
+    """The last ``results.jsonl`` line of each episode, in file order (torn lines skipped)."""
     rows: dict[str, dict[str, Any]] = {}
     if not path.is_file():
         return rows
@@ -156,12 +182,8 @@ def read_run(path: str | Path) -> RunFolder:
         RunFolderError: when ``path`` has no readable ``manifest.json``.
     """
     folder = Path(path)
-    manifest = _read_json(folder / "manifest.json")
-    if not isinstance(manifest, dict):
-        raise RunFolderError(
-            f"{folder}: no readable manifest.json; give a run folder written by `agrivln eval`"
-        )
-    results = _read_results(folder / "results.jsonl")
+    manifest = read_manifest(folder)
+    results = read_results(folder / "results.jsonl")
     ids = set(results)
     episodes_dir = folder / "episodes"
     if episodes_dir.is_dir():

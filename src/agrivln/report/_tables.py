@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from agrivln.protocol import aggregate, group_rows, subtask_quantity
+from agrivln.report._run_folder import RunFolderError, read_manifest, read_results
 
 Better = Literal["high", "low"] | None
 Mark = Literal["best", "worst"] | None
@@ -39,8 +40,8 @@ CONVENTION = (
 )
 
 
-class ReportError(ValueError):
-    """A folder that cannot be reported on; says which and why."""
+ReportError = RunFolderError
+"""A run folder that cannot be read for a report (one class with the viewer's error)."""
 
 
 @dataclass(frozen=True)
@@ -111,35 +112,8 @@ def load_run(run_dir: str | Path) -> Run:
         ReportError: no readable manifest.json.
     """
     path = Path(run_dir)
-    manifest_path = path / "manifest.json"
-    try:
-        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        if not path.exists():
-            raise ReportError(
-                f"{path}: no such folder (pass a run folder of agrivln eval)"
-            ) from None
-        raise ReportError(
-            f"{path}: no manifest.json (is this a run folder of agrivln eval?)"
-        ) from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ReportError(f"{manifest_path}: unreadable ({exc})") from None
-    if not isinstance(manifest, dict):
-        raise ReportError(f"{manifest_path}: not a JSON object")
-    rows: dict[str, Mapping[str, Any]] = {}
-    try:
-        lines = (path / "results.jsonl").read_text(encoding="utf-8", errors="replace").splitlines()
-    except FileNotFoundError:
-        lines = []
-    for line in lines:
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(row, dict) and isinstance(row.get("episode"), str):
-            rows.pop(row["episode"], None)
-            rows[row["episode"]] = row
-    return Run(path, manifest, tuple(rows.values()))
+    manifest = read_manifest(path)
+    return Run(path, manifest, tuple(read_results(path / "results.jsonl").values()))
 
 
 # ---------------------------------------------------------------------------- table model

@@ -16,7 +16,7 @@ The ``random`` baseline always runs (no model). The model agents (``agrivln``, `
 
 Layout of the output folder (default ``./agrivln-demo``)::
 
-    runs/<method>-replay/        one run folder per agent and mode (see docs/HELPERS.md)
+    runs/<method>-replay/        one run folder per agent and mode (see docs/internals.md)
     runs/<method>-closed-loop/
     report.md, report.json       the paper-style tables of every run
     figures/                     dataset distributions, SR/NE by scene, qualitative strips
@@ -24,7 +24,7 @@ Layout of the output folder (default ``./agrivln-demo``)::
 
 A second call with the same settings resumes each run folder (finished episodes are kept,
 errored ones retried); a run folder made with other settings is moved to
-``<name>.previous/`` and started afresh; ``fresh=True`` starts every run over.
+``<name>.previous/`` (``.previous-2``, ... when taken) and started afresh; ``fresh=True`` starts every run over.
 """
 
 from agrivln.demo._dataset import dataset_key, demo_cache_dir, ensure_dataset

@@ -40,8 +40,12 @@ def _first_error(run_dir: Path) -> str | None:
 
 
 def _set_aside(run_dir: Path, why: str, log: TextIO) -> None:
+    # Never delete a finished run: the newest old one is .previous, older ones .previous-2, ...
     previous = run_dir.with_name(run_dir.name + ".previous")
-    shutil.rmtree(previous, ignore_errors=True)
+    n = 2
+    while previous.exists():
+        previous = run_dir.with_name(f"{run_dir.name}.previous-{n}")
+        n += 1
     os.replace(run_dir, previous)
     print(f"{run_dir}: made with other settings ({why}); moved to {previous.name}/", file=log)
 

@@ -1,6 +1,6 @@
 """Throughput of the OpenAI-compatible backend against the local chat server (not a test).
 
-Run: ``python tests/models/bench_chat_server.py``. Prints calls per second for a slow
+Run: ``python benchmarks/model_client.py``. Prints calls per second for a slow
 server (50 ms per answer, 16 in flight) and an instant one (8 in flight), and the most
 requests the server saw at once.
 """
@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from agrivln.models import Message, ModelSettings, load_model
 from chat_server import ChatServer

@@ -2,50 +2,28 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from agrivln.actions import Action
 from agrivln.data import Observation
+from agrivln.protocol import EpisodeScore
 from agrivln.world._env import WorldEnv
 from agrivln.world._metrics import ClosedLoopScore, closed_loop_metrics
 
 
-@dataclass(frozen=True)
-class ClosedLoopEpisodeScore:
-    """A closed-loop episode's score, shaped like the replay :class:`EpisodeScore`.
+@dataclass(frozen=True, kw_only=True)
+class ClosedLoopEpisodeScore(EpisodeScore):
+    """A closed-loop episode's score: the replay :class:`EpisodeScore` record, plus the metrics.
 
     ``sr`` is closed-loop success and ``ne_m`` the final distance to the goal; ``outcome`` is
     ``stop`` when the agent answered STOP, else ``no_stop`` (step limit). ISR counts the agent's
     subtasks: all of them on success, else the ``done`` ones of its last state record.
+    ``to_record()`` gives the same keys as a replay score.
     """
 
-    outcome: str
-    sr: int
-    ne_m: float
-    stop_time_ms: int
-    isr_done: int | None
-    isr_total: int | None
     metrics: ClosedLoopScore
     closed_loop: dict[str, Any]
-    judgements: tuple[bool, ...] = ()
-    warnings: tuple[str, ...] = field(default=())
-
-    @property
-    def stop_time_s(self) -> float:
-        """Time of the STOP (or of the last step) in seconds."""
-        return self.stop_time_ms / 1000
-
-    def to_record(self) -> dict[str, Any]:
-        """The keys of ``results.jsonl`` and of a run record's ``score``."""
-        return {
-            "outcome": self.outcome,
-            "sr": self.sr,
-            "ne_m": self.ne_m,
-            "stop_time_s": self.stop_time_s,
-            "isr_done": self.isr_done,
-            "isr_total": self.isr_total,
-        }
 
 
 class ClosedLoopSession:

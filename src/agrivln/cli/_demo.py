@@ -13,6 +13,8 @@ from typing import Any
 
 import typer
 
+from agrivln.cli._common import refuse_contradicting_cache_flags
+
 
 def register(app: typer.Typer) -> None:
     """Add ``demo`` to ``app``."""
@@ -108,9 +110,7 @@ def demo_command(
     from agrivln.evaluation import RunStoreError
     from agrivln.models import ModelConfigError
 
-    if no_cache and cache is not None:  # as agrivln eval and agrivln models check
-        typer.echo("error: --no-cache and --cache PATH contradict each other: drop one", err=True)
-        raise typer.Exit(2)
+    refuse_contradicting_cache_flags(no_cache, cache)
     options = DemoOptions(
         episodes=episodes,
         size=_size(size),

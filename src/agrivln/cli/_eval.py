@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+from agrivln.cli._common import refuse_contradicting_cache_flags
+
 
 def register(app: typer.Typer) -> None:
     """Add ``eval`` and ``report`` to ``app``."""
@@ -63,9 +65,7 @@ def eval_command(
     from agrivln.evaluation._command import EvalOptions, EvalSetupError, run_eval
     from agrivln.models import ModelConfigError
 
-    if no_cache and cache is not None:
-        typer.echo("error: --no-cache and --cache PATH contradict each other: drop one", err=True)
-        raise typer.Exit(2)
+    refuse_contradicting_cache_flags(no_cache, cache)
     agent_options: dict[str, str] = {}
     for item in agent_option:
         key, sep, value = item.partition("=")

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from agrivln.cli._common import refuse_contradicting_cache_flags
+
 models_app = typer.Typer(
     help="Model backends: connectivity checks and prices.", no_args_is_help=True
 )
@@ -59,9 +61,7 @@ def check(
 
     from agrivln.models import GenerationConfig, Message, ModelError, ModelSettings, load_model
 
-    if no_cache and cache is not None:
-        typer.echo("error: --no-cache and --cache PATH contradict each other: drop one", err=True)
-        raise typer.Exit(2)
+    refuse_contradicting_cache_flags(no_cache, cache)
     settings = ModelSettings(
         base_url=base_url,
         request_timeout_s=request_timeout,

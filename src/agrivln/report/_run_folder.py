@@ -94,29 +94,18 @@ class RunFolder:
         self._cache.pop(episode_id, None)
 
     def row(self, episode_id: str) -> dict[str, Any]:
-        """The results line of an episode, completed from its record when the line is missing."""
+        """The results line of an episode, rebuilt from its record when the line is missing.
+
+        A rebuilt line is what the run store's repair would write, marked ``unfinished``.
+        """
         line = self.results.get(episode_id)
         if line is not None:
             return dict(line)
-        record = self.episode(episode_id) or {}
-        score = record.get("score") or {}
-        usage = record.get("usage") or {}
-        return {
-            "episode": episode_id,
-            "scene": record.get("scene"),
-            "subtask_quantity": record.get("subtask_quantity"),
-            "instruction_words": record.get("instruction_words"),
-            **{
-                k: score.get(k)
-                for k in ("outcome", "sr", "ne_m", "stop_time_s", "isr_done", "isr_total")
-            },
-            **{
-                k: usage.get(k)
-                for k in ("model_calls", "input_tokens", "output_tokens", "cost_usd")
-            },
-            "error": record.get("error"),
-            "unfinished": True,
-        }
+        # Imported here: the viewer's start-up should not pay for the runner's imports.
+        from agrivln.evaluation import result_row
+
+        row = result_row(self.episode(episode_id) or {})
+        return {**row, "episode": episode_id, "unfinished": True}
 
     def frame_path(self, episode_id: str, frame: str | None) -> Path | None:
         """Where the frame of a step lies (run frames for closed loop, else the dataset's)."""

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import time
 
 import eval_testkit as kit
 import pytest
@@ -128,28 +127,37 @@ def test_error_episode_recorded_then_rerun(tmp_path):
 
 
 def test_concurrency_runs_episodes_at_once(tmp_path):
+    # Counts episodes in flight rather than timing the run: wall-time speed-ups are measured
+    # in benchmarks/concurrency.py, where a busy machine cannot fail the suite.
     root = kit.write_varied_dataset(tmp_path / "ds", n_copies=2)
     ds = load_dataset(root)
+    in_flight = 0
+    peak = {}
 
-    class Slow(kit.TimeAgent):
-        async def act(self, observation):
-            await asyncio.sleep(0.01)
-            return await super().act(observation)
-
-    walls = {}
     for n in (1, 10):
-        store = RunStore(tmp_path / f"run{n}")
-        t0 = time.monotonic()
+        peak[n] = 0
+
+        class Slow(kit.TimeAgent):
+            async def act(self, observation, n=n):
+                nonlocal in_flight
+                in_flight += 1
+                peak[n] = max(peak[n], in_flight)
+                try:
+                    await asyncio.sleep(0.01)
+                    return await super().act(observation)
+                finally:
+                    in_flight -= 1
+
         evaluate(
             ds,
             Slow,
-            store=store,
+            store=RunStore(tmp_path / f"run{n}"),
             concurrency=n,
             progress=False,
             manifest=_manifest(ds, root, ProtocolConfig()),
         )
-        walls[n] = time.monotonic() - t0
-    assert walls[10] < walls[1] / 3
+    assert peak[1] == 1
+    assert 1 < peak[10] <= 10
 
 
 def test_progress_counters_and_line():

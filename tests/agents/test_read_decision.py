@@ -255,15 +255,16 @@ def test_state_in_the_thought_is_not_a_proposal() -> None:
 
 
 def test_a_100_kb_reply_is_read_quickly() -> None:
+    # CPU time, not wall time: other jobs on a shared machine cannot fail this guard.
     import time
 
     reply = "<thought>" + "the row goes on " * 6500 + "</thought><action>[FORWARD]</action>"
     assert len(reply) > 100_000
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     assert read_decision(reply).action is F
     garbage = "<" * 50_000 + "[" * 50_000 + "subtask " * 2000
     assert read_decision(garbage).action is None
-    assert time.perf_counter() - t0 < 2.0
+    assert time.process_time() - t0 < 2.0
 
 
 @pytest.mark.parametrize(
@@ -276,11 +277,12 @@ def test_a_100_kb_reply_is_read_quickly() -> None:
     ids=["unclosed actions", "unclosed states", "repeated states"],
 )
 def test_runaway_replies_are_read_in_linear_time(reply: str) -> None:
+    # CPU time, not wall time: other jobs on a shared machine cannot fail this guard.
     import time
 
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     read = read_decision(reply)
-    assert time.perf_counter() - t0 < 0.8
+    assert time.process_time() - t0 < 0.8
     assert len(read.changes) <= 64
 
 

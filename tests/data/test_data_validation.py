@@ -88,6 +88,14 @@ def test_truncated_label_json(episode_factory):
     assert "truncated" in problem.fix
 
 
+def test_unterminated_string_message_reads_well(episode_factory):
+    folder = episode_factory("farm_3")
+    (folder / "info.json").write_text('{"instruction": "go', encoding="utf-8")
+    problem = _only_error(load_dataset(episode_factory.root), "farm_3")
+    assert "Unterminated string starting at line 1 column 17" in problem.message
+    assert " at at " not in str(problem)
+
+
 def test_empty_file(episode_factory):
     episode_factory("farm_3", raw_info_json="  \n")
     problem = _only_error(load_dataset(episode_factory.root), "farm_3")

@@ -57,7 +57,7 @@ def read_json(path: Path, episode: str) -> tuple[Any, list[DatasetProblem]]:
         return json.loads(text), []
     except json.JSONDecodeError as exc:
         return None, problem(
-            f"is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}",
+            f"is not valid JSON: {exc.msg.removesuffix(' at')} at line {exc.lineno} column {exc.colno}",
             "fix the JSON syntax there; the file may be truncated",
             f"line {exc.lineno} column {exc.colno}",
         )

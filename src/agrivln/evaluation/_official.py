@@ -99,7 +99,7 @@ def _load(path: Path, episode: str) -> Any:
         raise OfficialRunError(
             episode,
             path,
-            f"is not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno}); the file is "
+            f"is not valid JSON ({exc.msg.removesuffix(' at')} at line {exc.lineno} column {exc.colno}); the file is "
             "probably truncated: re-run the episode or repair the file",
         ) from None
 

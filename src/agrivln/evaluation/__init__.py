@@ -7,6 +7,11 @@ the same two calls on the same folder resume it.
 
 from agrivln.evaluation._command import EvalOptions, EvalSetupError, episode_seed, run_eval
 from agrivln.evaluation._files import jsonable
+from agrivln.evaluation._official import (
+    read_official_episode,
+    rescore_official,
+    write_official_episode,
+)
 from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._runner import (
     AgentFactory,
@@ -53,18 +58,10 @@ __all__ = [
     "evaluate_async",
     "git_revision",
     "jsonable",
+    "read_official_episode",
+    "rescore_official",
     "result_row",
     "run_eval",
     "subtask_records",
+    "write_official_episode",
 ]
-
-try:  # The data engineer's module; re-exported once it exists.
-    from agrivln.evaluation._official import (
-        read_official_episode,
-        rescore_official,
-        write_official_episode,
-    )
-except ImportError:  # pragma: no cover - while it is being written
-    pass
-else:
-    __all__ += ["read_official_episode", "rescore_official", "write_official_episode"]

@@ -348,10 +348,8 @@ def _step_record(
 
 def _write_official(store: RunStore, episode: Episode, session: Any, record: dict) -> None:
     """The authors' predict.json, log.json, STL.json under ``RUN_DIR/official/<id>/``."""
-    try:
-        from agrivln.evaluation._official import write_official_episode
-    except ImportError:  # pragma: no cover - the data engineer's module
-        return
+    from agrivln.evaluation._official import write_official_episode
+
     answers = getattr(session, "answers", None)
     if answers is None:
         return

@@ -9,6 +9,8 @@ from pathlib import Path
 import factory
 from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.agents import Decision
+from agrivln.data import dataset_fingerprint
+from agrivln.evaluation import build_manifest
 from agrivln.models import Usage
 from agrivln.protocol import Answer, ProtocolConfig, decision_times_ms
 
@@ -99,3 +101,19 @@ def full_loop_answers(episode, config: ProtocolConfig | None = None) -> list[Ans
         if stops >= config.stop_answers_to_end:
             break
     return answers
+
+
+def manifest(ds, root, **overrides) -> dict:
+    """The manifest of a ``TimeAgent`` run over ``ds`` (keyword arguments of
+    ``build_manifest`` override the defaults)."""
+    kwargs = dict(
+        dataset_path=root,
+        dataset_fingerprint=dataset_fingerprint(ds),
+        dataset_episodes=len(ds.episodes),
+        method="time-agent",
+        models={"llm": None, "vlm": "openai:m"},
+        protocol=ProtocolConfig(),
+        config={"seed": 0, "concurrency": 4},
+    )
+    kwargs.update(overrides)
+    return build_manifest(**kwargs)

@@ -8,21 +8,9 @@ import json
 import eval_testkit as kit
 import pytest
 
-from agrivln.data import dataset_fingerprint, load_dataset
-from agrivln.evaluation import RunStore, build_manifest, evaluate
+from agrivln.data import load_dataset
+from agrivln.evaluation import RunStore, evaluate
 from agrivln.protocol import ProtocolConfig, score_episode
-
-
-def _manifest(ds, root, protocol, **config):
-    return build_manifest(
-        dataset_path=root,
-        dataset_fingerprint=dataset_fingerprint(ds),
-        dataset_episodes=len(ds.episodes),
-        method="time-agent",
-        models={"llm": None, "vlm": None},
-        protocol=protocol,
-        config={"seed": 0, **config},
-    )
 
 
 @pytest.mark.parametrize("preset", ["a2a", "a2a-tara"])
@@ -38,7 +26,7 @@ def test_scores_equal_full_loop_with_fewer_calls(tmp_path, preset):
         store=store,
         concurrency=3,
         protocol=protocol,
-        manifest=_manifest(ds, root, protocol),
+        manifest=kit.manifest(ds, root, protocol=protocol),
         progress=False,
     )
     assert summary.finished == 10 and summary.errors == 0 and not summary.interrupted
@@ -72,7 +60,7 @@ def test_step_record_fields(tmp_path):
         ds,
         kit.TimeAgent,
         store=store,
-        manifest=_manifest(ds, root, ProtocolConfig()),
+        manifest=kit.manifest(ds, root, protocol=ProtocolConfig()),
         progress=False,
     )
     record = store.read_episode("garden_1")
@@ -98,7 +86,7 @@ def test_step_record_fields(tmp_path):
 def test_error_episode_recorded_then_rerun(tmp_path):
     root = kit.write_varied_dataset(tmp_path / "ds")
     ds = load_dataset(root)
-    manifest = _manifest(ds, root, ProtocolConfig())
+    manifest = kit.manifest(ds, root, protocol=ProtocolConfig())
 
     def flaky(episode):
         return kit.TimeAgent(episode, fail_at_ms=1000 if episode.id == "forest_1" else None)
@@ -154,7 +142,7 @@ def test_concurrency_runs_episodes_at_once(tmp_path):
             store=RunStore(tmp_path / f"run{n}"),
             concurrency=n,
             progress=False,
-            manifest=_manifest(ds, root, ProtocolConfig()),
+            manifest=kit.manifest(ds, root, protocol=ProtocolConfig()),
         )
     assert peak[1] == 1
     assert 1 < peak[10] <= 10
@@ -191,7 +179,7 @@ def test_non_finite_numbers_in_a_record_do_not_lose_the_episode(tmp_path):
         store=store,
         concurrency=2,
         progress=False,
-        manifest=_manifest(ds, root, ProtocolConfig()),
+        manifest=kit.manifest(ds, root, protocol=ProtocolConfig()),
     )
     assert summary.finished == 5 and summary.errors == 0 and not summary.interrupted
     record = store.read_episode("farm_1")

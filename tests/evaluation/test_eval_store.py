@@ -7,30 +7,15 @@ import json
 import eval_testkit as kit
 import pytest
 
-from agrivln.data import dataset_fingerprint, load_dataset
+from agrivln.data import load_dataset
 from agrivln.evaluation import (
     RunMismatchError,
     RunStore,
     RunStoreError,
-    build_manifest,
     compare_manifests,
     evaluate,
 )
 from agrivln.protocol import ProtocolConfig
-
-
-def _manifest(ds, root, **overrides):
-    kwargs = dict(
-        dataset_path=root,
-        dataset_fingerprint=dataset_fingerprint(ds),
-        dataset_episodes=len(ds.episodes),
-        method="time-agent",
-        models={"llm": None, "vlm": "openai:m"},
-        protocol=ProtocolConfig(),
-        config={"seed": 0, "concurrency": 4},
-    )
-    kwargs.update(overrides)
-    return build_manifest(**kwargs)
 
 
 @pytest.fixture
@@ -38,7 +23,7 @@ def finished_run(tmp_path):
     root = kit.write_varied_dataset(tmp_path / "ds")
     ds = load_dataset(root)
     store = RunStore(tmp_path / "run")
-    evaluate(ds, kit.TimeAgent, store=store, manifest=_manifest(ds, root), progress=False)
+    evaluate(ds, kit.TimeAgent, store=store, manifest=kit.manifest(ds, root), progress=False)
     return ds, root, tmp_path / "run"
 
 
@@ -66,7 +51,7 @@ def test_resume_runs_nothing_when_finished(finished_run):
     made, factory = _count_agent()
     before = (run / "results.jsonl").read_text()
     summary = evaluate(
-        ds, factory, store=RunStore(run), manifest=_manifest(ds, root), progress=False
+        ds, factory, store=RunStore(run), manifest=kit.manifest(ds, root), progress=False
     )
     assert made == [] and summary.already_finished == 5 and summary.model_calls == 0
     assert (run / "results.jsonl").read_text() == before
@@ -74,7 +59,7 @@ def test_resume_runs_nothing_when_finished(finished_run):
 
 def test_runtime_settings_do_not_block_resume(finished_run):
     ds, root, run = finished_run
-    other = _manifest(ds, root, config={"seed": 0, "concurrency": 64, "limit": 2})
+    other = kit.manifest(ds, root, config={"seed": 0, "concurrency": 64, "limit": 2})
     report = RunStore(run).open(other)  # no error
     assert report.resumed and not report.overrides and len(report.finished) == 5
 
@@ -91,7 +76,7 @@ def test_runtime_settings_do_not_block_resume(finished_run):
 )
 def test_mismatch_refused_with_fields_named_then_forced(finished_run, change, field):
     ds, root, run = finished_run
-    new = _manifest(ds, root, **change)
+    new = kit.manifest(ds, root, **change)
     with pytest.raises(RunMismatchError) as info:
         RunStore(run).open(new)
     assert any(d.startswith(field) for d in info.value.differences)
@@ -111,7 +96,7 @@ def test_mismatch_refused_with_fields_named_then_forced(finished_run, change, fi
 
 def test_forced_protocol_change_reruns_every_episode_under_the_new_rules(finished_run):
     ds, root, run = finished_run
-    tara = _manifest(ds, root, protocol=ProtocolConfig.preset("a2a-tara"))
+    tara = kit.manifest(ds, root, protocol=ProtocolConfig.preset("a2a-tara"))
     made, factory = _count_agent()
     evaluate(ds, factory, store=RunStore(run), manifest=tara, force=True, progress=False)
     assert sorted(made) == sorted(e.id for e in ds.episodes)
@@ -136,7 +121,7 @@ def test_torn_last_line_is_repaired_and_episode_rerun(finished_run):
     results.write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:25])
     made, factory = _count_agent()
     store = RunStore(run)
-    report = store.open(_manifest(ds, root))
+    report = store.open(kit.manifest(ds, root))
     assert any("torn" in r for r in report.repairs)
     evaluate(ds, factory, store=store, progress=False)
     assert made == [last["episode"]]
@@ -151,7 +136,7 @@ def test_line_missing_but_record_present_is_rebuilt_not_rerun(finished_run):
     lines = results.read_text().splitlines()
     results.write_text("\n".join(lines[:-1]) + "\n")
     made, factory = _count_agent()
-    evaluate(ds, factory, store=RunStore(run), manifest=_manifest(ds, root), progress=False)
+    evaluate(ds, factory, store=RunStore(run), manifest=kit.manifest(ds, root), progress=False)
     assert made == []
     assert sorted(results.read_text().splitlines()) == sorted(lines)
 
@@ -160,7 +145,7 @@ def test_line_without_scored_record_is_rerun_once(finished_run):
     ds, root, run = finished_run
     (run / "episodes" / "farm_2.json").write_text('{"episode": "farm_2", "score": nul')
     made, factory = _count_agent()
-    evaluate(ds, factory, store=RunStore(run), manifest=_manifest(ds, root), progress=False)
+    evaluate(ds, factory, store=RunStore(run), manifest=kit.manifest(ds, root), progress=False)
     assert made == ["farm_2"]
     episodes = [json.loads(x)["episode"] for x in (run / "results.jsonl").read_text().splitlines()]
     assert sorted(episodes) == sorted(e.id for e in ds.episodes)
@@ -204,7 +189,7 @@ def test_two_runners_share_one_folder_by_episode_ranges(tmp_path):
                 episodes,
                 kit.TimeAgent,
                 store=RunStore(run),
-                manifest=_manifest(ds, root),
+                manifest=kit.manifest(ds, root),
                 progress=False,
                 handle_signals=False,
                 concurrency=2,

@@ -85,7 +85,7 @@ def test_stats_tables_and_json(runner, episode_factory):
         "Subtask quantity",
     ):
         assert text in out
-    assert "| # 1" in out or "# 1" in out  # the text histogram
+    assert "| " + "#" * 40 + " 1" in out  # the text histogram: two bars of one episode
     assert "[FORWARD]" in out and "71.4%" in out  # 10 of 14 labelled seconds
     data = json.loads(invoke(runner, "data", "stats", episode_factory.root, "--json").output)
     assert data["episodes_per_scene"] == {"farm": 1, "forest": 1}

@@ -30,6 +30,7 @@ from typing import Any
 from agrivln._time import STEP_MS, parse_time_label, time_label
 from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.data import Dataset, Episode, load_dataset, parse_episode_name
+from agrivln.evaluation._files import write_json_atomic
 from agrivln.protocol import Answer, EpisodeScore, ProtocolConfig, StateRecord, score_episode
 
 RESCORE_KEYS: tuple[str, ...] = (
@@ -238,12 +239,6 @@ def read_official_episode(folder: str | Path) -> OfficialEpisode:
     )
 
 
-def _dump_atomic(path: Path, data: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def write_official_episode(
     folder: str | Path,
     answers: Sequence[Answer],
@@ -280,7 +275,7 @@ def write_official_episode(
                 "judge": "",
             }
         )
-    _dump_atomic(folder / "predict.json", predict)
+    write_json_atomic(folder / "predict.json", predict, indent=2)
     if subtask_list is not None:
         log = [
             {
@@ -289,8 +284,8 @@ def write_official_episode(
             }
             for r in state_records
         ]
-        _dump_atomic(folder / "log.json", log)
-        _dump_atomic(folder / "STL.json", list(subtask_list))
+        write_json_atomic(folder / "log.json", log, indent=2)
+        write_json_atomic(folder / "STL.json", list(subtask_list), indent=2)
     return folder
 
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -287,6 +287,35 @@ def write_official_episode(
         write_json_atomic(folder / "log.json", log, indent=2)
         write_json_atomic(folder / "STL.json", list(subtask_list), indent=2)
     return folder
+
+
+def write_official_from_record(folder: Path, record: Mapping[str, Any], step_ms: int) -> Path:
+    """The authors' files of an episode finished earlier, rebuilt from its run record.
+
+    The record holds every answer (time, action, thought) and the subtask states after each
+    step, which is all ``predict.json``, ``log.json`` and ``STL.json`` hold.
+
+    Returns:
+        The folder.
+    """
+    steps = record.get("steps") or []
+    subtasks = record.get("subtask_list") or None
+    answers = [
+        Answer(int(s["time_ms"]), None if s.get("action") is None else Action(s["action"]))
+        for s in steps
+    ]
+    with_states = [s for s in steps if s.get("subtask_states") is not None]
+    records: list[StateRecord] = []
+    count = (
+        len(subtasks) if subtasks else (len(with_states[0]["subtask_states"]) if with_states else 0)
+    )
+    if count:
+        records.append(StateRecord(0, ("pending",) * count))
+    for s in with_states:
+        records.append(StateRecord(int(s["time_ms"]) + step_ms, tuple(s["subtask_states"])))
+    return write_official_episode(
+        folder, answers, records, subtasks, thoughts=[s.get("thought") or "" for s in steps]
+    )
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ from typing import Any, NamedTuple
 from agrivln._time import frame_name
 from agrivln.data import Episode
 from agrivln.evaluation._files import jsonable, write_bytes_atomic
+from agrivln.evaluation._official import write_official_episode, write_official_from_record
 from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._store import OpenReport, RunStore
 from agrivln.models import NO_USAGE, Usage
@@ -348,8 +349,6 @@ def _step_record(
 
 def _write_official(store: RunStore, episode: Episode, session: Any, record: dict) -> None:
     """The authors' predict.json, log.json, STL.json under ``RUN_DIR/official/<id>/``."""
-    from agrivln.evaluation._official import write_official_episode
-
     answers = getattr(session, "answers", None)
     if answers is None:
         return
@@ -362,49 +361,15 @@ def _write_official(store: RunStore, episode: Episode, session: Any, record: dic
     )
 
 
-def _official_from_record(store: RunStore, record: Mapping[str, Any], step_ms: int) -> None:
-    """The authors' files of an episode finished earlier, rebuilt from its record.
-
-    For a run resumed with ``--official-layout`` whose earlier episodes ran without it: the
-    record holds every answer (time, action, thought) and the subtask states after each step,
-    which is all ``predict.json``, ``log.json`` and ``STL.json`` hold.
-    """
-    from agrivln.actions import Action
-    from agrivln.evaluation._official import write_official_episode
-    from agrivln.protocol import Answer, StateRecord
-
-    steps = record.get("steps") or []
-    subtasks = record.get("subtask_list") or None
-    answers = [
-        Answer(int(s["time_ms"]), None if s.get("action") is None else Action(s["action"]))
-        for s in steps
-    ]
-    with_states = [s for s in steps if s.get("subtask_states") is not None]
-    records: list[StateRecord] = []
-    count = (
-        len(subtasks) if subtasks else (len(with_states[0]["subtask_states"]) if with_states else 0)
-    )
-    if count:
-        records.append(StateRecord(0, ("pending",) * count))
-    for s in with_states:
-        records.append(StateRecord(int(s["time_ms"]) + step_ms, tuple(s["subtask_states"])))
-    write_official_episode(
-        store.run_dir / "official" / str(record["episode"]),
-        answers,
-        records,
-        subtasks,
-        thoughts=[s.get("thought") or "" for s in steps],
-    )
-
-
 def _complete_official_layout(store: RunStore, episode_ids: Sequence[str], step_ms: int) -> None:
-    """Write the official files of finished episodes that lack them (see above)."""
+    """Write the official files of finished episodes that lack them (a run resumed with
+    ``--official-layout`` whose earlier episodes ran without it)."""
     for episode_id in episode_ids:
         if (store.run_dir / "official" / episode_id / "predict.json").is_file():
             continue
         record = store.read_episode(episode_id)
         if record and record.get("score") and not record.get("error"):
-            _official_from_record(store, record, step_ms)
+            write_official_from_record(store.run_dir / "official" / episode_id, record, step_ms)
 
 
 async def _close_all(resources: Sequence[Any]) -> None:

@@ -99,6 +99,7 @@ def test_frames_command(runner, episode_factory):
     result = invoke(runner, "data", "frames", episode_factory.root, "--size", "32x18")
     assert result.exit_code == 0, result.output
     assert "1 video(s): 7 frame(s) written, 0 already present, at 32x18" in result.output
+    assert "[progress" not in result.output  # no rich style tag printed as text
     assert sorted(p.name for p in (folder / "frames").iterdir())[:2] == [
         "frame_0'0.jpg",
         "frame_0'2.jpg",

@@ -200,7 +200,13 @@ def frames(
 
     Idempotent: frames already there, readable and of the requested size are kept.
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
 
     from agrivln.data import DatasetError, extract_frames, parse_size
 
@@ -210,7 +216,7 @@ def frames(
         raise typer.BadParameter(str(exc), param_hint="--size") from None
     console = _console()
     with Progress(
-        "[progress.description]{task.description}",
+        TextColumn("{task.description}"),  # the console has markup off: no style tags
         BarColumn(),
         MofNCompleteColumn(),
         TimeRemainingColumn(),

@@ -31,17 +31,16 @@ from agrivln._time import STEP_MS, parse_time_label, time_label
 from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.data import Dataset, Episode, load_dataset, parse_episode_name
 from agrivln.evaluation._files import write_json_atomic
-from agrivln.protocol import Answer, EpisodeScore, ProtocolConfig, StateRecord, score_episode
-
-RESCORE_KEYS: tuple[str, ...] = (
-    "episode",
-    "outcome",
-    "sr",
-    "ne_m",
-    "stop_time_s",
-    "isr_done",
-    "isr_total",
+from agrivln.protocol import (
+    SCORE_KEYS,
+    Answer,
+    EpisodeScore,
+    ProtocolConfig,
+    StateRecord,
+    score_episode,
 )
+
+RESCORE_KEYS: tuple[str, ...] = ("episode", *SCORE_KEYS)
 """The keys of one re-scored episode, in order (``agrivln rescore --output``)."""
 
 SUBTASK_STATES: tuple[str, ...] = ("pending", "doing", "done")
@@ -394,10 +393,19 @@ def _check_runs_level(runs_dir: Path) -> None:
             "(agrivln report)"
         )
         raise FileNotFoundError(f"runs folder {runs_dir} is an agrivln eval run folder: {hint}")
-    if not _run_folders(runs_dir):
+    folders = _run_folders(runs_dir)
+    if not folders:
         raise FileNotFoundError(
             f"runs folder {runs_dir} holds no episode folders (expected one <scene>_<number> "
             "folder per episode, each with predict.json)"
+        )
+    if not any((f / "predict.json").is_file() for f in folders) and any(
+        (f / "label.json").is_file() or (f / "info.json").is_file() for f in folders
+    ):
+        raise FileNotFoundError(
+            f"runs folder {runs_dir} is a dataset (its episode folders hold info.json and "
+            "label.json, none holds predict.json): pass it as --dataset and the run folder "
+            "the authors' code wrote (runs/<experiment>/) as RUNS"
         )
 
 

@@ -33,6 +33,7 @@ from agrivln.evaluation._files import (
     repair_torn_tail,
     write_json_atomic,
 )
+from agrivln.protocol import SCORE_KEYS
 
 SCHEMA = "agrivln.run/1"
 """The schema id written into every manifest."""
@@ -62,12 +63,7 @@ RESULT_KEYS: tuple[str, ...] = (
     "scene",
     "subtask_quantity",
     "instruction_words",
-    "outcome",
-    "sr",
-    "ne_m",
-    "stop_time_s",
-    "isr_done",
-    "isr_total",
+    *SCORE_KEYS,
     "model_calls",
     "input_tokens",
     "output_tokens",
@@ -233,12 +229,7 @@ def result_row(record: Mapping[str, Any]) -> dict[str, Any]:
         "scene": record.get("scene"),
         "subtask_quantity": record.get("subtask_quantity"),
         "instruction_words": record.get("instruction_words"),
-        "outcome": score.get("outcome"),
-        "sr": score.get("sr"),
-        "ne_m": score.get("ne_m"),
-        "stop_time_s": score.get("stop_time_s"),
-        "isr_done": score.get("isr_done"),
-        "isr_total": score.get("isr_total"),
+        **{key: score.get(key) for key in SCORE_KEYS},
         "model_calls": usage.get("model_calls", 0),
         "input_tokens": usage.get("input_tokens", 0),
         "output_tokens": usage.get("output_tokens", 0),

@@ -19,11 +19,12 @@ from agrivln.protocol._rules import (
     scan_times_ms,
     t_stop_ms,
 )
-from agrivln.protocol._score import EpisodeScore, score_episode
+from agrivln.protocol._score import SCORE_KEYS, EpisodeScore, score_episode
 from agrivln.protocol._session import ReplaySession, SessionFinishedError
 
 __all__ = [
     "PRESETS",
+    "SCORE_KEYS",
     "Aggregate",
     "Answer",
     "EpisodeScore",

@@ -20,6 +20,9 @@ from agrivln.protocol._rules import (
     t_stop_ms,
 )
 
+SCORE_KEYS: tuple[str, ...] = ("outcome", "sr", "ne_m", "stop_time_s", "isr_done", "isr_total")
+"""The keys of :meth:`EpisodeScore.to_record`, in order (the score part of a results line)."""
+
 
 @dataclass(frozen=True)
 class EpisodeScore:
@@ -52,14 +55,7 @@ class EpisodeScore:
 
     def to_record(self) -> dict[str, Any]:
         """The keys that ``agrivln rescore`` and ``results.jsonl`` write."""
-        return {
-            "outcome": self.outcome,
-            "sr": self.sr,
-            "ne_m": self.ne_m,
-            "stop_time_s": self.stop_time_s,
-            "isr_done": self.isr_done,
-            "isr_total": self.isr_total,
-        }
+        return {key: getattr(self, key) for key in SCORE_KEYS}
 
 
 def _isr_done(

@@ -358,3 +358,5 @@ def test_runs_at_the_wrong_level_name_the_folder_to_pass(official, tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(FileNotFoundError, match="holds no episode folders"):
         rescore_official(tmp_path / "empty", dataset)
+    with pytest.raises(FileNotFoundError, match=r"is a dataset .*pass it as --dataset"):
+        rescore_official(dataset, dataset)

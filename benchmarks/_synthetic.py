@@ -7,13 +7,17 @@ from __future__ import annotations
 
 import io
 import random
+from pathlib import Path
+from typing import Any
 
 from PIL import Image
 
 from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.agents import Decision
 from agrivln.data import SCENES, Episode, LabelInterval
+from agrivln.evaluation import RunStore, build_manifest
 from agrivln.models import Usage
+from agrivln.protocol import ProtocolConfig
 
 A2A_COUNTS = {
     "farm": 372,
@@ -99,3 +103,22 @@ class ExpertAgent:
         rng = random.Random(f"{self.episode.id}:{observation.time_ms}")
         action = expert_answer(self.episode, observation.time_ms, self.noise, rng)
         return Decision(action, raw_text=str(action), usage=Usage(input_tokens=1))
+
+
+def open_run(
+    tmp: str, episodes: int, method: str, protocol: ProtocolConfig, config: dict[str, Any]
+) -> RunStore:
+    """A fresh run store under ``tmp`` for ``episodes`` synthetic episodes (opened)."""
+    store = RunStore(Path(tmp) / "run")
+    store.open(
+        build_manifest(
+            dataset_path=tmp,
+            dataset_fingerprint="synthetic",
+            dataset_episodes=episodes,
+            method=method,
+            models={},
+            protocol=protocol,
+            config=config,
+        )
+    )
+    return store

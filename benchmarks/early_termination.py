@@ -17,10 +17,10 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _synthetic import ExpertAgent, expert_answer, make_episodes
+from _synthetic import ExpertAgent, expert_answer, make_episodes, open_run
 
 from agrivln.actions import Action
-from agrivln.evaluation import RunStore, build_manifest, evaluate_async
+from agrivln.evaluation import evaluate_async
 from agrivln.protocol import Answer, ProtocolConfig, decision_times_ms, score_episode
 
 
@@ -39,18 +39,7 @@ def full_loop(episode, noise: float, config: ProtocolConfig) -> list[Answer]:
 async def one(episodes, noise: float, preset: str) -> tuple[int, int, int, float, int]:
     config = ProtocolConfig.preset(preset)
     with tempfile.TemporaryDirectory() as tmp:
-        store = RunStore(Path(tmp) / "run")
-        store.open(
-            build_manifest(
-                dataset_path=tmp,
-                dataset_fingerprint="synthetic",
-                dataset_episodes=len(episodes),
-                method="expert",
-                models={},
-                protocol=config,
-                config={"noise": noise},
-            )
-        )
+        store = open_run(tmp, len(episodes), "expert", config, {"noise": noise})
         summary = await evaluate_async(
             episodes,
             lambda e: ExpertAgent(e, noise),

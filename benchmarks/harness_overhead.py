@@ -19,9 +19,9 @@ import tracemalloc
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _synthetic import ExpertAgent, make_episodes
+from _synthetic import ExpertAgent, make_episodes, open_run
 
-from agrivln.evaluation import RunStore, build_manifest, evaluate_async
+from agrivln.evaluation import evaluate_async
 from agrivln.protocol import ProtocolConfig
 
 
@@ -34,17 +34,8 @@ def _rss_mib() -> float:
 async def main(n: int, concurrency: int, trace: bool) -> None:
     episodes = make_episodes(n)
     with tempfile.TemporaryDirectory() as tmp:
-        store = RunStore(Path(tmp) / "run")
-        store.open(
-            build_manifest(
-                dataset_path=tmp,
-                dataset_fingerprint="synthetic",
-                dataset_episodes=n,
-                method="expert-zero-latency",
-                models={},
-                protocol=ProtocolConfig(),
-                config={"seed": 0, "concurrency": concurrency},
-            )
+        store = open_run(
+            tmp, n, "expert-zero-latency", ProtocolConfig(), {"seed": 0, "concurrency": concurrency}
         )
         samples: list[tuple[int, float, float]] = []
 

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from agrivln.report._run_folder import RunFolder, read_run
-from agrivln.report._svg import SERIES_COLOURS, STATE_COLOURS
+from agrivln.report._svg import ACTION_ABBREVIATIONS, SERIES_COLOURS, STATE_COLOURS
 
 __all__ = [
     "dataset_figure",
@@ -30,14 +30,6 @@ __all__ = [
     "write_dataset_figures",
     "write_run_figures",
 ]
-
-_ABBREV = {
-    "[FORWARD]": "FWD",
-    "[LEFT ROTATE]": "LEFT",
-    "[RIGHT ROTATE]": "RIGHT",
-    "[STOP]": "STOP",
-    "[WAIT]": "WAIT",
-}
 
 
 def _pyplot():
@@ -176,7 +168,7 @@ def qualitative_figure(
         for spine in ax.spines.values():
             spine.set_edgecolor("#2e9e4f" if ok else "#d32f2f")
             spine.set_linewidth(2)
-        action = _ABBREV.get(
+        action = ACTION_ABBREVIATIONS.get(
             str(step.get("action")), "—" if step.get("action") is None else str(step.get("action"))
         )
         ax.set_title(f"t = {float(step.get('time_s', 0)):.1f} s · {action}", fontsize=8, pad=2)

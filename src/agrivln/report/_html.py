@@ -43,13 +43,6 @@ from agrivln.report._run_page import (
 
 __all__ = ["render_site"]
 
-_ABBREV = {
-    "[FORWARD]": "FWD",
-    "[LEFT ROTATE]": "LEFT",
-    "[RIGHT ROTATE]": "RIGHT",
-    "[STOP]": "STOP",
-    "[WAIT]": "WAIT",
-}
 _SAFE = re.compile(r"[^A-Za-z0-9_.-]")
 KEY_HELP = (
     "<kbd>←</kbd> <kbd>→</kbd> step · <kbd>Home</kbd> <kbd>End</kbd> · "
@@ -71,7 +64,7 @@ def _json_script(data: Any, css_class: str) -> str:
 def _abbrev(action: Any) -> str:
     if action is None:
         return "—"
-    return _ABBREV.get(str(action), str(action)[:8])
+    return _svg.ACTION_ABBREVIATIONS.get(str(action), str(action)[:8])
 
 
 @dataclass

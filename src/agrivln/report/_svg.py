@@ -11,6 +11,8 @@ from collections.abc import Sequence
 from html import escape
 from typing import Any
 
+from agrivln._time import STEP_MS
+
 ACTION_COLOURS = {
     "[FORWARD]": "#9ccc65",
     "[LEFT ROTATE]": "#4fc3f7",
@@ -20,12 +22,20 @@ ACTION_COLOURS = {
 }
 """Fill of each action in the timeline rows (the legend on the page uses the same)."""
 
+ACTION_ABBREVIATIONS = {
+    "[FORWARD]": "FWD",
+    "[LEFT ROTATE]": "LEFT",
+    "[RIGHT ROTATE]": "RIGHT",
+    "[STOP]": "STOP",
+    "[WAIT]": "WAIT",
+}
+"""Short action names for step labels in the viewer and the figures."""
+
 STATE_COLOURS = {"pending": "#b5b5b5", "doing": "#1e6fd9", "done": "#2e9e4f"}
 """The paper's subtask-state colours: grey pending, blue doing, green done."""
 
 SERIES_COLOURS = ("#1e6fd9", "#e0793a", "#2e9e4f", "#8e44ad", "#c0392b", "#7f8c8d")
 RIGHT, WRONG = "#2e9e4f", "#d32f2f"
-STEP_MS = 200
 
 
 def _num(value: float) -> str:

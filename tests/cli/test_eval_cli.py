@@ -401,9 +401,11 @@ def test_agent_options_reach_the_agent_and_the_manifest(tmp_path, chat_server, e
     result = _eval(args)
     assert result.exit_code == 0, result.output
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["config"]["agent_options"] == {"stop_guard": "true"}
+    assert manifest["config"]["agent_options"] == {"stop_guard": True}  # values, not spellings
     record = json.loads(next((out / "episodes").glob("*.json")).read_text())
     assert record["agent"]["options"]["stop_guard"] is True
+    again = [*_base(root, out, chat_server), "--agent-option", "stop_guard=True", "--limit", "1"]
+    assert _eval(again).exit_code == 0  # another spelling of the same value resumes
     bad = _eval([*_base(root, tmp_path / "r2", chat_server), "--agent-option", "stop_guard"])
     assert bad.exit_code == 2 and "KEY=VALUE" in bad.output
     unknown = _eval([*_base(root, tmp_path / "r3", chat_server), "--agent-option", "wings=2"])

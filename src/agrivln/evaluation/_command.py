@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import sys
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -242,6 +242,18 @@ def _frame_size(episode: Any, default: tuple[int, int] = (640, 360)) -> tuple[in
         return default
 
 
+def _typed_agent_options(given: Mapping[str, Any]) -> dict[str, Any]:
+    """The agent options the user gave, checked and converted (``"true"`` -> ``True``), so the
+    manifest records values, not spellings."""
+    from agrivln.agents import AgentOptions
+
+    try:
+        typed = AgentOptions.from_value(dict(given))
+    except (TypeError, ValueError) as exc:
+        raise EvalSetupError(f"--agent-option: {exc}") from None
+    return {key: getattr(typed, key) for key in given}
+
+
 def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     """Run (or resume) ``agrivln eval`` with ``options``.
 
@@ -254,6 +266,7 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     from agrivln.protocol import ProtocolConfig
 
     log = log or sys.stderr
+    options = replace(options, agent_options=_typed_agent_options(options.agent_options))
     if options.concurrency < 1:
         raise EvalSetupError(f"--concurrency must be at least 1 (got {options.concurrency})")
     if options.request_timeout_s is not None and not options.request_timeout_s > 0:

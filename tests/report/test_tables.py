@@ -194,6 +194,24 @@ def test_closed_loop_runs_get_their_table(tmp_path):
     assert "nDTW" in render_markdown(tables)
 
 
+def test_replay_and_closed_loop_rows_are_never_ranked_together(tmp_path):
+    replay = [
+        _row("farm_1", "farm", 2, 0, 1.0, None, None),
+        _row("farm_2", "farm", 2, 0, 9.0, None, None),
+    ]
+    closed = [_row("farm_1", "farm", 2, 0, 5.0, None, None)]
+    runs = [
+        load_run(_run(tmp_path / "r1", "random", replay[:1])),
+        load_run(_run(tmp_path / "r2", "vlm", replay[1:])),
+        load_run(_run(tmp_path / "cl", "random", closed, closed=True)),
+    ]
+    comparison = build_tables(runs).get("comparison")
+    ne = [_cells(comparison, i, "all")["NE"] for i in range(3)]
+    assert [c.value for c in ne] == [1.0, 9.0, 5.0]
+    # 5.0 is neither best nor worst: it is the only closed-loop row, ranked on its own.
+    assert [c.mark for c in ne] == ["best", "worst", None]
+
+
 def test_not_a_run_folder(tmp_path):
     with pytest.raises(ReportError, match=r"manifest\.json"):
         load_run(tmp_path)

@@ -35,7 +35,8 @@ Mark = Literal["best", "worst"] | None
 
 CONVENTION = (
     "Best value of a column in bold, worst in italics; SR, ISR, success, SPL and nDTW: higher "
-    "is better; NE and collisions: lower is better. ISR is mean done / mean subtasks. "
+    "is better; NE and collisions: lower is better; replay and closed-loop rows are ranked "
+    "separately. ISR is mean done / mean subtasks. "
     "N counts scored episodes (errors in brackets, never scored)."
 )
 
@@ -148,6 +149,9 @@ class Table:
     columns: list[Column]
     rows: list[list[Cell]]
     notes: list[str] = field(default_factory=list)
+    row_kinds: list[str] = field(default_factory=list)
+    """Per row, what its numbers measure (``replay`` or ``closed loop``); best and worst are
+    marked among rows of one kind only. Empty: every row is of one kind."""
 
 
 @dataclass
@@ -212,7 +216,8 @@ def _grouped_table(
             cells.extend(_metric_cells(pick(run)))
         rows.append(cells)
     columns = _label_columns() + _group_columns(name for name, _ in groups)
-    return Table(key, title, columns, rows)
+    kinds = ["closed loop" if run.closed_loop else "replay" for run in runs]
+    return Table(key, title, columns, rows, row_kinds=kinds)
 
 
 def _subtask_picker(by: str, *keys: str) -> Callable[[Run], list[Mapping[str, Any]]]:
@@ -266,20 +271,25 @@ def _closed_loop_table(runs: Sequence[Run]) -> Table | None:
 
 
 def _mark(table: Table) -> None:
-    for index, column in enumerate(table.columns):
-        if column.better is None:
-            continue
-        values = [row[index].value for row in table.rows if row[index].value is not None]
-        if len(values) < 2 or len(set(values)) < 2:
-            continue
-        best = max(values) if column.better == "high" else min(values)
-        worst = min(values) if column.better == "high" else max(values)
-        for row in table.rows:
-            cell = row[index]
-            if cell.value == best:
-                cell.mark = "best"
-            elif cell.value == worst:
-                cell.mark = "worst"
+    """Mark best and worst of each column, among rows of one kind (replay SR and NE mean
+    something else than closed-loop success and distance, so they are never ranked together)."""
+    kinds = table.row_kinds or [""] * len(table.rows)
+    for kind in dict.fromkeys(kinds):
+        rows = [row for row, k in zip(table.rows, kinds, strict=True) if k == kind]
+        for index, column in enumerate(table.columns):
+            if column.better is None:
+                continue
+            values = [row[index].value for row in rows if row[index].value is not None]
+            if len(values) < 2 or len(set(values)) < 2:
+                continue
+            best = max(values) if column.better == "high" else min(values)
+            worst = min(values) if column.better == "high" else max(values)
+            for row in rows:
+                cell = row[index]
+                if cell.value == best:
+                    cell.mark = "best"
+                elif cell.value == worst:
+                    cell.mark = "worst"
 
 
 def _grouping_notes(runs: Sequence[Run]) -> list[str]:

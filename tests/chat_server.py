@@ -243,6 +243,7 @@ class ChatServer:
                     server.in_flight += 1
                     server.max_in_flight = max(server.max_in_flight, server.in_flight)
                     item = server._queue.popleft() if server._queue else None
+                self._counted = True
                 try:
                     if not self.path.rstrip("/").endswith("/chat/completions"):
                         self._send(404, {"error": {"message": f"no route {self.path}"}})
@@ -253,6 +254,14 @@ class ChatServer:
                         server._stop.wait(server.delay_s)
                     self._answer(item, req)
                 finally:
+                    self._leave()
+
+            def _leave(self) -> None:
+                # A request stops counting as in flight just before its answer goes out (or the
+                # connection is dropped): once the client holds the answer it may send the next
+                # request at once, and this thread may not run again before that one arrives.
+                if getattr(self, "_counted", False):
+                    self._counted = False
                     with server._lock:
                         server.in_flight -= 1
 
@@ -288,6 +297,7 @@ class ChatServer:
                     self._send(200, data)
                 elif kind == "drop":
                     self.close_connection = True
+                    self._leave()
                     with contextlib.suppress(OSError):
                         self.connection.shutdown(socket.SHUT_RDWR)
                 else:
@@ -312,6 +322,7 @@ class ChatServer:
             def _send_raw(
                 self, status: int, payload: bytes, ctype: str, headers: dict[str, str] | None = None
             ) -> None:
+                self._leave()
                 try:
                     self.send_response(status)
                     self.send_header("Content-Type", ctype)

@@ -160,7 +160,17 @@ def test_in_flight_bound_with_20_concurrent_calls_under_faults(chat_server):
     chat_server.delay_s = 0.05
     chat_server.push(Fault.rate_limit("0"), Fault.status(503), Fault.hang(), Fault.status(500))
     chat_server.responder = lambda req: f"answer to {req.text}"
-    settings = fast(chat_server, max_in_flight=3, request_timeout_s=0.5)
+    # A timed-out attempt is abandoned by the client at once, but the server's handler thread
+    # only notices the hang-up when it is next scheduled; on a loaded 2-core box that can be
+    # after an instant retry arrives. Real back-offs (0.5 s and up) leave it time; so does
+    # this one (>= 50 ms), so the gauge measures the client's bound, not thread scheduling.
+    settings = fast(
+        chat_server,
+        max_in_flight=3,
+        request_timeout_s=0.5,
+        backoff_base_s=0.1,
+        backoff_max_s=0.2,
+    )
 
     async def run():
         # Two models of the same spec and URL share one limiter, as episodes of a run do.

@@ -205,3 +205,15 @@ def test_two_runners_share_one_folder_by_episode_ranges(tmp_path):
     assert not errors
     episodes = [json.loads(x)["episode"] for x in (run / "results.jsonl").read_text().splitlines()]
     assert sorted(episodes) == sorted(e.id for e in ds.episodes)
+
+
+def test_two_forced_protocol_changes_keep_both_sets_of_old_scores(finished_run):
+    ds, root, run = finished_run
+    tara = kit.manifest(ds, root, protocol=ProtocolConfig.preset("a2a-tara"))
+    evaluate(ds, kit.TimeAgent, store=RunStore(run), manifest=tara, force=True, progress=False)
+    back = kit.manifest(ds, root)
+    evaluate(ds, kit.TimeAgent, store=RunStore(run), manifest=back, force=True, progress=False)
+    aside = sorted((run / "superseded").iterdir())
+    assert len(aside) == 2  # even within one second, nothing is overwritten
+    for folder in aside:
+        assert len((folder / "results.jsonl").read_text().splitlines()) == len(ds.episodes)

@@ -393,8 +393,16 @@ class RunStore:
         if not self.results_path.exists() and not any(self.episodes_dir.glob("*.json")):
             return None
         stamp = now_iso().replace(":", "").replace("+0000", "Z")
+        (self.run_dir / "superseded").mkdir(exist_ok=True)
         target = self.run_dir / "superseded" / stamp
-        target.mkdir(parents=True, exist_ok=True)
+        n = 2
+        while True:  # a fresh folder each time: two overrides in one second must not merge
+            try:
+                target.mkdir()
+                break
+            except FileExistsError:
+                target = self.run_dir / "superseded" / f"{stamp}-{n}"
+                n += 1
         # What belongs to the old scores: records, lines, official files, closed-loop frames.
         for path in (
             self.results_path,

@@ -13,10 +13,10 @@ from typing import Any
 from PIL import Image
 
 from agrivln.actions import AGENT_ACTIONS, Action
-from agrivln.agents import Decision
+from agrivln.agents import Decision, EpisodeStart
 from agrivln.data import SCENES, Episode, LabelInterval
 from agrivln.evaluation import RunStore, build_manifest
-from agrivln.models import Usage
+from agrivln.models import NO_USAGE, Usage
 from agrivln.protocol import ProtocolConfig
 
 A2A_COUNTS = {
@@ -96,8 +96,16 @@ class ExpertAgent:
         self.episode = episode
         self.noise = noise
 
-    async def start(self, instruction: str) -> None:
+    subtask_list = None
+    start_usage = NO_USAGE
+    prompt_hashes: dict[str, str] = {}  # noqa: RUF012 - read-only by contract
+
+    async def start(self, episode_start: EpisodeStart) -> None:
         return None
+
+    def episode_record(self) -> dict[str, Any]:
+        """Nothing beyond the steps."""
+        return {}
 
     async def act(self, observation) -> Decision:
         rng = random.Random(f"{self.episode.id}:{observation.time_ms}")

@@ -105,3 +105,34 @@ def write_video(
         writer.write(np.full((size[1], size[0], 3), min(255, i * step), np.uint8))
     writer.release()
     return path
+
+
+def episode_start(instruction: str, image_jpeg: bytes | None = None, episode_id: str = "farm_1"):
+    """An :class:`~agrivln.agents.EpisodeStart` for ``instruction`` (frame 0: ``image_jpeg``,
+    a small JPEG by default), for tests that start an agent by hand."""
+    from agrivln.agents import EpisodeStart
+    from agrivln.data import Observation
+
+    scene = episode_id.rsplit("_", 1)[0]
+    first = Observation(episode_id, 0, 0, image_jpeg if image_jpeg is not None else jpeg_bytes())
+    return EpisodeStart(instruction, episode_id, scene, first)
+
+
+class BareAgent:
+    """The members of :class:`~agrivln.agents.Agent` that a test agent without a model, a
+    subtask list or prompts has: nothing used outside the steps, nothing to record.
+    Subclasses write ``start`` and ``act``."""
+
+    subtask_list = None
+    prompt_hashes: dict[str, str] = {}  # noqa: RUF012 - read-only by contract
+
+    @property
+    def start_usage(self):
+        """No call outside the steps."""
+        from agrivln.models import NO_USAGE
+
+        return NO_USAGE
+
+    def episode_record(self) -> dict:
+        """Nothing beyond the steps."""
+        return {}

@@ -13,6 +13,7 @@ from agrivln.agents import check_agent, make_agent
 from agrivln.data import Observation
 from agrivln.models import ModelSettings, load_model
 from chat_server import Fault, Reply
+from factory import episode_start
 
 STL = (
     "<thought>Two pieces.</thought>\n<subtask_list>[\n"
@@ -61,7 +62,10 @@ def test_agrivln_runs_against_a_chat_completions_server(chat_server) -> None:
 
     async def go():
         await agent.start(
-            "Walk along the crop row, then turn left at the shed and stop by the red door."
+            episode_start(
+                "Walk along the crop row, then turn left at the shed and stop by the red door.",
+                jpeg,
+            )
         )
         out = []
         for step in range(3):
@@ -111,7 +115,7 @@ def test_check_agent_through_the_server(chat_server) -> None:
     async def go():
         out = []
         for i, name in enumerate(("html", "two changes", "stop at first step")):
-            await agent.start(f"CASE={name}")
+            await agent.start(episode_start(f"CASE={name}", jpeg))
             out.append(await agent.act(Observation("farm_1", i * 200, i, jpeg)))
         return out
 

@@ -20,6 +20,7 @@ from agrivln.actions import AGENT_ACTIONS
 from agrivln.agents import make_agent
 from agrivln.data import Observation
 from agrivln.models import ModelSettings, load_model
+from factory import episode_start
 
 
 def test_agrivln_and_vlm_run_on_an_hf_model(tmp_path: Path) -> None:
@@ -36,7 +37,11 @@ def test_agrivln_and_vlm_run_on_an_hf_model(tmp_path: Path) -> None:
         out = {}
         for method in ("agrivln", "vlm"):
             agent = make_agent(method, llm=model, vlm=model, options=options)
-            await agent.start("Walk along the crop row, then stop by the red door.")
+            await agent.start(
+                episode_start(
+                    "Walk along the crop row, then stop by the red door.", frame.image_jpeg
+                )
+            )
             out[method] = (agent, await agent.act(frame))
         return out
 

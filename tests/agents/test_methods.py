@@ -22,6 +22,7 @@ from agrivln.agents import (
 )
 from agrivln.data import Observation
 from agrivln.models import ChatReply
+from factory import BareAgent, episode_start
 
 INSTRUCTION = "Walk along the crop row, then turn left at the shed and stop by the red door."
 STL_REPLY = (
@@ -40,7 +41,7 @@ def obs(step: int) -> Observation:
 
 def run(agent, steps: int) -> list[Decision]:
     async def go() -> list[Decision]:
-        await agent.start(INSTRUCTION)
+        await agent.start(episode_start(INSTRUCTION, JPEG))
         return [await agent.act(obs(i)) for i in range(steps)]
 
     return asyncio.run(go())
@@ -332,7 +333,7 @@ def test_fresh_agents_share_one_model_concurrently() -> None:
 
     async def episode(i: int) -> list[Decision]:
         agent = make_agent("agrivln", llm=llm, vlm=vlm)
-        await agent.start(INSTRUCTION)
+        await agent.start(episode_start(INSTRUCTION, JPEG))
         return [await agent.act(obs(k)) for k in range(3)]
 
     async def main():
@@ -366,12 +367,10 @@ def test_every_registered_agent_passes_check_agent(method: str) -> None:
 
 
 def test_check_agent_catches_a_broken_agent() -> None:
-    class Cheater:
+    class Cheater(BareAgent):
         """Jumps every subtask to done at once."""
 
-        subtask_list = None
-
-        async def start(self, instruction: str) -> None:
+        async def start(self, episode_start) -> None:
             self.n = 0
 
         async def act(self, observation):
@@ -384,8 +383,8 @@ def test_check_agent_catches_a_broken_agent() -> None:
     with pytest.raises(AgentCheckError, match="state rules broken"):
         check_agent(lambda llm, vlm: Cheater())
 
-    class Raiser:
-        async def start(self, instruction: str) -> None:
+    class Raiser(BareAgent):
+        async def start(self, episode_start) -> None:
             pass
 
         async def act(self, observation):
@@ -394,11 +393,11 @@ def test_check_agent_catches_a_broken_agent() -> None:
     with pytest.raises(AgentCheckError, match="act\\(\\) raised"):
         check_agent(lambda llm, vlm: Raiser())
 
-    class Forgetful:
+    class Forgetful(BareAgent):
         def __init__(self, vlm):
             self.vlm = vlm
 
-        async def start(self, instruction: str) -> None:
+        async def start(self, episode_start) -> None:
             pass
 
         async def act(self, observation):
@@ -408,17 +407,29 @@ def test_check_agent_catches_a_broken_agent() -> None:
     with pytest.raises(AgentCheckError, match="raw reply was not recorded"):
         check_agent(lambda llm, vlm: Forgetful(vlm))
 
+    class Undeclared:
+        """Has start and act, but none of what the runner records."""
+
+        async def start(self, episode_start) -> None:
+            pass
+
+        async def act(self, observation):
+            return Decision(action=Action.STOP)
+
+    with pytest.raises(AgentCheckError, match="missing: start_usage, subtask_list"):
+        check_agent(lambda llm, vlm: Undeclared())
+
 
 def test_check_agent_catches_agents_that_do_not_ignore_or_record_illegal_changes() -> None:
     from agrivln.agents import read_decision
 
-    class Listless:
+    class Listless(BareAgent):
         """Asks the VLM, keeps three states; advances legally every step, or never."""
 
         def __init__(self, vlm, advance: bool):
             self.vlm, self.advance = vlm, advance
 
-        async def start(self, instruction: str) -> None:
+        async def start(self, episode_start) -> None:
             self.states = ["pending"] * 3
 
         async def act(self, observation):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 
 from agrivln.actions import Action
-from agrivln.agents import ScriptedModel, make_agent
+from agrivln.agents import EpisodeStart, ScriptedModel, make_agent
 from agrivln.data import load_dataset
 from agrivln.protocol import ReplaySession
 
@@ -46,8 +46,9 @@ def test_agrivln_scores_through_a_replay_session(episode_factory) -> None:
     agent = make_agent("agrivln", llm=ScriptedModel([STL]), vlm=vlm)
 
     async def go():
-        await agent.start(episode.instruction)
-        session = ReplaySession(episode, subtask_count=len(agent.subtask_list))
+        session = ReplaySession(episode)
+        await agent.start(EpisodeStart.of(episode, session.observation()))
+        session.begin(len(agent.subtask_list))
         while not session.finished:
             decision = await agent.act(session.observation())
             session.submit(decision.action, decision.subtask_states)

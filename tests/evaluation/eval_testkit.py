@@ -13,6 +13,7 @@ from agrivln.data import dataset_fingerprint
 from agrivln.evaluation import build_manifest
 from agrivln.models import Usage
 from agrivln.protocol import Answer, ProtocolConfig, decision_times_ms
+from factory import BareAgent
 
 EPISODES: dict[str, dict] = {
     "farm_1": {"info_extra": {"subtask_quantity": 2}},
@@ -66,7 +67,7 @@ def answer_at(episode_id: str, labels, time_ms: int) -> Action | None:
     return expert
 
 
-class TimeAgent:
+class TimeAgent(BareAgent):
     """An agent answering :func:`answer_at`; one model call of 10 tokens per step."""
 
     def __init__(self, episode, *, fail_at_ms: int | None = None) -> None:
@@ -74,8 +75,10 @@ class TimeAgent:
         self.fail_at_ms = fail_at_ms
         self.calls = 0
 
-    async def start(self, instruction: str) -> None:
-        assert instruction == self.episode.instruction
+    async def start(self, episode_start) -> None:
+        assert episode_start.instruction == self.episode.instruction
+        assert episode_start.episode_id == self.episode.id
+        assert episode_start.first_observation.time_ms == 0
 
     async def act(self, observation) -> Decision:
         if self.fail_at_ms is not None and observation.time_ms >= self.fail_at_ms:

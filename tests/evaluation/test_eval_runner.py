@@ -185,3 +185,93 @@ def test_non_finite_numbers_in_a_record_do_not_lose_the_episode(tmp_path):
     record = store.read_episode("farm_1")
     assert record["agent"] == {"temperature": None, "budget": None}
     assert record["score"] is not None and len(store.read_results()) == 5
+
+
+def test_an_object_that_is_not_an_agent_is_an_episode_error_naming_what_it_lacks(tmp_path):
+    """The runner uses only what ``Agent`` declares: an object with ``start`` and ``act`` but
+    without the recorded members is refused per episode, naming them, not guessed around."""
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    ds = load_dataset(root)
+
+    class StartAndActOnly:
+        def __init__(self, episode):
+            self.inner = kit.TimeAgent(episode)
+
+        async def start(self, episode_start):
+            await self.inner.start(episode_start)
+
+        async def act(self, observation):
+            return await self.inner.act(observation)
+
+    store = RunStore(tmp_path / "run")
+    summary = evaluate(
+        ds, StartAndActOnly, store=store, progress=False, manifest=kit.manifest(ds, root)
+    )
+    assert summary.errors == 5 and summary.finished == 0
+    error = store.read_episode("farm_1")["error"]
+    assert "does not implement agrivln.agents.Agent" in error
+    assert "start_usage, subtask_list, prompt_hashes, episode_record" in error
+
+
+def test_the_agent_starts_on_frame_zero_and_the_session_says_its_kind(tmp_path):
+    """``start`` gets the instruction, the id, the scene and the frame at 0.0 s (the same frame
+    the first ``act`` gets); a session factory's sessions are driven by their declared kind."""
+    from agrivln.protocol import ReplaySession
+
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    ds = load_dataset(root)
+    seen: dict[str, tuple] = {}
+
+    class Watcher(kit.TimeAgent):
+        async def start(self, episode_start):
+            await super().start(episode_start)
+            self.first = episode_start.first_observation
+            seen[episode_start.episode_id] = (episode_start.scene, self.first.image_jpeg)
+
+        async def act(self, observation):
+            if observation.step == 0:
+                assert observation == self.first
+            return await super().act(observation)
+
+    kinds: list[str] = []
+
+    def sessions(episode):
+        session = ReplaySession(episode)
+        kinds.append(session.kind)
+        return session
+
+    store = RunStore(tmp_path / "run")
+    summary = evaluate(
+        ds,
+        Watcher,
+        store=store,
+        progress=False,
+        session_factory=sessions,
+        official_layout=True,
+        manifest=kit.manifest(ds, root),
+    )
+    assert summary.finished == 5 and summary.errors == 0
+    assert kinds == ["replay"] * 5
+    for episode in ds.episodes:
+        scene, jpeg = seen[episode.id]
+        assert scene == episode.scene and jpeg == episode.frames.jpeg(0)
+        # A replay session's answers went into the authors' layout.
+        assert (store.run_dir / "official" / episode.id / "predict.json").is_file()
+
+
+def test_an_episode_settled_before_its_first_step_still_starts_on_frame_zero(tmp_path):
+    """T_stop before the first scan time: no answer is needed (spec §4, §8), yet the agent's
+    start sees frame 0 and the episode is scored (no stop) with its subtask count."""
+    import factory
+
+    root = factory.write_dataset(
+        tmp_path / "ds", {"farm_1": {"labels": [("[FORWARD]", 0.0, 1.0), ("[STOP]", 1.0, 2.0)]}}
+    )
+    ds = load_dataset(root)
+    store = RunStore(tmp_path / "run")
+    summary = evaluate(
+        ds, kit.TimeAgent, store=store, progress=False, manifest=kit.manifest(ds, root)
+    )
+    assert summary.finished == 1 and summary.errors == 0
+    record = store.read_episode("farm_1")
+    assert record["steps"] == [] and record["score"]["outcome"] == "no_stop"

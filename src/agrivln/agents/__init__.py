@@ -6,7 +6,7 @@
 is an in-process chat model that answers from a script. See the README, section "Agents".
 """
 
-from agrivln.agents._base import Agent, Decision, SubtaskState
+from agrivln.agents._base import Agent, Decision, EpisodeStart, SubtaskState, require_agent
 from agrivln.agents._check import (
     DECISION_BATTERY,
     DECOMPOSITION_BATTERY,
@@ -62,6 +62,7 @@ __all__ = [
     "DILLMAgent",
     "Decision",
     "Decomposition",
+    "EpisodeStart",
     "MethodInfo",
     "PromptTemplate",
     "RandomAgent",
@@ -93,6 +94,7 @@ __all__ = [
     "read_plain_list",
     "read_state_changes",
     "read_subtask_list",
+    "require_agent",
     "split_instruction",
     "subtasks_from_pieces",
     "wording_warnings",

@@ -1,16 +1,43 @@
-"""The agent interface: ``start`` once per episode, ``act`` once per step."""
+"""The agent interface: ``start`` once per episode, ``act`` once per step, and what the runner
+records about the episode (usage outside the steps, the episode record, the subtask list)."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
 
 from agrivln.actions import Action
-from agrivln.data import Observation
+from agrivln.data import Episode, Observation
 from agrivln.models import NO_USAGE, Usage
 
+if TYPE_CHECKING:
+    from agrivln.agents._subtasks import SubtaskList
+
 SubtaskState = Literal["pending", "doing", "done"]
+
+
+@dataclass(frozen=True)
+class EpisodeStart:
+    """What an agent is told when an episode begins (the argument of :meth:`Agent.start`).
+
+    Attributes:
+        instruction: the spoken-style instruction of the episode.
+        episode_id: the episode's id (``farm_12``).
+        scene: the episode's scene (``farm``).
+        first_observation: the frame at 0.0 s, the one the first :meth:`Agent.act` gets too,
+            so that an agent may look at it before it builds its Subtask List.
+    """
+
+    instruction: str
+    episode_id: str
+    scene: str
+    first_observation: Observation
+
+    @classmethod
+    def of(cls, episode: Episode, first_observation: Observation) -> EpisodeStart:
+        """The start of ``episode``, whose frame at 0.0 s is ``first_observation``."""
+        return cls(episode.instruction, episode.id, episode.scene, first_observation)
 
 
 @dataclass(frozen=True)
@@ -26,6 +53,7 @@ class Decision:
         usage: the usage of every model call made in the step, summed.
         prompt_hash: the hash of the prompt template used for the step.
         notes: anything worth recording (rejected state changes, parse problems).
+        extra: other facts of the step, JSON-ready (kept in the agent's own records).
     """
 
     action: Action | None
@@ -40,12 +68,61 @@ class Decision:
 
 @runtime_checkable
 class Agent(Protocol):
-    """A navigation agent. One instance serves one episode at a time."""
+    """A navigation agent. One instance serves one episode at a time.
 
-    async def start(self, instruction: str) -> None:
+    Everything the runner and :func:`~agrivln.agents.check_agent` use is declared here; an
+    agent that lacks a member is refused with the member's name, never guessed around.
+    """
+
+    async def start(self, episode_start: EpisodeStart) -> None:
         """Begin an episode (decomposition, if any, happens here)."""
         ...
 
     async def act(self, observation: Observation) -> Decision:
         """Answer one step; never raises on a bad model answer."""
         ...
+
+    @property
+    def start_usage(self) -> Usage:
+        """The usage of the model calls made by :meth:`start` (``NO_USAGE`` when none)."""
+        ...
+
+    @property
+    def subtask_list(self) -> SubtaskList | None:
+        """The episode's Subtask List once started; ``None`` for agents without one."""
+        ...
+
+    @property
+    def prompt_hashes(self) -> Mapping[str, str]:
+        """SHA-256 of every prompt template the agent uses, by name (empty when none)."""
+        ...
+
+    def episode_record(self) -> dict[str, Any]:
+        """Everything about the episode outside its steps, JSON-ready (``{}`` when nothing)."""
+        ...
+
+
+AGENT_MEMBERS: tuple[str, ...] = (
+    "start",
+    "act",
+    "start_usage",
+    "subtask_list",
+    "prompt_hashes",
+    "episode_record",
+)
+"""The members :class:`Agent` declares, named in the error for an agent that lacks one."""
+
+
+def require_agent(agent: object, where: str = "the agent factory") -> Agent:
+    """``agent`` as an :class:`Agent`, or a ``TypeError`` naming every member it lacks.
+
+    Raises:
+        TypeError: ``where`` gave an object that does not implement :class:`Agent`.
+    """
+    if isinstance(agent, Agent):
+        return agent
+    missing = [name for name in AGENT_MEMBERS if not hasattr(agent, name)]
+    raise TypeError(
+        f"{where} gave a {type(agent).__name__}, which does not implement agrivln.agents.Agent "
+        f"(missing: {', '.join(missing)})"
+    )

@@ -5,19 +5,19 @@ decomposition and for every step, and asserts that the agent never raises, alway
 :class:`Decision` with a known action or none, records the raw text of the reply it was given,
 keeps a consistent number of subtask states, never breaks the state rules
 (:func:`check_state_sequence`), ignores and records (in ``Decision.notes``) a proposal that
-is illegal, and gives a JSON-ready ``episode_record()`` and
-``prompt_hashes``.
+is illegal, and gives a JSON-ready ``episode_record()`` and ``prompt_hashes``. An object that
+does not implement every member of :class:`~agrivln.agents.Agent` fails at once, naming them.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 from agrivln.actions import AGENT_ACTIONS
-from agrivln.agents._base import Agent, Decision
+from agrivln.agents._base import Agent, Decision, EpisodeStart, require_agent
 from agrivln.agents._scripted import ScriptedModel
 from agrivln.agents._subtasks import check_state_sequence
 from agrivln.data import Observation
@@ -162,12 +162,17 @@ async def _run_case(
     answer.calls = 0  # type: ignore[attr-defined]
     vlm = ScriptedModel(answer, name="check-vlm")
     try:
-        agent = factory(llm, vlm)
+        made = factory(llm, vlm)
     except Exception as exc:
         raise AgentCheckError(f"the agent factory raised {exc!r}") from exc
-    instruction = "Walk along the crop row, then turn left at the shed and stop by the red door."
     try:
-        await agent.start(instruction)
+        agent = require_agent(made)
+    except TypeError as exc:
+        raise AgentCheckError(str(exc)) from None
+    instruction = "Walk along the crop row, then turn left at the shed and stop by the red door."
+    first = Observation(episode_id="check_1", time_ms=0, step=0, image_jpeg=image)
+    try:
+        await agent.start(EpisodeStart(instruction, "check_1", "check", first))
     except Exception as exc:
         raise AgentCheckError(f"{where}: start() raised {exc!r}") from exc
     history: list[tuple[str, ...]] = []
@@ -212,17 +217,15 @@ async def _run_case(
             problem = check_state_sequence(history)
             if problem:
                 raise AgentCheckError(f"{case}: state rules broken: {problem}")
-            stl = getattr(agent, "subtask_list", None)
+            stl = agent.subtask_list
             if stl is not None and len(stl) != len(states):
                 raise AgentCheckError(f"{case}: {len(states)} states for {len(stl)} subtasks")
-    record_fn = getattr(agent, "episode_record", None)
-    if record_fn is not None:
-        try:
-            json.dumps(record_fn())
-        except Exception as exc:
-            raise AgentCheckError(f"{where}: episode_record() is not JSON-ready: {exc!r}") from exc
-    hashes = getattr(agent, "prompt_hashes", {})
-    if not isinstance(hashes, dict) or not all(
+    try:
+        json.dumps(agent.episode_record())
+    except Exception as exc:
+        raise AgentCheckError(f"{where}: episode_record() is not JSON-ready: {exc!r}") from exc
+    hashes = agent.prompt_hashes
+    if not isinstance(hashes, Mapping) or not all(
         isinstance(k, str) and isinstance(v, str) for k, v in hashes.items()
     ):
         raise AgentCheckError(f"{where}: prompt_hashes is not a dict of str to str: {hashes!r}")

@@ -7,7 +7,7 @@ from dataclasses import asdict
 from typing import Any
 
 from agrivln.actions import AGENT_ACTIONS, Action
-from agrivln.agents._base import Decision
+from agrivln.agents._base import Decision, EpisodeStart
 from agrivln.agents._calls import ask
 from agrivln.agents._decompose import (
     Decomposition,
@@ -46,6 +46,7 @@ class _BaseAgent:
         self.vlm = vlm
         self.options = options or AgentOptions()
         self.instruction: str | None = None
+        self.episode_start: EpisodeStart | None = None
         self.subtask_list: SubtaskList | None = None
         self.decomposition: Decomposition | None = None
         self.steps_taken = 0
@@ -67,7 +68,12 @@ class _BaseAgent:
 
     def _require_started(self) -> None:
         if self.instruction is None:
-            raise RuntimeError(f"{type(self).__name__}.act called before start(instruction)")
+            raise RuntimeError(f"{type(self).__name__}.act called before start(episode_start)")
+
+    def _begin(self, episode_start: EpisodeStart) -> None:
+        self.episode_start = episode_start
+        self.instruction = episode_start.instruction
+        self.steps_taken = 0
 
     def episode_record(self) -> dict[str, Any]:
         """Everything about the episode outside its steps, JSON-ready.
@@ -84,8 +90,8 @@ class _BaseAgent:
         return {
             "method": self.method,
             "models": {
-                "llm": getattr(self.llm, "name", None),
-                "vlm": getattr(self.vlm, "name", None),
+                "llm": self.llm.name if self.llm is not None else None,
+                "vlm": self.vlm.name if self.vlm is not None else None,
             },
             "options": self.options.to_record(),
             "subtask_list": stl.to_records() if stl else None,
@@ -123,11 +129,10 @@ class _ListAgent(_BaseAgent):
     async def _decompose(self, instruction: str) -> Decomposition:
         raise NotImplementedError
 
-    async def start(self, instruction: str) -> None:
-        """Decompose ``instruction`` (every subtask starts pending)."""
-        self.instruction = instruction
-        self.steps_taken = 0
-        self.decomposition = await self._decompose(instruction)
+    async def start(self, episode_start: EpisodeStart) -> None:
+        """Decompose the instruction (every subtask starts pending)."""
+        self._begin(episode_start)
+        self.decomposition = await self._decompose(episode_start.instruction)
         self.subtask_list = SubtaskList(self.decomposition.subtasks)
 
     async def act(self, observation: Observation) -> Decision:
@@ -258,10 +263,9 @@ class VLMAgent(_BaseAgent):
     ) -> None:
         super().__init__(llm=None, vlm=vlm, options=options)
 
-    async def start(self, instruction: str) -> None:
+    async def start(self, episode_start: EpisodeStart) -> None:
         """Remember the instruction (no decomposition)."""
-        self.instruction = instruction
-        self.steps_taken = 0
+        self._begin(episode_start)
 
     async def act(self, observation: Observation) -> Decision:
         """Ask the VLM with the frame and the instruction."""
@@ -306,11 +310,10 @@ class RandomAgent(_BaseAgent):
         self.seed = seed
         self._rng = random.Random(seed)
 
-    async def start(self, instruction: str) -> None:
-        """Seed the generator from ``seed`` and ``instruction``."""
-        self.instruction = instruction
-        self.steps_taken = 0
-        self._rng = random.Random(f"{self.seed}\x00{instruction}")
+    async def start(self, episode_start: EpisodeStart) -> None:
+        """Seed the generator from ``seed`` and the instruction."""
+        self._begin(episode_start)
+        self._rng = random.Random(f"{self.seed}\x00{episode_start.instruction}")
 
     async def act(self, observation: Observation) -> Decision:
         """One uniformly drawn action."""

@@ -9,13 +9,17 @@ from __future__ import annotations
 
 import hashlib
 import sys
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
 
-from agrivln.evaluation._runner import RunSummary, evaluate
+from agrivln.agents import Agent, require_agent
+from agrivln.data import Dataset, Episode
+from agrivln.evaluation._runner import AgentFactory, RunSummary, SessionFactory, evaluate
 from agrivln.evaluation._store import RunStore, build_manifest
+from agrivln.models import ChatModel
+from agrivln.protocol import ProtocolConfig, ReplaySession, Session
 
 
 class EvalSetupError(RuntimeError):
@@ -78,29 +82,7 @@ def _split(values: Sequence[str]) -> list[str]:
     return [v.strip() for value in values for v in value.split(",") if v.strip()]
 
 
-def _method_needs(method: str) -> tuple[bool, bool] | None:
-    """(needs llm, needs vlm) of a method, from the agents' registry."""
-    from agrivln import agents
-
-    info_fn = getattr(agents, "method_info", None)
-    if info_fn is None:  # registry not available: use what was given
-        return None
-    try:
-        info = info_fn(method)
-    except (KeyError, ValueError) as exc:
-        raise EvalSetupError(str(exc).strip("'\"")) from None
-
-    def flag(*names: str) -> bool:
-        for name in names:
-            value = info.get(name) if isinstance(info, Mapping) else getattr(info, name, None)
-            if value is not None:
-                return bool(value)
-        return False
-
-    return flag("needs_llm", "llm"), flag("needs_vlm", "vlm")
-
-
-def _select(dataset: Any, options: EvalOptions) -> list[Any]:
+def _select(dataset: Dataset, options: EvalOptions) -> list[Episode]:
     episodes = list(dataset.episodes)
     scenes = {s.lower() for s in _split(options.scenes)}
     if scenes:
@@ -117,7 +99,7 @@ def _select(dataset: Any, options: EvalOptions) -> list[Any]:
         by_id = {e.id: e for e in episodes}
         missing = [w for w in wanted if dataset.get(w) is None]
         if missing:
-            skipped = set(getattr(dataset, "skipped", ()) or ())
+            skipped = set(dataset.skipped)
             bad = [w for w in missing if w in skipped]
             absent = [w for w in missing if w not in skipped]
             parts = []
@@ -129,7 +111,7 @@ def _select(dataset: Any, options: EvalOptions) -> list[Any]:
                     f"(see `agrivln data check {options.dataset}`)"
                 )
             raise EvalSetupError("--episodes " + "; ".join(parts))
-        keep = {dataset.get(w).id for w in wanted}
+        keep = {e.id for e in (dataset.get(w) for w in wanted) if e is not None}
         episodes = [e for e in episodes if e.id in keep and e.id in by_id]
     if options.limit is not None:
         if options.limit < 1:
@@ -165,10 +147,14 @@ def _models(options: EvalOptions, needs_llm: bool, needs_vlm: bool) -> dict[str,
 
 
 def _check_method(options: EvalOptions) -> tuple[bool, bool]:
-    needs = _method_needs(options.method)
-    if needs is None:
-        return bool(options.llm), bool(options.vlm)
-    needs_llm, needs_vlm = needs
+    """(needs llm, needs vlm) of the method, from the agents' registry; refuses a missing one."""
+    from agrivln.agents import method_info
+
+    try:
+        info = method_info(options.method)
+    except ValueError as exc:
+        raise EvalSetupError(str(exc)) from None
+    needs_llm, needs_vlm = info.needs_llm, info.needs_vlm
     example = "openai:gpt-4.1-mini"
     if needs_vlm and not options.vlm:
         raise EvalSetupError(
@@ -183,11 +169,11 @@ def _check_method(options: EvalOptions) -> tuple[bool, bool]:
     return needs_llm, needs_vlm
 
 
-def agent_factory_for(options: EvalOptions, models: Mapping[str, Any]) -> Callable[[Any], Any]:
+def agent_factory_for(options: EvalOptions, models: Mapping[str, ChatModel | None]) -> AgentFactory:
     """``factory(episode) -> Agent``: a fresh agent per episode, seeded from the run seed."""
     from agrivln.agents import make_agent
 
-    def factory(episode: Any) -> Any:
+    def factory(episode: Episode) -> Agent:
         return make_agent(
             options.method,
             llm=models.get("llm"),
@@ -199,17 +185,13 @@ def agent_factory_for(options: EvalOptions, models: Mapping[str, Any]) -> Callab
     return factory
 
 
-def _session_factory(options: EvalOptions) -> Callable[[Any, Any], Any] | None:
+def _session_factory(options: EvalOptions, protocol: ProtocolConfig) -> SessionFactory:
+    """Sessions of the run's kind: closed loop in the world, or replay under ``protocol``."""
     if not options.closed_loop:
-        return None
-    try:
-        from agrivln.world import ClosedLoopSession, WorldEnv
-    except ImportError as exc:
-        raise EvalSetupError(
-            f"--closed-loop needs agrivln.world's ClosedLoopSession and WorldEnv ({exc})"
-        ) from None
+        return lambda episode: ReplaySession(episode, protocol)
+    from agrivln.world import ClosedLoopSession, WorldEnv
 
-    def factory(episode: Any, _agent: Any) -> Any:
+    def factory(episode: Episode) -> Session:
         return ClosedLoopSession(episode, WorldEnv(size=_frame_size(episode)))
 
     return factory
@@ -263,7 +245,6 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
         agrivln.models.ModelConfigError: a model spec that cannot be used (key, prefix).
     """
     from agrivln.data import dataset_fingerprint, load_dataset
-    from agrivln.protocol import ProtocolConfig
 
     log = log or sys.stderr
     options = replace(options, agent_options=_typed_agent_options(options.agent_options))
@@ -282,7 +263,7 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     if not Path(options.dataset).is_dir():
         raise EvalSetupError(f"--dataset {options.dataset}: no such folder")
     dataset = load_dataset(options.dataset, config=protocol)
-    errors = [p for p in dataset.problems if getattr(p, "is_error", True)]
+    errors = dataset.errors
     if errors:
         print(
             f"{len(dataset.skipped)} episode(s) of {options.dataset} skipped "
@@ -296,13 +277,13 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     if not dataset.episodes:
         raise EvalSetupError(f"no usable episode in {options.dataset}")
     episodes = _select(dataset, options)
-    session_factory = _session_factory(options)
-    if session_factory is not None:
+    session_factory = _session_factory(options, protocol)
+    if options.closed_loop:
         _check_closed_loop(episodes, options)
     models = _models(options, needs_llm, needs_vlm)
     factory = agent_factory_for(options, models)
     probe = factory(episodes[0])
-    prompt_hashes = dict(getattr(probe, "prompt_hashes", None) or {})
+    prompt_hashes = dict(require_agent(probe).prompt_hashes)
     skipped = [{"episode": p.episode, "problem": str(p)} for p in errors]
     config = {
         "seed": options.seed,
@@ -362,9 +343,3 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
         # Ctrl-C after the folder was opened but before the runner's signal handling began.
         store.set_status("interrupted")
         raise
-
-
-def options_record(options: EvalOptions) -> dict[str, Any]:
-    """The options as JSON data (for logs)."""
-    data = asdict(options)
-    return {k: str(v) if isinstance(v, Path) else v for k, v in data.items()}

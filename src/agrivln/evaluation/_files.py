@@ -20,6 +20,8 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+import pydantic
+
 try:  # POSIX only; elsewhere the lock is a no-op (one runner per run folder).
     import fcntl
 except ImportError:  # pragma: no cover - Windows
@@ -48,9 +50,8 @@ def jsonable(value: Any) -> Any:
         return f"<{len(value)} bytes>"
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    dump = getattr(value, "model_dump", None)
-    if callable(dump):
-        return jsonable(dump(mode="json"))
+    if isinstance(value, pydantic.BaseModel):
+        return jsonable(value.model_dump(mode="json"))
     return str(value)
 
 

@@ -1,8 +1,11 @@
 """The runner: many episodes at once, the steps of one episode in order, records on disk.
 
 One asyncio task per episode in flight, at most ``concurrency`` of them; each builds a fresh
-agent from the factory, starts it on the instruction, then loops
-``while not session.finished``: ``observation()``, ``agent.act``, ``submit``. The replay
+agent (:class:`~agrivln.agents.Agent`) and a session (:class:`~agrivln.protocol.Session`),
+starts the agent with the instruction and frame 0 (:class:`~agrivln.agents.EpisodeStart`),
+tells the session the agent's subtask count, then loops ``while not session.finished``:
+``observation()``, ``agent.act``, ``submit``. Only the members those two interfaces declare
+are used. The replay
 session ends as soon as the outcome is settled (spec §8), so no model call is made past that
 point, and ``score()`` applies the full rules to the answers given (the scores of the full
 loop). Any exception of an episode (a ``ModelError`` after the backend's retries, a bug) is
@@ -22,25 +25,35 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 from agrivln._time import frame_name
-from agrivln.data import Episode
+from agrivln.agents import Agent, Decision, EpisodeStart, require_agent
+from agrivln.data import Dataset, Episode, Observation
 from agrivln.evaluation._files import jsonable, write_bytes_atomic
 from agrivln.evaluation._official import write_official_episode, write_official_from_record
 from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._store import OpenReport, RunStore
 from agrivln.models import NO_USAGE, Usage
-from agrivln.protocol import ProtocolConfig, ReplaySession, judge_answer
+from agrivln.protocol import ProtocolConfig, ReplaySession, Session, judge_answer
 
-AgentFactory = Callable[[Episode], Any]
+AgentFactory = Callable[[Episode], Agent]
 """Builds a fresh agent for one episode."""
 
-SessionFactory = Callable[[Episode, Any], Any]
-"""Builds the session of one episode from ``(episode, agent)``; replay by default."""
+SessionFactory = Callable[[Episode], Session]
+"""Builds the session of one episode; :class:`ReplaySession` under the run's protocol by
+default. The session says its own kind (``replay`` or ``closed_loop``)."""
+
+
+class Closeable(Protocol):
+    """A resource the run closes at its end, inside its event loop (the models)."""
+
+    async def aclose(self) -> None:
+        """Release connections."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -103,26 +116,12 @@ def _usage_record(usage: Usage) -> dict[str, Any]:
     }
 
 
-def subtask_records(value: Any) -> list[dict[str, Any]]:
-    """An agent's subtask list as ``[{"step", "subtask", "start_condition", "end_condition"}]``."""
-    if value is None:
+def subtask_records(agent: Agent | None) -> list[dict[str, Any]]:
+    """An agent's subtask list as ``[{"step", "subtask", "start_condition", "end_condition"}]``
+    (empty for an agent without one, or none at all)."""
+    if agent is None or agent.subtask_list is None:
         return []
-    for attr in ("to_records", "as_records", "to_list"):
-        method = getattr(value, attr, None)
-        if callable(method):
-            return [dict(jsonable(item)) for item in method()]
-    items = getattr(value, "subtasks", None) or getattr(value, "items", None)
-    if items is not None and not callable(items):
-        value = items
-    out: list[dict[str, Any]] = []
-    for index, item in enumerate(value, start=1):
-        data = jsonable(item)
-        if isinstance(data, str):
-            data = {"step": index, "subtask": data, "start_condition": "", "end_condition": ""}
-        if isinstance(data, dict):
-            data.setdefault("step", index)
-            out.append(data)
-    return out
+    return [dict(jsonable(item)) for item in agent.subtask_list.to_records()]
 
 
 def _expert_action(episode: Episode, time_ms: int) -> str | None:
@@ -165,8 +164,7 @@ class _Interrupt:
 async def _run_one(
     episode: Episode,
     agent_factory: AgentFactory,
-    session_factory: SessionFactory | None,
-    protocol: ProtocolConfig,
+    session_factory: SessionFactory,
     store: RunStore,
     method: str | None,
     progress: RunProgress,
@@ -175,22 +173,19 @@ async def _run_one(
     """Run one episode to its end and write its record; returns its results.jsonl line."""
     steps: list[dict[str, Any]] = []
     step_usage = NO_USAGE
-    agent: Any = None
-    session: Any = None
+    agent: Agent | None = None
+    session: Session | None = None
     error: str | None = None
     score_record: dict[str, Any] | None = None
-    closed_loop: Any = None
-    closed = session_factory is not None
+    closed_loop: dict[str, Any] | None = None
     stops_run = False
     try:
-        agent = agent_factory(episode)
-        await agent.start(episode.instruction)
-        subtasks = getattr(agent, "subtask_list", None)
-        count = len(subtask_records(subtasks)) if subtasks is not None else None
-        if session_factory is not None:
-            session = session_factory(episode, agent)
-        else:
-            session = ReplaySession(episode, protocol, subtask_count=count or None)
+        agent = require_agent(agent_factory(episode))
+        session = session_factory(episode)
+        await agent.start(EpisodeStart.of(episode, session.observation()))
+        subtasks = agent.subtask_list
+        session.begin(len(subtasks) if subtasks is not None and len(subtasks) else None)
+        closed = session.kind == "closed_loop"
         while not session.finished:
             observation = session.observation()
             decision = await agent.act(observation)
@@ -203,10 +198,9 @@ async def _run_one(
             await asyncio.sleep(0)
         score = session.score()
         score_record = dict(score.to_record())
-        warnings = getattr(score, "warnings", ())
-        if warnings:
-            score_record["warnings"] = list(warnings)
-        closed_loop = getattr(score, "closed_loop", None)
+        if score.warnings:
+            score_record["warnings"] = list(score.warnings)
+        closed_loop = session.closed_loop_record()
     except Exception as exc:
         error = f"{type(exc).__name__}: {exc}"[:2000]
         score_record = None
@@ -226,7 +220,7 @@ async def _run_one(
             for i in episode.labels
         ],
         "t_stop_s": _t_stop_s(episode),
-        "subtask_list": subtask_records(getattr(agent, "subtask_list", None)),
+        "subtask_list": subtask_records(agent),
         "agent": _agent_record(agent),
         "steps": steps,
         "score": score_record,
@@ -241,7 +235,12 @@ async def _run_one(
         "closed_loop": jsonable(closed_loop) if closed_loop is not None else None,
     }
     row = store.record_episode(record)
-    if official_layout and not closed and score_record is not None and session is not None:
+    if (
+        official_layout
+        and session is not None
+        and session.kind == "replay"
+        and score_record is not None
+    ):
         _write_official(store, episode, session, record)
     return _EpisodeDone(row, stops_run)
 
@@ -278,18 +277,11 @@ def _t_stop_s(episode: Episode) -> float | None:
         return None
 
 
-def _agent_usage(agent: Any, step_usage: Usage) -> Usage:
-    """The episode's whole usage: the agent's own total when it keeps one, else its steps'."""
-    for attr in ("total_usage", "usage"):
-        value = getattr(agent, attr, None)
-        if isinstance(value, Usage) and value.calls >= step_usage.calls:
-            return value
-    start = getattr(agent, "start_usage", None)
-    if not isinstance(start, Usage):
-        start = getattr(getattr(agent, "decomposition", None), "usage", None)
-    if isinstance(start, Usage):
-        return start + step_usage
-    return step_usage
+def _agent_usage(agent: Agent | None, step_usage: Usage) -> Usage:
+    """The episode's whole usage: the agent's calls outside the steps plus its steps'."""
+    if agent is None:
+        return step_usage
+    return agent.start_usage + step_usage
 
 
 def _minus(a: Usage, b: Usage) -> Usage:
@@ -304,24 +296,21 @@ def _minus(a: Usage, b: Usage) -> Usage:
     )
 
 
-def _agent_record(agent: Any) -> dict[str, Any]:
+def _agent_record(agent: Agent | None) -> dict[str, Any]:
     if agent is None:
         return {}
-    record: dict[str, Any] = {}
-    method = getattr(agent, "episode_record", None)
-    if callable(method):
-        try:
-            record = dict(jsonable(method()))
-        except Exception as exc:
-            record = {"episode_record_error": f"{type(exc).__name__}: {exc}"}
-    hashes = getattr(agent, "prompt_hashes", None)
+    try:
+        record = dict(jsonable(agent.episode_record()))
+    except Exception as exc:
+        record = {"episode_record_error": f"{type(exc).__name__}: {exc}"}
+    hashes = agent.prompt_hashes
     if hashes and "prompt_hashes" not in record:
         record["prompt_hashes"] = jsonable(hashes)
     return record
 
 
 def _step_record(
-    episode: Episode, observation: Any, decision: Any, store: RunStore, closed: bool
+    episode: Episode, observation: Observation, decision: Decision, store: RunStore, closed: bool
 ) -> dict[str, Any]:
     time_ms = observation.time_ms
     name = frame_name(time_ms)
@@ -347,15 +336,14 @@ def _step_record(
     }
 
 
-def _write_official(store: RunStore, episode: Episode, session: Any, record: dict) -> None:
+def _write_official(
+    store: RunStore, episode: Episode, session: Session, record: dict[str, Any]
+) -> None:
     """The authors' predict.json, log.json, STL.json under ``RUN_DIR/official/<id>/``."""
-    answers = getattr(session, "answers", None)
-    if answers is None:
-        return
     write_official_episode(
         store.run_dir / "official" / episode.id,
-        answers,
-        getattr(session, "state_records", ()),
+        session.answers,
+        session.state_records,
         record["subtask_list"] or None,
         thoughts=[step["thought"] for step in record["steps"]],
     )
@@ -368,28 +356,39 @@ def _complete_official_layout(store: RunStore, episode_ids: Sequence[str], step_
         if (store.run_dir / "official" / episode_id / "predict.json").is_file():
             continue
         record = store.read_episode(episode_id)
-        if record and record.get("score") and not record.get("error"):
+        # Closed-loop records (with closed_loop metrics) have no official layout.
+        replay = record is not None and record.get("closed_loop") is None
+        if record and replay and record.get("score") and not record.get("error"):
             write_official_from_record(store.run_dir / "official" / episode_id, record, step_ms)
 
 
-async def _close_all(resources: Sequence[Any]) -> None:
+async def _close_all(resources: Sequence[Closeable | None]) -> None:
     seen: set[int] = set()
     for resource in resources:
-        close = getattr(resource, "aclose", None)
-        if resource is None or id(resource) in seen or not callable(close):
+        if resource is None or id(resource) in seen:
             continue
         seen.add(id(resource))
         with contextlib.suppress(Exception):
-            await close()
+            await resource.aclose()
 
 
-def _episodes_of(dataset: Any) -> list[Episode]:
-    episodes = getattr(dataset, "episodes", dataset)
-    return list(episodes)
+def _episodes_of(dataset: Dataset | Iterable[Episode]) -> list[Episode]:
+    if isinstance(dataset, Dataset):
+        return list(dataset.episodes)
+    return list(dataset)
+
+
+def _replay_sessions(protocol: ProtocolConfig) -> SessionFactory:
+    """Replay under ``protocol``, with early termination (spec §8)."""
+
+    def factory(episode: Episode) -> Session:
+        return ReplaySession(episode, protocol)
+
+    return factory
 
 
 async def evaluate_async(
-    dataset: Any,
+    dataset: Dataset | Iterable[Episode],
     agent_factory: AgentFactory,
     *,
     store: RunStore,
@@ -401,7 +400,7 @@ async def evaluate_async(
     official_layout: bool = False,
     open_report: OpenReport | None = None,
     handle_signals: bool = True,
-    resources: Sequence[Any] = (),
+    resources: Sequence[Closeable | None] = (),
 ) -> RunSummary:
     """The coroutine behind :func:`evaluate` (use it from inside an event loop)."""
     if concurrency < 1:
@@ -415,7 +414,8 @@ async def evaluate_async(
     todo_ids = store.plan([e.id for e in episodes], open_report)
     todo = [by_id[i] for i in todo_ids]
     already = len(episodes) - len(todo)
-    if official_layout and session_factory is None:
+    sessions = session_factory or _replay_sessions(protocol)
+    if official_layout:
         todo_set = set(todo_ids)
         _complete_official_layout(
             store, [e.id for e in episodes if e.id not in todo_set], protocol.step_ms
@@ -450,8 +450,7 @@ async def evaluate_async(
                 done = await _run_one(
                     episode,
                     agent_factory,
-                    session_factory,
-                    protocol,
+                    sessions,
                     store,
                     method,
                     bar,
@@ -479,7 +478,7 @@ async def evaluate_async(
             tasks.add(asyncio.create_task(worker()))
         results = await asyncio.gather(*tasks, return_exceptions=True)
         await _close_all(resources)
-    signum = getattr(handler, "signal_number", None)
+    signum = handler.signal_number if isinstance(handler, _Interrupt) else None
     interrupted = signum is not None
     for result in results:
         if isinstance(result, BaseException) and not isinstance(result, asyncio.CancelledError):
@@ -512,7 +511,7 @@ async def evaluate_async(
 
 
 def evaluate(
-    dataset: Any,
+    dataset: Dataset | Iterable[Episode],
     agent_factory: AgentFactory,
     *,
     store: RunStore,
@@ -525,7 +524,7 @@ def evaluate(
     manifest: Mapping[str, Any] | None = None,
     force: bool = False,
     handle_signals: bool = True,
-    resources: Sequence[Any] = (),
+    resources: Sequence[Closeable | None] = (),
 ) -> RunSummary:
     """Run every episode of ``dataset`` not yet finished in ``store``; resume-safe.
 
@@ -535,8 +534,10 @@ def evaluate(
         store: the run folder. Opened here with ``manifest`` unless already opened.
         concurrency: episodes in flight at once.
         protocol: the protocol configuration (``a2a`` by default).
-        session_factory: ``factory(episode, agent) -> session`` for closed loop; replay
-            (:class:`agrivln.protocol.ReplaySession` with early termination) by default.
+        session_factory: ``factory(episode) -> Session`` (closed loop, for example); replay
+            (:class:`agrivln.protocol.ReplaySession` with early termination) by default. Each
+            session says its kind; the run does what that kind needs (closed-loop frames are
+            saved, the official layout is written for replay only).
         progress: show a progress bar (only on a terminal).
         method: the method name written into each episode record.
         official_layout: also write the authors' per-episode files under ``RUN_DIR/official``.

@@ -33,7 +33,7 @@ from agrivln.evaluation._files import (
     repair_torn_tail,
     write_json_atomic,
 )
-from agrivln.protocol import SCORE_KEYS
+from agrivln.protocol import SCORE_KEYS, ProtocolConfig
 
 SCHEMA = "agrivln.run/1"
 """The schema id written into every manifest."""
@@ -137,7 +137,7 @@ def build_manifest(
     dataset_episodes: int,
     method: str,
     models: Mapping[str, str | None],
-    protocol: Any,
+    protocol: ProtocolConfig,
     config: Mapping[str, Any],
     prompt_hashes: Mapping[str, str] | None = None,
     closed_loop: bool = False,
@@ -151,7 +151,7 @@ def build_manifest(
         dataset_episodes: number of episodes loaded (skipped ones not counted).
         method: the method name (``agrivln``, ``vlm``, ``random`` ...).
         models: ``{"llm": spec or None, "vlm": spec or None}``.
-        protocol: the ``ProtocolConfig`` (every field is recorded) or a dict of it.
+        protocol: the ``ProtocolConfig`` (every field is recorded, its preset name included).
         config: every other setting (seed, concurrency, options ...).
         prompt_hashes: the hash of each prompt template the agent uses.
         closed_loop: whether episodes run in the synthetic world.
@@ -159,9 +159,7 @@ def build_manifest(
     """
     from agrivln import __version__
 
-    proto = jsonable(protocol)
-    if isinstance(proto, dict) and "name" not in proto:
-        proto["name"] = getattr(protocol, "name", None)
+    proto = protocol.to_dict()
     skipped_list = [jsonable(s) for s in skipped]
     return {
         "schema": SCHEMA,

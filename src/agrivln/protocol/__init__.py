@@ -7,6 +7,7 @@ only holds the answers of one episode as they arrive.
 
 from agrivln.protocol._aggregate import Aggregate, aggregate, group_rows, subtask_quantity
 from agrivln.protocol._config import PRESETS, ProtocolConfig
+from agrivln.protocol._interface import Session, SessionKind
 from agrivln.protocol._rules import (
     Answer,
     Outcome,
@@ -31,7 +32,9 @@ __all__ = [
     "Outcome",
     "ProtocolConfig",
     "ReplaySession",
+    "Session",
     "SessionFinishedError",
+    "SessionKind",
     "StateRecord",
     "aggregate",
     "decision_times_ms",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any, Literal
 
 from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.data import Episode, Observation
@@ -39,6 +40,9 @@ class ReplaySession:
             step (then the record at 0.0 with every subtask pending is made at once, and
             ISR is defined even when no step is needed).
     """
+
+    kind: Literal["replay"] = "replay"
+    """Replay: the expert's frames, whatever the agent answers (the ``Session`` kind)."""
 
     def __init__(
         self,
@@ -98,8 +102,12 @@ class ReplaySession:
         return self.early_stop and self._settled
 
     def observation(self) -> Observation:
-        """The frame and time of the current step."""
-        if self.finished:
+        """The frame and time of the current step.
+
+        Before the first answer it is the frame at 0.0 s even when no answer is needed (the
+        outcome settled from the start), so that an agent's start always sees frame 0.
+        """
+        if self.finished and self._index > 0:
             raise SessionFinishedError(f"episode {self.episode.id}: the session is finished")
         time_ms = self._times[self._index]
         if self.episode.frames is None:
@@ -137,6 +145,16 @@ class ReplaySession:
         self._answer_actions.append(action)
         self._correct.append(judge_answer(self.episode.labels, time_ms, action))
         self._advance_scan(time_ms)
+
+    def begin(self, subtask_count: int | None) -> None:
+        """N, the length of the agent's subtask list, once the agent has started (``None``:
+        no list). Makes the record at 0.0 with every subtask pending, unless already made."""
+        if subtask_count is not None and self._subtask_count is None:
+            self._start_records(subtask_count)
+
+    def closed_loop_record(self) -> dict[str, Any] | None:
+        """``None``: a replay episode has no closed-loop metrics."""
+        return None
 
     def _start_records(self, count: int) -> None:
         self._subtask_count = count

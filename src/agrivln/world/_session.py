@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from agrivln.actions import Action
 from agrivln.data import Observation
-from agrivln.protocol import EpisodeScore
+from agrivln.protocol import Answer, EpisodeScore, StateRecord
 from agrivln.world._env import WorldEnv
 from agrivln.world._metrics import ClosedLoopScore, closed_loop_metrics
 
@@ -37,6 +38,9 @@ class ClosedLoopSession:
             rules: the episode ends at STOP or at the env's step limit).
     """
 
+    kind: Literal["closed_loop"] = "closed_loop"
+    """Closed loop: frames are rendered where the agent's actions took the robot."""
+
     def __init__(self, episode: Any, env: WorldEnv | None = None, config: Any = None) -> None:
         self.config = config
         self.env = env or WorldEnv()
@@ -44,9 +48,11 @@ class ClosedLoopSession:
         self._frames: list[tuple[str, bytes]] = [
             (self._observation.extra["frame"], self._observation.image_jpeg)
         ]
-        self.answers: list[tuple[int, Action | None]] = []
-        self.state_records: list[tuple[int, tuple[str, ...]]] = []
+        self.answers: list[Answer] = []
+        self.state_records: list[StateRecord] = []
         self._stop_ms: int | None = None
+        self._subtask_count: int | None = None
+        self._score: tuple[int, ClosedLoopEpisodeScore] | None = None
 
     @property
     def finished(self) -> bool:
@@ -63,11 +69,16 @@ class ClosedLoopSession:
         """Time of the current observation."""
         return self._observation.time_ms
 
+    def begin(self, subtask_count: int | None) -> None:
+        """N, the length of the agent's subtask list (``None``: no list); ISR's total when
+        the agent never reports its states."""
+        self._subtask_count = subtask_count
+
     def observation(self) -> Observation:
         """The current frame, rendered from where the robot really is."""
         return self._observation
 
-    def submit(self, action: Action | None, subtask_states=None) -> None:
+    def submit(self, action: Action | None, subtask_states: Sequence[str] | None = None) -> None:
         """Record the answer for the current step and move the robot.
 
         Raises:
@@ -78,10 +89,10 @@ class ClosedLoopSession:
         if action is Action.WAIT:
             action = None
         t = self._observation.time_ms
-        self.answers.append((t, action))
+        self.answers.append(Answer(t, action))
         if subtask_states is not None:
             self.state_records.append(
-                (t + self.env.constants.step_ms, tuple(str(s) for s in subtask_states))
+                StateRecord(t + self.env.constants.step_ms, tuple(str(s) for s in subtask_states))
             )
         if action is Action.STOP:
             self._stop_ms = t
@@ -93,8 +104,17 @@ class ClosedLoopSession:
         """``(file name, JPEG bytes)`` of every frame shown, in order (``frame_S'D.jpg``)."""
         return list(self._frames)
 
+    def closed_loop_record(self) -> dict[str, Any]:
+        """The closed-loop metrics, trajectory, expert path and goal (``score().closed_loop``)."""
+        return self.score().closed_loop
+
     def score(self) -> ClosedLoopEpisodeScore:
         """The closed-loop score so far (final once :attr:`finished`)."""
+        if self._score is None or self._score[0] != self.env.steps:
+            self._score = (self.env.steps, self._compute_score())
+        return self._score[1]
+
+    def _compute_score(self) -> ClosedLoopEpisodeScore:
         env, task = self.env, self.env.task
         assert task is not None
         metrics = closed_loop_metrics(
@@ -106,14 +126,11 @@ class ClosedLoopSession:
             steps=env.steps,
             success_distance_m=env.constants.success_distance_m,
         )
-        total = len(self.state_records[-1][1]) if self.state_records else None
+        last = self.state_records[-1] if self.state_records else None
+        total = len(last.states) if last is not None else self._subtask_count
         done = None
         if total is not None:
-            done = (
-                total
-                if metrics.success
-                else sum(1 for s in self.state_records[-1][1] if s == "done")
-            )
+            done = total if metrics.success else (last.done if last is not None else 0)
         closed = {
             **metrics.to_dict(),
             "trajectory": [

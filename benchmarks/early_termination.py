@@ -21,12 +21,12 @@ from _synthetic import ExpertAgent, expert_answer, make_episodes, open_run
 
 from agrivln.actions import Action
 from agrivln.evaluation import evaluate_async
-from agrivln.protocol import Answer, ProtocolConfig, decision_times_ms, score_episode
+from agrivln.protocol import Answer, ProtocolConfig, score_episode
 
 
 def full_loop(episode, noise: float, config: ProtocolConfig) -> list[Answer]:
     answers, stops = [], 0
-    for t in decision_times_ms(episode.t_stop_ms, config):
+    for t in config.decision_times_ms(episode.t_stop_ms):
         rng = random.Random(f"{episode.id}:{t}")
         action = expert_answer(episode, t, noise, rng)
         answers.append(Answer(t, action))

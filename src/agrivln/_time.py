@@ -20,11 +20,6 @@ def seconds_to_ms(value: float | int | str | Decimal) -> int:
     return int((Decimal(str(value)) * 1000).quantize(Decimal(1), rounding=ROUND_HALF_EVEN))
 
 
-def ms_to_seconds(time_ms: int) -> float:
-    """Milliseconds to seconds, for files and reports."""
-    return time_ms / 1000
-
-
 def time_label(time_ms: int) -> str:
     """The ``S'D`` spelling of a time on the 0.1 s grid (``3400`` gives ``"3'4"``)."""
     if time_ms < 0 or time_ms % 100:

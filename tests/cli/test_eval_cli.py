@@ -250,7 +250,7 @@ def test_scripted_server_scores_equal_full_loop_with_fewer_calls(tmp_path, chat_
 
     from agrivln.actions import Action
     from agrivln.data import load_dataset
-    from agrivln.protocol import Answer, decision_times_ms, score_episode
+    from agrivln.protocol import Answer, ProtocolConfig, score_episode
 
     root = kit.write_varied_dataset(tmp_path / "ds", n_copies=2)
     episodes = {e.id: e for e in load_dataset(root).episodes}
@@ -286,7 +286,7 @@ def test_scripted_server_scores_equal_full_loop_with_fewer_calls(tmp_path, chat_
     full_calls = 0
     for episode_id, episode in episodes.items():
         full, stops = [], 0
-        for t in decision_times_ms(episode.t_stop_ms):
+        for t in ProtocolConfig().decision_times_ms(episode.t_stop_ms):
             full.append(Answer(t, answer(episode_id, t)))
             stops += full[-1].action is Action.STOP
             if stops >= 3:

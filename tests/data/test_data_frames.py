@@ -18,6 +18,9 @@ from agrivln.data import (
     load_dataset,
     parse_size,
 )
+from agrivln.protocol import ProtocolConfig
+
+A2A = ProtocolConfig()  # the preset whose decision loop says which frames are needed
 
 # A 14 fps video of 28 frames (2.0 s); frame i is grey i * 9.
 FPS, N_FRAMES, STEP = 14.0, 28, 9
@@ -77,7 +80,7 @@ def test_dataset_with_only_a_video_loads(episode_factory):
     assert isinstance(episode.frames, VideoFrames)
     assert len(episode.frames._cache) == 0  # nothing decoded while loading
     assert Image.open(io.BytesIO(episode.frames.jpeg(1800))).size == (32, 18)
-    assert check_dataset(episode_factory.root).errors == []
+    assert check_dataset(episode_factory.root, config=A2A).errors == []
 
 
 def test_video_too_short_is_reported(episode_factory):
@@ -85,7 +88,8 @@ def test_video_too_short_is_reported(episode_factory):
         "farm_1", labels=[("[FORWARD]", 0.0, 3.0), ("[STOP]", 3.0, 4.0)], frames=False
     )
     factory.write_video(folder, fps=FPS, n_frames=N_FRAMES)
-    (problem,) = load_dataset(episode_factory.root).errors
+    assert load_dataset(episode_factory.root).errors == []  # no preset: no loop to cover
+    (problem,) = load_dataset(episode_factory.root, config=A2A).errors
     assert problem.file.name == "video.mp4" and problem.location == "time 2'2"
     assert "the video has no frames for 2'2, 2'4" in problem.message
     assert "it lasts 2.000 s" in problem.message
@@ -129,7 +133,7 @@ def test_extract_frames_names_and_idempotence(episode_factory):
     assert resized.written == 11
     assert Image.open(folder / "frames" / "frame_0'0.jpg").size == (16, 10)
     # Now the frames folder wins and the dataset loads from it.
-    assert load_dataset(episode_factory.root).errors == []
+    assert load_dataset(episode_factory.root, config=A2A).errors == []
 
 
 def test_broken_video_is_a_problem(episode_factory):
@@ -151,7 +155,7 @@ def test_unreadable_video_is_one_clear_check_error_opened_once(episode_factory, 
     opened = []
     real = cv2.VideoCapture
     monkeypatch.setattr(cv2, "VideoCapture", lambda path: opened.append(path) or real(path))
-    ds = load_dataset(episode_factory.root, check_images=True)
+    ds = load_dataset(episode_factory.root, config=A2A, check_images=True)
     (problem,) = ds.problems
     assert str(problem).startswith("video.mp4 of farm_1: cannot be read (")
     assert "re-encode the video" in str(problem) and "has no frames for" not in str(problem)

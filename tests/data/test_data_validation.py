@@ -289,7 +289,9 @@ def test_missing_frames_depend_on_the_preset(episode_factory):
     folder = episode_factory("farm_1", labels=[("[FORWARD]", 0.0, 5.8), ("[STOP]", 5.8, 6.0)])
     for name in ("frame_6'0.jpg", "frame_6'4.jpg", "frame_7'0.jpg"):
         (folder / "frames" / name).unlink()
-    problem = _only_error(load_dataset(episode_factory.root), "farm_1")
+    # Which frames are needed is the protocol's rule: without a preset only their presence counts.
+    assert load_dataset(episode_factory.root).errors == []
+    problem = _only_error(load_dataset(episode_factory.root, config=ProtocolConfig()), "farm_1")
     assert problem.location == "frame 6'0"
     assert "frames 6'0, 6'4 are missing" in problem.message
     assert "preset a2a asks for 0'0 to 6'8" in problem.message
@@ -309,7 +311,7 @@ def test_unreadable_image_found_only_by_check(episode_factory):
     folder = episode_factory("farm_1")
     (folder / "frames" / "frame_3'4.jpg").write_bytes(b"\xff\xd8 not really a jpeg")
     assert len(load_dataset(episode_factory.root).episodes) == 1  # lazy: not decoded
-    problem = _only_error(check_dataset(episode_factory.root), "farm_1")
+    problem = _only_error(check_dataset(episode_factory.root, config=ProtocolConfig()), "farm_1")
     assert problem.location == "frame 3'4"
     assert str(problem).startswith("frame_3'4.jpg of farm_1: cannot be decoded as an image")
     assert "cannot identify image file)" in str(problem) and "BytesIO" not in str(problem)

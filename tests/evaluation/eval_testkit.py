@@ -12,7 +12,7 @@ from agrivln.agents import Decision
 from agrivln.data import dataset_fingerprint
 from agrivln.evaluation import build_manifest
 from agrivln.models import Usage
-from agrivln.protocol import Answer, ProtocolConfig, decision_times_ms
+from agrivln.protocol import Answer, ProtocolConfig
 from factory import BareAgent
 
 EPISODES: dict[str, dict] = {
@@ -97,7 +97,7 @@ def full_loop_answers(episode, config: ProtocolConfig | None = None) -> list[Ans
     """The answers of the full loop of spec §2 (every time, ending after the third STOP)."""
     config = config or ProtocolConfig()
     answers, stops = [], 0
-    for t in decision_times_ms(episode.t_stop_ms, config):
+    for t in config.decision_times_ms(episode.t_stop_ms):
         action = answer_at(episode.id, episode.labels, t)
         answers.append(Answer(t, action))
         stops += action is Action.STOP

@@ -7,16 +7,14 @@ import itertools
 import pytest
 from protocol_cases import DEFAULT, F, L, R, S, W, labels
 
+from agrivln.data import t_stop_ms
 from agrivln.protocol import (
     PRESETS,
     ProtocolConfig,
-    decision_times_ms,
     forward_overlap_ms,
     judge_answer,
-    loop_continues,
     navigation_error_m,
     scan_times_ms,
-    t_stop_ms,
 )
 
 A2A = ProtocolConfig()
@@ -66,12 +64,12 @@ def test_t_stop_is_start_of_first_stop():
 )
 def test_loop_length(t_stop_s, last_a2a_s, last_tara_s):
     t_stop = round(t_stop_s * 1000)
-    a2a_times = decision_times_ms(t_stop, A2A)
-    tara_times = decision_times_ms(t_stop, TARA)
+    a2a_times = A2A.decision_times_ms(t_stop)
+    tara_times = TARA.decision_times_ms(t_stop)
     assert a2a_times[0] == 0 and a2a_times[-1] == round(last_a2a_s * 1000)
     assert tara_times[-1] == round(last_tara_s * 1000)
     assert all(b - a == 200 for a, b in itertools.pairwise(a2a_times))
-    assert not loop_continues(a2a_times[-1] + 200, t_stop, A2A)
+    assert not A2A.loop_continues(a2a_times[-1] + 200, t_stop)
 
 
 def test_judging_plain_interval_is_start_inclusive_end_exclusive():

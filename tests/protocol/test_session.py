@@ -14,7 +14,6 @@ from agrivln.protocol import (
     ReplaySession,
     SessionFinishedError,
     StateRecord,
-    decision_times_ms,
     score_episode,
 )
 
@@ -33,7 +32,11 @@ def drive(session: ReplaySession, policy, states=None) -> ReplaySession:
 
 def test_full_loop_asks_every_time_of_section_two():
     s = drive(ReplaySession(episode(DEFAULT), early_stop=False), lambda i, t: F)
-    assert [a.time_ms for a in s.answers] == decision_times_ms(6000) == list(range(0, 6801, 200))
+    assert (
+        [a.time_ms for a in s.answers]
+        == ProtocolConfig().decision_times_ms(6000)
+        == list(range(0, 6801, 200))
+    )
 
 
 def test_third_stop_ends_the_loop_even_when_not_consecutive():
@@ -130,7 +133,7 @@ def label_lists(draw):
 @st.composite
 def cases(draw):
     lab = draw(label_lists())
-    n_times = len(decision_times_ms(lab[-1].end_ms + 2000))
+    n_times = len(ProtocolConfig().decision_times_ms(lab[-1].end_ms + 2000))
     acts = draw(st.lists(st.sampled_from(ACTIONS), min_size=n_times, max_size=n_times))
     states = draw(st.lists(st.sampled_from(["pending", "doing", "done"]), min_size=3, max_size=3))
     length = draw(st.sampled_from([None, 0.0, -1.0, 0.5, 4.0, 7.3, 25.0]))

@@ -463,7 +463,6 @@ def write_run_from_dataset(
         Answer,
         ProtocolConfig,
         StateRecord,
-        decision_times_ms,
         score_episode,
     )
 
@@ -486,7 +485,7 @@ def write_run_from_dataset(
         ]
         wrong_ms = round((wrong_from_s or {}).get(episode.id, 1e9) * 1000)
         steps, answers, records = [], [], [StateRecord(0, ("pending",) * len(pieces))]
-        for i, t in enumerate(decision_times_ms(episode.t_stop_ms, config)):
+        for i, t in enumerate(config.decision_times_ms(episode.t_stop_ms)):
             expert = next((iv.action for iv in episode.labels if iv.covers(t)), Action.STOP)
             before = next((iv.action for iv in episode.labels if iv.covers(t - 200)), expert)
             late = t > 0 and before is not expert and t < episode.t_stop_ms  # reacts a step late

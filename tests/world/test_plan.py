@@ -100,13 +100,13 @@ def test_statistics_fall_in_the_a2a_ranges(plans):
 
 
 def test_frames_cover_both_presets_and_the_stop_interval(plans):
-    from agrivln.protocol import ProtocolConfig, decision_times_ms
+    from agrivln.protocol import ProtocolConfig
 
     for plan in plans[:12]:
         times = plan.frame_times_ms()
         assert times == list(range(0, times[-1] + 1, 200))
         for preset in ("a2a", "a2a-tara"):
-            assert set(decision_times_ms(plan.t_stop_ms, ProtocolConfig.preset(preset))) <= set(
+            assert set(ProtocolConfig.preset(preset).decision_times_ms(plan.t_stop_ms)) <= set(
                 times
             )
         assert times[-1] >= plan.labels[-1].end_ms

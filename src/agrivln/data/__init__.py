@@ -14,7 +14,15 @@ from agrivln.data._dataset import (
     load_episode,
     parse_episode_name,
 )
-from agrivln.data._episode import SCENES, Episode, FrameSource, LabelInterval, Observation
+from agrivln.data._episode import (
+    SCENES,
+    DecisionLoop,
+    Episode,
+    FrameSource,
+    LabelInterval,
+    Observation,
+    t_stop_ms,
+)
 from agrivln.data._extract import ExtractResult, extract_frames
 from agrivln.data._frames import (
     DEFAULT_FRAME_SIZE,
@@ -35,6 +43,7 @@ __all__ = [
     "DatasetError",
     "DatasetProblem",
     "DatasetStats",
+    "DecisionLoop",
     "Episode",
     "ExtractResult",
     "FolderFrames",
@@ -53,4 +62,5 @@ __all__ = [
     "load_episode",
     "parse_episode_name",
     "parse_size",
+    "t_stop_ms",
 ]

@@ -12,9 +12,12 @@ Rules decided here, beyond ``specs/a2a-protocol.md`` §1 (documented in the READ
   name) is loaded, the other is an error and skipped.
 - info.json's ``episode_id`` that names another episode is a warning: the folder name wins,
   as in the official evaluator, which only looks at folder names.
-- Frames: a ``frames/`` folder wins over a video; every time of the full decision loop
-  (``agrivln.protocol.decision_times_ms``) must have a frame. Images are decoded only when
-  ``check_images`` is set (``agrivln data check``); otherwise they are read when asked for.
+- Frames: a ``frames/`` folder wins over a video. Given a protocol preset (``config``, a
+  :class:`DecisionLoop` such as ``agrivln.protocol.ProtocolConfig``), every time of its full
+  decision loop must have a frame; without one, only that the episode has frames or a video
+  is checked (this package knows nothing of the protocol's rules). Images are decoded only
+  when ``check_images`` is set (``agrivln data check``); otherwise they are read when asked
+  for.
 """
 
 from __future__ import annotations
@@ -25,10 +28,9 @@ import re
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from agrivln._time import time_label
-from agrivln.data._episode import SCENES, Episode, FrameSource
+from agrivln.data._episode import SCENES, DecisionLoop, Episode, FrameSource, t_stop_ms
 from agrivln.data._frames import (
     DEFAULT_FRAME_SIZE,
     FolderFrames,
@@ -38,9 +40,6 @@ from agrivln.data._frames import (
 )
 from agrivln.data._problems import DatasetError, DatasetProblem
 from agrivln.data._validate import check_info, check_labels, episode_id_agrees, read_json
-
-if TYPE_CHECKING:
-    from agrivln.protocol import ProtocolConfig
 
 _FOLDER_NAME = re.compile(r"^(?P<scene>.+)_(?P<number>\d+)$")
 
@@ -113,13 +112,6 @@ class Dataset:
         return episode
 
 
-def _needed_times_ms(t_stop_ms: int, config: ProtocolConfig | None) -> list[int]:
-    # Imported here: agrivln.protocol imports agrivln.data.
-    from agrivln.protocol import ProtocolConfig, decision_times_ms
-
-    return decision_times_ms(t_stop_ms, config or ProtocolConfig())
-
-
 def _frame_source(folder: Path, frame_size: tuple[int, int]) -> FrameSource | None:
     frames_dir = folder / "frames"
     if frames_dir.is_dir():
@@ -158,7 +150,7 @@ def _check_frames(
     folder: Path,
     source: FrameSource | None,
     needed: Sequence[int],
-    config_name: str,
+    config_name: str | None,
     check_images: bool,
 ) -> list[DatasetProblem]:
     problems: list[DatasetProblem] = []
@@ -190,6 +182,7 @@ def _check_frames(
             return problems
     missing = [t for t in needed if not source.has(t)]
     if missing:
+        assert config_name is not None  # times are needed only when a preset was given
         video = find_video(folder)
         if isinstance(source, FolderFrames):
             fix = (
@@ -265,7 +258,7 @@ def _check_frames(
 def _read_episode(
     folder: Path,
     *,
-    config: ProtocolConfig | None,
+    config: DecisionLoop | None,
     check_images: bool,
     require_frames: bool,
     frame_size: tuple[int, int],
@@ -337,12 +330,14 @@ def _read_episode(
 
     source = _frame_source(folder, frame_size)
     if labels is not None and require_frames:
-        t_stop = next(i.start_ms for i in labels if i.action.value == "[STOP]")
-        from agrivln.protocol import ProtocolConfig
-
-        cfg = config or ProtocolConfig()
+        needed = list(config.decision_times_ms(t_stop_ms(labels))) if config is not None else []
         problems += _check_frames(
-            episode_id, folder, source, _needed_times_ms(t_stop, cfg), cfg.name, check_images
+            episode_id,
+            folder,
+            source,
+            needed,
+            config.name if config is not None else None,
+            check_images,
         )
 
     if any(p.is_error for p in problems) or info is None or labels is None:
@@ -365,7 +360,7 @@ def _read_episode(
 def load_episode(
     folder: str | Path,
     *,
-    config: ProtocolConfig | None = None,
+    config: DecisionLoop | None = None,
     check_images: bool = False,
     require_frames: bool = True,
     frame_size: tuple[int, int] = DEFAULT_FRAME_SIZE,
@@ -374,7 +369,9 @@ def load_episode(
 
     Args:
         folder: the episode folder.
-        config: the protocol whose decision loop decides which frames are needed (``a2a``).
+        config: the protocol preset whose decision loop decides which frames are needed
+            (an ``agrivln.protocol.ProtocolConfig``); ``None`` checks only that the
+            episode has frames or a video.
         check_images: decode every needed frame (slow; ``agrivln data check`` does it).
         require_frames: check that frames exist for every time of the decision loop; off for
             re-scoring, which needs only the labels.
@@ -405,7 +402,7 @@ def load_dataset(
     *,
     scenes: Iterable[str] | None = None,
     episodes: Iterable[str] | None = None,
-    config: ProtocolConfig | None = None,
+    config: DecisionLoop | None = None,
     strict: bool = False,
     check_images: bool = False,
     require_frames: bool = True,
@@ -417,7 +414,9 @@ def load_dataset(
         path: the dataset folder.
         scenes: load only these scenes.
         episodes: load only these episode ids; an id not found is an error problem.
-        config: the protocol whose decision loop decides which frames are needed (``a2a``).
+        config: the protocol preset whose decision loop decides which frames are needed
+            (an ``agrivln.protocol.ProtocolConfig``); ``None`` checks only that the
+            episode has frames or a video.
         strict: raise :class:`DatasetError` when any episode has an error, instead of
             skipping it.
         check_images: decode every needed frame (slow; ``agrivln data check`` does it).
@@ -537,8 +536,12 @@ def load_dataset(
     return dataset
 
 
-def check_dataset(path: str | Path, *, config: ProtocolConfig | None = None) -> Dataset:
-    """Load ``path`` with every check on (images decoded); see :func:`load_dataset`."""
+def check_dataset(path: str | Path, *, config: DecisionLoop) -> Dataset:
+    """Load ``path`` with every check on for the preset ``config``; see :func:`load_dataset`.
+
+    Every frame the preset's decision loop needs must exist and is decoded (``agrivln data
+    check --protocol``).
+    """
     return load_dataset(path, config=config, check_images=True)
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -29,6 +29,38 @@ class LabelInterval:
     def covers(self, time_ms: int) -> bool:
         """Whether ``start <= time < end`` (section 3 of the spec)."""
         return self.start_ms <= time_ms < self.end_ms
+
+
+def t_stop_ms(labels: Sequence[LabelInterval]) -> int:
+    """T_stop: the start of the first ``[STOP]`` interval (``specs/a2a-protocol.md`` §1).
+
+    The one place T_stop is computed: the protocol's loop, scan and NE, the dataset checks and
+    statistics, and the world's export all call it.
+
+    Raises:
+        ValueError: when no interval is ``[STOP]`` (such a label file is invalid, §1).
+    """
+    for interval in labels:
+        if interval.action is Action.STOP:
+            return interval.start_ms
+    raise ValueError("the labels have no [STOP] interval, so T_stop is undefined")
+
+
+class DecisionLoop(Protocol):
+    """What loading needs of a protocol preset to check frames: its name and its loop's times.
+
+    :class:`agrivln.protocol.ProtocolConfig` is one; ``agrivln.data`` does not import the
+    protocol, the caller passes the preset in.
+    """
+
+    @property
+    def name(self) -> str:
+        """The preset's name, for messages (``a2a``)."""
+        ...
+
+    def decision_times_ms(self, t_stop_ms: int) -> Sequence[int]:
+        """Every time the full decision loop asks the agent, for an episode with this T_stop."""
+        ...
 
 
 @runtime_checkable
@@ -88,11 +120,11 @@ class Episode:
 
     @property
     def t_stop_ms(self) -> int:
-        """T_stop: the start of the first ``[STOP]`` interval (section 1)."""
-        for interval in self.labels:
-            if interval.action is Action.STOP:
-                return interval.start_ms
-        raise ValueError(f"episode {self.id} has no [STOP] interval")
+        """T_stop: the start of the first ``[STOP]`` interval (section 1, :func:`t_stop_ms`)."""
+        try:
+            return t_stop_ms(self.labels)
+        except ValueError:
+            raise ValueError(f"episode {self.id} has no [STOP] interval") from None
 
     @property
     def instruction_words(self) -> int:

@@ -70,6 +70,7 @@ def _dataset_problem(path: Path, expected: Mapping[str, Any]) -> str | None:
     from PIL import Image
 
     from agrivln.data import load_dataset
+    from agrivln.protocol import ProtocolConfig
 
     try:
         marker = json.loads((path / _MARKER).read_text(encoding="utf-8"))
@@ -78,7 +79,7 @@ def _dataset_problem(path: Path, expected: Mapping[str, Any]) -> str | None:
     if marker != expected:
         return f"{_MARKER} describes another dataset"
     try:
-        dataset = load_dataset(path)
+        dataset = load_dataset(path, config=ProtocolConfig())
     except Exception as exc:  # any failure to load means: generate again
         return f"does not load ({exc})"
     loaded = sorted(e.id for e in dataset.episodes)
@@ -119,7 +120,8 @@ def ensure_dataset(
 ) -> tuple[Path, bool]:
     """The demo dataset's folder, generated unless a complete one is already there.
 
-    The dataset is checked with :func:`agrivln.data.load_dataset` and a marker file
+    The dataset is checked with :func:`agrivln.data.load_dataset` (every frame of the default
+    preset's decision loop) and a marker file
     (``agrivln-demo.json``: generator, seed, size, episode ids); a broken or incomplete one is
     generated again. Generation writes into a sibling temporary folder that is renamed into
     place, so an interrupted run never leaves a half dataset behind.

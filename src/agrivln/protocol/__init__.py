@@ -12,13 +12,10 @@ from agrivln.protocol._rules import (
     Answer,
     Outcome,
     StateRecord,
-    decision_times_ms,
     forward_overlap_ms,
     judge_answer,
-    loop_continues,
     navigation_error_m,
     scan_times_ms,
-    t_stop_ms,
 )
 from agrivln.protocol._score import SCORE_KEYS, EpisodeScore, score_episode
 from agrivln.protocol._session import ReplaySession, SessionFinishedError
@@ -37,14 +34,11 @@ __all__ = [
     "SessionKind",
     "StateRecord",
     "aggregate",
-    "decision_times_ms",
     "forward_overlap_ms",
     "group_rows",
     "judge_answer",
-    "loop_continues",
     "navigation_error_m",
     "scan_times_ms",
     "score_episode",
     "subtask_quantity",
-    "t_stop_ms",
 ]

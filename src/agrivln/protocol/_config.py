@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from typing import Any, Literal
+
+from agrivln._time import STEP_MS
 
 LoopRule = Literal["a2a", "a2a-tara"]
 
@@ -14,7 +16,7 @@ class ProtocolConfig:
 
     name: str = "a2a"
     """The preset this configuration came from; every report names it."""
-    step_ms: int = 200
+    step_ms: int = STEP_MS
     """Time between two decisions (0.2 s)."""
     first_scan_ms: int = 2000
     """First scan time of the outcome (§4): 2.0 s for ``a2a``, 4.0 s for ``a2a-tara``."""
@@ -61,9 +63,29 @@ class ProtocolConfig:
         """Every field, for manifests and reports."""
         return asdict(self)
 
-    def with_(self, **changes: Any) -> ProtocolConfig:
-        """A copy with some fields changed."""
-        return replace(self, **changes)
+    def loop_continues(self, time_ms: int, t_stop_ms: int) -> bool:
+        """Whether the decision loop of spec §2 (or its §10 variant) asks at ``time_ms``.
+
+        ``a2a``: while floor(t) < T_stop + 0.4. ``a2a-tara``: while floor(t) < floor(T_stop) + 1.
+        """
+        whole_ms = (time_ms // 1000) * 1000
+        if self.loop_rule == "a2a-tara":
+            return whole_ms < (t_stop_ms // 1000) * 1000 + 1000
+        return whole_ms < t_stop_ms + self.extra_after_stop_ms
+
+    def decision_times_ms(self, t_stop_ms: int) -> list[int]:
+        """Every time at which the full decision loop of spec §2 asks the agent, in order.
+
+        The one place these times are computed: the replay session, the dataset's frame check
+        (``agrivln.data.load_dataset(config=...)``) and the world's export all call it. The
+        loop may end earlier on the third ``[STOP]``; this is the longest it can run.
+        """
+        times: list[int] = []
+        time_ms = 0
+        while self.loop_continues(time_ms, t_stop_ms):
+            times.append(time_ms)
+            time_ms += self.step_ms
+        return times
 
 
 PRESETS: dict[str, ProtocolConfig] = {

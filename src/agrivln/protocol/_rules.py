@@ -9,11 +9,13 @@ import bisect
 from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from agrivln.actions import Action
-from agrivln.data import LabelInterval
-from agrivln.protocol._config import ProtocolConfig
+from agrivln.data import LabelInterval, t_stop_ms
+
+if TYPE_CHECKING:
+    from agrivln.protocol._config import ProtocolConfig
 
 Outcome = Literal["stop", "deviation", "no_stop"]
 
@@ -37,43 +39,6 @@ class StateRecord:
     def done(self) -> int:
         """Number of subtasks in state ``done``."""
         return sum(1 for state in self.states if state == "done")
-
-
-def t_stop_ms(labels: Sequence[LabelInterval]) -> int:
-    """T_stop: the start of the first ``[STOP]`` interval (spec §1).
-
-    Raises:
-        ValueError: when no interval is ``[STOP]``.
-    """
-    for interval in labels:
-        if interval.action is Action.STOP:
-            return interval.start_ms
-    raise ValueError("the labels have no [STOP] interval, so T_stop is undefined")
-
-
-def loop_continues(time_ms: int, t_stop: int, config: ProtocolConfig) -> bool:
-    """Whether the decision loop of spec §2 (or its §10 variant) asks at ``time_ms``.
-
-    ``a2a``: while floor(t) < T_stop + 0.4. ``a2a-tara``: while floor(t) < floor(T_stop) + 1.
-    """
-    whole_ms = (time_ms // 1000) * 1000
-    if config.loop_rule == "a2a-tara":
-        return whole_ms < (t_stop // 1000) * 1000 + 1000
-    return whole_ms < t_stop + config.extra_after_stop_ms
-
-
-def decision_times_ms(t_stop: int, config: ProtocolConfig | None = None) -> list[int]:
-    """Every time at which the full decision loop of spec §2 asks the agent, in order.
-
-    The loop may end earlier on the third ``[STOP]``; this is the longest it can run.
-    """
-    config = config or ProtocolConfig()
-    times: list[int] = []
-    time = 0
-    while loop_continues(time, t_stop, config):
-        times.append(time)
-        time += config.step_ms
-    return times
 
 
 def _interval_index(labels: Sequence[LabelInterval], time_ms: int) -> int | None:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
 
-from agrivln.data import LabelInterval
+from agrivln.data import LabelInterval, t_stop_ms
 from agrivln.protocol._config import ProtocolConfig
 from agrivln.protocol._rules import (
     Answer,
@@ -17,7 +17,6 @@ from agrivln.protocol._rules import (
     navigation_error_m,
     scan_at,
     scan_times_ms,
-    t_stop_ms,
 )
 
 SCORE_KEYS: tuple[str, ...] = ("outcome", "sr", "ne_m", "stop_time_s", "isr_done", "isr_total")

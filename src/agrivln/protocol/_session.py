@@ -6,15 +6,13 @@ from collections.abc import Sequence
 from typing import Any, Literal
 
 from agrivln.actions import AGENT_ACTIONS, Action
-from agrivln.data import Episode, Observation
+from agrivln.data import Episode, Observation, t_stop_ms
 from agrivln.protocol._config import ProtocolConfig
 from agrivln.protocol._rules import (
     Answer,
     StateRecord,
-    decision_times_ms,
     judge_answer,
     scan_at,
-    t_stop_ms,
 )
 from agrivln.protocol._score import EpisodeScore, score_episode
 
@@ -56,7 +54,7 @@ class ReplaySession:
         self.config = config or ProtocolConfig()
         self.early_stop = early_stop
         self._t_stop = t_stop_ms(episode.labels)
-        self._times = decision_times_ms(self._t_stop, self.config)
+        self._times = self.config.decision_times_ms(self._t_stop)
         self._index = 0
         self._stops = 0
         self.answers: list[Answer] = []
@@ -71,11 +69,6 @@ class ReplaySession:
         self._settled = self._next_scan_ms > self._t_stop
         if subtask_count is not None:
             self._start_records(subtask_count)
-
-    @property
-    def full_loop_times_ms(self) -> Sequence[int]:
-        """The times the full loop of §2 would ask at (at most)."""
-        return self._times
 
     @property
     def steps_taken(self) -> int:

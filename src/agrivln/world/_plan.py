@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from agrivln._time import STEP_MS
-from agrivln.data import SCENES, LabelInterval
+from agrivln.data import SCENES, LabelInterval, t_stop_ms
+from agrivln.protocol import PRESETS
 from agrivln.world._config import (
     DEFAULT_CONSTANTS,
     GENERATOR_NAME,
@@ -44,8 +45,8 @@ class EpisodePlan:
 
     @property
     def t_stop_ms(self) -> int:
-        """Start of the ``[STOP]`` interval."""
-        return self.labels[-1].start_ms
+        """T_stop, the start of the ``[STOP]`` interval (:func:`agrivln.data.t_stop_ms`)."""
+        return t_stop_ms(self.labels)
 
     @property
     def length_m(self) -> float:
@@ -110,22 +111,14 @@ class EpisodePlan:
         return self.route.poses[index]
 
 
-def frame_times_ms(t_stop_ms: int, stop_end_ms: int) -> list[int]:
-    """Every 0.2 s time asked by the ``a2a`` or ``a2a-tara`` loop, and up to ``stop_end_ms``.
-
-    ``a2a`` goes on while floor(t) < T_stop + 0.4 s, ``a2a-tara`` while floor(t) <
-    floor(T_stop) + 1 (``specs/a2a-protocol.md`` sections 2 and 10).
+def frame_times_ms(t_stop: int, stop_end_ms: int) -> list[int]:
+    """Every time the decision loop of any protocol preset asks at, and every 0.2 s time up
+    to ``stop_end_ms`` (the end of the ``[STOP]`` interval), so one export serves them all.
     """
-    times: list[int] = []
-    t = 0
-    while (
-        (t // 1000) * 1000 < t_stop_ms + 400
-        or (t // 1000) < t_stop_ms // 1000 + 1
-        or t <= stop_end_ms
-    ):
-        times.append(t)
-        t += STEP_MS
-    return times
+    times = set(range(0, stop_end_ms + 1, STEP_MS))
+    for preset in PRESETS.values():
+        times.update(preset.decision_times_ms(t_stop))
+    return sorted(times)
 
 
 def episode_seed(seed: int, scene: str, number: int) -> int:

@@ -7,7 +7,18 @@ from pathlib import Path
 
 import typer
 
-from agrivln.cli._common import refuse_contradicting_cache_flags
+from agrivln.cli._common import (
+    AGENT_OPTION_OPTION,
+    BASE_URL_OPTION,
+    CACHE_OPTION,
+    LLM_OPTION,
+    METHOD_OPTION,
+    NO_CACHE_OPTION,
+    REQUEST_TIMEOUT_OPTION,
+    VLM_OPTION,
+    parse_agent_options,
+    refuse_contradicting_cache_flags,
+)
 
 
 def register(app: typer.Typer) -> None:
@@ -18,12 +29,10 @@ def register(app: typer.Typer) -> None:
 
 def eval_command(
     dataset: Path = typer.Option(..., "--dataset", help="A2A-format dataset folder."),
-    method: str = typer.Option(..., "--method", help="agrivln, vlm, sia, dillm or random."),
+    method: str = METHOD_OPTION,
     out: Path = typer.Option(..., "--out", help="Run folder; an existing one is resumed."),
-    llm: str | None = typer.Option(
-        None, "--llm", help="Decomposition model, e.g. openai:gpt-4.1-mini."
-    ),
-    vlm: str | None = typer.Option(None, "--vlm", help="Decision model, e.g. openai:gpt-4.1-mini."),
+    llm: str | None = LLM_OPTION,
+    vlm: str | None = VLM_OPTION,
     concurrency: int = typer.Option(8, "--concurrency", help="Episodes in flight at once."),
     protocol: str = typer.Option("a2a", "--protocol", help="Protocol preset: a2a or a2a-tara."),
     scenes: list[str] = typer.Option(
@@ -34,31 +43,21 @@ def eval_command(
     ),
     limit: int | None = typer.Option(None, "--limit", help="At most N episodes."),
     seed: int = typer.Option(0, "--seed", help="Run seed (each episode's seed derives from it)."),
-    no_cache: bool = typer.Option(
-        False, "--no-cache", help="Do not read or write the response cache."
-    ),
-    cache: Path | None = typer.Option(None, "--cache", help="Response-cache file."),
-    request_timeout: float | None = typer.Option(
-        None, "--request-timeout", help="Per-attempt model timeout in SECONDS."
-    ),
+    no_cache: bool = NO_CACHE_OPTION,
+    cache: Path | None = CACHE_OPTION,
+    request_timeout: float | None = REQUEST_TIMEOUT_OPTION,
     official_layout: bool = typer.Option(
         False, "--official-layout", help="Also write predict.json, log.json, STL.json per episode."
     ),
     force: bool = typer.Option(
         False, "--force", help="Continue a run folder made with other settings."
     ),
-    base_url: str | None = typer.Option(
-        None, "--base-url", help="Server URL of the models (else OPENAI_BASE_URL etc.)."
-    ),
+    base_url: str | None = BASE_URL_OPTION,
     closed_loop: bool = typer.Option(
         False, "--closed-loop", help="Run in the synthetic world (closed loop) instead of replay."
     ),
     no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
-    agent_option: list[str] = typer.Option(
-        [],
-        "--agent-option",
-        help="KEY=VALUE agent setting, repeatable (e.g. stop_guard=true, temperature=0.2).",
-    ),
+    agent_option: list[str] = AGENT_OPTION_OPTION,
 ) -> None:
     """Run METHOD on every episode of DATASET into the run folder OUT (resumable)."""
     from agrivln.evaluation import RunMismatchError, RunStoreError
@@ -66,17 +65,7 @@ def eval_command(
     from agrivln.models import ModelConfigError
 
     refuse_contradicting_cache_flags(no_cache, cache)
-    agent_options: dict[str, str] = {}
-    for item in agent_option:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            typer.echo(
-                f"error: --agent-option {item!r} is not KEY=VALUE (e.g. --agent-option "
-                "stop_guard=true)",
-                err=True,
-            )
-            raise typer.Exit(2)
-        agent_options[key.strip()] = value.strip()
+    agent_options = parse_agent_options(agent_option)
     options = EvalOptions(
         dataset=dataset,
         method=method,

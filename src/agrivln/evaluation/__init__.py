@@ -5,7 +5,14 @@ A run is ``store.open(build_manifest(...))`` then ``evaluate(dataset, factory, s
 the same two calls on the same folder resume it.
 """
 
-from agrivln.evaluation._command import EvalOptions, EvalSetupError, episode_seed, run_eval
+from agrivln.evaluation._command import (
+    EvalOptions,
+    EvalSetupError,
+    ModelFlags,
+    episode_seed,
+    load_method_models,
+    run_eval,
+)
 from agrivln.evaluation._files import jsonable
 from agrivln.evaluation._official import (
     read_official_episode,
@@ -44,6 +51,7 @@ __all__ = [
     "AgentFactory",
     "EvalOptions",
     "EvalSetupError",
+    "ModelFlags",
     "OpenReport",
     "RunMismatchError",
     "RunProgress",
@@ -58,6 +66,7 @@ __all__ = [
     "evaluate_async",
     "git_revision",
     "jsonable",
+    "load_method_models",
     "read_official_episode",
     "rescore_official",
     "result_row",

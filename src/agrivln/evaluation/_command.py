@@ -122,21 +122,53 @@ def _select(dataset: Dataset, options: EvalOptions) -> list[Episode]:
     return episodes
 
 
-def _models(options: EvalOptions, needs_llm: bool, needs_vlm: bool) -> dict[str, Any]:
+@dataclass(frozen=True)
+class ModelFlags:
+    """The model flags of every command that runs an agent (``agrivln eval``, ``agrivln live``)."""
+
+    llm: str | None = None
+    """Model spec of the decomposition LLM (``--llm``)."""
+    vlm: str | None = None
+    """Model spec of the decision VLM (``--vlm``)."""
+    base_url: str | None = None
+    """Server URL for every model (``--base-url``)."""
+    use_cache: bool = True
+    """Use the response cache (``--no-cache`` turns it off)."""
+    cache_path: Path | None = None
+    """Response-cache file (``--cache``)."""
+    request_timeout_s: float | None = None
+    """Per-attempt model timeout (``--request-timeout``); the backend's default when None."""
+
+    def check(self) -> None:
+        """Refuse values no model could use.
+
+        Raises:
+            EvalSetupError: a request timeout that is not a positive number.
+        """
+        if self.request_timeout_s is not None and not self.request_timeout_s > 0:
+            raise EvalSetupError(
+                f"--request-timeout must be a positive number of seconds (got "
+                f"{self.request_timeout_s})"
+            )
+
+
+def _models(
+    flags: ModelFlags, needs_llm: bool, needs_vlm: bool, max_in_flight: int
+) -> dict[str, Any]:
     from agrivln.models import ModelSettings, load_model
 
     kwargs: dict[str, Any] = {
-        "base_url": options.base_url,
-        "use_cache": options.use_cache,
-        "cache_path": options.cache_path,
-        "max_in_flight": max(1, options.concurrency),
+        "base_url": flags.base_url,
+        "use_cache": flags.use_cache,
+        "cache_path": flags.cache_path,
+        "max_in_flight": max(1, max_in_flight),
     }
-    if options.request_timeout_s is not None:
-        kwargs["request_timeout_s"] = options.request_timeout_s
+    if flags.request_timeout_s is not None:
+        kwargs["request_timeout_s"] = flags.request_timeout_s
     settings = ModelSettings(**kwargs)
     built: dict[str, Any] = {}
     cache: dict[str, Any] = {}
-    for role, spec, needed in (("llm", options.llm, needs_llm), ("vlm", options.vlm, needs_vlm)):
+    for role, spec, needed in (("llm", flags.llm, needs_llm), ("vlm", flags.vlm, needs_vlm)):
         if spec is None or not needed:
             built[role] = None
             continue
@@ -146,27 +178,55 @@ def _models(options: EvalOptions, needs_llm: bool, needs_vlm: bool) -> dict[str,
     return built
 
 
-def _check_method(options: EvalOptions) -> tuple[bool, bool]:
+def _check_method(method: str, flags: ModelFlags) -> tuple[bool, bool]:
     """(needs llm, needs vlm) of the method, from the agents' registry; refuses a missing one."""
     from agrivln.agents import method_info
 
     try:
-        info = method_info(options.method)
+        info = method_info(method)
     except ValueError as exc:
         raise EvalSetupError(str(exc)) from None
     needs_llm, needs_vlm = info.needs_llm, info.needs_vlm
     example = "openai:gpt-4.1-mini"
-    if needs_vlm and not options.vlm:
+    if needs_vlm and not flags.vlm:
         raise EvalSetupError(
-            f"method {options.method!r} needs a vision-language model: add --vlm SPEC "
+            f"method {method!r} needs a vision-language model: add --vlm SPEC "
             f"(for example --vlm {example}, or ollama:qwen2.5vl:7b)"
         )
-    if needs_llm and not options.llm:
+    if needs_llm and not flags.llm:
         raise EvalSetupError(
-            f"method {options.method!r} needs a language model for decomposition: add "
+            f"method {method!r} needs a language model for decomposition: add "
             f"--llm SPEC (for example --llm {example})"
         )
     return needs_llm, needs_vlm
+
+
+def load_method_models(
+    method: str, flags: ModelFlags, *, max_in_flight: int = 1
+) -> dict[str, Any]:
+    """The models ``method`` needs, built from ``flags`` (``{"llm": ..., "vlm": ...}``).
+
+    A model the method does not use is ``None`` even when its flag is given; one spec given
+    for both roles is built once.
+
+    Raises:
+        EvalSetupError: an unknown method, or a model the method needs but was not given.
+        agrivln.models.ModelConfigError: a spec that cannot be used (prefix, key, URL).
+    """
+    flags.check()
+    needs_llm, needs_vlm = _check_method(method, flags)
+    return _models(flags, needs_llm, needs_vlm, max_in_flight)
+
+
+def _flags(options: EvalOptions) -> ModelFlags:
+    return ModelFlags(
+        llm=options.llm,
+        vlm=options.vlm,
+        base_url=options.base_url,
+        use_cache=options.use_cache,
+        cache_path=options.cache_path,
+        request_timeout_s=options.request_timeout_s,
+    )
 
 
 def agent_factory_for(options: EvalOptions, models: Mapping[str, ChatModel | None]) -> AgentFactory:
@@ -250,16 +310,12 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     options = replace(options, agent_options=_typed_agent_options(options.agent_options))
     if options.concurrency < 1:
         raise EvalSetupError(f"--concurrency must be at least 1 (got {options.concurrency})")
-    if options.request_timeout_s is not None and not options.request_timeout_s > 0:
-        raise EvalSetupError(
-            f"--request-timeout must be a positive number of seconds (got "
-            f"{options.request_timeout_s})"
-        )
+    _flags(options).check()
     try:
         protocol = ProtocolConfig.preset(options.protocol)
     except ValueError as exc:
         raise EvalSetupError(str(exc)) from None
-    needs_llm, needs_vlm = _check_method(options)
+    needs_llm, needs_vlm = _check_method(options.method, _flags(options))
     if not Path(options.dataset).is_dir():
         raise EvalSetupError(f"--dataset {options.dataset}: no such folder")
     dataset = load_dataset(options.dataset, config=protocol)
@@ -280,7 +336,7 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     session_factory = _session_factory(options, protocol)
     if options.closed_loop:
         _check_closed_loop(episodes, options)
-    models = _models(options, needs_llm, needs_vlm)
+    models = _models(_flags(options), needs_llm, needs_vlm, options.concurrency)
     factory = agent_factory_for(options, models)
     probe = factory(episodes[0])
     prompt_hashes = dict(require_agent(probe).prompt_hashes)

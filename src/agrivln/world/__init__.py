@@ -15,7 +15,7 @@ from agrivln.world._config import (
 )
 from agrivln.world._env import StepResult, WorldEnv, WorldTask, closed_loop_problem
 from agrivln.world._generate import GenerationResult, generate_dataset, write_episode
-from agrivln.world._layout import Landmark, Prim, SceneLayout
+from agrivln.world._layout import Landmark, Prim, SceneLayout, blocked
 from agrivln.world._metrics import ClosedLoopScore, closed_loop_metrics, ndtw, path_length_m
 from agrivln.world._plan import (
     EpisodePlan,
@@ -42,10 +42,12 @@ __all__ = [
     "Prim",
     "SceneLayout",
     "SceneParams",
+    "SceneRenderer",
     "StepResult",
     "WorldConstants",
     "WorldEnv",
     "WorldTask",
+    "blocked",
     "build_layout",
     "closed_loop_metrics",
     "closed_loop_problem",
@@ -60,3 +62,12 @@ __all__ = [
     "save_contact_sheet",
     "write_episode",
 ]
+
+
+def __getattr__(name: str):
+    # SceneRenderer loads MuJoCo, which reads MUJOCO_GL when imported: load it on first use.
+    if name == "SceneRenderer":
+        from agrivln.world._render import SceneRenderer
+
+        return SceneRenderer
+    raise AttributeError(f"module 'agrivln.world' has no attribute {name!r}")

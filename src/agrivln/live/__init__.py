@@ -1,0 +1,46 @@
+"""The live loop: a camera in, commands out, a watchdog, every run recorded.
+
+``run_live(LiveOptions(source="world:farm", method="random"))`` drives the synthetic robot;
+``camera:0``, a stream URL or a video file feed a real agent from a real camera, and the
+commands go to a JSON-lines stream, an HTTP or WebSocket endpoint of the robot's controller,
+or a ROS 2 topic over Zenoh. See ``docs/live.md``.
+"""
+
+from agrivln.live._commands import STOP_CAUSES, Command, Speeds
+from agrivln.live._latency import LatencySummary, summarize
+from agrivln.live._loop import (
+    DEFAULT_BUDGET_MS,
+    DEFAULT_ZENOH_CONNECT,
+    LiveOptions,
+    LiveSetupError,
+    LiveSummary,
+    make_sink,
+    make_source,
+    run_live,
+)
+from agrivln.live._sinks import CommandSink, SinkError
+from agrivln.live._sources import Frame, FrameSource, SourceError
+from agrivln.live._watchdog import Watchdog, WatchdogStop
+
+__all__ = [
+    "DEFAULT_BUDGET_MS",
+    "DEFAULT_ZENOH_CONNECT",
+    "STOP_CAUSES",
+    "Command",
+    "CommandSink",
+    "Frame",
+    "FrameSource",
+    "LatencySummary",
+    "LiveOptions",
+    "LiveSetupError",
+    "LiveSummary",
+    "SinkError",
+    "SourceError",
+    "Speeds",
+    "Watchdog",
+    "WatchdogStop",
+    "make_sink",
+    "make_source",
+    "run_live",
+    "summarize",
+]

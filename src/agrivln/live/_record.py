@@ -1,0 +1,117 @@
+"""Recording a live run: an A2A episode folder inside a run folder, and an MCAP file.
+
+Layout of ``--record DIR``::
+
+    DIR/dataset/<id>/info.json         the instruction (and, with world:, the world's episode)
+    DIR/dataset/<id>/label.json        world: only -- the world's expert label for the route
+    DIR/dataset/<id>/frames/frame_S'D.jpg   the frame of every 0.2 s step
+    DIR/manifest.json, results.jsonl, episodes/<id>.json
+                                       a run folder of agrivln eval's kind (agrivln view DIR)
+    DIR/official/<id>/predict.json, log.json, STL.json
+                                       the answers in the authors' layout (agrivln rescore)
+    DIR/commands.jsonl                 every command sent, as it was sent
+    DIR/live.json                      latency figures, watchdog stops, sink counts
+    DIR/live.mcap                      camera images, commands, decisions (Foxglove)
+
+So ``agrivln data check DIR/dataset`` checks the episode, ``agrivln view DIR`` shows it step
+by step, and ``agrivln rescore DIR/official --dataset DIR/dataset`` scores it once a
+``label.json`` is there (written at once with the ``world:`` source).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from agrivln._time import frame_name
+from agrivln.live._commands import Command
+from agrivln.live._mcap import McapRecorder
+
+__all__ = ["LiveRecorder", "RecordError"]
+
+
+class RecordError(RuntimeError):
+    """A record folder that cannot be used (it exists and is not empty)."""
+
+
+class LiveRecorder:
+    """Writes the record of one live run as it goes, and finishes it at the end.
+
+    Args:
+        root: the record folder (created; refused when it exists and is not empty).
+        episode_id: the episode's id (``farm_1``, ``live_1``).
+    """
+
+    def __init__(self, root: Path, episode_id: str) -> None:
+        root = Path(root)
+        if root.exists() and (not root.is_dir() or any(root.iterdir())):
+            raise RecordError(
+                f"--record {root}: the folder exists and is not empty; every live run is "
+                "recorded into a new folder: pass another one"
+            )
+        self.root = root
+        self.episode_id = episode_id
+        self.episode_dir = root / "dataset" / episode_id
+        self.frames_dir = self.episode_dir / "frames"
+        self.frames_dir.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._commands = (root / "commands.jsonl").open("a", encoding="utf-8")
+        self.mcap = McapRecorder(root / "live.mcap")
+        self.frames_written = 0
+
+    @property
+    def dataset_dir(self) -> Path:
+        """The dataset folder holding the episode (``agrivln data check`` takes it)."""
+        return self.root / "dataset"
+
+    def frame(self, time_ms: int, jpeg: bytes, unix_time_s: float) -> str:
+        """Write the frame of the step at ``time_ms``; returns its file name."""
+        name = frame_name(time_ms)
+        (self.frames_dir / name).write_bytes(jpeg)
+        self.mcap.frame(jpeg, unix_time_s)
+        self.frames_written += 1
+        return name
+
+    def command(self, command: Command) -> None:
+        """Append a command to ``commands.jsonl`` and the MCAP file."""
+        line = json.dumps(command.to_record(), ensure_ascii=False)
+        with self._lock:
+            self._commands.write(line + "\n")
+            self._commands.flush()
+        self.mcap.command(command)
+
+    def decision(self, step: Mapping[str, Any], unix_time_s: float) -> None:
+        """A decision step, into the MCAP file."""
+        self.mcap.decision(dict(step), unix_time_s)
+
+    def write_episode(
+        self, info: Mapping[str, Any], labels: Sequence[Mapping[str, Any]] | None
+    ) -> None:
+        """``info.json`` (and ``label.json`` when the expert's label is known)."""
+        from agrivln.evaluation import jsonable
+
+        (self.episode_dir / "info.json").write_text(
+            json.dumps(jsonable(dict(info)), indent=2, ensure_ascii=False) + "\n", encoding="utf-8"
+        )
+        if labels is not None:
+            (self.episode_dir / "label.json").write_text(
+                json.dumps(list(labels), indent=2) + "\n", encoding="utf-8"
+            )
+
+    def open_run(self, manifest: dict[str, Any]):
+        """Open the run folder (``manifest.json`` with status ``running``)."""
+        from agrivln.evaluation import RunStore
+
+        store = RunStore(self.root)
+        store.open(manifest)
+        return store
+
+    def close(self) -> None:
+        """Close the command log and the MCAP file."""
+        with self._lock:
+            if not self._commands.closed:
+                self._commands.close()
+        self.mcap.close()

@@ -1,0 +1,221 @@
+"""Frame sources: where the camera images come from, newest frame only.
+
+Every source runs a reader thread that puts each frame into a :class:`LatestFrame` slot. The
+slot keeps only the newest frame: a frame that is replaced before the loop took it is
+dropped and counted, never queued, so a decision is always made on the freshest image.
+
+``--source`` spellings (see :func:`parse_source`):
+
+- ``camera:N``: the OpenCV camera with index N (``/dev/videoN`` on Linux);
+- ``rtsp://...``, ``http://...``, ``https://...``: a network stream OpenCV can open (RTSP,
+  an MJPEG-over-HTTP camera);
+- a path to a video file: played at its real speed (its frame rate), ending at its end;
+- ``world:SCENE[:SEED]``: the synthetic world as the robot (:mod:`agrivln.live._world`).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+__all__ = ["Frame", "FrameSource", "LatestFrame", "OpenCVSource", "SourceError"]
+
+
+class SourceError(RuntimeError):
+    """A source that cannot be opened; the message names it and says what to check."""
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One camera image.
+
+    Attributes:
+        jpeg: the image, JPEG-encoded.
+        captured_s: when it was captured, on the ``time.monotonic()`` clock.
+        index: its number among the frames the source produced, from 0.
+    """
+
+    jpeg: bytes
+    captured_s: float
+    index: int
+
+
+class LatestFrame:
+    """A one-frame slot shared by a reader thread and the loop (thread-safe).
+
+    Attributes:
+        produced: frames put in so far.
+        dropped: frames replaced before anyone took them (stale frames, dropped).
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._frame: Frame | None = None
+        self._taken = True
+        self.produced = 0
+        self.dropped = 0
+
+    def put(self, jpeg: bytes, captured_s: float | None = None) -> Frame:
+        """Store a new frame, dropping the previous one if it was never taken."""
+        with self._lock:
+            frame = Frame(
+                jpeg, time.monotonic() if captured_s is None else captured_s, self.produced
+            )
+            if not self._taken:
+                self.dropped += 1
+            self._frame, self._taken = frame, False
+            self.produced += 1
+            return frame
+
+    def take(self) -> Frame | None:
+        """The newest frame (``None`` before the first); marks it taken."""
+        with self._lock:
+            self._taken = True
+            return self._frame
+
+    def wait_first(self, timeout_s: float) -> Frame | None:
+        """Wait up to ``timeout_s`` for the first frame; ``None`` when none came."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            with self._lock:
+                if self._frame is not None:
+                    return self._frame
+            time.sleep(0.01)
+        return None
+
+
+@runtime_checkable
+class FrameSource(Protocol):
+    """What the loop needs of a source."""
+
+    description: str
+    """What it is, for logs and records (``camera:0``, ``world:farm:3``, a file name)."""
+    frames: LatestFrame
+    """The slot its reader thread fills."""
+
+    def start(self) -> None:
+        """Start the reader thread (frames begin to arrive)."""
+        ...
+
+    @property
+    def ended(self) -> bool:
+        """Whether the source has stopped for good (the end of a file; a camera that closed)."""
+        ...
+
+    def close(self) -> None:
+        """Stop the reader thread and free the device."""
+        ...
+
+
+class OpenCVSource:
+    """A camera, network stream or video file, read with OpenCV in a thread.
+
+    Args:
+        target: a camera index (``int``), a stream URL or a video file path.
+        size: ``(width, height)`` every frame is resized to (the agents' frames are 640x360).
+        real_speed: pace a file at its frame rate (a camera or stream paces itself).
+        jpeg_quality: JPEG quality of the encoded frames.
+        reconnect_s: after a camera or stream fails, wait this long and open it again; the
+            loop meanwhile sees no fresh frame and its watchdog stops the robot.
+    """
+
+    def __init__(
+        self,
+        target: int | str,
+        *,
+        size: tuple[int, int] = (640, 360),
+        real_speed: bool | None = None,
+        jpeg_quality: int = 90,
+        reconnect_s: float = 1.0,
+    ) -> None:
+        self.target = target
+        self.is_file = isinstance(target, str) and "://" not in target
+        if self.is_file and not Path(str(target)).is_file():
+            raise SourceError(f"--source {target}: no such video file")
+        self.description = f"camera:{target}" if isinstance(target, int) else str(target)
+        self.size = size
+        self.real_speed = self.is_file if real_speed is None else real_speed
+        self.jpeg_quality = jpeg_quality
+        self.reconnect_s = reconnect_s
+        self.frames = LatestFrame()
+        self.read_errors = 0
+        self._stop = threading.Event()
+        self._ended = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._capture = self._open()
+
+    def _open(self):
+        import cv2
+
+        capture = cv2.VideoCapture(self.target)
+        if not capture.isOpened():
+            capture.release()
+            hint = (
+                "check the index and that the camera is free"
+                if isinstance(self.target, int)
+                else "check the URL (rtsp://, or an MJPEG http:// URL) and the network"
+                if not self.is_file
+                else "check that OpenCV can decode it (mp4, avi, mov)"
+            )
+            raise SourceError(f"--source {self.description}: OpenCV cannot open it ({hint})")
+        return capture
+
+    @property
+    def ended(self) -> bool:
+        """Whether a file reached its end (or the source closed for good)."""
+        return self._ended.is_set()
+
+    def start(self) -> None:
+        """Start reading frames in a daemon thread."""
+        self._thread = threading.Thread(target=self._run, name="agrivln-live-camera", daemon=True)
+        self._thread.start()
+
+    def _encode(self, bgr) -> bytes:
+        import cv2
+
+        if (bgr.shape[1], bgr.shape[0]) != self.size:
+            bgr = cv2.resize(bgr, self.size, interpolation=cv2.INTER_AREA)
+        ok, buffer = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if not ok:
+            raise SourceError(f"{self.description}: a frame could not be encoded as JPEG")
+        return buffer.tobytes()
+
+    def _run(self) -> None:
+        import cv2
+
+        fps = self._capture.get(cv2.CAP_PROP_FPS) or 0.0
+        period = 1.0 / fps if self.real_speed and fps > 0 else 0.0
+        begin = time.monotonic()
+        count = 0
+        while not self._stop.is_set():
+            ok, bgr = self._capture.read()
+            if not ok or bgr is None:
+                if self.is_file:
+                    self._ended.set()
+                    return
+                self.read_errors += 1
+                self._capture.release()
+                if self._stop.wait(self.reconnect_s):
+                    return
+                try:
+                    self._capture = self._open()
+                except SourceError:
+                    continue
+                continue
+            if period:
+                # A file plays at its real speed: frame i is shown at begin + i / fps.
+                delay = begin + count * period - time.monotonic()
+                if delay > 0 and self._stop.wait(delay):
+                    return
+            count += 1
+            self.frames.put(self._encode(bgr))
+
+    def close(self) -> None:
+        """Stop the thread and release the capture."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._capture.release()

@@ -1,0 +1,131 @@
+"""Helpers of the live-loop tests: a chat model with a delay per call, video files, servers."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import threading
+from collections.abc import Sequence
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+from agrivln.models import ChatReply, GenerationConfig, Message, Usage
+
+
+def step_reply(action: str) -> str:
+    """A decision reply every agent reads."""
+    return f"<thought>looking</thought><action>{action}</action>"
+
+
+class TimedModel:
+    """A real in-process chat model: reply i is ``replies[i]`` after ``delays_s[i]`` seconds
+    (the last entries repeat once the lists are used up); ``errors`` holds the call numbers
+    (from 0) that raise instead of answering."""
+
+    def __init__(
+        self, replies: Sequence[str], delays_s: Sequence[float] = (0.0,), errors=()
+    ) -> None:
+        self.name = "timed"
+        self.replies = list(replies)
+        self.delays_s = list(delays_s)
+        self.errors = set(errors)
+        self.calls = 0
+
+    async def chat(self, messages: list[Message], *, config: GenerationConfig | None = None):
+        i = self.calls
+        self.calls += 1
+        await asyncio.sleep(self.delays_s[min(i, len(self.delays_s) - 1)])
+        if i in self.errors:
+            raise ConnectionError(f"model call {i} failed")
+        text = self.replies[min(i, len(self.replies) - 1)]
+        return ChatReply(
+            text=text, finish_reason="stop", usage=Usage(), latency_s=0.0, model="timed"
+        )
+
+
+def write_video(path: Path, frames: int = 30, fps: float = 10.0, size=(160, 90)) -> Path:
+    """An MP4 file of ``frames`` frames (a moving bar) written with OpenCV."""
+    import cv2
+    import numpy as np
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    for i in range(frames):
+        image = np.full((size[1], size[0], 3), (40, 150, 60), dtype=np.uint8)
+        x = (i * 5) % size[0]
+        image[:, x : x + 8] = (250, 250, 250)
+        writer.write(image)
+    writer.release()
+    return path
+
+
+class _Handler(BaseHTTPRequestHandler):
+    protocol_version = "HTTP/1.1"
+
+    def setup(self) -> None:
+        super().setup()
+        # Without TCP_NODELAY, Nagle's algorithm delays small answers by ~40 ms.
+        self.connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    def do_POST(self) -> None:
+        length = int(self.headers.get("Content-Length", "0"))
+        body = self.rfile.read(length)
+        self.server.received.append(json.loads(body))  # type: ignore[attr-defined]
+        self.send_response(204)
+        self.send_header("Content-Length", "0")
+        self.end_headers()
+
+    def log_message(self, *args) -> None:
+        pass
+
+
+class CommandServer:
+    """An HTTP server on 127.0.0.1 that keeps every JSON body POSTed to it."""
+
+    def __init__(self) -> None:
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), _Handler)
+        self.server.received = []  # type: ignore[attr-defined]
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/cmd"
+        self._thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+
+    @property
+    def received(self) -> list[dict]:
+        return self.server.received  # type: ignore[attr-defined]
+
+    def __enter__(self) -> CommandServer:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
+class WebSocketServer:
+    """A WebSocket server on 127.0.0.1 (``websockets``) that keeps every text message."""
+
+    def __init__(self) -> None:
+        from websockets.sync.server import serve
+
+        self.received: list[dict] = []
+
+        def handler(connection) -> None:
+            connection.socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            for message in connection:
+                self.received.append(json.loads(message))
+
+        self.server = serve(handler, "127.0.0.1", 0, compression=None)
+        self.url = f"ws://127.0.0.1:{self.server.socket.getsockname()[1]}/cmd"
+        self._thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+
+    def __enter__(self) -> WebSocketServer:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.server.shutdown()
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    """Every JSON line of a file."""
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]

@@ -1,0 +1,246 @@
+"""The live loop for real: the world as robot, a video file, sinks on 127.0.0.1, the watchdog."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+
+import pytest
+from live_kit import (
+    CommandServer,
+    TimedModel,
+    WebSocketServer,
+    read_jsonl,
+    step_reply,
+    write_video,
+)
+
+from agrivln.actions import Action
+from agrivln.agents import make_agent
+from agrivln.data import check_dataset
+from agrivln.live import LiveOptions, run_live
+from agrivln.world import plan_episode
+
+SMALL = (160, 90)
+
+
+def _straight_start_seed(steps: int) -> int:
+    """A farm seed whose expert walks straight ahead for ``steps`` steps from the start."""
+    for seed in range(50):
+        actions = plan_episode("farm", 1, seed).route.actions
+        if all(a is Action.FORWARD for a in actions[:steps]):
+            return seed
+    raise AssertionError("no farm seed starts with a straight leg")
+
+
+def test_world_source_moves_the_robot_as_commanded_and_the_record_passes_data_check(tmp_path):
+    """With world:, the commands move the robot: the distance it walked equals the forward
+    speed times the time FORWARD was commanded, a LEFT ROTATE turns it left by the turn rate
+    times its time, and the record is an episode `agrivln data check` accepts (with the
+    world's expert label) whose MCAP file holds every frame and command."""
+    seed = _straight_start_seed(10)
+    replies = [step_reply("[FORWARD]")] * 6 + [step_reply("[LEFT ROTATE]")] * 3
+    replies += [step_reply("[STOP]")] * 3
+    agent = make_agent("vlm", vlm=TimedModel(replies))
+    record = tmp_path / "rec"
+    out = tmp_path / "commands.jsonl"
+    summary = run_live(
+        LiveOptions(
+            source=f"world:farm:{seed}",
+            method="vlm",
+            sink=f"jsonl:{out}",
+            record=record,
+            frame_size=SMALL,
+            budget_ms=2000,
+            handle_signals=False,
+        ),
+        agent=agent,
+    )
+    assert summary.ended_by.startswith("the agent's [STOP]")
+    sent = read_jsonl(out)
+    assert [c["seq"] for c in sent] == list(range(len(sent)))
+    assert sent[0]["cause"] == "start" and sent[-1]["cause"] == "end"
+    decided = [c for c in sent if c["cause"] == "decision"]
+    assert [c["action"] for c in decided] == ["[FORWARD]"] * 6 + ["[LEFT ROTATE]"] * 3 + [
+        "[STOP]"
+    ] * 3
+    # How long each command was in force, from the command log.
+    forward_s = turn_s = 0.0
+    for a, b in itertools.pairwise(sent):
+        if a["action"] == "[FORWARD]":
+            forward_s += b["time_s"] - a["time_s"]
+        elif a["action"] == "[LEFT ROTATE]":
+            turn_s += b["time_s"] - a["time_s"]
+    plan = plan_episode("farm", 1, seed)
+    start = plan.route.start
+    final = summary.closed_loop["final_pose"]
+    walked = math.dist(start[:2], final[:2])
+    assert walked == pytest.approx(1.3 * forward_s, abs=0.05)
+    turned = math.atan2(math.sin(final[2] - start[2]), math.cos(final[2] - start[2]))
+    assert turned == pytest.approx(math.radians(30) * turn_s, abs=0.03)
+    assert turned > 0  # left is counter-clockwise
+    dataset = check_dataset(record / "dataset")
+    assert not dataset.errors, [str(p) for p in dataset.errors]
+    episode = dataset.episodes[0]
+    assert episode.id == "farm_1" and episode.instruction == plan.instruction.text
+    assert episode.labels == plan.labels  # the world's expert label, written at once
+    info = json.loads((record / "live.json").read_text())
+    assert info["commands"] == len(sent) and info["watchdog_stops"] == []
+    assert set(info["latency"]) == {"frame_age", "model", "end_to_end"}
+    assert info["latency"]["end_to_end"]["n"] == 12
+
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    frames = sorted((record / "dataset" / "farm_1" / "frames").iterdir())
+    images, twists, commands = [], [], []
+    with (record / "live.mcap").open("rb") as fh:
+        reader = make_reader(fh)
+        for schema, channel, message in reader.iter_messages():
+            if channel.topic == "/camera/image/compressed":
+                assert (
+                    schema.name == "sensor_msgs/msg/CompressedImage"
+                    and schema.encoding == "ros2msg"
+                )
+                images.append(bytes(store.deserialize_cdr(message.data, schema.name).data))
+            elif channel.topic == "/cmd_vel":
+                assert (
+                    schema.name == "geometry_msgs/msg/Twist" and channel.message_encoding == "cdr"
+                )
+                twist = store.deserialize_cdr(message.data, schema.name)
+                twists.append((twist.linear.x, twist.angular.z))
+            elif channel.topic == "/agrivln/command":
+                commands.append(json.loads(message.data))
+    assert len(images) == len(frames)
+    assert sorted(images) == sorted(p.read_bytes() for p in frames)
+    assert twists == [(c["linear_m_s"], c["angular_rad_s"]) for c in sent]
+    assert [c["seq"] for c in commands] == [c["seq"] for c in sent]
+
+
+def test_a_model_slower_than_the_budget_is_stopped_within_one_step_every_time(tmp_path):
+    """A model whose every other answer takes longer than the budget: each time, the sink
+    gets a watchdog stop (cause budget) within one 0.2 s step of the budget running out, the
+    late answer is not sent, the robot moves again when answers come back in time, and each
+    stop is recorded."""
+    video = write_video(tmp_path / "cam.mp4", frames=80, fps=10.0)
+    budget_ms = 300
+    delays = [0.0, 0.0, 0.7, 0.0, 0.7, 0.0, 0.7, 0.0]
+    model = TimedModel([step_reply("[FORWARD]")], delays_s=delays + [0.0] * 50)
+    out = tmp_path / "out.jsonl"
+    summary = run_live(
+        LiveOptions(
+            source=str(video),
+            method="vlm",
+            sink=f"jsonl:{out}",
+            record=tmp_path / "rec",
+            instruction="walk ahead",
+            max_seconds=4.0,
+            budget_ms=budget_ms,
+            frame_size=SMALL,
+            handle_signals=False,
+        ),
+        agent=make_agent("vlm", vlm=model),
+    )
+    sent = read_jsonl(out)
+    budget_stops = [c for c in sent if c["cause"] == "budget"]
+    assert len(budget_stops) == 3
+    for stop in budget_stops:
+        before = [c for c in sent if c["seq"] < stop["seq"] and c["cause"] in ("decision", "start")]
+        waited = stop["time_s"] - before[-1]["time_s"]
+        assert budget_ms / 1000 <= waited <= budget_ms / 1000 + 0.2
+        after = [c for c in sent if c["seq"] > stop["seq"]]
+        assert after and after[0]["action"] == "[FORWARD]"  # it moved again
+    assert all(c["stop"] for c in budget_stops)
+    record = json.loads((tmp_path / "rec" / "live.json").read_text())
+    assert [s["cause"] for s in record["watchdog_stops"]] == ["budget"] * 3
+    steps = json.loads((tmp_path / "rec" / "episodes" / "live_1.json").read_text())["steps"]
+    late = [s for s in steps if s["status"] == "late"]
+    assert len(late) == 3 and all(s["action"] is None for s in late)
+    assert summary.watchdog_stops == record["watchdog_stops"]
+
+
+def test_a_model_error_stops_the_robot_at_once_and_is_recorded(tmp_path):
+    """An exception from the model sends a stop with cause model_error right away."""
+    video = write_video(tmp_path / "cam.mp4", frames=40, fps=10.0)
+    model = TimedModel([step_reply("[FORWARD]")], errors={2})
+    out = tmp_path / "out.jsonl"
+    run_live(
+        LiveOptions(
+            source=str(video),
+            method="vlm",
+            sink=f"jsonl:{out}",
+            record=tmp_path / "rec",
+            instruction="walk ahead",
+            max_seconds=1.6,
+            frame_size=SMALL,
+            handle_signals=False,
+        ),
+        agent=make_agent("vlm", vlm=model),
+    )
+    sent = read_jsonl(out)
+    causes = [c["cause"] for c in sent]
+    assert "model_error" in causes
+    stop = sent[causes.index("model_error")]
+    assert stop["stop"] and "model call 2 failed" in stop["detail"]
+    assert sent[causes.index("model_error") + 1]["action"] == "[FORWARD]"
+    record = json.loads((tmp_path / "rec" / "live.json").read_text())
+    assert record["watchdog_stops"][0]["cause"] == "model_error"
+
+
+def test_a_video_file_plays_at_its_real_speed_and_its_end_stops_the_robot(tmp_path):
+    """A 3 s video file gives about 15 decision steps over about 3 s, then the end of the
+    source stops the robot (a recorded watchdog stop) and ends the run."""
+    video = write_video(tmp_path / "cam.mp4", frames=30, fps=10.0)
+    out = tmp_path / "out.jsonl"
+    summary = run_live(
+        LiveOptions(
+            source=str(video),
+            method="vlm",
+            sink=f"jsonl:{out}",
+            record=tmp_path / "rec",
+            instruction="walk ahead",
+            frame_size=SMALL,
+            handle_signals=False,
+        ),
+        agent=make_agent("vlm", vlm=TimedModel([step_reply("[FORWARD]")])),
+    )
+    assert summary.ended_by == "the end of the source"
+    assert 12 <= summary.steps <= 17
+    sent = read_jsonl(out)
+    assert sent[-2]["cause"] == "source_ended" and sent[-1]["cause"] == "end"
+    assert sent[-2]["time_s"] >= 2.5  # real speed, not as fast as it decodes
+    frames = sorted((tmp_path / "rec" / "dataset" / "live_1" / "frames").iterdir())
+    assert len(frames) == summary.steps
+    info = json.loads((tmp_path / "rec" / "dataset" / "live_1" / "info.json").read_text())
+    assert info["instruction"] == "walk ahead"
+
+
+@pytest.mark.parametrize("kind", ["http", "websocket"])
+def test_a_robot_endpoint_on_localhost_receives_every_command_in_order(tmp_path, kind):
+    """The HTTP and WebSocket sinks deliver every command, in order, to a server run here."""
+    video = write_video(tmp_path / "cam.mp4", frames=20, fps=10.0)
+    replies = [step_reply(a) for a in ("[FORWARD]", "[LEFT ROTATE]", "[RIGHT ROTATE]")] * 3
+    server_cls = CommandServer if kind == "http" else WebSocketServer
+    with server_cls() as server:
+        run_live(
+            LiveOptions(
+                source=str(video),
+                method="vlm",
+                sink=server.url,
+                record=tmp_path / "rec",
+                instruction="walk ahead",
+                max_seconds=1.6,
+                frame_size=SMALL,
+                handle_signals=False,
+            ),
+            agent=make_agent("vlm", vlm=TimedModel(replies)),
+        )
+    recorded = read_jsonl(tmp_path / "rec" / "commands.jsonl")
+    assert server.received == recorded
+    assert [c["action"] for c in recorded if c["cause"] == "decision"][:3] == [
+        "[FORWARD]",
+        "[LEFT ROTATE]",
+        "[RIGHT ROTATE]",
+    ]

@@ -496,7 +496,7 @@ def run_live(
     Raises:
         LiveSetupError: a source, sink, record folder or option that cannot be used.
     """
-    from agrivln.agents import make_agent
+    from agrivln.agents import make_agent, require_agent
     from agrivln.protocol import ProtocolConfig
 
     log = log or sys.stderr
@@ -520,6 +520,7 @@ def run_live(
             )
         except ValueError as exc:
             raise LiveSetupError(str(exc)) from None
+    agent = require_agent(agent, "run_live's agent")
     try:
         source = make_source(options.source, options.frame_size)
     except SourceError as exc:
@@ -699,7 +700,11 @@ def _flush(sink: Any, timeout_s: float) -> None:
 async def _start_and_run(
     loop: _Loop, agent: Any, instruction: str, episode_id: str, scene: str, first: Frame
 ) -> None:
-    await agent.start(instruction)
+    from agrivln.agents import EpisodeStart
+
+    # The agent may look at the first frame before it plans; the loop's first step then
+    # decides on the newest frame, taken when the step comes.
+    await agent.start(EpisodeStart(instruction, episode_id, scene, loop._observation(0, first)))
     loop.tick0_s = time.monotonic()
     loop.watchdog.start()
     await loop.run()
@@ -746,7 +751,7 @@ def _manifest(
             "frame_size": list(options.frame_size),
             "seed": options.seed,
         },
-        prompt_hashes=dict(agent.prompt_hashes) if hasattr(agent, "prompt_hashes") else {},
+        prompt_hashes=dict(agent.prompt_hashes),
         closed_loop=isinstance(options.source, str) and options.source.startswith("world:"),
     )
 
@@ -785,7 +790,7 @@ def _finish(
         Answer(s["time_ms"], None if s.get("action") is None else Action(s["action"]))
         for s in steps
     ]
-    subtask_list = subtask_records(getattr(agent, "subtask_list", None))
+    subtask_list = subtask_records(agent)
     states: list[StateRecord] = []
     if subtask_list:
         states.append(StateRecord(0, ("pending",) * len(subtask_list)))
@@ -872,8 +877,13 @@ def _finish(
     if world is not None:
         live_record["world"] = world.record()
     write_json_atomic(recorder.root / "live.json", jsonable(live_record), indent=2)
-    usage_in = sum((s.get("usage") or {}).get("input_tokens", 0) for s in steps)
-    usage_out = sum((s.get("usage") or {}).get("output_tokens", 0) for s in steps)
+    start_usage = agent.start_usage  # the decomposition's calls, if any
+    usage_in = start_usage.input_tokens + sum(
+        (s.get("usage") or {}).get("input_tokens", 0) for s in steps
+    )
+    usage_out = start_usage.output_tokens + sum(
+        (s.get("usage") or {}).get("output_tokens", 0) for s in steps
+    )
     record = {
         "episode": recorder.episode_id,
         "scene": info.get("scene"),
@@ -888,11 +898,11 @@ def _finish(
         ],
         "t_stop_s": labels[-1]["time_range"][0] if labels else None,
         "subtask_list": subtask_list,
-        "agent": dict(jsonable(agent.episode_record())) if hasattr(agent, "episode_record") else {},
+        "agent": dict(jsonable(agent.episode_record())),
         "steps": steps,
         "score": score,
         "usage": {
-            "model_calls": sum(1 for s in steps if s.get("usage")),
+            "model_calls": start_usage.calls + sum(1 for s in steps if s.get("usage")),
             "decision_calls": sum(1 for s in steps if s.get("usage")),
             "input_tokens": usage_in,
             "output_tokens": usage_out,

@@ -670,8 +670,8 @@ def _run(
         loop.send(Action.STOP, "signal" if loop.ended_by == "signal" else "end")
         for sink in sinks:
             _flush(sink, 5.0)
-        for sig, old in old_handlers.items():
-            signal.signal(sig, old)
+        for signum, old in old_handlers.items():
+            signal.signal(signum, old)
         source_error = None
         try:
             source.close()

@@ -25,7 +25,7 @@ import json
 import sys
 import threading
 import time
-from typing import IO, Protocol, runtime_checkable
+from typing import IO, Any, Protocol, runtime_checkable
 from urllib.parse import urlsplit
 
 from agrivln.live._commands import Command
@@ -241,7 +241,7 @@ class HttpSink(ThreadedSink):
             if self._parts.scheme == "https"
             else http.client.HTTPConnection
         )
-        self._conn = cls(self._parts.hostname, self._parts.port, timeout=self._timeout_s)
+        self._conn = cls(self._parts.hostname or "", self._parts.port, timeout=self._timeout_s)
         self._conn.connect()
         import socket
 
@@ -282,7 +282,7 @@ class WebSocketSink(ThreadedSink):
         self.url = url
         self.name = url
         self._timeout_s = timeout_s
-        self._ws = None
+        self._ws: Any = None
         super().__init__(log)
 
     def _connect(self) -> None:

@@ -20,6 +20,7 @@ from agrivln.actions import Action
 from agrivln.agents import make_agent
 from agrivln.data import check_dataset
 from agrivln.live import LiveOptions, run_live
+from agrivln.protocol import ProtocolConfig
 from agrivln.world import plan_episode
 
 SMALL = (160, 90)
@@ -80,7 +81,7 @@ def test_world_source_moves_the_robot_as_commanded_and_the_record_passes_data_ch
     turned = math.atan2(math.sin(final[2] - start[2]), math.cos(final[2] - start[2]))
     assert turned == pytest.approx(math.radians(30) * turn_s, abs=0.03)
     assert turned > 0  # left is counter-clockwise
-    dataset = check_dataset(record / "dataset")
+    dataset = check_dataset(record / "dataset", config=ProtocolConfig())
     assert not dataset.errors, [str(p) for p in dataset.errors]
     episode = dataset.episodes[0]
     assert episode.id == "farm_1" and episode.instruction == plan.instruction.text

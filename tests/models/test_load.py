@@ -41,6 +41,22 @@ def clean_env(monkeypatch):
 NOCACHE = ModelSettings(use_cache=False)
 
 
+def _importable(name: str) -> bool:
+    """Whether ``name`` can be imported (``None`` in ``sys.modules`` counts as absent)."""
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+needs_torch = pytest.mark.skipif(
+    not (_importable("torch") and _importable("transformers")),
+    reason="needs the hf extra (torch and transformers): pip install 'agrivln[hf]'",
+)
+
+
 def test_unknown_prefix_lists_the_valid_ones():
     with pytest.raises(ModelConfigError) as info:
         load_model("claude:opus")
@@ -111,6 +127,7 @@ def test_missing_hf_extra_says_what_to_install(monkeypatch):
         load_model("hf:some/repo", NOCACHE)
 
 
+@needs_torch
 @pytest.mark.parametrize("path", ["/no/such/model", "./missing-vlm", "~/nope/x", "a/b/c"])
 def test_missing_hf_folder_is_named(path, tmp_path):
     with pytest.raises(ModelConfigError, match="no such folder"):
@@ -263,6 +280,7 @@ def test_openai_prices_apply_at_the_official_api_only(monkeypatch):
     assert load_model("openai:gpt-4.1-mini", local)._reply(data, 0.1, 1).usage.cost_usd is None
 
 
+@needs_torch
 def test_hf_cache_identity_changes_when_the_folder_is_saved_again(tmp_path):
     import os
 

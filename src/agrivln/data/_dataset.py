@@ -29,6 +29,8 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from agrivln._bounded import read_bytes_bounded
+from agrivln._limits import MAX_FRAME_BYTES
 from agrivln._time import time_label
 from agrivln.data._episode import SCENES, DecisionLoop, Episode, FrameSource, t_stop_ms
 from agrivln.data._frames import (
@@ -37,6 +39,7 @@ from agrivln.data._frames import (
     VideoFrames,
     decode_check,
     find_video,
+    frame_file_problem,
 )
 from agrivln.data._problems import DatasetError, DatasetProblem
 from agrivln.data._validate import check_info, check_labels, episode_id_agrees, read_json
@@ -215,17 +218,40 @@ def _check_frames(
                 fix,
             )
         )
+    missing_set = set(missing)
+    if isinstance(source, FolderFrames):
+        # From stat alone (a named pipe is never opened): each frame must be a regular file
+        # of bounded size. One problem per episode, naming the first and the count.
+        bad = []
+        for t in needed:
+            if t not in missing_set:
+                reason = frame_file_problem(source.path(t))
+                if reason is not None:
+                    bad.append((t, reason))
+        if bad:
+            t, reason = bad[0]
+            more = f" ({len(bad) - 1} more frame(s) like it)" if len(bad) > 1 else ""
+            problems.append(
+                DatasetProblem(
+                    episode_id,
+                    source.path(t),
+                    f"frame {time_label(t)}",
+                    f"{reason}{more}",
+                    "replace it with a regular JPEG file of the camera image at that time",
+                )
+            )
+            missing_set.update(t for t, _ in bad)
     if not check_images:
         return problems
     for t in needed:
-        if t in missing:
+        if t in missing_set:
             continue
         if isinstance(source, FolderFrames):
             path = source.path(t)
             try:
-                reason = decode_check(path.read_bytes())
+                reason = decode_check(read_bytes_bounded(path, MAX_FRAME_BYTES, what="frame"))
             except OSError as exc:
-                reason = f"cannot be read ({exc})"
+                reason = f"cannot be read ({exc.strerror or exc})"
             if reason is not None:
                 problems.append(
                     DatasetProblem(

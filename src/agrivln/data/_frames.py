@@ -15,6 +15,8 @@ import threading
 from collections import OrderedDict
 from pathlib import Path
 
+from agrivln._bounded import FileKindError, FileTooLargeError, read_bytes_bounded
+from agrivln._limits import MAX_FRAME_BYTES, MAX_IMAGE_PIXELS
 from agrivln._time import STEP_MS, frame_name
 
 VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".avi", ".mov")
@@ -53,6 +55,28 @@ def open_video_count() -> int:
         return len(_OPEN)
 
 
+def frame_file_problem(path: Path) -> str | None:
+    """Why the frame file ``path`` cannot be read, judged from ``stat`` alone, or ``None``.
+
+    Never opens the file (a named pipe would block): a pipe, a device, a socket or a folder,
+    and a file over :data:`~agrivln._limits.MAX_FRAME_BYTES`, are refused.
+    """
+    import os
+    import stat
+
+    from agrivln._bounded import describe_kind
+
+    try:
+        info = os.stat(path)
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror or exc})"
+    if not stat.S_ISREG(info.st_mode):
+        return f"is {describe_kind(info.st_mode)}, not a regular file"
+    if info.st_size > MAX_FRAME_BYTES:
+        return f"is {info.st_size:,} bytes, over the limit of {MAX_FRAME_BYTES:,} bytes"
+    return None
+
+
 def find_video(folder: Path) -> Path | None:
     """The first video file (by name) directly inside ``folder``, or ``None``."""
     try:
@@ -64,10 +88,49 @@ def find_video(folder: Path) -> Path | None:
     return videos[0] if videos else None
 
 
+class FrameError(OSError):
+    """A frame that cannot be handed out: not a regular file, too large, or a header that
+    claims more pixels than :data:`~agrivln._limits.MAX_IMAGE_PIXELS`. The message names the
+    file and the fix."""
+
+
+def header_problem(data: bytes) -> str | None:
+    """Why the image header of ``data`` is refused before decoding, or ``None``.
+
+    Only the header is read (nothing is decoded): an image whose header claims more than
+    :data:`~agrivln._limits.MAX_IMAGE_PIXELS` pixels is refused, whatever its file size.
+    Bytes that are not an image at all are not judged here (:func:`decode_check` does).
+    """
+    import warnings
+
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(io.BytesIO(data)) as image:
+                width, height = image.size
+    except Image.DecompressionBombError as exc:
+        claimed = re.search(r"\((\d+) pixels\)", str(exc))
+        count = f"{int(claimed.group(1)):,}" if claimed else "too many"
+        return f"its header claims {count} pixels, over the limit of {MAX_IMAGE_PIXELS:,}"
+    except Exception:  # not an image: decode_check says why
+        return None
+    if width * height > MAX_IMAGE_PIXELS:
+        return (
+            f"its header claims {width * height:,} pixels ({width}x{height}), over the limit "
+            f"of {MAX_IMAGE_PIXELS:,}"
+        )
+    return None
+
+
 def decode_check(data: bytes) -> str | None:
     """``None`` when ``data`` decodes fully as an image, else the reason it does not."""
     from PIL import Image
 
+    header = header_problem(data)
+    if header is not None:
+        return header
     try:
         with Image.open(io.BytesIO(data)) as image:
             image.load()
@@ -112,17 +175,30 @@ class FolderFrames:
     def jpeg(self, time_ms: int) -> bytes:
         """The bytes of the frame at ``time_ms``.
 
+        The file must be a regular file (a symlink to one is fine) of at most
+        :data:`~agrivln._limits.MAX_FRAME_BYTES`, whose image header claims at most
+        :data:`~agrivln._limits.MAX_IMAGE_PIXELS` pixels.
+
         Raises:
             FileNotFoundError: when the file is missing (the message names it).
+            FrameError: when it is not a regular file, too large, or claims too many pixels.
         """
         path = self.path(time_ms)
         try:
-            return path.read_bytes()
+            data = read_bytes_bounded(path, MAX_FRAME_BYTES, what="frame")
         except FileNotFoundError:
             raise FileNotFoundError(
                 f"frame {path} is missing (time {time_ms / 1000:.1f} s); "
                 "run `agrivln data frames` to extract frames from the episode video"
             ) from None
+        except (FileKindError, FileTooLargeError) as exc:
+            raise FrameError(f"{exc}; replace it with the JPEG of the camera image") from None
+        header = header_problem(data)
+        if header is not None:
+            raise FrameError(
+                f"frame {path}: {header}; replace it with the camera image at its real size"
+            )
+        return data
 
     def __repr__(self) -> str:
         return f"FolderFrames({str(self.folder)!r})"

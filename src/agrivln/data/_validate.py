@@ -12,6 +12,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agrivln._bounded import (
+    FileKindError,
+    FileTooLargeError,
+    JSONContentError,
+    describe_kind,
+    loads_checked,
+    read_bytes_bounded,
+)
+from agrivln._limits import (
+    MAX_EPISODE_S,
+    MAX_INSTRUCTION_CHARS,
+    MAX_JSON_FILE_BYTES,
+    MAX_LABEL_INTERVALS,
+    MAX_LENGTH_M,
+    MAX_SUBTASKS,
+)
 from agrivln._time import seconds_to_ms
 from agrivln.actions import Action
 from agrivln.data._episode import LabelInterval
@@ -28,7 +44,12 @@ def _seconds_text(time_ms: int) -> str:
 
 
 def read_json(path: Path, episode: str) -> tuple[Any, list[DatasetProblem]]:
-    """Read one JSON file; on failure the value is ``None`` and one problem says why."""
+    """Read one JSON file; on failure the value is ``None`` and one problem says why.
+
+    The file must be a regular file (a symlink to one is fine) of at most
+    :data:`~agrivln._limits.MAX_JSON_FILE_BYTES`; its content is parsed with
+    :func:`agrivln._bounded.loads_checked` (no NaN, no lone surrogates, bounded nesting).
+    """
 
     def problem(message: str, fix: str, location: str | None = None) -> list[DatasetProblem]:
         return [DatasetProblem(episode, path, location, message, fix)]
@@ -36,9 +57,20 @@ def read_json(path: Path, episode: str) -> tuple[Any, list[DatasetProblem]]:
     if not path.exists():
         return None, problem("the file is missing", f"add {path.name} to the episode folder")
     if not path.is_file():
-        return None, problem("is not a file", f"replace it with a {path.name} file")
+        return None, problem(
+            f"is not a file (it is {_kind_of(path)})", f"replace it with a regular {path.name} file"
+        )
     try:
-        raw = path.read_bytes()
+        raw = read_bytes_bounded(path, MAX_JSON_FILE_BYTES, what=path.name)
+    except FileKindError:
+        return None, problem(
+            f"is not a file (it is {_kind_of(path)})", f"replace it with a regular {path.name} file"
+        )
+    except FileTooLargeError:
+        return None, problem(
+            f"is {path.stat().st_size:,} bytes, over the limit of {MAX_JSON_FILE_BYTES:,} bytes",
+            "check the file: an episode's JSON files are a few kilobytes",
+        )
     except OSError as exc:
         return None, problem(f"cannot be read ({exc.strerror or exc})", "check its permissions")
     try:
@@ -54,17 +86,47 @@ def read_json(path: Path, episode: str) -> tuple[Any, list[DatasetProblem]]:
             "is empty", "write the JSON content into it; the file may be truncated"
         )
     try:
-        return json.loads(text), []
+        return loads_checked(text), []
     except json.JSONDecodeError as exc:
         return None, problem(
             f"is not valid JSON: {exc.msg.removesuffix(' at')} at line {exc.lineno} column {exc.colno}",
             "fix the JSON syntax there; the file may be truncated",
             f"line {exc.lineno} column {exc.colno}",
         )
+    except JSONContentError as exc:
+        return None, problem(exc.reason, exc.fix, exc.location)
+
+
+def _kind_of(path: Path) -> str:
+    try:
+        return describe_kind(path.stat().st_mode)
+    except OSError:
+        return "not readable"
 
 
 def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    """A JSON number that is finite (a whole number of any size counts; bounds come after)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    return isinstance(value, int) or math.isfinite(value)
+
+
+def _within(value: float | int, bound: float | int) -> bool:
+    """``abs(value) <= bound``, exact for whole numbers of any size (no float overflow)."""
+    return -bound <= value <= bound
+
+
+def _short_number(value: float | int) -> str:
+    """A number for a message: a whole number of many digits is shown by its digit count."""
+    if isinstance(value, int) and abs(value) >= 10**15:
+        return f"a {len(str(abs(value)))}-digit number"
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _shown(value: Any, limit: int = 80) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a message never carries a whole file)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 @dataclass
@@ -109,6 +171,13 @@ def check_info(data: Any, path: Path, episode: str) -> tuple[InfoFields, list[Da
         )
     elif not instruction.strip():
         add("key 'instruction'", "'instruction' is empty", "write the instruction text")
+    elif len(instruction) > MAX_INSTRUCTION_CHARS:
+        add(
+            "key 'instruction'",
+            f"'instruction' has {len(instruction):,} characters, over the limit of "
+            f"{MAX_INSTRUCTION_CHARS:,}",
+            "check the file: an instruction is a few sentences",
+        )
     else:
         fields.instruction = instruction
 
@@ -122,20 +191,33 @@ def check_info(data: Any, path: Path, episode: str) -> tuple[InfoFields, list[Da
     elif not _is_number(data["length"]):
         add(
             "key 'length'",
-            f"'length' is {data['length']!r}, not a number",
+            f"'length' is {_shown(data['length'])}, not a number",
             "write the metres walked as a JSON number, e.g. 7.5",
+        )
+    elif not _within(data["length"], MAX_LENGTH_M):
+        add(
+            "key 'length'",
+            f"'length' is {_short_number(data['length'])} m, beyond the limit of "
+            f"{MAX_LENGTH_M:,} m",
+            "write the metres walked by the expert (an A2A episode walks a few metres)",
         )
     else:
         fields.length_m = float(data["length"])
 
     if "subtask_quantity" in data and data["subtask_quantity"] is not None:
         value = data["subtask_quantity"]
-        if _is_number(value) and float(value).is_integer() and value >= 1:
+        if _is_number(value) and 1 <= value <= MAX_SUBTASKS and float(value).is_integer():
             fields.subtask_quantity = int(value)
+        elif _is_number(value) and value > MAX_SUBTASKS:
+            add(
+                "key 'subtask_quantity'",
+                f"'subtask_quantity' is {_short_number(value)}, over the limit of {MAX_SUBTASKS:,}",
+                "write the number of subtasks of the instruction, e.g. 3, or remove the key",
+            )
         else:
             add(
                 "key 'subtask_quantity'",
-                f"'subtask_quantity' is {value!r}, not a positive whole number",
+                f"'subtask_quantity' is {_shown(value)}, not a positive whole number",
                 "write the number of subtasks as a whole number, e.g. 3, or remove the key",
             )
 
@@ -194,6 +276,14 @@ def check_labels(
         )
         return None, problems
 
+    if len(data) > MAX_LABEL_INTERVALS:
+        add(
+            None,
+            f"holds {len(data):,} intervals, over the limit of {MAX_LABEL_INTERVALS:,}",
+            "check the file: the expert's actions of one episode are a handful of intervals",
+        )
+        return None, problems
+
     intervals: list[LabelInterval | None] = []
     for index, item in enumerate(data):
         where = f"interval {index}"
@@ -212,7 +302,7 @@ def check_labels(
         elif not isinstance(raw_action, str):
             add(
                 where,
-                f"interval {index} has action {raw_action!r}, not a string",
+                f"interval {index} has action {_shown(raw_action)}, not a string",
                 'write the action as a string, e.g. "[FORWARD]"',
             )
         else:
@@ -222,7 +312,7 @@ def check_labels(
                 known = ", ".join(a.value for a in Action)
                 add(
                     where,
-                    f"interval {index} has unknown action {raw_action!r}",
+                    f"interval {index} has unknown action {_shown(raw_action)}",
                     f"use one of {known}",
                 )
         times: tuple[int, int] | None = None
@@ -240,8 +330,16 @@ def check_labels(
         ):
             add(
                 where,
-                f"interval {index} has time_range {raw_range!r}, not [start, end] in seconds",
+                f"interval {index} has time_range {_shown(raw_range)}, not [start, end] in seconds",
                 "write two numbers of seconds, e.g. [0.0, 3.0]",
+            )
+        elif not all(_within(v, MAX_EPISODE_S) for v in raw_range):
+            far = next(v for v in raw_range if not _within(v, MAX_EPISODE_S))
+            add(
+                where,
+                f"interval {index} has time {_short_number(far)} s, beyond the longest episode "
+                f"agrivln reads ({MAX_EPISODE_S:,} s)",
+                "times are seconds from the start of the episode; check this one",
             )
         else:
             start_ms, end_ms = seconds_to_ms(raw_range[0]), seconds_to_ms(raw_range[1])

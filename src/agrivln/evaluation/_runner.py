@@ -187,7 +187,7 @@ async def _run_one(
         session.begin(len(subtasks) if subtasks is not None and len(subtasks) else None)
         closed = session.kind == "closed_loop"
         while not session.finished:
-            observation = session.observation()
+            observation = await _observe(session, closed)
             decision = await agent.act(observation)
             session.submit(decision.action, decision.subtask_states)
             step_usage = step_usage + decision.usage
@@ -243,6 +243,18 @@ async def _run_one(
     ):
         _write_official(store, episode, session, record)
     return _EpisodeDone(row, stops_run)
+
+
+async def _observe(session: Any, closed: bool) -> Any:
+    """The session's next observation; a replay's frame is read in a worker thread.
+
+    No file is read on the event loop's thread: a slow disk or a large frame then holds
+    one episode, never the loop (the other episodes, the progress bar and the signals).
+    Closed-loop frames are rendered where the world's context lives, on this thread.
+    """
+    if closed:
+        return session.observation()
+    return await asyncio.to_thread(session.observation)
 
 
 class _EpisodeDone(NamedTuple):

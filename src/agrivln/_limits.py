@@ -1,0 +1,74 @@
+"""The documented bounds on everything agrivln reads, in one place.
+
+Every number a dataset, a run folder or a model server hands agrivln is checked against one
+of these before it is used, so one absurd file is a problem of that file (named, with the
+field and the fix), never a MemoryError, a hang or a traceback. ``docs/hardening.md`` lists
+them in a table; a test checks that every name here is in that table.
+"""
+
+from __future__ import annotations
+
+MIB = 1024 * 1024
+
+MAX_EPISODE_S = 3600
+"""Longest time, in seconds, a label interval may start or end at (one hour): an A2A episode
+lasts under a minute, and the decision loop of a longer one would ask thousands of times."""
+
+MAX_EPISODE_MS = MAX_EPISODE_S * 1000
+""":data:`MAX_EPISODE_S` in milliseconds."""
+
+MAX_LABEL_INTERVALS = 20_000
+"""Most intervals a label.json may hold (one every 0.2 s for an hour is 18,000)."""
+
+MAX_LENGTH_M = 100_000
+"""Largest absolute ``length`` (metres walked by the expert) info.json may give: 100 km."""
+
+MAX_SUBTASKS = 1_000
+"""Largest ``subtask_quantity`` info.json may give."""
+
+MAX_INSTRUCTION_CHARS = 100_000
+"""Longest instruction, in characters (A2A's longest is a few hundred)."""
+
+MAX_JSON_FILE_BYTES = 16 * MIB
+"""Largest info.json, label.json or manifest.json read."""
+
+MAX_RECORD_BYTES = 256 * MIB
+"""Largest episode record (``episodes/<id>.json``) read back from a run folder."""
+
+MAX_RESULTS_LINE_BYTES = 1 * MIB
+"""Longest results.jsonl line read; a longer one is unreadable (the record rebuilds it)."""
+
+MAX_JSON_DEPTH = 64
+"""Deepest nesting of arrays and objects in any JSON file read (A2A's files nest 3 deep)."""
+
+MAX_FRAME_BYTES = 32 * MIB
+"""Largest frame file read (an A2A 640x360 JPEG is about 60 KB)."""
+
+MAX_IMAGE_PIXELS = 40_000_000
+"""Most pixels (width x height) an image header may claim before it is decoded (8K is 33 M)."""
+
+MAX_REPLY_BYTES = 4 * MIB
+"""Default of ``ModelSettings.max_reply_bytes``: the most bytes of one model reply body read;
+a longer body is cut while it streams in and the reply is marked truncated."""
+
+MAX_KEPT_TEXT_CHARS = 20_000
+"""Most characters of a model's raw text kept in an episode record and shown on a page; the
+rest is replaced by a marker that says how many characters were dropped."""
+
+__all__ = [
+    "MAX_EPISODE_MS",
+    "MAX_EPISODE_S",
+    "MAX_FRAME_BYTES",
+    "MAX_IMAGE_PIXELS",
+    "MAX_INSTRUCTION_CHARS",
+    "MAX_JSON_DEPTH",
+    "MAX_JSON_FILE_BYTES",
+    "MAX_KEPT_TEXT_CHARS",
+    "MAX_LABEL_INTERVALS",
+    "MAX_LENGTH_M",
+    "MAX_RECORD_BYTES",
+    "MAX_REPLY_BYTES",
+    "MAX_RESULTS_LINE_BYTES",
+    "MAX_SUBTASKS",
+    "MIB",
+]

@@ -182,10 +182,10 @@ async def _run_one(
     try:
         agent = require_agent(agent_factory(episode))
         session = session_factory(episode)
-        await agent.start(EpisodeStart.of(episode, session.observation()))
+        closed = session.kind == "closed_loop"
+        await agent.start(EpisodeStart.of(episode, await _observe(session, closed)))
         subtasks = agent.subtask_list
         session.begin(len(subtasks) if subtasks is not None and len(subtasks) else None)
-        closed = session.kind == "closed_loop"
         while not session.finished:
             observation = await _observe(session, closed)
             decision = await agent.act(observation)
@@ -245,7 +245,7 @@ async def _run_one(
     return _EpisodeDone(row, stops_run)
 
 
-async def _observe(session: Any, closed: bool) -> Any:
+async def _observe(session: Session, closed: bool) -> Observation:
     """The session's next observation; a replay's frame is read in a worker thread.
 
     No file is read on the event loop's thread: a slow disk or a large frame then holds

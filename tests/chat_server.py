@@ -28,6 +28,7 @@ An item is a ``str`` (reply text), a :class:`Reply`, or a :class:`Fault`; constr
     Fault.html_200()                        # 200 with an HTML page (a proxy's error page)
     Fault.empty_choices()                   # 200 with "choices": []
     Fault.drop()                            # closes the connection without an answer
+    Fault.endless()                         # 200, a body that never ends (any status)
     Fault.length("partial")                 # shorthand for Reply(..., finish_reason="length")
 
 ``Request`` has ``path``, ``headers`` (lower-case keys), ``body`` (parsed JSON),
@@ -124,6 +125,12 @@ class Fault:
     def drop(cls) -> Fault:
         """Close the connection without any answer."""
         return cls("drop")
+
+    @classmethod
+    def endless(cls, status_code: int = 200) -> Fault:
+        """A body that never ends: the start of a completion, then text until the client
+        hangs up (no Content-Length; the connection closes after it)."""
+        return cls("endless", status_code)
 
     @staticmethod
     def length(text: str = "[FORW") -> Reply:
@@ -291,6 +298,8 @@ class ChatServer:
                 elif kind == "html":
                     page = b"<html><head><title>502 Bad Gateway</title></head><body>nginx</body></html>"
                     self._send_raw(200, page, "text/html")
+                elif kind == "endless":
+                    self._endless(item.status_code)
                 elif kind == "empty_choices":
                     data = _completion(Reply(), req)
                     data["choices"] = []
@@ -302,6 +311,23 @@ class ChatServer:
                         self.connection.shutdown(socket.SHUT_RDWR)
                 else:
                     raise ValueError(f"unknown fault {kind!r}")
+
+            def _endless(self, status: int) -> None:
+                self._leave()
+                self.close_connection = True
+                head = b'{"id": "x", "choices": [{"index": 0, "message": {"role": "assistant", "content": "'
+                chunk = b"[FORWARD] and on " * 4096
+                deadline = time.monotonic() + server.hang_s
+                try:
+                    self.send_response(status)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Connection", "close")
+                    self.end_headers()
+                    self.wfile.write(head)
+                    while not server._stop.is_set() and time.monotonic() < deadline:
+                        self.wfile.write(chunk)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass
 
             def _hang(self) -> None:
                 # Until the server stops, hang_s passes, or the client hangs up (so that the

@@ -28,6 +28,7 @@ __all__ = [
     "FileKindError",
     "FileTooLargeError",
     "JSONContentError",
+    "cap_strings",
     "cap_text",
     "check_regular_file",
     "describe_kind",
@@ -251,3 +252,15 @@ def cap_text(text: str, max_chars: int = MAX_KEPT_TEXT_CHARS) -> str:
         text[:max_chars]
         + f"\n[... agrivln kept {max_chars:,} of {len(text):,} characters; {dropped:,} dropped]"
     )
+
+
+def cap_strings(value: Any, max_chars: int = MAX_KEPT_TEXT_CHARS) -> Any:
+    """``value`` (plain JSON data) with every string longer than ``max_chars`` capped by
+    :func:`cap_text`; everything else as it is (a new structure; ``value`` is not changed)."""
+    if isinstance(value, str):
+        return cap_text(value, max_chars)
+    if isinstance(value, dict):
+        return {k: cap_strings(v, max_chars) for k, v in value.items()}
+    if isinstance(value, list):
+        return [cap_strings(v, max_chars) for v in value]
+    return value

@@ -5,7 +5,7 @@ from __future__ import annotations
 from agrivln import models as _models
 from agrivln.models import ChatModel, ChatReply, GenerationConfig, Message, Usage
 
-__all__ = ["ask"]
+__all__ = ["ask", "cut_note"]
 
 # The backends raise this when a server keeps sending nothing; for an agent that is one more
 # unreadable reply (the step is judged wrong), while outages and auth errors still propagate.
@@ -23,3 +23,19 @@ async def ask(model: ChatModel, messages: list[Message], config: GenerationConfi
         # the cost of this call is unknown, not zero.
         usage = Usage(calls=1, cost_usd=None)
         return ChatReply(text="", finish_reason="empty", usage=usage, model=model.name)
+
+
+def cut_note(reply: ChatReply) -> list[str]:
+    """The step note of a reply that did not arrive whole (none for a whole reply).
+
+    A body cut at ``max_reply_bytes`` while it streamed in and a reply cut at the token limit
+    are told apart, so a record says which bound cut it.
+    """
+    if reply.truncated:
+        return [
+            f"the reply body passed the reply size bound and was cut after "
+            f"{len(reply.text):,} characters of text (ModelSettings.max_reply_bytes)"
+        ]
+    if reply.finish_reason == "length":
+        return ["the reply was cut at the token limit"]
+    return []

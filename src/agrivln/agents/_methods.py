@@ -8,7 +8,7 @@ from typing import Any
 
 from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.agents._base import Decision, EpisodeStart
-from agrivln.agents._calls import ask
+from agrivln.agents._calls import ask, cut_note
 from agrivln.agents._decompose import (
     Decomposition,
     decompose_dillm,
@@ -152,8 +152,7 @@ class _ListAgent(_BaseAgent):
         read = read_decision(reply.text, with_states=True)
         result = stl.step(read.changes)
         notes = list(read.notes)
-        if reply.finish_reason == "length":
-            notes.append("the reply was cut at the token limit")
+        notes.extend(cut_note(reply))
         for rejected in result.rejected:
             kind = "state claim wrong" if rejected.change.keep else "state change rejected"
             notes.append(f"{kind}: {rejected.change} ({rejected.reason})")
@@ -280,8 +279,7 @@ class VLMAgent(_BaseAgent):
         self.steps_taken += 1
         read = read_decision(reply.text, with_states=False)
         notes = list(read.notes)
-        if reply.finish_reason == "length":
-            notes.append("the reply was cut at the token limit")
+        notes.extend(cut_note(reply))
         if read.action is None:
             notes.append("no action could be read; the step counts as wrong")
         return Decision(

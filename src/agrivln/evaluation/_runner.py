@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
+from agrivln._bounded import cap_strings, cap_text
 from agrivln._time import frame_name
 from agrivln.agents import Agent, Decision, EpisodeStart, require_agent
 from agrivln.data import Dataset, Episode, Observation
@@ -312,7 +313,8 @@ def _agent_record(agent: Agent | None) -> dict[str, Any]:
     if agent is None:
         return {}
     try:
-        record = dict(jsonable(agent.episode_record()))
+        # Raw replies kept in it (the decomposition's) are capped as the steps' are.
+        record = dict(cap_strings(jsonable(agent.episode_record())))
     except Exception as exc:
         record = {"episode_record_error": f"{type(exc).__name__}: {exc}"}
     hashes = agent.prompt_hashes
@@ -336,9 +338,9 @@ def _step_record(
         "time_s": time_ms / 1000,
         "frame": name,
         "prompt_hash": decision.prompt_hash,
-        "raw_reply": decision.raw_text,
+        "raw_reply": cap_text(decision.raw_text),
         "action": action.value if action is not None else None,
-        "thought": decision.thought,
+        "thought": cap_text(decision.thought),
         "subtask_states": list(states) if states is not None else None,
         "expert_action": _expert_action(episode, time_ms),
         "correct": judge_answer(episode.labels, time_ms, action),

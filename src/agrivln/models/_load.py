@@ -149,6 +149,8 @@ def _check_settings(s: ModelSettings) -> None:
         problems.append(f"max_retries must be >= 0 (got {s.max_retries})")
     if s.max_in_flight < 1:
         problems.append(f"max_in_flight must be >= 1 (got {s.max_in_flight})")
+    if s.max_reply_bytes < 1024:
+        problems.append(f"max_reply_bytes must be >= 1024 (got {s.max_reply_bytes})")
     if s.image_max_side_px is not None and s.image_max_side_px < 0:
         problems.append(f"image_max_side_px must be >= 0 (got {s.image_max_side_px})")
     if problems:

@@ -27,6 +27,7 @@ from agrivln.models._errors import (
 )
 from agrivln.models._images import encode_image_jpeg, to_data_url
 from agrivln.models._prices import PriceTable
+from agrivln.models._reply_cap import TRUNCATED_HEADER, partial_content, reply_cap_hooks
 from agrivln.models._retry import (
     backoff_delay_s,
     is_retryable_status,
@@ -74,6 +75,14 @@ class _TransientFault(Exception):
         super().__init__(what)
         self.retry_after_s = retry_after_s
         self.empty = empty
+
+
+class _CutReply(Exception):
+    """A 2xx body cut at ``max_reply_bytes`` while it streamed in (``body``: what was kept)."""
+
+    def __init__(self, body: bytes) -> None:
+        super().__init__(f"reply body cut at {len(body)} bytes")
+        self.body = body
 
 
 def _error_info(exc: Any) -> tuple[str, str | None, str | None, str]:
@@ -155,13 +164,16 @@ class OpenAICompatModel:
         loop = asyncio.get_running_loop()
         client = self._clients.get(loop)
         if client is None:
-            from openai import AsyncOpenAI
+            from openai import AsyncOpenAI, DefaultAsyncHttpxClient
 
             client = AsyncOpenAI(
                 api_key=self._api_key,
                 base_url=self.base_url,
                 max_retries=0,
                 timeout=self.settings.request_timeout_s,
+                http_client=DefaultAsyncHttpxClient(
+                    event_hooks=reply_cap_hooks(self.settings.max_reply_bytes)
+                ),
             )
             self._clients[loop] = client
         return client
@@ -249,6 +261,8 @@ class OpenAICompatModel:
         )
         headers = dict(raw.headers)
         content = raw.content
+        if TRUNCATED_HEADER in headers:
+            raise _CutReply(content)
         ctype = headers.get("content-type", "")
         try:
             data = json.loads(content)
@@ -310,6 +324,27 @@ class OpenAICompatModel:
             attempts=attempts,
         )
 
+    def _cut_reply(self, body: bytes, latency_s: float, attempts: int) -> ChatReply:
+        """The reply of a body cut at ``max_reply_bytes``: the text up to the cut, marked.
+
+        ``finish_reason`` is ``"length"`` (an incomplete reply: never cached, noted by the
+        agents) and ``truncated`` is set; the tokens, hence the cost, are unknown.
+        """
+        limit = self.settings.max_reply_bytes
+        log.warning(
+            "%s: the reply body passed max_reply_bytes (%d bytes) and was cut", self.name, limit
+        )
+        return ChatReply(
+            text=partial_content(body),
+            finish_reason="length",
+            usage=Usage(calls=1, latency_s=latency_s, cost_usd=None),
+            latency_s=latency_s,
+            cached=False,
+            model=self.model,
+            attempts=attempts,
+            truncated=True,
+        )
+
     # -- the retry loop ---------------------------------------------------------------------
     async def chat(
         self, messages: list[Message], *, config: GenerationConfig | None = None
@@ -353,6 +388,9 @@ class OpenAICompatModel:
                 async with self.limiter:
                     data, _headers = await self._attempt(body, timeout_s)
                 return self._reply(data, time.monotonic() - start, attempts)
+            except _CutReply as cut:
+                # Not retried: the same request would send the same endless body again.
+                return self._cut_reply(cut.body, time.monotonic() - start, attempts)
             except APIStatusError as exc:
                 status = exc.status_code
                 url = str(exc.response.request.url) if exc.response is not None else self.base_url

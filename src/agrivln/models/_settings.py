@@ -6,6 +6,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from agrivln._limits import MAX_REPLY_BYTES
+
 CACHE_ENV = "AGRIVLN_CACHE"
 """Environment variable naming the default response-cache file."""
 
@@ -52,6 +54,9 @@ class ModelSettings:
     """Cap on a server's ``Retry-After``."""
     empty_reply_retries: int = 2
     """Extra tries when a server answers with no choices or an empty text."""
+    max_reply_bytes: int = MAX_REPLY_BYTES
+    """Most bytes of one reply body read (4 MiB); a longer body is cut while it streams in,
+    and the reply is marked ``truncated`` (``agrivln._limits.MAX_REPLY_BYTES``)."""
 
     def resolved_cache_path(self) -> Path:
         """The cache file these settings use."""

@@ -82,6 +82,9 @@ class ChatReply:
     """The model id that answered, as the backend names it."""
     attempts: int = 1
     """Requests sent for this reply (1 without retries; 0 for a cache hit)."""
+    truncated: bool = False
+    """The reply body passed ``ModelSettings.max_reply_bytes`` and was cut while it streamed
+    in; ``text`` holds what arrived before the cut (``finish_reason`` is ``"length"``)."""
 
 
 @runtime_checkable

@@ -26,6 +26,8 @@ SRC = Path(agrivln.__file__).parent
 # listed so that their imports are checked the day they land.
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("_time",),
+    ("_limits",),  # the documented bounds
+    ("_bounded",),  # bounded file reads and checked JSON
     ("actions",),
     ("agrivln",),  # the root package: __version__ and the action names
     ("data",),

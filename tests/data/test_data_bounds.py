@@ -24,7 +24,10 @@ from agrivln._limits import (
 )
 from agrivln.data import FolderFrames, check_dataset, load_dataset
 from agrivln.data._frames import FrameError, header_problem
+from agrivln.protocol import ProtocolConfig
 from factory import jpeg_bytes, write_episode
+
+A2A = ProtocolConfig.preset("a2a")
 
 
 def huge_header_jpeg(width: int = 20000, height: int = 20000) -> bytes:
@@ -60,14 +63,14 @@ def test_a_fifo_frame_is_a_problem_and_never_opened(tmp_path):
     frame.unlink()
     os.mkfifo(frame)
     start = time.monotonic()
-    dataset = load_dataset(tmp_path)
+    dataset = load_dataset(tmp_path, config=A2A)
     problem = _problem_of(dataset, "farm_2")
     assert time.monotonic() - start < 5
     assert problem.file == frame
     assert problem.location == "frame 1'0"
     assert "named pipe" in problem.message and problem.fix
     # check_dataset (images decoded) must not open it either.
-    problem = _problem_of(check_dataset(tmp_path), "farm_2")
+    problem = _problem_of(check_dataset(tmp_path, config=A2A), "farm_2")
     assert "named pipe" in problem.message
 
 
@@ -77,7 +80,7 @@ def test_a_device_frame_is_a_problem(tmp_path):
     frame = _frame(folder)
     frame.unlink()
     frame.symlink_to("/dev/zero")
-    problem = _problem_of(load_dataset(tmp_path), "farm_2")
+    problem = _problem_of(load_dataset(tmp_path, config=A2A), "farm_2")
     assert "character device" in problem.message and problem.file == frame
     with pytest.raises(FrameError, match="character device"):
         FolderFrames(folder / "frames").jpeg(0)
@@ -93,7 +96,7 @@ def test_a_socket_frame_is_a_problem(tmp_path):
     try:
         sock.bind(str(short))
         frame.symlink_to(short)
-        problem = _problem_of(load_dataset(tmp_path), "farm_2")
+        problem = _problem_of(load_dataset(tmp_path, config=A2A), "farm_2")
         assert "socket" in problem.message
     finally:
         sock.close()
@@ -108,7 +111,7 @@ def test_a_symlink_to_a_regular_frame_elsewhere_is_fine(tmp_path):
     folder = write_episode(root, "farm_1")
     _frame(folder).unlink()
     _frame(folder).symlink_to(outside)
-    dataset = check_dataset(root)
+    dataset = check_dataset(root, config=A2A)
     assert [e.id for e in dataset.episodes] == ["farm_1"], dataset.problems
     assert dataset.episodes[0].frames.jpeg(0) == outside.read_bytes()
 
@@ -122,7 +125,7 @@ def test_a_huge_image_header_is_refused_before_decoding(tmp_path):
     folder = _good_and(tmp_path)
     _frame(folder).write_bytes(data)
     start = time.monotonic()
-    problem = _problem_of(check_dataset(tmp_path), "farm_2")
+    problem = _problem_of(check_dataset(tmp_path, config=A2A), "farm_2")
     assert time.monotonic() - start < 10
     assert problem.file == _frame(folder) and problem.location == "frame 0'0"
     assert f"{MAX_IMAGE_PIXELS:,}" in problem.message
@@ -139,7 +142,7 @@ def test_a_stop_at_a_billion_seconds_is_a_problem_in_seconds(tmp_path):
         json.dumps([{"action": a, "time_range": [s, e]} for a, s, e in labels])
     )
     start = time.monotonic()
-    problem = _problem_of(check_dataset(tmp_path), "farm_2")
+    problem = _problem_of(check_dataset(tmp_path, config=A2A), "farm_2")
     assert time.monotonic() - start < 5
     assert problem.file.name == "label.json" and problem.location == "interval 1"
     assert f"{MAX_EPISODE_S:,} s" in problem.message
@@ -149,7 +152,7 @@ def test_a_stop_at_a_day_is_quick_to_refuse(tmp_path):
     """STOP at 1e5 s used to make data check run for minutes (a list membership test)."""
     _good_and(tmp_path, labels=[("[FORWARD]", 0.0, 1e5), ("[STOP]", 1e5, 1e5 + 1)], frames=False)
     start = time.monotonic()
-    problem = _problem_of(check_dataset(tmp_path), "farm_2")
+    problem = _problem_of(check_dataset(tmp_path, config=A2A), "farm_2")
     assert time.monotonic() - start < 5
     assert problem.location == "interval 0" and problem.file.name == "label.json"
 
@@ -168,7 +171,7 @@ def test_the_longest_allowed_episode_checks_its_frames_in_linear_time(tmp_path):
         if frame.name != "frame_0'0.jpg":
             frame.unlink()
     start = time.process_time()
-    problem = _problem_of(check_dataset(tmp_path), "farm_2")
+    problem = _problem_of(check_dataset(tmp_path, config=A2A), "farm_2")
     assert time.process_time() - start < 5
     assert "are missing" in problem.message and "more" in problem.message
 
@@ -178,7 +181,7 @@ def test_too_many_intervals(tmp_path):
     n = MAX_LABEL_INTERVALS + 1
     labels = [{"action": "[FORWARD]", "time_range": [i * 0.1, (i + 1) * 0.1]} for i in range(n)]
     _good_and(tmp_path, raw_label_json=json.dumps(labels))
-    problem = _problem_of(load_dataset(tmp_path), "farm_2")
+    problem = _problem_of(load_dataset(tmp_path, config=A2A), "farm_2")
     assert f"{MAX_LABEL_INTERVALS:,}" in problem.message and problem.fix
 
 
@@ -211,7 +214,7 @@ def test_absurd_info_json_is_one_named_problem(tmp_path, raw_info, location, wor
     """Overflow, huge integers, deep nesting, NaN, infinities and surrogates in info.json are
     each a problem with file, location and fix; only that episode is skipped."""
     _good_and(tmp_path, raw_info_json=raw_info)
-    problem = _problem_of(load_dataset(tmp_path), "farm_2")
+    problem = _problem_of(load_dataset(tmp_path, config=A2A), "farm_2")
     assert problem.file.name == "info.json"
     assert problem.location == location
     assert words in problem.message, problem.message
@@ -222,7 +225,7 @@ def test_absurd_label_times_are_named(tmp_path):
     """A 400-digit time and a NaN time in label.json name the interval's place."""
     raw = '[{"action": "[FORWARD]", "time_range": [0, 1' + "0" * 399 + "]}]"
     _good_and(tmp_path, raw_label_json=raw)
-    problem = _problem_of(load_dataset(tmp_path), "farm_2")
+    problem = _problem_of(load_dataset(tmp_path, config=A2A), "farm_2")
     assert problem.location == "[0]['time_range'][1]" and "400 digits" in problem.message
 
 
@@ -231,5 +234,5 @@ def test_info_json_as_a_fifo_is_never_opened(tmp_path):
     folder = _good_and(tmp_path)
     (folder / "info.json").unlink()
     os.mkfifo(folder / "info.json")
-    problem = _problem_of(load_dataset(tmp_path), "farm_2")
+    problem = _problem_of(load_dataset(tmp_path, config=A2A), "farm_2")
     assert "is not a file" in problem.message and "named pipe" in problem.message

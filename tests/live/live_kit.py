@@ -129,3 +129,67 @@ class WebSocketServer:
 def read_jsonl(path: Path) -> list[dict]:
     """Every JSON line of a file."""
     return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+
+
+class _MjpegHandler(BaseHTTPRequestHandler):
+    """Serves ``multipart/x-mixed-replace`` JPEG frames at 10 per second, as IP cameras do."""
+
+    def setup(self) -> None:
+        super().setup()
+        self.connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    def do_GET(self) -> None:
+        import time
+
+        import cv2
+        import numpy as np
+
+        self.send_response(200)
+        self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
+        self.end_headers()
+        i = 0
+        try:
+            while not self.server.stopping.is_set():  # type: ignore[attr-defined]
+                if self.server.paused.is_set():  # type: ignore[attr-defined]
+                    time.sleep(0.02)  # a stalled camera: the connection stays open, silent
+                    continue
+                image = np.full((90, 160, 3), (i * 7) % 255, dtype=np.uint8)
+                _ok, jpeg = cv2.imencode(".jpg", image)
+                data = jpeg.tobytes()
+                self.wfile.write(
+                    b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: "
+                    + str(len(data)).encode()
+                    + b"\r\n\r\n"
+                    + data
+                    + b"\r\n"
+                )
+                self.wfile.flush()
+                i += 1
+                time.sleep(0.1)
+        except (BrokenPipeError, ConnectionResetError):
+            pass
+
+    def log_message(self, *args) -> None:
+        pass
+
+
+class MjpegServer:
+    """An MJPEG-over-HTTP camera on 127.0.0.1 (``url`` is its stream)."""
+
+    def __init__(self) -> None:
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), _MjpegHandler)
+        self.server.daemon_threads = True
+        self.server.stopping = threading.Event()  # type: ignore[attr-defined]
+        self.server.paused = threading.Event()  # type: ignore[attr-defined]
+        self.paused = self.server.paused  # type: ignore[attr-defined]
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/stream.mjpg"
+        self._thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+
+    def __enter__(self) -> MjpegServer:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.server.stopping.set()  # type: ignore[attr-defined]
+        self.server.shutdown()
+        self.server.server_close()

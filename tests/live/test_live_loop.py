@@ -245,3 +245,50 @@ def test_a_robot_endpoint_on_localhost_receives_every_command_in_order(tmp_path,
         "[LEFT ROTATE]",
         "[RIGHT ROTATE]",
     ]
+
+
+def test_an_mjpeg_stream_that_stalls_stops_the_robot_until_frames_come_back(tmp_path):
+    """An MJPEG-over-HTTP camera on 127.0.0.1 feeds the loop; when it stops sending (the
+    connection stays open), the robot is stopped with cause source within the budget plus a
+    step, no decision is made on the old frame, and decisions resume once frames come back."""
+    import threading
+    import time
+
+    from live_kit import MjpegServer
+
+    out = tmp_path / "out.jsonl"
+    paused_at: list[float] = []
+    with MjpegServer() as camera:
+
+        def stall() -> None:
+            time.sleep(1.5)
+            paused_at.append(time.time())
+            camera.paused.set()
+            time.sleep(1.2)
+            camera.paused.clear()
+
+        threading.Thread(target=stall, daemon=True).start()
+        run_live(
+            LiveOptions(
+                source=camera.url,
+                method="vlm",
+                sink=f"jsonl:{out}",
+                record=tmp_path / "rec",
+                instruction="walk ahead",
+                max_seconds=4.5,
+                budget_ms=400,
+                frame_size=SMALL,
+                handle_signals=False,
+            ),
+            agent=make_agent("vlm", vlm=TimedModel([step_reply("[FORWARD]")])),
+        )
+    sent = read_jsonl(out)
+    # The last frame came at the latest when the camera went silent: a stop follows within
+    # the budget and one step (staleness is seen at a step), plus slack for a busy machine.
+    stops = [c for c in sent if c["cause"] == "source" and c["unix_time_s"] > paused_at[0]]
+    assert stops and stops[0]["unix_time_s"] - paused_at[0] <= 0.4 + 0.2 + 0.3
+    assert stops[0]["stop"]
+    assert any(c["cause"] == "decision" for c in sent if c["seq"] > stops[0]["seq"])  # moved again
+    steps = json.loads((tmp_path / "rec" / "episodes" / "live_1.json").read_text())["steps"]
+    assert any(s["status"] == "stale_source" for s in steps)
+    assert all(s["action"] is None for s in steps if s["status"] == "stale_source")

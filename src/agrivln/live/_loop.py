@@ -640,26 +640,29 @@ def _run(
     try:
         # The robot is held still from the first moment; decisions then move it.
         loop.send(Action.STOP, "start")
+        first = None
         try:
             source.start()
+            first = source.frames.wait_first(30.0)
+            if first is None:
+                start_error = LiveSetupError(f"--source {source.description}: no frame within 30 s")
         except SourceError as exc:
-            raise LiveSetupError(str(exc)) from None
-        first = source.frames.wait_first(30.0)
-        if first is None:
-            raise LiveSetupError(f"--source {source.description}: no frame within 30 s")
+            start_error = LiveSetupError(str(exc))
 
         def decide() -> None:
             nonlocal start_error
+            assert first is not None
             try:
                 asyncio.run(_start_and_run(loop, agent, instruction, episode_id, scene, first))
             except BaseException as exc:  # reported in the main thread
                 start_error = exc
                 loop.stop_requested.set()
 
-        thread = threading.Thread(target=decide, name="agrivln-live-decide", daemon=True)
-        thread.start()
-        while thread.is_alive():
-            thread.join(timeout=0.05)
+        if first is not None:
+            thread = threading.Thread(target=decide, name="agrivln-live-decide", daemon=True)
+            thread.start()
+            while thread.is_alive():
+                thread.join(timeout=0.05)
         if start_error is not None:
             loop.error = f"{type(start_error).__name__}: {start_error}"[:2000]
             loop.ended_by = "an error"

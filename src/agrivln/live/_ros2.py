@@ -187,6 +187,7 @@ class ZenohTwistSink(ThreadedSink):
 
                 config.insert_json5("connect/endpoints", json.dumps(list(connect)))
             session = zenoh.open(config)
+            self._warn_without_router(session, connect, log or sys.stderr)
         self._session = session
         zid = str(session.info.zid())
         node_key = f"@ros2_lv/{self.domain_id}/{zid}/0/0/NN/%/%/{node_name}"
@@ -202,6 +203,23 @@ class ZenohTwistSink(ThreadedSink):
         self.gid = hashlib.sha256(self.liveliness_keys[1].encode()).digest()[:16]
         self._sequence = 0
         super().__init__(log or sys.stderr)
+
+    @staticmethod
+    def _warn_without_router(session: Any, connect: tuple[str, ...], log: IO[str]) -> None:
+        """Say so when no Zenoh router answers: commands would then reach no ROS 2 node."""
+        if not connect:
+            return
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            if list(session.info.routers_zid()) or list(session.info.peers_zid()):
+                return
+            time.sleep(0.05)
+        print(
+            f"live: ros2 sink: no Zenoh router or peer answers at {', '.join(connect)}; "
+            "commands reach no ROS 2 node until one does (start it with `ros2 run "
+            "rmw_zenoh_cpp rmw_zenohd`, or pass --zenoh-connect tcp/ROBOT:7447)",
+            file=log,
+        )
 
     def _deliver(self, command: Command) -> None:
         self._sequence += 1

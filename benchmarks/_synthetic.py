@@ -36,7 +36,7 @@ def _jpeg() -> bytes:
 
 
 class MemoryFrames:
-    """A FrameSource with one JPEG for every time."""
+    """A EpisodeFrames with one JPEG for every time."""
 
     _data = _jpeg()
 

@@ -5,8 +5,6 @@ baselines of its paper, chat-model backends, evaluation at scale, a procedural M
 and reports a person would rather look at than read.
 """
 
-from agrivln.actions import AGENT_ACTIONS, Action, parse_action
-
 __version__ = "0.1.0"
 
-__all__ = ["AGENT_ACTIONS", "Action", "__version__", "parse_action"]
+__all__ = ["__version__"]

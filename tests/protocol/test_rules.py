@@ -8,14 +8,8 @@ import pytest
 from protocol_cases import DEFAULT, F, L, R, S, W, labels
 
 from agrivln.data import t_stop_ms
-from agrivln.protocol import (
-    PRESETS,
-    ProtocolConfig,
-    forward_overlap_ms,
-    judge_answer,
-    navigation_error_m,
-    scan_times_ms,
-)
+from agrivln.protocol import PRESETS, ProtocolConfig, judge_answer
+from agrivln.protocol._rules import forward_overlap_ms, navigation_error_m, scan_times_ms
 
 A2A = ProtocolConfig()
 TARA = ProtocolConfig.preset("a2a-tara")

@@ -18,46 +18,38 @@ from agrivln.data._episode import (
     SCENES,
     DecisionLoop,
     Episode,
-    FrameSource,
+    EpisodeFrames,
     LabelInterval,
     Observation,
     t_stop_ms,
 )
 from agrivln.data._extract import ExtractResult, extract_frames
 from agrivln.data._frames import (
-    DEFAULT_FRAME_SIZE,
-    VIDEO_SUFFIXES,
     FolderFrames,
     VideoFrames,
-    find_video,
     parse_size,
 )
 from agrivln.data._problems import DatasetError, DatasetProblem
-from agrivln.data._stats import DatasetStats, HistogramBin, Summary, dataset_stats
+from agrivln.data._stats import DatasetStats, dataset_stats
 
 __all__ = [
-    "DEFAULT_FRAME_SIZE",
     "SCENES",
-    "VIDEO_SUFFIXES",
     "Dataset",
     "DatasetError",
     "DatasetProblem",
     "DatasetStats",
     "DecisionLoop",
     "Episode",
+    "EpisodeFrames",
     "ExtractResult",
     "FolderFrames",
-    "FrameSource",
-    "HistogramBin",
     "LabelInterval",
     "Observation",
-    "Summary",
     "VideoFrames",
     "check_dataset",
     "dataset_fingerprint",
     "dataset_stats",
     "extract_frames",
-    "find_video",
     "load_dataset",
     "load_episode",
     "parse_episode_name",

@@ -32,7 +32,7 @@ from pathlib import Path
 from agrivln._bounded import read_bytes_bounded
 from agrivln._limits import MAX_FRAME_BYTES
 from agrivln._time import time_label
-from agrivln.data._episode import SCENES, DecisionLoop, Episode, FrameSource, t_stop_ms
+from agrivln.data._episode import SCENES, DecisionLoop, Episode, EpisodeFrames, t_stop_ms
 from agrivln.data._frames import (
     DEFAULT_FRAME_SIZE,
     FolderFrames,
@@ -115,7 +115,7 @@ class Dataset:
         return episode
 
 
-def _frame_source(folder: Path, frame_size: tuple[int, int]) -> FrameSource | None:
+def _frame_source(folder: Path, frame_size: tuple[int, int]) -> EpisodeFrames | None:
     frames_dir = folder / "frames"
     if frames_dir.is_dir():
         return FolderFrames(frames_dir)
@@ -151,7 +151,7 @@ def _short_list(times: Sequence[int], limit: int = 6) -> str:
 def _check_frames(
     episode_id: str,
     folder: Path,
-    source: FrameSource | None,
+    source: EpisodeFrames | None,
     needed: Sequence[int],
     config_name: str | None,
     check_images: bool,

@@ -64,7 +64,7 @@ class DecisionLoop(Protocol):
 
 
 @runtime_checkable
-class FrameSource(Protocol):
+class EpisodeFrames(Protocol):
     """Where the camera images of one episode come from; nothing is decoded until asked."""
 
     def jpeg(self, time_ms: int) -> bytes:
@@ -116,7 +116,7 @@ class Episode:
     subtask_quantity: int | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
     path: Path | None = None
-    frames: FrameSource | None = field(default=None, compare=False, repr=False)
+    frames: EpisodeFrames | None = field(default=None, compare=False, repr=False)
 
     @property
     def t_stop_ms(self) -> int:

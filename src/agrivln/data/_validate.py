@@ -185,7 +185,7 @@ def check_info(data: Any, path: Path, episode: str) -> tuple[InfoFields, list[Da
         add(
             "key 'length'",
             "has no 'length' (metres walked by the expert)",
-            "add it; until then NE uses the walking-speed rule, F_left x 1.3 m/s",
+            "add it; until then NE uses the walking-speed rule, F_left x the protocol's walking speed",
             "warning",
         )
     elif not _is_number(data["length"]):

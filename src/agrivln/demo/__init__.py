@@ -30,10 +30,6 @@ errored ones retried); a run folder made with other settings is moved to
 from agrivln.demo._dataset import dataset_key, demo_cache_dir, ensure_dataset
 from agrivln.demo._models import check_model, choose_model, pick_vision_model, probe_ollama
 from agrivln.demo._options import (
-    DEMO_CACHE_ENV,
-    DEMO_OLLAMA_ENV,
-    MODEL_METHODS,
-    OLLAMA_URL,
     DemoError,
     DemoOptions,
     DemoResult,
@@ -44,10 +40,6 @@ from agrivln.demo._options import (
 from agrivln.demo._run import run_demo
 
 __all__ = [
-    "DEMO_CACHE_ENV",
-    "DEMO_OLLAMA_ENV",
-    "MODEL_METHODS",
-    "OLLAMA_URL",
     "DemoError",
     "DemoOptions",
     "DemoResult",

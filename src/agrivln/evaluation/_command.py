@@ -201,9 +201,7 @@ def _check_method(method: str, flags: ModelFlags) -> tuple[bool, bool]:
     return needs_llm, needs_vlm
 
 
-def load_method_models(
-    method: str, flags: ModelFlags, *, max_in_flight: int = 1
-) -> dict[str, Any]:
+def load_method_models(method: str, flags: ModelFlags, *, max_in_flight: int = 1) -> dict[str, Any]:
     """The models ``method`` needs, built from ``flags`` (``{"llm": ..., "vlm": ...}``).
 
     A model the method does not use is ``None`` even when its flag is given; one spec given

@@ -10,12 +10,8 @@ from agrivln.protocol._config import PRESETS, ProtocolConfig
 from agrivln.protocol._interface import Session, SessionKind
 from agrivln.protocol._rules import (
     Answer,
-    Outcome,
     StateRecord,
-    forward_overlap_ms,
     judge_answer,
-    navigation_error_m,
-    scan_times_ms,
 )
 from agrivln.protocol._score import SCORE_KEYS, EpisodeScore, score_episode
 from agrivln.protocol._session import ReplaySession, SessionFinishedError
@@ -26,7 +22,6 @@ __all__ = [
     "Aggregate",
     "Answer",
     "EpisodeScore",
-    "Outcome",
     "ProtocolConfig",
     "ReplaySession",
     "Session",
@@ -34,11 +29,8 @@ __all__ = [
     "SessionKind",
     "StateRecord",
     "aggregate",
-    "forward_overlap_ms",
     "group_rows",
     "judge_answer",
-    "navigation_error_m",
-    "scan_times_ms",
     "score_episode",
     "subtask_quantity",
 ]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from agrivln._time import STEP_MS
 
@@ -41,9 +41,10 @@ class ProtocolConfig:
         for field_name in ("step_ms", "window_ms"):
             if getattr(self, field_name) <= 0:
                 raise ValueError(f"ProtocolConfig.{field_name} must be positive")
-        if self.loop_rule not in ("a2a", "a2a-tara"):
+        if self.loop_rule not in get_args(LoopRule):
+            known = " or ".join(repr(rule) for rule in get_args(LoopRule))
             raise ValueError(
-                f"ProtocolConfig.loop_rule {self.loop_rule!r} is unknown (use 'a2a' or 'a2a-tara')"
+                f"ProtocolConfig.loop_rule {self.loop_rule!r} is unknown (use {known})"
             )
 
     @classmethod
@@ -89,7 +90,10 @@ class ProtocolConfig:
 
 
 PRESETS: dict[str, ProtocolConfig] = {
-    "a2a": ProtocolConfig(),
-    "a2a-tara": ProtocolConfig(name="a2a-tara", first_scan_ms=4000, loop_rule="a2a-tara"),
+    preset.name: preset
+    for preset in (
+        ProtocolConfig(),
+        ProtocolConfig(name="a2a-tara", first_scan_ms=4000, loop_rule="a2a-tara"),
+    )
 }
-"""The named presets of §10."""
+"""The named presets of §10, by name (the default, ``a2a``, first)."""

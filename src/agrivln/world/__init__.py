@@ -13,9 +13,9 @@ from agrivln.world._config import (
     SceneParams,
     WorldConstants,
 )
-from agrivln.world._env import StepResult, WorldEnv, WorldTask, closed_loop_problem
-from agrivln.world._generate import GenerationResult, generate_dataset, write_episode
-from agrivln.world._layout import Landmark, Prim, SceneLayout, blocked
+from agrivln.world._env import EnvStep, WorldEnv, closed_loop_problem
+from agrivln.world._generate import GenerationResult, generate_dataset
+from agrivln.world._layout import SceneLayout, blocked
 from agrivln.world._metrics import ClosedLoopScore, closed_loop_metrics, ndtw, path_length_m
 from agrivln.world._plan import (
     EpisodePlan,
@@ -24,34 +24,28 @@ from agrivln.world._plan import (
     plan_dataset,
     plan_episode,
 )
-from agrivln.world._preview import contact_sheet, save_contact_sheet
-from agrivln.world._scenes import SCENE_BUILDERS, build_layout
-from agrivln.world._session import ClosedLoopEpisodeScore, ClosedLoopSession
+from agrivln.world._preview import save_contact_sheet
+from agrivln.world._scenes import build_layout
+from agrivln.world._session import ClosedLoopSession
 
 __all__ = [
     "DEFAULT_CONSTANTS",
     "GENERATOR_NAME",
     "GENERATOR_VERSION",
-    "SCENE_BUILDERS",
-    "ClosedLoopEpisodeScore",
     "ClosedLoopScore",
     "ClosedLoopSession",
+    "EnvStep",
     "EpisodePlan",
     "GenerationResult",
-    "Landmark",
-    "Prim",
     "SceneLayout",
     "SceneParams",
     "SceneRenderer",
-    "StepResult",
     "WorldConstants",
     "WorldEnv",
-    "WorldTask",
     "blocked",
     "build_layout",
     "closed_loop_metrics",
     "closed_loop_problem",
-    "contact_sheet",
     "episode_names",
     "frame_times_ms",
     "generate_dataset",
@@ -60,7 +54,6 @@ __all__ = [
     "plan_dataset",
     "plan_episode",
     "save_contact_sheet",
-    "write_episode",
 ]
 
 

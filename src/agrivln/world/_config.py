@@ -6,6 +6,10 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from agrivln._time import STEP_MS
+from agrivln.protocol import ProtocolConfig
+
+_A2A = ProtocolConfig()
 GENERATOR_NAME = "agrivln.world"
 """Name written into ``info.json`` under ``generator``."""
 
@@ -17,10 +21,11 @@ GENERATOR_VERSION = "1.1.0"
 class WorldConstants:
     """The robot's motion and camera, shared by the expert, the renderer and :class:`WorldEnv`."""
 
-    step_ms: int = 200
+    step_ms: int = STEP_MS
     """Duration of one decision step (``specs/a2a-protocol.md`` section 7)."""
-    walk_speed_m_s: float = 1.3
-    """FORWARD speed; one step walks ``walk_speed_m_s * step`` = 0.26 m."""
+    walk_speed_m_s: float = _A2A.walking_speed_mps
+    """FORWARD speed (the protocol's walking speed); one step walks ``walk_speed_m_s * step``
+    = 0.26 m."""
     turn_rate_deg_s: float = 30.0
     """LEFT/RIGHT ROTATE rate; one step turns 6 degrees."""
     camera_height_m: float = 0.38
@@ -35,8 +40,8 @@ class WorldConstants:
     """Extra distance the expert's route keeps from every solid object."""
     stop_hold_ms: int = 1000
     """How long the expert's final ``[STOP]`` interval lasts."""
-    success_distance_m: float = 2.0
-    """A STOP within this distance of the goal is a closed-loop success."""
+    success_distance_m: float = _A2A.success_distance_m
+    """A STOP within this distance of the goal is a closed-loop success (the protocol's 2.0 m)."""
     step_limit_factor: float = 3.0
     """Closed loop ends after ``ceil(factor * expert steps) + step_limit_extra`` steps."""
     step_limit_extra: int = 10

@@ -23,7 +23,7 @@ from agrivln.world._route import Pose, step_pose
 from agrivln.world._scenes import build_layout
 
 
-class StepResult(NamedTuple):
+class EnvStep(NamedTuple):
     """What one :meth:`WorldEnv.step` returns."""
 
     observation: Observation
@@ -207,7 +207,7 @@ class WorldEnv:
         self.max_steps = math.ceil(f * task.expert_steps) + self.constants.step_limit_extra
         return self._observe(False)
 
-    def step(self, action: Action | str | None) -> StepResult:
+    def step(self, action: Action | str | None) -> EnvStep:
         """Take one 0.2 s step.
 
         Raises:
@@ -237,7 +237,7 @@ class WorldEnv:
             "truncated": self.done and not self.stopped,
             "time_ms": self.time_ms,
         }
-        return StepResult(obs, self.done, info)
+        return EnvStep(obs, self.done, info)
 
     def _blocked(self, new: Pose) -> bool:
         """Whether the robot's disc would touch a solid at the middle or the end of the step."""

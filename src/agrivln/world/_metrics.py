@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from agrivln.world._config import DEFAULT_CONSTANTS
+
 Point = Sequence[float]
 
 
@@ -70,7 +72,7 @@ def resample(points: Sequence[Point], spacing_m: float = 0.25) -> np.ndarray:
 def ndtw(
     query: Sequence[Point],
     reference: Sequence[Point],
-    threshold_m: float = 2.0,
+    threshold_m: float = DEFAULT_CONSTANTS.success_distance_m,
     spacing_m: float = 0.25,
 ) -> float:
     """Normalised dynamic time warping of ``query`` against ``reference``.
@@ -101,7 +103,7 @@ def closed_loop_metrics(
     *,
     collisions: int = 0,
     steps: int | None = None,
-    success_distance_m: float = 2.0,
+    success_distance_m: float = DEFAULT_CONSTANTS.success_distance_m,
 ) -> ClosedLoopScore:
     """Score one closed-loop episode from what the robot did.
 

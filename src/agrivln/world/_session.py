@@ -34,15 +34,12 @@ class ClosedLoopSession:
         episode: an :class:`~agrivln.data.Episode` written by the generator (or anything
             :meth:`WorldEnv.reset` takes).
         env: the environment to use (it is reset here); a new one at 640x360 when ``None``.
-        config: the run's protocol preset, kept for the record (closed loop has no replay
-            rules: the episode ends at STOP or at the env's step limit).
     """
 
     kind: Literal["closed_loop"] = "closed_loop"
     """Closed loop: frames are rendered where the agent's actions took the robot."""
 
-    def __init__(self, episode: Any, env: WorldEnv | None = None, config: Any = None) -> None:
-        self.config = config
+    def __init__(self, episode: Any, env: WorldEnv | None = None) -> None:
         self.env = env or WorldEnv()
         self._observation = self.env.reset(episode)
         self._frames: list[tuple[str, bytes]] = [

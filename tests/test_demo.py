@@ -2,6 +2,21 @@
 
 The dataset is generated once per module (6 episodes at 160x90, one per scene) in a
 temporary demo cache and reused by the later runs, which is itself under test.
+
+With ``OPENAI_API_KEY`` unset and the Ollama probe pointed at a closed loopback port: the
+tables are printed, both run folders are finished, ``report.md``, ``report.json``, the figures
+and ``site/index.html`` exist, the skipped agents and the three enabling lines are printed; a
+second run reuses the cached dataset (no file rewritten) and resumes both runs; other settings
+move the old run folders to ``.previous``; a dataset with a missing ``label.json`` or an edited
+``info.json`` is generated again; a foreign ``--data`` folder is refused untouched. With
+``--vlm openai:test-vlm`` and ``OPENAI_BASE_URL`` pointing at the local chat server
+(``tests/chat_server.py``: scripted replies in the paper's format and an STL reply),
+``agrivln`` runs in replay and closed loop without an error; a model that answers 404 is asked
+once and the model agents are skipped while ``random`` still runs; ``--base-url`` (no
+``OPENAI_BASE_URL``), ``--cache`` and ``--request-timeout`` reach the run's settings and the
+server, a second run with the same ``--cache`` asks only the probe, and ``--no-cache`` asks
+everything again. Unit tests cover the choice of an Ollama vision model, the probe against a
+local ``/api/tags`` server, its fast failure and its refusal to probe a non-loopback host.
 """
 
 from __future__ import annotations

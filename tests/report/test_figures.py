@@ -1,4 +1,4 @@
-"""The matplotlib figures: files written, PNG and PDF, and not blank."""
+"""The matplotlib figures: files written, PNG and PDF (a valid PDF), not blank, and the qualitative strip showing the three subtask-state colours."""
 
 from __future__ import annotations
 

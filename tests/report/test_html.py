@@ -1,4 +1,18 @@
-"""The static viewer: pages, escaping, frames, and (marked ``browser``) a real headless Chromium."""
+"""The static viewer: pages, escaping, frames, and (marked ``browser``) a real headless Chromium.
+
+The run folder comes from ``tests/report/run_fixture.py`` (a stop, a deviation, a no-stop
+whose raw reply tries to inject ``<script>``, an early stop with a frame missing, an error,
+plus a closed-loop variant). Checked: the pages, links and frames, that no address leaves the
+site, the escaping, the tables and markers, the compare and closed-loop pages, the command, and
+a site built from a real ``agrivln eval --method random`` run.
+
+The browser tests (skipped when there is no ``chromium`` on the path; ``apt-get install -y
+chromium``) start Debian's Chromium headless and drive it over the DevTools protocol with
+``websockets`` (no Playwright, no browser download): the run page's sort and filter, the strip
+and dots of an episode page, the keys ``→``, ``←``, ``End`` and ``]``, that injected script
+never runs, and that the cursor of a compare page moves both runs. Screenshots go to
+``test-artifacts/`` (``run_page.png``, ``episode_page.png``, ``compare_page.png``).
+"""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 ``make_agent("agrivln", llm=..., vlm=...)`` gives a fresh agent for one episode;
 :data:`METHODS` names every method, :func:`method_info` says which models each needs,
 :func:`check_agent` is the conformance check every agent passes, and :class:`ScriptedModel`
-is an in-process chat model that answers from a script. See the README, section "Agents".
+is an in-process chat model that answers from a script. See docs/agents.md.
 """
 
 from agrivln.agents._base import Agent, Decision, EpisodeStart, SubtaskState, require_agent

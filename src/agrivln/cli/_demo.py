@@ -1,4 +1,4 @@
-"""``agrivln demo``: the whole pipeline offline in a few minutes (see the README).
+"""``agrivln demo``: the whole pipeline offline in a few minutes (see docs/getting-started.md).
 
 Exit status: 0 when every run finished (episodes may have model errors: they are reported);
 2 for bad flags or a ``--data`` folder that is not a demo dataset; 130/143 when interrupted

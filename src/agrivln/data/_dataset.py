@@ -1,7 +1,7 @@
 """Loading an A2A dataset folder, episode by episode, reporting what is wrong.
 
 A bad episode is reported (every problem it has) and skipped; the rest of the dataset loads.
-Rules decided here, beyond ``specs/a2a-protocol.md`` §1 (documented in the README, section "Datasets"):
+Rules decided here, beyond ``specs/a2a-protocol.md`` §1 (documented in docs/datasets.md):
 
 - Episode folders are named ``<scene>_<number>``; the id is the scene, ``_`` and the number
   without leading zeros (``farm_012`` is read as ``farm_12``, with a warning). A folder

@@ -16,7 +16,7 @@ The ``random`` baseline always runs (no model). The model agents (``agrivln``, `
 
 Layout of the output folder (default ``./agrivln-demo``)::
 
-    runs/<method>-replay/        one run folder per agent and mode (see docs/internals.md)
+    runs/<method>-replay/        one run folder per agent and mode (see docs/evaluation.md)
     runs/<method>-closed-loop/
     report.md, report.json       the paper-style tables of every run
     figures/                     dataset distributions, SR/NE by scene, qualitative strips

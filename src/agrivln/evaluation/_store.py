@@ -1,6 +1,6 @@
 """The run folder: manifest, one record per episode, results.jsonl, resume and repair.
 
-Layout (``docs/internals.md``, "The run folder")::
+Layout (``docs/evaluation.md``, "The run folder")::
 
     RUN_DIR/manifest.json        what was run, with what, status
     RUN_DIR/episodes/<id>.json   the whole story of one episode (written atomically)

@@ -2,7 +2,7 @@
 
 ``load_model("openai:gpt-4.1-mini")`` (or ``ollama:``, ``vllm:``, ``openrouter:``, ``gemini:``,
 ``hf:``) gives a :class:`ChatModel`; :class:`ModelSettings` sets timeouts, retries, the
-in-flight bound, the response cache and prices. See the README, section "Model backends".
+in-flight bound, the response cache and prices. See docs/models.md.
 """
 
 from agrivln.models._cache import ResponseCache, cache_key, is_cacheable

@@ -1,6 +1,6 @@
 """Reading a run folder (``manifest.json``, ``episodes/*.json``, ``results.jsonl``) for the viewer.
 
-The format is the one the evaluation runner writes (``docs/internals.md``, "The run folder").
+The format is the one the evaluation runner writes (``docs/evaluation.md``, "The run folder").
 Everything here is tolerant: a torn last line of ``results.jsonl`` is skipped, a missing or
 unreadable episode record gives ``None``, a missing frame gives ``None``; only a folder with
 no readable ``manifest.json`` is an error.

@@ -1,0 +1,94 @@
+# The agrivln manual. Read it locally with `mkdocs serve` (pip install -e ".[docs]");
+# CI builds it with `mkdocs build --strict`. The CLI reference and the Python API pages are
+# generated at build time (docs/hooks/), never written by hand.
+site_name: agrivln
+site_description: Vision-and-language navigation for agricultural robots
+docs_dir: docs
+site_dir: site
+strict: true
+exclude_docs: |
+  hooks/
+validation:
+  nav:
+    omitted_files: warn
+    not_found: warn
+  links:
+    not_found: warn
+    anchors: warn
+    absolute_links: warn
+    unrecognized_links: warn
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - search.suggest
+  palette:
+    primary: green
+
+hooks:
+  - docs/hooks/cli_reference.py
+  - docs/hooks/api_reference.py
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: google
+            filters: public
+            show_source: false
+            show_submodules: false
+            show_root_heading: false
+            show_root_toc_entry: false
+            heading_level: 2
+            members_order: source
+            merge_init_into_class: true
+            separate_signature: true
+            show_signature_annotations: true
+            signature_crossrefs: false
+            show_symbol_type_heading: true
+            show_symbol_type_toc: true
+            docstring_options:
+              warn_unknown_params: false
+              warn_missing_types: false
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - md_in_html
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.inlinehilite
+  - pymdownx.superfences
+  - pymdownx.details
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Guides:
+      - Datasets: datasets.md
+      - The replay protocol: protocol.md
+      - Model backends: models.md
+      - Agents: agents.md
+      - Evaluation: evaluation.md
+      - The synthetic world: world.md
+      - Viewer and figures: viewer.md
+  - Benchmarks: benchmarks.md
+  - Development:
+      - Working on agrivln: development.md
+      - Contracts between the parts: internals.md
+  - Reference:
+      - The A2A protocol specification: spec.md
+      - Command line: reference/cli.md
+      - Python API: reference/api/index.md

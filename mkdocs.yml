@@ -84,6 +84,7 @@ nav:
       - Evaluation: evaluation.md
       - The synthetic world: world.md
       - Viewer and figures: viewer.md
+      - Live runs on a robot: live.md
   - Benchmarks: benchmarks.md
   - Development:
       - Working on agrivln: development.md

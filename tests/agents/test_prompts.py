@@ -11,7 +11,18 @@ from typer.testing import CliRunner
 from agrivln.agents import METHODS, list_prompts, load_prompt, method_info
 from agrivln.cli import app
 
-NAMES = ["decision", "decision_instruction", "dillm", "stl", "stl_retry"]
+NAMES = [
+    "check_instruction",
+    "check_subtask",
+    "decision",
+    "decision_instruction",
+    "dillm",
+    "insert_mistake",
+    "insert_mistake_retry",
+    "stl",
+    "stl_retry",
+    "translate",
+]
 
 
 def test_every_template_is_listed_versioned_and_hashed() -> None:

@@ -24,9 +24,26 @@ from agrivln.agents._decompose import (
     split_instruction,
     subtasks_from_pieces,
 )
-from agrivln.agents._methods import AgriVLNAgent, DILLMAgent, RandomAgent, SIAAgent, VLMAgent
+from agrivln.agents._insert_mistakes import make_mistake_dataset
+from agrivln.agents._methods import (
+    AgriVLNAgent,
+    DILLMAgent,
+    IMACAgent,
+    RandomAgent,
+    SIAAgent,
+    TaraAgent,
+    VLMAgent,
+)
+from agrivln.agents._mistakes import MistakeCheck, ReadCheck, read_check
 from agrivln.agents._options import AgentOptions
-from agrivln.agents._prompts import PromptTemplate, list_prompts, load_prompt
+from agrivln.agents._prompts import (
+    PromptError,
+    PromptSet,
+    PromptTemplate,
+    list_prompts,
+    load_prompt,
+    load_prompt_folder,
+)
 from agrivln.agents._read_decision import ReadDecision, read_decision, read_state_changes
 from agrivln.agents._read_subtasks import (
     ReadSubtasks,
@@ -47,6 +64,7 @@ from agrivln.agents._subtasks import (
     check_state_sequence,
     check_transition,
 )
+from agrivln.agents._translate import ReadTranslation, Translation, read_translation
 
 __all__ = [
     "DECISION_BATTERY",
@@ -63,11 +81,17 @@ __all__ = [
     "Decision",
     "Decomposition",
     "EpisodeStart",
+    "IMACAgent",
     "MethodInfo",
+    "MistakeCheck",
+    "PromptError",
+    "PromptSet",
     "PromptTemplate",
     "RandomAgent",
+    "ReadCheck",
     "ReadDecision",
     "ReadSubtasks",
+    "ReadTranslation",
     "SIAAgent",
     "ScriptedCall",
     "ScriptedModel",
@@ -76,6 +100,8 @@ __all__ = [
     "Subtask",
     "SubtaskList",
     "SubtaskState",
+    "TaraAgent",
+    "Translation",
     "VLMAgent",
     "apply_changes",
     "check_agent",
@@ -88,12 +114,16 @@ __all__ = [
     "fallback_subtasks",
     "list_prompts",
     "load_prompt",
+    "load_prompt_folder",
     "make_agent",
+    "make_mistake_dataset",
     "method_info",
+    "read_check",
     "read_decision",
     "read_plain_list",
     "read_state_changes",
     "read_subtask_list",
+    "read_translation",
     "require_agent",
     "split_instruction",
     "subtasks_from_pieces",

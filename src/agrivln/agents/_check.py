@@ -152,14 +152,15 @@ async def _run_case(
     where = f"decomposition reply {stl_name!r}"
     llm = ScriptedModel(default=stl_reply, name="check-llm")
     step_replies = list(battery)
+    # Every VLM call of step k gets reply k (an agent may make several calls per step, such
+    # as a mistake check beside the decision; each of them must survive the bad reply).
+    at = {"step": 0}
 
     def answer(messages: list[Message]) -> ChatReply:
-        name, text = step_replies[min(answer.calls, len(step_replies) - 1)]  # type: ignore[attr-defined]
-        answer.calls += 1  # type: ignore[attr-defined]
+        name, text = step_replies[min(at["step"], len(step_replies) - 1)]
         finish = "length" if name in ("truncated", "100 KB") else "stop"
         return ChatReply(text=text, finish_reason=finish, model="check-vlm")
 
-    answer.calls = 0  # type: ignore[attr-defined]
     vlm = ScriptedModel(answer, name="check-vlm")
     try:
         made = factory(llm, vlm)
@@ -180,6 +181,7 @@ async def _run_case(
     for step, (name, text) in enumerate(battery):
         case = f"{where}, step {step} reply {name!r}"
         calls_before = len(vlm.calls)
+        at["step"] = step
         obs = Observation(episode_id="check_1", time_ms=step * 200, step=step, image_jpeg=image)
         try:
             decision = await agent.act(obs)

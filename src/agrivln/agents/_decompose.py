@@ -9,7 +9,7 @@ from typing import Any
 
 from agrivln.agents._calls import ask
 from agrivln.agents._options import AgentOptions
-from agrivln.agents._prompts import load_prompt
+from agrivln.agents._prompts import SHIPPED_PROMPTS, PromptSet
 from agrivln.agents._read_subtasks import read_plain_list, read_subtask_list
 from agrivln.agents._subtasks import Subtask
 from agrivln.models import NO_USAGE, ChatModel, GenerationConfig, Message, Usage
@@ -78,7 +78,12 @@ def subtasks_from_pieces(pieces: list[str]) -> tuple[Subtask, ...]:
     return tuple(out)
 
 
-async def decompose_stl(llm: ChatModel, instruction: str, options: AgentOptions) -> Decomposition:
+async def decompose_stl(
+    llm: ChatModel,
+    instruction: str,
+    options: AgentOptions,
+    prompts: PromptSet = SHIPPED_PROMPTS,
+) -> Decomposition:
     """AgriVLN's Subtask List: ask the LLM, read robustly, ask once more, else fall back.
 
     A usable list is used as given (its wording problems become warnings). When the reply is
@@ -86,7 +91,7 @@ async def decompose_stl(llm: ChatModel, instruction: str, options: AgentOptions)
     own reply and the problem shown; when that fails too, one subtask holding the whole
     instruction is used and the fallback is recorded.
     """
-    template = load_prompt("stl")
+    template = prompts.get("stl")
     config = GenerationConfig(temperature=options.temperature, max_tokens=options.stl_max_tokens)
     messages = template.render(instruction=instruction)
     dec = Decomposition((), "stl")
@@ -104,7 +109,7 @@ async def decompose_stl(llm: ChatModel, instruction: str, options: AgentOptions)
             if attempt:
                 dec.warnings.append(f"the list was read on attempt {attempt + 1}")
             return dec
-        retry = load_prompt("stl_retry").render(problem=problem)
+        retry = prompts.get("stl_retry").render(problem=problem)
         messages = [*messages, Message("assistant", reply.text[:20_000]), *retry]
     dec.subtasks = fallback_subtasks(instruction)
     dec.source = "fallback"
@@ -114,9 +119,14 @@ async def decompose_stl(llm: ChatModel, instruction: str, options: AgentOptions)
     return dec
 
 
-async def decompose_dillm(llm: ChatModel, instruction: str, options: AgentOptions) -> Decomposition:
+async def decompose_dillm(
+    llm: ChatModel,
+    instruction: str,
+    options: AgentOptions,
+    prompts: PromptSet = SHIPPED_PROMPTS,
+) -> Decomposition:
     """The DILLM baseline: a one-line prompt, a plain list back, no retry; fallback when empty."""
-    template = load_prompt("dillm")
+    template = prompts.get("dillm")
     config = GenerationConfig(temperature=options.temperature, max_tokens=options.stl_max_tokens)
     reply = await ask(llm, template.render(instruction=instruction), config)
     pieces = read_plain_list(reply.text)

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import asyncio
 import random
-from dataclasses import asdict
-from typing import Any
+from dataclasses import asdict, replace
+from typing import Any, ClassVar
 
 from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.agents._base import Decision, EpisodeStart
@@ -15,14 +16,23 @@ from agrivln.agents._decompose import (
     decompose_sia,
     decompose_stl,
 )
+from agrivln.agents._language import LanguageModules
 from agrivln.agents._options import AgentOptions
-from agrivln.agents._prompts import load_prompt
+from agrivln.agents._prompts import SHIPPED_PROMPTS, PromptSet
 from agrivln.agents._read_decision import read_decision
 from agrivln.agents._subtasks import SubtaskList
 from agrivln.data import Observation
 from agrivln.models import NO_USAGE, ChatModel, GenerationConfig, Usage
 
-__all__ = ["AgriVLNAgent", "DILLMAgent", "RandomAgent", "SIAAgent", "VLMAgent"]
+__all__ = [
+    "AgriVLNAgent",
+    "DILLMAgent",
+    "IMACAgent",
+    "RandomAgent",
+    "SIAAgent",
+    "TaraAgent",
+    "VLMAgent",
+]
 
 
 def _usage_record(usage: Usage) -> dict[str, Any]:
@@ -41,10 +51,12 @@ class _BaseAgent:
         llm: ChatModel | None = None,
         vlm: ChatModel | None = None,
         options: AgentOptions | None = None,
+        prompts: PromptSet | None = None,
     ) -> None:
         self.llm = llm
         self.vlm = vlm
         self.options = options or AgentOptions()
+        self.prompts = prompts or SHIPPED_PROMPTS
         self.instruction: str | None = None
         self.episode_start: EpisodeStart | None = None
         self.subtask_list: SubtaskList | None = None
@@ -52,14 +64,20 @@ class _BaseAgent:
         self.steps_taken = 0
 
     @property
+    def prompt_names(self) -> tuple[str, ...]:
+        """The prompt templates this agent uses, with its options."""
+        return self._prompt_names
+
+    @property
     def prompt_hashes(self) -> dict[str, str]:
-        """SHA-256 of every prompt template this method uses, by name."""
-        return {name: load_prompt(name).sha256 for name in self._prompt_names}
+        """SHA-256 of every prompt template this agent uses, by name (a user's file when
+        ``prompts`` replaces it)."""
+        return {name: self.prompts.get(name).sha256 for name in self.prompt_names}
 
     @property
     def prompt_versions(self) -> dict[str, str]:
-        """The version of every prompt template this method uses, by name."""
-        return {name: load_prompt(name).version for name in self._prompt_names}
+        """The version of every prompt template this agent uses, by name."""
+        return {name: self.prompts.get(name).version for name in self.prompt_names}
 
     @property
     def start_usage(self) -> Usage:
@@ -123,16 +141,22 @@ class _ListAgent(_BaseAgent):
         vlm: ChatModel,
         llm: ChatModel | None = None,
         options: AgentOptions | None = None,
+        prompts: PromptSet | None = None,
     ) -> None:
-        super().__init__(llm=llm, vlm=vlm, options=options)
+        super().__init__(llm=llm, vlm=vlm, options=options, prompts=prompts)
 
     async def _decompose(self, instruction: str) -> Decomposition:
         raise NotImplementedError
 
+    async def _prepare_instruction(self, episode_start: EpisodeStart) -> str:
+        """The instruction to decompose (the modules of AgriVLN may change it)."""
+        return episode_start.instruction
+
     async def start(self, episode_start: EpisodeStart) -> None:
         """Decompose the instruction (every subtask starts pending)."""
         self._begin(episode_start)
-        self.decomposition = await self._decompose(episode_start.instruction)
+        working = await self._prepare_instruction(episode_start)
+        self.decomposition = await self._decompose(working)
         self.subtask_list = SubtaskList(self.decomposition.subtasks)
 
     async def act(self, observation: Observation) -> Decision:
@@ -140,7 +164,7 @@ class _ListAgent(_BaseAgent):
         self._require_started()
         assert self.subtask_list is not None and self.vlm is not None
         stl = self.subtask_list
-        template = load_prompt(self._decision_prompt)
+        template = self.prompts.get(self._decision_prompt)
         messages = template.render(
             images=(observation.image_jpeg,), subtask_list=stl.render(with_states=True)
         )
@@ -188,23 +212,95 @@ class _ListAgent(_BaseAgent):
 class AgriVLNAgent(_ListAgent):
     """AgriVLN: the LLM builds the Subtask List (STL), the VLM decides step by step.
 
+    With the agent options ``translate`` (T-araVLN) and ``mistake_check`` (IMAC) on, the
+    modules of :class:`~agrivln.agents._language.LanguageModules` run around it: the
+    instruction is checked against frame 0 and translated before the STL, and each step's
+    subtask is checked beside the decision.
+
     Args:
         llm: the model that decomposes the instruction.
-        vlm: the model that sees the frames and decides.
+        vlm: the model that sees the frames and decides (and checks, with ``mistake_check``).
         options: agent settings.
+        translator: the translator model of ``translate`` (default: ``llm``).
+        prompts: where the prompt templates come from (default: the shipped ones).
     """
 
     method = "agrivln"
     _prompt_names = ("stl", "stl_retry", "decision")
+    _forced_options: ClassVar[dict[str, bool]] = {}
+    """Options a named variant always sets (``tara``: translate; ``imac``: mistake_check)."""
 
     def __init__(
-        self, *, llm: ChatModel, vlm: ChatModel, options: AgentOptions | None = None
+        self,
+        *,
+        llm: ChatModel,
+        vlm: ChatModel,
+        options: AgentOptions | None = None,
+        translator: ChatModel | None = None,
+        prompts: PromptSet | None = None,
     ) -> None:
-        super().__init__(llm=llm, vlm=vlm, options=options)
+        options = replace(options or AgentOptions(), **self._forced_options)
+        super().__init__(llm=llm, vlm=vlm, options=options, prompts=prompts)
+        self.translator = translator or llm
+        self.language = LanguageModules(
+            self.options, translator=self.translator, vlm=vlm, prompts=self.prompts
+        )
+
+    @property
+    def prompt_names(self) -> tuple[str, ...]:
+        """The STL and decision templates, and those of the modules switched on."""
+        return (*self.language.prompt_names, *self._prompt_names)
+
+    @property
+    def start_usage(self) -> Usage:
+        """The usage of the calls made by :meth:`start` (modules and decomposition)."""
+        return self.language.start_usage + super().start_usage
+
+    async def _prepare_instruction(self, episode_start: EpisodeStart) -> str:
+        return await self.language.prepare(
+            episode_start.instruction, episode_start.first_observation.image_jpeg
+        )
 
     async def _decompose(self, instruction: str) -> Decomposition:
         assert self.llm is not None
-        return await decompose_stl(self.llm, instruction, self.options)
+        return await decompose_stl(self.llm, instruction, self.options, self.prompts)
+
+    async def act(self, observation: Observation) -> Decision:
+        """Decide; with ``mistake_check``, check the current subtask at the same time."""
+        if not self.language.checks_steps:
+            return await super().act(observation)
+        self._require_started()
+        stl = self.subtask_list
+        assert stl is not None
+        index = stl.current_index
+        subtask = stl.subtasks[index] if index is not None else None
+        decision, check = await asyncio.gather(
+            super().act(observation), self.language.check_step(subtask, observation)
+        )
+        return self.language.apply_check(stl, check, decision)
+
+    def episode_record(self) -> dict[str, Any]:
+        """As for every agent, plus ``translation``, ``mistake_check``, ``instruction_used``
+        and ``models.translator`` (see :meth:`LanguageModules.to_record`)."""
+        record = super().episode_record()
+        record.update(self.language.to_record())
+        if self.options.translate:
+            record["models"]["translator"] = self.translator.name
+        return record
+
+
+class TaraAgent(AgriVLNAgent):
+    """T-araVLN: AgriVLN with the instruction translator always on (``translate=true``)."""
+
+    method = "tara"
+    _forced_options: ClassVar[dict[str, bool]] = {"translate": True}
+
+
+class IMACAgent(AgriVLNAgent):
+    """IMAC-AgriVLN: AgriVLN with the mistake check always on (``mistake_check=true``)."""
+
+    method = "imac"
+    _forced_options: ClassVar[dict[str, bool]] = {"mistake_check": True}
 
 
 class DILLMAgent(_ListAgent):
@@ -215,13 +311,18 @@ class DILLMAgent(_ListAgent):
     _prompt_names = ("dillm", "decision")
 
     def __init__(
-        self, *, llm: ChatModel, vlm: ChatModel, options: AgentOptions | None = None
+        self,
+        *,
+        llm: ChatModel,
+        vlm: ChatModel,
+        options: AgentOptions | None = None,
+        prompts: PromptSet | None = None,
     ) -> None:
-        super().__init__(llm=llm, vlm=vlm, options=options)
+        super().__init__(llm=llm, vlm=vlm, options=options, prompts=prompts)
 
     async def _decompose(self, instruction: str) -> Decomposition:
         assert self.llm is not None
-        return await decompose_dillm(self.llm, instruction, self.options)
+        return await decompose_dillm(self.llm, instruction, self.options, self.prompts)
 
 
 class SIAAgent(_ListAgent):
@@ -242,9 +343,14 @@ class SIAAgent(_ListAgent):
     _prompt_names = ("decision",)
 
     def __init__(
-        self, *, vlm: ChatModel, options: AgentOptions | None = None, llm: ChatModel | None = None
+        self,
+        *,
+        vlm: ChatModel,
+        options: AgentOptions | None = None,
+        llm: ChatModel | None = None,
+        prompts: PromptSet | None = None,
     ) -> None:
-        super().__init__(llm=None, vlm=vlm, options=options)
+        super().__init__(llm=None, vlm=vlm, options=options, prompts=prompts)
 
     async def _decompose(self, instruction: str) -> Decomposition:
         return decompose_sia(instruction)
@@ -258,9 +364,14 @@ class VLMAgent(_BaseAgent):
     _prompt_names = ("decision_instruction",)
 
     def __init__(
-        self, *, vlm: ChatModel, options: AgentOptions | None = None, llm: ChatModel | None = None
+        self,
+        *,
+        vlm: ChatModel,
+        options: AgentOptions | None = None,
+        llm: ChatModel | None = None,
+        prompts: PromptSet | None = None,
     ) -> None:
-        super().__init__(llm=None, vlm=vlm, options=options)
+        super().__init__(llm=None, vlm=vlm, options=options, prompts=prompts)
 
     async def start(self, episode_start: EpisodeStart) -> None:
         """Remember the instruction (no decomposition)."""
@@ -270,7 +381,7 @@ class VLMAgent(_BaseAgent):
         """Ask the VLM with the frame and the instruction."""
         self._require_started()
         assert self.vlm is not None and self.instruction is not None
-        template = load_prompt("decision_instruction")
+        template = self.prompts.get("decision_instruction")
         messages = template.render(images=(observation.image_jpeg,), instruction=self.instruction)
         config = GenerationConfig(
             temperature=self.options.temperature, max_tokens=self.options.max_tokens

@@ -23,6 +23,10 @@ class AgentOptions:
     """Most tokens of a decomposition reply."""
     stl_retries: int = 1
     """How many times an unusable STL reply is asked again before the fallback."""
+    translate: bool = False
+    """T-araVLN's translator: the LLM rewrites the instruction as a formal one before the Subtask List (``agrivln``-family methods only)."""
+    mistake_check: bool = False
+    """IMAC's mistake check: the VLM checks the instruction with frame 0, then the current subtask at every step, and corrects a mistake (``agrivln``-family methods only)."""
 
     @classmethod
     def from_value(cls, value: AgentOptions | Mapping[str, Any] | None) -> AgentOptions:
@@ -54,6 +58,8 @@ _TYPES: dict[str, type] = {
     "max_tokens": int,
     "stl_max_tokens": int,
     "stl_retries": int,
+    "translate": bool,
+    "mistake_check": bool,
 }
 _TRUE, _FALSE = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
 

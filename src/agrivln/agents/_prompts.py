@@ -5,6 +5,11 @@ A template file starts with header lines beginning ``#:`` (``#: name: stl``,
 messages, each begun by a line ``=== system ===`` or ``=== user ===``. ``${name}`` fields are
 filled with :class:`string.Template` (JSON braces in a template need no escaping). The hash of a
 template is the SHA-256 of the file's bytes, header included, so that any edit changes it.
+
+A user's own texts (a paper's exact prompts) come in a folder of files in the same format,
+named after the templates they replace (``stl.txt``, ``decision.txt`` ...):
+:func:`load_prompt_folder` reads and checks them all before any model is called, and gives a
+:class:`PromptSet`, which every agent asks for its templates.
 """
 
 from __future__ import annotations
@@ -12,13 +17,27 @@ from __future__ import annotations
 import hashlib
 import re
 import string
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
+from pathlib import Path
 
 from agrivln.models import Message
 
-__all__ = ["PromptTemplate", "list_prompts", "load_prompt"]
+__all__ = [
+    "PromptError",
+    "PromptSet",
+    "PromptTemplate",
+    "list_prompts",
+    "load_prompt",
+    "load_prompt_folder",
+]
+
+
+class PromptError(ValueError):
+    """A prompt file that cannot be used (unknown name, bad format, wrong placeholders)."""
+
 
 _SECTION = re.compile(r"^=== (system|user|assistant) ===$", re.M)
 
@@ -113,3 +132,97 @@ def list_prompts() -> list[str]:
     return sorted(
         p.name[:-4] for p in _folder().iterdir() if p.name.endswith(".txt") and p.is_file()
     )
+
+
+@dataclass(frozen=True)
+class PromptSet:
+    """The templates an agent uses: the shipped ones, some replaced by a user's files.
+
+    Attributes:
+        overrides: the user's templates, by name (empty: every template is the shipped one).
+        folder: the folder they were read from, or ``None``.
+    """
+
+    overrides: Mapping[str, PromptTemplate] = field(default_factory=dict)
+    folder: Path | None = None
+
+    def get(self, name: str) -> PromptTemplate:
+        """The template ``name``: the user's when given, else the shipped one.
+
+        Raises:
+            KeyError: when no template has that name.
+        """
+        found = self.overrides.get(name)
+        return found if found is not None else load_prompt(name)
+
+    def source(self, name: str) -> str:
+        """Where ``name`` comes from: the user's file path, or ``shipped``."""
+        if name in self.overrides and self.folder is not None:
+            return str(self.folder / f"{name}.txt")
+        return "shipped"
+
+
+SHIPPED_PROMPTS = PromptSet()
+"""The shipped templates, nothing replaced."""
+
+
+def load_prompt_folder(folder: str | Path) -> PromptSet:
+    """Read a folder of the user's prompt files (``NAME.txt`` replaces the template ``NAME``).
+
+    Every ``.txt`` file is checked before anything runs: its name is a shipped template's, it
+    has the package's format (a ``#: version:`` header and at least one ``=== user ===``
+    section), and it has exactly the shipped template's ``${...}`` placeholders (a missing one
+    would leave the model without the instruction or the list; an unknown one would be sent
+    unfilled). Files that do not end in ``.txt`` are ignored.
+
+    Raises:
+        PromptError: naming the file, what is wrong and how to fix it; every problem is listed.
+    """
+    root = Path(folder)
+    if not root.is_dir():
+        raise PromptError(f"--prompts {root}: no such folder")
+    files = sorted(p for p in root.iterdir() if p.suffix == ".txt" and p.is_file())
+    if not files:
+        raise PromptError(
+            f"--prompts {root}: no prompt file in it (files are named after the template they "
+            f"replace: {', '.join(f'{n}.txt' for n in list_prompts())})"
+        )
+    known = list_prompts()
+    problems: list[str] = []
+    overrides: dict[str, PromptTemplate] = {}
+    for path in files:
+        name = path.stem
+        if name not in known:
+            problems.append(
+                f"{path}: no shipped prompt is named {name!r}; a file replaces one of "
+                f"{', '.join(known)} and is named after it"
+            )
+            continue
+        try:
+            text = path.read_bytes().decode("utf-8")
+            template = _parse(name, text)
+        except UnicodeDecodeError:
+            problems.append(f"{path}: not UTF-8 text")
+            continue
+        except ValueError as exc:
+            problems.append(f"{path}: {exc} (see `agrivln prompts show {name}` for the format)")
+            continue
+        wanted = load_prompt(name).fields
+        missing = [f for f in wanted if f not in template.fields]
+        extra = [f for f in template.fields if f not in wanted]
+        if missing:
+            problems.append(
+                f"{path}: placeholder(s) {', '.join('${' + f + '}' for f in missing)} missing; "
+                f"the template {name!r} must hold {', '.join('${' + f + '}' for f in wanted)}"
+            )
+        if extra:
+            filled = ", ".join("${" + f + "}" for f in wanted) or "none"
+            problems.append(
+                f"{path}: unknown placeholder(s) {', '.join('${' + f + '}' for f in extra)}; "
+                f"agrivln fills only {filled} in {name!r} (write a literal $ as $$)"
+            )
+        if not missing and not extra:
+            overrides[name] = template
+    if problems:
+        raise PromptError("\n".join(problems))
+    return PromptSet(overrides, root)

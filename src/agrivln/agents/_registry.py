@@ -7,8 +7,17 @@ from dataclasses import dataclass
 from typing import Any
 
 from agrivln.agents._base import Agent
-from agrivln.agents._methods import AgriVLNAgent, DILLMAgent, RandomAgent, SIAAgent, VLMAgent
+from agrivln.agents._methods import (
+    AgriVLNAgent,
+    DILLMAgent,
+    IMACAgent,
+    RandomAgent,
+    SIAAgent,
+    TaraAgent,
+    VLMAgent,
+)
 from agrivln.agents._options import AgentOptions
+from agrivln.agents._prompts import PromptSet
 from agrivln.models import ChatModel
 
 __all__ = ["METHODS", "MethodInfo", "make_agent", "method_info"]
@@ -71,7 +80,26 @@ _INFO: dict[str, MethodInfo] = {
     "random": MethodInfo(
         "random", False, False, False, (), "uniform over the four actions, seeded"
     ),
+    "tara": MethodInfo(
+        "tara",
+        True,
+        True,
+        True,
+        ("translate", *AgriVLNAgent._prompt_names),
+        "T-araVLN: LLM instruction translator, then AgriVLN (run with --protocol a2a-tara)",
+    ),
+    "imac": MethodInfo(
+        "imac",
+        True,
+        True,
+        True,
+        ("check_instruction", "check_subtask", *AgriVLNAgent._prompt_names),
+        "IMAC-AgriVLN: VLM mistake check of the instruction and of each step's subtask",
+    ),
 }
+
+LANGUAGE_MODULE_METHODS: tuple[str, ...] = ("agrivln", "tara", "imac")
+"""The methods the agent options ``translate`` and ``mistake_check`` apply to."""
 
 METHODS: tuple[str, ...] = tuple(_INFO)
 """Every method name, in the paper's order of presentation."""
@@ -96,6 +124,8 @@ def make_agent(
     vlm: ChatModel | None = None,
     seed: int = 0,
     options: AgentOptions | Mapping[str, Any] | None = None,
+    translator: ChatModel | None = None,
+    prompts: PromptSet | None = None,
 ) -> Agent:
     """A fresh agent for one episode (cheap: nothing is loaded or called here).
 
@@ -105,6 +135,9 @@ def make_agent(
         vlm: the decision model (every method but ``random``).
         seed: the seed of ``random``.
         options: :class:`AgentOptions` or a mapping of its fields.
+        translator: the translator model of ``tara`` / ``translate=true`` (default: ``llm``).
+        prompts: the prompt templates (:func:`~agrivln.agents.load_prompt_folder`); the
+            shipped ones by default.
 
     Raises:
         ValueError: for an unknown method or option, or a model the method needs but was
@@ -112,6 +145,12 @@ def make_agent(
     """
     info = method_info(method)
     opts = AgentOptions.from_value(options)
+    if (opts.translate or opts.mistake_check) and method not in LANGUAGE_MODULE_METHODS:
+        on = [n for n in ("translate", "mistake_check") if getattr(opts, n)]
+        raise ValueError(
+            f"agent option {'/'.join(on)} applies to the methods "
+            f"{', '.join(LANGUAGE_MODULE_METHODS)}, not {method!r}"
+        )
     if info.needs_llm and llm is None:
         raise ValueError(
             f"method {method!r} needs an LLM: pass --llm (for example openai:gpt-4.1-mini)"
@@ -120,11 +159,19 @@ def make_agent(
         raise ValueError(
             f"method {method!r} needs a VLM: pass --vlm (for example openai:gpt-4.1-mini)"
         )
+    family = {"agrivln": AgriVLNAgent, "tara": TaraAgent, "imac": IMACAgent}
+    if method in family:
+        return family[method](
+            llm=llm,  # type: ignore[arg-type]
+            vlm=vlm,  # type: ignore[arg-type]
+            options=opts,
+            translator=translator,
+            prompts=prompts,
+        )
     factories: dict[str, Callable[[], Agent]] = {
-        "agrivln": lambda: AgriVLNAgent(llm=llm, vlm=vlm, options=opts),  # type: ignore[arg-type]
-        "vlm": lambda: VLMAgent(vlm=vlm, options=opts),  # type: ignore[arg-type]
-        "sia": lambda: SIAAgent(vlm=vlm, options=opts),  # type: ignore[arg-type]
-        "dillm": lambda: DILLMAgent(llm=llm, vlm=vlm, options=opts),  # type: ignore[arg-type]
+        "vlm": lambda: VLMAgent(vlm=vlm, options=opts, prompts=prompts),  # type: ignore[arg-type]
+        "sia": lambda: SIAAgent(vlm=vlm, options=opts, prompts=prompts),  # type: ignore[arg-type]
+        "dillm": lambda: DILLMAgent(llm=llm, vlm=vlm, options=opts, prompts=prompts),  # type: ignore[arg-type]
         "random": lambda: RandomAgent(seed=seed, options=opts),
     }
     return factories[method]()

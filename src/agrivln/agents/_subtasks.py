@@ -286,6 +286,18 @@ class SubtaskList:
             self.history.append(result)
         return result
 
+    def revise(self, step: int, description: str) -> None:
+        """Replace the description of subtask ``step`` (1-based); states and conditions stay.
+
+        Raises:
+            IndexError: when there is no subtask ``step``.
+        """
+        if not 1 <= step <= len(self.subtasks):
+            raise IndexError(f"no subtask NO.{step} in a list of {len(self.subtasks)}")
+        old = self.subtasks[step - 1]
+        new = Subtask(old.step, description, old.start_condition, old.end_condition)
+        self.subtasks = (*self.subtasks[: step - 1], new, *self.subtasks[step:])
+
     def rejected_count(self) -> int:
         """How many proposals were rejected so far."""
         return sum(len(r.rejected) for r in self.history)

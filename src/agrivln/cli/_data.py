@@ -244,6 +244,74 @@ def frames(
     raise typer.Exit(1 if result.problems else 0)
 
 
+@data_app.command("mistakes")
+def mistakes(
+    directory: Path = typer.Argument(..., help="The dataset folder to derive A2A-MI from."),
+    out: Path = typer.Option(..., "--out", help="The new dataset folder (must not exist)."),
+    kinds: str = typer.Option(
+        "adjective,noun,verb",
+        "--kinds",
+        help="Kinds of mistake, comma-separated: adjective (MIa), noun (MIn), verb (MIv).",
+    ),
+    seed: int = typer.Option(0, "--seed", help="Seed of the rules' choices."),
+    llm: str | None = typer.Option(
+        None,
+        "--llm",
+        help="Ask this model for each mistake (e.g. openai:gpt-4.1-mini); default: rules only.",
+    ),
+    base_url: str | None = typer.Option(
+        None, "--base-url", help="Server URL of the --llm model (else OPENAI_BASE_URL etc.)."
+    ),
+) -> None:
+    """Write a copy of a dataset whose info.json files gain MIa, MIn and MIv.
+
+    Each is the instruction with one mistake of its kind inserted, checked to differ from the
+    original in exactly one place. Frames and videos are linked, not copied. OUT/mistakes.jsonl
+    says what was changed in each episode.
+    """
+    from agrivln.agents import make_mistake_dataset
+    from agrivln.data import MISTAKE_KEYS, DatasetError
+    from agrivln.models import ModelConfigError, ModelSettings, load_model
+
+    kind_list = [k.strip() for k in kinds.split(",") if k.strip()]
+    model = None
+    if llm is not None:
+        try:
+            model = load_model(llm, ModelSettings(base_url=base_url))
+        except ModelConfigError as exc:
+            _fail_usage(str(exc))
+    try:
+        report, plan = make_mistake_dataset(directory, out, kinds=kind_list, seed=seed, model=model)
+    except (DatasetError, FileExistsError, FileNotFoundError, ValueError) as exc:
+        _fail_usage(str(exc))
+    console = _console()
+    counts = ", ".join(
+        f"{report.variants.get(k, 0)} {k} ({MISTAKE_KEYS.get(k, '?')})" for k in kind_list
+    )
+    console.print(f"{out}: {report.episodes} episode(s); variants written: {counts}")
+    console.print(
+        f"{report.linked} file(s) linked, not copied"
+        + (f" ({report.symlinked} as symbolic links)" if report.symlinked else "")
+    )
+    if model is not None:
+        fell_back = sum(
+            1
+            for by_kind in plan.mistakes.values()
+            for m in by_kind.values()
+            if not isinstance(m, str) and m.rule != "llm"
+        )
+        cost = "unknown" if plan.usage.cost_usd is None else f"${plan.usage.cost_usd:.4f}"
+        console.print(
+            f"{plan.usage.calls} model call(s), cost {cost}; {fell_back} variant(s) made by the "
+            "rules after the model's replies failed the one-place check"
+        )
+    for kind, lines in report.missing.items():
+        console.print(f"{len(lines)} episode(s) without a {kind} variant ({MISTAKE_KEYS[kind]}):")
+        for line in lines[:10]:
+            console.print(f"  - {line}")
+    console.print(f"check it with: agrivln data check {out}")
+
+
 def print_rescore(result, console) -> None:
     """The aggregate table of a re-scoring: all, by subtask quantity (2 / 3 / 4+), by scene."""
     from rich.table import Table

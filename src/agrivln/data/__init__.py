@@ -4,6 +4,8 @@
 problem of every episode (:class:`DatasetProblem`) and skips the bad ones; frames come lazily
 from a ``frames/`` folder (:class:`FolderFrames`) or from the episode video
 (:class:`VideoFrames`). ``dataset_stats`` gives the figures of the paper's dataset table.
+``rule_mistake`` and ``write_mistake_dataset`` make A2A-MI (instructions with one inserted
+mistake) from a dataset.
 """
 
 from agrivln.data._dataset import (
@@ -29,10 +31,22 @@ from agrivln.data._frames import (
     VideoFrames,
     parse_size,
 )
+from agrivln.data._mistakes import (
+    MISTAKE_KEYS,
+    MISTAKE_KINDS,
+    InsertedMistake,
+    MistakeDatasetReport,
+    check_mistake,
+    rule_mistake,
+    word_places,
+    write_mistake_dataset,
+)
 from agrivln.data._problems import DatasetError, DatasetProblem
 from agrivln.data._stats import DatasetStats, dataset_stats
 
 __all__ = [
+    "MISTAKE_KEYS",
+    "MISTAKE_KINDS",
     "SCENES",
     "Dataset",
     "DatasetError",
@@ -43,10 +57,13 @@ __all__ = [
     "EpisodeFrames",
     "ExtractResult",
     "FolderFrames",
+    "InsertedMistake",
     "LabelInterval",
+    "MistakeDatasetReport",
     "Observation",
     "VideoFrames",
     "check_dataset",
+    "check_mistake",
     "dataset_fingerprint",
     "dataset_stats",
     "extract_frames",
@@ -54,5 +71,8 @@ __all__ = [
     "load_episode",
     "parse_episode_name",
     "parse_size",
+    "rule_mistake",
     "t_stop_ms",
+    "word_places",
+    "write_mistake_dataset",
 ]

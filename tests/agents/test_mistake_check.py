@@ -1,0 +1,231 @@
+"""IMAC's mistake check: the reader, the minimal-change rule, and corrections in the agent."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from agrivln.agents import (
+    ScriptedModel,
+    check_agent,
+    load_prompt,
+    make_agent,
+    method_info,
+    read_check,
+)
+from agrivln.agents._mistakes import judge_correction
+from agrivln.data import Observation
+
+INSTRUCTION = "Walk along the crop row, then turn left at the shed and stop by the red door."
+STL = (
+    "<thought>Three pieces.</thought><subtask_list>["
+    '{"step": 1, "subtask": "Walk along the crop row", "start_condition": "always", '
+    '"end_condition": "The shed is reached"},'
+    '{"step": 2, "subtask": "Turn left at the shed", "start_condition": "The shed is reached", '
+    '"end_condition": "The red door is ahead"},'
+    '{"step": 3, "subtask": "Walk to the red door and stop", "start_condition": '
+    '"The red door is ahead", "end_condition": "At the red door"}]</subtask_list>'
+)
+NO = "<thought>All consistent.</thought><mistake>no</mistake>"
+JPEG = b"\xff\xd8\xff\xe0jpeg\xff\xd9"
+
+
+def decide(action: str, state: str = "") -> str:
+    return f"<thought>go</thought><action>{action}</action><state>{state}</state>"
+
+
+@pytest.mark.parametrize(
+    ("reply", "verdict", "correction"),
+    [
+        (NO, "no mistake", None),
+        ("<mistake>No</mistake>", "no mistake", None),
+        ("<thought>x</thought><mistake>false", "no mistake", None),
+        (
+            "<thought>The door is blue.</thought><mistake>yes</mistake>"
+            "<corrected_instruction>Turn left at the shed and stop by the blue door."
+            "</corrected_instruction>",
+            "mistake",
+            "Turn left at the shed and stop by the blue door.",
+        ),
+        (
+            "<mistake>Yes, there is one</mistake><corrected_subtask>Turn right at the shed",
+            "mistake",
+            "Turn right at the shed",
+        ),
+        (
+            "<correction>Turn right at the shed</correction>",  # no verdict: a correction means yes
+            "mistake",
+            "Turn right at the shed",
+        ),
+        ("The instruction contains no mistake.", "no mistake", None),
+        ("<think>Is it red? It is red.</think><mistake>no</mistake>", "no mistake", None),
+        (
+            "<mistake>no</mistake><corrected_subtask>Turn right at the shed</corrected_subtask>",
+            "no mistake",
+            None,
+        ),
+    ],
+)
+def test_the_reader_takes_verdict_and_correction_from_each_form(
+    reply: str, verdict: str, correction: str | None
+) -> None:
+    """Each documented form gives its verdict and correction, with no problem."""
+    read = read_check(reply)
+    assert (read.verdict, read.correction, read.problem) == (verdict, correction, None)
+
+
+@pytest.mark.parametrize(
+    ("reply", "problem"),
+    [
+        ("", "no verdict"),
+        ("<html><body>502 Bad Gateway</body></html>", "no verdict"),
+        ("<thought>Hmm, the shed might be there.</thought>", "no verdict"),
+        ("<mistake>maybe</mistake>", "no verdict"),
+        ("<mistake>yes</mistake>", "no correction given"),
+        ("<thought>" + "looking " * 30_000, "no verdict"),
+    ],
+)
+def test_odd_replies_are_unusable_and_change_nothing(reply: str, problem: str) -> None:
+    """Unreadable replies give a problem and no correction, never an exception."""
+    read = read_check(reply)
+    assert read.problem is not None and problem in read.problem
+    assert read.correction is None
+
+
+def test_only_minimal_corrections_are_accepted() -> None:
+    """A one-word fix passes; the same text, a rewrite or a runaway text is rejected."""
+    assert judge_correction("Turn left at the shed", "Turn right at the shed") is None
+    assert "same" in judge_correction("Turn left at the shed", " Turn left  at the shed")
+    assert "rewrite" in judge_correction(
+        "Turn left at the shed", "Go around the barn and wait near the pond for a while"
+    )
+    assert "rewrite" in judge_correction("Turn left", "Turn left " + "and go on " * 40)
+
+
+def test_the_prompts_ask_for_a_minimal_change_only_when_confident() -> None:
+    """Both check prompts say when to correct and how little to change."""
+    for name in ("check_instruction", "check_subtask"):
+        text = load_prompt(name).text
+        for phrase in ("only when you are confident", "smallest change", "<mistake>no</mistake>"):
+            assert phrase in text, (name, phrase)
+    assert "<corrected_instruction>" in load_prompt("check_instruction").text
+    assert "<corrected_subtask>" in load_prompt("check_subtask").text
+    assert load_prompt("check_subtask").fields == (
+        "instruction",
+        "subtask_number",
+        "subtask",
+        "start_condition",
+        "end_condition",
+    )
+
+
+def _responder(corrections: dict[int, str], replies: list[str]):
+    """A VLM that answers checks by step (``corrections[step]`` or no mistake) and decisions
+    from ``replies`` in order; it records what each check was asked about."""
+    asked: list[str] = []
+
+    def answer(messages) -> str:
+        text = "\n".join(m.text for m in messages)
+        if "Does the subtask's description contain a mistake?" in text:
+            line = next(x for x in text.splitlines() if x.startswith("Current subtask"))
+            asked.append(line)
+            step = len(asked) - 1
+            if step in corrections:
+                return (
+                    "<thought>It is a right turn.</thought><mistake>yes</mistake>"
+                    f"<corrected_subtask>{corrections[step]}</corrected_subtask>"
+                )
+            return NO
+        return replies.pop(0)
+
+    return answer, asked
+
+
+def test_a_step_correction_takes_effect_at_the_next_step_for_that_subtask_only() -> None:
+    """The check of step 2 (subtask 2, the first pending) corrects its direction; the decision
+    of step 2 still saw the old text, step 3 sees the new one, and subtasks 1 and 3 keep theirs."""
+    replies = [
+        decide("[FORWARD]", "Subtask NO.1 changes from pending to doing"),
+        decide("[FORWARD]", "Subtask NO.1 changes from doing to done"),
+        decide("[RIGHT ROTATE]", "Subtask NO.2 changes from pending to doing"),
+        decide("[FORWARD]", "Subtask NO.2 keeps state of doing"),
+    ]
+    answer, asked = _responder({2: "Turn right at the shed"}, replies)
+    vlm = ScriptedModel(answer, name="vlm")
+    agent = make_agent("imac", llm=ScriptedModel([STL]), vlm=vlm)
+
+    async def go():
+        await agent.start(INSTRUCTION)
+        return [await agent.act(Observation("farm_1", i * 200, i, JPEG)) for i in range(4)]
+
+    decisions = asyncio.run(go())
+    decision_calls = [c.text for c in vlm.calls if "Choose the next action" in c.text]
+    assert all("Turn left at the shed" in t for t in decision_calls[:3])  # steps 0-2: old text
+    assert "Turn right at the shed" in decision_calls[3]  # step 3: the correction
+    assert "Turn left" not in decision_calls[3]
+    for text in decision_calls:
+        assert "Walk along the crop row" in text and "Walk to the red door and stop" in text
+    # Each check asked about the subtask being worked on when its frame was taken.
+    assert [a.split(")")[0] for a in asked] == [
+        "Current subtask (NO.1",
+        "Current subtask (NO.1",
+        "Current subtask (NO.2",
+        "Current subtask (NO.2",
+    ]
+    assert asked[3] == "Current subtask (NO.2): Turn right at the shed"
+    assert decisions[2].extra["mistake_check"]["correction"] == "Turn right at the shed"
+    assert any("corrected" in n and "next step" in n for n in decisions[2].notes)
+    assert all(d.usage.calls == 2 for d in decisions)  # decision and check, one step
+    record = agent.episode_record()
+    assert [s["subtask"] for s in record["subtask_list"]] == [
+        "Walk along the crop row",
+        "Turn right at the shed",
+        "Walk to the red door and stop",
+    ]
+    assert record["mistake_check"]["corrections"] == [
+        {
+            "step": 2,
+            "target": "subtask",
+            "subtask": 2,
+            "before": "Turn left at the shed",
+            "after": "Turn right at the shed",
+        }
+    ]
+    assert record["mistake_check"]["step_checks"] == 4
+    assert set(record["prompt_hashes"]) >= {"check_instruction", "check_subtask", "decision"}
+    assert method_info("imac").needs_vlm and method_info("imac").needs_llm
+
+
+def test_unusable_check_replies_are_recorded_and_the_episode_goes_on() -> None:
+    """A check that answers HTML or nothing leaves the list alone and is noted per step."""
+
+    def answer(messages) -> str:
+        text = "\n".join(m.text for m in messages)
+        if "Does the subtask's description contain a mistake?" in text:
+            return "<html>502</html>"
+        return decide("[FORWARD]", "Subtask NO.1 changes from pending to doing")
+
+    agent = make_agent("imac", llm=ScriptedModel([STL]), vlm=ScriptedModel(answer))
+
+    async def go():
+        await agent.start(INSTRUCTION)
+        return [await agent.act(Observation("farm_1", i * 200, i, JPEG)) for i in range(2)]
+
+    decisions = asyncio.run(go())
+    assert [d.action is not None for d in decisions] == [True, True]
+    assert all(any("mistake check unusable" in n for n in d.notes) for d in decisions)
+    record = agent.episode_record()
+    assert record["mistake_check"]["unusable_checks"] == 2
+    assert record["mistake_check"]["corrections"] == []
+    assert [s["subtask"] for s in record["subtask_list"]][1] == "Turn left at the shed"
+
+
+def test_imac_passes_check_agent() -> None:
+    """Every bad step reply goes to the check too; nothing raises, the rules hold."""
+    check_agent(lambda llm, vlm: make_agent("imac", llm=llm, vlm=vlm))
+    check_agent(
+        lambda llm, vlm: make_agent(
+            "agrivln", llm=llm, vlm=vlm, options={"translate": True, "mistake_check": True}
+        )
+    )

@@ -1,0 +1,176 @@
+"""T-araVLN's instruction translator: the reader, and the translation reaching the Subtask List."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from agrivln.agents import (
+    ScriptedModel,
+    check_agent,
+    load_prompt,
+    make_agent,
+    method_info,
+    read_translation,
+)
+from agrivln.data import Observation
+
+SPOKEN = (
+    "Okay so, um, go straight ahead a bit, it's muddy, sorry, then turn left, no wait, right "
+    "at the blue barrel and stop at the gate."
+)
+FORMAL = (
+    "Go to the gate and stop there. Walk forward to the blue barrel. Turn right at the blue "
+    "barrel. Walk forward to the gate and stop."
+)
+GOOD = f"<thought>The goal is the gate; left was corrected to right.</thought>\n<formal_instruction>{FORMAL}</formal_instruction>"
+STL = (
+    "<thought>Two pieces.</thought><subtask_list>["
+    '{"step": 1, "subtask": "Walk forward to the blue barrel", "start_condition": "always", '
+    '"end_condition": "The blue barrel is reached"},'
+    '{"step": 2, "subtask": "Turn right and walk to the gate and stop", "start_condition": '
+    '"The blue barrel is reached", "end_condition": "The robot is at the gate"}]</subtask_list>'
+)
+DECIDE = (
+    "<thought>ok</thought><action>[FORWARD]</action>"
+    "<state>Subtask NO.1 changes from pending to doing</state>"
+)
+JPEG = b"\xff\xd8\xff\xe0jpeg\xff\xd9"
+
+
+@pytest.mark.parametrize(
+    ("reply", "source"),
+    [
+        (GOOD, "tag"),
+        (f"<thought>short</thought><formal_instruction>{FORMAL}", "tag"),  # unclosed
+        (f"<think>hmm, left or right?</think>{GOOD}", "tag"),
+        (f"<thought>x</thought><Formal Instruction>{FORMAL}</Formal Instruction>", "tag"),
+        (f"<thought>x</thought><translation>{FORMAL}</translation>", "alias"),
+        (f"Sure.\n\nFormal instruction: {FORMAL}\n\nHope this helps!", "line"),
+        (f"Here it is:\n```\n{FORMAL}\n```", "fence"),
+        (FORMAL, "whole"),
+        (f'<formal_instruction>"{FORMAL}"</formal_instruction>', "tag"),
+    ],
+)
+def test_the_reader_takes_the_translation_from_each_form(reply: str, source: str) -> None:
+    """Each documented form gives the formal instruction, whitespace collapsed, quotes off."""
+    read = read_translation(reply, SPOKEN)
+    assert read.problem is None, read
+    assert read.text == " ".join(FORMAL.split())
+    assert read.source == source
+    if reply.startswith("<thought>The goal"):
+        assert read.thought == "The goal is the gate; left was corrected to right."
+
+
+@pytest.mark.parametrize(
+    ("reply", "problem"),
+    [
+        ("", "no formal instruction"),
+        ("<thought>I am not sure what to write.</thought>", "no formal instruction"),
+        ("<html><body><h1>502 Bad Gateway</h1></body></html>", "no formal instruction"),
+        ("<formal_instruction></formal_instruction>", "no formal instruction"),
+        ("<formal_instruction>" + "walk on and on " * 200 + "</formal_instruction>", "times the"),
+        ("<think>the model was cut while thinking about the gate", "no formal instruction"),
+        (
+            f"Formal instruction: <spoken_instruction>{SPOKEN}</spoken_instruction>",
+            "repeats the <spoken_instruction>",
+        ),
+    ],
+)
+def test_odd_replies_are_unusable_not_errors(reply: str, problem: str) -> None:
+    """Replies with nothing usable give a problem (never an exception) and no text."""
+    read = read_translation(reply, SPOKEN)
+    assert read.problem is not None and problem in read.problem
+    assert read.text == ""
+
+
+def test_the_prompt_states_the_five_principles_and_the_tags() -> None:
+    """The shipped prompt names each principle and the input and output tags."""
+    text = load_prompt("translate").text
+    for phrase in (
+        "Remove what is inessential",
+        "Correct slips of the tongue",
+        "Separate high-level goals from low-level moves",
+        "State rotations explicitly",
+        "State movements explicitly",
+        "<thought>",
+        "<formal_instruction>",
+        "<spoken_instruction>${instruction}</spoken_instruction>",
+    ):
+        assert phrase in text, phrase
+    assert load_prompt("translate").fields == ("instruction",)
+
+
+def _run(agent, steps: int = 1):
+    async def go():
+        await agent.start(SPOKEN)
+        return [await agent.act(Observation("farm_1", i * 200, i, JPEG)) for i in range(steps)]
+
+    return asyncio.run(go())
+
+
+def test_the_translation_reaches_the_subtask_list_and_the_record() -> None:
+    """With translate=true the STL is asked about the translation, not the spoken text, and
+    the episode record keeps the original, the translation and the thought."""
+    llm = ScriptedModel([GOOD, STL], name="llm")
+    vlm = ScriptedModel(default=DECIDE, name="vlm")
+    agent = make_agent("agrivln", llm=llm, vlm=vlm, options={"translate": "true"})
+    decisions = _run(agent)
+    assert len(llm.calls) == 2
+    assert "<spoken_instruction>" + SPOKEN in llm.calls[0].text
+    stl_call = llm.calls[1].text
+    assert FORMAL in stl_call and "muddy" not in stl_call
+    record = agent.episode_record()
+    assert record["translation"]["original"] == SPOKEN
+    assert record["translation"]["translation"] == FORMAL
+    assert record["translation"]["thought"].startswith("The goal is the gate")
+    assert record["translation"]["used"] is True
+    assert record["instruction_used"] == FORMAL
+    assert record["models"]["translator"] == "llm"
+    assert record["subtask_list"][0]["subtask"] == "Walk forward to the blue barrel"
+    assert set(record["prompt_hashes"]) == {"translate", "stl", "stl_retry", "decision"}
+    assert record["prompt_hashes"]["translate"] == load_prompt("translate").sha256
+    # The translator's call is counted with the start (two calls before the first step).
+    assert agent.start_usage.calls == 2
+    assert decisions[0].usage.calls == 1
+
+
+def test_tara_always_translates_with_its_own_translator_model() -> None:
+    """``tara`` is AgriVLN with translate on; a separate translator model gets that call."""
+    translator = ScriptedModel([GOOD], name="translator")
+    llm = ScriptedModel([STL], name="llm")
+    vlm = ScriptedModel(default=DECIDE, name="vlm")
+    agent = make_agent("tara", llm=llm, vlm=vlm, translator=translator)
+    _run(agent)
+    assert len(translator.calls) == 1 and len(llm.calls) == 1
+    assert FORMAL in llm.calls[0].text
+    record = agent.episode_record()
+    assert record["method"] == "tara" and record["options"]["translate"] is True
+    assert record["models"]["translator"] == "translator"
+    assert method_info("tara").prompts == ("translate", "stl", "stl_retry", "decision")
+
+
+def test_an_unusable_translation_keeps_the_original_and_the_episode_goes_on() -> None:
+    """A reply with no translation is recorded as unusable; the STL gets the spoken text."""
+    llm = ScriptedModel(["<html>502 Bad Gateway</html>", STL], name="llm")
+    vlm = ScriptedModel(default=DECIDE, name="vlm")
+    agent = make_agent("tara", llm=llm, vlm=vlm)
+    decisions = _run(agent, steps=2)
+    assert [d.action is not None for d in decisions] == [True, True]
+    assert SPOKEN in llm.calls[1].text
+    record = agent.episode_record()["translation"]
+    assert record["used"] is False and record["translation"] is None
+    assert "no formal instruction" in record["problem"]
+    assert record["raw_reply"] == "<html>502 Bad Gateway</html>"
+
+
+def test_translate_on_a_method_without_a_subtask_list_is_refused() -> None:
+    """The modules belong to the AgriVLN family; elsewhere the option is a clear error."""
+    with pytest.raises(ValueError, match="applies to the methods agrivln, tara, imac"):
+        make_agent("vlm", vlm=ScriptedModel(), options={"translate": True})
+
+
+def test_tara_passes_check_agent_with_bad_translations() -> None:
+    """The conformance battery, with the translator answering each bad reply too."""
+    check_agent(lambda llm, vlm: make_agent("tara", llm=llm, vlm=vlm))

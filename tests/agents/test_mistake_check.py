@@ -16,6 +16,7 @@ from agrivln.agents import (
 )
 from agrivln.agents._mistakes import judge_correction
 from agrivln.data import Observation
+from factory import episode_start
 
 INSTRUCTION = "Walk along the crop row, then turn left at the shed and stop by the red door."
 STL = (
@@ -120,6 +121,88 @@ def test_the_prompts_ask_for_a_minimal_change_only_when_confident() -> None:
     )
 
 
+FRAME0 = b"\xff\xd8\xff\xe0frame-zero\xff\xd9"
+FIXED = INSTRUCTION.replace("red door", "blue door")
+
+
+def test_a_correction_at_step_0_changes_the_instruction_before_the_subtask_list() -> None:
+    """The VLM sees frame 0 with the whole instruction; its correction is what the STL gets,
+    and the check, its reply and the correction are in the episode record."""
+    vlm = ScriptedModel(
+        [
+            "<thought>The door ahead is blue.</thought><mistake>yes</mistake>"
+            f"<corrected_instruction>{FIXED}</corrected_instruction>",
+        ],
+        default=NO,
+        name="vlm",
+    )
+    llm = ScriptedModel([STL.replace("red door", "blue door")], name="llm")
+    agent = make_agent("imac", llm=llm, vlm=vlm)
+    asyncio.run(agent.start(episode_start(INSTRUCTION, FRAME0)))
+    assert vlm.calls[0].images == (FRAME0,)
+    assert INSTRUCTION in vlm.calls[0].text and "Does the instruction contain" in vlm.calls[0].text
+    assert FIXED in llm.calls[0].text and "red door" not in llm.calls[0].text
+    record = agent.episode_record()
+    check = record["mistake_check"]["instruction"]
+    assert check["verdict"] == "mistake" and check["correction"] == FIXED
+    assert check["raw_reply"].startswith("<thought>The door ahead is blue.")
+    assert check["thought"] == "The door ahead is blue."
+    assert record["mistake_check"]["corrections"] == [
+        {"step": 0, "target": "instruction", "before": INSTRUCTION, "after": FIXED}
+    ]
+    assert record["instruction_used"] == FIXED
+    assert agent.start_usage.calls == 2  # the check and the STL
+
+
+def test_no_mistake_or_a_rewrite_at_step_0_leaves_the_instruction_alone() -> None:
+    """'No' keeps the instruction; a correction that rewrites it is rejected and recorded."""
+    for reply, rejected in (
+        (NO, None),
+        (
+            "<mistake>yes</mistake><corrected_instruction>Go home.</corrected_instruction>",
+            "rewrite",
+        ),
+    ):
+        llm = ScriptedModel([STL])
+        agent = make_agent("imac", llm=llm, vlm=ScriptedModel([reply], default=NO))
+        asyncio.run(agent.start(episode_start(INSTRUCTION, FRAME0)))
+        assert INSTRUCTION in llm.calls[0].text
+        check = agent.episode_record()["mistake_check"]["instruction"]
+        assert check["correction"] is None
+        assert (check["rejected"] is None) if rejected is None else (rejected in check["rejected"])
+
+
+def test_check_then_translate_then_subtask_list_when_both_modules_are_on() -> None:
+    """translate=true and mistake_check=true combine: the correction is translated, and the
+    translation is what the STL gets."""
+    formal = "Walk along the crop row. Turn left at the shed. Stop by the blue door."
+    vlm = ScriptedModel(
+        [f"<mistake>yes</mistake><corrected_instruction>{FIXED}</corrected_instruction>"],
+        default=NO,
+    )
+    llm = ScriptedModel(
+        [f"<thought>t</thought><formal_instruction>{formal}</formal_instruction>", STL]
+    )
+    agent = make_agent(
+        "agrivln", llm=llm, vlm=vlm, options={"translate": "true", "mistake_check": "true"}
+    )
+    asyncio.run(agent.start(episode_start(INSTRUCTION, FRAME0)))
+    assert FIXED in llm.calls[0].text  # the translator got the corrected instruction
+    assert formal in llm.calls[1].text  # the STL got the translation
+    record = agent.episode_record()
+    assert record["translation"]["original"] == FIXED
+    assert record["instruction_used"] == formal
+    assert agent.start_usage.calls == 3
+    assert set(record["prompt_hashes"]) == {
+        "check_instruction",
+        "check_subtask",
+        "translate",
+        "stl",
+        "stl_retry",
+        "decision",
+    }
+
+
 def _responder(corrections: dict[int, str], replies: list[str]):
     """A VLM that answers checks by step (``corrections[step]`` or no mistake) and decisions
     from ``replies`` in order; it records what each check was asked about."""
@@ -127,6 +210,8 @@ def _responder(corrections: dict[int, str], replies: list[str]):
 
     def answer(messages) -> str:
         text = "\n".join(m.text for m in messages)
+        if "Does the instruction contain a mistake?" in text:
+            return NO
         if "Does the subtask's description contain a mistake?" in text:
             line = next(x for x in text.splitlines() if x.startswith("Current subtask"))
             asked.append(line)
@@ -156,7 +241,7 @@ def test_a_step_correction_takes_effect_at_the_next_step_for_that_subtask_only()
     agent = make_agent("imac", llm=ScriptedModel([STL]), vlm=vlm)
 
     async def go():
-        await agent.start(INSTRUCTION)
+        await agent.start(episode_start(INSTRUCTION))
         return [await agent.act(Observation("farm_1", i * 200, i, JPEG)) for i in range(4)]
 
     decisions = asyncio.run(go())
@@ -202,21 +287,22 @@ def test_unusable_check_replies_are_recorded_and_the_episode_goes_on() -> None:
 
     def answer(messages) -> str:
         text = "\n".join(m.text for m in messages)
-        if "Does the subtask's description contain a mistake?" in text:
+        if "contain a mistake?" in text:
             return "<html>502</html>"
         return decide("[FORWARD]", "Subtask NO.1 changes from pending to doing")
 
     agent = make_agent("imac", llm=ScriptedModel([STL]), vlm=ScriptedModel(answer))
 
     async def go():
-        await agent.start(INSTRUCTION)
+        await agent.start(episode_start(INSTRUCTION))
         return [await agent.act(Observation("farm_1", i * 200, i, JPEG)) for i in range(2)]
 
     decisions = asyncio.run(go())
     assert [d.action is not None for d in decisions] == [True, True]
     assert all(any("mistake check unusable" in n for n in d.notes) for d in decisions)
     record = agent.episode_record()
-    assert record["mistake_check"]["unusable_checks"] == 2
+    assert record["mistake_check"]["unusable_checks"] == 3  # the instruction's and 2 steps'
+    assert "no verdict" in record["mistake_check"]["instruction"]["problem"]
     assert record["mistake_check"]["corrections"] == []
     assert [s["subtask"] for s in record["subtask_list"]][1] == "Turn left at the shed"
 

@@ -16,6 +16,7 @@ from agrivln.agents import (
     make_agent,
 )
 from agrivln.data import Observation
+from factory import episode_start
 
 STL = (
     '<subtask_list>[{"step": 1, "subtask": "Walk to the door", "start_condition": "always", '
@@ -57,7 +58,7 @@ def test_a_folder_replaces_templates_by_name_and_the_hashes_follow(tmp_path: Pat
     agent = make_agent("agrivln", llm=llm, vlm=vlm, prompts=prompts)
 
     async def go():
-        await agent.start("Walk to the red door.")
+        await agent.start(episode_start("Walk to the red door."))
         await agent.act(Observation("farm_1", 0, 0, b"jpeg"))
 
     asyncio.run(go())
@@ -81,7 +82,7 @@ def test_every_method_takes_the_folder(tmp_path: Path) -> None:
     agent = make_agent("vlm", vlm=vlm, prompts=load_prompt_folder(folder))
 
     async def go():
-        await agent.start("Stop.")
+        await agent.start(episode_start("Stop."))
         return await agent.act(Observation("farm_1", 0, 0, b"jpeg"))
 
     assert asyncio.run(go()).action is not None

@@ -15,6 +15,7 @@ from agrivln.agents import (
     read_translation,
 )
 from agrivln.data import Observation
+from factory import episode_start
 
 SPOKEN = (
     "Okay so, um, go straight ahead a bit, it's muddy, sorry, then turn left, no wait, right "
@@ -104,7 +105,7 @@ def test_the_prompt_states_the_five_principles_and_the_tags() -> None:
 
 def _run(agent, steps: int = 1):
     async def go():
-        await agent.start(SPOKEN)
+        await agent.start(episode_start(SPOKEN))
         return [await agent.act(Observation("farm_1", i * 200, i, JPEG)) for i in range(steps)]
 
     return asyncio.run(go())

@@ -53,7 +53,8 @@ class Decision:
         usage: the usage of every model call made in the step, summed.
         prompt_hash: the hash of the prompt template used for the step.
         notes: anything worth recording (rejected state changes, parse problems).
-        extra: other facts of the step, JSON-ready (kept in the agent's own records).
+        extra: other facts of the step, JSON-ready (the run folder keeps them as the step's
+            ``extra``: the state change, the reading source, a module's check ...).
     """
 
     action: Action | None

@@ -346,6 +346,8 @@ def _step_record(
         "correct": judge_answer(episode.labels, time_ms, action),
         "usage": _usage_record(decision.usage),
         "notes": list(decision.notes),
+        # What the agent's modules did in the step (a mistake check, an alarm ...).
+        **({"extra": jsonable(decision.extra)} if decision.extra else {}),
         **({"observation": jsonable(observation.extra)} if observation.extra else {}),
     }
 

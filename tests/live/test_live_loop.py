@@ -292,3 +292,51 @@ def test_an_mjpeg_stream_that_stalls_stops_the_robot_until_frames_come_back(tmp_
     steps = json.loads((tmp_path / "rec" / "episodes" / "live_1.json").read_text())["steps"]
     assert any(s["status"] == "stale_source" for s in steps)
     assert all(s["action"] is None for s in steps if s["status"] == "stale_source")
+
+
+def test_agrivln_with_its_subtask_list_runs_live_and_rescore_gives_the_record_s_isr(tmp_path):
+    """AgriVLN (an LLM's Subtask List, a VLM's decisions) runs live unchanged: its subtask
+    list and state records are written in the authors' layout (STL.json, log.json), and
+    `rescore` of the official files gives the record's own score, ISR included."""
+    from agrivln.agents import ScriptedModel
+    from agrivln.evaluation import rescore_official
+
+    stl = (
+        "<thought>Two pieces.</thought><subtask_list>["
+        '{"step": 1, "subtask": "Walk ahead", "start_condition": "always", "end_condition": "Near the marker"},'
+        '{"step": 2, "subtask": "Stop at the marker", "start_condition": "Near the marker", "end_condition": "At the marker"}'
+        "]</subtask_list>"
+    )
+
+    def reply(action: str, state: str) -> str:
+        return f"<thought>ok</thought><action>{action}</action><state>{state}</state>"
+
+    replies = [reply("[FORWARD]", "Subtask NO.1 changes from pending to doing")]
+    replies += [reply("[FORWARD]", "Subtask NO.1 keeps state of doing")] * 4
+    replies += [reply("[STOP]", "Subtask NO.1 changes from doing to done")]
+    replies += [reply("[STOP]", "Subtask NO.2 changes from pending to doing")]
+    replies += [reply("[STOP]", "Subtask NO.2 changes from doing to done")]
+    agent = make_agent("agrivln", llm=ScriptedModel([stl]), vlm=TimedModel(replies))
+    record = tmp_path / "rec"
+    summary = run_live(
+        LiveOptions(
+            source=f"world:farm:{_straight_start_seed(5)}",
+            method="agrivln",
+            sink=f"jsonl:{tmp_path / 'out.jsonl'}",
+            record=record,
+            frame_size=SMALL,
+            budget_ms=2000,
+            handle_signals=False,
+        ),
+        agent=agent,
+    )
+    assert summary.answered == 8
+    official = record / "official" / "farm_1"
+    assert len(json.loads((official / "STL.json").read_text())) == 2
+    log = json.loads((official / "log.json").read_text())
+    assert log[0]["time"] == "0'0" and log[-1]["subtask_list"][-1]["state"] == "done"
+    result = rescore_official(record / "official", record / "dataset", ProtocolConfig())
+    assert result.ok and len(result.scored) == 1
+    recorded = json.loads((record / "episodes" / "farm_1.json").read_text())["score"]
+    assert result.rows[0] == {"episode": "farm_1", **recorded}
+    assert recorded["isr_total"] == 2

@@ -23,7 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT / "tests")]
 import factory  # noqa: E402
-from agrivln.evaluation._command import EvalOptions, run_eval  # noqa: E402
+from agrivln.evaluation import EvalOptions, run_eval  # noqa: E402
 from chat_server import ChatServer  # noqa: E402
 
 

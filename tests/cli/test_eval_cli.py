@@ -429,3 +429,27 @@ def test_closed_loop_refuses_episodes_the_world_cannot_rebuild(tmp_path):
         assert result.exit_code == 2, result.output
         assert "cannot run in the world" in result.output and needle in result.output
         assert not out.exists()  # refused before the run folder is made
+
+
+def test_concurrency_and_max_in_flight_set_one_thing_each(tmp_path, chat_server, env):
+    """``--concurrency`` is episodes in flight; ``--max-in-flight`` is the request bound of
+    each model backend (default: the concurrency). Both are recorded as runtime settings, so a
+    run resumes under other values."""
+    root = kit.write_varied_dataset(tmp_path / "ds", n_copies=2)
+    chat_server.responder = responder
+    chat_server.delay_s = 0.02
+    out = tmp_path / "run"
+    args = _base(root, out, chat_server)
+    args[args.index("--concurrency") + 1] = "4"
+    result = _eval([*args, "--max-in-flight", "1", "--limit", "4"])
+    assert result.exit_code == 0, result.output
+    # One model instance (llm and vlm on one server are two specs: two instances, one each).
+    assert 1 <= chat_server.max_in_flight <= 2
+    config = json.loads((out / "manifest.json").read_text())["config"]
+    assert (config["concurrency"], config["max_in_flight"]) == (4, 1)
+    again = _eval([*args, "--max-in-flight", "3"])  # resumes: a runtime setting
+    assert again.exit_code == 0, again.output
+    bad = _eval([*args, "--max-in-flight", "0"])
+    assert bad.exit_code == 2 and "--max-in-flight must be at least 1 (got 0)" in bad.output
+    zero = _eval([*args, "--concurrency", "0"])
+    assert zero.exit_code == 2 and "--concurrency must be at least 1 (got 0)" in zero.output

@@ -173,15 +173,30 @@ def test_in_flight_bound_with_20_concurrent_calls_under_faults(chat_server):
     )
 
     async def run():
-        # Two models of the same spec and URL share one limiter, as episodes of a run do.
-        a, b = load_model("vllm:m", settings), load_model("vllm:m", settings)
-        calls = [(a if i % 2 else b).chat([Message("user", f"q{i}")]) for i in range(20)]
+        # One model instance, as every episode of a run shares it.
+        model = load_model("vllm:m", settings)
+        calls = [model.chat([Message("user", f"q{i}")]) for i in range(20)]
         return await asyncio.gather(*calls)
 
     replies = asyncio.run(run())
     assert [r.text for r in replies] == [f"answer to q{i}" for i in range(20)]
     assert chat_server.max_in_flight == 3
     assert chat_server.request_count == 24
+
+
+def test_the_in_flight_bound_is_held_per_model_instance(chat_server):
+    """Each loaded model has its own limiter with its own settings' bound: no process-wide
+    table where the last setting for a spec and URL wins for everyone."""
+    from agrivln.models import ModelSettings
+
+    a = load_model(
+        "vllm:m", ModelSettings(base_url=chat_server.url, use_cache=False, max_in_flight=2)
+    )
+    b = load_model(
+        "vllm:m", ModelSettings(base_url=chat_server.url, use_cache=False, max_in_flight=5)
+    )
+    assert a.limiter is not b.limiter
+    assert (a.limiter.limit, b.limiter.limit) == (2, 5)
 
 
 @pytest.mark.parametrize(

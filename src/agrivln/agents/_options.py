@@ -1,7 +1,14 @@
-"""The settings every agent accepts (``make_agent(..., options=...)``)."""
+"""The settings every agent accepts (``make_agent(..., options=...)``).
+
+A setting is one field of :class:`AgentOptions`: its type and default, the docstring under it
+(its help), and, when a value of the type can still be wrong, a check in ``__post_init__``.
+Values given as text (``--agent-option stop_guard=true``) are converted by the field's type.
+"""
 
 from __future__ import annotations
 
+import types
+import typing
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
@@ -33,7 +40,8 @@ class AgentOptions:
         """Options from ``None``, a mapping of field names, or options.
 
         Raises:
-            ValueError: naming every unknown key and the known ones.
+            ValueError: naming every unknown key and the known ones, or a value that is not
+                of its field's type.
         """
         if value is None:
             return cls()
@@ -45,39 +53,46 @@ class AgentOptions:
             raise ValueError(
                 f"unknown agent option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
             )
-        return cls(**{k: _coerce(k, v) for k, v in value.items()})
+        kinds = _field_kinds(cls)
+        return cls(**{k: _coerce(k, v, kinds[k]) for k, v in value.items()})
 
     def to_record(self) -> dict[str, Any]:
         """A JSON-ready dict."""
         return asdict(self)
 
 
-_TYPES: dict[str, type] = {
-    "stop_guard": bool,
-    "temperature": float,
-    "max_tokens": int,
-    "stl_max_tokens": int,
-    "stl_retries": int,
-    "translate": bool,
-    "mistake_check": bool,
-}
+def _field_kinds(cls: type) -> dict[str, type | None]:
+    """Each field's value type without ``None`` (``float | None`` -> ``float``), from the
+    annotations themselves, so that a new field needs no second declaration."""
+    hints = typing.get_type_hints(cls)
+    kinds: dict[str, type | None] = {}
+    for f in fields(cls):
+        hint = hints[f.name]
+        if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+            args = [a for a in typing.get_args(hint) if a is not type(None)]
+            hint = args[0] if len(args) == 1 else None
+        kinds[f.name] = hint if isinstance(hint, type) else None
+    return kinds
+
+
 _TRUE, _FALSE = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
 
 
-def _coerce(name: str, value: Any) -> Any:
+def _coerce(name: str, value: Any, kind: type | None) -> Any:
     """Values given as text (``stop_guard=true`` on a command line) become their field's type."""
     if not isinstance(value, str):
         return value
     text = value.strip().lower()
     if text in ("none", "null", ""):
         return None
-    kind = _TYPES.get(name)
+    if kind is str:
+        return value.strip()  # text keeps its case (paths, model specs)
     try:
         if kind is bool:
             if text in _TRUE | _FALSE:
                 return text in _TRUE
             raise ValueError
-        if kind is not None:
+        if kind in (int, float):
             return kind(text)
     except ValueError:
         wanted = {bool: "true or false", int: "an integer", float: "a number"}.get(kind, "a value")

@@ -7,18 +7,9 @@ from pathlib import Path
 
 import typer
 
-from agrivln.cli._common import (
-    AGENT_OPTION_OPTION,
-    BASE_URL_OPTION,
-    CACHE_OPTION,
-    LLM_OPTION,
-    METHOD_OPTION,
-    NO_CACHE_OPTION,
-    REQUEST_TIMEOUT_OPTION,
-    VLM_OPTION,
-    parse_agent_options,
-    refuse_contradicting_cache_flags,
-)
+from agrivln.cli._common import refuse_contradicting_cache_flags
+from agrivln.cli._options import options_command
+from agrivln.evaluation import EvalOptions
 
 
 def register(app: typer.Typer) -> None:
@@ -27,67 +18,12 @@ def register(app: typer.Typer) -> None:
     app.command("report")(report_command)
 
 
-def eval_command(
-    dataset: Path = typer.Option(..., "--dataset", help="A2A-format dataset folder."),
-    method: str = METHOD_OPTION,
-    out: Path = typer.Option(..., "--out", help="Run folder; an existing one is resumed."),
-    llm: str | None = LLM_OPTION,
-    vlm: str | None = VLM_OPTION,
-    concurrency: int = typer.Option(8, "--concurrency", help="Episodes in flight at once."),
-    protocol: str = typer.Option("a2a", "--protocol", help="Protocol preset: a2a or a2a-tara."),
-    scenes: list[str] = typer.Option(
-        [], "--scenes", help="Only these scenes (repeat the flag or separate with commas)."
-    ),
-    episodes: list[str] = typer.Option(
-        [], "--episodes", help="Only these episode ids (repeat or comma-separate)."
-    ),
-    limit: int | None = typer.Option(None, "--limit", help="At most N episodes."),
-    seed: int = typer.Option(0, "--seed", help="Run seed (each episode's seed derives from it)."),
-    no_cache: bool = NO_CACHE_OPTION,
-    cache: Path | None = CACHE_OPTION,
-    request_timeout: float | None = REQUEST_TIMEOUT_OPTION,
-    official_layout: bool = typer.Option(
-        False, "--official-layout", help="Also write predict.json, log.json, STL.json per episode."
-    ),
-    force: bool = typer.Option(
-        False, "--force", help="Continue a run folder made with other settings."
-    ),
-    base_url: str | None = BASE_URL_OPTION,
-    closed_loop: bool = typer.Option(
-        False, "--closed-loop", help="Run in the synthetic world (closed loop) instead of replay."
-    ),
-    no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
-    agent_option: list[str] = AGENT_OPTION_OPTION,
-) -> None:
-    """Run METHOD on every episode of DATASET into the run folder OUT (resumable)."""
-    from agrivln.evaluation import RunMismatchError, RunStoreError
-    from agrivln.evaluation._command import EvalOptions, EvalSetupError, run_eval
+def _eval(options: EvalOptions) -> None:
+    from agrivln.evaluation import EvalSetupError, RunMismatchError, RunStoreError, run_eval
     from agrivln.models import ModelConfigError
 
-    refuse_contradicting_cache_flags(no_cache, cache)
-    agent_options = parse_agent_options(agent_option)
-    options = EvalOptions(
-        dataset=dataset,
-        method=method,
-        out=out,
-        llm=llm,
-        vlm=vlm,
-        concurrency=concurrency,
-        protocol=protocol,
-        scenes=tuple(scenes),
-        episodes=tuple(episodes),
-        limit=limit,
-        seed=seed,
-        use_cache=not no_cache,
-        cache_path=cache,
-        request_timeout_s=request_timeout,
-        base_url=base_url,
-        official_layout=official_layout,
-        closed_loop=closed_loop,
-        force=force,
-        progress=not no_progress,
-        agent_options=agent_options,
-    )
+    refuse_contradicting_cache_flags(not options.use_cache, options.cache_path)
+    out = options.out
     try:
         summary = run_eval(options)
     except (EvalSetupError, RunMismatchError, RunStoreError, ModelConfigError) as exc:
@@ -129,6 +65,13 @@ def eval_command(
         )
     sys.stderr.flush()
     raise typer.Exit(summary.exit_code)
+
+
+eval_command = options_command(
+    EvalOptions,
+    _eval,
+    "Run METHOD on every episode of DATASET into the run folder OUT (resumable).",
+)
 
 
 def report_command(

@@ -194,10 +194,12 @@ def run_demo(options: DemoOptions | None = None, *, log: TextIO | None = None) -
     start = time.perf_counter()
     options = options or DemoOptions()
     log = log or sys.stderr
-    if options.episodes < 1:
-        raise DemoError(f"--episodes must be at least 1 (got {options.episodes})")
-    if options.concurrency < 1:
-        raise DemoError(f"--concurrency must be at least 1 (got {options.concurrency})")
+    from agrivln.evaluation import at_least_one
+
+    for flag, value in (("--episodes", options.episodes), ("--concurrency", options.concurrency)):
+        problem = at_least_one(value)
+        if problem:
+            raise DemoError(f"{flag} {problem}")
     width, height = options.size
     if not (16 <= width <= 1280 and 16 <= height <= 720):
         raise DemoError(f"--size {width}x{height} is outside 16x16 .. 1280x720")

@@ -5,19 +5,23 @@ A run is ``store.open(build_manifest(...))`` then ``evaluate(dataset, factory, s
 the same two calls on the same folder resume it.
 """
 
-from agrivln.evaluation._command import (
-    EvalOptions,
-    EvalSetupError,
-    ModelFlags,
-    episode_seed,
-    load_method_models,
-    run_eval,
-)
+from agrivln.evaluation._command import episode_seed, load_method_models, run_eval
 from agrivln.evaluation._files import jsonable
 from agrivln.evaluation._official import (
     read_official_episode,
     rescore_official,
     write_official_episode,
+)
+from agrivln.evaluation._options import (
+    RUNTIME_KEYS,
+    EvalOptions,
+    EvalSetupError,
+    ModelFlags,
+    Option,
+    at_least_one,
+    declared_options,
+    option,
+    options_model,
 )
 from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._runner import (
@@ -31,7 +35,6 @@ from agrivln.evaluation._runner import (
 from agrivln.evaluation._store import (
     CLOSED_LOOP_KEYS,
     RESULT_KEYS,
-    RUNTIME_KEYS,
     SCHEMA,
     OpenReport,
     RunMismatchError,
@@ -53,20 +56,25 @@ __all__ = [
     "EvalSetupError",
     "ModelFlags",
     "OpenReport",
+    "Option",
     "RunMismatchError",
     "RunProgress",
     "RunStore",
     "RunStoreError",
     "RunSummary",
     "SessionFactory",
+    "at_least_one",
     "build_manifest",
     "compare_manifests",
+    "declared_options",
     "episode_seed",
     "evaluate",
     "evaluate_async",
     "git_revision",
     "jsonable",
     "load_method_models",
+    "option",
+    "options_model",
     "read_official_episode",
     "rescore_official",
     "result_row",

@@ -9,67 +9,18 @@ from __future__ import annotations
 
 import hashlib
 import sys
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, TextIO
 
 from agrivln.agents import Agent, require_agent
 from agrivln.data import Dataset, Episode
+from agrivln.evaluation._options import EvalOptions, EvalSetupError, ModelFlags
 from agrivln.evaluation._runner import AgentFactory, RunSummary, SessionFactory, evaluate
 from agrivln.evaluation._store import RunStore, build_manifest
 from agrivln.models import ChatModel
 from agrivln.protocol import ProtocolConfig, ReplaySession, Session
-
-
-class EvalSetupError(RuntimeError):
-    """A run that cannot start (bad flags, unknown method, empty selection); says what to do."""
-
-
-@dataclass(frozen=True)
-class EvalOptions:
-    """The settings of one ``agrivln eval`` invocation (one field per flag)."""
-
-    dataset: Path
-    """The A2A-format dataset folder (``--dataset``)."""
-    method: str
-    """The method name (``--method``): ``agrivln``, ``vlm``, ``sia``, ``dillm``, ``random``."""
-    out: Path
-    """The run folder (``--out``); an existing one is resumed."""
-    llm: str | None = None
-    """Model spec of the decomposition LLM (``--llm``)."""
-    vlm: str | None = None
-    """Model spec of the decision VLM (``--vlm``)."""
-    concurrency: int = 8
-    """Episodes in flight at once (``--concurrency``)."""
-    protocol: str = "a2a"
-    """Protocol preset (``--protocol``): ``a2a`` or ``a2a-tara``."""
-    scenes: tuple[str, ...] = ()
-    """Only these scenes (``--scenes``)."""
-    episodes: tuple[str, ...] = ()
-    """Only these episode ids (``--episodes``)."""
-    limit: int | None = None
-    """At most this many episodes, after the other filters (``--limit``)."""
-    seed: int = 0
-    """Run seed (``--seed``); each episode's agent gets a seed derived from it and the id."""
-    use_cache: bool = True
-    """Use the response cache (``--no-cache`` turns it off)."""
-    cache_path: Path | None = None
-    """Response-cache file (``--cache``)."""
-    request_timeout_s: float | None = None
-    """Per-attempt model timeout (``--request-timeout``); the backend's default when None."""
-    base_url: str | None = None
-    """Server URL for every model (``--base-url``)."""
-    official_layout: bool = False
-    """Also write the authors' predict.json, log.json, STL.json (``--official-layout``)."""
-    closed_loop: bool = False
-    """Run in the synthetic world instead of replay (``--closed-loop``)."""
-    force: bool = False
-    """Continue a run folder made with other settings (``--force``)."""
-    progress: bool = True
-    """Show the progress bar on a terminal (``--no-progress`` turns it off)."""
-    agent_options: Mapping[str, Any] = field(default_factory=dict)
-    """Extra agent options (library use)."""
 
 
 def episode_seed(seed: int, episode_id: str) -> int:
@@ -78,13 +29,9 @@ def episode_seed(seed: int, episode_id: str) -> int:
     return int(digest[:8], 16)
 
 
-def _split(values: Sequence[str]) -> list[str]:
-    return [v.strip() for value in values for v in value.split(",") if v.strip()]
-
-
 def _select(dataset: Dataset, options: EvalOptions) -> list[Episode]:
     episodes = list(dataset.episodes)
-    scenes = {s.lower() for s in _split(options.scenes)}
+    scenes = {s.lower() for s in options.scenes}
     if scenes:
         known = sorted({e.scene for e in episodes})
         unknown = sorted(scenes - set(known))
@@ -94,7 +41,7 @@ def _select(dataset: Dataset, options: EvalOptions) -> list[Episode]:
                 f"(scenes there: {', '.join(known)})"
             )
         episodes = [e for e in episodes if e.scene in scenes]
-    wanted = _split(options.episodes)
+    wanted = list(options.episodes)
     if wanted:
         by_id = {e.id: e for e in episodes}
         missing = [w for w in wanted if dataset.get(w) is None]
@@ -114,42 +61,10 @@ def _select(dataset: Dataset, options: EvalOptions) -> list[Episode]:
         keep = {e.id for e in (dataset.get(w) for w in wanted) if e is not None}
         episodes = [e for e in episodes if e.id in keep and e.id in by_id]
     if options.limit is not None:
-        if options.limit < 1:
-            raise EvalSetupError(f"--limit must be at least 1 (got {options.limit})")
         episodes = episodes[: options.limit]
     if not episodes:
         raise EvalSetupError(f"no episode of {options.dataset} matches the selection")
     return episodes
-
-
-@dataclass(frozen=True)
-class ModelFlags:
-    """The model flags of every command that runs an agent (``agrivln eval``, ``agrivln live``)."""
-
-    llm: str | None = None
-    """Model spec of the decomposition LLM (``--llm``)."""
-    vlm: str | None = None
-    """Model spec of the decision VLM (``--vlm``)."""
-    base_url: str | None = None
-    """Server URL for every model (``--base-url``)."""
-    use_cache: bool = True
-    """Use the response cache (``--no-cache`` turns it off)."""
-    cache_path: Path | None = None
-    """Response-cache file (``--cache``)."""
-    request_timeout_s: float | None = None
-    """Per-attempt model timeout (``--request-timeout``); the backend's default when None."""
-
-    def check(self) -> None:
-        """Refuse values no model could use.
-
-        Raises:
-            EvalSetupError: a request timeout that is not a positive number.
-        """
-        if self.request_timeout_s is not None and not self.request_timeout_s > 0:
-            raise EvalSetupError(
-                f"--request-timeout must be a positive number of seconds (got "
-                f"{self.request_timeout_s})"
-            )
 
 
 def _models(
@@ -161,7 +76,7 @@ def _models(
         "base_url": flags.base_url,
         "use_cache": flags.use_cache,
         "cache_path": flags.cache_path,
-        "max_in_flight": max(1, max_in_flight),
+        "max_in_flight": max_in_flight,
     }
     if flags.request_timeout_s is not None:
         kwargs["request_timeout_s"] = flags.request_timeout_s
@@ -214,17 +129,6 @@ def load_method_models(method: str, flags: ModelFlags, *, max_in_flight: int = 1
     flags.check()
     needs_llm, needs_vlm = _check_method(method, flags)
     return _models(flags, needs_llm, needs_vlm, max_in_flight)
-
-
-def _flags(options: EvalOptions) -> ModelFlags:
-    return ModelFlags(
-        llm=options.llm,
-        vlm=options.vlm,
-        base_url=options.base_url,
-        use_cache=options.use_cache,
-        cache_path=options.cache_path,
-        request_timeout_s=options.request_timeout_s,
-    )
 
 
 def agent_factory_for(options: EvalOptions, models: Mapping[str, ChatModel | None]) -> AgentFactory:
@@ -283,15 +187,12 @@ def _frame_size(episode: Any, default: tuple[int, int] = (640, 360)) -> tuple[in
 
 
 def _typed_agent_options(given: Mapping[str, Any]) -> dict[str, Any]:
-    """The agent options the user gave, checked and converted (``"true"`` -> ``True``), so the
-    manifest records values, not spellings."""
+    """The agent options the user gave, converted (``"true"`` -> ``True``), so the manifest
+    records values, not spellings (checked already: :meth:`EvalOptions.problems`)."""
     from agrivln.agents import AgentOptions
 
-    try:
-        typed = AgentOptions.from_value(dict(given))
-    except (TypeError, ValueError) as exc:
-        raise EvalSetupError(f"--agent-option: {exc}") from None
-    return {key: getattr(typed, key) for key in given}
+    typed = AgentOptions.from_value(dict(given)).to_record()
+    return {key: typed[key] for key in given}
 
 
 def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
@@ -305,15 +206,12 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     from agrivln.data import dataset_fingerprint, load_dataset
 
     log = log or sys.stderr
+    problems = options.problems()
+    if problems:
+        raise EvalSetupError("; ".join(problems))
     options = replace(options, agent_options=_typed_agent_options(options.agent_options))
-    if options.concurrency < 1:
-        raise EvalSetupError(f"--concurrency must be at least 1 (got {options.concurrency})")
-    _flags(options).check()
-    try:
-        protocol = ProtocolConfig.preset(options.protocol)
-    except ValueError as exc:
-        raise EvalSetupError(str(exc)) from None
-    needs_llm, needs_vlm = _check_method(options.method, _flags(options))
+    protocol = ProtocolConfig.preset(options.protocol)
+    needs_llm, needs_vlm = _check_method(options.method, options.model_flags)
     if not Path(options.dataset).is_dir():
         raise EvalSetupError(f"--dataset {options.dataset}: no such folder")
     dataset = load_dataset(options.dataset, config=protocol)
@@ -334,23 +232,13 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     session_factory = _session_factory(options, protocol)
     if options.closed_loop:
         _check_closed_loop(episodes, options)
-    models = _models(_flags(options), needs_llm, needs_vlm, options.concurrency)
+    models = _models(options.model_flags, needs_llm, needs_vlm, options.requests_in_flight)
     factory = agent_factory_for(options, models)
     probe = factory(episodes[0])
     prompt_hashes = dict(require_agent(probe).prompt_hashes)
     skipped = [{"episode": p.episode, "problem": str(p)} for p in errors]
     config = {
-        "seed": options.seed,
-        "concurrency": options.concurrency,
-        "scenes": _split(options.scenes),
-        "episodes": _split(options.episodes),
-        "limit": options.limit,
-        "use_cache": options.use_cache,
-        "cache_path": str(options.cache_path) if options.cache_path else None,
-        "request_timeout_s": options.request_timeout_s,
-        "base_url": options.base_url,
-        "official_layout": options.official_layout,
-        "agent_options": dict(options.agent_options),
+        **options.config_record(),
         "seed_rule": "episode seed = int(sha256(f'{seed}:{episode_id}')[:8], 16)",
     }
     manifest = build_manifest(

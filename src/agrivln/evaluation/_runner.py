@@ -36,6 +36,7 @@ from agrivln.agents import Agent, Decision, EpisodeStart, require_agent
 from agrivln.data import Dataset, Episode, Observation
 from agrivln.evaluation._files import jsonable, write_bytes_atomic
 from agrivln.evaluation._official import write_official_episode, write_official_from_record
+from agrivln.evaluation._options import at_least_one
 from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._store import OpenReport, RunStore
 from agrivln.models import NO_USAGE, Usage
@@ -419,8 +420,9 @@ async def evaluate_async(
     resources: Sequence[Closeable | None] = (),
 ) -> RunSummary:
     """The coroutine behind :func:`evaluate` (use it from inside an event loop)."""
-    if concurrency < 1:
-        raise ValueError(f"concurrency must be at least 1 (got {concurrency})")
+    problem = at_least_one(concurrency)
+    if problem:
+        raise ValueError(f"concurrency {problem}")
     protocol = protocol or ProtocolConfig()
     open_report = open_report or store.last_open
     if store.manifest is None or open_report is None:

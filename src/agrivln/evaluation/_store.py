@@ -33,30 +33,11 @@ from agrivln.evaluation._files import (
     repair_torn_tail,
     write_json_atomic,
 )
+from agrivln.evaluation._options import RUNTIME_KEYS
 from agrivln.protocol import SCORE_KEYS, ProtocolConfig
 
 SCHEMA = "agrivln.run/1"
 """The schema id written into every manifest."""
-
-RUNTIME_KEYS: frozenset[str] = frozenset(
-    {
-        "concurrency",
-        "progress",
-        "request_timeout_s",
-        "use_cache",
-        "cache_path",
-        "base_url",
-        "scenes",
-        "episodes",
-        "limit",
-        "official_layout",
-    }
-)
-"""``config`` keys that change how a run goes, not what it answers; not compared on resume.
-
-Selection keys (``scenes``, ``episodes``, ``limit``) are among them so that a run can be
-continued, or shared between runners, by episode ranges.
-"""
 
 RESULT_KEYS: tuple[str, ...] = (
     "episode",

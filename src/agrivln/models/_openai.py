@@ -29,10 +29,10 @@ from agrivln.models._images import encode_image_jpeg, to_data_url
 from agrivln.models._prices import PriceTable
 from agrivln.models._reply_cap import TRUNCATED_HEADER, partial_content, reply_cap_hooks
 from agrivln.models._retry import (
+    InFlightLimiter,
     backoff_delay_s,
     is_retryable_status,
     parse_retry_after,
-    shared_limiter,
 )
 from agrivln.models._settings import ModelSettings
 from agrivln.models._types import ChatReply, GenerationConfig, Message, Usage
@@ -141,7 +141,9 @@ class OpenAICompatModel:
         self._clients: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, Any] = (
             weakref.WeakKeyDictionary()
         )
-        self.limiter = shared_limiter(self.name, self.base_url, settings.max_in_flight)
+        # Held by this model instance: every episode of a run shares the instance (and so the
+        # bound); another instance, or another run in the process, has its own.
+        self.limiter = InFlightLimiter(settings.max_in_flight)
         self._fixes = _fixes_for(self.base_url, model)
         # OpenAI's prices apply only to OpenAI's own API, not to a compatible server elsewhere.
         self._official = kind != "openai" or self.base_url == _OPENAI_API_URL

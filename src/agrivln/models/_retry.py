@@ -72,7 +72,7 @@ def backoff_delay_s(
 
 
 class InFlightLimiter:
-    """At most ``limit`` concurrent holders, shared by every task (and event loop) of a process.
+    """At most ``limit`` concurrent holders, shared by every task (and event loop) that uses it.
 
     An ``asyncio.Semaphore`` belongs to one event loop; this one keeps a counter under a
     thread lock and parks waiters on futures of their own loop, so one limiter can serve a
@@ -141,30 +141,9 @@ def _wake(fut: asyncio.Future) -> None:
         fut.set_result(None)
 
 
-_limiters: dict[tuple[str, str], InFlightLimiter] = {}
-_limiters_lock = threading.Lock()
-
-
-def shared_limiter(spec: str, base_url: str, limit: int) -> InFlightLimiter:
-    """The limiter of backend ``(spec, base_url)``; created with ``limit`` on first use.
-
-    A later request with a different ``limit`` for the same backend raises it or lowers it
-    for everyone (the last setting wins).
-    """
-    key = (spec, base_url.rstrip("/"))
-    with _limiters_lock:
-        limiter = _limiters.get(key)
-        if limiter is None:
-            limiter = _limiters[key] = InFlightLimiter(limit)
-        elif limiter.limit != limit:
-            limiter.limit = max(1, limit)
-        return limiter
-
-
 __all__ = [
     "InFlightLimiter",
     "backoff_delay_s",
     "is_retryable_status",
     "parse_retry_after",
-    "shared_limiter",
 ]

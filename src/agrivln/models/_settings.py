@@ -37,7 +37,8 @@ class ModelSettings:
     max_retries: int = 6
     """Retries after the first attempt for transient faults (429, 5xx, timeouts, ...)."""
     max_in_flight: int = 8
-    """Most requests in flight per backend (same spec and base URL), shared by a whole run."""
+    """Most requests in flight through one model instance (``--max-in-flight``); the episodes
+    of a run share their model instances, and so this bound."""
     cache_path: Path | None = None
     """Response-cache file (``--cache``); ``None`` is :func:`default_cache_path`."""
     use_cache: bool = True

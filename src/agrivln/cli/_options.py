@@ -1,0 +1,90 @@
+"""A command's flags derived from a declared-options dataclass (no flag listed by hand)."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import typing
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import typer
+
+from agrivln.evaluation import Option, declared_options
+
+T = TypeVar("T")
+
+
+def options_command(cls: type[T], run: Callable[[T], None], doc: str) -> Callable[..., None]:
+    """A typer command whose flags are the :class:`~agrivln.evaluation.Option` of each field
+    of ``cls``; it builds one ``cls`` from the flags and calls ``run`` with it.
+
+    Args:
+        cls: a dataclass declared with :func:`~agrivln.evaluation.option` fields.
+        run: what the command does with the options.
+        doc: the command's help text.
+    """
+    hints = typing.get_type_hints(cls)
+    parameters = []
+    for f, _ in sorted(declared_options(cls), key=lambda pair: not _required(pair[0])):
+        annotation, info = _flag(f, hints[f.name])
+        parameters.append(
+            inspect.Parameter(
+                f.name, inspect.Parameter.KEYWORD_ONLY, default=info, annotation=annotation
+            )
+        )
+
+    def command(**values: Any) -> None:
+        run(cls(**{f.name: _field_value(values[f.name], opt) for f, opt in declared_options(cls)}))
+
+    command.__signature__ = inspect.Signature(parameters)  # type: ignore[attr-defined]
+    command.__annotations__ = {p.name: p.annotation for p in parameters}
+    command.__doc__ = doc
+    return command
+
+
+def declared_flag(cls: type, name: str) -> Any:
+    """The ``typer.Option`` of field ``name`` of ``cls``, for a command that writes its
+    parameters by hand (its value reaches the field through :func:`field_value`)."""
+    (f,) = [f for f, _ in declared_options(cls) if f.name == name]
+    return _flag(f, typing.get_type_hints(cls)[name])[1]
+
+
+def field_value(cls: type, name: str, value: Any) -> Any:
+    """The value of field ``name`` of ``cls`` from what its flag gave (see :func:`declared_flag`)."""
+    (opt,) = [opt for f, opt in declared_options(cls) if f.name == name]
+    return _field_value(value, opt)
+
+
+def _required(f: dataclasses.Field[Any]) -> bool:
+    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+
+
+def _flag(f: dataclasses.Field[Any], hint: Any) -> tuple[Any, Any]:
+    """The parameter annotation and ``typer.Option`` of a declared field."""
+    opt: Option = f.metadata["option"]
+    annotation: Any = hint
+    if opt.form == "switch_off":
+        annotation, default = bool, False
+    elif opt.form in ("many", "pairs"):
+        annotation, default = list[str], []
+    else:
+        default = ... if _required(f) else f.default
+    return annotation, typer.Option(default, opt.flag, help=opt.help, metavar=opt.metavar)
+
+
+def _field_value(value: Any, opt: Option) -> Any:
+    if opt.form == "switch_off":
+        return not value
+    if opt.form == "many":
+        return tuple(value)
+    if opt.form == "pairs":
+        pairs: dict[str, str] = {}
+        for item in value:
+            key, sep, text = item.partition("=")
+            if not sep or not key.strip():
+                typer.echo(f"error: {opt.flag} {item!r} is not KEY=VALUE ({opt.help})", err=True)
+                raise typer.Exit(2)
+            pairs[key.strip()] = text.strip()
+        return pairs
+    return value

@@ -28,6 +28,10 @@ theme:
   palette:
     primary: green
 
+# mkdocs serve also rebuilds when the code changes (the reference pages come from it).
+watch:
+  - src
+
 hooks:
   - docs/hooks/cli_reference.py
   - docs/hooks/api_reference.py

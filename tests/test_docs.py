@@ -12,7 +12,9 @@ Checked, over every page of ``docs/`` (with the files it includes) and the READM
   ``agrivln.x.y`` name written as inline code resolves; every ``json`` block parses;
 - blocks placed right after ``<!-- docs-test: run -->`` are executed (cheap ones: shell
   commands through the real CLI in a subprocess, Python in-process), in a temporary folder
-  that holds a small dataset ``a2a/`` (episodes ``farm_1`` and ``farm_12``);
+  that holds a small dataset ``a2a/`` (episodes ``farm_1`` and ``farm_12``); blocks after
+  ``<!-- docs-test: run slow -->`` too, under ``-m slow`` (the offline walkthrough of the
+  evaluation page);
 - every page of ``docs/`` is in the nav of ``mkdocs.yml`` and every Python API page the hook
   makes names a package that exists;
 - the README is at most 10,000 characters and its links lead to files that exist and to
@@ -46,6 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 README = ROOT / "README.md"
 RUN_MARKER = "<!-- docs-test: run -->"
+SLOW_RUN_MARKER = "<!-- docs-test: run slow -->"
 README_MAX_CHARS = 10_000
 
 _INCLUDE = re.compile(r'^--8<--\s+"([^"]+)"\s*$', re.MULTILINE)
@@ -86,6 +89,7 @@ class Block:
     lang: str
     text: str
     run: bool
+    slow: bool = False
 
 
 def blocks(text: str, where: str) -> Iterator[Block]:
@@ -107,7 +111,9 @@ def blocks(text: str, where: str) -> Iterator[Block]:
         while i < len(lines) and not lines[i].strip().startswith(fence):
             body.append(lines[i][len(indent) :] if lines[i].startswith(indent) else lines[i])
             i += 1
-        yield Block(f"{where}:{start + 1}", lang.lower(), "\n".join(body), previous == RUN_MARKER)
+        run = previous in {RUN_MARKER, SLOW_RUN_MARKER}
+        slow = previous == SLOW_RUN_MARKER
+        yield Block(f"{where}:{start + 1}", lang.lower(), "\n".join(body), run, slow)
         previous = ""
         i += 1
 
@@ -518,7 +524,13 @@ def test_some_blocks_are_marked_to_run() -> None:
     assert {"bash", "python"} <= langs, langs
 
 
-@pytest.mark.parametrize("block", runnable_blocks(), ids=lambda b: b.where)
+@pytest.mark.parametrize(
+    "block",
+    [
+        pytest.param(b, id=b.where, marks=[pytest.mark.slow] if b.slow else [])
+        for b in runnable_blocks()
+    ],
+)
 def test_marked_blocks_run(block: Block, docs_workdir: Path) -> None:
     """A block after the run marker runs as written, without an error."""
     if block.lang == "python":
@@ -536,7 +548,7 @@ def test_marked_blocks_run(block: Block, docs_workdir: Path) -> None:
         capture_output=True,
         text=True,
         stdin=subprocess.DEVNULL,
-        timeout=120,
+        timeout=600 if block.slow else 120,
     )
     assert result.returncode == 0, f"{block.where}:\n{result.stdout}\n{result.stderr}"
 

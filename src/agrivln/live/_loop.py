@@ -643,8 +643,12 @@ def _run(
         first = None
         try:
             source.start()
-            first = source.frames.wait_first(30.0)
-            if first is None:
+            waited_until = time.monotonic() + 30.0
+            while first is None and not loop.stop_requested.is_set():
+                first = source.frames.wait_first(0.1)  # a signal meanwhile ends the wait
+                if time.monotonic() > waited_until:
+                    break
+            if first is None and not loop.stop_requested.is_set():
                 start_error = LiveSetupError(f"--source {source.description}: no frame within 30 s")
         except SourceError as exc:
             start_error = LiveSetupError(str(exc))

@@ -786,9 +786,9 @@ def _finish(
         # after the run the robot stands still, and its camera sees what it saw last.
         from agrivln.world import frame_times_ms
 
-        t_stop_ms = round(labels[-1]["time_range"][0] * 1000)
-        stop_end_ms = round(labels[-1]["time_range"][1] * 1000)
-        needed = [t for t in frame_times_ms(t_stop_ms, stop_end_ms) if t >= len(steps) * step_ms]
+        plan = world.plan  # the labels are its label_list()
+        times = frame_times_ms(plan.t_stop_ms, plan.labels[-1].end_ms)
+        needed = [t for t in times if t >= len(steps) * step_ms]
         still = world.render_still(len(needed))
         now = time.time()
         for t, jpeg in zip(needed, still, strict=True):
@@ -814,11 +814,13 @@ def _finish(
     score = None
     closed = None
     expert = {}
+    t_stop_s = None
     if labels is not None:
         from agrivln.data import load_episode
         from agrivln.protocol import judge_answer, score_episode
 
         episode = load_episode(recorder.episode_dir, config=protocol)
+        t_stop_s = episode.t_stop_ms / 1000
         result = score_episode(
             episode.labels, episode.length_m, answers, states, len(subtask_list) or None, protocol
         )
@@ -903,7 +905,7 @@ def _finish(
             {"action": i["action"], "start_s": i["time_range"][0], "end_s": i["time_range"][1]}
             for i in labels or []
         ],
-        "t_stop_s": labels[-1]["time_range"][0] if labels else None,
+        "t_stop_s": t_stop_s,
         "subtask_list": subtask_list,
         "agent": dict(jsonable(agent.episode_record())),
         "steps": steps,

@@ -6,6 +6,10 @@ from a ``frames/`` folder (:class:`FolderFrames`) or from the episode video
 (:class:`VideoFrames`). ``dataset_stats`` gives the figures of the paper's dataset table.
 ``rule_mistake`` and ``write_mistake_dataset`` make A2A-MI (instructions with one inserted
 mistake) from a dataset.
+
+This package knows nothing of the protocol: which frames a replay needs is the protocol
+preset's rule, passed in (``load_dataset(path, config=ProtocolConfig())``, see
+:class:`DecisionLoop`).
 """
 
 from agrivln.data._dataset import (

@@ -29,7 +29,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("_limits",),  # the documented bounds
     ("_bounded",),  # bounded file reads and checked JSON
     ("actions",),
-    ("agrivln",),  # the root package: __version__ and the action names
+    ("agrivln",),  # the root package: __version__
     ("data",),
     ("protocol",),
     ("models",),
@@ -151,7 +151,7 @@ def test_the_graph_is_read_from_every_kind_of_import():
     edges = _graph()
     assert ("cli", "data") in edges and ("protocol", "data") in edges
     assert ("evaluation", "agrivln") in edges  # from agrivln import __version__ (in a function)
-    assert ("evaluation", "agents") in edges  # from agrivln import agents
+    assert ("evaluation", "agents") in edges
     text = "\n".join(
         [
             "from typing import TYPE_CHECKING",

@@ -15,6 +15,17 @@ from agrivln.agents._check import (
     check_agent,
     check_agent_async,
 )
+from agrivln.agents._compact import (
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_VERSION,
+    CompactAgent,
+    CompactCheckpointError,
+    CompactPolicy,
+    encode_instruction,
+    frame_tensor,
+    instruction_words,
+    shipped_checkpoint,
+)
 from agrivln.agents._decompose import (
     Decomposition,
     decompose_dillm,
@@ -67,6 +78,8 @@ from agrivln.agents._subtasks import (
 from agrivln.agents._translate import ReadTranslation, Translation, read_translation
 
 __all__ = [
+    "CHECKPOINT_FORMAT",
+    "CHECKPOINT_VERSION",
     "DECISION_BATTERY",
     "DECOMPOSITION_BATTERY",
     "METHODS",
@@ -77,6 +90,9 @@ __all__ = [
     "AgriVLNAgent",
     "ChangeResult",
     "CheckReport",
+    "CompactAgent",
+    "CompactCheckpointError",
+    "CompactPolicy",
     "DILLMAgent",
     "Decision",
     "Decomposition",
@@ -111,7 +127,10 @@ __all__ = [
     "decompose_dillm",
     "decompose_sia",
     "decompose_stl",
+    "encode_instruction",
     "fallback_subtasks",
+    "frame_tensor",
+    "instruction_words",
     "list_prompts",
     "load_prompt",
     "load_prompt_folder",
@@ -125,6 +144,7 @@ __all__ = [
     "read_subtask_list",
     "read_translation",
     "require_agent",
+    "shipped_checkpoint",
     "split_instruction",
     "subtasks_from_pieces",
     "wording_warnings",

@@ -34,6 +34,8 @@ class AgentOptions:
     """T-araVLN's translator: the LLM rewrites the instruction as a formal one before the Subtask List (``agrivln``-family methods only)."""
     mistake_check: bool = False
     """IMAC's mistake check: the VLM checks the instruction with frame 0, then the current subtask at every step, and corrects a mistake (``agrivln``-family methods only)."""
+    checkpoint: str | None = None
+    """The ``compact`` method's policy (an ``.onnx`` from ``agrivln train``); ``None``: the shipped one."""
 
     @classmethod
     def from_value(cls, value: AgentOptions | Mapping[str, Any] | None) -> AgentOptions:

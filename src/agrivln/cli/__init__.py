@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from agrivln.cli import _agents, _data, _demo, _eval, _live, _models, _view, _world
+from agrivln.cli import _agents, _data, _demo, _eval, _live, _models, _train, _view, _world
 
 app = typer.Typer(
     name="agrivln",
@@ -41,7 +41,7 @@ def _root(
     pass
 
 
-for _module in (_data, _models, _agents, _eval, _world, _demo, _view, _live):
+for _module in (_data, _models, _agents, _eval, _world, _demo, _view, _live, _train):
     _module.register(app)
 
 __all__ = ["app", "main"]

@@ -3,7 +3,9 @@
 Six scene kinds (farm, greenhouse, forest, mountain, garden, village) are pure functions of
 (scene, seed, params); :func:`plan_episode` plans an expert route, its labels and a spoken
 instruction without rendering; :func:`generate_dataset` renders and writes datasets;
-:class:`WorldEnv` and :class:`ClosedLoopSession` let an agent really move the robot.
+:class:`WorldEnv` and :class:`ClosedLoopSession` let an agent really move the robot;
+:class:`WorldGymEnv` is the same world as a Gymnasium environment, registered as
+``agrivln/World-v0`` when this package is imported (``gymnasium.make("agrivln/World-v0")``).
 """
 
 from agrivln.world._config import (
@@ -14,7 +16,9 @@ from agrivln.world._config import (
     WorldConstants,
 )
 from agrivln.world._env import EnvStep, WorldEnv, closed_loop_problem
+from agrivln.world._expert import expert_action
 from agrivln.world._generate import GenerationResult, generate_dataset
+from agrivln.world._gym import ENV_ID, WorldGymEnv, register_env
 from agrivln.world._layout import SceneLayout, blocked
 from agrivln.world._metrics import ClosedLoopScore, closed_loop_metrics, ndtw, path_length_m
 from agrivln.world._plan import (
@@ -28,8 +32,11 @@ from agrivln.world._preview import save_contact_sheet
 from agrivln.world._scenes import build_layout
 from agrivln.world._session import ClosedLoopSession
 
+register_env()
+
 __all__ = [
     "DEFAULT_CONSTANTS",
+    "ENV_ID",
     "GENERATOR_NAME",
     "GENERATOR_VERSION",
     "ClosedLoopScore",
@@ -42,11 +49,13 @@ __all__ = [
     "SceneRenderer",
     "WorldConstants",
     "WorldEnv",
+    "WorldGymEnv",
     "blocked",
     "build_layout",
     "closed_loop_metrics",
     "closed_loop_problem",
     "episode_names",
+    "expert_action",
     "frame_times_ms",
     "generate_dataset",
     "ndtw",

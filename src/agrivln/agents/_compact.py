@@ -1,0 +1,374 @@
+"""The compact agent: a small policy of agrivln's own, run with onnxruntime (no torch, no server).
+
+A checkpoint is two files side by side: ``<name>.onnx`` (the step function) and
+``<name>.json`` (its metadata: format and version, input size, the vocabulary, how it was
+trained). The step function maps ``(frame, tokens, hidden)`` to ``(logits, hidden_out)``:
+
+- ``frame``: float32 ``[1, 3, H, W]``, RGB in ``[0, 1]``, the camera image resized with area
+  interpolation (:func:`frame_tensor`);
+- ``tokens``: int64 ``[1, L]``, the instruction's word ids, left-padded with 0
+  (:func:`encode_instruction`);
+- ``hidden``: float32 ``[1, D]``, the recurrent state (zeros at the first step);
+- ``logits``: float32 ``[1, 4]`` over :data:`~agrivln.actions.AGENT_ACTIONS`.
+
+The frame and text preprocessing here is the one ``agrivln.train`` trains with, so a policy
+sees at run time exactly what it saw in training.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import threading
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agrivln.actions import AGENT_ACTIONS
+from agrivln.agents._base import Decision, EpisodeStart
+from agrivln.agents._options import AgentOptions
+from agrivln.data import Observation
+from agrivln.models import NO_USAGE, Usage
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CHECKPOINT_VERSION",
+    "CompactAgent",
+    "CompactCheckpointError",
+    "CompactPolicy",
+    "encode_instruction",
+    "frame_tensor",
+    "instruction_words",
+    "shipped_checkpoint",
+]
+
+CHECKPOINT_FORMAT = "agrivln-compact"
+"""The ``format`` of a compact checkpoint's metadata."""
+CHECKPOINT_VERSION = 1
+"""The metadata and graph layout this runtime reads; bumped when either changes."""
+PAD, UNK = "<pad>", "<unk>"
+"""The two reserved words: id 0 pads, id 1 stands for a word outside the vocabulary."""
+_SHIPPED = "compact-v1"
+_WORD = re.compile(r"[a-z]+")
+
+
+class CompactCheckpointError(ValueError):
+    """A compact checkpoint that cannot be used: missing, of another version, malformed."""
+
+
+def instruction_words(text: str) -> list[str]:
+    """The instruction as lower-case words (letters only), the unit of the vocabulary."""
+    return _WORD.findall(text.lower())
+
+
+def encode_instruction(text: str, vocab: Mapping[str, int], max_tokens: int) -> np.ndarray:
+    """Word ids of ``text``, int64 ``[max_tokens]``: the first words, left-padded with 0.
+
+    Left padding puts the last real word at the end, so a recurrent text encoder ends on it.
+    """
+    unk = vocab[UNK]
+    ids = [vocab.get(w, unk) for w in instruction_words(text)][:max_tokens]
+    out = np.zeros(max_tokens, dtype=np.int64)
+    if ids:
+        out[max_tokens - len(ids) :] = ids
+    return out
+
+
+def frame_tensor(image: bytes | np.ndarray, width: int, height: int) -> np.ndarray:
+    """A frame as float32 ``[3, height, width]`` RGB in ``[0, 1]``.
+
+    Args:
+        image: JPEG (or PNG) bytes, or an RGB ``uint8`` array ``[h, w, 3]``.
+        width: the policy's input width.
+        height: the policy's input height.
+
+    Raises:
+        ValueError: bytes that do not decode as an image.
+    """
+    import cv2
+
+    if isinstance(image, bytes | bytearray | memoryview):
+        data = np.frombuffer(bytes(image), dtype=np.uint8)
+        bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+        if bgr is None:
+            raise ValueError("the frame is not a decodable image")
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    else:
+        rgb = np.asarray(image, dtype=np.uint8)
+    if rgb.shape[1] != width or rgb.shape[0] != height:
+        rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / 255.0
+
+
+def shipped_checkpoint() -> Path:
+    """The ONNX file of the checkpoint shipped with agrivln (package data)."""
+    return Path(str(resources.files("agrivln.agents") / "checkpoints" / f"{_SHIPPED}.onnx"))
+
+
+@dataclass(frozen=True)
+class CompactPolicy:
+    """A loaded compact checkpoint: its metadata and an onnxruntime session on one thread.
+
+    Use :meth:`load`; one policy serves every episode (``run`` is thread-safe).
+
+    Attributes:
+        path: the ONNX file.
+        metadata: the JSON metadata, as read.
+        vocab: word -> id.
+        sha256: SHA-256 of the ONNX file.
+    """
+
+    path: Path
+    metadata: Mapping[str, Any]
+    vocab: Mapping[str, int]
+    sha256: str
+    _session: Any
+
+    @property
+    def width(self) -> int:
+        """Input frame width."""
+        return int(self.metadata["input"]["width"])
+
+    @property
+    def height(self) -> int:
+        """Input frame height."""
+        return int(self.metadata["input"]["height"])
+
+    @property
+    def max_tokens(self) -> int:
+        """Instruction length the graph takes."""
+        return int(self.metadata["input"]["max_tokens"])
+
+    @property
+    def hidden_size(self) -> int:
+        """Size of the recurrent state."""
+        return int(self.metadata["hidden_size"])
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> CompactPolicy:
+        """Load ``path`` (an ``.onnx`` file with its ``.json`` beside it); ``None``: the
+        shipped checkpoint. Loaded policies are cached by path and file contents.
+
+        Raises:
+            CompactCheckpointError: a missing file, another format or version, bad metadata.
+        """
+        onnx_path = Path(path) if path is not None else shipped_checkpoint()
+        if onnx_path.suffix == ".json":
+            onnx_path = onnx_path.with_suffix(".onnx")
+        if not onnx_path.is_file():
+            raise CompactCheckpointError(
+                f"compact checkpoint {onnx_path}: no such file (give the .onnx written by "
+                "'agrivln train', e.g. --agent-option checkpoint=RUN/policy.onnx)"
+            )
+        data = onnx_path.read_bytes()
+        digest = hashlib.sha256(data).hexdigest()
+        meta_path = onnx_path.with_suffix(".json")
+        key = (str(onnx_path.resolve()), digest, _mtime_ns(meta_path))
+        with _LOCK:
+            cached = _CACHE.get(key)
+            if cached is not None:
+                return cached
+        metadata = read_metadata(meta_path)
+        vocab = {word: i for i, word in enumerate(metadata["vocab"])}
+        import onnxruntime as ort
+
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1
+        options.inter_op_num_threads = 1
+        options.log_severity_level = 3
+        try:
+            session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types
+            raise CompactCheckpointError(
+                f"compact checkpoint {onnx_path}: onnxruntime cannot load it ({exc})"
+            ) from None
+        names = sorted(i.name for i in session.get_inputs())
+        if names != ["frame", "hidden", "tokens"]:
+            raise CompactCheckpointError(
+                f"compact checkpoint {onnx_path}: graph inputs are {names}, expected frame, "
+                "hidden, tokens (export it with 'agrivln train')"
+            )
+        policy = cls(onnx_path, metadata, vocab, digest, session)
+        with _LOCK:
+            _CACHE[key] = policy
+        return policy
+
+    def initial_state(self) -> np.ndarray:
+        """The recurrent state before the first step."""
+        return np.zeros((1, self.hidden_size), dtype=np.float32)
+
+    def encode(self, instruction: str) -> np.ndarray:
+        """The instruction's token ids, int64 ``[1, max_tokens]``."""
+        return encode_instruction(instruction, self.vocab, self.max_tokens)[None, :]
+
+    def step(
+        self, frame: np.ndarray, tokens: np.ndarray, hidden: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One decision: ``(probabilities [4], new hidden state [1, D])``.
+
+        Args:
+            frame: float32 ``[3, H, W]`` from :func:`frame_tensor`.
+            tokens: int64 ``[1, L]`` from :meth:`encode`.
+            hidden: float32 ``[1, D]``.
+        """
+        logits, new_hidden = self._session.run(
+            ["logits", "hidden_out"],
+            {
+                "frame": frame[None].astype(np.float32, copy=False),
+                "tokens": tokens,
+                "hidden": hidden,
+            },
+        )
+        z = logits[0].astype(np.float64)
+        p = np.exp(z - z.max())
+        return p / p.sum(), new_hidden
+
+
+_LOCK = threading.Lock()
+_CACHE: dict[tuple[str, str, int], CompactPolicy] = {}
+
+
+def _mtime_ns(path: Path) -> int:
+    try:
+        return path.stat().st_mtime_ns
+    except OSError:
+        return -1
+
+
+def read_metadata(path: Path) -> dict[str, Any]:
+    """Read and check a checkpoint's JSON metadata.
+
+    Raises:
+        CompactCheckpointError: naming the file and the field at fault.
+    """
+    try:
+        metadata = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise CompactCheckpointError(
+            f"compact checkpoint metadata {path}: no such file (the .json written beside the "
+            ".onnx by 'agrivln train' must stay next to it)"
+        ) from None
+    except ValueError as exc:
+        raise CompactCheckpointError(
+            f"compact checkpoint metadata {path}: not JSON ({exc})"
+        ) from None
+    if not isinstance(metadata, dict) or metadata.get("format") != CHECKPOINT_FORMAT:
+        raise CompactCheckpointError(
+            f"compact checkpoint metadata {path}: 'format' is not {CHECKPOINT_FORMAT!r}"
+        )
+    version = metadata.get("version")
+    if version != CHECKPOINT_VERSION:
+        raise CompactCheckpointError(
+            f"compact checkpoint metadata {path}: version {version!r}, but this agrivln reads "
+            f"version {CHECKPOINT_VERSION}; train it again with this agrivln ('agrivln train')"
+        )
+    try:
+        vocab = metadata["vocab"]
+        if not (isinstance(vocab, list) and vocab[:2] == [PAD, UNK]):
+            raise CompactCheckpointError(
+                f"compact checkpoint metadata {path}: 'vocab' must be a list starting with "
+                f"{PAD!r}, {UNK!r}"
+            )
+        size = metadata["input"]
+        int(size["width"]), int(size["height"]), int(size["max_tokens"])
+        int(metadata["hidden_size"])
+        actions = metadata["actions"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CompactCheckpointError(
+            f"compact checkpoint metadata {path}: missing or bad field {exc}"
+        ) from None
+    if list(actions) != [a.value for a in AGENT_ACTIONS]:
+        raise CompactCheckpointError(
+            f"compact checkpoint metadata {path}: 'actions' is {actions}, expected "
+            f"{[a.value for a in AGENT_ACTIONS]}"
+        )
+    return metadata
+
+
+class CompactAgent:
+    """The ``compact`` method: the trained policy, one onnxruntime call per step.
+
+    The instruction is encoded at :meth:`start`; each :meth:`act` decodes the frame, runs the
+    step function and answers the most probable action. The step's ``raw_text`` holds the four
+    action probabilities as JSON (``{"[FORWARD]": 0.91, ...}``), so the run record keeps them.
+
+    Args:
+        checkpoint: the ``.onnx`` file; ``None`` uses ``options.checkpoint``, then the shipped one.
+        options: agent options (``checkpoint``).
+    """
+
+    method = "compact"
+
+    def __init__(self, checkpoint: str | Path | None = None, options: AgentOptions | None = None):
+        self.options = options or AgentOptions()
+        path = checkpoint if checkpoint is not None else self.options.checkpoint
+        self.policy = CompactPolicy.load(path)
+        self.instruction: str | None = None
+        self.steps_taken = 0
+        self._tokens: np.ndarray | None = None
+        self._hidden = self.policy.initial_state()
+
+    @property
+    def start_usage(self) -> Usage:
+        """No model is called: ``NO_USAGE``."""
+        return NO_USAGE
+
+    @property
+    def subtask_list(self) -> None:
+        """The compact agent keeps no Subtask List."""
+        return None
+
+    @property
+    def prompt_hashes(self) -> dict[str, str]:
+        """No prompt templates: empty."""
+        return {}
+
+    async def start(self, episode_start: EpisodeStart) -> None:
+        """Encode the instruction and clear the recurrent state."""
+        self.instruction = episode_start.instruction
+        self._tokens = self.policy.encode(episode_start.instruction)
+        self._hidden = self.policy.initial_state()
+        self.steps_taken = 0
+
+    async def act(self, observation: Observation) -> Decision:
+        """The most probable action for this frame; an undecodable frame gives no action."""
+        if self._tokens is None:
+            raise RuntimeError("CompactAgent.act called before start(episode_start)")
+        self.steps_taken += 1
+        try:
+            frame = frame_tensor(observation.image_jpeg, self.policy.width, self.policy.height)
+        except ValueError as exc:
+            return Decision(action=None, notes=(f"frame at {observation.time_ms} ms: {exc}",))
+        probs, self._hidden = self.policy.step(frame, self._tokens, self._hidden)
+        best = int(np.argmax(probs))
+        table = {a.value: round(float(p), 4) for a, p in zip(AGENT_ACTIONS, probs, strict=True)}
+        return Decision(
+            action=AGENT_ACTIONS[best],
+            thought=f"p={table[AGENT_ACTIONS[best].value]:.3f}",
+            raw_text=json.dumps(table),
+            usage=NO_USAGE,
+            extra={"probabilities": table},
+        )
+
+    def episode_record(self) -> dict[str, Any]:
+        """The method, its checkpoint (path, SHA-256, version, how it was trained), the steps."""
+        meta = self.policy.metadata
+        return {
+            "method": self.method,
+            "models": {"llm": None, "vlm": None},
+            "options": self.options.to_record(),
+            "subtask_list": None,
+            "checkpoint": {
+                "path": str(self.policy.path),
+                "sha256": self.policy.sha256,
+                "version": meta.get("version"),
+                "name": meta.get("name"),
+                "trained": meta.get("trained"),
+            },
+            "steps": self.steps_taken,
+        }

@@ -1,0 +1,92 @@
+"""Closed-loop rounds (DAgger): the policy drives the robot in the world, the world's expert
+says what it should have done in every state it reached, and those steps join the training set.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from agrivln.actions import AGENT_ACTIONS
+from agrivln.agents import frame_tensor
+from agrivln.train._data import ACTION_INDEX, EpisodeExample
+from agrivln.train._model import CompactNet
+from agrivln.world import WorldEnv, closed_loop_problem, expert_action
+
+
+def _frame_size(example: EpisodeExample) -> tuple[int, int]:
+    from PIL import Image
+
+    assert example.episode.frames is not None
+    with Image.open(io.BytesIO(example.episode.frames.jpeg(0))) as image:
+        return image.size
+
+
+def rollout(
+    net: CompactNet, example: EpisodeExample, tokens: np.ndarray, width: int, height: int
+) -> EpisodeExample:
+    """Drive ``example``'s episode with the policy (most probable action at every step) in the
+    world, rendered at the dataset's frame size; label every state with the expert's action."""
+    env = WorldEnv(size=_frame_size(example))
+    try:
+        observation = env.reset(example.episode)
+        hidden = torch.zeros(1, net.hidden_size)
+        token_tensor = torch.from_numpy(tokens)[None]
+        frames, targets = [], []
+        while True:
+            pixels = frame_tensor(observation.image_jpeg, width, height)
+            frames.append(np.round(pixels * 255).astype(np.uint8))
+            task = env.task
+            assert task is not None
+            targets.append(
+                ACTION_INDEX[
+                    expert_action(env.pose, task.expert_path, task.goal, env.layout, env.constants)
+                ]
+            )
+            with torch.no_grad():
+                logits, hidden = net.step(torch.from_numpy(pixels)[None], token_tensor, hidden)
+            result = env.step(AGENT_ACTIONS[int(logits[0].argmax())])
+            observation = result.observation
+            if result.done:
+                break
+    finally:
+        env.close()
+    return EpisodeExample(
+        example.episode, np.stack(frames), np.array(targets, np.int64), example.instruction
+    )
+
+
+def collect_round(
+    net: CompactNet,
+    examples: Sequence[EpisodeExample],
+    tokens: np.ndarray,
+    indices: Sequence[int],
+    width: int,
+    height: int,
+    cache: Path,
+) -> list[EpisodeExample]:
+    """The rollouts of one round (read back from ``cache`` when a resumed run made them)."""
+    if cache.is_file():
+        data = np.load(cache)
+        out = []
+        for k, i in enumerate(data["indices"]):
+            frames, actions = data[f"frames_{k}"], data[f"actions_{k}"]
+            ex = examples[int(i)]
+            out.append(EpisodeExample(ex.episode, frames, actions, ex.instruction))
+        return out
+    net.eval()
+    usable = [i for i in indices if closed_loop_problem(examples[i].episode) is None]
+    out = [rollout(net, examples[i], tokens[i], width, height) for i in usable]
+    arrays: dict[str, np.ndarray] = {"indices": np.array(usable, np.int64)}
+    for k, ex in enumerate(out):
+        arrays[f"frames_{k}"] = ex.frames
+        arrays[f"actions_{k}"] = ex.actions
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cache.with_name(f".{cache.name}.tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(cache)
+    return out

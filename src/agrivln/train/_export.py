@@ -1,0 +1,72 @@
+"""Export a trained :class:`CompactNet` to the runtime's checkpoint: ``.onnx`` + ``.json``."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from agrivln.actions import AGENT_ACTIONS
+from agrivln.agents import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
+from agrivln.train._model import CompactNet, StepGraph
+
+_OPSET = 17
+
+
+def export_policy(
+    net: CompactNet,
+    path: Path,
+    *,
+    vocab: Sequence[str],
+    width: int,
+    height: int,
+    max_tokens: int,
+    trained: Mapping[str, Any],
+    name: str = "compact",
+) -> Path:
+    """Write ``path`` (``.onnx``, the step function) and the metadata beside it (``.json``).
+
+    Returns:
+        The ``.onnx`` path.
+    """
+    path = Path(path).with_suffix(".onnx")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    net = net.eval()
+    inputs = (
+        torch.zeros(1, 3, height, width),
+        torch.zeros(1, max_tokens, dtype=torch.int64),
+        torch.zeros(1, net.hidden_size),
+    )
+    tmp = path.with_name(f".{path.name}.tmp")
+    with warnings.catch_warnings():
+        # The TorchScript exporter is deprecated in favour of the torch.export one, which
+        # needs onnxscript; this graph (convolutions, two GRUs) exports exactly with either.
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            StepGraph(net),
+            inputs,
+            str(tmp),
+            input_names=["frame", "tokens", "hidden"],
+            output_names=["logits", "hidden_out"],
+            opset_version=_OPSET,
+            dynamo=False,
+        )
+    tmp.replace(path)
+    metadata = {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "name": name,
+        "input": {"width": width, "height": height, "max_tokens": max_tokens},
+        "hidden_size": net.hidden_size,
+        "actions": [a.value for a in AGENT_ACTIONS],
+        "onnx_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+        "trained": dict(trained),
+        "vocab": list(vocab),
+    }
+    path.with_suffix(".json").write_text(json.dumps(metadata, indent=1) + "\n", encoding="utf-8")
+    return path

@@ -1,0 +1,507 @@
+"""Behaviour cloning of the compact policy: epochs, replay validation, checkpoints, the curve."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+import torch
+
+from agrivln.actions import AGENT_ACTIONS
+from agrivln.agents import CHECKPOINT_VERSION
+from agrivln.protocol import ReplaySession, aggregate
+from agrivln.train._dagger import collect_round
+from agrivln.train._data import (
+    MIRRORED,
+    EpisodeExample,
+    build_vocab,
+    encode_all,
+    load_examples,
+    mirror_tokens,
+)
+from agrivln.train._export import export_policy
+from agrivln.train._model import CompactNet, parameter_bytes
+from agrivln.train._options import TrainError, TrainOptions
+
+CHECKPOINT_NAME = "checkpoint.pt"
+"""The resumable checkpoint in the run folder, rewritten after every epoch."""
+POLICY_NAME = "policy.onnx"
+"""The exported policy of the best epoch (``policy.json`` beside it)."""
+_TRAIN_FORMAT = "agrivln-compact-train"
+# Options that may change between a run and its resumption.
+_RESUMABLE = {"epochs", "progress", "out"}
+
+
+@dataclass(frozen=True)
+class EpochRecord:
+    """What one epoch measured.
+
+    Attributes:
+        epoch: 1-based.
+        loss: mean cross-entropy per step on the training episodes.
+        accuracy: fraction of training steps whose most probable action is the target.
+        val_sr: replay SR on ``--val`` (``None`` without it).
+        val_ne_m: replay NE on ``--val``.
+        val_accuracy: fraction of ``--val`` steps matching the (shaped) target.
+        seconds: wall time of the epoch.
+    """
+
+    epoch: int
+    loss: float
+    accuracy: float
+    val_sr: float | None
+    val_ne_m: float | None
+    val_accuracy: float | None
+    seconds: float
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What :func:`train_policy` wrote.
+
+    Attributes:
+        out: the run folder.
+        policy: the exported ``.onnx`` (best epoch; ``.json`` beside it).
+        history: every epoch so far.
+        best_epoch: the exported epoch (best val SR, then val accuracy; the last without val).
+        curve: the training-curve figure (PNG).
+        resumed_from: the epoch the run went on from (0: started now).
+        train_episodes: episodes learnt from.
+        parameter_bytes: size of the weights (float32).
+    """
+
+    out: Path
+    policy: Path
+    history: tuple[EpochRecord, ...]
+    best_epoch: int
+    curve: Path
+    resumed_from: int
+    train_episodes: int
+    parameter_bytes: int
+
+
+def _seed_all(seed: int, threads: int) -> None:
+    torch.manual_seed(seed)
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(True)
+
+
+def _batch(
+    examples: Sequence[EpisodeExample],
+    tokens: np.ndarray,
+    indices: Sequence[int],
+    mirror: Sequence[bool],
+    token_mirror: np.ndarray,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Padded frames ``[B, T, 3, H, W]``, tokens, targets ``[B, T]`` and a mask ``[B, T]``."""
+    longest = max(len(examples[i].actions) for i in indices)
+    _, c, h, w = examples[indices[0]].frames.shape
+    frames = np.zeros((len(indices), longest, c, h, w), dtype=np.float32)
+    targets = np.zeros((len(indices), longest), dtype=np.int64)
+    mask = np.zeros((len(indices), longest), dtype=bool)
+    batch_tokens = tokens[list(indices)].copy()
+    for row, (i, flip) in enumerate(zip(indices, mirror, strict=True)):
+        ex = examples[i]
+        n = len(ex.actions)
+        pixels = ex.frames[:, :, :, ::-1] if flip else ex.frames
+        frames[row, :n] = pixels.astype(np.float32) / 255.0
+        targets[row, :n] = [MIRRORED[a] for a in ex.actions] if flip else ex.actions
+        mask[row, :n] = True
+        if flip:
+            batch_tokens[row] = token_mirror[batch_tokens[row]]
+    return (
+        torch.from_numpy(frames),
+        torch.from_numpy(batch_tokens),
+        torch.from_numpy(targets),
+        torch.from_numpy(mask),
+    )
+
+
+def policy_actions(net: CompactNet, example: EpisodeExample, tokens: np.ndarray) -> np.ndarray:
+    """The policy's answer at every decision time of a replayed episode (frames do not depend
+    on the answers in replay, so one pass over the whole episode gives them all)."""
+    with torch.no_grad():
+        frames = torch.from_numpy(example.frames.astype(np.float32) / 255.0)[None]
+        logits = net(frames, torch.from_numpy(tokens)[None])
+    return logits[0].argmax(-1).numpy()
+
+
+def replay_score(
+    net: CompactNet, examples: Sequence[EpisodeExample], tokens: np.ndarray
+) -> tuple[float | None, float | None, float]:
+    """``(SR, NE, step accuracy)`` of the policy on ``examples`` in replay, scored by
+    :class:`agrivln.protocol.ReplaySession` (spec §2-§6, ``a2a`` preset)."""
+    scores = []
+    right = total = 0
+    for example, row in zip(examples, tokens, strict=True):
+        actions = policy_actions(net, example, row)
+        right += int((actions == example.actions).sum())
+        total += len(actions)
+        session = ReplaySession(example.episode)
+        index = 0
+        while not session.finished:
+            session.submit(AGENT_ACTIONS[int(actions[index])])
+            index += 1
+        scores.append(session.score().to_record())
+    summary = aggregate(scores)
+    return summary.sr, summary.ne_m, right / max(total, 1)
+
+
+def _write_atomic(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _comparable(options: TrainOptions) -> dict[str, Any]:
+    return {k: v for k, v in options.to_record().items() if k not in _RESUMABLE}
+
+
+def _load_checkpoint(path: Path, options: TrainOptions) -> dict[str, Any]:
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:
+        raise TrainError(
+            f"{path}: cannot be read as a training checkpoint ({exc}); remove it or use another --out"
+        ) from None
+    if not isinstance(state, dict) or state.get("format") != _TRAIN_FORMAT:
+        raise TrainError(f"{path}: not a checkpoint of 'agrivln train'; use another --out")
+    if state.get("version") != CHECKPOINT_VERSION:
+        raise TrainError(
+            f"{path}: written by checkpoint version {state.get('version')!r}, this agrivln "
+            f"writes version {CHECKPOINT_VERSION}; train into another --out"
+        )
+    old, new = state["options"], _comparable(options)
+    changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+    if changed:
+        detail = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in changed)
+        raise TrainError(
+            f"{path.parent}: holds a training run with other settings ({detail}); resume it "
+            "with the same flags (only --epochs may grow) or train into another --out"
+        )
+    return state
+
+
+def _progress(enabled: bool):
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[status]}"),
+        console=Console(stderr=True, markup=False),
+        disable=not enabled,
+    )
+
+
+def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainResult:
+    """Train (or resume) a compact policy by behaviour cloning; export the best epoch.
+
+    Each epoch visits the training episodes in an order drawn from ``(seed, epoch)``, mirrors
+    half of them when ``flip`` is set, and minimises the cross-entropy between the policy's
+    answers and the expert's actions at every decision time. After each epoch the policy is
+    scored on ``val`` in replay and the run folder's ``checkpoint.pt`` is rewritten; a second
+    call with the same options goes on after the last finished epoch and gives the same
+    weights as an uninterrupted run.
+
+    Raises:
+        TrainError: bad options, a dataset with no usable episode, a run folder holding another
+            run or a checkpoint of another version.
+    """
+    log = log or sys.stderr
+    options.check()
+    out = Path(options.out)
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint_path = out / CHECKPOINT_NAME
+    state = _load_checkpoint(checkpoint_path, options) if checkpoint_path.exists() else None
+    _seed_all(options.seed, options.threads)
+
+    t0 = time.perf_counter()
+    examples = load_examples(
+        options.datasets, options.width, options.height, options.stop_lead_steps
+    )
+    val = (
+        load_examples(
+            [options.val], options.width, options.height, options.stop_lead_steps, "--val"
+        )
+        if options.val is not None
+        else []
+    )
+    print(
+        f"train: {len(examples)} episode(s), {sum(len(e.actions) for e in examples)} steps"
+        + (f"; val: {len(val)} episode(s)" if val else "")
+        + f" (loaded in {time.perf_counter() - t0:.1f} s)",
+        file=log,
+    )
+    vocab = (
+        state["vocab"]
+        if state
+        else build_vocab([e.instruction for e in examples], options.min_word_count)
+    )
+    tokens = encode_all(examples, vocab, options.max_tokens)
+    val_tokens = (
+        encode_all(val, vocab, options.max_tokens)
+        if val
+        else np.zeros((0, options.max_tokens), np.int64)
+    )
+    token_mirror = mirror_tokens(vocab)
+
+    net = CompactNet(len(vocab), options.width, options.height, options.hidden_size)
+    optimizer = torch.optim.Adam(net.parameters(), lr=options.lr)
+    history: list[EpochRecord] = []
+    best: dict[str, Any] | None = None
+    start_epoch = 0
+    if state is not None:
+        net.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        history = [EpochRecord(**r) for r in state["history"]]
+        best = state["best"]
+        start_epoch = int(state["epoch"])
+        print(f"train: resuming {out} after epoch {start_epoch}", file=log)
+
+    bc_examples, bc_tokens = examples, tokens
+
+    def data_for(epoch: int) -> tuple[list[EpisodeExample], np.ndarray]:
+        """The training set of ``epoch``: the episodes, plus every closed-loop round so far."""
+        rounds = (
+            0
+            if epoch <= options.epochs
+            else (epoch - options.epochs - 1) // options.dagger_epochs + 1
+        )
+        extra, extra_tokens = [], []
+        for r in range(1, rounds + 1):
+            rng = np.random.default_rng([options.seed, 1000 + r])
+            k = min(options.dagger_episodes, len(bc_examples))
+            picked = sorted(int(i) for i in rng.choice(len(bc_examples), size=k, replace=False))
+            first = options.epochs + (r - 1) * options.dagger_epochs + 1
+            if epoch == first and not (out / "dagger" / f"round-{r}.npz").is_file():
+                print(
+                    f"train: closed-loop round {r}: driving {k} episode(s) in the world", file=log
+                )
+            got = collect_round(
+                net,
+                bc_examples,
+                bc_tokens,
+                picked,
+                options.width,
+                options.height,
+                out / "dagger" / f"round-{r}.npz",
+            )
+            extra += got
+            index = {id(bc_examples[i].episode): i for i in picked}
+            extra_tokens += [bc_tokens[index[id(g.episode)]] for g in got]
+        if not extra:
+            return list(bc_examples), bc_tokens
+        return [*bc_examples, *extra], np.concatenate([bc_tokens, np.stack(extra_tokens)])
+
+    counts = np.bincount(
+        np.concatenate([e.actions for e in examples]), minlength=len(AGENT_ACTIONS)
+    )
+    with _progress(options.progress) as bar:
+        for epoch in range(start_epoch + 1, options.total_epochs + 1):
+            began = time.perf_counter()
+            examples, tokens = data_for(epoch)
+            rng = np.random.default_rng([options.seed, epoch])
+            order = rng.permutation(len(examples))
+            mirror = (
+                rng.random(len(examples)) < 0.5 if options.flip else np.zeros(len(examples), bool)
+            )
+            batches = [
+                order[i : i + options.batch_episodes]
+                for i in range(0, len(order), options.batch_episodes)
+            ]
+            task = bar.add_task(
+                f"epoch {epoch}/{options.total_epochs}", total=len(batches), status=""
+            )
+            net.train()
+            loss_sum = right = steps = 0.0
+            for indices in batches:
+                frames, batch_tokens, targets, mask = _batch(
+                    examples,
+                    tokens,
+                    list(indices),
+                    [bool(mirror[i]) for i in indices],
+                    token_mirror,
+                )
+                logits = net(frames, batch_tokens)
+                losses = torch.nn.functional.cross_entropy(
+                    logits.flatten(0, 1), targets.flatten(), reduction="none"
+                )
+                m = mask.flatten()
+                loss = losses[m].mean()
+                optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+                optimizer.step()
+                n = int(m.sum())
+                loss_sum += float(loss.detach()) * n
+                steps += n
+                right += int((logits.flatten(0, 1).argmax(-1) == targets.flatten())[m].sum())
+                bar.update(task, advance=1, status=f"loss {loss_sum / steps:.3f}")
+            net.eval()
+            val_sr = val_ne = val_acc = None
+            if val:
+                val_sr, val_ne, val_acc = replay_score(net, val, val_tokens)
+            record = EpochRecord(
+                epoch,
+                loss_sum / steps,
+                right / steps,
+                val_sr,
+                val_ne,
+                val_acc,
+                round(time.perf_counter() - began, 2),
+            )
+            history.append(record)
+            key = [val_sr if val_sr is not None else 0.0, val_acc or 0.0, epoch if not val else 0]
+            if options.dagger_rounds:
+                key = [epoch]  # the closed-loop rounds are the point: keep the last epoch
+            if best is None or key > best["key"]:
+                best = {
+                    "epoch": epoch,
+                    "key": key,
+                    "model": {k: v.clone() for k, v in net.state_dict().items()},
+                }
+            bar.update(task, status=_describe(record))
+            payload = {
+                "format": _TRAIN_FORMAT,
+                "version": CHECKPOINT_VERSION,
+                "options": _comparable(options),
+                "vocab": vocab,
+                "model": net.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "epoch": epoch,
+                "history": [asdict(r) for r in history],
+                "best": best,
+            }
+            _write_atomic(checkpoint_path, lambda p, payload=payload: torch.save(payload, p))
+            print(f"epoch {epoch}: {_describe(record)}", file=log)
+
+    if best is None:
+        raise TrainError(f"{out}: no epoch has been trained (--epochs {options.epochs})")
+    final = CompactNet(len(vocab), options.width, options.height, options.hidden_size)
+    final.load_state_dict(best["model"])
+    history_path = out / "history.json"
+    history_path.write_text(
+        json.dumps([asdict(r) for r in history], indent=1) + "\n", encoding="utf-8"
+    )
+    curve = write_curve(history, out / "curve.png")
+    trained = _trained_record(options, bc_examples, val, history, best["epoch"], counts)
+    policy = export_policy(
+        final,
+        out / POLICY_NAME,
+        vocab=vocab,
+        width=options.width,
+        height=options.height,
+        max_tokens=options.max_tokens,
+        trained=trained,
+    )
+    return TrainResult(
+        out, policy, tuple(history), best["epoch"], curve, start_epoch, len(bc_examples),
+        parameter_bytes(final),
+    )  # fmt: skip
+
+
+def _describe(record: EpochRecord) -> str:
+    text = f"loss {record.loss:.3f} acc {record.accuracy:.3f}"
+    if record.val_sr is not None:
+        text += f" | val SR {record.val_sr:.3f} NE {record.val_ne_m:.2f} m acc {record.val_accuracy:.3f}"
+    return text
+
+
+def _dataset_seeds(examples: Sequence[EpisodeExample]) -> list[int]:
+    return sorted({int(s) for e in examples if isinstance(s := e.episode.extra.get("seed"), int)})
+
+
+def _trained_record(
+    options: TrainOptions,
+    examples: Sequence[EpisodeExample],
+    val: Sequence[EpisodeExample],
+    history: Sequence[EpochRecord],
+    best_epoch: int,
+    counts: np.ndarray,
+) -> dict[str, Any]:
+    import agrivln
+
+    best = history[best_epoch - 1] if 0 < best_epoch <= len(history) else None
+    return {
+        "agrivln": agrivln.__version__,
+        "torch": torch.__version__,
+        "datasets": [str(p) for p in options.datasets],
+        "val": None if options.val is None else str(options.val),
+        "dataset_seeds": _dataset_seeds(examples),
+        "val_seeds": _dataset_seeds(val),
+        "episodes": len(examples),
+        "episode_ids": [e.episode.id for e in examples],
+        "target_counts": {a.value: int(c) for a, c in zip(AGENT_ACTIONS, counts, strict=True)},
+        "epochs": len(history),
+        "best_epoch": best_epoch,
+        "val_sr": best.val_sr if best else None,
+        "val_ne_m": best.val_ne_m if best else None,
+        "options": _comparable(options),
+    }
+
+
+def write_curve(history: Sequence[EpochRecord], path: Path) -> Path:
+    """The training curve: loss and accuracy per epoch, and val SR and NE when measured."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [r.epoch for r in history]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.4))
+    left.plot(epochs, [r.loss for r in history], marker="o", label="train loss")
+    left.set_xlabel("epoch")
+    left.set_ylabel("cross-entropy")
+    twin = left.twinx()
+    twin.plot(
+        epochs, [r.accuracy for r in history], color="tab:green", marker=".", label="train acc"
+    )
+    if any(r.val_accuracy is not None for r in history):
+        twin.plot(
+            epochs,
+            [r.val_accuracy for r in history],
+            color="tab:olive",
+            marker=".",
+            label="val acc",
+        )
+    twin.set_ylabel("step accuracy")
+    twin.set_ylim(0, 1)
+    left.set_title("behaviour cloning")
+    if any(r.val_sr is not None for r in history):
+        right.plot(
+            epochs, [r.val_sr for r in history], marker="o", color="tab:blue", label="val SR"
+        )
+        right.set_ylim(0, 1)
+        right.set_ylabel("replay SR")
+        ne = right.twinx()
+        ne.plot(
+            epochs, [r.val_ne_m for r in history], marker="s", color="tab:red", label="val NE (m)"
+        )
+        ne.set_ylabel("replay NE (m)")
+        right.set_title("validation (A2A replay protocol)")
+    else:
+        right.text(0.5, 0.5, "no --val dataset", ha="center", va="center")
+        right.set_axis_off()
+    right.set_xlabel("epoch")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -13,7 +13,7 @@ from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.agents import encode_instruction, frame_tensor, instruction_words
 from agrivln.agents._compact import PAD, UNK
 from agrivln.data import Episode, LabelInterval, load_dataset
-from agrivln.protocol import ProtocolConfig, decision_times_ms
+from agrivln.protocol import ProtocolConfig
 from agrivln.train._options import TrainError
 
 ACTION_INDEX = {a: i for i, a in enumerate(AGENT_ACTIONS)}
@@ -88,7 +88,7 @@ def load_examples(
         problems: list[str] = [f"{p}" for p in dataset.errors][:3]
         for episode in dataset.episodes:
             try:
-                times = decision_times_ms(episode.t_stop_ms, config)
+                times = config.decision_times_ms(episode.t_stop_ms)
                 frames = np.stack(
                     [_pixels(episode.frames.jpeg(t), width, height) for t in times]  # type: ignore[union-attr]
                 )

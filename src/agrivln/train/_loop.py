@@ -36,7 +36,7 @@ POLICY_NAME = "policy.onnx"
 """The exported policy of the best epoch (``policy.json`` beside it)."""
 _TRAIN_FORMAT = "agrivln-compact-train"
 # Options that may change between a run and its resumption.
-_RESUMABLE = {"epochs", "progress", "out"}
+_RESUMABLE = {"epochs", "progress", "out", "dagger_rounds"}
 
 
 @dataclass(frozen=True)
@@ -177,6 +177,12 @@ def _load_checkpoint(path: Path, options: TrainOptions) -> dict[str, Any]:
         raise TrainError(
             f"{path}: written by checkpoint version {state.get('version')!r}, this agrivln "
             f"writes version {CHECKPOINT_VERSION}; train into another --out"
+        )
+    done, old_epochs = int(state["epoch"]), int(state.get("bc_epochs", options.epochs))
+    if done > old_epochs and options.epochs != old_epochs:
+        raise TrainError(
+            f"{path.parent}: its closed-loop rounds began after {old_epochs} epochs of behaviour "
+            f"cloning; resume it with --epochs {old_epochs} (only --dagger-rounds may grow)"
         )
     old, new = state["options"], _comparable(options)
     changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
@@ -386,6 +392,7 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
                 "model": net.state_dict(),
                 "optimizer": optimizer.state_dict(),
                 "epoch": epoch,
+                "bc_epochs": options.epochs,
                 "history": [asdict(r) for r in history],
                 "best": best,
             }

@@ -51,7 +51,8 @@ class TrainOptions:
     dagger_rounds: int = 0
     """Closed-loop rounds after the ``epochs`` of behaviour cloning (``--dagger-rounds``): the
     policy drives the robot in the world and the world's expert labels the states it reached.
-    With rounds, the exported policy is the last epoch's."""
+    With rounds, the exported policy is the last epoch's. A finished run resumes with more
+    rounds (the same ``--epochs``)."""
     dagger_episodes: int = 120
     """Training episodes driven in each round (``--dagger-episodes``)."""
     dagger_epochs: int = 3

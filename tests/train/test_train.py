@@ -175,6 +175,7 @@ def test_targets_replace_wait_and_lead_the_stop():
     assert target_actions(labels, times, 2)[3:] == [Action.STOP] * 4
 
 
+@pytest.mark.slow
 def test_closed_loop_round_adds_expert_labelled_rollouts(tiny_dataset, tmp_path):
     """With one DAgger round the policy drives each chosen episode in the world, every state it
     reached is labelled by the world's expert and saved, and training goes on over both."""

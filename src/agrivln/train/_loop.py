@@ -184,13 +184,14 @@ def _load_checkpoint(path: Path, options: TrainOptions) -> dict[str, Any]:
             f"{path.parent}: its closed-loop rounds began after {old_epochs} epochs of behaviour "
             f"cloning; resume it with --epochs {old_epochs} (only --dagger-rounds may grow)"
         )
-    old, new = state["options"], _comparable(options)
+    old = {k: v for k, v in state["options"].items() if k not in _RESUMABLE}
+    new = _comparable(options)
     changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
     if changed:
         detail = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in changed)
         raise TrainError(
             f"{path.parent}: holds a training run with other settings ({detail}); resume it "
-            "with the same flags (only --epochs may grow) or train into another --out"
+            "with the same flags (only --epochs and --dagger-rounds may grow) or train into another --out"
         )
     return state
 

@@ -85,6 +85,7 @@ nav:
       - The replay protocol: protocol.md
       - Model backends: models.md
       - Agents: agents.md
+      - "Language modules: T-araVLN, IMAC, A2A-MI": agents-language.md
       - Evaluation: evaluation.md
       - The synthetic world: world.md
       - Viewer and figures: viewer.md

@@ -62,7 +62,13 @@ from agrivln.agents._read_subtasks import (
     read_subtask_list,
     wording_warnings,
 )
-from agrivln.agents._registry import METHODS, MethodInfo, make_agent, method_info
+from agrivln.agents._registry import (
+    METHODS,
+    MethodInfo,
+    make_agent,
+    method_info,
+    uses_translator,
+)
 from agrivln.agents._scripted import ScriptedCall, ScriptedModel
 from agrivln.agents._subtasks import (
     STATES,
@@ -147,5 +153,6 @@ __all__ = [
     "shipped_checkpoint",
     "split_instruction",
     "subtasks_from_pieces",
+    "uses_translator",
     "wording_warnings",
 ]

@@ -20,7 +20,7 @@ from agrivln.agents._options import AgentOptions
 from agrivln.agents._prompts import PromptSet
 from agrivln.models import ChatModel
 
-__all__ = ["METHODS", "MethodInfo", "make_agent", "method_info"]
+__all__ = ["METHODS", "MethodInfo", "make_agent", "method_info", "uses_translator"]
 
 
 @dataclass(frozen=True)
@@ -115,6 +115,14 @@ def method_info(method: str) -> MethodInfo:
         return _INFO[method]
     except KeyError:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}") from None
+
+
+def uses_translator(method: str, options: AgentOptions | Mapping[str, Any] | None) -> bool:
+    """Whether ``method`` with ``options`` calls a translator model (``tara``, or
+    ``translate=true`` on ``agrivln`` / ``imac``)."""
+    if method == "tara":
+        return True
+    return method in LANGUAGE_MODULE_METHODS and AgentOptions.from_value(options).translate
 
 
 def make_agent(

@@ -36,6 +36,7 @@ from agrivln.data._frames import (
     parse_size,
 )
 from agrivln.data._mistakes import (
+    INSTRUCTION_KEYS,
     MISTAKE_KEYS,
     MISTAKE_KINDS,
     InsertedMistake,
@@ -49,6 +50,7 @@ from agrivln.data._problems import DatasetError, DatasetProblem
 from agrivln.data._stats import DatasetStats, dataset_stats
 
 __all__ = [
+    "INSTRUCTION_KEYS",
     "MISTAKE_KEYS",
     "MISTAKE_KINDS",
     "SCENES",

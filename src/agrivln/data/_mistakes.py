@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 __all__ = [
+    "INSTRUCTION_KEYS",
     "MISTAKE_KEYS",
     "MISTAKE_KINDS",
     "InsertedMistake",
@@ -52,6 +53,9 @@ MISTAKE_KEYS: dict[str, str] = {"adjective": "MIa", "noun": "MIn", "verb": "MIv"
 """The ``info.json`` key of each kind of mistake (A2A-MI's names)."""
 MISTAKE_KINDS: tuple[str, ...] = tuple(MISTAKE_KEYS)
 """The kinds of mistake, in A2A-MI's order."""
+INSTRUCTION_KEYS: tuple[str, ...] = ("instruction", *MISTAKE_KEYS.values())
+"""The info.json keys an agent's instruction may come from (``eval --instruction``): the
+original first, then the A2A-MI variants."""
 MAX_PLACE_WORDS = 4
 """A mistake changes at most this many words on either side of its one place."""
 

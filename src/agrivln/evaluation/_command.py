@@ -14,7 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, TextIO
 
-from agrivln.agents import Agent, require_agent
+from agrivln.agents import Agent, PromptSet, require_agent
 from agrivln.data import Dataset, Episode
 from agrivln.evaluation._options import EvalOptions, EvalSetupError, ModelFlags
 from agrivln.evaluation._runner import AgentFactory, RunSummary, SessionFactory, evaluate
@@ -68,7 +68,11 @@ def _select(dataset: Dataset, options: EvalOptions) -> list[Episode]:
 
 
 def _models(
-    flags: ModelFlags, needs_llm: bool, needs_vlm: bool, max_in_flight: int
+    flags: ModelFlags,
+    needs_llm: bool,
+    needs_vlm: bool,
+    max_in_flight: int,
+    translator: str | None = None,
 ) -> dict[str, Any]:
     from agrivln.models import ModelSettings, load_model
 
@@ -83,7 +87,10 @@ def _models(
     settings = ModelSettings(**kwargs)
     built: dict[str, Any] = {}
     cache: dict[str, Any] = {}
-    for role, spec, needed in (("llm", flags.llm, needs_llm), ("vlm", flags.vlm, needs_vlm)):
+    roles = [("llm", flags.llm, needs_llm), ("vlm", flags.vlm, needs_vlm)]
+    if translator is not None:
+        roles.append(("translator", translator, True))
+    for role, spec, needed in roles:
         if spec is None or not needed:
             built[role] = None
             continue
@@ -131,7 +138,11 @@ def load_method_models(method: str, flags: ModelFlags, *, max_in_flight: int = 1
     return _models(flags, needs_llm, needs_vlm, max_in_flight)
 
 
-def agent_factory_for(options: EvalOptions, models: Mapping[str, ChatModel | None]) -> AgentFactory:
+def agent_factory_for(
+    options: EvalOptions,
+    models: Mapping[str, ChatModel | None],
+    prompts: PromptSet | None = None,
+) -> AgentFactory:
     """``factory(episode) -> Agent``: a fresh agent per episode, seeded from the run seed."""
     from agrivln.agents import make_agent
 
@@ -142,9 +153,63 @@ def agent_factory_for(options: EvalOptions, models: Mapping[str, ChatModel | Non
             vlm=models.get("vlm"),
             seed=episode_seed(options.seed, episode.id),
             options=dict(options.agent_options) or None,
+            translator=models.get("translator"),
+            prompts=prompts,
         )
 
     return factory
+
+
+def _with_instruction(episodes: list[Episode], options: EvalOptions) -> list[Episode]:
+    """The episodes with the ``--instruction`` variant as their instruction.
+
+    Raises:
+        EvalSetupError: a selected episode whose info.json lacks the variant.
+    """
+    key = options.instruction
+    if key == "instruction":
+        return episodes
+    lacking = [e.id for e in episodes if not str(e.extra.get(key) or "").strip()]
+    if lacking:
+        more = f" and {len(lacking) - 10} more" if len(lacking) > 10 else ""
+        raise EvalSetupError(
+            f"--instruction {key}: {len(lacking)} of {len(episodes)} selected episode(s) of "
+            f"{options.dataset} have no {key!r} in info.json ({', '.join(lacking[:10])}{more}); "
+            f"make the variants with `agrivln data mistakes {options.dataset} --out DIR`, or "
+            "select other episodes"
+        )
+    return [replace(e, instruction=str(e.extra[key])) for e in episodes]
+
+
+def _variant_digest(dataset: Dataset, key: str) -> str:
+    """SHA-256 of every episode's ``key`` text: a regenerated A2A-MI never resumes silently."""
+    texts = sorted((e.id, str(e.extra.get(key))) for e in dataset.episodes)
+    return hashlib.sha256(repr(texts).encode("utf-8")).hexdigest()
+
+
+def _load_prompts(options: EvalOptions) -> PromptSet | None:
+    from agrivln.agents import PromptError, load_prompt_folder
+
+    if options.prompts is None:
+        return None
+    try:
+        return load_prompt_folder(options.prompts)
+    except PromptError as exc:
+        raise EvalSetupError(f"--prompts: {exc}") from None
+
+
+def _translator_spec(options: EvalOptions) -> str | None:
+    """The translator's spec when the run translates, else ``None``; refuses a
+    ``--translator-llm`` that nothing would use."""
+    from agrivln.agents import uses_translator
+
+    used = uses_translator(options.method, options.agent_options)
+    if options.translator_llm is not None and not used:
+        raise EvalSetupError(
+            "--translator-llm is used by --method tara or --agent-option translate=true, "
+            f"not by {options.method!r} as set: drop it or switch translation on"
+        )
+    return (options.translator_llm or options.llm) if used else None
 
 
 def _session_factory(options: EvalOptions, protocol: ProtocolConfig) -> SessionFactory:
@@ -228,12 +293,16 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
             print(f"  ... and {len(errors) - 20} more", file=log)
     if not dataset.episodes:
         raise EvalSetupError(f"no usable episode in {options.dataset}")
-    episodes = _select(dataset, options)
+    episodes = _with_instruction(_select(dataset, options), options)
+    prompts = _load_prompts(options)
+    translator = _translator_spec(options)
     session_factory = _session_factory(options, protocol)
     if options.closed_loop:
         _check_closed_loop(episodes, options)
-    models = _models(options.model_flags, needs_llm, needs_vlm, options.requests_in_flight)
-    factory = agent_factory_for(options, models)
+    models = _models(
+        options.model_flags, needs_llm, needs_vlm, options.requests_in_flight, translator
+    )
+    factory = agent_factory_for(options, models, prompts)
     probe = factory(episodes[0])
     prompt_hashes = dict(require_agent(probe).prompt_hashes)
     skipped = [{"episode": p.episode, "problem": str(p)} for p in errors]
@@ -241,6 +310,8 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
         **options.config_record(),
         "seed_rule": "episode seed = int(sha256(f'{seed}:{episode_id}')[:8], 16)",
     }
+    if options.instruction != "instruction":
+        config["instruction_sha256"] = _variant_digest(dataset, options.instruction)
     manifest = build_manifest(
         dataset_path=options.dataset,
         dataset_fingerprint=dataset_fingerprint(dataset),
@@ -249,6 +320,7 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
         models={
             "llm": options.llm if needs_llm else None,
             "vlm": options.vlm if needs_vlm else None,
+            **({"translator": translator} if translator is not None else {}),
         },
         protocol=protocol,
         config=config,

@@ -143,6 +143,17 @@ def _agent_options_problem(value: Mapping[str, Any]) -> str | None:
     return None
 
 
+def _known_instruction(value: str) -> str | None:
+    from agrivln.data import INSTRUCTION_KEYS
+
+    if value not in INSTRUCTION_KEYS:
+        return (
+            f"{value!r}: use instruction (the original) or an A2A-MI variant: "
+            f"{', '.join(INSTRUCTION_KEYS[1:])}"
+        )
+    return None
+
+
 def _split(values: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(v.strip() for value in values for v in value.split(",") if v.strip())
 
@@ -298,6 +309,30 @@ class EvalOptions(ModelFlags):
         default_factory=dict,
     )
 
+    translator_llm: str | None = option(
+        default=None,
+        flag="--translator-llm",
+        help="T-araVLN's translator model (--method tara or translate=true); default: the "
+        "--llm model.",
+        resume="elsewhere",
+    )
+    instruction: str = option(
+        default="instruction",
+        flag="--instruction",
+        help="Which instruction the agents get: instruction (the original) or an A2A-MI variant "
+        "MIa, MIn, MIv (made by agrivln data mistakes).",
+        check=_known_instruction,
+        recorded=True,
+        resume="compared",
+    )
+    prompts: Path | None = option(
+        default=None,
+        flag="--prompts",
+        help="Folder of your own prompt files: NAME.txt replaces the shipped template NAME "
+        "(agrivln prompts lists them); their hashes are compared on resume.",
+        recorded=True,
+    )
+
     def __post_init__(self) -> None:
         object.__setattr__(self, "scenes", _split(tuple(self.scenes)))
         object.__setattr__(self, "episodes", _split(tuple(self.episodes)))
@@ -321,6 +356,14 @@ class EvalOptions(ModelFlags):
             if opt.recorded
         }
 
+
+CONFIG_DEFAULTS: dict[str, Any] = {
+    f.name: f.default
+    for f, opt in declared_options(EvalOptions)
+    if opt.recorded and f.default is not dataclasses.MISSING
+}
+"""The default of each recorded setting that has one: a run folder made before a setting
+existed resumes as if it had been made with that setting's default."""
 
 RUNTIME_KEYS: frozenset[str] = frozenset(
     f.name for f, opt in declared_options(EvalOptions) if opt.resume == "runtime"

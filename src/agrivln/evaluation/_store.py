@@ -33,7 +33,7 @@ from agrivln.evaluation._files import (
     repair_torn_tail,
     write_json_atomic,
 )
-from agrivln.evaluation._options import RUNTIME_KEYS
+from agrivln.evaluation._options import CONFIG_DEFAULTS, RUNTIME_KEYS
 from agrivln.protocol import SCORE_KEYS, ProtocolConfig
 
 SCHEMA = "agrivln.run/1"
@@ -169,7 +169,8 @@ def compare_manifests(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[st
     """Every setting that differs between two manifests, as ``"field: old -> new"`` lines.
 
     Compared: method, models, every protocol field, every config value except
-    :data:`RUNTIME_KEYS`, the dataset fingerprint, closed loop, and prompt hashes (when both
+    :data:`RUNTIME_KEYS` (a value one manifest lacks is the setting's default,
+    :data:`CONFIG_DEFAULTS`), the dataset fingerprint, closed loop, and prompt hashes (when both
     manifests know them).
     """
     diffs: list[str] = []
@@ -185,7 +186,9 @@ def compare_manifests(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[st
             cmp(f"{group}.{key}", a.get(key), b.get(key))
     a_cfg, b_cfg = old.get("config") or {}, new.get("config") or {}
     for key in sorted((set(a_cfg) | set(b_cfg)) - RUNTIME_KEYS):
-        cmp(f"config.{key}", a_cfg.get(key), b_cfg.get(key))
+        # A setting newer than the folder counts as its default there (CONFIG_DEFAULTS).
+        default = jsonable(CONFIG_DEFAULTS.get(key))
+        cmp(f"config.{key}", a_cfg.get(key, default), b_cfg.get(key, default))
     cmp(
         "dataset.fingerprint",
         (old.get("dataset") or {}).get("fingerprint"),

@@ -8,7 +8,10 @@
   with errors counted) — the layout of the AgriVLN paper's main table;
 - ``subtasks``: the same with groups 2 / 3 / 4+;
 - ``scene``: one column group per scene, headed with the mean instruction length there;
-- ``closed_loop``: closed-loop runs only: success, NE, SPL, nDTW, collisions.
+- ``closed_loop``: closed-loop runs only: success, NE, SPL, nDTW, collisions;
+- ``instruction``: only when a run used a mistaken instruction (A2A-MI): original against
+  ``MIa`` / ``MIn`` / ``MIv`` side by side, with the change in SR and NE
+  (:mod:`agrivln.report._variants`).
 
 Aggregates come from :func:`agrivln.protocol.aggregate` (spec §6) over the episodes without
 an error; errored episodes are counted per cell, never scored. Values have two decimals.
@@ -80,6 +83,12 @@ class Run:
     def method_label(self) -> str:
         """The method, marked ``[closed loop]`` for closed-loop runs."""
         return f"{self.method} [closed loop]" if self.closed_loop else self.method
+
+    @property
+    def instruction_variant(self) -> str:
+        """Which instruction the agents got (``eval --instruction``): ``instruction`` (the
+        original, also for runs made before the flag) or ``MIa``, ``MIn``, ``MIv``."""
+        return str((self.manifest.get("config") or {}).get("instruction") or "instruction")
 
     @property
     def models_text(self) -> str:
@@ -163,7 +172,8 @@ class Tables:
     notes: list[str]
 
     def get(self, key: str) -> Table | None:
-        """The table with this key (``comparison``, ``subtasks``, ``scene``, ``closed_loop``)."""
+        """The table with this key (``comparison``, ``subtasks``, ``scene``, ``closed_loop``,
+        ``instruction``)."""
         return next((t for t in self.tables if t.key == key), None)
 
 
@@ -200,7 +210,9 @@ def _label_columns() -> list[Column]:
 
 
 def _labels(run: Run) -> list[Cell]:
-    return [Cell(run.label), Cell(run.method_label), Cell(run.models_text)]
+    variant = run.instruction_variant
+    method = run.method_label + (f" [{variant}]" if variant != "instruction" else "")
+    return [Cell(run.label), Cell(method), Cell(run.models_text)]
 
 
 def _grouped_table(
@@ -398,9 +410,16 @@ def build_tables(runs: Sequence[Run]) -> Tables:
     closed = _closed_loop_table(runs)
     if closed is not None:
         tables.append(closed)
+    from agrivln.report._variants import instruction_table  # it builds on this module's types
+
+    variants = instruction_table(runs)
+    if variants is not None:
+        tables.append(variants)
     for table in tables:
         _mark(table)
     notes = _preset_notes(runs)
+    if variants is not None:
+        notes.extend(variants.notes)
     notes.extend(_grouping_notes(runs))
     for run in runs:
         if run.status != "finished":
@@ -417,9 +436,9 @@ def build_tables(runs: Sequence[Run]) -> Tables:
 
 # ---------------------------------------------------------------------------- renderers
 _SELECTION = {
-    "subtasks": ("comparison", "subtasks", "closed_loop"),
+    "subtasks": ("comparison", "subtasks", "closed_loop", "instruction"),
     "scene": ("scene", "closed_loop"),
-    "all": ("comparison", "subtasks", "scene", "closed_loop"),
+    "all": ("comparison", "subtasks", "scene", "closed_loop", "instruction"),
 }
 
 

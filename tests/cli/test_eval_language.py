@@ -286,3 +286,23 @@ def test_instruction_variants_are_checked_and_recorded(tmp_path, chat_server, en
     assert missing.exit_code == 2
     assert "farm_1" in missing.output and "agrivln data mistakes" in missing.output
     assert chat_server.request_count == 0
+
+
+def test_a_folder_made_before_a_setting_existed_resumes_with_its_default(
+    tmp_path, chat_server, env
+) -> None:
+    """A manifest without config.instruction / config.prompts (an older folder) resumes as
+    the default original instruction, and refuses a variant."""
+    dataset, _changes = _mi_dataset(tmp_path)
+    chat_server.responder = Server()
+    out = tmp_path / "old"
+    assert _eval(dataset, out, chat_server, "agrivln").exit_code == 0
+    manifest = _manifest(out)
+    assert manifest["config"]["instruction"] == "instruction"
+    del manifest["config"]["instruction"], manifest["config"]["prompts"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    again = _eval(dataset, out, chat_server, "agrivln")
+    assert again.exit_code == 0, again.output
+    variant = _eval(dataset, out, chat_server, "agrivln", "--instruction", "MIa")
+    assert variant.exit_code == 2
+    assert 'config.instruction: "instruction" -> "MIa"' in variant.output

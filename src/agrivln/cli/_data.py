@@ -12,6 +12,8 @@ from pathlib import Path
 
 import typer
 
+from agrivln.protocol import DEFAULT_PRESET, PRESETS
+
 data_app = typer.Typer(
     name="data",
     help="Check, describe and prepare A2A-format datasets.",
@@ -19,7 +21,7 @@ data_app = typer.Typer(
 )
 
 _PROTOCOL_HELP = (
-    "Protocol preset whose decision loop decides which frames are needed: a2a or a2a-tara."
+    f"Protocol preset whose decision loop decides which frames are needed: {' or '.join(PRESETS)}."
 )
 
 
@@ -48,7 +50,7 @@ def _fail_usage(message: str) -> None:
 def check(
     directory: Path = typer.Argument(..., help="The dataset folder (holding farm_1/, ...)."),
     as_json: bool = typer.Option(False, "--json", help="Print the problems as a JSON list."),
-    protocol: str = typer.Option("a2a", "--protocol", help=_PROTOCOL_HELP),
+    protocol: str = typer.Option(DEFAULT_PRESET, "--protocol", help=_PROTOCOL_HELP),
 ) -> None:
     """Report every problem of every episode; exit 0 only when there is no error.
 
@@ -355,7 +357,9 @@ def rescore(
     dataset: Path = typer.Option(
         ..., "--dataset", help="The dataset folder (labels and info only)."
     ),
-    protocol: str = typer.Option("a2a", "--protocol", help="Protocol preset: a2a or a2a-tara."),
+    protocol: str = typer.Option(
+        DEFAULT_PRESET, "--protocol", help=f"Protocol preset: {' or '.join(PRESETS)}."
+    ),
     output: Path | None = typer.Option(
         None, "--output", help="Write one JSON line per episode here (default: table only)."
     ),

@@ -19,6 +19,7 @@ from agrivln.cli._common import (
     model_flags,
     parse_agent_options,
 )
+from agrivln.protocol import DEFAULT_PRESET, PRESETS
 
 _BUDGET_HELP = (
     "Watchdog budget in MILLISECONDS: the robot is stopped when no decision arrives within it, "
@@ -74,7 +75,9 @@ def live_command(
         help="Zenoh endpoint of --sink ros2, repeatable (default tcp/localhost:7447, rmw_zenohd).",
     ),
     seed: int = typer.Option(0, "--seed", help="Seed of the agent (random)."),
-    protocol: str = typer.Option("a2a", "--protocol", help="Protocol preset: a2a or a2a-tara."),
+    protocol: str = typer.Option(
+        DEFAULT_PRESET, "--protocol", help=f"Protocol preset: {' or '.join(PRESETS)}."
+    ),
     llm: str | None = LLM_OPTION,
     vlm: str | None = VLM_OPTION,
     base_url: str | None = BASE_URL_OPTION,

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 from agrivln.agents import METHODS
+from agrivln.protocol import DEFAULT_PRESET, PRESETS
 
 T = TypeVar("T")
 Check = Callable[[Any], str | None]
@@ -250,9 +251,9 @@ class EvalOptions(ModelFlags):
         recorded=True,
     )
     protocol: str = option(
-        default="a2a",
+        default=DEFAULT_PRESET,
         flag="--protocol",
-        help="Protocol preset: a2a or a2a-tara.",
+        help=f"Protocol preset: {' or '.join(PRESETS)}.",
         check=_known_preset,
         resume="elsewhere",
     )

@@ -28,6 +28,7 @@ from agrivln.live._sinks import CommandSink, HttpSink, JsonlSink, SinkError, Web
 from agrivln.live._sources import Frame, FrameSource, OpenCVSource, SourceError
 from agrivln.live._watchdog import Watchdog, WatchdogStop
 from agrivln.live._world import WorldRobot, parse_world_source
+from agrivln.protocol import DEFAULT_PRESET
 
 __all__ = [
     "DEFAULT_BUDGET_MS",
@@ -82,7 +83,7 @@ class LiveOptions:
     """Size of the frames the agent gets and the record keeps (``--frame-size``)."""
     seed: int = 0
     """Seed of the agent (``random``), as ``agrivln eval --seed``."""
-    protocol: str = "a2a"
+    protocol: str = DEFAULT_PRESET
     """Protocol preset: its step, its STOP count that ends the loop, and its scoring."""
     ros_domain_id: int | None = None
     """ROS domain of the ``ros2`` sink (``ROS_DOMAIN_ID`` when ``None``)."""

@@ -6,7 +6,7 @@ only holds the answers of one episode as they arrive.
 """
 
 from agrivln.protocol._aggregate import Aggregate, aggregate, group_rows, subtask_quantity
-from agrivln.protocol._config import PRESETS, ProtocolConfig
+from agrivln.protocol._config import DEFAULT_PRESET, PRESETS, ProtocolConfig
 from agrivln.protocol._interface import Session, SessionKind
 from agrivln.protocol._rules import (
     Answer,
@@ -17,6 +17,7 @@ from agrivln.protocol._score import SCORE_KEYS, EpisodeScore, score_episode
 from agrivln.protocol._session import ReplaySession, SessionFinishedError
 
 __all__ = [
+    "DEFAULT_PRESET",
     "PRESETS",
     "SCORE_KEYS",
     "Aggregate",

@@ -9,12 +9,15 @@ from agrivln._time import STEP_MS
 
 LoopRule = Literal["a2a", "a2a-tara"]
 
+DEFAULT_PRESET = "a2a"
+"""The name of the default preset (§10); every flag and record that names a preset defaults to it."""
+
 
 @dataclass(frozen=True)
 class ProtocolConfig:
     """Every constant of the A2A protocol, with the defaults of ``specs/a2a-protocol.md`` §7."""
 
-    name: str = "a2a"
+    name: str = DEFAULT_PRESET
     """The preset this configuration came from; every report names it."""
     step_ms: int = STEP_MS
     """Time between two decisions (0.2 s)."""

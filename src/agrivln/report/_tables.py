@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from agrivln.protocol import aggregate, group_rows, subtask_quantity
+from agrivln.protocol import DEFAULT_PRESET, aggregate, group_rows, subtask_quantity
 from agrivln.report._run_folder import RunFolderError, read_manifest, read_results
 
 Better = Literal["high", "low"] | None
@@ -102,7 +102,7 @@ class Run:
     @property
     def protocol_name(self) -> str:
         """The protocol preset the run used."""
-        return str((self.manifest.get("protocol") or {}).get("name") or "a2a")
+        return str((self.manifest.get("protocol") or {}).get("name") or DEFAULT_PRESET)
 
     @property
     def status(self) -> str:

@@ -15,6 +15,8 @@ Checked, over every page of ``docs/`` (with the files it includes) and the READM
   that holds a small dataset ``a2a/`` (episodes ``farm_1`` and ``farm_12``); blocks after
   ``<!-- docs-test: run slow -->`` too, under ``-m slow`` (the offline walkthrough of the
   evaluation page);
+- the tables of agent options (agents.md) and model settings (models.md) name every field of
+  ``AgentOptions`` and ``ModelSettings``;
 - every page of ``docs/`` is in the nav of ``mkdocs.yml`` and every Python API page the hook
   makes names a package that exists;
 - the README is at most 10,000 characters and its links lead to files that exist and to
@@ -497,6 +499,29 @@ def test_python_blocks_compile_and_their_agrivln_names_exist() -> None:
                 problems.append(f"{name}: `{dotted}` does not resolve ({exc})")
     assert checked >= 10, checked
     assert not problems, "\n".join(problems)
+
+
+def table_names(text: str, heading: str) -> list[str]:
+    """The backticked names of the first column of the first table under a heading."""
+    section = text.split(heading, 1)[1]
+    rows = re.findall(r"^\| (`[^|]+`(?:, `[^|]+`)*) \|", section.split("\n## ", 1)[0], re.M)
+    return [name for row in rows for name in re.findall(r"`([^`]+)`", row)]
+
+
+@pytest.mark.parametrize(
+    ("page", "heading", "dotted"),
+    [
+        ("agents.md", "Options (`AgentOptions`", "agrivln.agents.AgentOptions"),
+        ("models.md", "## Settings (`ModelSettings`)", "agrivln.models.ModelSettings"),
+    ],
+)
+def test_settings_tables_list_every_field(page: str, heading: str, dotted: str) -> None:
+    """The hand-written tables of agent options and model settings name every field, and no other."""
+    import dataclasses
+
+    fields = [f.name for f in dataclasses.fields(resolve(dotted))]  # type: ignore[arg-type]
+    names = table_names((DOCS / page).read_text(encoding="utf-8"), heading)
+    assert sorted(names) == sorted(fields), f"{page}: table {names} vs fields {fields}"
 
 
 def test_signatures_in_prose_match_the_code() -> None:

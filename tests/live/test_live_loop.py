@@ -23,7 +23,7 @@ from agrivln.live import LiveOptions, run_live
 from agrivln.protocol import ProtocolConfig
 from agrivln.world import plan_episode
 
-SMALL = (160, 90)
+SMALL = "160x90"
 
 
 def _straight_start_seed(steps: int) -> int:

@@ -21,7 +21,9 @@ from agrivln.evaluation._options import (
     at_least_one,
     declared_options,
     option,
+    option_problems,
     options_model,
+    positive_seconds,
 )
 from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._runner import (
@@ -74,7 +76,9 @@ __all__ = [
     "jsonable",
     "load_method_models",
     "option",
+    "option_problems",
     "options_model",
+    "positive_seconds",
     "read_official_episode",
     "rescore_official",
     "result_row",

@@ -10,17 +10,26 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import signal
 import sys
 import threading
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Any
 
 from agrivln.actions import Action
+from agrivln.evaluation import (
+    EvalOptions,
+    ModelFlags,
+    option,
+    option_problems,
+    options_model,
+    positive_seconds,
+)
 from agrivln.live._commands import STOP_CAUSES, WATCHDOG_CAUSES, Command, Speeds, command_for
 from agrivln.live._latency import summarize
 from agrivln.live._record import LiveRecorder
@@ -28,7 +37,6 @@ from agrivln.live._sinks import CommandSink, HttpSink, JsonlSink, SinkError, Web
 from agrivln.live._sources import Frame, FrameSource, OpenCVSource, SourceError
 from agrivln.live._watchdog import Watchdog, WatchdogStop
 from agrivln.live._world import WorldRobot, parse_world_source
-from agrivln.protocol import DEFAULT_PRESET
 
 __all__ = [
     "DEFAULT_BUDGET_MS",
@@ -56,41 +64,153 @@ class LiveSetupError(RuntimeError):
     """A live run that cannot start (bad source, sink, flags); the message says what to do."""
 
 
-@dataclass(frozen=True)
-class LiveOptions:
-    """The settings of one ``agrivln live`` run (one field per flag)."""
+def _positive(unit: str) -> Callable[[Any], str | None]:
+    def check(value: Any) -> str | None:
+        if value is not None and not (isinstance(value, int | float) and value > 0):
+            return f"must be a positive number of {unit} (got {value})"
+        return None
 
-    source: str
-    """Where frames come from (``--source``): ``camera:N``, a stream URL, a video file, or
-    ``world:SCENE[:SEED]``."""
-    method: str
-    """The agent (``--method``), as in ``agrivln eval``."""
-    sink: str = "jsonl"
-    """Where commands go (``--sink``): ``jsonl``, ``jsonl:PATH``, an ``http(s)://`` or
-    ``ws(s)://`` URL, ``ros2`` or ``ros2:/TOPIC``."""
-    record: Path | None = None
-    """The record folder (``--record``); a new ``live-runs/<time>`` folder when ``None``."""
-    instruction: str | None = None
-    """The instruction (``--instruction`` or ``--instruction-file``); the world's own with
-    ``world:`` when ``None``."""
-    max_seconds: float | None = None
-    """End the run after this many seconds of the decision loop (``--max-seconds``)."""
-    budget_ms: int = DEFAULT_BUDGET_MS
-    """The watchdog's budget (``--budget-ms``); see :data:`DEFAULT_BUDGET_MS`."""
-    speeds: Speeds = field(default_factory=Speeds)
-    """The speeds of the actions (``--forward-speed``, ``--turn-rate``)."""
-    frame_size: tuple[int, int] = (640, 360)
-    """Size of the frames the agent gets and the record keeps (``--frame-size``)."""
-    seed: int = 0
-    """Seed of the agent (``random``), as ``agrivln eval --seed``."""
-    protocol: str = DEFAULT_PRESET
-    """Protocol preset: its step, its STOP count that ends the loop, and its scoring."""
-    ros_domain_id: int | None = None
-    """ROS domain of the ``ros2`` sink (``ROS_DOMAIN_ID`` when ``None``)."""
-    zenoh_connect: tuple[str, ...] = DEFAULT_ZENOH_CONNECT
-    """Zenoh endpoints of the ``ros2`` sink (the ``rmw_zenohd`` router by default)."""
-    handle_signals: bool = True
-    """Stop the robot on Ctrl-C and SIGTERM (main thread only)."""
+    return check
+
+
+def _frame_size_problem(value: str) -> str | None:
+    from agrivln.data import parse_size
+
+    try:
+        parse_size(value)
+    except ValueError as exc:
+        return f"is refused: {exc}"
+    return None
+
+
+def _eval_option(name: str) -> Any:
+    """The declaration of an ``agrivln eval`` setting that means the same here (one home)."""
+    (f,) = [f for f in dataclasses.fields(EvalOptions) if f.name == name]
+    if f.default_factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=f.default_factory, metadata=f.metadata)
+    return dataclasses.field(default=f.default, metadata=f.metadata)
+
+
+@options_model
+class LiveOptions(ModelFlags):
+    """The settings of one ``agrivln live`` run: one field per flag, each declared once with
+    its flag, help and check (the CLI is derived from them); the model settings, the method,
+    the protocol preset and the agent options are declared as in ``agrivln eval``."""
+
+    source: str = option(
+        flag="--source",
+        help="camera:N, rtsp://..., an MJPEG http:// URL, a video file, or world:SCENE[:SEED].",
+    )
+    method: str = _eval_option("method")
+    sink: str = option(
+        default="jsonl",
+        flag="--sink",
+        help="jsonl (stdout), jsonl:PATH, http://HOST:PORT/PATH, ws://HOST:PORT/PATH, ros2 or "
+        "ros2:/TOPIC.",
+    )
+    record: Path | None = option(
+        default=None,
+        flag="--record",
+        help="New folder for the record (default: live-runs/<time>-<episode>).",
+    )
+    instruction: str | None = option(
+        default=None,
+        flag="--instruction",
+        help="The instruction (world: has its own when none is given).",
+    )
+    instruction_file: Path | None = option(
+        default=None,
+        flag="--instruction-file",
+        help="Read the instruction from this UTF-8 text file.",
+    )
+    max_seconds: float | None = option(
+        default=None,
+        flag="--max-seconds",
+        help="End after this many SECONDS of the decision loop.",
+        check=positive_seconds,
+    )
+    budget_ms: int = option(
+        default=DEFAULT_BUDGET_MS,
+        flag="--budget-ms",
+        help="Watchdog budget in MILLISECONDS: the robot is stopped when no decision arrives "
+        f"within it, or a decision's frame is older (default {DEFAULT_BUDGET_MS}).",
+        check=_positive("milliseconds"),
+    )
+    forward_speed_m_s: float = option(
+        default=Speeds().forward_m_s,
+        flag="--forward-speed",
+        help="[FORWARD] speed in m/s (default: the world's walking speed).",
+        check=_positive("m/s"),
+    )
+    turn_rate_deg_s: float = option(
+        default=Speeds().turn_rate_deg_s,
+        flag="--turn-rate",
+        help="Rotation speed in deg/s (default: the world's turn rate).",
+        check=_positive("deg/s"),
+    )
+    frame_size: str = option(
+        default="640x360",
+        flag="--frame-size",
+        help="WIDTHxHEIGHT of the frames the agent gets and the record keeps.",
+        check=_frame_size_problem,
+    )
+    seed: int = option(default=0, flag="--seed", help="Seed of the agent (random).")
+    protocol: str = _eval_option("protocol")
+    ros_domain_id: int | None = option(
+        default=None,
+        flag="--ros-domain-id",
+        help="ROS domain of --sink ros2 (default: ROS_DOMAIN_ID or 0).",
+    )
+    zenoh_connect: tuple[str, ...] = option(
+        default=DEFAULT_ZENOH_CONNECT,
+        flag="--zenoh-connect",
+        help="Zenoh endpoint of --sink ros2, repeatable (default tcp/localhost:7447, rmw_zenohd).",
+        form="many",
+    )
+    agent_options: Mapping[str, Any] = _eval_option("agent_options")
+    handle_signals: bool = dataclasses.field(default=True)
+    """Stop the robot on Ctrl-C and SIGTERM (main thread only; not a flag)."""
+
+    def __post_init__(self) -> None:
+        if not self.zenoh_connect:  # the flag not given
+            object.__setattr__(self, "zenoh_connect", DEFAULT_ZENOH_CONNECT)
+
+    @property
+    def speeds(self) -> Speeds:
+        """The speeds of the actions."""
+        return Speeds(self.forward_speed_m_s, self.turn_rate_deg_s)
+
+    @property
+    def frame_size_px(self) -> tuple[int, int]:
+        """``(width, height)`` of ``frame_size``."""
+        from agrivln.data import parse_size
+
+        return parse_size(self.frame_size)
+
+    def problems(self) -> list[str]:
+        """Every setting that fails its check (``"<flag> <problem>"``), and contradictions."""
+        problems = option_problems(self)
+        if self.instruction is not None and self.instruction_file is not None:
+            problems.append("--instruction and --instruction-file contradict each other: give one")
+        return problems
+
+    def resolved_instruction(self) -> str | None:
+        """The instruction, read from ``instruction_file`` when that is given.
+
+        Raises:
+            LiveSetupError: a file that cannot be read or is empty.
+        """
+        if self.instruction_file is None:
+            return self.instruction
+        try:
+            text = Path(self.instruction_file).read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise LiveSetupError(
+                f"--instruction-file {self.instruction_file}: cannot be read ({exc})"
+            ) from None
+        if not text:
+            raise LiveSetupError(f"--instruction-file {self.instruction_file}: the file is empty")
+        return text
 
 
 @dataclass
@@ -501,10 +621,10 @@ def run_live(
     from agrivln.protocol import ProtocolConfig
 
     log = log or sys.stderr
-    if not options.budget_ms > 0:
-        raise LiveSetupError(f"--budget-ms must be positive (got {options.budget_ms})")
-    if options.max_seconds is not None and not options.max_seconds > 0:
-        raise LiveSetupError(f"--max-seconds must be positive (got {options.max_seconds})")
+    problems = options.problems()
+    if problems:
+        raise LiveSetupError("; ".join(problems))
+    instruction_given = options.resolved_instruction()
     try:
         protocol = ProtocolConfig.preset(options.protocol)
     except ValueError as exc:
@@ -517,27 +637,27 @@ def run_live(
                 llm=models.get("llm"),
                 vlm=models.get("vlm"),
                 seed=options.seed,
-                options=None,
+                options=dict(options.agent_options) or None,
             )
         except ValueError as exc:
             raise LiveSetupError(str(exc)) from None
     agent = require_agent(agent, "run_live's agent")
     try:
-        source = make_source(options.source, options.frame_size)
+        source = make_source(options.source, options.frame_size_px)
     except SourceError as exc:
         raise LiveSetupError(str(exc)) from None
     world = source if isinstance(source, WorldRobot) else None
     if world is not None:
-        instruction, info, labels = _world_info(world, options.instruction)
+        instruction, info, labels = _world_info(world, instruction_given)
         episode_id, scene = world.plan.episode_id, world.plan.scene
     else:
-        if not options.instruction:
+        if not instruction_given:
             _close_quietly(source)
             raise LiveSetupError(
                 "--instruction TEXT (or --instruction-file FILE) is needed with a camera, stream "
                 "or video source (only world: has an instruction of its own)"
             )
-        instruction, labels = options.instruction, None
+        instruction, labels = instruction_given, None
         episode_id, scene = "live_1", "live"
         info = {
             "episode_id": episode_id,
@@ -754,9 +874,10 @@ def _manifest(
             "sink": options.sink,
             "budget_ms": options.budget_ms,
             "max_seconds": options.max_seconds,
-            "forward_speed_m_s": options.speeds.forward_m_s,
-            "turn_rate_deg_s": options.speeds.turn_rate_deg_s,
-            "frame_size": list(options.frame_size),
+            "forward_speed_m_s": options.forward_speed_m_s,
+            "turn_rate_deg_s": options.turn_rate_deg_s,
+            "agent_options": dict(options.agent_options),
+            "frame_size": list(options.frame_size_px),
             "seed": options.seed,
         },
         prompt_hashes=dict(agent.prompt_hashes),

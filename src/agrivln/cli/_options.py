@@ -43,19 +43,6 @@ def options_command(cls: type[T], run: Callable[[T], None], doc: str) -> Callabl
     return command
 
 
-def declared_flag(cls: type, name: str) -> Any:
-    """The ``typer.Option`` of field ``name`` of ``cls``, for a command that writes its
-    parameters by hand (its value reaches the field through :func:`field_value`)."""
-    (f,) = [f for f, _ in declared_options(cls) if f.name == name]
-    return _flag(f, typing.get_type_hints(cls)[name])[1]
-
-
-def field_value(cls: type, name: str, value: Any) -> Any:
-    """The value of field ``name`` of ``cls`` from what its flag gave (see :func:`declared_flag`)."""
-    (opt,) = [opt for f, opt in declared_options(cls) if f.name == name]
-    return _field_value(value, opt)
-
-
 def _required(f: dataclasses.Field[Any]) -> bool:
     return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
 

@@ -7,16 +7,14 @@ or a ROS 2 topic over Zenoh. See ``docs/live.md``.
 """
 
 from agrivln.live._commands import STOP_CAUSES, Command, Speeds
+from agrivln.live._finish import LiveSummary
 from agrivln.live._latency import LatencySummary, summarize
-from agrivln.live._loop import (
+from agrivln.live._loop import make_sink, make_source, run_live
+from agrivln.live._options import (
     DEFAULT_BUDGET_MS,
     DEFAULT_ZENOH_CONNECT,
     LiveOptions,
     LiveSetupError,
-    LiveSummary,
-    make_sink,
-    make_source,
-    run_live,
 )
 from agrivln.live._sinks import CommandSink, SinkError
 from agrivln.live._sources import Frame, FrameSource, SourceError

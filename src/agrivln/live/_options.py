@@ -1,0 +1,185 @@
+"""The settings of ``agrivln live``, each declared once (flag, help, check): the command
+line is derived from :class:`LiveOptions`."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from agrivln.evaluation import (
+    EvalOptions,
+    ModelFlags,
+    option,
+    option_problems,
+    options_model,
+    positive_seconds,
+)
+from agrivln.live._commands import Speeds
+
+__all__ = ["DEFAULT_BUDGET_MS", "DEFAULT_ZENOH_CONNECT", "LiveOptions", "LiveSetupError"]
+
+
+DEFAULT_BUDGET_MS = 1000
+"""``--budget-ms``: the longest a robot keeps moving on one decision (1.3 m at 1.3 m/s).
+
+A decision must arrive within this of the previous one, and be made on a frame no older
+than this when its command goes out; otherwise the robot is stopped."""
+
+
+DEFAULT_ZENOH_CONNECT: tuple[str, ...] = ("tcp/localhost:7447",)
+"""``--zenoh-connect``: the Zenoh router ``rmw_zenohd`` listens here on a ROS 2 machine."""
+
+
+class LiveSetupError(RuntimeError):
+    """A live run that cannot start (bad source, sink, flags); the message says what to do."""
+
+
+def _positive(unit: str) -> Callable[[Any], str | None]:
+    def check(value: Any) -> str | None:
+        if value is not None and not (isinstance(value, int | float) and value > 0):
+            return f"must be a positive number of {unit} (got {value})"
+        return None
+
+    return check
+
+
+def _frame_size_problem(value: str) -> str | None:
+    from agrivln.data import parse_size
+
+    try:
+        parse_size(value)
+    except ValueError as exc:
+        return f"is refused: {exc}"
+    return None
+
+
+def _eval_option(name: str) -> Any:
+    """The declaration of an ``agrivln eval`` setting that means the same here (one home)."""
+    (f,) = [f for f in dataclasses.fields(EvalOptions) if f.name == name]
+    if f.default_factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=f.default_factory, metadata=f.metadata)
+    return dataclasses.field(default=f.default, metadata=f.metadata)
+
+
+@options_model
+class LiveOptions(ModelFlags):
+    """The settings of one ``agrivln live`` run: one field per flag, each declared once with
+    its flag, help and check (the CLI is derived from them); the model settings, the method,
+    the protocol preset and the agent options are declared as in ``agrivln eval``."""
+
+    source: str = option(
+        flag="--source",
+        help="camera:N, rtsp://..., an MJPEG http:// URL, a video file, or world:SCENE[:SEED].",
+    )
+    method: str = _eval_option("method")
+    sink: str = option(
+        default="jsonl",
+        flag="--sink",
+        help="jsonl (stdout), jsonl:PATH, http://HOST:PORT/PATH, ws://HOST:PORT/PATH, ros2 or "
+        "ros2:/TOPIC.",
+    )
+    record: Path | None = option(
+        default=None,
+        flag="--record",
+        help="New folder for the record (default: live-runs/<time>-<episode>).",
+    )
+    instruction: str | None = option(
+        default=None,
+        flag="--instruction",
+        help="The instruction (world: has its own when none is given).",
+    )
+    instruction_file: Path | None = option(
+        default=None,
+        flag="--instruction-file",
+        help="Read the instruction from this UTF-8 text file.",
+    )
+    max_seconds: float | None = option(
+        default=None,
+        flag="--max-seconds",
+        help="End after this many SECONDS of the decision loop.",
+        check=positive_seconds,
+    )
+    budget_ms: int = option(
+        default=DEFAULT_BUDGET_MS,
+        flag="--budget-ms",
+        help="Watchdog budget in MILLISECONDS: the robot is stopped when no decision arrives "
+        f"within it, or a decision's frame is older (default {DEFAULT_BUDGET_MS}).",
+        check=_positive("milliseconds"),
+    )
+    forward_speed_m_s: float = option(
+        default=Speeds().forward_m_s,
+        flag="--forward-speed",
+        help="[FORWARD] speed in m/s (default: the world's walking speed).",
+        check=_positive("m/s"),
+    )
+    turn_rate_deg_s: float = option(
+        default=Speeds().turn_rate_deg_s,
+        flag="--turn-rate",
+        help="Rotation speed in deg/s (default: the world's turn rate).",
+        check=_positive("deg/s"),
+    )
+    frame_size: str = option(
+        default="640x360",
+        flag="--frame-size",
+        help="WIDTHxHEIGHT of the frames the agent gets and the record keeps.",
+        check=_frame_size_problem,
+    )
+    seed: int = option(default=0, flag="--seed", help="Seed of the agent (random).")
+    protocol: str = _eval_option("protocol")
+    ros_domain_id: int | None = option(
+        default=None,
+        flag="--ros-domain-id",
+        help="ROS domain of --sink ros2 (default: ROS_DOMAIN_ID or 0).",
+    )
+    zenoh_connect: tuple[str, ...] = option(
+        default=DEFAULT_ZENOH_CONNECT,
+        flag="--zenoh-connect",
+        help="Zenoh endpoint of --sink ros2, repeatable (default tcp/localhost:7447, rmw_zenohd).",
+        form="many",
+    )
+    agent_options: Mapping[str, Any] = _eval_option("agent_options")
+    handle_signals: bool = dataclasses.field(default=True)
+    """Stop the robot on Ctrl-C and SIGTERM (main thread only; not a flag)."""
+
+    def __post_init__(self) -> None:
+        if not self.zenoh_connect:  # the flag not given
+            object.__setattr__(self, "zenoh_connect", DEFAULT_ZENOH_CONNECT)
+
+    @property
+    def speeds(self) -> Speeds:
+        """The speeds of the actions."""
+        return Speeds(self.forward_speed_m_s, self.turn_rate_deg_s)
+
+    @property
+    def frame_size_px(self) -> tuple[int, int]:
+        """``(width, height)`` of ``frame_size``."""
+        from agrivln.data import parse_size
+
+        return parse_size(self.frame_size)
+
+    def problems(self) -> list[str]:
+        """Every setting that fails its check (``"<flag> <problem>"``), and contradictions."""
+        problems = option_problems(self)
+        if self.instruction is not None and self.instruction_file is not None:
+            problems.append("--instruction and --instruction-file contradict each other: give one")
+        return problems
+
+    def resolved_instruction(self) -> str | None:
+        """The instruction, read from ``instruction_file`` when that is given.
+
+        Raises:
+            LiveSetupError: a file that cannot be read or is empty.
+        """
+        if self.instruction_file is None:
+            return self.instruction
+        try:
+            text = Path(self.instruction_file).read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise LiveSetupError(
+                f"--instruction-file {self.instruction_file}: cannot be read ({exc})"
+            ) from None
+        if not text:
+            raise LiveSetupError(f"--instruction-file {self.instruction_file}: the file is empty")
+        return text

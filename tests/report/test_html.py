@@ -37,7 +37,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 import run_fixture
 
 from agrivln.cli import app
-from agrivln.report import RunFolderError, render_site
+from agrivln.evaluation import RunFolderError
+from agrivln.report import render_site
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 

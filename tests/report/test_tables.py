@@ -8,8 +8,8 @@ import json
 
 import pytest
 
+from agrivln.evaluation import RunFolderError
 from agrivln.report import (
-    ReportError,
     build_tables,
     load_run,
     render_csv,
@@ -213,7 +213,7 @@ def test_replay_and_closed_loop_rows_are_never_ranked_together(tmp_path):
 
 
 def test_not_a_run_folder(tmp_path):
-    with pytest.raises(ReportError, match=r"manifest\.json"):
+    with pytest.raises(RunFolderError, match=r"manifest\.json"):
         load_run(tmp_path)
 
 
@@ -240,7 +240,7 @@ def test_quantity_below_two_and_mixed_presets_are_said(tmp_path):
 
 
 def test_missing_folder_is_named(tmp_path):
-    with pytest.raises(ReportError, match="no such folder"):
+    with pytest.raises(RunFolderError, match="no such folder"):
         load_run(tmp_path / "nowhere")
 
 

@@ -85,7 +85,8 @@ def report_command(
     ),
 ) -> None:
     """Print the paper's tables from run folders (nothing is recomputed from the models)."""
-    from agrivln.report._tables import RENDERERS, ReportError, build_tables, load_run
+    from agrivln.evaluation import RunFolderError
+    from agrivln.report import RENDERERS, build_tables, load_run
 
     if fmt not in RENDERERS:
         typer.echo(f"error: --format {fmt!r}: use one of {', '.join(RENDERERS)}", err=True)
@@ -95,7 +96,7 @@ def report_command(
         raise typer.Exit(2)
     try:
         runs = [load_run(path) for path in run_dirs]
-    except ReportError as exc:
+    except RunFolderError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
     tables = build_tables(runs)

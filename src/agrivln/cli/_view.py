@@ -26,7 +26,8 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Write a self-contained HTML site of runs: tables, charts, and every episode step by step."""
-        from agrivln.report import RunFolderError, render_site
+        from agrivln.evaluation import RunFolderError
+        from agrivln.report import render_site
 
         try:
             index = render_site(run_dirs, out)

@@ -25,17 +25,11 @@ from agrivln.report import Tables
 
 
 def _first_error(run_dir: Path) -> str | None:
-    try:
-        lines = (run_dir / "results.jsonl").read_text(encoding="utf-8").splitlines()
-    except OSError:
-        return None
-    for line in lines:
-        try:
-            error = json.loads(line).get("error")
-        except (ValueError, AttributeError):
-            continue
-        if error:
-            return str(error)
+    from agrivln.evaluation import read_lines
+
+    for row in read_lines(run_dir):
+        if row.get("error"):
+            return str(row["error"])
     return None
 
 

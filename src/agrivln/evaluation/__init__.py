@@ -1,5 +1,6 @@
 """Evaluation at scale: the concurrent runner, the run folder (manifest, per-episode records,
-results.jsonl, resume and repair) and the import of official AgriVLN run folders.
+results.jsonl, resume and repair; read by the report and the viewer through :func:`read_run`)
+and the import of official AgriVLN run folders.
 
 A run is ``store.open(build_manifest(...))`` then ``evaluate(dataset, factory, store=store)``;
 the same two calls on the same folder resume it.
@@ -26,6 +27,16 @@ from agrivln.evaluation._options import (
     positive_seconds,
 )
 from agrivln.evaluation._progress import RunProgress
+from agrivln.evaluation._run_folder import (
+    CLOSED_LOOP_KEYS,
+    RESULT_KEYS,
+    SCHEMA,
+    RunFolder,
+    RunFolderError,
+    read_lines,
+    read_run,
+    result_row,
+)
 from agrivln.evaluation._runner import (
     AgentFactory,
     RunSummary,
@@ -35,9 +46,6 @@ from agrivln.evaluation._runner import (
     subtask_records,
 )
 from agrivln.evaluation._store import (
-    CLOSED_LOOP_KEYS,
-    RESULT_KEYS,
-    SCHEMA,
     OpenReport,
     RunMismatchError,
     RunStore,
@@ -45,7 +53,6 @@ from agrivln.evaluation._store import (
     build_manifest,
     compare_manifests,
     git_revision,
-    result_row,
 )
 
 __all__ = [
@@ -59,6 +66,8 @@ __all__ = [
     "ModelFlags",
     "OpenReport",
     "Option",
+    "RunFolder",
+    "RunFolderError",
     "RunMismatchError",
     "RunProgress",
     "RunStore",
@@ -79,7 +88,9 @@ __all__ = [
     "option_problems",
     "options_model",
     "positive_seconds",
+    "read_lines",
     "read_official_episode",
+    "read_run",
     "rescore_official",
     "result_row",
     "run_eval",

@@ -1,16 +1,8 @@
-"""The run folder: manifest, one record per episode, results.jsonl, resume and repair.
+"""Writing a run folder: the manifest, one record per episode, results.jsonl, resume and repair.
 
-Layout (``docs/evaluation.md``, "The run folder")::
-
-    RUN_DIR/manifest.json        what was run, with what, status
-    RUN_DIR/episodes/<id>.json   the whole story of one episode (written atomically)
-    RUN_DIR/results.jsonl        one line per ended episode (appended, synced line by line)
-    RUN_DIR/official/<id>/       the authors' predict.json, log.json, STL.json (optional)
-    RUN_DIR/frames/<id>/         frames rendered in closed loop
-
-An episode is *finished* when results.jsonl holds a valid line for it without an error AND
-``episodes/<id>.json`` holds a score. Errored and unfinished episodes are run again. Nothing
-here assumes one process owns the folder: records are per episode and atomic, and the few
+The layout and the rules for a torn line, an unfinished episode and the manifest are those of
+:mod:`agrivln.evaluation._run_folder` (one module for every reader and writer). Nothing here
+assumes one process owns the folder: records are per episode and atomic, and the few
 read-modify-write steps on results.jsonl hold a lock on ``RUN_DIR/.lock``.
 """
 
@@ -34,43 +26,32 @@ from agrivln.evaluation._files import (
     write_json_atomic,
 )
 from agrivln.evaluation._options import CONFIG_DEFAULTS, RUNTIME_KEYS
-from agrivln.protocol import SCORE_KEYS, ProtocolConfig
-
-SCHEMA = "agrivln.run/1"
-"""The schema id written into every manifest."""
-
-RESULT_KEYS: tuple[str, ...] = (
-    "episode",
-    "scene",
-    "subtask_quantity",
-    "instruction_words",
-    *SCORE_KEYS,
-    "model_calls",
-    "input_tokens",
-    "output_tokens",
-    "cost_usd",
-    "error",
+from agrivln.evaluation._run_folder import (
+    EPISODES,
+    FRAMES,
+    MANIFEST,
+    OFFICIAL,
+    RESULTS,
+    SCHEMA,
+    SUPERSEDED,
+    RunFolderError,
+    episode_lines,
+    is_finished,
+    is_scored,
+    read_lines,
+    read_manifest,
+    read_record,
+    record_ids,
+    result_row,
 )
-"""The keys of every results.jsonl line (closed-loop runs add ``cl_*`` keys)."""
-
-CLOSED_LOOP_KEYS: tuple[str, ...] = (
-    "success",
-    "ne_m",
-    "path_length_m",
-    "spl",
-    "ndtw",
-    "collisions",
-    "steps",
-)
-"""Closed-loop metrics copied into results.jsonl with a ``cl_`` prefix."""
-
+from agrivln.protocol import ProtocolConfig
 
 SCORING_FIELDS: tuple[str, ...] = ("protocol.", "dataset.fingerprint", "closed_loop")
 """Manifest differences under which finished scores no longer hold (``--force`` re-runs)."""
 
 
-class RunStoreError(RuntimeError):
-    """A run folder that cannot be used (unreadable manifest, wrong schema)."""
+class RunStoreError(RunFolderError):
+    """A run folder that cannot be used for a run (unreadable manifest, wrong schema)."""
 
 
 class RunMismatchError(RunStoreError):
@@ -202,33 +183,6 @@ def compare_manifests(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[st
     return diffs
 
 
-def result_row(record: Mapping[str, Any]) -> dict[str, Any]:
-    """The results.jsonl line of one episode record (pure; rebuilt from the record on repair)."""
-    score = record.get("score") or {}
-    usage = record.get("usage") or {}
-    row: dict[str, Any] = {
-        "episode": record.get("episode"),
-        "scene": record.get("scene"),
-        "subtask_quantity": record.get("subtask_quantity"),
-        "instruction_words": record.get("instruction_words"),
-        **{key: score.get(key) for key in SCORE_KEYS},
-        "model_calls": usage.get("model_calls", 0),
-        "input_tokens": usage.get("input_tokens", 0),
-        "output_tokens": usage.get("output_tokens", 0),
-        "cost_usd": usage.get("cost_usd"),
-        "error": record.get("error"),
-    }
-    closed = record.get("closed_loop")
-    if isinstance(closed, Mapping):
-        for key in CLOSED_LOOP_KEYS:
-            row[f"cl_{key}"] = closed.get(key)
-    return row
-
-
-def _valid_row(row: Any) -> bool:
-    return isinstance(row, dict) and isinstance(row.get("episode"), str) and "error" in row
-
-
 @dataclass
 class OpenReport:
     """What opening a run folder found and repaired."""
@@ -257,17 +211,17 @@ class RunStore:
     @property
     def manifest_path(self) -> Path:
         """``RUN_DIR/manifest.json``."""
-        return self.run_dir / "manifest.json"
+        return self.run_dir / MANIFEST
 
     @property
     def results_path(self) -> Path:
         """``RUN_DIR/results.jsonl``."""
-        return self.run_dir / "results.jsonl"
+        return self.run_dir / RESULTS
 
     @property
     def episodes_dir(self) -> Path:
         """``RUN_DIR/episodes``."""
-        return self.run_dir / "episodes"
+        return self.run_dir / EPISODES
 
     def episode_path(self, episode_id: str) -> Path:
         """``RUN_DIR/episodes/<id>.json``."""
@@ -281,46 +235,17 @@ class RunStore:
             RunStoreError: when it cannot be read or has another schema.
         """
         try:
-            text = self.manifest_path.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            return None
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise RunStoreError(
-                f"{self.manifest_path}: not valid JSON ({exc}); move the folder away or pick "
-                "another --out"
-            ) from None
-        if not isinstance(data, dict) or data.get("schema") != SCHEMA:
-            raise RunStoreError(
-                f"{self.manifest_path}: not an agrivln run manifest (schema "
-                f"{data.get('schema') if isinstance(data, dict) else None!r}, expected {SCHEMA!r})"
-            )
-        return data
+            return read_manifest(self.run_dir, missing_ok=True)
+        except RunFolderError as exc:
+            raise RunStoreError(f"{exc}; move the folder away or pick another --out") from None
 
     def read_episode(self, episode_id: str) -> dict[str, Any] | None:
         """The record of one episode, or ``None`` when missing or unreadable."""
-        try:
-            data = json.loads(self.episode_path(episode_id).read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
-            return None
-        return data if isinstance(data, dict) else None
+        return read_record(self.run_dir, episode_id)
 
     def read_results(self) -> list[dict[str, Any]]:
-        """Every valid line of results.jsonl, in file order (torn or broken lines left out)."""
-        rows: list[dict[str, Any]] = []
-        try:
-            lines = self.results_path.read_text(encoding="utf-8", errors="replace").splitlines()
-        except FileNotFoundError:
-            return rows
-        for line in lines:
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if _valid_row(row):
-                rows.append(row)
-        return rows
+        """Every whole line of results.jsonl, in file order (torn or broken lines left out)."""
+        return read_lines(self.run_dir)
 
     # ---------------------------------------------------------------- opening
     def open(self, manifest: dict[str, Any], *, force: bool = False) -> OpenReport:
@@ -375,22 +300,22 @@ class RunStore:
         if not self.results_path.exists() and not any(self.episodes_dir.glob("*.json")):
             return None
         stamp = now_iso().replace(":", "").replace("+0000", "Z")
-        (self.run_dir / "superseded").mkdir(exist_ok=True)
-        target = self.run_dir / "superseded" / stamp
+        (self.run_dir / SUPERSEDED).mkdir(exist_ok=True)
+        target = self.run_dir / SUPERSEDED / stamp
         n = 2
         while True:  # a fresh folder each time: two overrides in one second must not merge
             try:
                 target.mkdir()
                 break
             except FileExistsError:
-                target = self.run_dir / "superseded" / f"{stamp}-{n}"
+                target = self.run_dir / SUPERSEDED / f"{stamp}-{n}"
                 n += 1
         # What belongs to the old scores: records, lines, official files, closed-loop frames.
         for path in (
             self.results_path,
             self.episodes_dir,
-            self.run_dir / "official",
-            self.run_dir / "frames",
+            self.run_dir / OFFICIAL,
+            self.run_dir / FRAMES,
         ):
             if path.exists():
                 os.replace(path, target / path.name)
@@ -425,21 +350,23 @@ class RunStore:
             report.repairs.append(
                 f"results.jsonl: dropped {raw_lines - len(rows)} unreadable line(s)"
             )
-        kept: dict[str, dict[str, Any]] = {}
-        for row in rows:
+        kept = episode_lines(rows)
+        seen: set[str] = set()
+        for row in rows:  # say what the rule of episode_lines dropped
             episode = row["episode"]
-            if episode in kept and kept[episode].get("error") is None:
-                report.repairs.append(f"results.jsonl: dropped a second line for {episode}")
-                continue
-            if episode in kept:
-                report.repairs.append(f"results.jsonl: dropped an older error line for {episode}")
-            kept[episode] = row
+            if episode in seen:
+                if row is not kept[episode] and kept[episode].get("error") is None:
+                    report.repairs.append(f"results.jsonl: dropped a second line for {episode}")
+                else:
+                    report.repairs.append(
+                        f"results.jsonl: dropped an older error line for {episode}"
+                    )
+            seen.add(episode)
         for episode, row in list(kept.items()):
             if row.get("error") is not None:
                 report.errored.add(episode)
                 continue
-            record = self.read_episode(episode)
-            if record is None or not record.get("score"):
+            if not is_finished(row, self.read_episode(episode)):
                 report.repairs.append(
                     f"results.jsonl: {episode} has no scored episode record; it will run again"
                 )
@@ -447,12 +374,11 @@ class RunStore:
                 continue
             report.finished.add(episode)
         # A crash between writing the record and appending its line: rebuild the line.
-        for path in sorted(self.episodes_dir.glob("*.json")):
-            episode = path.stem
+        for episode in record_ids(self.run_dir):
             if episode in kept:
                 continue
             record = self.read_episode(episode)
-            if record is not None and record.get("score") and record.get("error") is None:
+            if record is not None and is_scored(record):
                 kept[episode] = result_row(record)
                 report.finished.add(episode)
                 report.repairs.append(

@@ -7,7 +7,6 @@ from agrivln.report._tables import (
     RENDERERS,
     Cell,
     Column,
-    ReportError,
     Run,
     Table,
     Tables,
@@ -25,7 +24,6 @@ __all__ = [
     "RENDERERS",
     "Cell",
     "Column",
-    "ReportError",
     "Run",
     "Table",
     "Tables",
@@ -47,14 +45,10 @@ from agrivln.report._figures import (
     write_run_figures,
 )
 from agrivln.report._html import render_site
-from agrivln.report._run_folder import RunFolder, RunFolderError, read_run
 
 __all__ += [
-    "RunFolder",
-    "RunFolderError",
     "dataset_figure",
     "qualitative_figure",
-    "read_run",
     "render_site",
     "scene_figure",
     "write_dataset_figures",

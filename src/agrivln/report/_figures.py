@@ -20,7 +20,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from agrivln.report._run_folder import RunFolder, read_run
+from agrivln.evaluation import RunFolder, read_run
 from agrivln.report._svg import ACTION_ABBREVIATIONS, SERIES_COLOURS, STATE_COLOURS
 
 __all__ = [

@@ -28,8 +28,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from agrivln.evaluation import RunFolder, read_run
 from agrivln.report import _svg
-from agrivln.report._run_folder import RunFolder, read_run
 from agrivln.report._run_page import (
     charts_html,
     episode_list_html,

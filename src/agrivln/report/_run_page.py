@@ -9,8 +9,8 @@ from collections.abc import Sequence
 from html import escape
 from typing import Any
 
+from agrivln.evaluation import RunFolder
 from agrivln.report import _svg
-from agrivln.report._run_folder import RunFolder
 
 
 def fmt(value: Any, digits: int = 2) -> str:
@@ -29,7 +29,7 @@ def tables_html(runs: Sequence[RunFolder]) -> str:
     """The report's tables (:func:`agrivln.report.build_tables`) as HTML, marks kept."""
     from agrivln.report._tables import build_tables, load_run
 
-    tables = build_tables([load_run(run.path) for run in runs])
+    tables = build_tables([load_run(run) for run in runs])
     parts = []
     for table in tables.tables:
         groups: list[tuple[str, int]] = []

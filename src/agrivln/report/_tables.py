@@ -30,8 +30,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from agrivln.evaluation import RunFolder, read_run
 from agrivln.protocol import DEFAULT_PRESET, aggregate, group_rows, subtask_quantity
-from agrivln.report._run_folder import RunFolderError, read_manifest, read_results
 
 Better = Literal["high", "low"] | None
 Mark = Literal["best", "worst"] | None
@@ -44,18 +44,15 @@ CONVENTION = (
 )
 
 
-ReportError = RunFolderError
-"""A run folder that cannot be read for a report (one class with the viewer's error)."""
-
-
 @dataclass(frozen=True)
 class Run:
-    """One run folder, as the report sees it.
+    """One run folder, as the tables see it (read by :func:`~agrivln.evaluation.read_run`).
 
     Attributes:
         path: the folder.
         manifest: its manifest.json.
-        rows: the results.jsonl line of each episode (the last valid one), in file order.
+        rows: the results.jsonl line of each episode (the run folder's rule), in file order.
+        name: the run's name in tables when the folder name is not enough.
     """
 
     path: Path
@@ -115,15 +112,14 @@ class Run:
         return [r for r in self.rows if r.get("error") is None and r.get("sr") is not None]
 
 
-def load_run(run_dir: str | Path) -> Run:
-    """Read a run folder's manifest.json and results.jsonl (torn or broken lines skipped).
+def load_run(run_dir: str | Path | RunFolder) -> Run:
+    """A run folder's manifest.json and the line of each episode, for the tables.
 
     Raises:
-        ReportError: no readable manifest.json.
+        agrivln.evaluation.RunFolderError: no readable manifest.json.
     """
-    path = Path(run_dir)
-    manifest = read_manifest(path)
-    return Run(path, manifest, tuple(read_results(path / "results.jsonl").values()))
+    folder = run_dir if isinstance(run_dir, RunFolder) else read_run(run_dir)
+    return Run(folder.path, folder.manifest, tuple(folder.results.values()))
 
 
 # ---------------------------------------------------------------------------- table model

@@ -17,7 +17,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 from agrivln.actions import AGENT_ACTIONS
-from agrivln.agents._base import Agent, Decision, EpisodeStart, require_agent
+from agrivln.agents._base import Agent, Decision, EpisodeStart, SubtaskState, require_agent
 from agrivln.agents._scripted import ScriptedModel
 from agrivln.agents._subtasks import check_state_sequence
 from agrivln.data import Observation
@@ -176,7 +176,7 @@ async def _run_case(
         await agent.start(EpisodeStart(instruction, "check_1", "check", first))
     except Exception as exc:
         raise AgentCheckError(f"{where}: start() raised {exc!r}") from exc
-    history: list[tuple[str, ...]] = []
+    history: list[tuple[SubtaskState, ...]] = []
     n_states: int | None = None
     for step, (name, text) in enumerate(battery):
         case = f"{where}, step {step} reply {name!r}"
@@ -198,7 +198,8 @@ async def _run_case(
         if step == 0:
             n_states = None if states is None else len(states)
             if states is not None:
-                history.append(("pending",) * len(states))
+                pending: SubtaskState = "pending"
+                history.append((pending,) * len(states))
         if (states is None) != (n_states is None) or (
             states is not None and len(states) != n_states
         ):

@@ -227,7 +227,7 @@ class AgriVLNAgent(_ListAgent):
 
     method = "agrivln"
     _prompt_names = ("stl", "stl_retry", "decision")
-    _forced_options: ClassVar[dict[str, bool]] = {}
+    _forced_options: ClassVar[dict[str, Any]] = {}
     """Options a named variant always sets (``tara``: translate; ``imac``: mistake_check)."""
 
     def __init__(
@@ -293,14 +293,14 @@ class TaraAgent(AgriVLNAgent):
     """T-araVLN: AgriVLN with the instruction translator always on (``translate=true``)."""
 
     method = "tara"
-    _forced_options: ClassVar[dict[str, bool]] = {"translate": True}
+    _forced_options: ClassVar[dict[str, Any]] = {"translate": True}
 
 
 class IMACAgent(AgriVLNAgent):
     """IMAC-AgriVLN: AgriVLN with the mistake check always on (``mistake_check=true``)."""
 
     method = "imac"
-    _forced_options: ClassVar[dict[str, bool]] = {"mistake_check": True}
+    _forced_options: ClassVar[dict[str, Any]] = {"mistake_check": True}
 
 
 class DILLMAgent(_ListAgent):

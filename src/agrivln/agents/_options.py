@@ -47,7 +47,7 @@ class AgentOptions:
         """
         if value is None:
             return cls()
-        if isinstance(value, cls):
+        if isinstance(value, AgentOptions):
             return value
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(value) - known)
@@ -97,6 +97,11 @@ def _coerce(name: str, value: Any, kind: type | None) -> Any:
         if kind in (int, float):
             return kind(text)
     except ValueError:
-        wanted = {bool: "true or false", int: "an integer", float: "a number"}.get(kind, "a value")
+        names: dict[type | None, str] = {
+            bool: "true or false",
+            int: "an integer",
+            float: "a number",
+        }
+        wanted = names.get(kind, "a value")
         raise ValueError(f"agent option {name}={value!r}: expected {wanted}") from None
     return value

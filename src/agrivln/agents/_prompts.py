@@ -21,6 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
 
 from agrivln.models import Message
@@ -108,7 +109,7 @@ def _parse(name: str, text: str) -> PromptTemplate:
     return PromptTemplate(name, version, text, digest, messages)
 
 
-def _folder():
+def _folder() -> Traversable:
     return resources.files("agrivln.agents") / "prompts"
 
 

@@ -305,7 +305,7 @@ def read_subtask_list(text: str | None) -> ReadSubtasks:
             warnings.append("format: the closing </subtask_list> tag is missing")
     else:
         closed_thought = m is not None and re.match(r"<\s*/\s*thought", body[m.end(1) :], re.I)
-        after = body[m.end() :] if closed_thought else body
+        after = body[m.end() :] if m is not None and closed_thought else body
         fence = _FENCE.search(after)
         region = fence.group(1) if fence else after
         warnings.append("format: no <subtask_list> tag")

@@ -252,7 +252,8 @@ class SubtaskList:
             for i, s in enumerate(self.subtasks)
         )
         if not self.states:
-            self.states = ("pending",) * len(self.subtasks)
+            pending: SubtaskState = "pending"
+            self.states = (pending,) * len(self.subtasks)
         if len(self.states) != len(self.subtasks):
             raise ValueError(f"{len(self.states)} states given for {len(self.subtasks)} subtasks")
 

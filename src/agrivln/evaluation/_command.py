@@ -224,7 +224,7 @@ def _session_factory(options: EvalOptions, protocol: ProtocolConfig) -> SessionF
     return factory
 
 
-def _check_closed_loop(episodes: list[Any], options: EvalOptions) -> None:
+def _check_closed_loop(episodes: list[Episode], options: EvalOptions) -> None:
     """Refuse up front a selection that cannot run closed loop (every episode would fail)."""
     from agrivln.world import closed_loop_problem
 
@@ -238,12 +238,14 @@ def _check_closed_loop(episodes: list[Any], options: EvalOptions) -> None:
         )
 
 
-def _frame_size(episode: Any, default: tuple[int, int] = (640, 360)) -> tuple[int, int]:
+def _frame_size(episode: Episode, default: tuple[int, int] = (640, 360)) -> tuple[int, int]:
     """The size of the dataset's frames, so closed-loop frames match what the agent saw."""
     import io
 
     from PIL import Image
 
+    if episode.frames is None:
+        return default
     try:
         with Image.open(io.BytesIO(episode.frames.jpeg(0))) as image:
             return image.size

@@ -78,6 +78,8 @@ def aggregate(rows: Iterable[Any]) -> Aggregate:
     sr = sum(float(_get(r, "sr")) for r in scored) / n
     ne = sum(float(_get(r, "ne_m")) for r in scored) / n
     with_isr = [r for r in scored if _get(r, "isr_total") is not None]
+    done: float | None
+    total: float | None
     if with_isr:
         done = sum(float(_get(r, "isr_done") or 0) for r in with_isr) / len(with_isr)
         total = sum(float(_get(r, "isr_total")) for r in with_isr) / len(with_isr)

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from agrivln.actions import Action
+from agrivln.data import Observation
 from agrivln.live._commands import STOP_CAUSES, Command, command_for
 from agrivln.live._finish import LiveSummary, finish_record, live_manifest
 from agrivln.live._options import LiveOptions, LiveSetupError
@@ -174,9 +175,7 @@ class _Loop:
         self.stop_requested.set()
 
     # ------------------------------------------------------------------ decisions
-    def _observation(self, step: int, frame: Frame):
-        from agrivln.data import Observation
-
+    def _observation(self, step: int, frame: Frame) -> Observation:
         return Observation(
             episode_id=self.episode_id,
             time_ms=step * self.step_ms,

@@ -24,11 +24,14 @@ import json
 import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from agrivln._time import frame_name
 from agrivln.live._commands import Command
 from agrivln.live._mcap import McapRecorder
+
+if TYPE_CHECKING:
+    from agrivln.evaluation import RunStore
 
 __all__ = ["LiveRecorder", "RecordError"]
 
@@ -101,7 +104,7 @@ class LiveRecorder:
                 json.dumps(list(labels), indent=2) + "\n", encoding="utf-8"
             )
 
-    def open_run(self, manifest: dict[str, Any]):
+    def open_run(self, manifest: dict[str, Any]) -> RunStore:
         """Open the run folder (``manifest.json`` with status ``running``)."""
         from agrivln.evaluation import RunStore
 

@@ -53,7 +53,7 @@ field equal to the default is left empty."""
 
 
 @lru_cache(maxsize=1)
-def _typestore():
+def _typestore() -> Any:
     try:
         from rosbags.typesys import Stores, get_typestore
     except ImportError:

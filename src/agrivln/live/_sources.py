@@ -19,7 +19,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 __all__ = ["Frame", "FrameSource", "LatestFrame", "OpenCVSource", "SourceError"]
 
@@ -147,7 +147,7 @@ class OpenCVSource:
         self._thread: threading.Thread | None = None
         self._capture = self._open()
 
-    def _open(self):
+    def _open(self) -> Any:
         import cv2
 
         capture = cv2.VideoCapture(self.target)
@@ -173,7 +173,7 @@ class OpenCVSource:
         self._thread = threading.Thread(target=self._run, name="agrivln-live-camera", daemon=True)
         self._thread.start()
 
-    def _encode(self, bgr) -> bytes:
+    def _encode(self, bgr: Any) -> bytes:
         import cv2
 
         if (bgr.shape[1], bgr.shape[0]) != self.size:

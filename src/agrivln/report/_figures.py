@@ -110,7 +110,7 @@ def _frame_image(run: RunFolder, eid: str, frame: str | None):
 
     from agrivln._bounded import read_bytes_bounded
     from agrivln._limits import MAX_FRAME_BYTES
-    from agrivln.data._frames import header_problem
+    from agrivln.data import header_problem
 
     path = run.frame_path(eid, frame)
     if path is not None:

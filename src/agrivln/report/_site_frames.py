@@ -34,8 +34,13 @@ from urllib.parse import quote
 from agrivln._bounded import read_bytes_bounded
 from agrivln._limits import MAX_FRAME_BYTES
 from agrivln._time import STEP_MS, frame_name
-from agrivln.data import FrameSource, load_dataset
-from agrivln.data._frames import FolderFrames, frame_file_problem, header_problem
+from agrivln.data import (
+    EpisodeFrames,
+    FolderFrames,
+    frame_file_problem,
+    header_problem,
+    load_dataset,
+)
 from agrivln.evaluation import RunFolder
 
 __all__ = ["SiteFrames"]
@@ -79,8 +84,8 @@ class SiteFrames:
         self.copy = copy
         self.width_px = width_px
         self.quality = quality
-        self._sources: dict[tuple[Path, str], FrameSource | None] = {}
-        self._datasets: dict[Path, dict[str, FrameSource | None]] = {}
+        self._sources: dict[tuple[Path, str], EpisodeFrames | None] = {}
+        self._datasets: dict[Path, dict[str, EpisodeFrames | None]] = {}
         self._done: dict[Path, bool] = {}
         self.linked = 0
         self.copied = 0
@@ -93,7 +98,7 @@ class SiteFrames:
         root = run.dataset_path
         if root in self._datasets:
             return
-        found: dict[str, FrameSource | None] = {}
+        found: dict[str, EpisodeFrames | None] = {}
         try:
             dataset = load_dataset(root, episodes=run.episode_ids, require_frames=False)
         except Exception:  # a dataset that is gone or unreadable: its frames are missing
@@ -103,7 +108,7 @@ class SiteFrames:
                 found[episode.id] = episode.frames
         self._datasets[root] = found
 
-    def _source(self, run: RunFolder, episode_id: str) -> FrameSource | None:
+    def _source(self, run: RunFolder, episode_id: str) -> EpisodeFrames | None:
         if run.closed_loop:
             key = (run.path, episode_id)
             if key not in self._sources:
@@ -116,7 +121,7 @@ class SiteFrames:
         return self._datasets.get(run.dataset_path, {}).get(episode_id)
 
     # ------------------------------------------------------------------ addresses
-    def _copy_path(self, source: FrameSource, time_ms: int) -> Path:
+    def _copy_path(self, source: EpisodeFrames, time_ms: int) -> Path:
         where = str(source.folder.resolve()) if isinstance(source, FolderFrames) else repr(source)
         digest = hashlib.sha1(where.encode()).hexdigest()[:10]
         return self.site / "frames" / digest / (_SAFE.sub("-", frame_name(time_ms)[:-4]) + ".jpg")
@@ -165,7 +170,7 @@ class SiteFrames:
         return "../" * depth + quote(dest.relative_to(self.site).as_posix(), safe="/'")
 
     # ------------------------------------------------------------------ copies
-    def _make(self, source: FrameSource, time_ms: int, dest: Path) -> bool:
+    def _make(self, source: EpisodeFrames, time_ms: int, dest: Path) -> bool:
         from PIL import Image
 
         ok = False

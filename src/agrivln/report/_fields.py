@@ -285,6 +285,10 @@ def clean_row(raw: Any, episode_id: str) -> tuple[dict[str, Any], list[str]]:
     for key, value in row.items():
         if isinstance(value, bool | int | float | str) or value is None:
             out[str(key)] = value
+    for key in [k for k in out if k.startswith("cl_")]:  # closed-loop metrics: numbers
+        value = out[key]
+        if not isinstance(value, bool):
+            out[key] = c.number(value, key, low=-1e9, high=1e9)
     out["episode"] = episode_id
     out["scene"] = c.text(row.get("scene"), "scene", limit=_MAX_SHORT)
     out["error"] = c.text(row.get("error"), "error", limit=4000)
@@ -295,6 +299,10 @@ def clean_row(raw: Any, episode_id: str) -> tuple[dict[str, Any], list[str]]:
         out[key] = c.number(row.get(key), key, low=low, high=high)
     for key in _ROW_WHOLE:
         out[key] = c.whole(row.get(key), key)
+    if (out["sr"] is None) != (out["ne_m"] is None):
+        # A scored row has both; with one missing it counts as not scored.
+        c.bad("sr" if out["sr"] is None else "ne_m", "missing while the other is given")
+        out["sr"] = out["ne_m"] = None
     for key in ("unfinished",):
         if key in row:
             out[key] = bool(c.flag(row.get(key), key))

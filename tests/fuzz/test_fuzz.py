@@ -34,9 +34,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import strategies as fz
 
 from agrivln.data import check_dataset
-from agrivln.evaluation import EvalOptions, run_eval
+from agrivln.evaluation import EvalOptions, RunFolderError, run_eval
 from agrivln.protocol import ProtocolConfig
-from agrivln.report import RunFolderError, build_tables, load_run, render_markdown, render_site
+from agrivln.report import build_tables, load_run, render_markdown, render_site
 from chat_server import ChatServer, Fault, Reply
 
 EXAMPLES = int(os.environ.get("AGRIVLN_FUZZ_EXAMPLES", "6"))

@@ -88,6 +88,7 @@ nav:
       - "Language modules: T-araVLN, IMAC, A2A-MI": agents-language.md
       - Evaluation: evaluation.md
       - The synthetic world: world.md
+      - The compact agent: compact-agent.md
       - Viewer and figures: viewer.md
       - Live runs on a robot: live.md
   - Benchmarks: benchmarks.md

@@ -90,7 +90,8 @@ def test_demo_prints_tables_and_writes_report(first_run, demo_env) -> None:
     for header in ("subtask = 2", "subtask >= 3", "success", "SPL", "nDTW"):
         assert header in output
     assert "| random " in output and "| random [closed loop] " in output
-    for name in ("random-replay", "random-closed-loop"):
+    assert "| compact " in output and "| compact [closed loop] " in output
+    for name in ("random-replay", "random-closed-loop", "compact-replay", "compact-closed-loop"):
         run = out / "runs" / name
         manifest = json.loads((run / "manifest.json").read_text())
         assert manifest["status"] == "finished"
@@ -343,14 +344,3 @@ def test_model_flags_reach_the_runs_base_url_cache_and_timeout(
         app, ["demo", *flags, "agrivln", "--no-cache", "--cache", str(cache)], env=env
     )
     assert refused.exit_code == 2 and "contradict" in refused.output
-
-
-def test_a_method_the_demo_does_not_run_is_refused_by_name(tmp_path, monkeypatch) -> None:
-    """--agents tara names a registered method the demo does not run: a clear error before
-    any dataset is written, not a silent skip."""
-    from agrivln.demo import DemoError, DemoOptions, run_demo
-
-    monkeypatch.setenv("OLLAMA_HOST", f"http://127.0.0.1:{_closed_port()}")
-    with pytest.raises(DemoError, match=r"--agents tara: not in the demo; choose among random, "):
-        run_demo(DemoOptions(out=tmp_path / "d", agents=("tara",)))
-    assert not (tmp_path / "d").exists()

@@ -292,7 +292,7 @@ def test_random_is_seeded_and_uniform() -> None:
 
 
 def test_registry_names_and_needs() -> None:
-    assert METHODS == ("agrivln", "vlm", "sia", "dillm", "random", "tara", "imac")
+    assert METHODS == ("agrivln", "vlm", "sia", "dillm", "random", "tara", "imac", "compact")
     assert method_info("agrivln").needs_llm and method_info("agrivln").needs_vlm
     assert not method_info("sia").needs_llm and method_info("sia").needs_vlm
     assert not method_info("random").needs_vlm and not method_info("random").has_subtask_list

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from agrivln.agents._base import Agent
+from agrivln.agents._compact import CompactAgent
 from agrivln.agents._methods import (
     AgriVLNAgent,
     DILLMAgent,
@@ -96,6 +97,14 @@ _INFO: dict[str, MethodInfo] = {
         ("check_instruction", "check_subtask", *AgriVLNAgent._prompt_names),
         "IMAC-AgriVLN: VLM mistake check of the instruction and of each step's subtask",
     ),
+    "compact": MethodInfo(
+        "compact",
+        False,
+        False,
+        False,
+        (),
+        "agrivln's own small policy (CNN + GRU, ONNX on one CPU core, no model server)",
+    ),
 }
 
 LANGUAGE_MODULE_METHODS: tuple[str, ...] = ("agrivln", "tara", "imac")
@@ -181,5 +190,6 @@ def make_agent(
         "sia": lambda: SIAAgent(vlm=vlm, options=opts, prompts=prompts),  # type: ignore[arg-type]
         "dillm": lambda: DILLMAgent(llm=llm, vlm=vlm, options=opts, prompts=prompts),  # type: ignore[arg-type]
         "random": lambda: RandomAgent(seed=seed, options=opts),
+        "compact": lambda: CompactAgent(options=opts),
     }
     return factories[method]()

@@ -82,7 +82,7 @@ def demo_command(
     agents: list[str] = typer.Option(
         [],
         "--agents",
-        help="Only these agents (comma-separated): random, agrivln, vlm, sia, dillm.",
+        help="Only these agents (comma-separated): random, compact, agrivln, vlm, sia, dillm.",
     ),
     no_closed_loop: bool = typer.Option(
         False, "--no-closed-loop", help="Replay only (no closed-loop runs in the world)."

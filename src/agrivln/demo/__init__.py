@@ -9,7 +9,8 @@ closed loop, and writes a report folder (tables, figures, the static viewer site
     result = run_demo(DemoOptions(episodes=6, size=(160, 90), out=Path("demo-out")))
     result.tables.get("comparison"), result.report_md, result.site_index, result.skipped
 
-The ``random`` baseline always runs (no model). The model agents (``agrivln``, ``vlm``,
+The ``random`` baseline and the ``compact`` agent (agrivln's own small policy, shipped with
+the package and run with onnxruntime) always run: they need no model. The model agents (``agrivln``, ``vlm``,
 ``sia``, ``dillm``) run when a model is reachable, found in this order: ``--vlm``/``--llm``;
 ``OPENAI_API_KEY`` (then ``openai:gpt-4.1-mini``); a local Ollama server with a vision model
 (probed at ``http://localhost:11434`` with a 0.3 s timeout). Nothing else is contacted.

@@ -17,6 +17,7 @@ from agrivln.demo._options import (
     _VISION_NAMES,
     DEMO_OLLAMA_ENV,
     MODEL_METHODS,
+    OFFLINE_METHODS,
     OLLAMA_URL,
     OPENAI_DEFAULT_SPEC,
     DemoError,
@@ -179,22 +180,20 @@ def _split_agents(values: Sequence[str]) -> list[str]:
 def _plan_agents(
     options: DemoOptions, model: ModelChoice | None, reason: str
 ) -> tuple[list[str], list[SkippedAgent]]:
-    # The demo runs these; other registered methods (tara, imac) are refused by name rather
-    # than dropped without a word.
-    known = ("random", *MODEL_METHODS)
+    from agrivln.agents import METHODS
+
     wanted = _split_agents(options.agents)
-    unknown = [a for a in wanted if a not in known]
+    unknown = [a for a in wanted if a not in METHODS]
     if unknown:
         raise DemoError(
-            f"--agents {', '.join(unknown)}: not in the demo; choose among {', '.join(known)} "
-            "(other methods: agrivln eval --method)"
+            f"--agents {', '.join(unknown)}: unknown; choose among {', '.join(METHODS)}"
         )
-    chosen = wanted or ["random", *MODEL_METHODS]
+    chosen = wanted or [*OFFLINE_METHODS, *MODEL_METHODS]
     run, skipped = [], []
-    for method in ("random", *MODEL_METHODS):
+    for method in (*OFFLINE_METHODS, *MODEL_METHODS):
         if method not in chosen:
             continue
-        if method != "random" and model is None:
+        if method not in OFFLINE_METHODS and model is None:
             skipped.append(SkippedAgent(method, f"needs a model: {reason}", _enable_lines(reason)))
         else:
             run.append(method)

@@ -17,6 +17,8 @@ OPENAI_DEFAULT_SPEC = "openai:gpt-4.1-mini"
 """The model used for both roles when only ``OPENAI_API_KEY`` is set."""
 MODEL_METHODS: tuple[str, ...] = ("agrivln", "vlm", "sia", "dillm")
 """The agents that need a model, in the paper's order."""
+OFFLINE_METHODS: tuple[str, ...] = ("random", "compact")
+"""The agents that run with no model: the random baseline and the shipped compact policy."""
 _MARKER = "agrivln-demo.json"
 _PROBE_TIMEOUT_S = 0.3
 _SUGGESTED_OLLAMA_MODEL = "qwen2.5vl:7b"

@@ -14,6 +14,7 @@ from typing import TextIO
 from agrivln.demo._dataset import ensure_dataset
 from agrivln.demo._models import _plan_agents, _split_agents, check_model, choose_model
 from agrivln.demo._options import (
+    OFFLINE_METHODS,
     DemoError,
     DemoOptions,
     DemoResult,
@@ -59,7 +60,7 @@ def _evaluate(
     run_dir = Path(options.out) / "runs" / name
     if options.fresh and run_dir.exists():
         shutil.rmtree(run_dir)
-    needs_model = method != "random"
+    needs_model = method not in OFFLINE_METHODS
     eval_options = EvalOptions(
         dataset=dataset,
         method=method,
@@ -202,7 +203,10 @@ def run_demo(options: DemoOptions | None = None, *, log: TextIO | None = None) -
     if (
         model is not None
         and options.check_model
-        and (not options.agents or any(a != "random" for a in _split_agents(options.agents)))
+        and (
+            not options.agents
+            or any(a not in OFFLINE_METHODS for a in _split_agents(options.agents))
+        )
     ):
         problem = check_model(model, options.request_timeout_s or 120.0)
         if problem is not None:

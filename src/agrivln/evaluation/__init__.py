@@ -14,7 +14,6 @@ from agrivln.evaluation._official import (
     write_official_episode,
 )
 from agrivln.evaluation._options import (
-    CONFIG_DEFAULTS,
     RUNTIME_KEYS,
     EvalOptions,
     EvalSetupError,
@@ -58,7 +57,6 @@ from agrivln.evaluation._store import (
 
 __all__ = [
     "CLOSED_LOOP_KEYS",
-    "CONFIG_DEFAULTS",
     "RESULT_KEYS",
     "RUNTIME_KEYS",
     "SCHEMA",

@@ -333,7 +333,7 @@ class OpenAICompatModel:
         agents) and ``truncated`` is set; the tokens, hence the cost, are unknown.
         """
         limit = self.settings.max_reply_bytes
-        log.info(
+        log.warning(
             "%s: the reply body passed max_reply_bytes (%d bytes) and was cut", self.name, limit
         )
         return ChatReply(

@@ -85,13 +85,13 @@ def instruction_table(runs: Sequence[Run]) -> Table | None:
         original = by_variant.get("instruction")
         base = _scored(original) if original is not None else {}
         for variant in present:
-            this = by_variant.get(variant)
-            if this is None:
+            run = by_variant.get(variant)
+            if run is None:
                 cells += [Cell("-")] * (3 if variant == "instruction" else 5)
                 continue
-            mine = _scored(this)
+            mine = _scored(run)
             agg = aggregate(mine.values())
-            errors = len(this.rows) - len(mine)
+            errors = len(run.rows) - len(mine)
             n_text = f"{agg.n} ({errors} err)" if errors else str(agg.n)
             cells += [_cell(agg.sr), _cell(agg.ne_m)]
             if variant != "instruction":

@@ -96,7 +96,7 @@ def test_agrivln_runs_against_a_chat_completions_server(chat_server) -> None:
 
 def test_check_agent_through_the_server(chat_server) -> None:
     """The battery of bad replies, sent over HTTP, through the real backend, for one method."""
-    from agrivln.agents import DECISION_BATTERY
+    from agrivln.agents._check import DECISION_BATTERY
 
     battery = dict(DECISION_BATTERY)
 

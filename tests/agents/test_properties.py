@@ -7,15 +7,15 @@ from hypothesis import strategies as st
 
 from agrivln.actions import AGENT_ACTIONS
 from agrivln.agents import (
-    STATES,
     StateChange,
     Subtask,
     SubtaskList,
     check_state_sequence,
     read_decision,
     read_plain_list,
-    read_subtask_list,
 )
+from agrivln.agents._read_subtasks import read_subtask_list
+from agrivln.agents._subtasks import STATES
 
 PIECES = [
     "<thought>",

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from agrivln.actions import Action
-from agrivln.agents import StateChange, read_decision, read_state_changes
+from agrivln.agents import StateChange, read_decision
+from agrivln.agents._read_decision import read_state_changes
 
 F, L, R, S = Action.FORWARD, Action.LEFT_ROTATE, Action.RIGHT_ROTATE, Action.STOP
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from agrivln.agents import Subtask, read_plain_list, read_subtask_list, wording_warnings
+from agrivln.agents import Subtask, read_plain_list
+from agrivln.agents._read_subtasks import read_subtask_list, wording_warnings
 
 GOOD = (
     '[{"step": 1, "subtask": "Walk along the crop row", "start_condition": "always", '

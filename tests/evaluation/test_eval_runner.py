@@ -149,7 +149,7 @@ def test_concurrency_runs_episodes_at_once(tmp_path):
 
 
 def test_progress_counters_and_line():
-    from agrivln.evaluation import RunProgress
+    from agrivln.evaluation._progress import RunProgress
     from agrivln.models import Usage
 
     bar = RunProgress(total=4, done=1, rows=[{"sr": 1, "ne_m": 0.5}], enabled=False)

@@ -8,13 +8,8 @@ import eval_testkit as kit
 import pytest
 
 from agrivln.data import load_dataset
-from agrivln.evaluation import (
-    RunMismatchError,
-    RunStore,
-    RunStoreError,
-    compare_manifests,
-    evaluate,
-)
+from agrivln.evaluation import RunMismatchError, RunStore, RunStoreError, evaluate
+from agrivln.evaluation._store import compare_manifests
 from agrivln.protocol import ProtocolConfig
 
 

@@ -21,10 +21,9 @@ from agrivln.models import (
     ModelUnavailableError,
     ResponseCache,
     Usage,
-    cache_key,
     load_model,
 )
-from agrivln.models._cache import shared_cache
+from agrivln.models._cache import cache_key, shared_cache
 from chat_server import Fault, Reply
 
 

@@ -18,12 +18,12 @@ from agrivln.models import (
     Message,
     ModelConfigError,
     ModelSettings,
-    builtin_price_table,
     encode_image_jpeg,
     load_model,
     load_price_table,
     to_data_url,
 )
+from agrivln.models._prices import builtin_price_table
 from chat_server import Reply
 
 ENV_VARS = [

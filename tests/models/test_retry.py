@@ -17,8 +17,8 @@ from agrivln.models import (
     ModelSettings,
     ModelUnavailableError,
     load_model,
-    parse_retry_after,
 )
+from agrivln.models._retry import parse_retry_after
 from chat_server import Fault, Reply
 
 HI = [Message("user", "hi")]

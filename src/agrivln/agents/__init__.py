@@ -6,10 +6,14 @@
 is an in-process chat model that answers from a script. See docs/agents.md.
 """
 
-from agrivln.agents._base import Agent, Decision, EpisodeStart, SubtaskState, require_agent
+from agrivln.agents._base import (
+    Agent,
+    Decision,
+    EpisodeStart,
+    SubtaskState,
+    require_agent,
+)
 from agrivln.agents._check import (
-    DECISION_BATTERY,
-    DECOMPOSITION_BATTERY,
     AgentCheckError,
     CheckReport,
     check_agent,
@@ -26,26 +30,9 @@ from agrivln.agents._compact import (
     instruction_words,
     shipped_checkpoint,
 )
-from agrivln.agents._decompose import (
-    Decomposition,
-    decompose_dillm,
-    decompose_sia,
-    decompose_stl,
-    fallback_subtasks,
-    split_instruction,
-    subtasks_from_pieces,
-)
+from agrivln.agents._decompose import Decomposition, split_instruction
 from agrivln.agents._insert_mistakes import make_mistake_dataset
-from agrivln.agents._methods import (
-    AgriVLNAgent,
-    DILLMAgent,
-    IMACAgent,
-    RandomAgent,
-    SIAAgent,
-    TaraAgent,
-    VLMAgent,
-)
-from agrivln.agents._mistakes import MistakeCheck, ReadCheck, read_check
+from agrivln.agents._mistakes import ReadCheck, read_check
 from agrivln.agents._options import AgentOptions
 from agrivln.agents._prompts import (
     PromptError,
@@ -55,13 +42,8 @@ from agrivln.agents._prompts import (
     load_prompt,
     load_prompt_folder,
 )
-from agrivln.agents._read_decision import ReadDecision, read_decision, read_state_changes
-from agrivln.agents._read_subtasks import (
-    ReadSubtasks,
-    read_plain_list,
-    read_subtask_list,
-    wording_warnings,
-)
+from agrivln.agents._read_decision import ReadDecision, read_decision
+from agrivln.agents._read_subtasks import ReadSubtasks, read_plain_list
 from agrivln.agents._registry import (
     METHODS,
     MethodInfo,
@@ -69,9 +51,8 @@ from agrivln.agents._registry import (
     method_info,
     uses_translator,
 )
-from agrivln.agents._scripted import ScriptedCall, ScriptedModel
+from agrivln.agents._scripted import ScriptedModel
 from agrivln.agents._subtasks import (
-    STATES,
     ChangeResult,
     StateChange,
     StepResult,
@@ -81,60 +62,43 @@ from agrivln.agents._subtasks import (
     check_state_sequence,
     check_transition,
 )
-from agrivln.agents._translate import ReadTranslation, Translation, read_translation
+from agrivln.agents._translate import ReadTranslation, read_translation
 
 __all__ = [
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
-    "DECISION_BATTERY",
-    "DECOMPOSITION_BATTERY",
     "METHODS",
-    "STATES",
     "Agent",
     "AgentCheckError",
     "AgentOptions",
-    "AgriVLNAgent",
     "ChangeResult",
     "CheckReport",
     "CompactAgent",
     "CompactCheckpointError",
     "CompactPolicy",
-    "DILLMAgent",
     "Decision",
     "Decomposition",
     "EpisodeStart",
-    "IMACAgent",
     "MethodInfo",
-    "MistakeCheck",
     "PromptError",
     "PromptSet",
     "PromptTemplate",
-    "RandomAgent",
     "ReadCheck",
     "ReadDecision",
     "ReadSubtasks",
     "ReadTranslation",
-    "SIAAgent",
-    "ScriptedCall",
     "ScriptedModel",
     "StateChange",
     "StepResult",
     "Subtask",
     "SubtaskList",
     "SubtaskState",
-    "TaraAgent",
-    "Translation",
-    "VLMAgent",
     "apply_changes",
     "check_agent",
     "check_agent_async",
     "check_state_sequence",
     "check_transition",
-    "decompose_dillm",
-    "decompose_sia",
-    "decompose_stl",
     "encode_instruction",
-    "fallback_subtasks",
     "frame_tensor",
     "instruction_words",
     "list_prompts",
@@ -146,13 +110,9 @@ __all__ = [
     "read_check",
     "read_decision",
     "read_plain_list",
-    "read_state_changes",
-    "read_subtask_list",
     "read_translation",
     "require_agent",
     "shipped_checkpoint",
     "split_instruction",
-    "subtasks_from_pieces",
     "uses_translator",
-    "wording_warnings",
 ]

@@ -6,7 +6,7 @@ A run is ``store.open(build_manifest(...))`` then ``evaluate(dataset, factory, s
 the same two calls on the same folder resume it.
 """
 
-from agrivln.evaluation._command import episode_seed, load_method_models, run_eval
+from agrivln.evaluation._command import load_method_models, run_eval
 from agrivln.evaluation._files import jsonable
 from agrivln.evaluation._official import (
     read_official_episode,
@@ -26,11 +26,8 @@ from agrivln.evaluation._options import (
     options_model,
     positive_seconds,
 )
-from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._run_folder import (
-    CLOSED_LOOP_KEYS,
     RESULT_KEYS,
-    SCHEMA,
     RunFolder,
     RunFolderError,
     read_lines,
@@ -51,15 +48,12 @@ from agrivln.evaluation._store import (
     RunStore,
     RunStoreError,
     build_manifest,
-    compare_manifests,
     git_revision,
 )
 
 __all__ = [
-    "CLOSED_LOOP_KEYS",
     "RESULT_KEYS",
     "RUNTIME_KEYS",
-    "SCHEMA",
     "AgentFactory",
     "EvalOptions",
     "EvalSetupError",
@@ -69,16 +63,13 @@ __all__ = [
     "RunFolder",
     "RunFolderError",
     "RunMismatchError",
-    "RunProgress",
     "RunStore",
     "RunStoreError",
     "RunSummary",
     "SessionFactory",
     "at_least_one",
     "build_manifest",
-    "compare_manifests",
     "declared_options",
-    "episode_seed",
     "evaluate",
     "evaluate_async",
     "git_revision",

@@ -22,7 +22,7 @@ the report and the viewer (reading: :class:`RunFolder`):
   record (:func:`result_row`): a run writes it back, a reader shows it marked ``unfinished``.
 - **The manifest** is a JSON object of schema :data:`SCHEMA`; anything else is a
   :class:`RunFolderError` naming the file and what to do. A changed setting is found by
-  :func:`~agrivln.evaluation.compare_manifests`.
+  the store's manifest comparison (``compare_manifests``).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@
 in-flight bound, the response cache and prices. See docs/models.md.
 """
 
-from agrivln.models._cache import ResponseCache, cache_key, is_cacheable
+from agrivln.models._cache import ResponseCache
 from agrivln.models._cached import CachedModel
 from agrivln.models._errors import (
     ModelConfigError,
@@ -16,21 +16,25 @@ from agrivln.models._errors import (
     ModelUnavailableError,
 )
 from agrivln.models._images import encode_image_jpeg, to_data_url
-from agrivln.models._load import BACKENDS, load_model, parse_spec
-from agrivln.models._prices import Price, PriceTable, builtin_price_table, load_price_table
-from agrivln.models._retry import InFlightLimiter, parse_retry_after
+from agrivln.models._load import load_model
+from agrivln.models._prices import load_price_table
 from agrivln.models._settings import CACHE_ENV, ModelSettings, default_cache_path
-from agrivln.models._types import NO_USAGE, ChatModel, ChatReply, GenerationConfig, Message, Usage
+from agrivln.models._types import (
+    NO_USAGE,
+    ChatModel,
+    ChatReply,
+    GenerationConfig,
+    Message,
+    Usage,
+)
 
 __all__ = [
-    "BACKENDS",
     "CACHE_ENV",
     "NO_USAGE",
     "CachedModel",
     "ChatModel",
     "ChatReply",
     "GenerationConfig",
-    "InFlightLimiter",
     "Message",
     "ModelConfigError",
     "ModelEmptyReplyError",
@@ -39,18 +43,11 @@ __all__ = [
     "ModelRequestError",
     "ModelSettings",
     "ModelUnavailableError",
-    "Price",
-    "PriceTable",
     "ResponseCache",
     "Usage",
-    "builtin_price_table",
-    "cache_key",
     "default_cache_path",
     "encode_image_jpeg",
-    "is_cacheable",
     "load_model",
     "load_price_table",
-    "parse_retry_after",
-    "parse_spec",
     "to_data_url",
 ]

@@ -3,10 +3,7 @@ run folders (never from the in-memory state of a run).
 """
 
 from agrivln.report._tables import (
-    CONVENTION,
     RENDERERS,
-    Cell,
-    Column,
     Run,
     Table,
     Tables,
@@ -20,10 +17,7 @@ from agrivln.report._tables import (
 )
 
 __all__ = [
-    "CONVENTION",
     "RENDERERS",
-    "Cell",
-    "Column",
     "Run",
     "Table",
     "Tables",

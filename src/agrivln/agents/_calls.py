@@ -2,23 +2,28 @@
 
 from __future__ import annotations
 
-from agrivln import models as _models
-from agrivln.models import ChatModel, ChatReply, GenerationConfig, Message, Usage
+from agrivln.models import (
+    ChatModel,
+    ChatReply,
+    GenerationConfig,
+    Message,
+    ModelEmptyReplyError,
+    Usage,
+)
 
 __all__ = ["ask", "cut_note"]
 
-# The backends raise this when a server keeps sending nothing; for an agent that is one more
-# unreadable reply (the step is judged wrong), while outages and auth errors still propagate.
-_EMPTY: type[Exception] | None = getattr(_models, "ModelEmptyReplyError", None)
-
 
 async def ask(model: ChatModel, messages: list[Message], config: GenerationConfig) -> ChatReply:
-    """``model.chat``, with an empty-reply error turned into an empty reply."""
-    if _EMPTY is None:
-        return await model.chat(messages, config=config)
+    """``model.chat``, with an empty-reply error turned into an empty reply.
+
+    The backends raise :class:`~agrivln.models.ModelEmptyReplyError` when a server keeps
+    sending nothing; for an agent that is one more unreadable reply (the step is judged
+    wrong), while outages and auth errors still propagate.
+    """
     try:
         return await model.chat(messages, config=config)
-    except _EMPTY:
+    except ModelEmptyReplyError:
         # The server was asked (and may have billed the prompt) but said nothing about tokens:
         # the cost of this call is unknown, not zero.
         usage = Usage(calls=1, cost_usd=None)

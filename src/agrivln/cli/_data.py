@@ -9,10 +9,20 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from agrivln.protocol import DEFAULT_PRESET, PRESETS
+
+if TYPE_CHECKING:
+    from rich.console import Console
+    from rich.table import Table
+
+    from agrivln.data import DatasetStats
+    from agrivln.data._stats import Summary
+    from agrivln.evaluation._official import RescoreResult
+    from agrivln.protocol import ProtocolConfig
 
 data_app = typer.Typer(
     name="data",
@@ -25,14 +35,14 @@ _PROTOCOL_HELP = (
 )
 
 
-def _console():
+def _console() -> Console:
     from rich.console import Console
 
     # No markup: messages hold brackets ("[start, end]", "[FORWARD]") that rich would eat.
     return Console(highlight=False, soft_wrap=True, markup=False)
 
 
-def _config(name: str):
+def _config(name: str) -> ProtocolConfig:
     from agrivln.protocol import ProtocolConfig
 
     try:
@@ -81,7 +91,9 @@ def check(
     raise typer.Exit(1 if dataset.errors else 0)
 
 
-def _summary_row(table, name: str, summary, digits: int = 1, whole: bool = False) -> None:
+def _summary_row(
+    table: Table, name: str, summary: Summary, digits: int = 1, whole: bool = False
+) -> None:
     if summary.n == 0:
         table.add_row(name, "0", "-", "-", "-")
         return
@@ -95,7 +107,7 @@ def _summary_row(table, name: str, summary, digits: int = 1, whole: bool = False
     )
 
 
-def print_stats(stats, console) -> None:
+def print_stats(stats: DatasetStats, console: Console) -> None:
     """Print :class:`~agrivln.data.DatasetStats` as rich tables and a text histogram."""
     from rich.table import Table
 
@@ -314,7 +326,7 @@ def mistakes(
     console.print(f"check it with: agrivln data check {out}")
 
 
-def print_rescore(result, console) -> None:
+def print_rescore(result: RescoreResult, console: Console) -> None:
     """The aggregate table of a re-scoring: all, by subtask quantity (2 / 3 / 4+), by scene."""
     from rich.table import Table
 

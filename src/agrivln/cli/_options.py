@@ -51,6 +51,7 @@ def _flag(f: dataclasses.Field[Any], hint: Any) -> tuple[Any, Any]:
     """The parameter annotation and ``typer.Option`` of a declared field."""
     opt: Option = f.metadata["option"]
     annotation: Any = hint
+    default: Any
     if opt.form == "switch_off":
         annotation, default = bool, False
     elif opt.form in ("many", "pairs"):

@@ -15,9 +15,10 @@ import sqlite3
 import threading
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from pathlib import Path
+from typing import TypeVar
 
 from agrivln.models._types import ChatReply, GenerationConfig, Message, Usage
 
@@ -26,6 +27,7 @@ log = logging.getLogger(__name__)
 KEY_VERSION = "agrivln.cache/1"
 _BUSY_TIMEOUT_MS = 30_000
 _LOCK_RETRIES = 8
+T = TypeVar("T")
 
 
 def cache_key(
@@ -76,10 +78,13 @@ def _image_bytes(image: object) -> bytes:
     pictures never share a key."""
     if isinstance(image, (bytes, bytearray, memoryview)):
         return bytes(image)
-    if hasattr(image, "tobytes") and hasattr(image, "shape"):  # numpy array
+    import numpy as np
+    from PIL import Image
+
+    if isinstance(image, np.ndarray):
         head = json.dumps(["array", list(image.shape), str(image.dtype)]).encode()
         return head + b"\0" + image.tobytes()
-    if hasattr(image, "tobytes") and hasattr(image, "mode"):  # PIL image
+    if isinstance(image, Image.Image):
         head = json.dumps(["pil", list(image.size), image.mode]).encode()
         return head + b"\0" + image.tobytes()
     raise TypeError(
@@ -204,7 +209,7 @@ class ResponseCache:
         )
 
     @staticmethod
-    def _retry_locked(fn):
+    def _retry_locked(fn: Callable[[], T]) -> T:
         for attempt in range(_LOCK_RETRIES):
             try:
                 return fn()
@@ -214,7 +219,7 @@ class ResponseCache:
                 if attempt == _LOCK_RETRIES - 1:
                     raise
                 time.sleep(0.05 * (attempt + 1))
-        return None
+        raise AssertionError("unreachable: the last attempt returns or raises")
 
     # -- synchronous API --------------------------------------------------------------------
     def get_sync(self, key: str) -> ChatReply | None:

@@ -23,6 +23,7 @@ def encode_image_jpeg(image: bytes | Any, max_side_px: int | None = 1024) -> byt
 
     if isinstance(image, bytes | bytearray | memoryview):
         raw = bytes(image)
+        img: Image.Image
         try:
             img = Image.open(io.BytesIO(raw))
             img.load()

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 from urllib.parse import urlparse
 
 from agrivln.models._errors import ModelConfigError
-from agrivln.models._prices import load_price_table
+from agrivln.models._prices import PriceTable, load_price_table
 from agrivln.models._settings import ModelSettings
 from agrivln.models._types import ChatModel
+
+if TYPE_CHECKING:
+    from agrivln.models._openai import OpenAICompatModel
 
 OPENAI_URL = "https://api.openai.com/v1"
 OPENROUTER_URL = "https://openrouter.ai/api/v1"
@@ -166,7 +170,9 @@ def _ollama_root(url: str) -> str:
     return _api_root(url)
 
 
-def _openai_model(prefix: str, model_id: str, settings: ModelSettings, prices):
+def _openai_model(
+    prefix: str, model_id: str, settings: ModelSettings, prices: PriceTable
+) -> OpenAICompatModel:
     from agrivln.models._openai import OpenAICompatModel
 
     info = BACKENDS[prefix]

@@ -212,6 +212,7 @@ class OpenAICompatModel:
         config: GenerationConfig,
     ) -> dict[str, Any]:
         """The JSON body of one request, with the parameters this model rejects left out."""
+        encoded: list[Any]
         if all(isinstance(m, dict) for m in messages):
             encoded = list(messages)
         else:

@@ -32,7 +32,7 @@ __all__ = [
 ]
 
 
-def _pyplot():
+def _pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -103,7 +103,7 @@ def _pick_steps(steps: Sequence[dict[str, Any]], n_frames: int) -> list[int]:
     return sorted(picked)
 
 
-def _frame_image(run: RunFolder, eid: str, frame: str | None):
+def _frame_image(run: RunFolder, eid: str, frame: str | None) -> Any:
     import numpy as np
     from PIL import Image
 
@@ -158,6 +158,7 @@ def qualitative_figure(
         2, cols, height_ratios=[1.07, 0.24 * n_sub + 0.35], left=label_w, right=0.995,
         top=0.74, bottom=0.02, wspace=0.06, hspace=0.05,
     )  # fmt: skip
+    assert eid is not None  # a record was found for it above
     for c, i in enumerate(picks):
         step = steps[i]
         ax = fig.add_subplot(grid[0, c])
@@ -228,14 +229,14 @@ def qualitative_figure(
 def _distributions(stats_or_dataset: Any) -> tuple[list[int], dict[int, int], int]:
     """Instruction lengths (one per episode, or bin centres weighted), subtask quantity counts,
     and the number of episodes."""
-    from agrivln.data import DatasetStats, dataset_stats, load_dataset
+    from agrivln.data import Dataset, DatasetStats, dataset_stats, load_dataset
 
     source = stats_or_dataset
     if isinstance(source, str | Path):
         source = load_dataset(source, require_frames=False)
     episodes = None
     if not isinstance(source, DatasetStats):
-        episodes = list(getattr(source, "episodes", source))
+        episodes = list(source.episodes if isinstance(source, Dataset) else source)
         stats = dataset_stats(episodes)
     else:
         stats = source

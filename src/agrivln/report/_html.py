@@ -112,6 +112,7 @@ class _FrameCopier:
         from PIL import Image, UnidentifiedImageError
 
         dest.parent.mkdir(parents=True, exist_ok=True)
+        img: Image.Image
         try:
             with Image.open(source) as img:
                 # JPEG: let the decoder scale down by 2, 4 or 8 while staying above the target.
@@ -239,7 +240,8 @@ def _panel(
                 "notes": "; ".join(map(str, step.get("notes") or [])) or "none",
             }
         )
-    traj_html, poses = "", []
+    traj_html = ""
+    poses: list[Any] = []
     if isinstance(record.get("closed_loop"), dict):
         cl = record["closed_loop"]
         svg, poses = _svg.trajectory_svg(cl)

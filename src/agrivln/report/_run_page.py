@@ -5,7 +5,7 @@ Every string from a run folder is escaped here; see :mod:`agrivln.report._html`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from html import escape
 from typing import Any
 
@@ -165,7 +165,7 @@ def episode_list_html(
             f"<td>{fmt(r.get('model_calls'))}</td><td>{fmt(r.get('cost_usd'), 4)}</td></tr>"
         )
 
-    def opts(values):
+    def opts(values: Iterable[str]) -> str:
         return "".join(f'<option value="{escape(v)}">{escape(v)}</option>' for v in values)
 
     cols = [

@@ -201,8 +201,8 @@ def timeline_svg(
             f'<line x1="{x:.1f}" x2="{x:.1f}" y1="14" y2="{bottom}" stroke="{colour}" '
             f'stroke-width="2" stroke-dasharray="4 2"/>'
         )
-        expert = text.startswith("expert")
-        anchor, dx, dy = ("end", -3, 24) if expert else ("start", 3, 12)
+        by_expert = text.startswith("expert")
+        anchor, dx, dy = ("end", -3, 24) if by_expert else ("start", 3, 12)
         out.append(
             f'<text x="{x + dx:.1f}" y="{bottom + dy}" text-anchor="{anchor}" fill="{colour}" '
             f'font-weight="600">{escape(text)}</text>'

@@ -287,7 +287,7 @@ def _mark(table: Table) -> None:
         for index, column in enumerate(table.columns):
             if column.better is None:
                 continue
-            values = [row[index].value for row in rows if row[index].value is not None]
+            values = [v for v in (row[index].value for row in rows) if v is not None]
             if len(values) < 2 or len(set(values)) < 2:
                 continue
             best = max(values) if column.better == "high" else min(values)

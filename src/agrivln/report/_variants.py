@@ -85,13 +85,13 @@ def instruction_table(runs: Sequence[Run]) -> Table | None:
         original = by_variant.get("instruction")
         base = _scored(original) if original is not None else {}
         for variant in present:
-            run = by_variant.get(variant)
-            if run is None:
+            found = by_variant.get(variant)
+            if found is None:
                 cells += [Cell("-")] * (3 if variant == "instruction" else 5)
                 continue
-            mine = _scored(run)
+            mine = _scored(found)
             agg = aggregate(mine.values())
-            errors = len(run.rows) - len(mine)
+            errors = len(found.rows) - len(mine)
             n_text = f"{agg.n} ({errors} err)" if errors else str(agg.n)
             cells += [_cell(agg.sr), _cell(agg.ne_m)]
             if variant != "instruction":

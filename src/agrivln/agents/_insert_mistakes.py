@@ -13,7 +13,7 @@ import asyncio
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 from agrivln.agents._calls import ask
 from agrivln.agents._prompts import SHIPPED_PROMPTS, PromptSet
@@ -202,7 +202,16 @@ def make_mistake_dataset(
     return report, plan
 
 
+@runtime_checkable
+class _Closeable(Protocol):
+    """A model that holds a connection to close (the OpenAI-compatible backends)."""
+
+    async def aclose(self) -> None:
+        """Close the model's connections."""
+        ...
+
+
 async def _close(model: ChatModel) -> None:
-    close = getattr(model, "aclose", None)
-    if callable(close):
-        await close()
+    """Close ``model`` inside the loop that used it, when it holds connections."""
+    if isinstance(model, _Closeable):
+        await model.aclose()

@@ -163,7 +163,11 @@ def make_agent(
     info = method_info(method)
     opts = AgentOptions.from_value(options)
     if (opts.translate or opts.mistake_check) and method not in LANGUAGE_MODULE_METHODS:
-        on = [n for n in ("translate", "mistake_check") if getattr(opts, n)]
+        on = [
+            n
+            for n, v in (("translate", opts.translate), ("mistake_check", opts.mistake_check))
+            if v
+        ]
         raise ValueError(
             f"agent option {'/'.join(on)} applies to the methods "
             f"{', '.join(LANGUAGE_MODULE_METHODS)}, not {method!r}"

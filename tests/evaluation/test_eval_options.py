@@ -106,3 +106,20 @@ def test_agent_option_text_takes_the_field_type_from_its_annotation(text, value)
     from agrivln.agents import AgentOptions
 
     assert AgentOptions.from_value({"stop_guard": text}).stop_guard is value
+
+
+def test_base_url_repeats_and_per_role():
+    """--base-url repeats (several servers) and ROLE=URL gives one role its own servers; one
+    URL is recorded as a string, as before the flag repeated."""
+    from agrivln.evaluation import ModelFlags
+
+    flags = ModelFlags(base_url=("http://a/v1", "http://b/v1", "vlm=http://v/v1"))
+    assert flags.servers_for("llm") == ("http://a/v1", "http://b/v1")
+    assert flags.servers_for("vlm") == ("http://v/v1",)
+    assert ModelFlags(base_url="http://a/v1").base_url == ("http://a/v1",)
+    one = EvalOptions(dataset=Path("d"), method="random", out=Path("o"), base_url=("http://a/v1",))
+    assert one.config_record()["base_url"] == "http://a/v1"
+    assert (
+        EvalOptions(dataset=Path("d"), method="random", out=Path("o")).config_record()["base_url"]
+        is None
+    )

@@ -77,16 +77,14 @@ def _models(
     from agrivln.models import ModelSettings, load_model
 
     kwargs: dict[str, Any] = {
-        "base_url": flags.base_url,
         "use_cache": flags.use_cache,
         "cache_path": flags.cache_path,
         "max_in_flight": max_in_flight,
     }
     if flags.request_timeout_s is not None:
         kwargs["request_timeout_s"] = flags.request_timeout_s
-    settings = ModelSettings(**kwargs)
     built: dict[str, Any] = {}
-    cache: dict[str, Any] = {}
+    cache: dict[tuple[str, tuple[str, ...]], Any] = {}
     roles = [("llm", flags.llm, needs_llm), ("vlm", flags.vlm, needs_vlm)]
     if translator is not None:
         roles.append(("translator", translator, True))
@@ -94,9 +92,13 @@ def _models(
         if spec is None or not needed:
             built[role] = None
             continue
-        if spec not in cache:
-            cache[spec] = load_model(spec, settings)
-        built[role] = cache[spec]
+        urls = flags.servers_for(role)
+        if (spec, urls) not in cache:
+            settings = ModelSettings(
+                base_url=urls[0] if urls else None, more_base_urls=urls[1:], **kwargs
+            )
+            cache[spec, urls] = load_model(spec, settings)
+        built[role] = cache[spec, urls]
     return built
 
 

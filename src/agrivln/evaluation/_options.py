@@ -46,6 +46,7 @@ class Option:
         resume: its part on resume (see :data:`Resume`).
         form: how the flag gives the value (see :data:`CliForm`).
         metavar: the placeholder shown in ``--help``.
+        to_record: how the manifest's ``config`` writes the value (``None``: as it is).
     """
 
     flag: str
@@ -55,6 +56,7 @@ class Option:
     resume: Resume = "runtime"
     form: CliForm = "value"
     metavar: str | None = None
+    to_record: Callable[[Any], Any] | None = None
 
 
 def option(
@@ -68,9 +70,10 @@ def option(
     form: CliForm = "value",
     metavar: str | None = None,
     default_factory: Callable[[], Any] | None = None,
+    to_record: Callable[[Any], Any] | None = None,
 ) -> Any:
     """A dataclass field declared with its :class:`Option` (no default: the flag is required)."""
-    meta = {"option": Option(flag, help, check, recorded, resume, form, metavar)}
+    meta = {"option": Option(flag, help, check, recorded, resume, form, metavar, to_record)}
     if default_factory is not None:
         return field(default_factory=default_factory, metadata=meta)
     return field(default=default, metadata=meta)
@@ -159,6 +162,32 @@ def _split(values: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(v.strip() for value in values for v in value.split(",") if v.strip())
 
 
+MODEL_ROLES = ("llm", "vlm", "translator")
+"""The roles a model plays in a run; ``--base-url ROLE=URL`` gives one role its servers."""
+
+
+def _role_and_url(value: str) -> tuple[str | None, str]:
+    role, sep, url = value.partition("=")
+    if sep and role.strip() in MODEL_ROLES:
+        return role.strip(), url.strip()
+    return None, value.strip()
+
+
+def _base_url_problem(values: tuple[str, ...]) -> str | None:
+    for value in values:
+        _role, url = _role_and_url(value)
+        if not url:
+            return f"{value!r} names no URL (give URL, or ROLE=URL with ROLE one of {', '.join(MODEL_ROLES)})"
+    return None
+
+
+def _base_url_record(values: tuple[str, ...]) -> str | list[str] | None:
+    """One URL is recorded as a string (as before several were possible), none as null."""
+    if not values:
+        return None
+    return values[0] if len(values) == 1 else list(values)
+
+
 class EvalSetupError(RuntimeError):
     """A run that cannot start (bad flags, unknown method, empty selection); says what to do."""
 
@@ -180,11 +209,16 @@ class ModelFlags:
         help="Decision model, e.g. openai:gpt-4.1-mini.",
         resume="elsewhere",
     )
-    base_url: str | None = option(
-        default=None,
+    base_url: tuple[str, ...] = option(
+        default=(),
         flag="--base-url",
-        help="Server URL of the models (else OPENAI_BASE_URL etc.).",
+        help="Server URL of the models (else OPENAI_BASE_URL etc.); repeat it for several "
+        "servers of one model (calls go to the one with the fewest in flight, a failing one is "
+        "left out for a while), or give ROLE=URL (llm=, vlm=, translator=) for one role.",
+        check=_base_url_problem,
         recorded=True,
+        form="many",
+        to_record=_base_url_record,
     )
     use_cache: bool = option(
         default=True,
@@ -203,6 +237,18 @@ class ModelFlags:
         check=positive_seconds,
         recorded=True,
     )
+
+    def __post_init__(self) -> None:
+        # One URL given as a string (library callers, as before the flag repeated).
+        given = self.base_url
+        urls = (given,) if isinstance(given, str) else tuple(given or ())
+        object.__setattr__(self, "base_url", _split(urls))
+
+    def servers_for(self, role: str) -> tuple[str, ...]:
+        """The server URLs of ``role``: those given as ``ROLE=URL``, else the plain ones."""
+        pairs = [_role_and_url(v) for v in self.base_url]
+        own = tuple(url for r, url in pairs if r == role)
+        return own or tuple(url for r, url in pairs if r is None)
 
     def check(self) -> None:
         """Refuse values no model could use.
@@ -335,6 +381,7 @@ class EvalOptions(ModelFlags):
     )
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         object.__setattr__(self, "scenes", _split(tuple(self.scenes)))
         object.__setattr__(self, "episodes", _split(tuple(self.episodes)))
 
@@ -352,7 +399,9 @@ class EvalOptions(ModelFlags):
         from agrivln.evaluation._files import jsonable
 
         return {
-            f.name: jsonable(getattr(self, f.name))
+            f.name: jsonable(
+                opt.to_record(getattr(self, f.name)) if opt.to_record else getattr(self, f.name)
+            )
             for f, opt in declared_options(type(self))
             if opt.recorded
         }

@@ -155,6 +155,8 @@ def _check_settings(s: ModelSettings) -> None:
         problems.append(f"max_in_flight must be >= 1 (got {s.max_in_flight})")
     if s.max_reply_bytes < 1024:
         problems.append(f"max_reply_bytes must be >= 1024 (got {s.max_reply_bytes})")
+    if s.more_base_urls and s.base_url is None:
+        problems.append("more_base_urls needs base_url (the first server)")
     if s.image_max_side_px is not None and s.image_max_side_px < 0:
         problems.append(f"image_max_side_px must be >= 0 (got {s.image_max_side_px})")
     if problems:
@@ -186,12 +188,8 @@ def _openai_model(
             f"{prefix}:{model_id} needs a server URL: pass --base-url URL or set {info.url_env} "
             "(for example http://localhost:8000/v1)"
         )
-    if prefix == "ollama":
-        url = _ollama_root(url)
-    elif prefix == "vllm":
-        url = _api_root(url)
-    else:
-        url = _with_scheme(url).rstrip("/")
+    url = _server_root(prefix, url)
+    more = tuple(_server_root(prefix, u) for u in settings.more_base_urls)
     official = url.rstrip("/") == (info.default_url or "").rstrip("/")
     key = settings.api_key
     key_env = info.key_envs[0] if info.key_envs else "the API key"
@@ -216,7 +214,17 @@ def _openai_model(
         key_env=key_env,
         settings=settings,
         prices=prices,
+        base_urls=more,
     )
+
+
+def _server_root(prefix: str, url: str) -> str:
+    """A server URL as the prefix's server expects it (``/v1`` added where it is implied)."""
+    if prefix == "ollama":
+        return _ollama_root(url)
+    if prefix == "vllm":
+        return _api_root(url)
+    return _with_scheme(url).rstrip("/")
 
 
 __all__ = ["BACKENDS", "BackendInfo", "load_model", "parse_spec"]

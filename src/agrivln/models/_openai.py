@@ -106,13 +106,64 @@ def _error_info(exc: Any) -> tuple[str, str | None, str | None, str]:
     return str(text)[:300], None, None, ""
 
 
+SERVER_DOWN_FIRST_S = 2.0
+"""How long a server that failed is left out before a call tries it again; it doubles on
+each further failure (up to :data:`SERVER_DOWN_MAX_S`) and resets on a success."""
+SERVER_DOWN_MAX_S = 60.0
+"""The longest a failing server is left out."""
+
+
+class _Server:
+    """One server of a model: its URL, its own in-flight bound, its health."""
+
+    def __init__(self, url: str, max_in_flight: int) -> None:
+        self.url = url
+        self.limiter = InFlightLimiter(max_in_flight)
+        self.clients: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, Any] = (
+            weakref.WeakKeyDictionary()
+        )
+        self.down_until = 0.0
+        self.down_s = 0.0
+        self.waiting = 0
+        """Attempts sent here or queued for this server's bound right now."""
+        self.calls = 0
+        self.failures = 0
+
+    def failed(self, now: float) -> None:
+        self.failures += 1
+        self.down_s = min(SERVER_DOWN_MAX_S, self.down_s * 2 or SERVER_DOWN_FIRST_S)
+        self.down_until = now + self.down_s
+
+    def answered(self) -> None:
+        self.calls += 1
+        self.down_s = 0.0
+        self.down_until = 0.0
+
+
+def _pick(servers: list[_Server], now: float) -> _Server:
+    """The server with the fewest requests in flight among those not left out; when every
+    one is left out, the one due back first (so a call never waits on health alone)."""
+    up = [s for s in servers if s.down_until <= now]
+    if not up:
+        return min(servers, key=lambda s: s.down_until)
+    return min(up, key=lambda s: s.waiting)
+
+
 class OpenAICompatModel:
     """A chat model behind an OpenAI-compatible ``/chat/completions`` endpoint.
+
+    Several servers of the same model (``base_urls``; ``--base-url`` given more than once)
+    share the calls: each attempt goes to the server with the fewest requests in flight, each
+    server has its own in-flight bound (``settings.max_in_flight``), and a server whose
+    attempt fails with a transient fault is left out for a while (2 s, doubling to 60 s) while
+    the retry goes to another one -- the one retry loop of :meth:`chat`, so an episode on a
+    server that went down carries on elsewhere.
 
     Args:
         kind: The spec prefix (``openai``, ``ollama``, ``vllm``, ``openrouter``, ``gemini``).
         model: The model id the server knows.
         base_url: The server's API root (ending in ``/v1`` or the provider's equivalent).
+        base_urls: Further servers of the same model, balanced with ``base_url``.
         api_key: The key sent as a bearer token.
         key_env: The environment variable the key comes from (named in error messages).
         settings: Timeouts, retries, in-flight bound, image size.
@@ -129,6 +180,7 @@ class OpenAICompatModel:
         key_env: str,
         settings: ModelSettings,
         prices: PriceTable,
+        base_urls: tuple[str, ...] = (),
     ) -> None:
         self.kind = kind
         self.model = model
@@ -138,12 +190,13 @@ class OpenAICompatModel:
         self.settings = settings
         self.prices = prices
         self._api_key = api_key
-        self._clients: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, Any] = (
-            weakref.WeakKeyDictionary()
-        )
+        urls = [self.base_url] + [
+            u.rstrip("/") for u in base_urls if u.rstrip("/") != self.base_url
+        ]
         # Held by this model instance: every episode of a run shares the instance (and so the
-        # bound); another instance, or another run in the process, has its own.
-        self.limiter = InFlightLimiter(settings.max_in_flight)
+        # bounds); another instance, or another run in the process, has its own.
+        self.servers = [_Server(url, settings.max_in_flight) for url in dict.fromkeys(urls)]
+        self.limiter = self.servers[0].limiter
         self._fixes = _fixes_for(self.base_url, model)
         # OpenAI's prices apply only to OpenAI's own API, not to a compatible server elsewhere.
         self._official = kind != "openai" or self.base_url == _OPENAI_API_URL
@@ -151,40 +204,51 @@ class OpenAICompatModel:
     def __repr__(self) -> str:
         return f"OpenAICompatModel({self.name!r}, base_url={self.base_url!r})"
 
+    @property
+    def base_urls(self) -> tuple[str, ...]:
+        """Every server of this model, the first one first."""
+        return tuple(s.url for s in self.servers)
+
     def cache_identity(self) -> dict[str, Any]:
-        """What, besides messages and settings, decides the reply (enters the cache key)."""
+        """What, besides messages and settings, decides the reply (enters the cache key);
+        several servers of one model answer alike, so their sorted URLs are one identity."""
         return {
             "kind": self.kind,
-            "base_url": self.base_url,
+            "base_url": ",".join(sorted(self.base_urls))
+            if len(self.servers) > 1
+            else self.base_url,
             "model": self.model,
             "extra": {"image_max_side_px": self.settings.image_max_side_px},
         }
 
     # -- request building -----------------------------------------------------------------
-    def _client(self) -> Any:
-        # The SDK's HTTP pool belongs to one event loop: keep one client per loop.
+    def _client(self, server: _Server | None = None) -> Any:
+        # The SDK's HTTP pool belongs to one event loop: keep one client per loop and server.
+        server = server or self.servers[0]
         loop = asyncio.get_running_loop()
-        client = self._clients.get(loop)
+        client = server.clients.get(loop)
         if client is None:
             from openai import AsyncOpenAI, DefaultAsyncHttpxClient
 
             client = AsyncOpenAI(
                 api_key=self._api_key,
-                base_url=self.base_url,
+                base_url=server.url,
                 max_retries=0,
                 timeout=self.settings.request_timeout_s,
                 http_client=DefaultAsyncHttpxClient(
                     event_hooks=reply_cap_hooks(self.settings.max_reply_bytes)
                 ),
             )
-            self._clients[loop] = client
+            server.clients[loop] = client
         return client
 
     async def aclose(self) -> None:
         """Close the HTTP connections of the current event loop (optional; tidy shutdown)."""
-        client = self._clients.pop(asyncio.get_running_loop(), None)
-        if client is not None:
-            await client.close()
+        loop = asyncio.get_running_loop()
+        for server in self.servers:
+            client = server.clients.pop(loop, None)
+            if client is not None:
+                await client.close()
 
     def _content(self, message: Message, index: int) -> Any:
         if not message.images:
@@ -255,9 +319,9 @@ class OpenAICompatModel:
 
     # -- one attempt ------------------------------------------------------------------------
     async def _attempt(
-        self, body: dict[str, Any], timeout_s: float
+        self, body: dict[str, Any], timeout_s: float, server: _Server | None = None
     ) -> tuple[dict[str, Any], dict[str, str]]:
-        client = self._client()
+        client = self._client(server)
         raw = await asyncio.wait_for(
             client.chat.completions.with_raw_response.create(**body, timeout=timeout_s),
             timeout=timeout_s + 0.5,
@@ -387,10 +451,17 @@ class OpenAICompatModel:
             retry_after: float | None = None
             empty_fault = False
             attempts += 1
+            server = _pick(self.servers, time.monotonic())
+            server.waiting += 1
             try:
-                async with self.limiter:
-                    data, _headers = await self._attempt(body, timeout_s)
-                return self._reply(data, time.monotonic() - start, attempts)
+                try:
+                    async with server.limiter:
+                        data, _headers = await self._attempt(body, timeout_s, server)
+                finally:
+                    server.waiting -= 1
+                reply = self._reply(data, time.monotonic() - start, attempts)
+                server.answered()
+                return reply
             except _CutReply as cut:
                 # Not retried: the same request would send the same endless body again.
                 return self._cut_reply(cut.body, time.monotonic() - start, attempts)
@@ -438,12 +509,20 @@ class OpenAICompatModel:
                 retry_after = exc.retry_after_s
             if not empty_fault:
                 retries += 1
+            elsewhere = False
+            if len(self.servers) > 1:
+                now = time.monotonic()
+                server.failed(now)
+                elsewhere = any(s.down_until <= now for s in self.servers)
+                last = f"{server.url}: {last}"
             if retries > s.max_retries:
                 raise ModelUnavailableError(
                     f"{self.name} at {self.base_url}: gave up after {_attempts(attempts)}; last fault: "
                     f"{last} (raise max_retries, or check the server)"
                 )
-            if retry_after is not None:
+            if elsewhere:
+                delay = 0.0  # another server is up: no reason to wait for this one
+            elif retry_after is not None:
                 delay = min(retry_after, s.retry_after_max_s)
             else:
                 delay = backoff_delay_s(retries + empties - 1, s.backoff_base_s, s.backoff_max_s)

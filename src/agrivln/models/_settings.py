@@ -28,6 +28,9 @@ class ModelSettings:
 
     base_url: str | None = None
     """Server URL (``--base-url``); ``None`` takes the prefix's environment variable or default."""
+    more_base_urls: tuple[str, ...] = ()
+    """Further servers of the same model (``--base-url`` given more than once): the calls are
+    spread over ``base_url`` and these by requests in flight, each with its own bound."""
     api_key: str | None = None
     """API key; ``None`` takes the prefix's environment variable."""
     request_timeout_s: float = 60.0

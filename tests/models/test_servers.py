@@ -1,0 +1,60 @@
+"""Several servers of one model (``--base-url`` given more than once)."""
+
+from __future__ import annotations
+
+import asyncio
+
+from tests.chat_server import ChatServer, Fault
+
+from agrivln.models import Message, ModelSettings, load_model
+
+
+def _settings(first: str, *more: str) -> ModelSettings:
+    return ModelSettings(
+        base_url=first,
+        more_base_urls=more,
+        use_cache=False,
+        max_in_flight=2,
+        backoff_base_s=0.01,
+        backoff_max_s=0.05,
+    )
+
+
+async def _calls(model, n: int) -> list[str]:
+    async def one(i: int) -> str:
+        reply = await model.chat([Message("user", f"step {i}")])
+        return reply.text
+
+    return await asyncio.gather(*(one(i) for i in range(n)))
+
+
+def test_calls_spread_over_servers_each_with_its_own_bound():
+    """Concurrent calls go to both servers, and neither has more than max_in_flight at once."""
+    with ChatServer() as a, ChatServer() as b:
+        a.delay_s = b.delay_s = 0.05
+        model = load_model("vllm:tiny", _settings(a.url, b.url))
+        texts = asyncio.run(_calls(model, 12))
+    assert texts == ["[FORWARD]"] * 12
+    assert a.request_count + b.request_count == 12
+    assert a.request_count >= 4 and b.request_count >= 4
+    assert a.max_in_flight <= 2 and b.max_in_flight <= 2
+
+
+def test_a_failing_server_is_left_out_and_no_call_fails():
+    """One server down (connection refused) and one answering 500s: every call is answered by
+    the healthy server; once they failed, the next calls leave them out."""
+    with ChatServer() as good, ChatServer() as flaky:
+        dead = ChatServer().start()
+        dead_url = dead.url
+        dead.stop()  # nothing listens there any more
+        flaky.responder = lambda _req: Fault.status(503)
+        model = load_model("vllm:tiny", _settings(dead_url, flaky.url, good.url))
+        texts = asyncio.run(_calls(model, 20))
+        tried = flaky.request_count
+        assert tried >= 1  # calls did go there at first
+        texts += asyncio.run(_calls(model, 20))
+    assert texts == ["[FORWARD]"] * 40
+    assert good.request_count == 40
+    assert flaky.request_count == tried  # left out after failing
+    down = {s.url: s.failures for s in model.servers}
+    assert down[good.url.rstrip("/")] == 0 and min(down.values()) == 0

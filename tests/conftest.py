@@ -32,3 +32,18 @@ def episode_factory(tmp_path: Path):
 
     make.root = root  # type: ignore[attr-defined]
     return make
+
+
+@pytest.fixture(scope="session")
+def ray_cluster():
+    """A local Ray cluster with the machine's two CPUs, started once for the whole session
+    (skips when Ray is not installed); its workers import this checkout's ``src``."""
+    ray = pytest.importorskip("ray")
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    os.environ["PYTHONPATH"] = os.pathsep.join(
+        [src, *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
+    )
+    if not ray.is_initialized():
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()

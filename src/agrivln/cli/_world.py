@@ -65,20 +65,36 @@ def generate(
         0, "--workers", min=0, help="Rendering processes (0: one per core)."
     ),
     no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
+    ray: bool = typer.Option(
+        False,
+        "--ray",
+        help="Render on a Ray cluster (--ray-address, else RAY_ADDRESS, else a local one); "
+        "this process writes the files, byte-identical to a local run.",
+    ),
+    ray_address: str | None = typer.Option(
+        None, "--ray-address", help="The Ray cluster to join; implies --ray."
+    ),
 ) -> None:
     """Write EPISODES episodes in the A2A layout (info.json, label.json, frames/)."""
+    from agrivln._cluster import RayMissingError
     from agrivln.world import generate_dataset
 
-    result = generate_dataset(
-        out,
-        episodes,
-        scenes=_scenes(scenes),
-        seed=seed,
-        size=_size(size),
-        video=video,
-        workers=workers or None,
-        progress=not no_progress,
-    )
+    try:
+        result = generate_dataset(
+            out,
+            episodes,
+            scenes=_scenes(scenes),
+            seed=seed,
+            size=_size(size),
+            video=video,
+            workers=workers or None,
+            progress=not no_progress,
+            ray=ray,
+            ray_address=ray_address,
+        )
+    except RayMissingError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
     rate = result.frames / result.seconds if result.seconds > 0 else 0.0
     typer.echo(
         f"wrote {len(result.episodes)} episode(s), {result.frames} frames to {result.root} "

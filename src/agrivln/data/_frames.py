@@ -153,6 +153,10 @@ class FolderFrames:
         self._names: frozenset[str] | None = None
         self._lock = threading.Lock()
 
+    def __reduce__(self) -> tuple[type, tuple[Path]]:
+        # Sent to another process (a Ray worker) as its folder; the listing is read there.
+        return (FolderFrames, (self.folder,))
+
     def path(self, time_ms: int) -> Path:
         """The file that holds the frame at ``time_ms``."""
         return self.folder / frame_name(time_ms)
@@ -239,6 +243,14 @@ class VideoFrames:
         self._meta_error: str | None = None  # why the header could not be read (kept)
 
     # -- metadata ---------------------------------------------------------------------------
+
+    def __reduce__(self) -> tuple[object, ...]:
+        # Sent to another process (a Ray worker) as its settings; decoding starts afresh there.
+        return (
+            _video_frames,
+            (self.path, self.size, self.jpeg_quality, self.cache_frames),
+        )
+
     def _open(self):
         import cv2
 
@@ -417,3 +429,7 @@ def parse_size(text: str) -> tuple[int, int]:
         f"size {text!r} is not of the form WIDTHxHEIGHT with positive whole numbers "
         "(for example 640x360)"
     )
+
+
+def _video_frames(path: Path, size: tuple[int, int], quality: int, cache: int) -> VideoFrames:
+    return VideoFrames(path, size, jpeg_quality=quality, cache_frames=cache)

@@ -303,9 +303,17 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     session_factory = _session_factory(options, protocol)
     if options.closed_loop:
         _check_closed_loop(episodes, options)
-    models = _models(
-        options.model_flags, needs_llm, needs_vlm, options.requests_in_flight, translator
-    )
+    executor = None
+    if options.ray:
+        from agrivln.evaluation._ray import RayExecutor, run_models
+
+        executor = RayExecutor(options, translator, prompts)
+        # The driver's models only build the probe agent: the calls happen on the workers.
+        models = run_models(options, translator, executor.replicas, None)
+    else:
+        models = _models(
+            options.model_flags, needs_llm, needs_vlm, options.requests_in_flight, translator
+        )
     factory = agent_factory_for(options, models, prompts)
     probe = factory(episodes[0])
     prompt_hashes = dict(require_agent(probe).prompt_hashes)
@@ -356,8 +364,12 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
             method=options.method,
             official_layout=options.official_layout,
             resources=list(models.values()),
+            executor=executor,
         )
     except KeyboardInterrupt:
         # Ctrl-C after the folder was opened but before the runner's signal handling began.
         store.set_status("interrupted")
         raise
+    finally:
+        if executor is not None:
+            executor.close()

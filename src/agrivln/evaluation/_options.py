@@ -117,6 +117,12 @@ def positive_seconds(value: float | None) -> str | None:
     return None
 
 
+def _non_negative(value: float) -> str | None:
+    if value < 0:
+        return f"must be 0 or more (got {value})"
+    return None
+
+
 def _known_method(value: str) -> str | None:
     from agrivln.agents import method_info
 
@@ -380,8 +386,36 @@ class EvalOptions(ModelFlags):
         recorded=True,
     )
 
+    ray: bool = option(
+        default=False,
+        flag="--ray",
+        help="Play the episodes as Ray tasks on a cluster (--ray-address, else RAY_ADDRESS, "
+        "else a local one); this process stays the only writer of the run folder. Needs "
+        "pip install 'agrivln[ray]'.",
+    )
+    ray_address: str | None = option(
+        default=None,
+        flag="--ray-address",
+        help="The Ray cluster to join (for example ray://head:10001 or auto); implies --ray.",
+    )
+    replicas: int | None = option(
+        default=None,
+        flag="--replicas",
+        help="With --ray: load each hf: model N times, as Ray actors; calls go to the least "
+        "busy replica.",
+        check=at_least_one,
+    )
+    replica_gpus: float = option(
+        default=1.0,
+        flag="--replica-gpus",
+        help="GPUs per replica (fractions share a GPU, 0 runs on CPU).",
+        check=_non_negative,
+    )
+
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.ray_address is not None:
+            object.__setattr__(self, "ray", True)
         object.__setattr__(self, "scenes", _split(tuple(self.scenes)))
         object.__setattr__(self, "episodes", _split(tuple(self.episodes)))
 
@@ -392,7 +426,10 @@ class EvalOptions(ModelFlags):
 
     def problems(self) -> list[str]:
         """Every setting that fails its check, as ``"<flag> <problem>"``."""
-        return option_problems(self)
+        problems = option_problems(self)
+        if self.replicas is not None and not self.ray:
+            problems.append("--replicas needs --ray (the replicas are Ray actors)")
+        return problems
 
     def config_record(self) -> dict[str, Any]:
         """The manifest's ``config``: every recorded setting under its field's name."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import os
 import signal
 import threading
@@ -48,6 +49,18 @@ AgentFactory = Callable[[Episode], Agent]
 SessionFactory = Callable[[Episode], Session]
 """Builds the session of one episode; :class:`ReplaySession` under the run's protocol by
 default. The session says its own kind (``replay`` or ``closed_loop``)."""
+
+
+class EpisodeExecutor(Protocol):
+    """Plays episodes somewhere else (Ray workers) and gives back what to record.
+
+    The runner stays the only writer of the run folder: it records each :class:`Played` it
+    gets back. Cancelling :meth:`play` cancels the remote work.
+    """
+
+    async def play(self, episode: Episode) -> Played:
+        """Play ``episode`` to its end (again, elsewhere, if the worker playing it died)."""
+        ...
 
 
 class Closeable(Protocol):
@@ -163,17 +176,42 @@ class _Interrupt:
             signal.signal(sig, old)
 
 
-async def _run_one(
+@dataclass
+class Played:
+    """One episode played to its end, not yet written: what the driver records.
+
+    A Ray worker returns it to the driver (the only writer of the run folder); locally the
+    runner records it at once. ``session`` is kept only in the process that played it.
+    """
+
+    record: dict[str, Any]
+    """The episode's record (``episodes/<id>.json``)."""
+    frames: list[tuple[str, bytes]]
+    """Closed-loop frames rendered during the episode: (file name, JPEG bytes)."""
+    step_usages: list[Usage]
+    """The usage of each step, in order (the progress bar's per-step count)."""
+    other_usage: Usage
+    """The agent's usage outside the steps (its start: decomposition, translation)."""
+    stops_run: bool
+    """Its error would fail every other episode too (see :func:`run_stopping_error`)."""
+    session: Session | None = None
+
+    def without_session(self) -> Played:
+        """The same result without the live session (to send between processes)."""
+        return dataclasses.replace(self, session=None)
+
+
+async def play_episode(
     episode: Episode,
     agent_factory: AgentFactory,
     session_factory: SessionFactory,
-    store: RunStore,
     method: str | None,
-    progress: RunProgress,
-    official_layout: bool,
-) -> _EpisodeDone:
-    """Run one episode to its end and write its record; returns its results.jsonl line."""
+    on_step: Callable[[Usage], None] | None = None,
+) -> Played:
+    """Play one episode to its end; nothing is written (see :func:`record_played`)."""
     steps: list[dict[str, Any]] = []
+    frames: list[tuple[str, bytes]] = []
+    usages: list[Usage] = []
     step_usage = NO_USAGE
     agent: Agent | None = None
     session: Session | None = None
@@ -193,8 +231,12 @@ async def _run_one(
             decision = await agent.act(observation)
             session.submit(decision.action, decision.subtask_states)
             step_usage = step_usage + decision.usage
-            progress.on_step(decision.usage)
-            steps.append(_step_record(episode, observation, decision, store, closed))
+            usages.append(decision.usage)
+            if on_step is not None:
+                on_step(decision.usage)
+            steps.append(_step_record(episode, observation, decision))
+            if closed and observation.image_jpeg:
+                frames.append((steps[-1]["frame"], observation.image_jpeg))
             # Yield once per step: an in-process model that never awaits must not hold the
             # loop (other episodes, the progress bar and signals get their turn).
             await asyncio.sleep(0)
@@ -208,7 +250,6 @@ async def _run_one(
         score_record = None
         stops_run = run_stopping_error(exc)
     total = _agent_usage(agent, step_usage)
-    progress.add_usage(_minus(total, step_usage))
     record = {
         "episode": episode.id,
         "scene": episode.scene,
@@ -236,15 +277,55 @@ async def _run_one(
         },
         "closed_loop": jsonable(closed_loop) if closed_loop is not None else None,
     }
+    return Played(record, frames, usages, _minus(total, step_usage), stops_run, session)
+
+
+def record_played(
+    played: Played, store: RunStore, official_layout: bool, step_ms: int
+) -> dict[str, Any]:
+    """Write one played episode into the run folder (frames, record, results line, official
+    files); returns its results.jsonl line. Only the driver calls it."""
+    record = played.record
+    episode_id = record["episode"]
+    for name, jpeg in played.frames:
+        write_bytes_atomic(store.run_dir / "frames" / episode_id / name, jpeg)
     row = store.record_episode(record)
-    if (
-        official_layout
-        and session is not None
-        and session.kind == "replay"
-        and score_record is not None
-    ):
-        _write_official(store, episode, session, record)
-    return _EpisodeDone(row, stops_run)
+    replay = record.get("closed_loop") is None
+    if official_layout and replay and record.get("score") is not None and not record["error"]:
+        session = played.session
+        if session is not None and session.kind == "replay":
+            _write_official(store, session, record)
+        else:  # played elsewhere: the same files, from the record
+            write_official_from_record(store.run_dir / "official" / episode_id, record, step_ms)
+    return row
+
+
+async def _run_one(
+    episode: Episode,
+    agent_factory: AgentFactory,
+    session_factory: SessionFactory,
+    store: RunStore,
+    method: str | None,
+    progress: RunProgress,
+    official_layout: bool,
+    step_ms: int,
+) -> _EpisodeDone:
+    """Run one episode here and write its record; returns its results.jsonl line."""
+    played = await play_episode(episode, agent_factory, session_factory, method, progress.on_step)
+    progress.add_usage(played.other_usage)
+    row = record_played(played, store, official_layout, step_ms)
+    return _EpisodeDone(row, played.stops_run)
+
+
+def _recorded_elsewhere(
+    played: Played, store: RunStore, progress: RunProgress, official_layout: bool, step_ms: int
+) -> _EpisodeDone:
+    """Record an episode played by an executor; its steps count in the progress as here."""
+    for usage in played.step_usages:
+        progress.on_step(usage)
+    progress.add_usage(played.other_usage)
+    row = record_played(played, store, official_layout, step_ms)
+    return _EpisodeDone(row, played.stops_run)
 
 
 async def _observe(session: Session, closed: bool) -> Observation:
@@ -324,13 +405,9 @@ def _agent_record(agent: Agent | None) -> dict[str, Any]:
     return record
 
 
-def _step_record(
-    episode: Episode, observation: Observation, decision: Decision, store: RunStore, closed: bool
-) -> dict[str, Any]:
+def _step_record(episode: Episode, observation: Observation, decision: Decision) -> dict[str, Any]:
     time_ms = observation.time_ms
     name = frame_name(time_ms)
-    if closed and observation.image_jpeg:
-        write_bytes_atomic(store.run_dir / "frames" / episode.id / name, observation.image_jpeg)
     action = decision.action
     states = decision.subtask_states
     return {
@@ -353,12 +430,10 @@ def _step_record(
     }
 
 
-def _write_official(
-    store: RunStore, episode: Episode, session: Session, record: dict[str, Any]
-) -> None:
+def _write_official(store: RunStore, session: Session, record: dict[str, Any]) -> None:
     """The authors' predict.json, log.json, STL.json under ``RUN_DIR/official/<id>/``."""
     write_official_episode(
-        store.run_dir / "official" / episode.id,
+        store.run_dir / "official" / record["episode"],
         session.answers,
         session.state_records,
         record["subtask_list"] or None,
@@ -418,6 +493,7 @@ async def evaluate_async(
     open_report: OpenReport | None = None,
     handle_signals: bool = True,
     resources: Sequence[Closeable | None] = (),
+    executor: EpisodeExecutor | None = None,
 ) -> RunSummary:
     """The coroutine behind :func:`evaluate` (use it from inside an event loop)."""
     problem = at_least_one(concurrency)
@@ -465,15 +541,21 @@ async def evaluate_async(
                 return
             bar.on_start()
             try:
-                done = await _run_one(
-                    episode,
-                    agent_factory,
-                    sessions,
-                    store,
-                    method,
-                    bar,
-                    official_layout,
-                )
+                if executor is None:
+                    done = await _run_one(
+                        episode,
+                        agent_factory,
+                        sessions,
+                        store,
+                        method,
+                        bar,
+                        official_layout,
+                        protocol.step_ms,
+                    )
+                else:
+                    done = _recorded_elsewhere(
+                        await executor.play(episode), store, bar, official_layout, protocol.step_ms
+                    )
             finally:
                 bar.on_leave()
             row = done.row
@@ -543,6 +625,7 @@ def evaluate(
     force: bool = False,
     handle_signals: bool = True,
     resources: Sequence[Closeable | None] = (),
+    executor: EpisodeExecutor | None = None,
 ) -> RunSummary:
     """Run every episode of ``dataset`` not yet finished in ``store``; resume-safe.
 
@@ -565,6 +648,8 @@ def evaluate(
         handle_signals: catch SIGINT/SIGTERM as the module docstring says.
         resources: objects with an async ``aclose()`` (the models), closed at the end inside
             the run's event loop.
+        executor: where the episodes are played (:class:`EpisodeExecutor`, Ray workers);
+            ``None`` plays them in this process. What is recorded is the same either way.
 
     Returns:
         A :class:`RunSummary`; its ``exit_code`` is what a command should exit with.
@@ -587,6 +672,7 @@ def evaluate(
             open_report=report,
             handle_signals=handle_signals,
             resources=resources,
+            executor=executor,
         )
     )
 

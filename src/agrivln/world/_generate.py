@@ -31,45 +31,83 @@ def _atomic_write(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def write_episode(plan: EpisodePlan, out: Path, size=(640, 360), video: bool = False) -> int:
-    """Render and write one episode folder under ``out``; returns the number of frames."""
-    from agrivln.world._render import SceneRenderer
+def render_episode(
+    plan: EpisodePlan, size=(640, 360), video: bool = False
+) -> list[tuple[str, bytes]]:
+    """Render one episode as its files, nothing written: ``(path in the episode folder,
+    bytes)`` in writing order (frames, the video if asked for, label.json, info.json)."""
+    from agrivln.world._render import SceneRenderer, encode_jpeg
 
-    folder = Path(out) / plan.episode_id
-    frames_dir = folder / "frames"
-    frames_dir.mkdir(parents=True, exist_ok=True)
+    files: list[tuple[str, bytes]] = []
     times = plan.frame_times_ms()
     writer = None
-    with SceneRenderer(plan.layout, size) as renderer:
-        if video:
-            import cv2
-
-            writer = cv2.VideoWriter(
-                str(folder / f"{plan.episode_id}.mp4"),
-                cv2.VideoWriter_fourcc(*"mp4v"),
-                5.0,
-                tuple(size),
-            )
-        from agrivln.world._render import encode_jpeg
-
-        for t in times:
-            rgb = renderer.rgb(*plan.pose_at(t))
-            _atomic_write(frames_dir / frame_name(t), encode_jpeg(rgb))
-            if writer is not None:
+    with tempfile.TemporaryDirectory(prefix="agrivln-video-") as tmp:
+        video_path = Path(tmp) / f"{plan.episode_id}.mp4"
+        with SceneRenderer(plan.layout, size) as renderer:
+            if video:
                 import cv2
 
-                writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if writer is not None:
-        writer.release()
-    _atomic_write(folder / "label.json", plan.label_json().encode())
-    _atomic_write(folder / "info.json", plan.info_json().encode())
-    return len(times)
+                writer = cv2.VideoWriter(
+                    str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), 5.0, tuple(size)
+                )
+            for t in times:
+                rgb = renderer.rgb(*plan.pose_at(t))
+                files.append((f"frames/{frame_name(t)}", encode_jpeg(rgb)))
+                if writer is not None:
+                    import cv2
+
+                    writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        if writer is not None:
+            writer.release()
+            files.append((video_path.name, video_path.read_bytes()))
+    files.append(("label.json", plan.label_json().encode()))
+    files.append(("info.json", plan.info_json().encode()))
+    return files
+
+
+def _write_files(out: Path, episode_id: str, files: list[tuple[str, bytes]]) -> int:
+    """Write an episode's files under ``out/<episode_id>``; returns its number of frames."""
+    folder = Path(out) / episode_id
+    (folder / "frames").mkdir(parents=True, exist_ok=True)
+    for name, data in files:
+        _atomic_write(folder / name, data)
+    return sum(1 for name, _ in files if name.startswith("frames/"))
+
+
+def write_episode(plan: EpisodePlan, out: Path, size=(640, 360), video: bool = False) -> int:
+    """Render and write one episode folder under ``out``; returns the number of frames."""
+    return _write_files(out, plan.episode_id, render_episode(plan, size, video))
 
 
 def _work(job: tuple) -> tuple[str, int]:
     scene, number, seed, params, out, size, video = job
     plan = plan_episode(scene, number, seed, params)
     return plan.episode_id, write_episode(plan, Path(out), size, video)
+
+
+def _render_job(job: tuple) -> tuple[str, list[tuple[str, bytes]]]:
+    """A Ray task: plan and render one episode where the worker is; the driver writes it."""
+    scene, number, seed, params, _out, size, video = job
+    plan = plan_episode(scene, number, seed, params)
+    return plan.episode_id, render_episode(plan, size, video)
+
+
+def _ray_results(jobs: list[tuple], out: Path, address: str | None):
+    """Each job rendered as a Ray task (one CPU each), written here as its result comes in;
+    a task whose worker died runs again (Ray's retries), and is written once."""
+    from agrivln._cluster import connect
+
+    ray = connect(address)
+    render = ray.remote(num_cpus=1, max_retries=3)(_render_job)
+    pending = [render.remote(job) for job in jobs]
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            episode_id, files = ray.get(ready[0])
+            yield episode_id, _write_files(out, episode_id, files)
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
 
 
 def generate_dataset(
@@ -82,6 +120,8 @@ def generate_dataset(
     workers: int | None = None,
     progress: bool = True,
     params: SceneParams | None = None,
+    ray: bool = False,
+    ray_address: str | None = None,
 ) -> GenerationResult:
     """Generate ``episodes`` synthetic episodes under ``out`` (A2A layout).
 
@@ -98,6 +138,10 @@ def generate_dataset(
         workers: processes to render with; ``None`` uses every core (at most one per episode).
         progress: show a progress bar.
         params: scene parameters.
+        ray: render the episodes as Ray tasks on a cluster (``ray_address``, else
+            ``RAY_ADDRESS``, else a local one); this process writes every file, and the
+            files are byte-identical to a local run's with the same seed.
+        ray_address: the cluster to join; implies ``ray``.
     """
     import time
 
@@ -134,7 +178,9 @@ def generate_dataset(
                 done.append(episode_id)
                 frames += count
 
-    if workers == 1:
+    if ray or ray_address is not None:
+        consume(_ray_results(jobs, root, ray_address))
+    elif workers == 1:
         consume(_work(job) for job in jobs)
     else:
         methods = mp.get_all_start_methods()

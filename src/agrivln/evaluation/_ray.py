@@ -1,0 +1,335 @@
+"""Episodes on a Ray cluster (``agrivln eval --ray``); the driver stays the only writer.
+
+Each episode is one Ray task. A worker process builds the run's models, agents and sessions
+once from :class:`WorkerSetup` (the run's options, sent once) and plays the episodes it is
+given on one event loop of its own; it writes nothing and returns a
+:class:`~agrivln.evaluation._runner.Played`, which the driver records as a local run does.
+So resume, ``--force``, reports and the viewer see the same folder either way.
+
+- A worker that dies (killed, out of memory, its node lost): Ray runs its task again on
+  another worker (``max_retries``); the driver records the one result that comes back, so
+  nothing is lost or recorded twice. An episode whose workers died every time is recorded
+  as that episode's error and runs again on resume.
+- Ctrl-C: the runner cancels its waits, and each cancelled wait cancels its task
+  (``ray.cancel``); the folder is left resumable as after a local Ctrl-C.
+- The response cache stays one cache for the run: an actor on the driver's node owns the
+  file and the workers ask it (:class:`RemoteCache`).
+- ``hf:`` models with ``replicas``: each replica is one actor holding the weights (one GPU
+  each by default, fractions allowed); the workers send each call to the replica with the
+  fewest calls in flight (:class:`ReplicaModel`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import uuid
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+from agrivln.data import Episode
+from agrivln.evaluation._options import EvalOptions, EvalSetupError
+from agrivln.evaluation._runner import Played, play_episode
+from agrivln.models import CachedModel, ChatReply, GenerationConfig, Message
+
+TASK_RETRIES = 3
+"""How many times an episode whose worker died runs again before it is recorded as an error."""
+
+
+def connect(address: str | None) -> Any:
+    """:func:`agrivln._cluster.connect`, with a missing Ray as an :class:`EvalSetupError`."""
+    from agrivln._cluster import RayMissingError
+    from agrivln._cluster import connect as join
+
+    try:
+        return join(address)
+    except RayMissingError as exc:
+        raise EvalSetupError(str(exc)) from None
+
+
+# ------------------------------------------------------------------ the one response cache
+class _CacheOwner:
+    """The run's response-cache file, owned by one actor on the driver's node."""
+
+    def __init__(self, path: str) -> None:
+        from agrivln.models import ResponseCache
+
+        self.cache = ResponseCache(path)
+
+    def get(self, key: str) -> ChatReply | None:
+        return self.cache.get_sync(key)
+
+    def put(self, key: str, reply: ChatReply) -> bool:
+        return self.cache.put_sync(key, reply)
+
+
+class RemoteCache:
+    """The response cache of the run as the workers see it: every get and put goes to the
+    actor that owns the file (same methods as :class:`~agrivln.models.ResponseCache`).
+
+    Args:
+        owner: the handle of the cache actor.
+        path: the file it owns (shown in messages).
+    """
+
+    def __init__(self, owner: Any, path: str) -> None:
+        self.owner = owner
+        self.path = path
+
+    async def get(self, key: str) -> ChatReply | None:
+        """The cached reply of ``key``, or ``None``."""
+        return await self.owner.get.remote(key)
+
+    async def put(self, key: str, reply: ChatReply) -> bool:
+        """Store ``reply`` under ``key`` (only complete replies are kept)."""
+        return await self.owner.put.remote(key, reply)
+
+
+# ------------------------------------------------------------------ in-process model replicas
+class _Replica:
+    """One copy of an ``hf:`` model, loaded once in its actor."""
+
+    def __init__(self, spec: str, max_in_flight: int) -> None:
+        from agrivln.models import ModelSettings, load_model
+
+        self.model = load_model(spec, ModelSettings(use_cache=False, max_in_flight=max_in_flight))
+
+    def identity(self) -> dict[str, Any]:
+        return self.model.cache_identity()  # type: ignore[attr-defined]
+
+    async def chat(self, messages: list[Message], config: GenerationConfig | None) -> ChatReply:
+        return await self.model.chat(messages, config=config)
+
+
+class ReplicaModel:
+    """A chat model whose calls go to the least busy of several replica actors.
+
+    Args:
+        name: the model's spec (``hf:...``).
+        replicas: the actor handles.
+        identity: the model's cache identity (the same for every replica).
+    """
+
+    def __init__(self, name: str, replicas: list[Any], identity: Mapping[str, Any]) -> None:
+        self.name = name
+        self.replicas = list(replicas)
+        self.identity = dict(identity)
+        self.in_flight = [0] * len(self.replicas)
+        self._lock = threading.Lock()
+
+    def cache_identity(self) -> dict[str, Any]:
+        """The replicas' model identity (enters the cache key)."""
+        return dict(self.identity)
+
+    async def chat(
+        self, messages: list[Message], *, config: GenerationConfig | None = None
+    ) -> ChatReply:
+        """Answer ``messages`` on the replica with the fewest calls in flight from here."""
+        with self._lock:
+            index = min(range(len(self.replicas)), key=self.in_flight.__getitem__)
+            self.in_flight[index] += 1
+        try:
+            return await self.replicas[index].chat.remote(messages, config)
+        finally:
+            with self._lock:
+                self.in_flight[index] -= 1
+
+
+# ------------------------------------------------------------------ the workers
+@dataclass(frozen=True)
+class WorkerSetup:
+    """What a worker needs to build the run's models, agents and sessions (sent once).
+
+    Attributes:
+        token: this run's id: a worker builds its models once per token.
+        options: the run's options.
+        translator: the translator's spec when the run translates.
+        prompts: the run's own prompt files, if any.
+        cache: the cache actor's handle (``None``: no cache).
+        cache_path: the file it owns.
+        replicas: per ``hf:`` spec, its replica actors and cache identity.
+    """
+
+    token: str
+    options: EvalOptions
+    translator: str | None
+    prompts: Any
+    cache: Any
+    cache_path: str | None
+    replicas: Mapping[str, tuple[list[Any], dict[str, Any]]]
+
+
+@dataclass
+class _WorkerContext:
+    factory: Any
+    sessions: Any
+    loop: asyncio.AbstractEventLoop
+
+
+_contexts: dict[str, _WorkerContext] = {}
+
+
+def _context(setup: WorkerSetup) -> _WorkerContext:
+    """The models, agent factory and session factory of ``setup``, built once per worker."""
+    ctx = _contexts.get(setup.token)
+    if ctx is not None:
+        return ctx
+    from agrivln.evaluation._command import _session_factory, agent_factory_for
+    from agrivln.protocol import ProtocolConfig
+
+    options = setup.options
+    cache = RemoteCache(setup.cache, setup.cache_path or "") if setup.cache is not None else None
+    models = run_models(options, setup.translator, setup.replicas, cache)
+    protocol = ProtocolConfig.preset(options.protocol)
+    ctx = _WorkerContext(
+        agent_factory_for(options, models, setup.prompts),
+        _session_factory(options, protocol),
+        asyncio.new_event_loop(),
+    )
+    _contexts.clear()  # one run at a time per worker process
+    _contexts[setup.token] = ctx
+    return ctx
+
+
+def run_models(
+    options: EvalOptions,
+    translator: str | None,
+    replicas: Mapping[str, tuple[list[Any], dict[str, Any]]],
+    cache: RemoteCache | None,
+) -> dict[str, Any]:
+    """The run's models by role, as a Ray worker (or the driver) uses them: replicated
+    ``hf:`` specs as :class:`ReplicaModel` (never loaded here), the rest built as locally;
+    with ``cache``, every model answers from the run's one cache first."""
+    from agrivln.evaluation._command import _check_method, _models
+
+    flags = replace(options.model_flags, use_cache=False)
+    needs_llm, needs_vlm = _check_method(options.method, flags)
+    masked = replace(
+        flags,
+        llm=None if flags.llm in replicas else flags.llm,
+        vlm=None if flags.vlm in replicas else flags.vlm,
+    )
+    local_translator = None if translator in replicas else translator
+    models = _models(masked, needs_llm, needs_vlm, options.requests_in_flight, local_translator)
+    for role, spec, needed in (
+        ("llm", flags.llm, needs_llm),
+        ("vlm", flags.vlm, needs_vlm),
+        ("translator", translator, translator is not None),
+    ):
+        if needed and spec in replicas:
+            handles, identity = replicas[spec]
+            models[role] = ReplicaModel(spec, handles, identity)
+    if cache is not None:
+        wrapped: dict[int, Any] = {}
+        for role, model in list(models.items()):
+            if model is not None:
+                models[role] = wrapped.setdefault(id(model), CachedModel(model, cache))  # type: ignore[arg-type]
+    return models
+
+
+def _play_remote(setup: WorkerSetup, episode: Episode) -> Played:
+    """Play one episode on this worker (a Ray task); returns what the driver records."""
+    ctx = _context(setup)
+    played = ctx.loop.run_until_complete(
+        play_episode(episode, ctx.factory, ctx.sessions, setup.options.method)
+    )
+    return played.without_session()
+
+
+# ------------------------------------------------------------------ the driver side
+class RayExecutor:
+    """Plays the run's episodes as Ray tasks (an :class:`~agrivln.evaluation.EpisodeExecutor`).
+
+    Args:
+        options: the run's options (``ray_address``, ``replicas``, ``replica_gpus`` ...).
+        translator: the translator's spec when the run translates.
+        prompts: the run's own prompt files, if any.
+    """
+
+    def __init__(self, options: EvalOptions, translator: str | None, prompts: Any) -> None:
+        ray = connect(options.ray_address)
+        self.ray = ray
+        cache = cache_path = None
+        if options.use_cache:
+            from agrivln.models import default_cache_path
+
+            cache_path = str(options.cache_path or default_cache_path())
+            cache = _here(ray, ray.remote(num_cpus=0)(_CacheOwner)).remote(cache_path)
+        replicas = self._start_replicas(options, translator)
+        setup = WorkerSetup(
+            uuid.uuid4().hex, options, translator, prompts, cache, cache_path, replicas
+        )
+        self._setup = ray.put(setup)
+        # Closed-loop episodes render (CPU-bound); replay episodes mostly wait on models.
+        cpus = 1.0 if options.closed_loop else 0.25
+        self._remote = ray.remote(num_cpus=cpus, max_retries=TASK_RETRIES)(_play_remote)
+        self._keep = (cache, replicas)
+        self.method = options.method
+        self.replicas = replicas
+
+    def _start_replicas(
+        self, options: EvalOptions, translator: str | None
+    ) -> dict[str, tuple[list[Any], dict[str, Any]]]:
+        if options.replicas is None:
+            return {}
+        specs = {s for s in (options.llm, options.vlm, translator) if s and s.startswith("hf:")}
+        if not specs:
+            raise EvalSetupError(
+                "--replicas applies to in-process hf: models; none of --llm/--vlm is one "
+                "(for servers, give --base-url once per server instead)"
+            )
+        actor = self.ray.remote(
+            num_gpus=options.replica_gpus, num_cpus=1, max_restarts=-1, max_task_retries=-1
+        )(_Replica)
+        out: dict[str, tuple[list[Any], dict[str, Any]]] = {}
+        for spec in sorted(specs):
+            handles = [
+                actor.remote(spec, options.requests_in_flight) for _ in range(options.replicas)
+            ]
+            identity = self.ray.get(handles[0].identity.remote())
+            out[spec] = (handles, identity)
+        return out
+
+    async def play(self, episode: Episode) -> Played:
+        """Play ``episode`` on a worker; a cancelled wait cancels the task."""
+        ref = self._remote.remote(self._setup, episode)
+        try:
+            return await ref
+        except asyncio.CancelledError:
+            self.ray.cancel(ref, force=True)
+            raise
+        except self.ray.exceptions.RayError as exc:
+            # Its workers died every time (or Ray failed it): this episode's error, rerun on
+            # resume; the other episodes go on.
+            return await _failed(episode, self.method, exc)
+
+    def close(self) -> None:
+        """Let go of the cache and replica actors."""
+        cache, replicas = self._keep
+        for handles, _ in replicas.values():
+            for handle in handles:
+                self.ray.kill(handle)
+        if cache is not None:
+            self.ray.kill(cache)
+
+
+def _here(ray: Any, cls: Any) -> Any:
+    """``cls`` (a remote class) placed on this process's node."""
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    node = ray.get_runtime_context().get_node_id()
+    return cls.options(scheduling_strategy=NodeAffinitySchedulingStrategy(node, soft=False))
+
+
+async def _failed(episode: Episode, method: str, exc: BaseException) -> Played:
+    """The record of an episode Ray could not play (the same record shape as any error)."""
+    message = f"the Ray workers playing it failed {TASK_RETRIES + 1} times: {exc}"
+
+    def factory(_episode: Episode) -> Any:
+        raise RuntimeError(message[:1500])
+
+    return await play_episode(episode, factory, factory, method)
+
+
+__all__ = ["RayExecutor", "RemoteCache", "ReplicaModel", "WorkerSetup", "connect"]

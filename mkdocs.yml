@@ -91,6 +91,7 @@ nav:
       - The compact agent: compact-agent.md
       - Viewer and figures: viewer.md
       - Live runs on a robot: live.md
+      - Past one machine (Ray, several servers): distributed.md
   - Benchmarks: benchmarks.md
   - Development:
       - Working on agrivln: development.md

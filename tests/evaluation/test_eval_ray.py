@@ -156,3 +156,31 @@ def test_a_killed_worker_loses_and_doubles_nothing(tmp_path, cluster, monkeypatc
     lines = (tmp_path / "ray" / "results.jsonl").read_text().splitlines()
     assert len(lines) == local.selected  # nothing lost, nothing doubled
     assert _folder(tmp_path / "ray") == _folder(tmp_path / "local")
+
+
+def test_hf_replicas_answer_as_the_local_model(tmp_path, cluster):
+    """--replicas 1 --replica-gpus 0: a tiny transformers model loaded in a Ray actor gives
+    the episode the same records as the same model loaded in this process."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "models"))
+    from tiny_vlm import build_tiny_vlm
+
+    model = build_tiny_vlm(tmp_path / "tiny")
+    root = kit.write_varied_dataset(tmp_path / "ds")
+
+    def options(out: str, **kw) -> EvalOptions:
+        return EvalOptions(
+            dataset=root,
+            method="vlm",
+            vlm=f"hf:{model}",
+            out=tmp_path / out,
+            episodes=("farm_1",),
+            agent_options={"max_tokens": "8"},
+            progress=False,
+            **kw,
+        )
+
+    local = run_eval(options("local", use_cache=False))
+    remote = run_eval(options("ray", ray=True, replicas=1, replica_gpus=0.0))
+    assert remote.exit_code == local.exit_code == 0
+    assert remote.model_calls == local.model_calls > 0
+    assert _folder(tmp_path / "ray") == _folder(tmp_path / "local")

@@ -217,7 +217,7 @@ def run_models(
         ("vlm", flags.vlm, needs_vlm),
         ("translator", translator, translator is not None),
     ):
-        if needed and spec in replicas:
+        if needed and spec is not None and spec in replicas:
             handles, identity = replicas[spec]
             models[role] = ReplicaModel(spec, handles, identity)
     if cache is not None:

@@ -344,3 +344,14 @@ def test_model_flags_reach_the_runs_base_url_cache_and_timeout(
         app, ["demo", *flags, "agrivln", "--no-cache", "--cache", str(cache)], env=env
     )
     assert refused.exit_code == 2 and "contradict" in refused.output
+
+
+def test_a_method_the_demo_does_not_run_is_refused_by_name(tmp_path, monkeypatch) -> None:
+    """--agents tara names a registered method the demo does not run: a clear error before
+    any dataset is written, not a silent skip."""
+    from agrivln.demo import DemoError, DemoOptions, run_demo
+
+    monkeypatch.setenv("OLLAMA_HOST", f"http://127.0.0.1:{_closed_port()}")
+    with pytest.raises(DemoError, match=r"--agents tara: not in the demo; choose among random, "):
+        run_demo(DemoOptions(out=tmp_path / "d", agents=("tara",)))
+    assert not (tmp_path / "d").exists()

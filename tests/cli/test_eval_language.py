@@ -156,6 +156,14 @@ def test_tara_runs_end_to_end_with_its_own_translator(tmp_path, chat_server, env
     assert manifest["protocol"]["name"] == "a2a-tara"
     assert _row(out)["model_calls"] == chat_server.request_count
     assert _row(out)["sr"] == 1
+    assert "published numbers were measured under --protocol a2a-tara" not in result.output
+    plain = _eval(dataset, tmp_path / "tara-a2a", chat_server, "tara")
+    assert plain.exit_code == 0
+    assert "published numbers were measured under --protocol a2a-tara" in plain.output
+    wasted = _eval(
+        dataset, tmp_path / "x", chat_server, "agrivln", "--translator-llm", "openai:t"
+    )  # fmt: skip
+    assert wasted.exit_code == 2 and "--translator-llm is used by --method tara" in wasted.output
 
 
 def test_imac_on_a_mistaken_variant_corrects_it_at_step_0(tmp_path, chat_server, env) -> None:

@@ -63,6 +63,9 @@ def test_the_rules_fall_back_and_leave_non_directions_alone() -> None:
     assert verb and verb.text == text.replace("forward", "backward") and verb.rule == "forward"
     turn = rule_mistake("Go on and Turn Right at the tank, it's right there.", "verb")
     assert turn and turn.text == "Go on and Turn Left at the tank, it's right there."
+    towards = rule_mistake("Okay, walk over towards the blue sign and stop.", "verb")
+    assert towards and towards.text == "Okay, walk over away from the blue sign and stop."
+    assert towards.rule == "towards"
     assert rule_mistake("Well, just stop here.", "noun") is None
     assert rule_mistake("Stop now.", "verb") is None
     with pytest.raises(ValueError, match="unknown mistake kind"):

@@ -27,6 +27,7 @@ import time
 import urllib.request
 from html.parser import HTMLParser
 from pathlib import Path
+from urllib.parse import unquote
 
 import pytest
 from PIL import Image
@@ -86,7 +87,8 @@ def panel_data(page: Path) -> list[dict]:
 def site(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("viewer")
     run = run_fixture.write_run(root)
-    return render_site(run, root / "site").parent
+    # A self-contained site (frames copied in); the default, frames linked, is tested below.
+    return render_site(run, root / "site", copy_frames=True).parent
 
 
 def test_site_has_run_page_episode_pages_assets_and_small_frames(site: Path) -> None:
@@ -181,7 +183,7 @@ def test_two_runs_give_compare_pages(tmp_path: Path) -> None:
     b = run_fixture.write_run(
         tmp_path, name="b", dataset=tmp_path / "a2a", method="random", models={}
     )
-    index = render_site([a, b], tmp_path / "site")
+    index = render_site([a, b], tmp_path / "site", copy_frames=True)
     site = index.parent
     assert (site / "run-1" / "index.html").is_file() and (
         site / "run-2" / "episodes" / "farm_1.html"
@@ -217,7 +219,8 @@ def test_closed_loop_run_shows_trajectory_and_run_frames(tmp_path: Path) -> None
     assert len(data["poses"]) == 31
     # Frames come from RUN_DIR/frames (village pictures), not from the dataset.
     url = data["steps"][0]["frame_url"]
-    assert url and (site / "episodes" / url).is_file()
+    assert url and (site / "episodes" / unquote(url)).resolve().is_file()
+    assert (site / "episodes" / unquote(url)).resolve().is_relative_to(run.resolve() / "frames")
 
 
 def test_cli_view_writes_site_and_reports_bad_folder(tmp_path: Path) -> None:

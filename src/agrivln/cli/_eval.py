@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from agrivln.cli._common import refuse_contradicting_cache_flags
+from agrivln.cli._common import os_error_sentence, refuse_contradicting_cache_flags
 from agrivln.cli._options import options_command
 from agrivln.evaluation import EvalOptions
 
@@ -35,6 +35,9 @@ def _eval(options: EvalOptions) -> None:
     except KeyboardInterrupt:  # Ctrl-C before the run began (loading, opening the folder)
         typer.echo("interrupted before any episode ran; run the same command again.", err=True)
         raise typer.Exit(130) from None
+    except OSError as exc:  # the run folder cannot be written (a full disk before any record)
+        typer.echo(f"error: {os_error_sentence(exc, out)}", err=True)
+        raise typer.Exit(1) from None
     sr = "-" if summary.sr is None else f"{summary.sr:.3f}"
     ne = "-" if summary.ne_m is None else f"{summary.ne_m:.3f}"
     cost = "unknown" if summary.cost_usd is None else f"${summary.cost_usd:.4f}"
@@ -45,7 +48,14 @@ def _eval(options: EvalOptions) -> None:
         f"tokens, cost {cost}; {summary.wall_s:.1f} s",
         err=True,
     )
-    if summary.interrupted:
+    if summary.disk_full:
+        typer.echo(
+            f"stopped: the disk is full ({summary.disk_full}). {summary.kept} of "
+            f"{summary.selected} episode(s) are kept in {out}, whole; free some space, then run "
+            "the same command again to resume (finished episodes are not run again).",
+            err=True,
+        )
+    elif summary.interrupted:
         typer.echo(
             "interrupted: finished episodes are kept; run the same command again to resume.",
             err=True,

@@ -24,13 +24,19 @@ def register(app: typer.Typer) -> None:
         open_browser: bool = typer.Option(
             False, "--open", help="Open the site in the default browser."
         ),
+        copy_frames: bool = typer.Option(
+            False,
+            "--copy-frames",
+            help="Make a self-contained site: downscaled copies of the frames inside it "
+            "(by default the pages link the frames where they lie).",
+        ),
     ) -> None:
-        """Write a self-contained HTML site of runs: tables, charts, and every episode step by step."""
+        """Write an HTML site of runs: tables, charts, and every episode step by step."""
         from agrivln.evaluation import RunFolderError
         from agrivln.report import render_site
 
         try:
-            index = render_site(run_dirs, out)
+            index = render_site(run_dirs, out, copy_frames=copy_frames)
         except RunFolderError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None

@@ -32,7 +32,10 @@ from agrivln.data._episode import (
 from agrivln.data._extract import ExtractResult, extract_frames
 from agrivln.data._frames import (
     FolderFrames,
+    FrameError,
     VideoFrames,
+    frame_file_problem,
+    header_problem,
     parse_size,
 )
 from agrivln.data._mistakes import (
@@ -63,6 +66,7 @@ __all__ = [
     "EpisodeFrames",
     "ExtractResult",
     "FolderFrames",
+    "FrameError",
     "InsertedMistake",
     "LabelInterval",
     "MistakeDatasetReport",
@@ -73,6 +77,8 @@ __all__ = [
     "dataset_fingerprint",
     "dataset_stats",
     "extract_frames",
+    "frame_file_problem",
+    "header_problem",
     "load_dataset",
     "load_episode",
     "parse_episode_name",

@@ -16,7 +16,8 @@ The rules, per kind (the occurrence and the new word are drawn with the seed):
 - **noun**: a landmark noun (``shed``, ``tractor``, ``barrel`` ... see :data:`LANDMARK_NOUNS`)
   becomes another landmark the instruction does not mention.
 - **verb**: a turn direction is reversed (``turn left`` -> ``turn right``, ``to your right``
-  -> ``to your left``); without a turn, ``forward`` becomes ``backward``. ``right`` as in
+  -> ``to your left``); without a turn, ``forward`` becomes ``backward``; without either,
+  walking ``towards`` a landmark becomes walking ``away from`` it. ``right`` as in
   "right there" is never touched: only directions after a turning or moving verb, after
   ``to/on the/your``, or before ``turn``/``side``/``hand`` count.
 
@@ -148,6 +149,7 @@ _DETERMINER = r"\b(?:the|a|an|that|this|these|those|your)\s+"
 _DETERMINER_BEFORE = re.compile(_DETERMINER + r"(?:[A-Za-z'-]+\s+){0,2}$", re.I)
 _DETERMINER_BEFORE_1 = re.compile(_DETERMINER + r"$", re.I)
 _FORWARD = re.compile(r"\b(forwards?|backwards?)\b", re.I)
+_TOWARDS = re.compile(r"\btowards?\b", re.I)
 
 
 @dataclass(frozen=True)
@@ -162,7 +164,7 @@ class InsertedMistake:
         after: the words there in the mistaken text.
         word_index: where the place starts, in words of the original (punctuation counts).
         rule: which rule made it (``colour``, ``size``, ``colour inserted``, ``landmark``,
-            ``turn``, ``forward``), or ``llm``.
+            ``turn``, ``forward``, ``towards``), or ``llm``.
         source: ``rules`` or the model's spec.
     """
 
@@ -335,11 +337,15 @@ def _verb(instruction: str, rng: random.Random) -> InsertedMistake | None:
         new = "right" if word == "left" else "left"
         return _replace(instruction, "verb", start, end, new, "turn")
     moves = [(m.start(), m.end(), m.group(1).lower()) for m in _FORWARD.finditer(instruction)]
-    if not moves:
+    if moves:
+        start, end, word = rng.choice(moves)
+        new = word.replace("for", "back") if word.startswith("for") else word.replace("back", "for")
+        return _replace(instruction, "verb", start, end, new, "forward")
+    towards = [(m.start(), m.end()) for m in _TOWARDS.finditer(instruction)]
+    if not towards:
         return None
-    start, end, word = rng.choice(moves)
-    new = word.replace("for", "back") if word.startswith("for") else word.replace("back", "for")
-    return _replace(instruction, "verb", start, end, new, "forward")
+    start, end = rng.choice(towards)
+    return _replace(instruction, "verb", start, end, "away from", "towards")
 
 
 _RULES = {"adjective": _adjective, "noun": _noun, "verb": _verb}

@@ -180,13 +180,15 @@ def _split_agents(values: Sequence[str]) -> list[str]:
 def _plan_agents(
     options: DemoOptions, model: ModelChoice | None, reason: str
 ) -> tuple[list[str], list[SkippedAgent]]:
-    from agrivln.agents import METHODS
-
+    # The demo runs these; other registered methods (tara, imac) are refused by name rather
+    # than dropped without a word.
+    known = ("random", *MODEL_METHODS)
     wanted = _split_agents(options.agents)
-    unknown = [a for a in wanted if a not in METHODS]
+    unknown = [a for a in wanted if a not in known]
     if unknown:
         raise DemoError(
-            f"--agents {', '.join(unknown)}: unknown; choose among {', '.join(METHODS)}"
+            f"--agents {', '.join(unknown)}: not in the demo; choose among {', '.join(known)} "
+            "(other methods: agrivln eval --method)"
         )
     chosen = wanted or [*OFFLINE_METHODS, *MODEL_METHODS]
     run, skipped = [], []

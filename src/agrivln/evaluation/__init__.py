@@ -14,6 +14,7 @@ from agrivln.evaluation._official import (
     write_official_episode,
 )
 from agrivln.evaluation._options import (
+    CONFIG_DEFAULTS,
     RUNTIME_KEYS,
     EvalOptions,
     EvalSetupError,
@@ -52,6 +53,7 @@ from agrivln.evaluation._store import (
 )
 
 __all__ = [
+    "CONFIG_DEFAULTS",
     "RESULT_KEYS",
     "RUNTIME_KEYS",
     "AgentFactory",

@@ -300,6 +300,12 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     episodes = _with_instruction(_select(dataset, options), options)
     prompts = _load_prompts(options)
     translator = _translator_spec(options)
+    if options.method == "tara" and options.protocol != "a2a-tara":
+        print(
+            "note: T-araVLN's published numbers were measured under --protocol a2a-tara; "
+            f"this run uses {options.protocol}",
+            file=log,
+        )
     session_factory = _session_factory(options, protocol)
     if options.closed_loop:
         _check_closed_loop(episodes, options)

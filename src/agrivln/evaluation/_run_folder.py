@@ -27,13 +27,14 @@ the report and the viewer (reading: :class:`RunFolder`):
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agrivln._bounded import check_regular_file, loads_checked, read_bytes_bounded
+from agrivln._limits import MAX_JSON_FILE_BYTES, MAX_RECORD_BYTES, MAX_RESULTS_LINE_BYTES
 from agrivln.data import SCENES
 from agrivln.protocol import SCORE_KEYS
 
@@ -86,7 +87,7 @@ def read_manifest(folder: Path, *, missing_ok: bool = False) -> dict[str, Any] |
     """
     path = folder / MANIFEST
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = read_bytes_bounded(path, MAX_JSON_FILE_BYTES, what="manifest")
     except FileNotFoundError:
         if missing_ok:
             return None
@@ -98,11 +99,18 @@ def read_manifest(folder: Path, *, missing_ok: bool = False) -> dict[str, Any] |
         raise RunFolderError(
             f"{folder}: no manifest.json (is this a run folder of agrivln eval?)"
         ) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RunFolderError(f"{path}: unreadable ({exc})") from None
+    except OSError as exc:
+        raise RunFolderError(
+            f"{path}: unreadable ({exc}); move it away, or pass another run folder"
+        ) from None
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
+        data = loads_checked(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise RunFolderError(
+            f"{path}: not UTF-8 text (byte {exc.start} is 0x{raw[exc.start]:02x}), so not a "
+            "manifest agrivln wrote; move the folder away, or pass another run folder"
+        ) from None
+    except ValueError as exc:
         raise RunFolderError(f"{path}: not valid JSON ({exc})") from None
     schema = data.get("schema") if isinstance(data, dict) else None
     if not isinstance(data, dict) or schema != SCHEMA:
@@ -119,20 +127,56 @@ def is_line(row: object) -> bool:
 
 
 def read_lines(folder: Path) -> list[dict[str, Any]]:
-    """Every whole line of ``results.jsonl``, in file order (torn or broken lines left out)."""
-    try:
-        text = (folder / RESULTS).read_text(encoding="utf-8", errors="replace")
-    except FileNotFoundError:
-        return []
+    """Every whole line of ``results.jsonl``, in file order (torn or broken lines left out).
+
+    A line longer than :data:`~agrivln._limits.MAX_RESULTS_LINE_BYTES`, or one that
+    :func:`agrivln._bounded.loads_checked` refuses (NaN, deep nesting, lone surrogates), is
+    broken; so is a line whose ``episode`` is not a safe name (:func:`safe_episode_id`).
+
+    Raises:
+        RunFolderError: when ``results.jsonl`` exists but is not a regular file.
+    """
     rows: list[dict[str, Any]] = []
-    for line in text.splitlines():
+    for line in raw_lines(folder):
         try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
+            row = loads_checked(line)
+        except ValueError:
             continue
-        if is_line(row):
+        if is_line(row) and safe_episode_id(row["episode"]):
             rows.append(row)
     return rows
+
+
+_OVERLONG = "\0overlong line"
+
+
+def raw_lines(folder: Path) -> list[str]:
+    """The lines of ``results.jsonl`` as text (undecodable bytes replaced); a line longer than
+    :data:`~agrivln._limits.MAX_RESULTS_LINE_BYTES` is replaced by a marker that is not JSON.
+
+    Raises:
+        RunFolderError: when ``results.jsonl`` exists but is not a regular file.
+    """
+    path = folder / RESULTS
+    try:
+        check_regular_file(path, what=RESULTS)
+    except FileNotFoundError:
+        return []
+    except OSError as exc:
+        raise RunFolderError(f"{exc}; move it away (the episode records rebuild it)") from None
+    lines = []
+    with open(path, "rb") as handle:
+        while True:
+            line = handle.readline(MAX_RESULTS_LINE_BYTES + 1)
+            if not line:
+                break
+            if len(line) > MAX_RESULTS_LINE_BYTES:
+                while line and not line.endswith(b"\n"):
+                    line = handle.readline(MAX_RESULTS_LINE_BYTES)
+                lines.append(_OVERLONG)
+                continue
+            lines.append(line.decode("utf-8", "replace").rstrip("\n"))
+    return lines
 
 
 def episode_lines(rows: Iterable[dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -149,9 +193,10 @@ def episode_lines(rows: Iterable[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 def read_record(folder: Path, episode_id: str) -> dict[str, Any] | None:
     """The record ``episodes/<id>.json``, or ``None`` when missing or unreadable."""
+    path = folder / EPISODES / f"{episode_id}.json"
     try:
-        data = json.loads((folder / EPISODES / f"{episode_id}.json").read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        data = loads_checked(read_bytes_bounded(path, MAX_RECORD_BYTES, what="record").decode())
+    except (OSError, ValueError):  # missing, not a regular file, too large, not JSON
         return None
     return data if isinstance(data, dict) else None
 
@@ -161,7 +206,16 @@ def record_ids(folder: Path) -> list[str]:
     folder = folder / EPISODES
     if not folder.is_dir():
         return []
-    return sorted(p.stem for p in folder.glob("*.json") if not p.name.startswith("."))
+    return sorted(p.stem for p in folder.glob("*.json") if safe_episode_id(p.stem))
+
+
+_SAFE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,199}$")
+
+
+def safe_episode_id(value: object) -> bool:
+    """Whether ``value`` can name an episode of a run: letters, digits, ``_ . -``, starting
+    with a letter or digit (so never a path, a hidden or a temporary file)."""
+    return isinstance(value, str) and _SAFE_ID.match(value) is not None
 
 
 def is_scored(record: Mapping[str, Any] | None) -> bool:
@@ -284,6 +338,30 @@ class RunFolder:
         return None
 
 
+_MANIFEST_OBJECTS = ("dataset", "models", "protocol", "config", "prompt_hashes")
+_MANIFEST_TEXTS = ("method", "status", "started_at", "finished_at", "agrivln_version",
+                   "git_revision")  # fmt: skip
+
+
+def checked_manifest(manifest: dict[str, Any]) -> dict[str, Any]:
+    """The manifest with the fields readers use in their types: an object that is not an
+    object becomes ``{}``, a text that is not text ``None`` (the report and the viewer then
+    show it as missing instead of failing). The folder's file is not changed."""
+    out = dict(manifest)
+    for key in _MANIFEST_OBJECTS:
+        if key in out and not isinstance(out[key], dict):
+            out[key] = {}
+    for key in _MANIFEST_TEXTS:
+        if key in out and out[key] is not None and not isinstance(out[key], str):
+            out[key] = None
+    dataset = out.get("dataset") or {}
+    if "path" in dataset and not isinstance(dataset["path"], str):
+        out["dataset"] = {**dataset, "path": None}
+    if not isinstance(out.get("closed_loop", False), bool):
+        out["closed_loop"] = False
+    return out
+
+
 def read_run(path: str | Path) -> RunFolder:
     """Read a run folder's manifest and lines; episode records are read when asked.
 
@@ -293,6 +371,7 @@ def read_run(path: str | Path) -> RunFolder:
     folder = Path(path)
     manifest = read_manifest(folder)
     assert manifest is not None
+    manifest = checked_manifest(manifest)
     results = episode_lines(read_lines(folder))
     ids = set(results) | set(record_ids(folder))
     return RunFolder(folder, manifest, results, sorted(ids, key=episode_sort_key))

@@ -22,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import errno
 import os
 import signal
 import threading
@@ -112,13 +113,30 @@ class RunSummary:
     cost_usd: float | None
     wall_s: float
     stopped_by: str | None = None
+    disk_full: str | None = None
+    """Why the run stopped when the disk (or the quota) was full: the failed write, as a
+    sentence. Every episode recorded before it is kept; running again resumes."""
+
+    @property
+    def kept(self) -> int:
+        """Episodes of the selection finished and recorded in the run folder."""
+        return self.already_finished + self.finished
 
     @property
     def exit_code(self) -> int:
-        """0 when every episode finished; 130/143 after SIGINT/SIGTERM; 1 when any erred."""
+        """0 when every episode finished; 130/143 after SIGINT/SIGTERM; 1 when any erred or
+        the disk was full."""
         if self.interrupted:
             return 128 + (self.signal_number or signal.SIGINT)
-        return 1 if self.errors else 0
+        return 1 if self.errors or self.disk_full else 0
+
+
+_DISK_FULL = frozenset({errno.ENOSPC, errno.EDQUOT})
+
+
+def _disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` says the disk (or the user's quota) is full."""
+    return isinstance(exc, OSError) and exc.errno in _DISK_FULL
 
 
 def _usage_record(usage: Usage) -> dict[str, Any]:
@@ -532,8 +550,10 @@ async def evaluate_async(
     counts = {"finished": 0, "errors": 0}
     stopped_by: str | None = None
 
+    disk_full: str | None = None
+
     async def worker() -> None:
-        nonlocal stopped_by
+        nonlocal stopped_by, disk_full
         while not stop.is_set():
             try:
                 episode = queue.get_nowait()
@@ -556,6 +576,17 @@ async def evaluate_async(
                     done = _recorded_elsewhere(
                         await executor.play(episode), store, bar, official_layout, protocol.step_ms
                     )
+            except OSError as exc:
+                if not _disk_full(exc):
+                    raise
+                # Nothing more can be written: no new episode starts. What was recorded is
+                # whole (atomic files, synced lines) and is kept; the episode in hand re-runs.
+                if disk_full is None:
+                    disk_full = f"{exc.strerror or exc} while recording episode {episode.id}" + (
+                        f" ({exc.filename})" if exc.filename else ""
+                    )
+                stop.set()
+                continue
             finally:
                 bar.on_leave()
             row = done.row
@@ -584,10 +615,18 @@ async def evaluate_async(
         if isinstance(result, BaseException) and not isinstance(result, asyncio.CancelledError):
             store.set_status("interrupted", failure=f"{type(result).__name__}: {result}")
             raise result
-    if stopped_by is not None and not interrupted:
-        store.set_status("interrupted", failure=stopped_by)
-    else:
-        store.set_status("interrupted" if interrupted else "finished")
+    try:
+        if disk_full is not None:
+            store.set_status("interrupted", failure=f"disk full: {disk_full}")
+        elif stopped_by is not None and not interrupted:
+            store.set_status("interrupted", failure=stopped_by)
+        else:
+            store.set_status("interrupted" if interrupted else "finished")
+    except OSError as exc:
+        if not _disk_full(exc):
+            raise
+        # The manifest keeps its last whole state ("running"); resume does not need more.
+        disk_full = disk_full or f"{exc.strerror or exc} while writing the manifest"
     scored = [r for r in prior_rows.values() if r.get("error") is None and r.get("sr") is not None]
     usage = bar.usage
     return RunSummary(
@@ -607,6 +646,7 @@ async def evaluate_async(
         cost_usd=usage.cost_usd,
         wall_s=time.monotonic() - started,
         stopped_by=stopped_by,
+        disk_full=disk_full,
     )
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import subprocess
 import time
 from collections.abc import Iterable, Mapping
@@ -38,6 +39,7 @@ from agrivln.evaluation._run_folder import (
     episode_lines,
     is_finished,
     is_scored,
+    raw_lines,
     read_lines,
     read_manifest,
     read_record,
@@ -245,7 +247,41 @@ class RunStore:
 
     def read_results(self) -> list[dict[str, Any]]:
         """Every whole line of results.jsonl, in file order (torn or broken lines left out)."""
-        return read_lines(self.run_dir)
+        try:
+            return read_lines(self.run_dir)
+        except RunFolderError as exc:
+            raise RunStoreError(str(exc)) from None
+
+    def check_layout(self) -> None:
+        """Refuse, with a sentence, a run folder whose parts are of the wrong kind.
+
+        ``RUN_DIR`` must be a folder (not a file), ``manifest.json`` and ``results.jsonl``
+        regular files, ``episodes/`` a folder, when they exist.
+
+        Raises:
+            RunStoreError: naming the path, what it is and what to do.
+        """
+        from agrivln._bounded import describe_kind
+
+        if self.run_dir.exists() and not self.run_dir.is_dir():
+            raise RunStoreError(
+                f"--out {self.run_dir} is {describe_kind(self.run_dir.stat().st_mode)}, not a "
+                "folder: pass a folder (a new one is made, an existing run folder is resumed)"
+            )
+        for path, want in (
+            (self.manifest_path, "file"),
+            (self.results_path, "file"),
+            (self.episodes_dir, "folder"),
+        ):
+            if not path.exists():
+                continue
+            mode = path.stat().st_mode
+            ok = stat.S_ISREG(mode) if want == "file" else stat.S_ISDIR(mode)
+            if not ok:
+                raise RunStoreError(
+                    f"{path} is {describe_kind(mode)}, not a {'regular file' if want == 'file' else 'folder'}"
+                    f" as a run folder's {path.name} must be; move it away, or pick another --out"
+                )
 
     # ---------------------------------------------------------------- opening
     def open(self, manifest: dict[str, Any], *, force: bool = False) -> OpenReport:
@@ -260,6 +296,7 @@ class RunStore:
             RunStoreError: the folder's manifest is unreadable.
         """
         report = OpenReport()
+        self.check_layout()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.episodes_dir.mkdir(exist_ok=True)
         old = self.read_manifest()
@@ -336,19 +373,14 @@ class RunStore:
         """Make results.jsonl agree with the episode records (lock held)."""
         if repair_torn_tail(self.results_path):
             report.repairs.append("results.jsonl: cut a torn last line (from a crash)")
-        raw_lines = 0
-        if self.results_path.exists():
-            raw_lines = sum(
-                1
-                for ln in self.results_path.read_text(
-                    encoding="utf-8", errors="replace"
-                ).splitlines()
-                if ln.strip()
-            )
+        try:
+            n_lines = sum(1 for ln in raw_lines(self.run_dir) if ln.strip())
+        except RunFolderError as exc:
+            raise RunStoreError(str(exc)) from None
         rows = self.read_results()
-        if len(rows) != raw_lines:
+        if len(rows) != n_lines:
             report.repairs.append(
-                f"results.jsonl: dropped {raw_lines - len(rows)} unreadable line(s)"
+                f"results.jsonl: dropped {n_lines - len(rows)} unreadable line(s)"
             )
         kept = episode_lines(rows)
         seen: set[str] = set()

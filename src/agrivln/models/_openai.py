@@ -398,7 +398,7 @@ class OpenAICompatModel:
         agents) and ``truncated`` is set; the tokens, hence the cost, are unknown.
         """
         limit = self.settings.max_reply_bytes
-        log.warning(
+        log.info(
             "%s: the reply body passed max_reply_bytes (%d bytes) and was cut", self.name, limit
         )
         return ChatReply(

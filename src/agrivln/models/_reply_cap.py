@@ -21,6 +21,7 @@ TRUNCATED_HEADER = "x-agrivln-truncated-at"
 """Response header set on a body cut at the bound; its value is the number of bytes kept."""
 
 _CONTENT = re.compile(rb'"content"\s*:\s*"')
+_STRING_BODY = re.compile(r'[^"\\]*(?:\\.[^"\\]*)*\\?', re.DOTALL)
 
 
 def _byte_stream_base(response: Any) -> type:
@@ -73,16 +74,8 @@ def partial_content(body: bytes) -> str:
         return ""
     rest = body[match.end() :].decode("utf-8", "ignore")
     # Up to the closing quote when the string is whole; otherwise up to the cut.
-    end, escaped = None, False
-    for i, char in enumerate(rest):
-        if escaped:
-            escaped = False
-        elif char == "\\":
-            escaped = True
-        elif char == '"':
-            end = i
-            break
-    piece = rest if end is None else rest[:end]
+    whole = _STRING_BODY.match(rest)
+    piece = whole.group(0) if whole is not None else ""
     # An escape cut in half (``\``, ``\u00``) cannot be decoded: drop it.
     piece = re.sub(r"\\(u[0-9a-fA-F]{0,3})?$", "", piece)
     for cut in range(len(piece), max(-1, len(piece) - 8), -1):

@@ -14,6 +14,7 @@ only run folders and the frames their steps name.
 
 from __future__ import annotations
 
+import io
 import itertools
 import textwrap
 from collections.abc import Iterable, Sequence
@@ -107,13 +108,19 @@ def _frame_image(run: RunFolder, eid: str, frame: str | None) -> Any:
     import numpy as np
     from PIL import Image
 
+    from agrivln._bounded import read_bytes_bounded
+    from agrivln._limits import MAX_FRAME_BYTES
+    from agrivln.data import header_problem
+
     path = run.frame_path(eid, frame)
     if path is not None:
         try:
-            with Image.open(path) as img:
-                img.draft("RGB", (320, 320))
-                return np.asarray(img.convert("RGB"))
-        except (OSError, ValueError):
+            data = read_bytes_bounded(path, MAX_FRAME_BYTES, what="frame")
+            if header_problem(data) is None:
+                with Image.open(io.BytesIO(data)) as img:
+                    img.draft("RGB", (320, 320))
+                    return np.asarray(img.convert("RGB"))
+        except Exception:  # any unreadable image gets the placeholder
             pass
     return np.full((180, 320, 3), 200, dtype=np.uint8)  # the missing frame's placeholder
 

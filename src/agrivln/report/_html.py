@@ -1,11 +1,18 @@
 """The static HTML viewer of run folders: a run page, one page per episode, compare pages.
 
 ``render_site(run_dirs, out_dir)`` reads only run folders (``manifest.json``,
-``episodes/*.json``, ``results.jsonl``) and the frames their steps name, and writes a site
+``episodes/*.json``, ``results.jsonl``) and the frames of their episodes, and writes a site
 that works from ``file://``: the stylesheet and script are copied next to the pages, frames
-are downscaled into ``frames/``, nothing is fetched from anywhere. Every piece of text from a
-record is escaped (HTML, or JSON with ``<``, ``>`` and ``&`` written as ``\\u`` escapes), and
-the page script only ever sets ``textContent``.
+are linked where they lie (or, with ``copy_frames``, downscaled into ``frames/``; see
+:mod:`agrivln.report._site_frames`), nothing is fetched from anywhere. Every piece of text
+from a record is escaped (HTML, or JSON with ``<``, ``>`` and ``&`` written as ``\\u``
+escapes), and the page script only ever sets ``textContent``.
+
+The viewer renders what it is given, never where it is pointed: episode ids come from the
+run's own list (record files and results lines with safe names), never from a record's
+``episode`` field; frames are found from the id and the step's time through the dataset's
+loader; every field shown is checked (:mod:`agrivln.report._fields`) and a field that fails
+is marked "unreadable" on the page.
 
 Site layout, one run: ``index.html``, ``episodes/<id>.html``. Several runs: ``index.html``
 (the comparison), ``run-<k>/index.html``, ``run-<k>/episodes/<id>.html`` and
@@ -14,15 +21,10 @@ Site layout, one run: ``index.html``, ``episodes/<id>.html``. Several runs: ``in
 
 from __future__ import annotations
 
-import hashlib
 import json
-import os
 import re
 import shutil
-import threading
 from collections.abc import Iterable, Sequence
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from html import escape
 from importlib import resources
 from pathlib import Path
@@ -30,6 +32,7 @@ from typing import Any
 
 from agrivln.evaluation import RunFolder, read_run
 from agrivln.report import _svg
+from agrivln.report._fields import UNREADABLE, clean_record, clean_row
 from agrivln.report._run_page import (
     charts_html,
     episode_list_html,
@@ -40,6 +43,7 @@ from agrivln.report._run_page import (
     tables_html,
     usage_html,
 )
+from agrivln.report._site_frames import SiteFrames
 
 __all__ = ["render_site"]
 
@@ -64,71 +68,9 @@ def _json_script(data: Any, css_class: str) -> str:
 def _abbrev(action: Any) -> str:
     if action is None:
         return "—"
+    if action == UNREADABLE:
+        return "?"
     return _svg.ACTION_ABBREVIATIONS.get(str(action), str(action)[:8])
-
-
-@dataclass
-class _FrameCopier:
-    """Downscaled JPEG copies of frames inside the site, made once per source file."""
-
-    site: Path
-    width_px: int = 320
-    quality: int = 75
-
-    def _rel(self, source: Path) -> str:
-        digest = hashlib.sha1(str(source.parent.resolve()).encode()).hexdigest()[:10]
-        return f"frames/{digest}/{_SAFE.sub('-', source.stem)}.jpg"
-
-    def prepare(self, sources: Iterable[Path | None]) -> None:
-        """Copy the frames not yet in the site, a few at a time (decoding releases the GIL)."""
-        todo = {}
-        for source in sources:
-            if source is not None:
-                dest = self.site / self._rel(source)
-                if not dest.exists():
-                    todo[dest] = source
-        if not todo:
-            return
-        workers = min(len(todo), max(1, min(4, os.cpu_count() or 1)))
-        if workers == 1:
-            for dest, source in todo.items():
-                self._copy(source, dest)
-            return
-        with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(self._copy, todo.values(), todo.keys()))
-
-    def url(self, source: Path | None, depth: int) -> str | None:
-        """The frame's address relative to a page ``depth`` folders below the site root
-        (``None`` when the frame is missing or unreadable)."""
-        if source is None:
-            return None
-        rel = self._rel(source)
-        dest = self.site / rel
-        if not dest.exists() and not self._copy(source, dest):
-            return None
-        return "../" * depth + rel
-
-    def _copy(self, source: Path, dest: Path) -> bool:
-        from PIL import Image, UnidentifiedImageError
-
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        img: Image.Image
-        try:
-            with Image.open(source) as img:
-                # JPEG: let the decoder scale down by 2, 4 or 8 while staying above the target.
-                img.draft(
-                    "RGB", (self.width_px, max(1, self.width_px * img.height // max(1, img.width)))
-                )
-                img = img.convert("RGB")
-                if img.width > self.width_px:
-                    height = max(1, round(img.height * self.width_px / img.width))
-                    img = img.resize((self.width_px, height), Image.Resampling.BILINEAR)
-                tmp = dest.with_suffix(f".{threading.get_ident()}.tmp")
-                img.save(tmp, format="JPEG", quality=self.quality)
-                tmp.replace(dest)
-            return True
-        except (OSError, UnidentifiedImageError, ValueError):
-            return False
 
 
 def _page(title: str, body: str, depth: int, attrs: dict[str, str] | None = None) -> str:
@@ -161,7 +103,7 @@ def _header(title: str, links: Sequence[tuple[str, str]], keys: bool) -> str:
 def _step_card(
     i: int, step: dict[str, Any], url: str | None, flags: dict[int, list[tuple[str, str]]]
 ) -> str:
-    time_s = float(step.get("time_s", i * 0.2))
+    time_s = step["time_s"] if step.get("time_s") is not None else i * 0.2
     img = (
         f'<img loading="lazy" src="{escape(url)}" alt="frame at {time_s:.1f} s">'
         if url
@@ -196,14 +138,29 @@ def _legend() -> str:
     )
 
 
+def _unreadable_html(unreadable: Sequence[str]) -> str:
+    """The visible mark of the fields of a record that failed their checks."""
+    if not unreadable:
+        return ""
+    items = "".join(f"<li>{escape(u)}</li>" for u in unreadable)
+    return (
+        f'<div class="unreadable error-text"><b>{len(unreadable)} field(s) of this record are '
+        f"unreadable</b> and are shown as “{UNREADABLE}” or left out:<ul>{items}</ul></div>"
+    )
+
+
 def _panel(
-    run: RunFolder, record: dict[str, Any], frames: _FrameCopier, depth: int, title: str = ""
+    run: RunFolder, record: dict[str, Any], frames: SiteFrames, depth: int, title: str = ""
 ) -> str:
-    """The timeline, frame strip and step detail of one episode of one run."""
-    eid = str(record.get("episode"))
-    steps = [s for s in record.get("steps") or [] if isinstance(s, dict)]
+    """The timeline, frame strip and step detail of one episode of one run.
+
+    ``record`` is a checked record (:func:`agrivln.report._fields.clean_record`): its
+    ``episode`` is the id from the run's own list, and every field has its type.
+    """
+    eid = record["episode"]
+    steps = record["steps"]
     t_stop = record.get("t_stop_s")
-    last_ms = max([int(s.get("time_ms", 0)) for s in steps] + [0])
+    last_ms = max([s["time_ms"] or 0 for s in steps] + [0])
     axis_ms = max(last_ms, round(float(t_stop) * 1000) if t_stop is not None else 0)
     axis_steps = max(len(steps), axis_ms // _svg.STEP_MS + 1)
     cw = max(7.0, min(22.0, 1100 / max(axis_steps, 1)))
@@ -216,15 +173,15 @@ def _panel(
             flag = ("stop", "STOP") if "STOP" in text else ("", "DEVIATION")
         flags.setdefault(round(time_s * 5), []).append(flag)
     cards, data_steps = [], []
-    frames.prepare(run.frame_path(eid, step.get("frame")) for step in steps)
+    frames.prepare(run, eid, (step["time_ms"] for step in steps))
     for i, step in enumerate(steps):
-        url = frames.url(run.frame_path(eid, step.get("frame")), depth)
+        url = frames.url(run, eid, step["time_ms"], depth)
         cards.append(_step_card(i, step, url, flags))
         usage = step.get("usage") or {}
         data_steps.append(
             {
-                "step": step.get("step", i),
-                "time_s": float(step.get("time_s", i * 0.2)),
+                "step": step["step"] if step["step"] is not None else i,
+                "time_s": step["time_s"] if step["time_s"] is not None else i * 0.2,
                 "frame": step.get("frame"),
                 "frame_url": url,
                 "action": step.get("action"),
@@ -370,11 +327,28 @@ def _copy_assets(site: Path) -> None:
             shutil.copyfile(source, target / name)
 
 
+def _checked_record(run: RunFolder, eid: str) -> tuple[dict[str, Any] | None, list[str]]:
+    """The record of ``eid`` with every shown field checked (``None`` when there is none)."""
+    raw = run.episode(eid)
+    if raw is None:
+        return None, []
+    return clean_record(raw, eid)
+
+
+def _checked_row(run: RunFolder, eid: str) -> dict[str, Any]:
+    """The results line of ``eid`` (rebuilt from its record when missing), fields checked."""
+    try:
+        raw = run.row(eid)
+    except Exception:  # a record too malformed to rebuild a line from
+        raw = {"episode": eid, "unfinished": True}
+    return clean_row(raw, eid)[0]
+
+
 def _render_run(
     run: RunFolder,
     site: Path,
     base: str,
-    frames: _FrameCopier,
+    frames: SiteFrames,
     up_link: str,
     compare: set[str],
 ) -> list[dict[str, Any]]:
@@ -382,14 +356,14 @@ def _render_run(
     depth = base.count("/")
     ids = run.episode_ids
     rows, search, hrefs = [], {}, {}
+    frames.load_run(run)
     for k, eid in enumerate(ids):
-        record = run.episode(eid)
-        row = run.row(eid)
-        rows.append(row)
+        record, unreadable = _checked_record(run, eid)
+        rows.append(_checked_row(run, eid))
         if record is None:
             continue
         hrefs[eid] = f"episodes/{_page_name(eid)}"
-        search[eid] = str(record.get("instruction", ""))
+        search[eid] = record["instruction"][:2000]
         prev, nxt = _neighbours(ids, k)
         links = [("run", "../index.html")]
         if up_link:
@@ -397,9 +371,9 @@ def _render_run(
         if eid in compare:
             links.append(("compare runs", "../" * (depth + 1) + f"compare/{_page_name(eid)}"))
         links += [("◀ previous", prev), ("next ▶", nxt)]
-        title = f"{eid} · {record.get('scene', '')}"
+        title = f"{eid} · {record.get('scene') or ''}"
         body = _header(title, links, keys=True) + (
-            f"<main><section>{_instruction_block(record)}</section>"
+            f"<main><section>{_unreadable_html(unreadable)}{_instruction_block(record)}</section>"
             f"{_panel(run, record, frames, depth + 1)}</main>"
         )
         attrs = {"prev": prev, "next": nxt, "up": "../index.html"}
@@ -423,17 +397,22 @@ def _render_run(
 
 
 def _render_compare(
-    runs: Sequence[RunFolder], site: Path, shared: list[str], frames: _FrameCopier
+    runs: Sequence[RunFolder], site: Path, shared: list[str], frames: SiteFrames
 ) -> None:
     for k, eid in enumerate(shared):
-        records = [run.episode(eid) for run in runs]
+        checked = [_checked_record(run, eid) for run in runs]
+        records = [record for record, _ in checked]
         prev, nxt = _neighbours(shared, k)
+        if not any(records):
+            continue
         panels, first = [], next(r for r in records if r)
-        for n, (run, record) in enumerate(zip(runs, records, strict=True)):
+        for n, (run, (record, unreadable)) in enumerate(zip(runs, checked, strict=True)):
             if record is None:
                 continue
             title = f"run {n + 1}: {escape(run.label)} — {_score_line(record)}"
-            panels.append(_panel(run, record, frames, 1, title=title))
+            panels.append(
+                _unreadable_html(unreadable) + _panel(run, record, frames, 1, title=title)
+            )
             run.forget(eid)
         body = _header(
             f"{eid} · compare",
@@ -483,6 +462,7 @@ def render_site(
     out_dir: str | Path | None = None,
     *,
     frame_width_px: int = 320,
+    copy_frames: bool = False,
 ) -> Path:
     """Write the static viewer site of one or more run folders.
 
@@ -492,6 +472,10 @@ def render_site(
         out_dir: where to write the site (default: ``<first run>/site``). Frames already
             copied there by an earlier call are reused.
         frame_width_px: width of the JPEG copies of the frames.
+        copy_frames: make a self-contained site: downscaled copies of the frames inside it
+            (``agrivln view --copy-frames``). By default the pages link the frames where
+            they lie (the dataset's files, or ``RUN_DIR/frames``), so a site for a run of
+            any size writes no image; only frames decoded from a video are written.
 
     Returns:
         The path of the site's ``index.html``.
@@ -506,7 +490,7 @@ def render_site(
     site = Path(out_dir) if out_dir is not None else runs[0].path / "site"
     site.mkdir(parents=True, exist_ok=True)
     _copy_assets(site)
-    frames = _FrameCopier(site, frame_width_px)
+    frames = SiteFrames(site, copy=copy_frames, width_px=frame_width_px)
     if len(runs) == 1:
         _render_run(runs[0], site, "", frames, "", set())
         return site / "index.html"

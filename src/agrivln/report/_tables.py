@@ -32,6 +32,7 @@ from typing import Any, Literal
 
 from agrivln.evaluation import RunFolder, read_run
 from agrivln.protocol import DEFAULT_PRESET, aggregate, group_rows, subtask_quantity
+from agrivln.report._fields import clean_row
 
 Better = Literal["high", "low"] | None
 Mark = Literal["best", "worst"] | None
@@ -119,7 +120,9 @@ def load_run(run_dir: str | Path | RunFolder) -> Run:
         agrivln.evaluation.RunFolderError: no readable manifest.json.
     """
     folder = run_dir if isinstance(run_dir, RunFolder) else read_run(run_dir)
-    return Run(folder.path, folder.manifest, tuple(folder.results.values()))
+    # Every value the tables aggregate is checked: a malformed one counts as missing.
+    rows = (clean_row(row, eid)[0] for eid, row in folder.results.items())
+    return Run(folder.path, folder.manifest, tuple(rows))
 
 
 # ---------------------------------------------------------------------------- table model

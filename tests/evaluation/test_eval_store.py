@@ -169,37 +169,30 @@ def test_records_are_written_atomically(finished_run, monkeypatch):
     assert store.read_episode("farm_1")["score"] is not None
 
 
-def test_two_runners_share_one_folder_by_episode_ranges(tmp_path):
-    import threading
+def test_a_second_runner_on_a_folder_in_use_is_refused_at_once(tmp_path):
+    """Two runners on one folder (here two threads, each with its own store): the one that
+    opens second is refused with RunFolderInUseError naming the folder and this process's
+    PID, and writes nothing; the first finishes every episode alone. (Issue 12 replaced
+    sharing one folder by episode ranges: one writer per run folder.)"""
+    import os
 
-    root = kit.write_varied_dataset(tmp_path / "ds", n_copies=3)
+    from agrivln.evaluation._store import RunFolderInUseError
+
+    root = kit.write_varied_dataset(tmp_path / "ds")
     ds = load_dataset(root)
     run = tmp_path / "run"
-    halves = [ds.episodes[::2], ds.episodes[1::2]]
-    errors: list[BaseException] = []
-
-    def work(episodes):
-        try:
-            evaluate(
-                episodes,
-                kit.TimeAgent,
-                store=RunStore(run),
-                manifest=kit.manifest(ds, root),
-                progress=False,
-                handle_signals=False,
-                concurrency=2,
-            )
-        except BaseException as exc:  # surfaced below
-            errors.append(exc)
-
-    threads = [threading.Thread(target=work, args=(h,)) for h in halves]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(60)
-    assert not errors
-    episodes = [json.loads(x)["episode"] for x in (run / "results.jsonl").read_text().splitlines()]
-    assert sorted(episodes) == sorted(e.id for e in ds.episodes)
+    first = RunStore(run)
+    first.open(kit.manifest(ds, root))
+    before = (run / "manifest.json").read_bytes()
+    with pytest.raises(RunFolderInUseError, match=rf"{run}.*process {os.getpid()}"):
+        RunStore(run).open(kit.manifest(ds, root, protocol=ProtocolConfig.preset("a2a-tara")))
+    assert (run / "manifest.json").read_bytes() == before  # nothing written by the second
+    summary = evaluate(ds, kit.TimeAgent, store=first, progress=False, handle_signals=False)
+    assert summary.finished == len(ds.episodes)
+    # The run is over: the folder is free again (and readers never needed the lock).
+    again = RunStore(run)
+    again.open(kit.manifest(ds, root))
+    again.close()
 
 
 def test_two_forced_protocol_changes_keep_both_sets_of_old_scores(finished_run):

@@ -28,6 +28,60 @@ except ImportError:  # pragma: no cover - Windows
     fcntl = None  # type: ignore[assignment]
 
 
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+
+LOCK_FILE = ".lock"
+"""The run folder's lock file: held (``flock``) by the one process writing the folder."""
+
+
+class FolderInUseError(OSError):
+    """The run folder is held by another process (``pid``, ``None`` when unknown)."""
+
+    def __init__(self, folder: Path, pid: int | None) -> None:
+        who = f"process {pid}" if pid is not None else "another process"
+        super().__init__(
+            f"run folder {folder} is in use by {who} (another agrivln eval writing it); wait "
+            "for that run to end, or pass another --out. A run folder has one writer at a "
+            "time; work shared between machines goes through one driver"
+        )
+        self.folder = folder
+        self.pid = pid
+
+
+def hold_folder(folder: Path) -> int:
+    """Take the exclusive lock of ``folder`` for as long as the returned descriptor is open.
+
+    The lock is ``flock`` on ``folder/.lock`` (never followed if it is a symlink), so the
+    kernel releases it when the process ends, however it ends: ``kill -9`` leaves no stale
+    lock. The holder's PID is written into the file for the message a second runner gets.
+
+    Raises:
+        FolderInUseError: another process (or another store of this one) holds it.
+    """
+    path = folder / LOCK_FILE
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | _NOFOLLOW, 0o644)
+    if fcntl is None:  # pragma: no cover - no flock: one runner per folder is on the user
+        return fd
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        try:
+            text = os.pread(fd, 64, 0).decode("ascii", "replace").split()
+            pid = int(text[0]) if text and text[0].isdigit() else None
+        finally:
+            os.close(fd)
+        raise FolderInUseError(folder, pid) from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    return fd
+
+
+def release_folder(fd: int) -> None:
+    """Release a lock taken by :func:`hold_folder` (closing the descriptor releases it)."""
+    with contextlib.suppress(OSError):
+        os.close(fd)
+
+
 def jsonable(value: Any) -> Any:
     """``value`` as plain JSON data: dataclasses, pydantic models, enums, tuples, paths, bytes.
 
@@ -104,7 +158,8 @@ def append_line_durable(path: Path, line: str) -> None:
     replaces it) is followed by the next append.
     """
     data = (line.rstrip("\n") + "\n").encode("utf-8")
-    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    # O_NOFOLLOW: a results.jsonl that is a symlink is refused (ELOOP), never written through.
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | _NOFOLLOW, 0o644)
     try:
         os.write(fd, data)
         os.fsync(fd)
@@ -120,7 +175,9 @@ def repair_torn_tail(path: Path) -> bool:
         return False
     if size == 0:
         return False
-    with open(path, "rb+") as handle:
+    # O_NOFOLLOW: a symlink is refused (ELOOP); a file elsewhere is never cut.
+    fd = os.open(path, os.O_RDWR | _NOFOLLOW)
+    with os.fdopen(fd, "rb+") as handle:
         handle.seek(-1, os.SEEK_END)
         if handle.read(1) == b"\n":
             return False

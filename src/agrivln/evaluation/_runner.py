@@ -698,23 +698,26 @@ def evaluate(
         RunMismatchError: the folder was made with other settings and ``force`` is false.
     """
     report = _open(store, manifest, force)
-    return asyncio.run(
-        evaluate_async(
-            dataset,
-            agent_factory,
-            store=store,
-            concurrency=concurrency,
-            protocol=protocol,
-            session_factory=session_factory,
-            progress=progress,
-            method=method,
-            official_layout=official_layout,
-            open_report=report,
-            handle_signals=handle_signals,
-            resources=resources,
-            executor=executor,
+    try:
+        return asyncio.run(
+            evaluate_async(
+                dataset,
+                agent_factory,
+                store=store,
+                concurrency=concurrency,
+                protocol=protocol,
+                session_factory=session_factory,
+                progress=progress,
+                method=method,
+                official_layout=official_layout,
+                open_report=report,
+                handle_signals=handle_signals,
+                resources=resources,
+                executor=executor,
+            )
         )
-    )
+    finally:
+        store.close()  # the run's life is over: the folder is free for the next runner
 
 
 def _open(store: RunStore, manifest: Mapping[str, Any] | None, force: bool) -> OpenReport:

@@ -8,6 +8,7 @@ read-modify-write steps on results.jsonl hold a lock on ``RUN_DIR/.lock``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import stat
@@ -20,9 +21,12 @@ from pathlib import Path
 from typing import Any
 
 from agrivln.evaluation._files import (
+    FolderInUseError,
     append_line_durable,
     folder_lock,
+    hold_folder,
     jsonable,
+    release_folder,
     repair_torn_tail,
     write_json_atomic,
 )
@@ -54,6 +58,11 @@ SCORING_FIELDS: tuple[str, ...] = ("protocol.", "dataset.fingerprint", "closed_l
 
 class RunStoreError(RunFolderError):
     """A run folder that cannot be used for a run (unreadable manifest, wrong schema)."""
+
+
+class RunFolderInUseError(RunStoreError):
+    """Another process holds the run folder (its lock); the message names the folder and
+    the PID of the holder."""
 
 
 class RunMismatchError(RunStoreError):
@@ -208,6 +217,7 @@ class RunStore:
         self.manifest: dict[str, Any] | None = None
         self.last_open: OpenReport | None = None
         """What the last :meth:`open` found (used by ``evaluate`` to resume)."""
+        self._held: int | None = None  # the lock's descriptor while this store holds it
 
     # ---------------------------------------------------------------- paths
     @property
@@ -268,6 +278,22 @@ class RunStore:
                 f"--out {self.run_dir} is {describe_kind(self.run_dir.stat().st_mode)}, not a "
                 "folder: pass a folder (a new one is made, an existing run folder is resumed)"
             )
+        for path in (
+            self.manifest_path,
+            self.results_path,
+            self.episodes_dir,
+            self.run_dir / ".lock",
+            self.run_dir / OFFICIAL,
+            self.run_dir / FRAMES,
+            self.run_dir / SUPERSEDED,
+        ):
+            if path.is_symlink():
+                raise RunStoreError(
+                    f"{path} is a symbolic link (to {os.readlink(path)}); agrivln never writes "
+                    "through a link in a run folder: replace it with the real "
+                    f"{'folder' if path.suffix == '' and path.name != '.lock' else 'file'}, "
+                    "or pass another --out"
+                )
         for path, want in (
             (self.manifest_path, "file"),
             (self.results_path, "file"),
@@ -284,6 +310,21 @@ class RunStore:
                 )
 
     # ---------------------------------------------------------------- opening
+    def _exclusive(self) -> Any:
+        """The folder lock for a read-modify-write: already held for the run's life by
+        :meth:`open` (taking it again would wait on itself), else taken for the step."""
+        return contextlib.nullcontext() if self._held is not None else folder_lock(self.run_dir)
+
+    def close(self) -> None:
+        """Release the run folder (the lock :meth:`open` took); the process's end does too."""
+        if self._held is not None:
+            release_folder(self._held)
+            self._held = None
+
+    def __del__(self) -> None:  # a store no one holds any more frees its folder
+        with contextlib.suppress(Exception):
+            self.close()
+
     def open(self, manifest: dict[str, Any], *, force: bool = False) -> OpenReport:
         """Create the run folder, or check and resume an existing one.
 
@@ -298,6 +339,27 @@ class RunStore:
         report = OpenReport()
         self.check_layout()
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        if self._held is None:
+            # One writer per run folder, for the run's life: a second runner stops here,
+            # before it reads or writes anything, with the holder's PID.
+            try:
+                self._held = hold_folder(self.run_dir)
+            except FolderInUseError as exc:
+                raise RunFolderInUseError(str(exc)) from None
+            except OSError as exc:  # .lock is a symlink (ELOOP) or cannot be made
+                raise RunStoreError(
+                    f"{self.run_dir / '.lock'}: cannot be used as the run's lock "
+                    f"({exc.strerror or exc}); remove it, or pass another --out"
+                ) from None
+        try:
+            return self._open_held(report, manifest, force)
+        except BaseException:
+            self.close()  # refused (a mismatch, a bad folder): the folder stays free
+            raise
+
+    def _open_held(self, report: OpenReport, manifest: dict[str, Any], force: bool) -> OpenReport:
+        """:meth:`open` once the lock is held."""
+        self.check_layout()  # again, now that no other runner can change the folder
         self.episodes_dir.mkdir(exist_ok=True)
         old = self.read_manifest()
         merged = dict(manifest)
@@ -322,7 +384,7 @@ class RunStore:
         write_json_atomic(self.manifest_path, merged)
         self.manifest = merged
         self._remove_stale_tmp()
-        with folder_lock(self.run_dir):
+        with self._exclusive():
             self._repair(report)
         self.last_open = report
         return report
@@ -423,7 +485,12 @@ class RunStore:
 
     def _rewrite_results(self, rows: list[dict[str, Any]]) -> None:
         tmp = self.results_path.with_name(".results.jsonl.rewrite.tmp")
-        with open(tmp, "w", encoding="utf-8") as handle:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()  # a stale one, or a link someone left: never written through
+        fd = os.open(
+            tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644
+        )
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
             for row in rows:
                 handle.write(json.dumps(row, ensure_ascii=False) + "\n")
             handle.flush()
@@ -439,7 +506,7 @@ class RunStore:
         ids = list(episode_ids)
         rerun = [e for e in ids if e in report.errored]
         if rerun:
-            with folder_lock(self.run_dir):
+            with self._exclusive():
                 drop = set(rerun)
                 rows = [r for r in self.read_results() if r["episode"] not in drop]
                 self._rewrite_results(rows)
@@ -457,7 +524,7 @@ class RunStore:
         line = json.dumps(row, ensure_ascii=False, allow_nan=False)
         # Both writes under the lock: a runner opening the folder meanwhile (its repair
         # rebuilds lines from records) sees either both or neither.
-        with folder_lock(self.run_dir):
+        with self._exclusive():
             write_json_atomic(self.episode_path(data["episode"]), data)
             append_line_durable(self.results_path, line)
         return row

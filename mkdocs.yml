@@ -96,6 +96,7 @@ nav:
   - Development:
       - Working on agrivln: development.md
       - Contracts between the parts: internals.md
+      - "Hardening: limits, the lock, fuzzing": hardening.md
   - Reference:
       - The A2A protocol specification: spec.md
       - Command line: reference/cli.md

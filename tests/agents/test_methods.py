@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import asyncio
 import json
+import sys
+from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -292,7 +295,18 @@ def test_random_is_seeded_and_uniform() -> None:
 
 
 def test_registry_names_and_needs() -> None:
-    assert METHODS == ("agrivln", "vlm", "sia", "dillm", "random", "tara", "imac", "compact")
+    assert METHODS == (
+        "agrivln",
+        "vlm",
+        "sia",
+        "dillm",
+        "random",
+        "tara",
+        "imac",
+        "compact",
+        "mde",
+        "tea",
+    )
     assert method_info("agrivln").needs_llm and method_info("agrivln").needs_vlm
     assert not method_info("sia").needs_llm and method_info("sia").needs_vlm
     assert not method_info("random").needs_vlm and not method_info("random").has_subtask_list
@@ -360,9 +374,43 @@ def test_scripted_model_records_and_runs_out_loudly() -> None:
         asyncio.run(model.chat([Message("user", "more")]))
 
 
+@pytest.fixture(scope="module")
+def tiny_perception(tmp_path_factory) -> dict[str, str]:
+    """Tiny random depth and mask-generation models (tests/perception/tiny_perception.py), so
+    that mde and tea run their real hf: perception on the check's frames."""
+    pytest.importorskip("transformers")
+    sys.path.insert(0, str(Path(__file__).parents[1] / "perception"))
+    from tiny_perception import build_tiny_depth, build_tiny_sam
+
+    root = tmp_path_factory.mktemp("tiny_perception")
+    return {
+        "depth_estimator": f"hf:{build_tiny_depth(root / 'depth')}",
+        "segmenter": f"hf:{build_tiny_sam(root / 'sam')}",
+        "perception_cache": str(root / "perception.sqlite"),
+    }
+
+
 @pytest.mark.parametrize("method", METHODS)
-def test_every_registered_agent_passes_check_agent(method: str) -> None:
-    report = check_agent(lambda llm, vlm: make_agent(method, llm=llm, vlm=vlm))
+def test_every_registered_agent_passes_check_agent(method: str, request) -> None:
+    """Every method survives the battery of bad replies; mde and tea with real (tiny) hf:
+    perception, tea's classifier a separate scripted model answering garbage or labels."""
+    options: dict[str, Any] = {}
+    classifier = None
+    if method in ("mde", "tea"):
+        options = dict(request.getfixturevalue("tiny_perception"))
+        if method == "mde":
+            options["depth"] = "hybrid"
+        else:
+            classifier = ScriptedModel(
+                ["<traversable>1</traversable><non_traversable>2</non_traversable>", "garbage"]
+                * 400,
+                name="check-classifier",
+            )
+    report = check_agent(
+        lambda llm, vlm: make_agent(
+            method, llm=llm, vlm=vlm, options=options or None, classifier=classifier
+        )
+    )
     assert report.episodes >= 9 and report.steps > 100
 
 

@@ -16,12 +16,17 @@ NAMES = [
     "check_subtask",
     "decision",
     "decision_instruction",
+    "depth_hybrid",
+    "depth_map",
+    "depth_matrix",
     "dillm",
     "insert_mistake",
     "insert_mistake_retry",
     "stl",
     "stl_retry",
     "translate",
+    "traversability_classify",
+    "traversability_recheck",
 ]
 
 

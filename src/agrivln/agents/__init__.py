@@ -31,6 +31,7 @@ from agrivln.agents._compact import (
     shipped_checkpoint,
 )
 from agrivln.agents._decompose import Decomposition, split_instruction
+from agrivln.agents._depth_hint import DepthHint
 from agrivln.agents._insert_mistakes import make_mistake_dataset
 from agrivln.agents._mistakes import ReadCheck, read_check
 from agrivln.agents._options import AgentOptions
@@ -63,6 +64,7 @@ from agrivln.agents._subtasks import (
     check_transition,
 )
 from agrivln.agents._translate import ReadTranslation, read_translation
+from agrivln.agents._traversability import AlarmSettings, TraversabilityAlarm, alarm_fires
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -71,6 +73,7 @@ __all__ = [
     "Agent",
     "AgentCheckError",
     "AgentOptions",
+    "AlarmSettings",
     "ChangeResult",
     "CheckReport",
     "CompactAgent",
@@ -78,6 +81,7 @@ __all__ = [
     "CompactPolicy",
     "Decision",
     "Decomposition",
+    "DepthHint",
     "EpisodeStart",
     "MethodInfo",
     "PromptError",
@@ -93,6 +97,8 @@ __all__ = [
     "Subtask",
     "SubtaskList",
     "SubtaskState",
+    "TraversabilityAlarm",
+    "alarm_fires",
     "apply_changes",
     "check_agent",
     "check_agent_async",

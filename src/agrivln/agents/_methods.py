@@ -16,20 +16,24 @@ from agrivln.agents._decompose import (
     decompose_sia,
     decompose_stl,
 )
+from agrivln.agents._depth_hint import DepthHint, with_addition
 from agrivln.agents._language import LanguageModules
 from agrivln.agents._options import AgentOptions
 from agrivln.agents._prompts import SHIPPED_PROMPTS, PromptSet
-from agrivln.agents._read_decision import read_decision
+from agrivln.agents._read_decision import ReadDecision, read_decision
 from agrivln.agents._subtasks import SubtaskList
+from agrivln.agents._traversability import TraversabilityAlarm
 from agrivln.data import Observation
-from agrivln.models import NO_USAGE, ChatModel, GenerationConfig, Usage
+from agrivln.models import NO_USAGE, ChatModel, ChatReply, GenerationConfig, Message, Usage
 
 __all__ = [
     "AgriVLNAgent",
     "DILLMAgent",
     "IMACAgent",
+    "MDEAgent",
     "RandomAgent",
     "SIAAgent",
+    "TEAAgent",
     "TaraAgent",
     "VLMAgent",
 ]
@@ -142,8 +146,44 @@ class _ListAgent(_BaseAgent):
         llm: ChatModel | None = None,
         options: AgentOptions | None = None,
         prompts: PromptSet | None = None,
+        depth_hint: DepthHint | None = None,
+        alarm: TraversabilityAlarm | None = None,
     ) -> None:
         super().__init__(llm=llm, vlm=vlm, options=options, prompts=prompts)
+        self.depth_hint = depth_hint
+        self.alarm = alarm
+
+    @property
+    def prompt_names(self) -> tuple[str, ...]:
+        """The method's templates and those of its perception modules."""
+        names = list(self._prompt_names)
+        if self.depth_hint is not None:
+            names.append(self.depth_hint.template.name)
+        if self.alarm is not None:
+            if self.alarm.classifier is not None:
+                names.append(self.alarm.classify_prompt.name)
+            names.append(self.alarm.recheck_prompt.name)
+        return tuple(names)
+
+    def episode_record(self) -> dict[str, Any]:
+        """As for every agent, plus ``modules``: the depth hint and the traversability alarm
+        switched on (estimator, segmenter, classifier, thresholds)."""
+        record = super().episode_record()
+        modules: dict[str, Any] = {}
+        if self.depth_hint is not None:
+            modules["depth_hint"] = {
+                "form": self.depth_hint.form,
+                "estimator": self.depth_hint.estimator.name,
+                "grid": "x".join(str(v) for v in self.depth_hint.grid),
+            }
+        if self.alarm is not None:
+            modules["traversability"] = {
+                "segmenter": self.alarm.segmenter.name,
+                "classifier": self.alarm.classifier_name,
+                "settings": asdict(self.alarm.settings),
+            }
+        record["modules"] = modules
+        return record
 
     async def _decompose(self, instruction: str) -> Decomposition:
         raise NotImplementedError
@@ -168,14 +208,28 @@ class _ListAgent(_BaseAgent):
         messages = template.render(
             images=(observation.image_jpeg,), subtask_list=stl.render(with_states=True)
         )
+        extra: dict[str, Any] = {}
+        if self.depth_hint is not None:
+            hint = await self.depth_hint.addition(observation.image_jpeg)
+            messages = with_addition(messages, hint)
+            extra["depth_hint"] = hint.record
         config = GenerationConfig(
             temperature=self.options.temperature, max_tokens=self.options.max_tokens
         )
         reply = await ask(self.vlm, messages, config)
         self.steps_taken += 1
         read = read_decision(reply.text, with_states=True)
+        usage = reply.usage
+        notes: list[str] = []
+        if self.alarm is not None:
+            calls: dict[str, Any] = {"decision": _usage_record(reply.usage)}
+            reply, read, alarm_usage = await self._alarm_step(
+                observation, messages, config, reply, read, extra, calls, notes
+            )
+            usage = usage + alarm_usage
+            extra["calls"] = calls
         result = stl.step(read.changes)
-        notes = list(read.notes)
+        notes += list(read.notes)
         notes.extend(cut_note(reply))
         for rejected in result.rejected:
             kind = "state claim wrong" if rejected.change.keep else "state change rejected"
@@ -197,7 +251,7 @@ class _ListAgent(_BaseAgent):
             thought=read.thought,
             subtask_states=stl.states,
             raw_text=reply.text,
-            usage=reply.usage,
+            usage=usage,
             prompt_hash=template.sha256,
             notes=tuple(notes),
             extra={
@@ -205,8 +259,50 @@ class _ListAgent(_BaseAgent):
                 "rejected_changes": [r.to_record() for r in result.rejected],
                 "action_source": read.action_source,
                 "finish_reason": reply.finish_reason,
+                **extra,
             },
         )
+
+    async def _alarm_step(
+        self,
+        observation: Observation,
+        messages: list[Message],
+        config: GenerationConfig,
+        reply: ChatReply,
+        read: ReadDecision,
+        extra: dict[str, Any],
+        calls: dict[str, Any],
+        notes: list[str],
+    ) -> tuple[ChatReply, ReadDecision, Usage]:
+        """TEA after the first answer: look ahead, and when the alarm fires decide again (the
+        second answer replaces the first). Returns the answer to use and the extra usage."""
+        assert self.alarm is not None and self.vlm is not None
+        check = await self.alarm.check(observation.image_jpeg, read.action)
+        usage = check.usage
+        record = dict(check.record)
+        if record.get("classifier_reply") is not None:
+            calls["classifier"] = _usage_record(check.usage)
+        if check.fired:
+            again = self.alarm.recheck_messages(messages, check, read.action)
+            second = await ask(self.vlm, again, config)
+            second_read = read_decision(second.text, with_states=True)
+            calls["recheck"] = _usage_record(second.usage)
+            usage = usage + second.usage
+            answers = []
+            for answer, parsed in ((reply, read), (second, second_read)):
+                action = parsed.action.value if parsed.action is not None else None
+                answers.append(
+                    {"raw_reply": answer.text, "action": action, "thought": parsed.thought}
+                )
+            record["first_answer"], record["second_answer"] = answers
+            notes.append(
+                f"traversability alarm: {answers[0]['action']} with "
+                f"{check.non_traversable:.0%} non-traversable and {check.traversable:.0%} "
+                f"traversable ahead; decided again: {answers[1]['action']}"
+            )
+            reply, read = second, second_read
+        extra["traversability"] = record
+        return reply, read, usage
 
 
 class AgriVLNAgent(_ListAgent):
@@ -223,6 +319,8 @@ class AgriVLNAgent(_ListAgent):
         options: agent settings.
         translator: the translator model of ``translate`` (default: ``llm``).
         prompts: where the prompt templates come from (default: the shipped ones).
+        depth_hint: MDE's depth hint (agent option ``depth``), or ``None``.
+        alarm: TEA's traversability alarm (agent option ``traversability``), or ``None``.
     """
 
     method = "agrivln"
@@ -238,9 +336,13 @@ class AgriVLNAgent(_ListAgent):
         options: AgentOptions | None = None,
         translator: ChatModel | None = None,
         prompts: PromptSet | None = None,
+        depth_hint: DepthHint | None = None,
+        alarm: TraversabilityAlarm | None = None,
     ) -> None:
         options = replace(options or AgentOptions(), **self._forced_options)
-        super().__init__(llm=llm, vlm=vlm, options=options, prompts=prompts)
+        super().__init__(
+            llm=llm, vlm=vlm, options=options, prompts=prompts, depth_hint=depth_hint, alarm=alarm
+        )
         self.translator = translator or llm
         self.language = LanguageModules(
             self.options, translator=self.translator, vlm=vlm, prompts=self.prompts
@@ -249,7 +351,7 @@ class AgriVLNAgent(_ListAgent):
     @property
     def prompt_names(self) -> tuple[str, ...]:
         """The STL and decision templates, and those of the modules switched on."""
-        return (*self.language.prompt_names, *self._prompt_names)
+        return (*self.language.prompt_names, *super().prompt_names)
 
     @property
     def start_usage(self) -> Usage:
@@ -301,6 +403,23 @@ class IMACAgent(AgriVLNAgent):
 
     method = "imac"
     _forced_options: ClassVar[dict[str, Any]] = {"mistake_check": True}
+
+
+class MDEAgent(AgriVLNAgent):
+    """MDE-AgriVLN: AgriVLN with a monocular depth estimate of each frame shown to the VLM
+    (agent option ``depth``: a matrix by default, a colour map, or both; see
+    :class:`~agrivln.agents.DepthHint`)."""
+
+    method = "mde"
+
+
+class TEAAgent(AgriVLNAgent):
+    """TEA-AgriVLN: AgriVLN with the traversability alarm always on (``traversability=true``;
+    see :class:`~agrivln.agents.TraversabilityAlarm`): when the chosen action would walk into,
+    or stop short of, what lies ahead, the VLM decides again with the map."""
+
+    method = "tea"
+    _forced_options: ClassVar[dict[str, bool]] = {"traversability": True}
 
 
 class DILLMAgent(_ListAgent):

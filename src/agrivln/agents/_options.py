@@ -36,6 +36,56 @@ class AgentOptions:
     """IMAC's mistake check: the VLM checks the instruction with frame 0, then the current subtask at every step, and corrects a mistake (``agrivln``-family methods only)."""
     checkpoint: str | None = None
     """The ``compact`` method's policy (an ``.onnx`` from ``agrivln train``); ``None``: the shipped one."""
+    depth: str | None = None
+    """MDE's depth hint: ``matrix``, ``map`` or ``hybrid`` (``mde`` defaults to ``matrix``)."""
+    depth_grid: str = "16x9"
+    """Size of the depth matrix, columns x rows: ``16x9``, ``32x18`` or ``64x36``."""
+    depth_estimator: str | None = None
+    """Depth estimator spec: ``world:`` (ground truth) or ``hf:<model>`` (default
+    ``hf:depth-anything/Depth-Anything-V2-Small-hf``)."""
+    traversability: bool | None = None
+    """TEA's traversability alarm (``tea`` turns it on)."""
+    segmenter: str | None = None
+    """Segmenter spec: ``world:`` (ground truth) or ``hf:<model>`` (default
+    ``hf:facebook/sam2.1-hiera-small``)."""
+    classifier_vlm: str | None = None
+    """Model spec of the VLM that labels segments; ``world:`` takes the world's labels; unset
+    uses the decision VLM."""
+    tea_forward_non_traversable: float = 0.1
+    """The alarm fires on FORWARD when the non-traversable share ahead exceeds this."""
+    tea_stop_non_traversable: float = 0.1
+    """The alarm fires on STOP when the non-traversable share ahead is under this ..."""
+    tea_stop_traversable: float = 0.5
+    """... and the traversable share ahead exceeds this."""
+    tea_min_area: float = 0.02
+    """Segments smaller than this share of the image are dropped."""
+    tea_duplicate_iou: float = 0.9
+    """A segment whose IoU with a larger kept one exceeds this is dropped."""
+    perception_cache: str | None = None
+    """The per-frame perception cache file (default: ``perception.sqlite`` beside the
+    response cache)."""
+
+    def __post_init__(self) -> None:
+        from agrivln.agents._depth_hint import DEPTH_FORMS, DEPTH_GRIDS
+
+        if self.depth is not None and self.depth not in DEPTH_FORMS:
+            raise ValueError(
+                f"agent option depth={self.depth!r}: choose one of {', '.join(DEPTH_FORMS)}"
+            )
+        if self.depth_grid not in DEPTH_GRIDS:
+            raise ValueError(
+                f"agent option depth_grid={self.depth_grid!r}: choose one of {', '.join(DEPTH_GRIDS)}"
+            )
+        for name in (
+            "tea_forward_non_traversable",
+            "tea_stop_non_traversable",
+            "tea_stop_traversable",
+            "tea_min_area",
+            "tea_duplicate_iou",
+        ):
+            value = getattr(self, name)
+            if not 0.0 <= float(value) <= 1.0:
+                raise ValueError(f"agent option {name}={value!r}: expected a share from 0 to 1")
 
     @classmethod
     def from_value(cls, value: AgentOptions | Mapping[str, Any] | None) -> AgentOptions:

@@ -8,17 +8,21 @@ from typing import Any
 
 from agrivln.agents._base import Agent
 from agrivln.agents._compact import CompactAgent
+from agrivln.agents._depth_hint import DepthHint
 from agrivln.agents._methods import (
     AgriVLNAgent,
     DILLMAgent,
     IMACAgent,
+    MDEAgent,
     RandomAgent,
     SIAAgent,
     TaraAgent,
+    TEAAgent,
     VLMAgent,
 )
 from agrivln.agents._options import AgentOptions
 from agrivln.agents._prompts import PromptSet
+from agrivln.agents._traversability import AlarmSettings, TraversabilityAlarm
 from agrivln.models import ChatModel
 
 __all__ = ["METHODS", "MethodInfo", "make_agent", "method_info", "uses_translator"]
@@ -105,10 +109,27 @@ _INFO: dict[str, MethodInfo] = {
         (),
         "agrivln's own small policy (CNN + GRU, ONNX on one CPU core, no model server)",
     ),
+    "mde": MethodInfo(
+        "mde",
+        True,
+        True,
+        True,
+        (*AgriVLNAgent._prompt_names, "depth_matrix", "depth_map", "depth_hybrid"),
+        "MDE-AgriVLN: AgriVLN + a depth hint per frame (matrix, colour map or both)",
+    ),
+    "tea": MethodInfo(
+        "tea",
+        True,
+        True,
+        True,
+        (*AgriVLNAgent._prompt_names, "traversability_classify", "traversability_recheck"),
+        "TEA-AgriVLN: AgriVLN + the traversability alarm (segments, classifier, re-decision)",
+    ),
 }
 
-LANGUAGE_MODULE_METHODS: tuple[str, ...] = ("agrivln", "tara", "imac")
-"""The methods the agent options ``translate`` and ``mistake_check`` apply to."""
+LANGUAGE_MODULE_METHODS: tuple[str, ...] = ("agrivln", "tara", "imac", "mde", "tea")
+"""The methods the agent options of the modules apply to: ``translate`` and
+``mistake_check`` (language), ``depth`` and ``traversability`` (perception)."""
 
 METHODS: tuple[str, ...] = tuple(_INFO)
 """Every method name, in the paper's order of presentation."""
@@ -143,6 +164,7 @@ def make_agent(
     options: AgentOptions | Mapping[str, Any] | None = None,
     translator: ChatModel | None = None,
     prompts: PromptSet | None = None,
+    classifier: ChatModel | None = None,
 ) -> Agent:
     """A fresh agent for one episode (cheap: nothing is loaded or called here).
 
@@ -155,6 +177,9 @@ def make_agent(
         translator: the translator model of ``tara`` / ``translate=true`` (default: ``llm``).
         prompts: the prompt templates (:func:`~agrivln.agents.load_prompt_folder`); the
             shipped ones by default.
+        classifier: the VLM that labels segments for the traversability alarm (agent option
+            ``classifier_vlm``); ``None`` uses ``vlm`` (or the world's labels when
+            ``classifier_vlm=world:``).
 
     Raises:
         ValueError: for an unknown method or option, or a model the method needs but was
@@ -180,14 +205,36 @@ def make_agent(
         raise ValueError(
             f"method {method!r} needs a VLM: pass --vlm (for example openai:gpt-4.1-mini)"
         )
-    family = {"agrivln": AgriVLNAgent, "tara": TaraAgent, "imac": IMACAgent}
+    perception_on = [
+        name
+        for name, on in (
+            ("depth", opts.depth is not None),
+            ("traversability", bool(opts.traversability)),
+        )
+        if on
+    ]
+    if perception_on and method not in LANGUAGE_MODULE_METHODS:
+        raise ValueError(
+            f"agent option {'/'.join(perception_on)} applies to the methods "
+            f"{', '.join(LANGUAGE_MODULE_METHODS)}, not {method!r}"
+        )
+    family = {
+        "agrivln": AgriVLNAgent,
+        "tara": TaraAgent,
+        "imac": IMACAgent,
+        "mde": MDEAgent,
+        "tea": TEAAgent,
+    }
     if method in family:
+        depth_hint, alarm = perception_modules(method, opts, vlm, classifier, prompts)
         return family[method](
             llm=llm,  # type: ignore[arg-type]
             vlm=vlm,  # type: ignore[arg-type]
             options=opts,
             translator=translator,
             prompts=prompts,
+            depth_hint=depth_hint,
+            alarm=alarm,
         )
     factories: dict[str, Callable[[], Agent]] = {
         "vlm": lambda: VLMAgent(vlm=vlm, options=opts, prompts=prompts),  # type: ignore[arg-type]
@@ -197,3 +244,49 @@ def make_agent(
         "compact": lambda: CompactAgent(options=opts),
     }
     return factories[method]()
+
+
+DEFAULT_DEPTH_ESTIMATOR = "hf:depth-anything/Depth-Anything-V2-Small-hf"
+"""The depth estimator of ``mde`` (and of ``depth=...``) when ``depth_estimator`` is unset."""
+DEFAULT_SEGMENTER = "hf:facebook/sam2.1-hiera-small"
+"""The segmenter of ``tea`` (and of ``traversability=true``) when ``segmenter`` is unset."""
+
+
+def perception_modules(
+    method: str,
+    opts: AgentOptions,
+    vlm: ChatModel | None,
+    classifier: ChatModel | None,
+    prompts: PromptSet | None = None,
+) -> tuple[DepthHint | None, TraversabilityAlarm | None]:
+    """The depth hint and the traversability alarm the options ask for (``mde`` turns the hint
+    on, ``tea`` the alarm); nothing heavy is loaded here (models load on first use).
+
+    Raises:
+        ValueError: for a perception spec of an unknown kind.
+    """
+    from agrivln.perception import load_depth_estimator, load_segmenter, shared_perception_cache
+
+    depth_form = opts.depth or ("matrix" if method == "mde" else None)
+    hint = None
+    if depth_form is not None:
+        estimator = load_depth_estimator(
+            opts.depth_estimator or DEFAULT_DEPTH_ESTIMATOR, cache_path=opts.perception_cache
+        )
+        hint = DepthHint(estimator, depth_form, opts.depth_grid, prompts)
+    alarm = None
+    if opts.traversability or method == "tea":
+        segmenter = load_segmenter(
+            opts.segmenter or DEFAULT_SEGMENTER, cache_path=opts.perception_cache
+        )
+        judge = None if opts.classifier_vlm == "world:" else (classifier or vlm)
+        settings = AlarmSettings(
+            forward_non_traversable=opts.tea_forward_non_traversable,
+            stop_non_traversable=opts.tea_stop_non_traversable,
+            stop_traversable=opts.tea_stop_traversable,
+            min_area=opts.tea_min_area,
+            duplicate_iou=opts.tea_duplicate_iou,
+        )
+        cache = shared_perception_cache(opts.perception_cache)
+        alarm = TraversabilityAlarm(segmenter, judge, settings, cache, opts.max_tokens, prompts)
+    return hint, alarm

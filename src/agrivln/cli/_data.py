@@ -1,4 +1,4 @@
-"""``agrivln data check|stats|frames`` and ``agrivln rescore``.
+"""``agrivln data check|stats|frames|depth`` and ``agrivln rescore``.
 
 Exit status: 0 when all went well; 1 when ``data check`` found an error, ``data frames``
 could not read a video, or ``rescore`` met a broken run folder; 2 for bad arguments (a missing
@@ -8,6 +8,7 @@ folder, a bad ``--size`` or ``--protocol``).
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -16,7 +17,10 @@ import typer
 from agrivln.protocol import DEFAULT_PRESET, PRESETS
 
 if TYPE_CHECKING:
+    from collections.abc import Callable, Iterator
+
     from rich.console import Console
+    from rich.progress import Progress
     from rich.table import Table
 
     from agrivln.data import DatasetStats
@@ -49,6 +53,35 @@ def _config(name: str) -> ProtocolConfig:
         return ProtocolConfig.preset(name)
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--protocol") from None
+
+
+@contextmanager
+def _counting_bar(
+    console: Console, label: str
+) -> Iterator[tuple[Progress, Callable[[int, int], None]]]:
+    """A progress bar of items done out of a total, and its ``advance(done, total)``."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    with Progress(
+        TextColumn("{task.description}"),  # the console has markup off: no style tags
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    ) as bar:
+        task = bar.add_task(label, total=None)
+
+        def advance(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        yield bar, advance
 
 
 def _fail_usage(message: str) -> None:
@@ -214,14 +247,6 @@ def frames(
 
     Idempotent: frames already there, readable and of the requested size are kept.
     """
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
-
     from agrivln.data import DatasetError, extract_frames, parse_size
 
     try:
@@ -229,19 +254,7 @@ def frames(
     except ValueError as exc:
         raise typer.BadParameter(str(exc), param_hint="--size") from None
     console = _console()
-    with Progress(
-        TextColumn("{task.description}"),  # the console has markup off: no style tags
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        transient=False,
-    ) as bar:
-        task = bar.add_task("frames", total=None)
-
-        def advance(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
+    with _counting_bar(console, "frames") as (bar, advance):
         try:
             result = extract_frames(directory, frame_size, jpeg_quality=quality, progress=advance)
         except DatasetError as exc:
@@ -324,6 +337,51 @@ def mistakes(
         for line in lines[:10]:
             console.print(f"  - {line}")
     console.print(f"check it with: agrivln data check {out}")
+
+
+@data_app.command("depth")
+def depth(
+    directory: Path = typer.Argument(..., help="The dataset folder (or one episode folder)."),
+    estimator: str = typer.Option(
+        ...,
+        "--estimator",
+        help="Depth estimator: hf:<model id or folder> (for example "
+        "hf:depth-anything/Depth-Anything-V2-Small-hf) or world: (checks the ground truth).",
+    ),
+    cache: Path = typer.Option(
+        None,
+        "--cache",
+        help="Perception cache file (default: perception.sqlite beside the "
+        "response cache, or $AGRIVLN_PERCEPTION_CACHE).",
+    ),
+) -> None:
+    """Compute the depth of every frame once, into the per-frame perception cache.
+
+    Later runs of mde (and any agent with a depth hint) on these frames read it from the
+    cache instead of running the estimator again.
+    """
+    from agrivln.perception import PerceptionError, precompute_depth
+
+    if not directory.is_dir():
+        _fail_usage(f"{directory}: no such folder")
+    console = _console()
+    with _counting_bar(console, "depth") as (bar, advance):
+        try:
+            result = precompute_depth(directory, estimator, cache_path=cache, advance=advance)
+        except ValueError as exc:
+            bar.stop()
+            _fail_usage(str(exc))
+        except PerceptionError as exc:
+            bar.stop()
+            console.print(f"error: {exc}")
+            raise typer.Exit(1) from None
+    where = f" into {result.cache_path}" if result.cache_path else ""
+    console.print(
+        f"{result.frames} frame(s): depth computed for {result.computed}, "
+        f"{result.frames - result.computed} already cached{where}"
+    )
+    if not result.frames:
+        console.print(f"No frames/*.jpg under {directory}.")
 
 
 def print_rescore(result: RescoreResult, console: Console) -> None:

@@ -74,6 +74,18 @@ def generate(
     ray_address: str | None = typer.Option(
         None, "--ray-address", help="The Ray cluster to join; implies --ray."
     ),
+    depth: bool = typer.Option(
+        False,
+        "--depth",
+        help="Also write each frame's ground-truth depth beside it (frame_S'D.depth.png: "
+        "16-bit PNG, millimetres; 0 = sky).",
+    ),
+    segmentation: bool = typer.Option(
+        False,
+        "--segmentation",
+        help="Also write each frame's object ids beside it (frame_S'D.seg.png: 16-bit PNG) and "
+        "each episode's label table (segmentation.json: which objects are walkable).",
+    ),
 ) -> None:
     """Write EPISODES episodes in the A2A layout (info.json, label.json, frames/)."""
     from agrivln._cluster import RayMissingError
@@ -91,6 +103,8 @@ def generate(
             progress=not no_progress,
             ray=ray,
             ray_address=ray_address,
+            depth=depth,
+            segmentation=segmentation,
         )
     except RayMissingError as exc:
         typer.echo(f"error: {exc}", err=True)

@@ -73,7 +73,11 @@ def _models(
     needs_vlm: bool,
     max_in_flight: int,
     translator: str | None = None,
+    classifier: str | None = None,
 ) -> dict[str, Any]:
+    """The run's models by role: ``llm``, ``vlm``, ``translator`` when one is named, and
+    ``classifier`` when the agent option ``classifier_vlm`` names a model (one instance per
+    distinct spec)."""
     from agrivln.models import ModelSettings, load_model
 
     kwargs: dict[str, Any] = {
@@ -88,6 +92,8 @@ def _models(
     roles = [("llm", flags.llm, needs_llm), ("vlm", flags.vlm, needs_vlm)]
     if translator is not None:
         roles.append(("translator", translator, True))
+    if classifier is not None and classifier != "world:":
+        roles.append(("classifier", classifier, True))
     for role, spec, needed in roles:
         if spec is None or not needed:
             built[role] = None
@@ -157,6 +163,7 @@ def agent_factory_for(
             options=dict(options.agent_options) or None,
             translator=models.get("translator"),
             prompts=prompts,
+            classifier=models.get("classifier"),
         )
 
     return factory
@@ -220,10 +227,21 @@ def _session_factory(options: EvalOptions, protocol: ProtocolConfig) -> SessionF
         return lambda episode: ReplaySession(episode, protocol)
     from agrivln.world import ClosedLoopSession, WorldEnv
 
+    truth = uses_world_truth(options)
+
     def factory(episode: Episode) -> Session:
-        return ClosedLoopSession(episode, WorldEnv(size=_frame_size(episode)))
+        return ClosedLoopSession(episode, WorldEnv(size=_frame_size(episode), truth=truth))
 
     return factory
+
+
+def uses_world_truth(options: EvalOptions) -> bool:
+    """Whether an agent option names the world's ground truth (``world:``) as perception."""
+    return any(
+        isinstance(options.agent_options.get(key), str)
+        and str(options.agent_options[key]).startswith("world:")
+        for key in ("depth_estimator", "segmenter", "classifier_vlm")
+    )
 
 
 def _check_closed_loop(episodes: list[Episode], options: EvalOptions) -> None:
@@ -306,19 +324,36 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
             f"this run uses {options.protocol}",
             file=log,
         )
+    if uses_world_truth(options):
+        from agrivln.perception import add_truth_root
+
+        # world: perception finds replayed frames' ground truth in the dataset's folders.
+        add_truth_root(options.dataset)
     session_factory = _session_factory(options, protocol)
     if options.closed_loop:
         _check_closed_loop(episodes, options)
     executor = None
+    classifier = options.agent_options.get("classifier_vlm")
     if options.ray:
         from agrivln.evaluation._ray import RayExecutor, run_models
 
+        if uses_world_truth(options) or isinstance(classifier, str):
+            raise EvalSetupError(
+                "--ray does not carry world: perception or a classifier_vlm model to its "
+                "workers yet; run without --ray (or leave depth_estimator, segmenter and "
+                "classifier_vlm at their hf: defaults and the decision VLM)"
+            )
         executor = RayExecutor(options, translator, prompts)
         # The driver's models only build the probe agent: the calls happen on the workers.
         models = run_models(options, translator, executor.replicas, None)
     else:
         models = _models(
-            options.model_flags, needs_llm, needs_vlm, options.requests_in_flight, translator
+            options.model_flags,
+            needs_llm,
+            needs_vlm,
+            options.requests_in_flight,
+            translator,
+            classifier if isinstance(classifier, str) else None,
         )
     factory = agent_factory_for(options, models, prompts)
     probe = factory(episodes[0])

@@ -141,6 +141,7 @@ def _disk_full(exc: BaseException) -> bool:
 
 def _usage_record(usage: Usage) -> dict[str, Any]:
     return {
+        "calls": usage.calls,
         "input_tokens": usage.input_tokens,
         "output_tokens": usage.output_tokens,
         "latency_s": round(usage.latency_s, 4),

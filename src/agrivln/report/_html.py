@@ -100,6 +100,24 @@ def _header(title: str, links: Sequence[tuple[str, str]], keys: bool) -> str:
 # ----------------------------------------------------------------------------- episode panel
 
 
+_BASE64 = re.compile(r"[A-Za-z0-9+/]+={0,2}")
+_MAP_LIMIT = 400_000
+"""Largest traversability map (base64 characters) a page shows."""
+
+
+def alarm_map_url(step: dict[str, Any]) -> str | None:
+    """The ``data:`` URL of the traversability map of a step where TEA's alarm fired, or
+    ``None`` (no alarm, or a map that is not plain base64 PNG data)."""
+    extra = step.get("extra")
+    record = extra.get("traversability") if isinstance(extra, dict) else None
+    if not isinstance(record, dict) or record.get("alarm") is not True:
+        return None
+    data = record.get("map_png_base64")
+    if not isinstance(data, str) or len(data) > _MAP_LIMIT or not _BASE64.fullmatch(data):
+        return None
+    return f"data:image/png;base64,{data}"
+
+
 def _step_card(
     i: int, step: dict[str, Any], url: str | None, flags: dict[int, list[tuple[str, str]]]
 ) -> str:
@@ -117,6 +135,13 @@ def _step_card(
     flag = "".join(
         f'<span class="flag {cls}">{escape(text)}</span>' for cls, text in flags.get(i, [])
     )
+    tmap = alarm_map_url(step)
+    if tmap is not None:
+        flag += '<span class="flag alarm">ALARM</span>'
+        img += (
+            f'<img class="tmap" src="{tmap}" alt="traversability map (green walkable, red not, '
+            'grey unknown)" title="traversability alarm: the VLM decided again with this map">'
+        )
     return (
         f'<div class="card" data-step="{i}">{flag}{img}<div class="t">{time_s:.1f} s</div>'
         f'<div class="acts"><span title="expert">E {escape(_abbrev(step.get("expert_action")))}</span>'
@@ -195,6 +220,7 @@ def _panel(
                 if isinstance(usage, dict)
                 else str(usage),
                 "notes": "; ".join(map(str, step.get("notes") or [])) or "none",
+                "alarm_map": alarm_map_url(step),
             }
         )
     traj_html = ""
@@ -234,6 +260,8 @@ def _panel(
         f"({field('judgement')})</dd><dt>prompt</dt><dd>{field('prompt_hash')}</dd>"
         f"<dt>usage</dt><dd>{field('usage')}</dd><dt>notes</dt><dd>{field('notes')}</dd></dl>"
         '<h3>Subtask states after the step</h3><ul class="states"></ul>'
+        '<div class="alarm-map" hidden><h3>Traversability alarm: the map the VLM saw when it '
+        'decided again</h3><img alt="traversability map"></div>'
         f'<h3>Thought</h3><pre data-field="thought"></pre>'
         f'<h3>Raw reply</h3><pre data-field="raw"></pre></div></div>'
     )

@@ -145,11 +145,18 @@ class WorldEnv:
         size: frame ``(width, height)``.
         constants: motion and camera constants.
         render: render frames (``False`` gives observations with empty images, for fast tests).
+        truth: also render each frame's depth and object ids and register them for ``world:``
+            perception (:func:`agrivln.perception.add_truth_frame`).
     """
 
     def __init__(
-        self, size=(640, 360), constants: WorldConstants = DEFAULT_CONSTANTS, render: bool = True
+        self,
+        size=(640, 360),
+        constants: WorldConstants = DEFAULT_CONSTANTS,
+        render: bool = True,
+        truth: bool = False,
     ) -> None:
+        self.truth = truth
         self.size = (int(size[0]), int(size[1]))
         self.constants = constants
         self.render_frames = render
@@ -254,6 +261,8 @@ class WorldEnv:
 
                 self._renderer = SceneRenderer(self.layout, self.size, self.constants)
             image = self._renderer.jpeg(*self.pose)
+            if self.truth:
+                self._register_truth(image)
         assert self.task is not None
         return Observation(
             episode_id=self.task.episode_id,
@@ -267,6 +276,18 @@ class WorldEnv:
                 "closed_loop": True,
             },
         )
+
+    def _register_truth(self, image: bytes) -> None:
+        """Render the current frame's depth and object ids for ``world:`` perception."""
+        from agrivln.perception import FrameTruth, add_truth_frame
+        from agrivln.world._ground_truth import object_table
+
+        assert self._renderer is not None and self.layout is not None
+        depth = self._renderer.depth_m(*self.pose)
+        ids = self._renderer.object_ids(*self.pose)
+        table = object_table(self.layout)
+        where = f"closed-loop frame {frame_name(self.time_ms)}"
+        add_truth_frame(image, FrameTruth(lambda: depth, lambda: ids, lambda: table, where))
 
     def ground_height(self, x: float, y: float) -> float:
         """Terrain height under ``(x, y)`` in the current scene."""

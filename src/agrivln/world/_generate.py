@@ -32,10 +32,19 @@ def _atomic_write(path: Path, data: bytes) -> None:
 
 
 def render_episode(
-    plan: EpisodePlan, size=(640, 360), video: bool = False
+    plan: EpisodePlan,
+    size=(640, 360),
+    video: bool = False,
+    depth: bool = False,
+    segmentation: bool = False,
 ) -> list[tuple[str, bytes]]:
     """Render one episode as its files, nothing written: ``(path in the episode folder,
-    bytes)`` in writing order (frames, the video if asked for, label.json, info.json)."""
+    bytes)`` in writing order (frames, the video if asked for, label.json, info.json).
+
+    ``depth`` adds ``frames/frame_S'D.depth.png`` beside each frame and ``segmentation``
+    ``frames/frame_S'D.seg.png`` and the episode's ``segmentation.json`` (formats:
+    :mod:`agrivln.perception._truth`).
+    """
     from agrivln.world._render import SceneRenderer, encode_jpeg
 
     files: list[tuple[str, bytes]] = []
@@ -51,8 +60,11 @@ def render_episode(
                     str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), 5.0, tuple(size)
                 )
             for t in times:
-                rgb = renderer.rgb(*plan.pose_at(t))
+                pose = plan.pose_at(t)
+                rgb = renderer.rgb(*pose)
                 files.append((f"frames/{frame_name(t)}", encode_jpeg(rgb)))
+                if depth or segmentation:
+                    files += _truth_files(renderer, pose, frame_name(t), depth, segmentation)
                 if writer is not None:
                     import cv2
 
@@ -60,9 +72,29 @@ def render_episode(
         if writer is not None:
             writer.release()
             files.append((video_path.name, video_path.read_bytes()))
+    if segmentation:
+        from agrivln.perception import LABELS_FILE, labels_json
+        from agrivln.world._ground_truth import object_table
+
+        files.append((LABELS_FILE, labels_json(object_table(plan.layout)).encode()))
     files.append(("label.json", plan.label_json().encode()))
     files.append(("info.json", plan.info_json().encode()))
     return files
+
+
+def _truth_files(
+    renderer, pose, frame: str, depth: bool, segmentation: bool
+) -> list[tuple[str, bytes]]:
+    """The ground-truth images beside one frame."""
+    from agrivln.perception import DEPTH_SUFFIX, SEGMENTATION_SUFFIX, depth_png, ids_png
+
+    stem = f"frames/{frame.rsplit('.', 1)[0]}"
+    out: list[tuple[str, bytes]] = []
+    if depth:
+        out.append((stem + DEPTH_SUFFIX, depth_png(renderer.depth_m(*pose))))
+    if segmentation:
+        out.append((stem + SEGMENTATION_SUFFIX, ids_png(renderer.object_ids(*pose))))
+    return out
 
 
 def _write_files(out: Path, episode_id: str, files: list[tuple[str, bytes]]) -> int:
@@ -71,25 +103,34 @@ def _write_files(out: Path, episode_id: str, files: list[tuple[str, bytes]]) -> 
     (folder / "frames").mkdir(parents=True, exist_ok=True)
     for name, data in files:
         _atomic_write(folder / name, data)
-    return sum(1 for name, _ in files if name.startswith("frames/"))
+    return sum(1 for name, _ in files if name.startswith("frames/") and name.endswith(".jpg"))
 
 
-def write_episode(plan: EpisodePlan, out: Path, size=(640, 360), video: bool = False) -> int:
-    """Render and write one episode folder under ``out``; returns the number of frames."""
-    return _write_files(out, plan.episode_id, render_episode(plan, size, video))
+def write_episode(
+    plan: EpisodePlan,
+    out: Path,
+    size=(640, 360),
+    video: bool = False,
+    depth: bool = False,
+    segmentation: bool = False,
+) -> int:
+    """Render and write one episode folder under ``out``; returns the number of frames
+    (``depth`` and ``segmentation`` as for :func:`render_episode`)."""
+    files = render_episode(plan, size, video, depth, segmentation)
+    return _write_files(out, plan.episode_id, files)
 
 
 def _work(job: tuple) -> tuple[str, int]:
-    scene, number, seed, params, out, size, video = job
+    scene, number, seed, params, out, size, video, depth, segmentation = job
     plan = plan_episode(scene, number, seed, params)
-    return plan.episode_id, write_episode(plan, Path(out), size, video)
+    return plan.episode_id, write_episode(plan, Path(out), size, video, depth, segmentation)
 
 
 def _render_job(job: tuple) -> tuple[str, list[tuple[str, bytes]]]:
     """A Ray task: plan and render one episode where the worker is; the driver writes it."""
-    scene, number, seed, params, _out, size, video = job
+    scene, number, seed, params, _out, size, video, depth, segmentation = job
     plan = plan_episode(scene, number, seed, params)
-    return plan.episode_id, render_episode(plan, size, video)
+    return plan.episode_id, render_episode(plan, size, video, depth, segmentation)
 
 
 def _ray_results(jobs: list[tuple], out: Path, address: str | None):
@@ -122,6 +163,8 @@ def generate_dataset(
     params: SceneParams | None = None,
     ray: bool = False,
     ray_address: str | None = None,
+    depth: bool = False,
+    segmentation: bool = False,
 ) -> GenerationResult:
     """Generate ``episodes`` synthetic episodes under ``out`` (A2A layout).
 
@@ -142,6 +185,9 @@ def generate_dataset(
             ``RAY_ADDRESS``, else a local one); this process writes every file, and the
             files are byte-identical to a local run's with the same seed.
         ray_address: the cluster to join; implies ``ray``.
+        depth: also write each frame's ground-truth depth (``frame_S'D.depth.png``).
+        segmentation: also write each frame's object ids (``frame_S'D.seg.png``) and each
+            episode's label table (``segmentation.json``).
     """
     import time
 
@@ -149,7 +195,10 @@ def generate_dataset(
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     names = episode_names(episodes, scenes)
-    jobs = [(s, n, int(seed), params, str(root), tuple(size), bool(video)) for s, n in names]
+    jobs = [
+        (s, n, int(seed), params, str(root), tuple(size), bool(video), depth, segmentation)
+        for s, n in names
+    ]
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
     done: list[str] = []
     frames = 0

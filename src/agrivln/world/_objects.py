@@ -322,7 +322,10 @@ def hay(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
 def tree(g, x, y, trunk_r, height, leaf: RGBA, *, solid=True, round_top=True) -> list[Prim]:
     """A tree: a trunk and a canopy (round, or a cone-like stack for conifers)."""
     z0 = g(x, y)
-    prims = [Prim("cylinder", (x, y, z0 + height / 2), (trunk_r, height / 2), WOOD, 0, 0, 0, solid)]
+    trunk = (trunk_r, height / 2)
+    prims = [
+        Prim("cylinder", (x, y, z0 + height / 2), trunk, WOOD, 0, 0, 0, solid, material="tree")
+    ]
     if round_top:
         prims.append(
             Prim(
@@ -330,12 +333,16 @@ def tree(g, x, y, trunk_r, height, leaf: RGBA, *, solid=True, round_top=True) ->
                 (x, y, z0 + height),
                 (height * 0.32, height * 0.32, height * 0.28),
                 leaf,
+                material="tree",
             )
         )
     else:
         for i, frac in enumerate((0.45, 0.7, 0.92)):
             r = height * (0.3 - 0.08 * i)
-            prims.append(Prim("ellipsoid", (x, y, z0 + height * frac), (r, r, height * 0.14), leaf))
+            canopy = (r, r, height * 0.14)
+            prims.append(
+                Prim("ellipsoid", (x, y, z0 + height * frac), canopy, leaf, material="tree")
+            )
     return prims
 
 

@@ -146,6 +146,7 @@ class SceneRenderer:
         self._cam = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, "robot")
         self._renderer = mujoco.Renderer(self.model, height, width)
         self._fog = layout.look.fog_rgb is not None
+        self._geom_objects: np.ndarray | None = None
 
     def close(self) -> None:
         """Free the GL context."""
@@ -199,6 +200,38 @@ class SceneRenderer:
         }
         geom_pixels = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
         return int(np.isin(seg[..., 0], list(ids)).__and__(geom_pixels).sum())
+
+    def depth_m(self, x: float, y: float, yaw: float) -> np.ndarray:
+        """The depth (``height x width`` float32, metres along the camera's axis) from pose
+        ``(x, y, yaw)``; ``NaN`` where nothing lies within 65.534 m (the sky)."""
+        self._renderer.enable_depth_rendering()
+        try:
+            self._place(x, y, yaw)
+            depth = self._renderer.render().astype(np.float32)
+        finally:
+            self._renderer.disable_depth_rendering()
+        depth[depth > 65.534] = np.nan
+        return depth
+
+    def object_ids(self, x: float, y: float, yaw: float) -> np.ndarray:
+        """The object id of every pixel (``height x width`` int32; 0 for the sky), the ids of
+        :func:`agrivln.world._ground_truth.object_table`."""
+        from agrivln.world._ground_truth import geom_objects
+
+        if self._geom_objects is None:
+            names = [
+                mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, i) or f"g{i}"
+                for i in range(self.model.ngeom)
+            ]
+            self._geom_objects = geom_objects(self.layout, names)
+        self._renderer.enable_segmentation_rendering()
+        try:
+            self._place(x, y, yaw)
+            seg = self._renderer.render()
+        finally:
+            self._renderer.disable_segmentation_rendering()
+        geom = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
+        return self._geom_objects[geom]
 
 
 def encode_jpeg(rgb: np.ndarray, quality: int = 88) -> bytes:

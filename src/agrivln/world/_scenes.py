@@ -54,7 +54,16 @@ def farm(seed: int, params: SceneParams) -> SceneLayout:
             # A raised soil ridge (solid) carrying a low band of crop: the rows stay under the
             # 0.38 m camera, so a person sees the green rows and the dark furrows run off to the
             # horizon instead of one green wall.
-            prims.append(Prim("ellipsoid", (0.0, y, 0.0), (row_half, 0.42, 0.16), soil, solid=True))
+            prims.append(
+                Prim(
+                    "ellipsoid",
+                    (0.0, y, 0.0),
+                    (row_half, 0.42, 0.16),
+                    soil,
+                    solid=True,
+                    material="crop",
+                )
+            )
             shade = crop if k % 2 else tuple(c * 0.75 for c in crop)
             if k < 3:  # single plants at a regular spacing on the near rows: a crop, not a hedge
                 gap = float(rng.uniform(0.55, 0.7))
@@ -67,12 +76,17 @@ def farm(seed: int, params: SceneParams) -> SceneLayout:
                             (r, r, r * 0.9),
                             jitter(rng, shade, 0.04),
                             solid=True,
+                            material="crop",
                         )
                     )
             else:  # far rows: one band of crop (seen edge-on, single plants would not show)
                 prims.append(
                     Prim(
-                        "ellipsoid", (0.0, y, 0.1), (row_half, 0.24, 0.2), jitter(rng, shade, 0.03)
+                        "ellipsoid",
+                        (0.0, y, 0.1),
+                        (row_half, 0.24, 0.2),
+                        jitter(rng, shade, 0.03),
+                        material="crop",
                     )
                 )
             prims.append(
@@ -91,9 +105,22 @@ def farm(seed: int, params: SceneParams) -> SceneLayout:
     for side in (-1, 1):
         for x in np.arange(-h + 0.5, h, 3.0):
             prims.append(
-                ob.box(g, float(x), side * (h - 0.3), 0, 0.06, 0.06, 0.55, ob.WOOD, solid=True)
+                ob.box(
+                    g,
+                    float(x),
+                    side * (h - 0.3),
+                    0,
+                    0.06,
+                    0.06,
+                    0.55,
+                    ob.WOOD,
+                    solid=True,
+                    mat="fence",
+                )
             )
-        prims.append(ob.box(g, 0.0, side * (h - 0.3), 0, h, 0.03, 0.05, ob.WOOD, z=0.7))
+        prims.append(
+            ob.box(g, 0.0, side * (h - 0.3), 0, h, 0.03, 0.05, ob.WOOD, z=0.7, mat="fence")
+        )
     slots: list[Slot] = [(float(x + rng.uniform(-1, 1)), -4.9, math.pi / 2) for x in (-9, -3, 3, 9)]
     slots += [(-h + 1.9, -1.3, 0.0), (h - 1.9, -1.3, math.pi)]
     lp, marks = _place_landmarks(
@@ -439,8 +466,8 @@ def garden(seed: int, params: SceneParams) -> SceneLayout:
                     )
     hedge = jitter(rng, (0.12, 0.38, 0.12), 0.04)
     for side in (-1, 1):
-        prims.append(ob.box(g, 0, side * (h - 0.4), 0, h, 0.4, 0.6, hedge, solid=True))
-        prims.append(ob.box(g, side * (h - 0.4), 0, 0, 0.4, h, 0.6, hedge, solid=True))
+        prims.append(ob.box(g, 0, side * (h - 0.4), 0, h, 0.4, 0.6, hedge, solid=True, mat="hedge"))
+        prims.append(ob.box(g, side * (h - 0.4), 0, 0, 0.4, h, 0.6, hedge, solid=True, mat="hedge"))
     slots: list[Slot] = []
     for d in (-9.8, -3.0, 3.0, 9.8):
         for side in (-1, 1):
@@ -481,7 +508,19 @@ def village(seed: int, params: SceneParams) -> SceneLayout:
         width = float(rng.uniform(2.6, 3.4))
         front_y = 3.6
         wall = jitter(rng, wall_colours[int(rng.integers(3))], 0.04)
-        prims.append(Prim("box", (hx, front_y + 2.5, 1.6), (width, 2.5, 1.6), wall, 0, 0, 0, True))
+        prims.append(
+            Prim(
+                "box",
+                (hx, front_y + 2.5, 1.6),
+                (width, 2.5, 1.6),
+                wall,
+                0,
+                0,
+                0,
+                True,
+                material="wall",
+            )
+        )
         roof = jitter(rng, (0.55, 0.25, 0.18), 0.05)
         for side in (-1, 1):
             prims.append(
@@ -526,7 +565,9 @@ def village(seed: int, params: SceneParams) -> SceneLayout:
     fence_y = -6.5
     for x in np.arange(-h + 0.5, h, 2.0):
         if abs(x - gate_x) > 1.6:
-            prims.append(ob.box(g, float(x), fence_y, 0, 0.07, 0.07, 0.6, ob.WOOD, solid=True))
+            prims.append(
+                ob.box(g, float(x), fence_y, 0, 0.07, 0.07, 0.6, ob.WOOD, solid=True, mat="fence")
+            )
             prims.append(
                 ob.box(
                     g,
@@ -539,6 +580,7 @@ def village(seed: int, params: SceneParams) -> SceneLayout:
                     ob.WOOD,
                     z=0.8,
                     solid=abs(x + 1.0 - gate_x) > 2.1,
+                    mat="fence",
                 )
             )
     placer.reserve(0, fence_y, 0.0)

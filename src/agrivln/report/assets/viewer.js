@@ -135,6 +135,11 @@
     setText(detail, "prompt_hash", step.prompt_hash);
     setText(detail, "usage", step.usage);
     setText(detail, "notes", step.notes);
+    var alarm = detail.querySelector(".alarm-map");
+    if (alarm) {
+      alarm.hidden = !step.alarm_map;
+      if (step.alarm_map) alarm.querySelector("img").src = step.alarm_map;
+    }
     if (img && step.frame_url) {
       img.src = step.frame_url; img.hidden = false;
       if (missing) missing.hidden = true;

@@ -1,0 +1,191 @@
+"""The per-frame perception cache: SQLite (WAL), keyed by what made a value and the frame.
+
+A depth map, a set of segments or a classification is stored once per (kind, producer spec,
+SHA-256 of the frame's bytes), so a re-run, or another method on the same frames, does not
+compute it again. Arrays are stored as compressed ``.npz`` blobs. Like the response cache, a
+file that cannot be opened or an entry that cannot be read is a warning and a miss.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import sqlite3
+import threading
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agrivln.perception._truth import frame_key
+from agrivln.perception._types import DepthEstimator, DepthMap, Segmenter, Segments
+
+CACHE_ENV = "AGRIVLN_PERCEPTION_CACHE"
+"""Environment variable naming the perception-cache file."""
+KEY_VERSION = "agrivln.perception-cache/1"
+
+
+def default_perception_cache_path() -> Path:
+    """``$AGRIVLN_PERCEPTION_CACHE``, or ``perception.sqlite`` beside the response cache."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env).expanduser()
+    from agrivln.models import default_cache_path
+
+    return default_cache_path().parent / "perception.sqlite"
+
+
+def perception_cache_key(kind: str, producer: str, image: bytes, extra: str = "") -> str:
+    """The key of one value: its kind, what produced it, and the frame's bytes."""
+    head = json.dumps([KEY_VERSION, kind, producer, extra, frame_key(image)])
+    return hashlib.sha256(head.encode()).hexdigest()
+
+
+class PerceptionCache:
+    """A SQLite file of per-frame perception values.
+
+    Args:
+        path: the file (its folder is created); ``None`` for
+            :func:`default_perception_cache_path`.
+    """
+
+    def __init__(self, path: str | Path | None = None) -> None:
+        self.path = Path(path) if path is not None else default_perception_cache_path()
+        self._lock = threading.Lock()
+        self._conn: sqlite3.Connection | None = None
+        self._pid = os.getpid()
+        self._disabled = False
+        self.hits = 0
+        self.misses = 0
+
+    def _connect(self) -> sqlite3.Connection | None:
+        if self._pid != os.getpid():
+            self._conn, self._pid = None, os.getpid()
+        if self._conn is not None or self._disabled:
+            return self._conn
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            conn = sqlite3.connect(
+                self.path, timeout=30, check_same_thread=False, isolation_level=None
+            )
+            conn.execute("PRAGMA busy_timeout=30000")
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute(
+                "CREATE TABLE IF NOT EXISTS perception ("
+                "key TEXT PRIMARY KEY, meta TEXT NOT NULL, blob BLOB NOT NULL, "
+                "created_at REAL NOT NULL)"
+            )
+        except (sqlite3.Error, OSError) as exc:
+            self._disable(f"cannot open it ({exc})")
+            return None
+        self._conn = conn
+        return conn
+
+    def _disable(self, why: str) -> None:
+        self._disabled = True
+        warnings.warn(f"perception cache {self.path}: {why}; continuing without it", stacklevel=3)
+
+    def get(self, key: str) -> tuple[dict[str, Any], dict[str, np.ndarray]] | None:
+        """``(meta, arrays)`` stored under ``key``, or ``None``."""
+        with self._lock:
+            conn = self._connect()
+            if conn is None:
+                return None
+            try:
+                row = conn.execute(
+                    "SELECT meta, blob FROM perception WHERE key = ?", (key,)
+                ).fetchone()
+            except sqlite3.Error as exc:
+                self._disable(f"cannot read it ({exc})")
+                return None
+        if row is None:
+            self.misses += 1
+            return None
+        try:
+            meta = json.loads(row[0])
+            with np.load(io.BytesIO(row[1]), allow_pickle=False) as npz:
+                arrays = {name: npz[name] for name in npz.files}
+        except (ValueError, OSError) as exc:
+            warnings.warn(
+                f"perception cache {self.path}: a corrupt entry ({exc}); a miss", stacklevel=2
+            )
+            self.misses += 1
+            return None
+        self.hits += 1
+        return meta, arrays
+
+    def put(self, key: str, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        """Store ``meta`` (JSON) and ``arrays`` under ``key``."""
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **arrays)
+        with self._lock:
+            conn = self._connect()
+            if conn is None:
+                return
+            try:
+                conn.execute(
+                    "INSERT OR REPLACE INTO perception VALUES (?, ?, ?, ?)",
+                    (key, json.dumps(meta), buf.getvalue(), time.time()),
+                )
+            except sqlite3.Error as exc:
+                self._disable(f"cannot write it ({exc})")
+
+    def close(self) -> None:
+        """Close the connection."""
+        with self._lock:
+            if self._conn is not None:
+                self._conn.close()
+                self._conn = None
+
+
+class CachedDepthEstimator:
+    """An estimator whose results are kept in a :class:`PerceptionCache`."""
+
+    def __init__(self, inner: DepthEstimator, cache: PerceptionCache) -> None:
+        self.inner = inner
+        self.cache = cache
+        self.name = inner.name
+
+    def estimate(self, image_jpeg: bytes) -> DepthMap:
+        """The cached depth of the frame, computed (and stored) on a miss."""
+        key = perception_cache_key("depth", self.name, image_jpeg)
+        hit = self.cache.get(key)
+        if hit is not None and "values" in hit[1] and hit[0].get("kind") in ("metric", "relative"):
+            return DepthMap(hit[1]["values"], hit[0]["kind"], self.name)
+        depth = self.inner.estimate(image_jpeg)
+        self.cache.put(key, {"kind": depth.kind}, {"values": depth.values})
+        return depth
+
+
+class CachedSegmenter:
+    """A segmenter whose results are kept in a :class:`PerceptionCache`."""
+
+    def __init__(self, inner: Segmenter, cache: PerceptionCache) -> None:
+        self.inner = inner
+        self.cache = cache
+        self.name = inner.name
+
+    def segment(self, image_jpeg: bytes) -> Segments:
+        """The cached segments of the frame, computed (and stored) on a miss."""
+        key = perception_cache_key("segments", self.name, image_jpeg)
+        hit = self.cache.get(key)
+        if hit is not None and "masks" in hit[1]:
+            meta, arrays = hit
+            labels = meta.get("traversable")
+            return Segments(
+                arrays["masks"].astype(bool),
+                tuple(bool(v) for v in labels) if labels is not None else None,
+                tuple(meta.get("names", ())),
+                self.name,
+            )
+        segments = self.inner.segment(image_jpeg)
+        meta = {
+            "traversable": list(segments.traversable) if segments.traversable is not None else None,
+            "names": list(segments.names),
+        }
+        self.cache.put(key, meta, {"masks": segments.masks})
+        return segments

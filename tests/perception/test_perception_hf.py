@@ -1,0 +1,96 @@
+"""hf: depth and mask-generation models, tiny and random, built here and loaded through the
+same hf:<folder> specs users give; the per-frame cache; `agrivln data depth`."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("transformers")
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from tiny_perception import build_tiny_depth, build_tiny_sam
+from typer.testing import CliRunner
+
+from agrivln.cli import app
+from agrivln.models import encode_image_jpeg
+from agrivln.perception import (
+    PerceptionCache,
+    load_depth_estimator,
+    load_segmenter,
+    precompute_depth,
+)
+from agrivln.perception._cache import CachedDepthEstimator
+from agrivln.perception._hf import HFDepthEstimator
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny_perception")
+    return {
+        "depth": build_tiny_depth(root / "depth"),
+        "metric": build_tiny_depth(root / "metric", metric=True),
+        "sam": build_tiny_sam(root / "sam"),
+    }
+
+
+def _frame(seed: int = 0) -> bytes:
+    rng = np.random.default_rng(seed)
+    return encode_image_jpeg(rng.integers(0, 255, (90, 160, 3), dtype=np.uint8), 160)
+
+
+def test_hf_depth_loads_and_runs(tiny, tmp_path):
+    """A relative model gives 0..1 (near to far) at the frame's size; a metric one says metric."""
+    depth = load_depth_estimator(f"hf:{tiny['depth']}", cache_path=tmp_path / "p.sqlite")
+    out = depth.estimate(_frame())
+    assert out.kind == "relative" and out.size == (160, 90)
+    assert out.values.dtype == np.float32
+    assert out.values.min() == pytest.approx(0.0) and out.values.max() == pytest.approx(1.0)
+    metric = load_depth_estimator(f"hf:{tiny['metric']}", cache=False).estimate(_frame())
+    assert metric.kind == "metric" and metric.size == (160, 90)
+
+
+def test_hf_mask_generation_loads_and_runs(tiny):
+    """SAM prompted with a grid of points gives boolean masks at the frame's size."""
+    segments = load_segmenter(f"hf:{tiny['sam']}", cache=False).segment(_frame(1))
+    assert segments.masks.dtype == bool and segments.masks.shape[1:] == (90, 160)
+    assert len(segments) <= 40 and segments.traversable is None
+
+
+def test_depth_cache_hits_on_a_rerun(tiny, tmp_path):
+    """The second estimate of the same frame comes from the cache, equal to the first."""
+    cache = PerceptionCache(tmp_path / "cache.sqlite")
+    spec = f"hf:{tiny['depth']}"
+    first = CachedDepthEstimator(HFDepthEstimator(spec), cache).estimate(_frame(2))
+    assert (cache.hits, cache.misses) == (0, 1)
+    again = CachedDepthEstimator(HFDepthEstimator(spec), PerceptionCache(cache.path))
+    second = again.estimate(_frame(2))
+    assert again.cache.hits == 1 and again.cache.misses == 0
+    assert np.array_equal(first.values, second.values) and second.kind == first.kind
+
+
+def test_data_depth_precomputes_once(tiny, tmp_path):
+    """`agrivln data depth` runs the estimator on every frame; a second run finds them cached."""
+    from agrivln.world import generate_dataset
+
+    root = tmp_path / "syn"
+    generate_dataset(root, 1, scenes=["farm"], size=(64, 36), workers=1, progress=False)
+    frames = list(root.glob("*/frames/*.jpg"))
+    count = len(frames)
+    distinct = len({f.read_bytes() for f in frames})  # frames of a robot standing still repeat
+    cache = tmp_path / "depth.sqlite"
+    result = precompute_depth(root, f"hf:{tiny['depth']}", cache_path=cache)
+    assert result.frames == count and result.computed == distinct
+    run = CliRunner().invoke(
+        app,
+        ["data", "depth", str(root), "--estimator", f"hf:{tiny['depth']}", "--cache", str(cache)],
+    )
+    assert run.exit_code == 0, run.output
+    assert f"{count} frame(s): depth computed for 0, {count} already cached" in run.output
+    bad = CliRunner().invoke(app, ["data", "depth", str(root), "--estimator", "nope:x"])
+    assert bad.exit_code == 2 and "expected world:" in bad.output

@@ -28,7 +28,10 @@ except ImportError:  # pragma: no cover - Windows
     fcntl = None  # type: ignore[assignment]
 
 
-_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+try:  # POSIX; elsewhere links are not refused at open (the layout check still refuses them)
+    NOFOLLOW = os.O_NOFOLLOW
+except AttributeError:  # pragma: no cover - Windows
+    NOFOLLOW = 0
 
 LOCK_FILE = ".lock"
 """The run folder's lock file: held (``flock``) by the one process writing the folder."""
@@ -59,7 +62,7 @@ def hold_folder(folder: Path) -> int:
         FolderInUseError: another process (or another store of this one) holds it.
     """
     path = folder / LOCK_FILE
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | _NOFOLLOW, 0o644)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | NOFOLLOW, 0o644)
     if fcntl is None:  # pragma: no cover - no flock: one runner per folder is on the user
         return fd
     try:
@@ -159,7 +162,7 @@ def append_line_durable(path: Path, line: str) -> None:
     """
     data = (line.rstrip("\n") + "\n").encode("utf-8")
     # O_NOFOLLOW: a results.jsonl that is a symlink is refused (ELOOP), never written through.
-    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | _NOFOLLOW, 0o644)
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | NOFOLLOW, 0o644)
     try:
         os.write(fd, data)
         os.fsync(fd)
@@ -176,7 +179,7 @@ def repair_torn_tail(path: Path) -> bool:
     if size == 0:
         return False
     # O_NOFOLLOW: a symlink is refused (ELOOP); a file elsewhere is never cut.
-    fd = os.open(path, os.O_RDWR | _NOFOLLOW)
+    fd = os.open(path, os.O_RDWR | NOFOLLOW)
     with os.fdopen(fd, "rb+") as handle:
         handle.seek(-1, os.SEEK_END)
         if handle.read(1) == b"\n":

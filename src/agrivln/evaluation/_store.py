@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from agrivln.evaluation._files import (
+    NOFOLLOW,
     FolderInUseError,
     append_line_durable,
     folder_lock,
@@ -488,7 +489,7 @@ class RunStore:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()  # a stale one, or a link someone left: never written through
         fd = os.open(
-            tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644
+            tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | NOFOLLOW, 0o644
         )
         with os.fdopen(fd, "w", encoding="utf-8") as handle:
             for row in rows:

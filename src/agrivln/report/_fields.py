@@ -147,6 +147,23 @@ def _step(c: _Checker, raw: Any, i: int) -> dict[str, Any]:
             c.text(n, f"{name}.notes[{k}]", limit=2000)
             for k, n in enumerate(c.items(raw.get("notes"), f"{name}.notes", 100))
         ],
+        "extra": _alarm_extra(c, raw.get("extra"), name),
+    }
+
+
+def _alarm_extra(c: _Checker, value: Any, name: str) -> dict[str, Any]:
+    """Of a step's ``extra``, what the viewer shows: TEA's alarm and its map (checked)."""
+    record = c.mapping(value, f"{name}.extra").get("traversability")
+    if not isinstance(record, dict):
+        return {}
+    where = f"{name}.extra.traversability"
+    return {
+        "traversability": {
+            "alarm": c.flag(record.get("alarm"), f"{where}.alarm"),
+            "map_png_base64": c.text(
+                record.get("map_png_base64"), f"{where}.map_png_base64", limit=400_000
+            ),
+        }
     }
 
 

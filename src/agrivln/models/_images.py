@@ -17,7 +17,9 @@ def encode_image_jpeg(image: bytes | Any, max_side_px: int | None = 1024) -> byt
         max_side_px: Longest side allowed; ``None`` or ``0`` keeps the size.
 
     Returns:
-        JPEG bytes. JPEG input that needs no resizing is returned unchanged (no re-encoding).
+        JPEG bytes. JPEG input that needs no resizing is returned unchanged: only its header is
+        read (no decoding, no re-encoding), so a JPEG damaged past its header reaches the
+        server as it is.
     """
     from PIL import Image
 
@@ -25,13 +27,18 @@ def encode_image_jpeg(image: bytes | Any, max_side_px: int | None = 1024) -> byt
         raw = bytes(image)
         img: Image.Image
         try:
+            # The header only: a JPEG that needs no resizing is sent as it is, never decoded
+            # (decoding a 640x360 frame was about 40 % of the client's CPU per call).
             img = Image.open(io.BytesIO(raw))
-            img.load()
         except Exception as exc:
             raise ValueError(f"cannot decode image of {len(raw)} bytes: {exc}") from exc
         needs_resize = bool(max_side_px) and max(img.size) > max_side_px  # type: ignore[operator]
         if img.format == "JPEG" and not needs_resize:
             return raw
+        try:
+            img.load()
+        except Exception as exc:
+            raise ValueError(f"cannot decode image of {len(raw)} bytes: {exc}") from exc
     elif isinstance(image, Image.Image):
         img = image
     else:

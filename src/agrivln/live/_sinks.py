@@ -12,13 +12,16 @@
   (:mod:`agrivln.live._ros2`).
 
 Every sink delivers from its own thread, so a slow network never holds up the loop or the
-watchdog. When commands arrive faster than they can be delivered, only the newest one is
-sent and the older ones are counted as superseded: a robot must act on the latest command,
-and a stop must never wait behind stale motion.
+watchdog. When commands arrive faster than a network sink can deliver them, only the newest
+one is sent and the older ones are counted as superseded: a robot must act on the latest
+command, and a stop must never wait behind stale motion. The JSON-lines sink writes locally
+and keeps every command (one line per command, in order), since its reader is a program that
+expects the whole stream.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import http.client
 import json
@@ -80,11 +83,13 @@ class ThreadedSink:
     """
 
     name = "sink"
+    keeps_every_command = False
+    """Deliver every command in order instead of only the newest pending one."""
 
     def __init__(self, log: IO[str] | None = None) -> None:
         self._log = log or sys.stderr
         self._cond = threading.Condition()
-        self._pending: Command | None = None
+        self._pending: collections.deque[Command] = collections.deque()
         self._closing = False
         self._busy = False
         self.delivered = 0
@@ -98,22 +103,23 @@ class ThreadedSink:
         self._thread.start()
 
     def send(self, command: Command) -> None:
-        """Queue ``command``; an undelivered older one is superseded."""
+        """Queue ``command``; an undelivered older one is superseded (unless every command is kept)."""
         with self._cond:
-            if self._pending is not None:
-                self.superseded += 1
-            self._pending = command
+            if self._pending and not self.keeps_every_command:
+                self.superseded += len(self._pending)
+                self._pending.clear()
+            self._pending.append(command)
             self._cond.notify()
 
     def _run(self) -> None:
         connected = False
         while True:
             with self._cond:
-                while self._pending is None and not self._closing:
+                while not self._pending and not self._closing:
                     self._cond.wait()
-                if self._pending is None:
+                if not self._pending:
                     break
-                command, self._pending = self._pending, None
+                command = self._pending.popleft()
                 self._busy = True
             try:
                 if not connected:
@@ -145,7 +151,7 @@ class ThreadedSink:
         """Wait until nothing is pending; whether that happened within ``timeout_s``."""
         end = time.monotonic() + timeout_s
         with self._cond:
-            while self._pending is not None or self._busy:
+            while self._pending or self._busy:
                 left = end - time.monotonic()
                 if left <= 0:
                     return False
@@ -195,6 +201,8 @@ class JsonlSink(ThreadedSink):
     Args:
         path: the file; ``None`` for standard output.
     """
+
+    keeps_every_command = True
 
     def __init__(self, path: str | None = None, log: IO[str] | None = None) -> None:
         self.path = path

@@ -1,0 +1,64 @@
+"""The sinks' delivery rule: network sinks send the newest command, the JSON-lines sink every one."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+from agrivln.actions import Action
+from agrivln.live._commands import Speeds, command_for
+from agrivln.live._sinks import JsonlSink, ThreadedSink
+
+
+def _commands(n: int):
+    actions = [Action.FORWARD, Action.LEFT_ROTATE, Action.RIGHT_ROTATE, Action.STOP]
+    return [
+        command_for(actions[i % 4], Speeds(), seq=i, time_s=i * 0.2, unix_time_s=1e9 + i * 0.2)
+        for i in range(n)
+    ]
+
+
+def test_the_jsonl_sink_writes_every_command_in_order_however_fast_they_come(tmp_path):
+    """A burst of commands faster than the writer thread: every one is a line, none superseded."""
+    out = tmp_path / "commands.jsonl"
+    sink = JsonlSink(str(out))
+    commands = _commands(2000)
+    for command in commands:
+        sink.send(command)
+    assert sink.flush(timeout_s=30)
+    sink.close()
+    lines = [json.loads(line) for line in out.read_text(encoding="utf-8").splitlines()]
+    assert [line["seq"] for line in lines] == list(range(2000))
+    assert sink.superseded == 0 and sink.delivered == 2000
+
+
+class _SlowSink(ThreadedSink):
+    """A network-like sink whose first delivery waits until the test lets it go."""
+
+    name = "slow"
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+        self.started = threading.Event()
+        self.got: list[int] = []
+        super().__init__()
+
+    def _deliver(self, command) -> None:
+        self.started.set()
+        self.release.wait(10)
+        self.got.append(command.seq)
+
+
+def test_a_network_sink_sends_the_newest_pending_command_and_counts_the_rest_superseded():
+    """While one delivery is in flight, of the commands queued behind it only the newest goes."""
+    sink = _SlowSink()
+    first, *rest = _commands(5)
+    sink.send(first)
+    assert sink.started.wait(10)
+    for command in rest:
+        sink.send(command)
+    sink.release.set()
+    assert sink.flush(timeout_s=10)
+    sink.close()
+    assert sink.got == [0, 4]
+    assert sink.superseded == 3

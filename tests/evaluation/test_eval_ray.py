@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import os
+import re
 import signal
+import sqlite3
 import sys
 import threading
 import time
@@ -45,7 +49,9 @@ def cluster(ray_cluster):
 
 
 def _options(root: Path, out: Path, url: str, **kw) -> EvalOptions:
-    return EvalOptions(
+    """An agrivln run of ``root`` into ``out`` against the server at ``url`` (no cache);
+    keyword arguments set or override fields."""
+    fields = dict(
         dataset=root,
         method="agrivln",
         llm="openai:test-llm",
@@ -55,8 +61,8 @@ def _options(root: Path, out: Path, url: str, **kw) -> EvalOptions:
         use_cache=False,
         progress=False,
         concurrency=3,
-        **kw,
     )
+    return EvalOptions(**{**fields, **kw})
 
 
 def _without_latency(value: object) -> object:
@@ -184,3 +190,154 @@ def test_hf_replicas_answer_as_the_local_model(tmp_path, cluster):
     assert remote.exit_code == local.exit_code == 0
     assert remote.model_calls == local.model_calls > 0
     assert _folder(tmp_path / "ray") == _folder(tmp_path / "local")
+
+
+# ------------------------------------------------------------------ closed loop, world: perception
+class _WorldAnswers:
+    """Deterministic answers for synthetic closed-loop episodes, wherever they are played.
+
+    The subtask list names its episode by a digest of the instruction, so every decision
+    prompt says which episode it is from; an episode's decisions come one after another, so
+    the n-th decision of an episode gets the same answer in every run: FORWARD, a turn every
+    third step, and STOP from the sixth on. TEA's second question gets a turn after a
+    FORWARD (STOP after a STOP), and the classifier's question labels segments. Use a new
+    one for each run.
+    """
+
+    STOP_AT = 6
+
+    def __init__(self) -> None:
+        self.decisions: dict[str, int] = {}
+        self.lock = threading.Lock()
+
+    def __call__(self, request) -> str:
+        text = request.text
+        if not request.image_urls:
+            key = hashlib.sha256(text.encode()).hexdigest()[:8]
+            return (
+                '<thought>t</thought><subtask_list>[{"step": 1, "subtask": "Walk to the '
+                f'landmark (run {key})", "start_condition": "always", "end_condition": '
+                '"The landmark is reached"}]</subtask_list>'
+            )
+        if "Which segments can the robot walk on?" in text:
+            return "<traversable>1</traversable><non_traversable>2, 3, 4</non_traversable>"
+        if "Check before you answer" in text:
+            action = "STOP" if "chose [STOP]" in text else "LEFT ROTATE"
+        else:
+            match = re.search(r"\(run (\w+)\)", text)
+            assert match, "a decision prompt without its subtask list"
+            with self.lock:
+                n = self.decisions[match.group(1)] = self.decisions.get(match.group(1), 0) + 1
+            action = "STOP" if n >= self.STOP_AT else "RIGHT ROTATE" if n % 3 == 0 else "FORWARD"
+        return (
+            f"<thought>t</thought><action>[{action}]</action>"
+            "<state>Subtask NO.1 changes from pending to doing</state>"
+        )
+
+
+@pytest.fixture(scope="module")
+def world_dataset(tmp_path_factory) -> Path:
+    """Two tiny synthetic episodes of one scene (64x36) with segmentation ground truth, as
+    ``agrivln world generate --episodes 2 --scenes farm --size 64x36 --segmentation`` writes."""
+    from agrivln.world import generate_dataset
+
+    root = tmp_path_factory.mktemp("world") / "ds"
+    generate_dataset(
+        root, 2, scenes=["farm"], size=(64, 36), workers=1, progress=False, segmentation=True
+    )
+    return root
+
+
+def _frames(out: Path) -> dict[str, bytes]:
+    """Every file under ``out/frames`` (the closed-loop frames), by relative path."""
+    base = out / "frames"
+    return {
+        str(p.relative_to(base)): p.read_bytes() for p in sorted(base.rglob("*")) if p.is_file()
+    }
+
+
+def test_closed_loop_over_ray_gives_the_local_run_and_resumes(
+    tmp_path, cluster, world_dataset, monkeypatch
+):
+    """--closed-loop --ray (TEA with world: segments and labels, rendered on the workers):
+    the same results lines, records (less latency) and byte-identical frames as the local
+    closed-loop run; a second call on the finished folder asks nothing and plays nothing."""
+    monkeypatch.setenv("OPENAI_API_KEY", "test-key")
+
+    def options(out: str, **kw) -> EvalOptions:
+        return _options(
+            world_dataset,
+            tmp_path / out,
+            server.url,
+            closed_loop=True,
+            agent_options={"segmenter": "world:", "classifier_vlm": "world:"},
+            **kw,
+        )
+
+    with ChatServer() as server:
+        server.responder = _WorldAnswers()
+        local = run_eval(options("local", method="tea"))
+        calls = server.request_count
+        server.responder = _WorldAnswers()
+        remote = run_eval(options("ray", method="tea", ray=True))
+        assert server.request_count == 2 * calls
+        again = run_eval(options("ray", method="tea", ray=True))
+        assert server.request_count == 2 * calls  # resumed: nothing asked again
+    assert remote.exit_code == local.exit_code == 0 and local.errors == 0
+    assert (remote.sr, remote.ne_m, remote.model_calls) == (local.sr, local.ne_m, local.model_calls)
+    assert _folder(tmp_path / "ray") == _folder(tmp_path / "local")
+    frames = _frames(tmp_path / "local")
+    assert len(frames) > 2 and _frames(tmp_path / "ray") == frames
+    steps = [s for r in _folder(tmp_path / "local")["records"].values() for s in r["steps"]]
+    assert any(s["extra"]["traversability"]["checked"] for s in steps)
+    assert again.already_finished == again.selected == 2 and again.finished == 0
+
+
+@pytest.mark.parametrize("classifier", ["world:", "openai:test-classifier"])
+def test_tea_with_world_perception_over_ray_gives_the_local_run(
+    tmp_path, cluster, world_dataset, monkeypatch, classifier
+):
+    """Replayed TEA with world: segments (their truth found beside the dataset's frames on
+    the workers) and world: labels or a classifier model of its own (built on the workers):
+    the same results and records over Ray as locally, the classifier asked as often; the
+    workers keep the labels in the perception cache the driver names, not one of their own."""
+    monkeypatch.setenv("OPENAI_API_KEY", "test-key")
+
+    def run(out: str, **kw) -> tuple[object, int]:
+        server.reset()
+        server.responder = _WorldAnswers()
+        # Each run on a cold perception cache of its own (a warm one would keep the labels).
+        monkeypatch.setenv("AGRIVLN_PERCEPTION_CACHE", str(tmp_path / f"{out}.sqlite"))
+        summary = run_eval(
+            _options(
+                world_dataset,
+                tmp_path / out,
+                server.url,
+                method="tea",
+                agent_options={"segmenter": "world:", "classifier_vlm": classifier},
+                **kw,
+            )
+        )
+        asked = sum(r.body.get("model") == "test-classifier" for r in server.requests)
+        return summary, asked
+
+    with ChatServer() as server:
+        local, local_asked = run("local")
+        remote, remote_asked = run("ray", ray=True)
+    assert remote.exit_code == local.exit_code == 0 and local.errors == remote.errors == 0
+    assert remote.model_calls == local.model_calls
+    assert remote_asked == local_asked and (local_asked > 0) == (classifier != "world:")
+    assert _folder(tmp_path / "ray") == _folder(tmp_path / "local")
+    steps = [s for r in _folder(tmp_path / "local")["records"].values() for s in r["steps"]]
+    checked = [
+        s["extra"]["traversability"] for s in steps if s["extra"]["traversability"]["checked"]
+    ]
+    assert checked and all(c["classifier"] == classifier for c in checked)
+    if classifier != "world:":
+        assert _cached_values(tmp_path / "ray.sqlite") == _cached_values(tmp_path / "local.sqlite")
+
+
+def _cached_values(path: Path) -> int:
+    """How many values the perception-cache file ``path`` holds."""
+    with contextlib.closing(sqlite3.connect(path)) as conn:
+        return conn.execute("SELECT COUNT(*) FROM perception").fetchone()[0]

@@ -92,7 +92,7 @@ def _models(
     roles = [("llm", flags.llm, needs_llm), ("vlm", flags.vlm, needs_vlm)]
     if translator is not None:
         roles.append(("translator", translator, True))
-    if classifier is not None and classifier != "world:":
+    if classifier is not None:
         roles.append(("classifier", classifier, True))
     for role, spec, needed in roles:
         if spec is None or not needed:
@@ -235,6 +235,22 @@ def _session_factory(options: EvalOptions, protocol: ProtocolConfig) -> SessionF
     return factory
 
 
+def classifier_spec(options: EvalOptions) -> str | None:
+    """The model the agent option ``classifier_vlm`` names for TEA's segment labels, or
+    ``None`` (unset: the decision VLM labels them; ``world:``: the world's own labels)."""
+    spec = options.agent_options.get("classifier_vlm")
+    return spec if isinstance(spec, str) and spec != "world:" else None
+
+
+def register_world_truth(options: EvalOptions) -> None:
+    """Let ``world:`` perception find replayed frames' ground truth in the run's dataset
+    folders (in this process: the driver, or a Ray worker), when an agent option names it."""
+    if uses_world_truth(options):
+        from agrivln.perception import add_truth_root
+
+        add_truth_root(options.dataset)
+
+
 def uses_world_truth(options: EvalOptions) -> bool:
     """Whether an agent option names the world's ground truth (``world:``) as perception."""
     return any(
@@ -324,25 +340,14 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
             f"this run uses {options.protocol}",
             file=log,
         )
-    if uses_world_truth(options):
-        from agrivln.perception import add_truth_root
-
-        # world: perception finds replayed frames' ground truth in the dataset's folders.
-        add_truth_root(options.dataset)
+    register_world_truth(options)
     session_factory = _session_factory(options, protocol)
     if options.closed_loop:
         _check_closed_loop(episodes, options)
     executor = None
-    classifier = options.agent_options.get("classifier_vlm")
     if options.ray:
         from agrivln.evaluation._ray import RayExecutor, run_models
 
-        if uses_world_truth(options) or isinstance(classifier, str):
-            raise EvalSetupError(
-                "--ray does not carry world: perception or a classifier_vlm model to its "
-                "workers yet; run without --ray (or leave depth_estimator, segmenter and "
-                "classifier_vlm at their hf: defaults and the decision VLM)"
-            )
         executor = RayExecutor(options, translator, prompts)
         # The driver's models only build the probe agent: the calls happen on the workers.
         models = run_models(options, translator, executor.replicas, None)
@@ -353,7 +358,7 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
             needs_vlm,
             options.requests_in_flight,
             translator,
-            classifier if isinstance(classifier, str) else None,
+            classifier_spec(options),
         )
     factory = agent_factory_for(options, models, prompts)
     probe = factory(episodes[0])

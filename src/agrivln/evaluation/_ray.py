@@ -149,6 +149,12 @@ class WorkerSetup:
         cache: the cache actor's handle (``None``: no cache).
         cache_path: the file it owns.
         replicas: per ``hf:`` spec, its replica actors and cache identity.
+        perception_cache: the driver's perception-cache file; the workers use the same path
+            (on every node, as the dataset), not one their own environment names.
+
+    The rest a worker needs comes with ``options``: the agent options (``world:``
+    perception, ``classifier_vlm``) and the dataset, whose folders hold the ``world:``
+    truth of the replayed frames.
     """
 
     token: str
@@ -158,6 +164,7 @@ class WorkerSetup:
     cache: Any
     cache_path: str | None
     replicas: Mapping[str, tuple[list[Any], dict[str, Any]]]
+    perception_cache: str
 
 
 @dataclass
@@ -175,10 +182,18 @@ def _context(setup: WorkerSetup) -> _WorkerContext:
     ctx = _contexts.get(setup.token)
     if ctx is not None:
         return ctx
-    from agrivln.evaluation._command import _session_factory, agent_factory_for
+    from agrivln.evaluation._command import (
+        _session_factory,
+        agent_factory_for,
+        register_world_truth,
+    )
+    from agrivln.perception import use_perception_cache_path
     from agrivln.protocol import ProtocolConfig
 
     options = setup.options
+    use_perception_cache_path(setup.perception_cache)
+    # world: perception reads the replayed frames' truth beside them, as on the driver.
+    register_world_truth(options)
     cache = RemoteCache(setup.cache, setup.cache_path or "") if setup.cache is not None else None
     models = run_models(options, setup.translator, setup.replicas, cache)
     protocol = ProtocolConfig.preset(options.protocol)
@@ -199,23 +214,32 @@ def run_models(
     cache: RemoteCache | None,
 ) -> dict[str, Any]:
     """The run's models by role, as a Ray worker (or the driver) uses them: replicated
-    ``hf:`` specs as :class:`ReplicaModel` (never loaded here), the rest built as locally;
-    with ``cache``, every model answers from the run's one cache first."""
-    from agrivln.evaluation._command import _check_method, _models
+    ``hf:`` specs as :class:`ReplicaModel` (never loaded here), the rest built as locally
+    (the classifier of ``classifier_vlm`` too); with ``cache``, every model answers from the
+    run's one cache first."""
+    from agrivln.evaluation._command import _check_method, _models, classifier_spec
 
     flags = replace(options.model_flags, use_cache=False)
     needs_llm, needs_vlm = _check_method(options.method, flags)
+    classifier = classifier_spec(options)
     masked = replace(
         flags,
         llm=None if flags.llm in replicas else flags.llm,
         vlm=None if flags.vlm in replicas else flags.vlm,
     )
-    local_translator = None if translator in replicas else translator
-    models = _models(masked, needs_llm, needs_vlm, options.requests_in_flight, local_translator)
+    models = _models(
+        masked,
+        needs_llm,
+        needs_vlm,
+        options.requests_in_flight,
+        None if translator in replicas else translator,
+        None if classifier in replicas else classifier,
+    )
     for role, spec, needed in (
         ("llm", flags.llm, needs_llm),
         ("vlm", flags.vlm, needs_vlm),
         ("translator", translator, translator is not None),
+        ("classifier", classifier, classifier is not None),
     ):
         if needed and spec is not None and spec in replicas:
             handles, identity = replicas[spec]
@@ -257,8 +281,17 @@ class RayExecutor:
             cache_path = str(options.cache_path or default_cache_path())
             cache = _here(ray, ray.remote(num_cpus=0)(_CacheOwner)).remote(cache_path)
         replicas = self._start_replicas(options, translator)
+        from agrivln.perception import default_perception_cache_path
+
         setup = WorkerSetup(
-            uuid.uuid4().hex, options, translator, prompts, cache, cache_path, replicas
+            uuid.uuid4().hex,
+            options,
+            translator,
+            prompts,
+            cache,
+            cache_path,
+            replicas,
+            str(default_perception_cache_path().resolve()),
         )
         self._setup = ray.put(setup)
         # Closed-loop episodes render (CPU-bound); replay episodes mostly wait on models.
@@ -271,12 +304,16 @@ class RayExecutor:
     def _start_replicas(
         self, options: EvalOptions, translator: str | None
     ) -> dict[str, tuple[list[Any], dict[str, Any]]]:
+        from agrivln.evaluation._command import classifier_spec
+
         if options.replicas is None:
             return {}
-        specs = {s for s in (options.llm, options.vlm, translator) if s and s.startswith("hf:")}
+        named = (options.llm, options.vlm, translator, classifier_spec(options))
+        specs = {s for s in named if s and s.startswith("hf:")}
         if not specs:
             raise EvalSetupError(
-                "--replicas applies to in-process hf: models; none of --llm/--vlm is one "
+                "--replicas applies to in-process hf: models; none of --llm/--vlm/"
+                "classifier_vlm is one "
                 "(for servers, give --base-url once per server instead)"
             )
         actor = self.ray.remote(

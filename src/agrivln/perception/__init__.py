@@ -13,6 +13,7 @@ from agrivln.perception._cache import (
     PerceptionCache,
     default_perception_cache_path,
     perception_cache_key,
+    use_perception_cache_path,
 )
 from agrivln.perception._load import load_depth_estimator, load_segmenter, shared_perception_cache
 from agrivln.perception._precompute import PrecomputeResult, dataset_frames, precompute_depth
@@ -63,4 +64,5 @@ __all__ = [
     "read_ids_png",
     "read_labels",
     "shared_perception_cache",
+    "use_perception_cache_path",
 ]

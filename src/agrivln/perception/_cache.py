@@ -39,6 +39,13 @@ def default_perception_cache_path() -> Path:
     return default_cache_path().parent / "perception.sqlite"
 
 
+def use_perception_cache_path(path: str | Path) -> None:
+    """Make ``path`` this process's default perception-cache file (as if
+    ``$AGRIVLN_PERCEPTION_CACHE`` named it): a Ray worker takes its driver's this way, so a
+    run has one perception cache wherever its episodes play."""
+    os.environ[CACHE_ENV] = str(path)
+
+
 def perception_cache_key(kind: str, producer: str, image: bytes, extra: str = "") -> str:
     """The key of one value: its kind, what produced it, and the frame's bytes."""
     head = json.dumps([KEY_VERSION, kind, producer, extra, frame_key(image)])

@@ -80,6 +80,36 @@ def result_lines(out: Path) -> list[dict]:
     return rows
 
 
+def whole_lines(out: Path) -> list[dict]:
+    """The lines of ``out/results.jsonl``, checking that the folder holds only whole things:
+    every line ends and parses, every episode record parses (never half a file)."""
+    rows = result_lines(out)
+    raw = (out / "results.jsonl").read_text()
+    assert raw.endswith("\n") and len(raw.splitlines()) == len(rows)
+    for path in (out / "episodes").glob("*.json"):
+        json.loads(path.read_text())
+    return rows
+
+
+def run_to_the_end(
+    root: Path, out: Path, server: ChatServer, *extra: str, timeout_s: float = 60
+) -> list[dict]:
+    """The same command again (8 episodes at once, ``extra`` flags, the answers of
+    :func:`episode_responder`, the server's log cleared first), which must finish; the
+    results lines after it."""
+    server.reset()
+    server.responder = episode_responder
+    done = subprocess.run(
+        eval_command(root, out, server, 8, *extra),
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
+    assert done.returncode == 0, done.stderr
+    return result_lines(out)
+
+
 def wait_lines(out: Path, n: int, proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
     """Wait until ``out/results.jsonl`` holds ``n`` lines while ``proc`` still runs."""
     deadline = time.monotonic() + timeout_s

@@ -9,6 +9,7 @@ import os
 import re
 import signal
 import sqlite3
+import subprocess
 import sys
 import threading
 import time
@@ -19,9 +20,11 @@ import pytest
 ray = pytest.importorskip("ray")
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import eval_processes as procs  # noqa: E402
 import eval_testkit as kit  # noqa: E402
 from tests.chat_server import ChatServer  # noqa: E402
 
+import factory  # noqa: E402
 from agrivln.evaluation import EvalOptions, run_eval  # noqa: E402
 
 STL_REPLY = (
@@ -341,3 +344,124 @@ def _cached_values(path: Path) -> int:
     """How many values the perception-cache file ``path`` holds."""
     with contextlib.closing(sqlite3.connect(path)) as conn:
         return conn.execute("SELECT COUNT(*) FROM perception").fetchone()[0]
+
+
+# ------------------------------------------------------------------ Ctrl-C
+def _wait_until(condition, what: str, timeout_s: float = 30.0) -> None:
+    """Wait for ``condition()`` to hold (an event the test can see), failing after a while."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, f"waited {timeout_s} s for {what}"
+        time.sleep(0.02)
+
+
+def test_ctrl_c_over_ray_cancels_the_remote_work_and_resumes(tmp_path, cluster):
+    """SIGINT to `agrivln eval --ray` (a child process joining this session's cluster) after
+    two episodes finished: it exits as a local Ctrl-C does (130, 'interrupted', the manifest
+    says so), the server is asked nothing more once the requests in flight at the exit end,
+    the folder holds whole episodes only, and the same command finishes it, asking nothing
+    about a finished episode and recording none twice."""
+    root = procs.short_dataset(tmp_path / "ds")
+    ids = sorted(p.name for p in root.iterdir())
+    out = tmp_path / "run"
+    address = cluster.get_runtime_context().gcs_address
+    with ChatServer() as server:
+        server.responder = procs.episode_responder
+        server.delay_s = 0.1  # slow: episodes are still in flight when the signal comes
+        command = procs.eval_command(root, out, server, 2, "--ray-address", address)
+        proc = subprocess.Popen(
+            command, env=procs.child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        )
+        try:
+            procs.wait_lines(out, 2, proc, timeout_s=60)
+            signalled = time.monotonic()
+            proc.send_signal(signal.SIGINT)
+            _, stderr = proc.communicate(timeout=30)
+            stopped_s = time.monotonic() - signalled
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        assert proc.returncode == 130, stderr.decode()
+        assert "interrupted" in stderr.decode()
+        assert stopped_s < 10  # about 1 s measured here; locally the bound is 5 s
+        # The remote episodes were cancelled: once the requests sent before the exit are
+        # answered, no worker asks again (a live one would ask every 0.1 s).
+        _wait_until(lambda: server.in_flight == 0, "the requests in flight to end")
+        asked = server.request_count
+        time.sleep(1.0)
+        assert server.request_count == asked, "the cancelled episodes went on asking"
+
+        rows = procs.whole_lines(out)
+        assert 2 <= len(rows) < len(ids)
+        records = sorted(p.stem for p in (out / "episodes").glob("*.json"))
+        assert records == sorted(r["episode"] for r in rows)  # whole episodes only
+        assert json.loads((out / "manifest.json").read_text())["status"] == "interrupted"
+        finished = {r["episode"] for r in rows if r["error"] is None}
+
+        rows = procs.run_to_the_end(root, out, server, "--ray-address", address, timeout_s=120)
+    assert sorted(r["episode"] for r in rows) == ids  # every episode exactly once
+    assert not (procs.asked_episodes(server) & finished)  # nothing finished asked again
+    assert json.loads((out / "manifest.json").read_text())["status"] == "finished"
+
+
+def test_an_interrupted_run_cancels_its_ray_tasks(tmp_path, cluster, monkeypatch):
+    """SIGINT to this process while run_eval(--ray) plays two long episodes (about 100
+    decisions each) and a short one: the run returns interrupted, and its Ray tasks are
+    cancelled although the driver lives on (the long episodes would go on asking the server
+    for seconds otherwise); the folder resumes to every episode once."""
+    monkeypatch.setenv("OPENAI_API_KEY", "test-key")
+    long = {"labels": [("[FORWARD]", 0.0, 20.0), ("[STOP]", 20.0, 21.0)]}  # ~100 decisions
+    specs = {"village_1": {}, "farm_1": dict(long), "farm_2": dict(long)}
+    for episode_id, spec in specs.items():  # village: 3 STOP answers end it at once
+        spec["instruction"] = f"Walk to the gate and stop there (episode {episode_id})."
+    root = factory.write_dataset(tmp_path / "ds", specs)
+    out = tmp_path / "run"
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def options(**kw) -> EvalOptions:
+        return EvalOptions(
+            dataset=root,
+            method="vlm",
+            vlm="openai:test-vlm",
+            out=out,
+            base_url=(server.url,),
+            use_cache=False,
+            progress=False,
+            ray=True,
+            **kw,
+        )
+
+    def asked_about(episode_id: str) -> int:
+        return sum(f"(episode {episode_id})" in r.text for r in list(server.requests))
+
+    def interrupt_once_the_long_ones_play() -> None:
+        _wait_until(
+            lambda: min(asked_about("farm_1"), asked_about("farm_2")) >= 3,
+            "both long episodes to be asking",
+        )
+        os.kill(os.getpid(), signal.SIGINT)
+
+    with ChatServer() as server:
+        server.responder = procs.episode_responder
+        server.delay_s = 0.1
+        thread = threading.Thread(target=interrupt_once_the_long_ones_play, daemon=True)
+        thread.start()
+        try:
+            summary = run_eval(options(concurrency=3))
+        finally:
+            for sig, handler in handlers.items():  # the runner keeps its own after a signal
+                signal.signal(sig, handler)
+        thread.join()
+        assert summary.interrupted and summary.exit_code == 130
+        _wait_until(lambda: server.in_flight == 0, "the requests in flight to end")
+        asked = server.request_count
+        time.sleep(1.0)
+        assert server.request_count == asked, "the cancelled Ray tasks went on asking"
+        finished = {r["episode"] for r in procs.result_lines(out) if r["error"] is None}
+        server.reset()
+        server.responder = procs.episode_responder
+        again = run_eval(options(concurrency=8))
+    assert again.exit_code == 0 and again.already_finished == len(finished)
+    rows = procs.result_lines(out)
+    assert sorted(r["episode"] for r in rows) == sorted(p.name for p in root.iterdir())
+    assert not (procs.asked_episodes(server) & finished)

@@ -67,17 +67,7 @@ def test_kill_9_then_rerun_loses_nothing_repeats_nothing(tmp_path, server):
         assert n_lines <= len(finished_before) < len(ids)
         assert json.loads((out / "manifest.json").read_text())["status"] == "running"
 
-    server.reset()
-    server.responder = kit.episode_responder
-    again = subprocess.run(
-        kit.eval_command(root, out, server, 8),
-        env=kit.child_env(),
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert again.returncode == 0, again.stderr
-    rows = kit.result_lines(out)
+    rows = kit.run_to_the_end(root, out, server)
     assert sorted(r["episode"] for r in rows) == ids  # every episode exactly once
     assert kit.scores(rows) == reference  # the same scores as the uninterrupted run
     asked = kit.asked_episodes(server)
@@ -116,27 +106,12 @@ def test_interrupt_stops_quickly_keeps_records(tmp_path, server, signals, code):
     else:  # the second signal may land while the interpreter is already shutting down
         assert proc.returncode in (code, -signal.SIGINT)
     assert stopped_s < 5
-    rows = kit.result_lines(out)
-    raw = (out / "results.jsonl").read_text()
-    assert raw.endswith("\n") and len(raw.splitlines()) == len(rows)
-    for path in (out / "episodes").glob("*.json"):
-        json.loads(path.read_text())  # never half a file
+    rows = kit.whole_lines(out)  # never half a line or half a record
     manifest = json.loads((out / "manifest.json").read_text())
     if len(signals) == 1:
         assert manifest["status"] == "interrupted"
         assert "interrupted" in proc.stderr.read()
     n_before = len(rows)
     assert n_before < 8
-    server.reset()
-    server.responder = kit.episode_responder
-    again = subprocess.run(
-        kit.eval_command(root, out, server, 8),
-        env=kit.child_env(),
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert again.returncode == 0, again.stderr
-    assert sorted(r["episode"] for r in kit.result_lines(out)) == sorted(
-        p.name for p in root.iterdir()
-    )
+    rows = kit.run_to_the_end(root, out, server)
+    assert sorted(r["episode"] for r in rows) == sorted(p.name for p in root.iterdir())

@@ -51,6 +51,10 @@ MAX_REPLY_BYTES = 4 * MIB
 """Default of ``ModelSettings.max_reply_bytes``: the most bytes of one model reply body read;
 a longer body is cut while it streams in and the reply is marked truncated."""
 
+MIN_REPLY_BYTES = 1024
+"""Smallest ``max_reply_bytes`` accepted: a chat completion's JSON envelope alone takes a few
+hundred bytes, so a smaller bound would cut every reply."""
+
 MAX_KEPT_TEXT_CHARS = 20_000
 """Most characters of a model's raw text kept in an episode record and shown on a page; the
 rest is replaced by a marker that says how many characters were dropped."""
@@ -71,4 +75,5 @@ __all__ = [
     "MAX_RESULTS_LINE_BYTES",
     "MAX_SUBTASKS",
     "MIB",
+    "MIN_REPLY_BYTES",
 ]

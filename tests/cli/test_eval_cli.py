@@ -453,3 +453,23 @@ def test_concurrency_and_max_in_flight_set_one_thing_each(tmp_path, chat_server,
     assert bad.exit_code == 2 and "--max-in-flight must be at least 1 (got 0)" in bad.output
     zero = _eval([*args, "--concurrency", "0"])
     assert zero.exit_code == 2 and "--concurrency must be at least 1 (got 0)" in zero.output
+
+
+def test_max_reply_bytes_bounds_the_replies_of_a_run(tmp_path, chat_server, env):
+    """``--max-reply-bytes`` reaches every model of the run: a longer reply is cut while it
+    streams in, the step says which bound cut it, and the manifest records the bound."""
+    chat_server.responder = lambda request: "<action>[FORWARD]</action>" + " pad" * 5000
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    out = tmp_path / "run"
+    args = ["--dataset", str(root), "--method", "vlm", "--vlm", "openai:m", "--out", str(out),
+            "--episodes", "farm_1", "--no-cache", "--no-progress", "--base-url", chat_server.url]  # fmt: skip
+    result = _eval([*args, "--max-reply-bytes", "4096"])
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["max_reply_bytes"] == 4096
+    record = json.loads((out / "episodes" / "farm_1.json").read_text())
+    notes = [note for step in record["steps"] for note in step.get("notes", [])]
+    assert notes and all("--max-reply-bytes" in note for note in notes), notes[:2]
+    refused = CliRunner().invoke(app, ["eval", *args, "--max-reply-bytes", "100", "--force"])
+    assert refused.exit_code == 2
+    assert "--max-reply-bytes must be at least 1024" in refused.output

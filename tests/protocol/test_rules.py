@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from fractions import Fraction
 
 import pytest
 from protocol_cases import DEFAULT, F, L, R, S, W, labels
@@ -103,8 +104,23 @@ def test_first_interval_wait_oddity(action, correct):
     assert judge_answer(FIRST_WAIT, 400, action) is correct
 
 
+@pytest.mark.parametrize(("action", "correct"), [(F, True), (S, False), (L, False)])
+def test_a_wait_as_the_last_interval_has_only_its_neighbour_before(action, correct):
+    """No interval after a final WAIT: only the action before it is correct there."""
+    assert judge_answer(labels((F, 0, 1), (W, 1, 2)), 1400, action) is correct
+
+
+@pytest.mark.parametrize(("action", "correct"), [(S, True), (F, True), (R, False)])
+def test_a_wait_just_before_the_last_interval_sees_it(action, correct):
+    """A WAIT second to last accepts the last interval's action as its neighbour after."""
+    assert judge_answer(labels((F, 0, 1), (W, 1, 2), (S, 2, 3)), 1400, action) is correct
+
+
 def test_scan_times_run_from_first_scan_to_t_stop_inclusive():
     assert list(scan_times_ms(6000, A2A)) == list(range(2000, 6001, 200))
+    # A T_stop one millisecond short of a step ends the scan a whole step earlier.
+    assert list(scan_times_ms(2199, A2A)) == [2000]
+    assert list(scan_times_ms(2200, A2A)) == [2000, 2200]
     assert list(scan_times_ms(6300, A2A))[-1] == 6200
     assert list(scan_times_ms(1800, A2A)) == []
     assert list(scan_times_ms(6000, TARA))[0] == 4000
@@ -118,6 +134,8 @@ def test_forward_overlap():
 
 def test_ne_scales_forward_time_left_by_length():
     assert float(navigation_error_m(DEFAULT, 2000, 7.0, A2A)) == pytest.approx(4.2)
+    # Any positive length scales, a path shorter than a metre too (3/5 of 0.5 m).
+    assert navigation_error_m(DEFAULT, 2000, 0.5, A2A) == Fraction(3, 10)
 
 
 @pytest.mark.parametrize("length", [0.0, -3.0, None])

@@ -103,6 +103,24 @@ def test_isr_takes_latest_record_at_or_before_s():
     assert score_episode(DEFAULT, 7.0, ans, [], subtask_count=3).isr_done == 0
 
 
+def test_isr_of_two_records_at_one_time_takes_the_later_one():
+    """Records written twice for one time (a re-plan within a step): the last one counts."""
+    ans = run_of([F] * 10 + [S])
+    records = [
+        StateRecord(2000, ("done", "done", "doing")),
+        StateRecord(2000, ("done", "doing", "pending")),
+    ]
+    assert score_episode(DEFAULT, 7.0, ans, records, subtask_count=3).isr_done == 1
+    assert score_episode(DEFAULT, 7.0, ans, records[::-1], subtask_count=3).isr_done == 2
+
+
+def test_judgements_are_one_per_answer_in_time_order():
+    """``judgements`` holds whether each answer was right, answers sorted by time."""
+    ans = [Answer(400, L), Answer(0, F), Answer(3200, L), Answer(200, F)]
+    score = score_episode(DEFAULT, 7.0, ans)
+    assert score.judgements == (True, True, False, True)
+
+
 def test_success_is_decided_before_rounding():
     # F_left/F_all = 1/5 at a stop at 5.0; length 9.998 -> NE = 1.9996, shown as 2.0, SR 1.
     ans = expert(DEFAULT, 4.8) + [Answer(5000, S)]
@@ -128,7 +146,7 @@ def test_non_positive_length_uses_walking_speed(length):
 def test_missing_length_is_scored_with_walking_speed_and_warned():
     score = score_episode(DEFAULT, None, run_of([F] * 10 + [S]))
     assert score.ne_m == 3.9
-    assert any("length" in w for w in score.warnings)
+    assert score.warnings == ("no length in info.json: NE uses the walking-speed rule",)
 
 
 def test_never_stopping_agent_gets_ne_zero_oddity():
@@ -143,7 +161,9 @@ def test_duplicate_times_all_count_and_warn():
     ans = run_of([F] * 11) + [Answer(2000, S)]
     score = score_episode(DEFAULT, 7.0, ans)
     assert (score.outcome, score.stop_time_ms) == ("stop", 2000)
-    assert any("duplicate" in w for w in score.warnings)
+    assert score.warnings == (
+        "duplicate answer times: every entry counts, as in the official evaluator",
+    )
     # Duplicates weigh in the window: 11 correct + 12 wrong duplicates in [0, 2.0].
     wrong = run_of([F] * 11) + run_of([R] * 11) + [Answer(0, R)]
     score = score_episode(DEFAULT, 7.0, wrong)

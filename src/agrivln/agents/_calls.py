@@ -39,7 +39,8 @@ def cut_note(reply: ChatReply) -> list[str]:
     if reply.truncated:
         return [
             f"the reply body passed the reply size bound and was cut after "
-            f"{len(reply.text):,} characters of text (ModelSettings.max_reply_bytes)"
+            f"{len(reply.text):,} characters of text (ModelSettings.max_reply_bytes, "
+            "--max-reply-bytes)"
         ]
     if reply.finish_reason == "length":
         return ["the reply was cut at the token limit"]

@@ -87,6 +87,8 @@ def _models(
     }
     if flags.request_timeout_s is not None:
         kwargs["request_timeout_s"] = flags.request_timeout_s
+    if flags.max_reply_bytes is not None:
+        kwargs["max_reply_bytes"] = flags.max_reply_bytes
     built: dict[str, Any] = {}
     cache: dict[tuple[str, tuple[str, ...]], Any] = {}
     roles = [("llm", flags.llm, needs_llm), ("vlm", flags.vlm, needs_vlm)]

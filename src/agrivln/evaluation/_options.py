@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
+from agrivln._limits import MAX_REPLY_BYTES, MIN_REPLY_BYTES
 from agrivln.agents import METHODS
 from agrivln.protocol import DEFAULT_PRESET, PRESETS
 
@@ -114,6 +115,14 @@ def positive_seconds(value: float | None) -> str | None:
     """A duration that must be positive when set."""
     if value is not None and not value > 0:
         return f"must be a positive number of seconds (got {value})"
+    return None
+
+
+def _reply_bytes_problem(value: int | None) -> str | None:
+    if value is not None and value < MIN_REPLY_BYTES:
+        return (
+            f"must be at least {MIN_REPLY_BYTES} bytes, room for a reply's envelope (got {value})"
+        )
     return None
 
 
@@ -241,6 +250,14 @@ class ModelFlags:
         flag="--request-timeout",
         help="Per-attempt model timeout in SECONDS.",
         check=positive_seconds,
+        recorded=True,
+    )
+    max_reply_bytes: int | None = option(
+        default=None,
+        flag="--max-reply-bytes",
+        help=f"Most BYTES of one model reply body read (default {MAX_REPLY_BYTES:,}); a longer "
+        "body is cut while it streams in and the reply is recorded as truncated.",
+        check=_reply_bytes_problem,
         recorded=True,
     )
 

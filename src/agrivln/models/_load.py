@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 from urllib.parse import urlparse
 
+from agrivln._limits import MIN_REPLY_BYTES
 from agrivln.models._errors import ModelConfigError
 from agrivln.models._prices import PriceTable, load_price_table
 from agrivln.models._settings import ModelSettings
@@ -153,8 +154,8 @@ def _check_settings(s: ModelSettings) -> None:
         problems.append(f"max_retries must be >= 0 (got {s.max_retries})")
     if s.max_in_flight < 1:
         problems.append(f"max_in_flight must be >= 1 (got {s.max_in_flight})")
-    if s.max_reply_bytes < 1024:
-        problems.append(f"max_reply_bytes must be >= 1024 (got {s.max_reply_bytes})")
+    if s.max_reply_bytes < MIN_REPLY_BYTES:
+        problems.append(f"max_reply_bytes must be >= {MIN_REPLY_BYTES} (got {s.max_reply_bytes})")
     if s.more_base_urls and s.base_url is None:
         problems.append("more_base_urls needs base_url (the first server)")
     if s.image_max_side_px is not None and s.image_max_side_px < 0:

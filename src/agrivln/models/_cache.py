@@ -10,24 +10,20 @@ import asyncio
 import hashlib
 import json
 import logging
-import os
 import sqlite3
 import threading
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
-from typing import TypeVar
 
+from agrivln._sqlite import SqliteFile, retry_locked
 from agrivln.models._types import ChatReply, GenerationConfig, Message, Usage
 
 log = logging.getLogger(__name__)
 
 KEY_VERSION = "agrivln.cache/1"
-_BUSY_TIMEOUT_MS = 30_000
-_LOCK_RETRIES = 8
-T = TypeVar("T")
 
 
 def cache_key(
@@ -161,77 +157,28 @@ class ResponseCache:
 
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
-        self._lock = threading.Lock()
-        self._conn: sqlite3.Connection | None = None
-        self._pid = os.getpid()
-        self._disabled = False
+        self._file = SqliteFile(
+            self.path,
+            schema="CREATE TABLE IF NOT EXISTS responses ("
+            "key TEXT PRIMARY KEY, value TEXT NOT NULL, created_at REAL NOT NULL)",
+            what="response cache",
+            fix="move or delete the file, or pass --cache PATH / --no-cache",
+        )
         self.hits = 0
         self.misses = 0
         self.writes = 0
-
-    # -- connection -------------------------------------------------------------------------
-    def _connect(self) -> sqlite3.Connection | None:
-        if self._pid != os.getpid():
-            # A forked child must not use its parent's SQLite connection: open its own.
-            self._conn, self._pid = None, os.getpid()
-        if self._conn is not None or self._disabled:
-            return self._conn
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            conn = sqlite3.connect(
-                self.path,
-                timeout=_BUSY_TIMEOUT_MS / 1000,
-                check_same_thread=False,
-                isolation_level=None,
-            )
-            conn.execute(f"PRAGMA busy_timeout={_BUSY_TIMEOUT_MS}")
-            self._retry_locked(lambda: conn.execute("PRAGMA journal_mode=WAL"))
-            conn.execute("PRAGMA synchronous=NORMAL")
-            self._retry_locked(
-                lambda: conn.execute(
-                    "CREATE TABLE IF NOT EXISTS responses ("
-                    "key TEXT PRIMARY KEY, value TEXT NOT NULL, created_at REAL NOT NULL)"
-                )
-            )
-        except (sqlite3.Error, OSError) as exc:
-            self._disable(f"cannot open it ({exc})")
-            return None
-        self._conn = conn
-        return conn
-
-    def _disable(self, why: str) -> None:
-        self._disabled = True
-        warnings.warn(
-            f"response cache {self.path}: {why}; continuing without the cache "
-            "(move or delete the file, or pass --cache PATH / --no-cache)",
-            RuntimeWarning,
-            stacklevel=3,
-        )
-
-    @staticmethod
-    def _retry_locked(fn: Callable[[], T]) -> T:
-        for attempt in range(_LOCK_RETRIES):
-            try:
-                return fn()
-            except sqlite3.OperationalError as exc:
-                if "locked" not in str(exc) and "busy" not in str(exc):
-                    raise
-                if attempt == _LOCK_RETRIES - 1:
-                    raise
-                time.sleep(0.05 * (attempt + 1))
-        raise AssertionError("unreachable: the last attempt returns or raises")
 
     # -- synchronous API --------------------------------------------------------------------
     def get_sync(self, key: str) -> ChatReply | None:
         """The stored reply for ``key`` (marked cached, cost 0), or ``None``."""
         start = time.perf_counter()
-        with self._lock:
-            conn = self._connect()
+        with self._file.lock:
+            conn = self._file.connect()
             if conn is None:
                 self.misses += 1
                 return None
             try:
-                row = self._retry_locked(
+                row = retry_locked(
                     lambda: conn.execute(
                         "SELECT value FROM responses WHERE key = ?", (key,)
                     ).fetchone()
@@ -244,7 +191,7 @@ class ResponseCache:
                         stacklevel=2,
                     )
                 else:
-                    self._disable(f"unreadable ({exc})")
+                    self._file.disable(f"unreadable ({exc})")
                 self.misses += 1
                 return None
         if row is None:
@@ -268,12 +215,12 @@ class ResponseCache:
         if not is_cacheable(reply) or reply.cached:
             return False
         value = _reply_to_json(reply)
-        with self._lock:
-            conn = self._connect()
+        with self._file.lock:
+            conn = self._file.connect()
             if conn is None:
                 return False
             try:
-                self._retry_locked(
+                retry_locked(
                     lambda: conn.execute(
                         "INSERT OR REPLACE INTO responses (key, value, created_at) VALUES (?, ?, ?)",
                         (key, value, time.time()),
@@ -290,8 +237,8 @@ class ResponseCache:
         return True
 
     def __len__(self) -> int:
-        with self._lock:
-            conn = self._connect()
+        with self._file.lock:
+            conn = self._file.connect()
             if conn is None:
                 return 0
             try:
@@ -301,10 +248,7 @@ class ResponseCache:
 
     def close(self) -> None:
         """Close the connection (it reopens on the next use)."""
-        with self._lock:
-            if self._conn is not None:
-                self._conn.close()
-                self._conn = None
+        self._file.close()
 
     # -- async API ----------------------------------------------------------------------------
     async def get(self, key: str) -> ChatReply | None:

@@ -13,7 +13,6 @@ import io
 import json
 import os
 import sqlite3
-import threading
 import time
 import warnings
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from agrivln._sqlite import SqliteFile
 from agrivln.perception._truth import frame_key
 from agrivln.perception._types import DepthEstimator, DepthMap, Segmenter, Segments
 
@@ -62,44 +62,21 @@ class PerceptionCache:
 
     def __init__(self, path: str | Path | None = None) -> None:
         self.path = Path(path) if path is not None else default_perception_cache_path()
-        self._lock = threading.Lock()
-        self._conn: sqlite3.Connection | None = None
-        self._pid = os.getpid()
-        self._disabled = False
+        self._file = SqliteFile(
+            self.path,
+            schema="CREATE TABLE IF NOT EXISTS perception ("
+            "key TEXT PRIMARY KEY, meta TEXT NOT NULL, blob BLOB NOT NULL, "
+            "created_at REAL NOT NULL)",
+            what="perception cache",
+            fix=f"move or delete the file, or set {CACHE_ENV} to another file",
+        )
         self.hits = 0
         self.misses = 0
 
-    def _connect(self) -> sqlite3.Connection | None:
-        if self._pid != os.getpid():
-            self._conn, self._pid = None, os.getpid()
-        if self._conn is not None or self._disabled:
-            return self._conn
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            conn = sqlite3.connect(
-                self.path, timeout=30, check_same_thread=False, isolation_level=None
-            )
-            conn.execute("PRAGMA busy_timeout=30000")
-            conn.execute("PRAGMA journal_mode=WAL")
-            conn.execute(
-                "CREATE TABLE IF NOT EXISTS perception ("
-                "key TEXT PRIMARY KEY, meta TEXT NOT NULL, blob BLOB NOT NULL, "
-                "created_at REAL NOT NULL)"
-            )
-        except (sqlite3.Error, OSError) as exc:
-            self._disable(f"cannot open it ({exc})")
-            return None
-        self._conn = conn
-        return conn
-
-    def _disable(self, why: str) -> None:
-        self._disabled = True
-        warnings.warn(f"perception cache {self.path}: {why}; continuing without it", stacklevel=3)
-
     def get(self, key: str) -> tuple[dict[str, Any], dict[str, np.ndarray]] | None:
         """``(meta, arrays)`` stored under ``key``, or ``None``."""
-        with self._lock:
-            conn = self._connect()
+        with self._file.lock:
+            conn = self._file.connect()
             if conn is None:
                 return None
             try:
@@ -107,7 +84,7 @@ class PerceptionCache:
                     "SELECT meta, blob FROM perception WHERE key = ?", (key,)
                 ).fetchone()
             except sqlite3.Error as exc:
-                self._disable(f"cannot read it ({exc})")
+                self._file.disable(f"cannot read it ({exc})")
                 return None
         if row is None:
             self.misses += 1
@@ -129,8 +106,8 @@ class PerceptionCache:
         """Store ``meta`` (JSON) and ``arrays`` under ``key``."""
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
-        with self._lock:
-            conn = self._connect()
+        with self._file.lock:
+            conn = self._file.connect()
             if conn is None:
                 return
             try:
@@ -139,14 +116,11 @@ class PerceptionCache:
                     (key, json.dumps(meta), buf.getvalue(), time.time()),
                 )
             except sqlite3.Error as exc:
-                self._disable(f"cannot write it ({exc})")
+                self._file.disable(f"cannot write it ({exc})")
 
     def close(self) -> None:
-        """Close the connection."""
-        with self._lock:
-            if self._conn is not None:
-                self._conn.close()
-                self._conn = None
+        """Close the connection (it reopens on the next use)."""
+        self._file.close()
 
 
 class CachedDepthEstimator:

@@ -169,6 +169,22 @@ def test_other_settings_set_old_runs_aside_and_broken_cache_regenerates(
     assert json.loads(marker_path.read_text())["layouts"] == layout_digest(0, 1)
 
 
+def test_a_site_that_cannot_be_written_fails_the_demo_but_keeps_the_runs(
+    first_run, demo_env, tmp_path
+) -> None:
+    """The runs and the report are kept, the note says why, and the exit status is 1."""
+    out = tmp_path / "demo"
+    out.mkdir()
+    (out / "site").write_text("a file where the site's folder belongs")
+    tiny = ["--episodes", "1", "--size", "64x36", "--no-progress", "--no-closed-loop"]
+    result = CliRunner().invoke(app, ["demo", *tiny, "--out", str(out)], env=demo_env)
+    assert result.exit_code == 1, result.output
+    assert "note: site not written" in result.output
+    assert "the runs and the report are kept" in result.output
+    assert (out / "report.md").is_file() and (out / "runs" / "random-replay").is_dir()
+    assert "Traceback" not in result.output
+
+
 def test_data_folder_that_is_not_a_demo_dataset_is_refused(demo_env, tmp_path) -> None:
     (tmp_path / "mine.txt").write_text("keep me")
     result = CliRunner().invoke(

@@ -1,8 +1,9 @@
 """``agrivln demo``: the whole pipeline offline in a few minutes (see docs/getting-started.md).
 
 Exit status: 0 when every run finished (episodes may have model errors: they are reported);
-2 for bad flags or a ``--data`` folder that is not a demo dataset; 130/143 when interrupted
-(run the same command again to resume).
+1 when the runs and the report were written but the viewer site could not be (the note says
+why); 2 for bad flags or a ``--data`` folder that is not a demo dataset; 130/143 when
+interrupted (run the same command again to resume).
 """
 
 from __future__ import annotations
@@ -148,6 +149,14 @@ def demo_command(
         )
         raise typer.Exit(130)
     _print_result(result)
+    if options.view and result.site_index is None:
+        typer.echo(
+            "error: the viewer site was not written (the note above says why); the runs and "
+            "the report are kept: mend that and run the same command again (finished episodes "
+            "are not asked again), or pass --no-view",
+            err=True,
+        )
+        raise typer.Exit(1)
 
 
 def _print_result(result: Any) -> None:

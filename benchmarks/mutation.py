@@ -50,7 +50,8 @@ TARGETS: dict[str, tuple[list[str], list[str]]] = {
     ),
     "metrics": (
         ["src/agrivln/world/_metrics.py"],
-        ["tests/world/test_metrics.py", "tests/world/test_metrics_shortcut.py"],
+        ["tests/world/test_metrics.py", "tests/world/test_metrics_shortcut.py",
+         "tests/world/test_metrics_exact.py"],
     ),
     "run_folder": (["src/agrivln/evaluation/_run_folder.py"], ["tests/evaluation", "tests/report"]),
 }  # fmt: skip

@@ -154,6 +154,7 @@ def test_a_forgotten_record_is_read_again(tmp_path):
     folder.forget("farm_1")
     assert folder.episode("farm_1") == {"score": {"sr": 0}}
     assert folder.episode("farm_2") == {"score": SCORE}  # still the cached one
+    folder.forget("farm_7")  # never read: nothing to drop, no error
 
 
 @pytest.mark.parametrize("name", ["", "a/b.jpg", "a\\b.jpg", "..", "..x.jpg", None])
@@ -163,6 +164,9 @@ def test_a_frame_name_that_could_leave_the_folders_finds_nothing(tmp_path, name)
     (dataset / "farm_1" / "frames" / "a").mkdir(parents=True)
     (dataset / "farm_1" / "frames" / "a" / "b.jpg").write_bytes(b"x")
     (dataset / "farm_1" / "frames" / "..x.jpg").write_bytes(b"x")
+    # A backslash separates folders on Windows: refused everywhere, even where it is a
+    # plain character of a file name.
+    (dataset / "farm_1" / "frames" / "a\\b.jpg").write_bytes(b"x")
     run = _folder(tmp_path, dataset={"path": str(dataset)})
     assert read_run(run).frame_path("farm_1", name) is None
 

@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 from agrivln.cli import app
 from agrivln.evaluation import rescore_official
+from eval_args import eval_args
 
 STL_REPLY = (
     "<thought>two parts</thought><subtask_list>["
@@ -43,25 +44,8 @@ def _eval(args):
 
 
 def _base(root, out, server, *extra):
-    return [
-        "--dataset",
-        str(root),
-        "--method",
-        "agrivln",
-        "--llm",
-        "openai:test-llm",
-        "--vlm",
-        "openai:test-vlm",
-        "--out",
-        str(out),
-        "--base-url",
-        server.url,
-        "--no-cache",
-        "--no-progress",
-        "--concurrency",
-        "3",
-        *extra,
-    ]
+    flags = eval_args(root, out, server, method="agrivln", llm="openai:test-llm")
+    return [*flags, "--concurrency", "3", *extra]
 
 
 def test_agrivln_run_official_layout_and_resume(tmp_path, chat_server, env):

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import factory
 from chat_server import ChatServer
+from eval_args import eval_args
 
 EPISODE_IN_PROMPT = re.compile(r"\(episode (\w+)\)")
 """How a prompt names its episode (the instructions of :func:`short_dataset`)."""
@@ -38,27 +39,8 @@ def eval_command(
 ) -> list[str]:
     """``agrivln eval --method vlm`` of ``root`` into ``out`` against ``server`` (no cache, no
     progress bar), with ``extra`` flags at the end."""
-    return [
-        sys.executable,
-        "-c",
-        "from agrivln.cli import main; main()",
-        "eval",
-        "--dataset",
-        str(root),
-        "--method",
-        "vlm",
-        "--vlm",
-        "openai:test-vlm",
-        "--out",
-        str(out),
-        "--base-url",
-        server.url,
-        "--no-cache",
-        "--no-progress",
-        "--concurrency",
-        str(concurrency),
-        *extra,
-    ]
+    return [sys.executable, "-c", "from agrivln.cli import main; main()", "eval",
+            *eval_args(root, out, server), "--concurrency", str(concurrency), *extra]  # fmt: skip
 
 
 def child_env() -> dict[str, str]:

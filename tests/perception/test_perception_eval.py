@@ -9,6 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from agrivln.cli import app
+from eval_args import eval_args
 
 STL = (
     '<thought>t</thought><subtask_list>[{"step": 1, "subtask": "Walk to the landmark", '
@@ -55,23 +56,7 @@ def synthetic(tmp_path_factory):
 
 
 def _eval(root, out, server, method, *options, closed=False):
-    args = [
-        "eval",
-        "--dataset",
-        str(root),
-        "--method",
-        method,
-        "--llm",
-        "openai:test-llm",
-        "--vlm",
-        "openai:test-vlm",
-        "--out",
-        str(out),
-        "--base-url",
-        server.url,
-        "--no-cache",
-        "--no-progress",
-    ]
+    args = ["eval", *eval_args(root, out, server, method=method, llm="openai:test-llm")]
     for option in options:
         args += ["--agent-option", option]
     if closed:

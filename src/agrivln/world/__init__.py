@@ -8,6 +8,8 @@ instruction without rendering; :func:`generate_dataset` renders and writes datas
 ``agrivln/World-v0`` when this package is imported (``gymnasium.make("agrivln/World-v0")``).
 """
 
+from typing import TYPE_CHECKING
+
 from agrivln.world._config import (
     DEFAULT_CONSTANTS,
     GENERATOR_NAME,
@@ -31,6 +33,9 @@ from agrivln.world._plan import (
 from agrivln.world._preview import save_contact_sheet
 from agrivln.world._scenes import build_layout
 from agrivln.world._session import ClosedLoopSession
+
+if TYPE_CHECKING:  # at run time loaded on first use, by __getattr__ below
+    from agrivln.world._render import SceneRenderer
 
 register_env()
 
@@ -66,7 +71,7 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> object:
     # SceneRenderer loads MuJoCo, which reads MUJOCO_GL when imported: load it on first use.
     if name == "SceneRenderer":
         from agrivln.world._render import SceneRenderer

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from agrivln._time import frame_name
 from agrivln.actions import Action
@@ -21,6 +21,9 @@ from agrivln.world._layout import SceneLayout, blocked
 from agrivln.world._plan import EpisodePlan, plan_episode
 from agrivln.world._route import Pose, step_pose
 from agrivln.world._scenes import build_layout
+
+if TYPE_CHECKING:
+    from agrivln.world._render import SceneRenderer
 
 
 class EnvStep(NamedTuple):
@@ -151,7 +154,7 @@ class WorldEnv:
 
     def __init__(
         self,
-        size=(640, 360),
+        size: tuple[int, int] = (640, 360),
         constants: WorldConstants = DEFAULT_CONSTANTS,
         render: bool = True,
         truth: bool = False,
@@ -160,8 +163,8 @@ class WorldEnv:
         self.size = (int(size[0]), int(size[1]))
         self.constants = constants
         self.render_frames = render
-        self._renderer = None
-        self._key: tuple | None = None
+        self._renderer: SceneRenderer | None = None
+        self._key: tuple[str, int, str] | None = None
         self.task: WorldTask | None = None
         self.layout: SceneLayout | None = None
         self.pose: Pose = (0.0, 0.0, 0.0)
@@ -187,7 +190,7 @@ class WorldEnv:
     def __enter__(self) -> WorldEnv:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def reset(self, episode: Any) -> Observation:
@@ -254,6 +257,7 @@ class WorldEnv:
         return blocked(self.layout, *mid, r) or blocked(self.layout, new[0], new[1], r)
 
     def _observe(self, collided: bool) -> Observation:
+        assert self.task is not None and self.layout is not None
         image = b""
         if self.render_frames:
             if self._renderer is None:
@@ -263,7 +267,6 @@ class WorldEnv:
             image = self._renderer.jpeg(*self.pose)
             if self.truth:
                 self._register_truth(image)
-        assert self.task is not None
         return Observation(
             episode_id=self.task.episode_id,
             time_ms=self.time_ms,

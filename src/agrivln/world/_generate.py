@@ -5,13 +5,23 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from agrivln._time import frame_name
 from agrivln.world._config import SceneParams
 from agrivln.world._plan import EpisodePlan, episode_names, plan_episode
+
+if TYPE_CHECKING:
+    import cv2
+
+    from agrivln.world._render import SceneRenderer
+    from agrivln.world._route import Pose
+
+_Job = tuple[str, int, int, SceneParams | None, str, tuple[int, int], bool, bool, bool]
+"""One episode to make: scene, number, seed, params, out, size, video, depth, segmentation."""
 
 
 @dataclass(frozen=True)
@@ -33,7 +43,7 @@ def _atomic_write(path: Path, data: bytes) -> None:
 
 def render_episode(
     plan: EpisodePlan,
-    size=(640, 360),
+    size: tuple[int, int] = (640, 360),
     video: bool = False,
     depth: bool = False,
     segmentation: bool = False,
@@ -49,7 +59,7 @@ def render_episode(
 
     files: list[tuple[str, bytes]] = []
     times = plan.frame_times_ms()
-    writer = None
+    writer: cv2.VideoWriter | None = None
     with tempfile.TemporaryDirectory(prefix="agrivln-video-") as tmp:
         video_path = Path(tmp) / f"{plan.episode_id}.mp4"
         with SceneRenderer(plan.layout, size) as renderer:
@@ -57,7 +67,7 @@ def render_episode(
                 import cv2
 
                 writer = cv2.VideoWriter(
-                    str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), 5.0, tuple(size)
+                    str(video_path), cv2.VideoWriter.fourcc(*"mp4v"), 5.0, tuple(size)
                 )
             for t in times:
                 pose = plan.pose_at(t)
@@ -83,7 +93,7 @@ def render_episode(
 
 
 def _truth_files(
-    renderer, pose, frame: str, depth: bool, segmentation: bool
+    renderer: SceneRenderer, pose: Pose, frame: str, depth: bool, segmentation: bool
 ) -> list[tuple[str, bytes]]:
     """The ground-truth images beside one frame."""
     from agrivln.perception import DEPTH_SUFFIX, SEGMENTATION_SUFFIX, depth_png, ids_png
@@ -109,7 +119,7 @@ def _write_files(out: Path, episode_id: str, files: list[tuple[str, bytes]]) -> 
 def write_episode(
     plan: EpisodePlan,
     out: Path,
-    size=(640, 360),
+    size: tuple[int, int] = (640, 360),
     video: bool = False,
     depth: bool = False,
     segmentation: bool = False,
@@ -120,20 +130,20 @@ def write_episode(
     return _write_files(out, plan.episode_id, files)
 
 
-def _work(job: tuple) -> tuple[str, int]:
+def _work(job: _Job) -> tuple[str, int]:
     scene, number, seed, params, out, size, video, depth, segmentation = job
     plan = plan_episode(scene, number, seed, params)
     return plan.episode_id, write_episode(plan, Path(out), size, video, depth, segmentation)
 
 
-def _render_job(job: tuple) -> tuple[str, list[tuple[str, bytes]]]:
+def _render_job(job: _Job) -> tuple[str, list[tuple[str, bytes]]]:
     """A Ray task: plan and render one episode where the worker is; the driver writes it."""
     scene, number, seed, params, _out, size, video, depth, segmentation = job
     plan = plan_episode(scene, number, seed, params)
     return plan.episode_id, render_episode(plan, size, video, depth, segmentation)
 
 
-def _ray_results(jobs: list[tuple], out: Path, address: str | None):
+def _ray_results(jobs: list[_Job], out: Path, address: str | None) -> Iterator[tuple[str, int]]:
     """Each job rendered as a Ray task (one CPU each), written here as its result comes in;
     a task whose worker died runs again (Ray's retries), and is written once."""
     from agrivln._cluster import connect
@@ -195,15 +205,16 @@ def generate_dataset(
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     names = episode_names(episodes, scenes)
-    jobs = [
-        (s, n, int(seed), params, str(root), tuple(size), bool(video), depth, segmentation)
+    width, height = size
+    jobs: list[_Job] = [
+        (s, n, int(seed), params, str(root), (width, height), bool(video), depth, segmentation)
         for s, n in names
     ]
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
     done: list[str] = []
     frames = 0
 
-    def consume(results) -> None:
+    def consume(results: Iterable[tuple[str, int]]) -> None:
         nonlocal frames
         if progress:
             from rich.progress import (

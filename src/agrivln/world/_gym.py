@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import string
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium
 import numpy as np
@@ -19,6 +19,10 @@ from agrivln.data import SCENES
 from agrivln.world._config import DEFAULT_CONSTANTS, SceneParams, WorldConstants
 from agrivln.world._env import WorldEnv
 from agrivln.world._plan import plan_episode
+
+if TYPE_CHECKING:
+    from agrivln.world._layout import SceneLayout
+    from agrivln.world._render import SceneRenderer
 
 ENV_ID = "agrivln/World-v0"
 """The id under which :class:`WorldGymEnv` is registered with Gymnasium."""
@@ -91,8 +95,8 @@ class WorldGymEnv(gymnasium.Env):
             }
         )
         self.action_space = spaces.Discrete(len(AGENT_ACTIONS))
-        self._renderer: Any = None
-        self._renderer_layout: Any = None
+        self._renderer: SceneRenderer | None = None
+        self._renderer_layout: SceneLayout | None = None
         self._instruction = ""
         self._image = np.zeros((height, width, 3), dtype=np.uint8)
 
@@ -136,7 +140,7 @@ class WorldGymEnv(gymnasium.Env):
         truncated = bool(self.world.done and not terminated)
         return self._observation(), float(reward), terminated, truncated, self._info(collided)
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         """The camera image (``rgb_array`` mode), else ``None``."""
         return self._image.copy() if self.render_mode == "rgb_array" else None
 
@@ -155,11 +159,13 @@ class WorldGymEnv(gymnasium.Env):
     def _observation(self) -> dict[str, Any]:
         from agrivln.world._render import SceneRenderer
 
-        if self._renderer is None or self._renderer_layout is not self.world.layout:
+        layout = self.world.layout
+        assert layout is not None  # reset() has set the episode
+        if self._renderer is None or self._renderer_layout is not layout:
             if self._renderer is not None:
                 self._renderer.close()
-            self._renderer = SceneRenderer(self.world.layout, self.size, self.world.constants)
-            self._renderer_layout = self.world.layout
+            self._renderer = SceneRenderer(layout, self.size, self.world.constants)
+            self._renderer_layout = layout
         self._image = np.ascontiguousarray(self._renderer.rgb(*self.world.pose), dtype=np.uint8)
         return {"image": self._image.copy(), "instruction": self._instruction}
 

@@ -41,20 +41,51 @@ def _local(x: float, y: float, yaw: float, fx: float, fy: float) -> tuple[float,
     return x + c * fx - s * fy, y + s * fx + c * fy
 
 
-def box(g: Ground, x, y, yaw, hx, hy, hz, colour, *, z=0.0, solid=False, group="", mat="") -> Prim:
+def box(
+    g: Ground,
+    x: float,
+    y: float,
+    yaw: float,
+    hx: float,
+    hy: float,
+    hz: float,
+    colour: RGBA,
+    *,
+    z: float = 0.0,
+    solid: bool = False,
+    group: str = "",
+    mat: str = "",
+) -> Prim:
     """A box standing on the ground (bottom at ``z`` above it)."""
     return Prim(
         "box", (x, y, g(x, y) + z + hz), (hx, hy, hz), colour, yaw, 0.0, 0.0, solid, group, mat
     )
 
 
-def part(g, x, y, yaw, fx, fy, kind, size, colour, z, *, pitch=0.0, roll=0.0, group="") -> Prim:
+def part(
+    g: Ground,
+    x: float,
+    y: float,
+    yaw: float,
+    fx: float,
+    fy: float,
+    kind: str,
+    size: tuple[float, ...],
+    colour: RGBA,
+    z: float,
+    *,
+    pitch: float = 0.0,
+    roll: float = 0.0,
+    group: str = "",
+) -> Prim:
     """A non-solid decorative prim at offset ``(fx, fy)`` in the object's frame, centre height ``z``."""
     px, py = _local(x, y, yaw, fx, fy)
     return Prim(kind, (px, py, g(x, y) + z), size, colour, yaw, pitch, roll, False, group)
 
 
-def shed(g, x, y, yaw, door: RGBA, wall: RGBA, roof: RGBA, group="") -> list[Prim]:
+def shed(
+    g: Ground, x: float, y: float, yaw: float, door: RGBA, wall: RGBA, roof: RGBA, group: str = ""
+) -> list[Prim]:
     """A small shed with a door on its front face."""
     prims = [box(g, x, y, yaw, 1.1, 1.4, 1.1, wall, solid=True, group=group)]
     prims.append(part(g, x, y, yaw, 1.12, 0.0, "box", (0.03, 0.45, 0.85), door, 0.85, group=group))
@@ -78,7 +109,7 @@ def shed(g, x, y, yaw, door: RGBA, wall: RGBA, roof: RGBA, group="") -> list[Pri
     return prims
 
 
-def tractor(g, x, y, yaw, body: RGBA, group="") -> list[Prim]:
+def tractor(g: Ground, x: float, y: float, yaw: float, body: RGBA, group: str = "") -> list[Prim]:
     """A tractor: body, cabin, two big and two small wheels (front = +x)."""
     prims = [box(g, x, y, yaw, 1.2, 0.55, 0.35, body, z=0.45, solid=True, group=group)]
     prims.append(part(g, x, y, yaw, -0.5, 0, "box", (0.45, 0.5, 0.45), body, 1.55, group=group))
@@ -108,7 +139,7 @@ def tractor(g, x, y, yaw, body: RGBA, group="") -> list[Prim]:
     return prims
 
 
-def tank(g, x, y, colour: RGBA, group="") -> list[Prim]:
+def tank(g: Ground, x: float, y: float, colour: RGBA, group: str = "") -> list[Prim]:
     """A round water tank on short legs."""
     return [
         Prim("cylinder", (x, y, g(x, y) + 1.0), (0.8, 0.8), colour, 0, 0, 0, True, group),
@@ -116,7 +147,7 @@ def tank(g, x, y, colour: RGBA, group="") -> list[Prim]:
     ]
 
 
-def barrel(g, x, y, colour: RGBA, group="") -> list[Prim]:
+def barrel(g: Ground, x: float, y: float, colour: RGBA, group: str = "") -> list[Prim]:
     """An oil barrel with a dark rim."""
     return [
         Prim("cylinder", (x, y, g(x, y) + 0.45), (0.3, 0.45), colour, 0, 0, 0, True, group),
@@ -124,7 +155,9 @@ def barrel(g, x, y, colour: RGBA, group="") -> list[Prim]:
     ]
 
 
-def crate(g, x, y, yaw, colour: RGBA, plants: bool = True, group="") -> list[Prim]:
+def crate(
+    g: Ground, x: float, y: float, yaw: float, colour: RGBA, plants: bool = True, group: str = ""
+) -> list[Prim]:
     """A crate, optionally with a few green plants on top."""
     prims = [box(g, x, y, yaw, 0.4, 0.3, 0.25, colour, solid=True, group=group)]
     if plants:
@@ -133,7 +166,7 @@ def crate(g, x, y, yaw, colour: RGBA, plants: bool = True, group="") -> list[Pri
     return prims
 
 
-def cart(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+def cart(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
     """A hand cart: a tub on two wheels, its long side towards ``yaw``, with a handle behind."""
     prims = [box(g, x, y, yaw, 0.38, 0.62, 0.24, colour, z=0.25, solid=True, group=group)]
     for side in (-1, 1):
@@ -161,7 +194,7 @@ def cart(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
     return prims
 
 
-def bench(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+def bench(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
     """A park bench whose seat faces ``yaw``."""
     prims = [box(g, x, y, yaw, 0.25, 0.8, 0.04, colour, z=0.42, solid=True, group=group)]
     prims.append(part(g, x, y, yaw, -0.25, 0, "box", (0.03, 0.8, 0.22), colour, 0.72, group=group))
@@ -172,7 +205,7 @@ def bench(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
     return prims
 
 
-def sign(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+def sign(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
     """A signboard on a post, its face towards ``yaw``."""
     return [
         Prim("cylinder", (x, y, g(x, y) + 0.7), (0.06, 0.7), WOOD, 0, 0, 0, True, group),
@@ -180,7 +213,7 @@ def sign(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
     ]
 
 
-def flag(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+def flag(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
     """A tall pole with a flag."""
     return [
         Prim("cylinder", (x, y, g(x, y) + 0.75), (0.05, 0.75), METAL, 0, 0, 0, True, group),
@@ -200,7 +233,7 @@ def flag(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
     ]
 
 
-def tent(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+def tent(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
     """A ridge tent opening towards ``yaw``."""
     prims = [box(g, x, y, yaw, 0.9, 0.7, 0.3, colour, solid=True, group=group)]
     for side in (-1, 1):
@@ -223,7 +256,7 @@ def tent(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
     return prims
 
 
-def can(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+def can(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
     """A big watering can."""
     return [
         Prim("cylinder", (x, y, g(x, y) + 0.4), (0.3, 0.4), colour, 0, 0, 0, True, group),
@@ -231,7 +264,7 @@ def can(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
     ]
 
 
-def parasol(g, x, y, colour: RGBA, group="") -> list[Prim]:
+def parasol(g: Ground, x: float, y: float, colour: RGBA, group: str = "") -> list[Prim]:
     """A garden parasol with a table under it."""
     return [
         Prim("cylinder", (x, y, g(x, y) + 1.1), (0.04, 1.1), METAL, 0, 0, 0, True, group),
@@ -250,7 +283,7 @@ def parasol(g, x, y, colour: RGBA, group="") -> list[Prim]:
     ]
 
 
-def cabinet(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+def cabinet(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
     """A tall tool cabinet."""
     return [
         box(g, x, y, yaw, 0.3, 0.5, 0.9, colour, solid=True, group=group),
@@ -258,7 +291,7 @@ def cabinet(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
     ]
 
 
-def well(g, x, y, roof: RGBA, group="") -> list[Prim]:
+def well(g: Ground, x: float, y: float, roof: RGBA, group: str = "") -> list[Prim]:
     """A stone well with two posts and a coloured roof."""
     stone: RGBA = (0.6, 0.58, 0.55, 1.0)
     prims = [Prim("cylinder", (x, y, g(x, y) + 0.4), (0.7, 0.4), stone, 0, 0, 0, True, group)]
@@ -285,7 +318,7 @@ def well(g, x, y, roof: RGBA, group="") -> list[Prim]:
     return prims
 
 
-def gate(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+def gate(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
     """A closed farm gate (bars between two posts), its face towards ``yaw``."""
     base = box(g, x, y, yaw, 0.06, 1.3, 0.5, colour, z=0.1, solid=True, group=group)
     prims = [Prim("box", base.pos, base.size, (0, 0, 0, 0), yaw, 0, 0, True, group)]
@@ -296,7 +329,7 @@ def gate(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
     return prims
 
 
-def hay(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
+def hay(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
     """Two round bales wrapped in coloured film, side by side (an invisible box carries the collision)."""
     prims = [
         Prim("box", (x, y, g(x, y) + 0.5), (0.55, 1.15, 0.5), (0, 0, 0, 0), yaw, 0, 0, True, group)
@@ -319,7 +352,17 @@ def hay(g, x, y, yaw, colour: RGBA, group="") -> list[Prim]:
     return prims
 
 
-def tree(g, x, y, trunk_r, height, leaf: RGBA, *, solid=True, round_top=True) -> list[Prim]:
+def tree(
+    g: Ground,
+    x: float,
+    y: float,
+    trunk_r: float,
+    height: float,
+    leaf: RGBA,
+    *,
+    solid: bool = True,
+    round_top: bool = True,
+) -> list[Prim]:
     """A tree: a trunk and a canopy (round, or a cone-like stack for conifers)."""
     z0 = g(x, y)
     trunk = (trunk_r, height / 2)
@@ -346,14 +389,14 @@ def tree(g, x, y, trunk_r, height, leaf: RGBA, *, solid=True, round_top=True) ->
     return prims
 
 
-def rock(g, x, y, r, colour: RGBA, *, solid=True) -> Prim:
+def rock(g: Ground, x: float, y: float, r: float, colour: RGBA, *, solid: bool = True) -> Prim:
     """A flattened boulder."""
     return Prim(
         "ellipsoid", (x, y, g(x, y) + r * 0.35), (r, r * 0.8, r * 0.6), colour, 0, 0, 0, solid
     )
 
 
-def bush(g, x, y, r, colour: RGBA) -> Prim:
+def bush(g: Ground, x: float, y: float, r: float, colour: RGBA) -> Prim:
     """A low bush (solid: the robot goes round it)."""
     return Prim("ellipsoid", (x, y, g(x, y) + r * 0.5), (r, r, r * 0.7), colour, solid=True)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -156,9 +157,7 @@ def plan_episode(
     )
 
 
-def episode_names(
-    episodes: int, scenes: tuple[str, ...] | list[str] | None = None
-) -> list[tuple[str, int]]:
+def episode_names(episodes: int, scenes: Sequence[str] | None = None) -> list[tuple[str, int]]:
     """``(scene, number)`` of each episode: round robin over ``scenes``, numbers from 1.
 
     Raises:
@@ -172,7 +171,10 @@ def episode_names(
 
 
 def plan_dataset(
-    episodes: int, scenes=None, seed: int = 0, params: SceneParams | None = None
+    episodes: int,
+    scenes: Sequence[str] | None = None,
+    seed: int = 0,
+    params: SceneParams | None = None,
 ) -> list[EpisodePlan]:
     """Plans of every episode of a dataset (JSON only; cheap)."""
     return [plan_episode(scene, n, seed, params) for scene, n in episode_names(episodes, scenes)]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -54,7 +55,9 @@ def contact_sheet(
     return np.concatenate(rows, axis=0)
 
 
-def save_contact_sheet(path: str | Path, scenes=None, seed: int = 1, **kwargs) -> Path:
+def save_contact_sheet(
+    path: str | Path, scenes: Sequence[str] | None = None, seed: int = 1, **kwargs: Any
+) -> Path:
     """Write :func:`contact_sheet` to ``path``: a 256-colour PNG (small), or JPEG by suffix."""
     from PIL import Image
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterable
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -15,7 +16,7 @@ from agrivln.world._config import DEFAULT_CONSTANTS, WorldConstants
 from agrivln.world._layout import Prim, SceneLayout
 
 
-def _f(values) -> str:
+def _f(values: Iterable[float]) -> str:
     return " ".join(f"{float(v):.4g}" for v in values)
 
 
@@ -45,7 +46,9 @@ def _geom(index: int, p: Prim) -> str:
 
 
 def model_xml(
-    layout: SceneLayout, constants: WorldConstants = DEFAULT_CONSTANTS, size=(640, 360)
+    layout: SceneLayout,
+    constants: WorldConstants = DEFAULT_CONSTANTS,
+    size: tuple[int, int] = (640, 360),
 ) -> str:
     """The MJCF text of a layout, with one camera (``robot``) that the renderer moves."""
     lk = layout.look
@@ -95,7 +98,9 @@ def model_xml(
 
 
 def build_model(
-    layout: SceneLayout, constants: WorldConstants = DEFAULT_CONSTANTS, size=(640, 360)
+    layout: SceneLayout,
+    constants: WorldConstants = DEFAULT_CONSTANTS,
+    size: tuple[int, int] = (640, 360),
 ) -> mujoco.MjModel:
     """Compile the layout into a MuJoCo model (height field filled in for terrain)."""
     model = mujoco.MjModel.from_xml_string(model_xml(layout, constants, size))
@@ -133,7 +138,10 @@ class SceneRenderer:
     """
 
     def __init__(
-        self, layout: SceneLayout, size=(640, 360), constants: WorldConstants = DEFAULT_CONSTANTS
+        self,
+        layout: SceneLayout,
+        size: tuple[int, int] = (640, 360),
+        constants: WorldConstants = DEFAULT_CONSTANTS,
     ) -> None:
         width, height = int(size[0]), int(size[1])
         if width > 1280 or height > 720 or width < 16 or height < 16:
@@ -157,7 +165,7 @@ class SceneRenderer:
     def __enter__(self) -> SceneRenderer:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def _place(self, x: float, y: float, yaw: float) -> None:

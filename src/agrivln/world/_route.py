@@ -92,7 +92,9 @@ def _wrap(a: float) -> float:
     return math.atan2(math.sin(a), math.cos(a))
 
 
-def replay(start: Pose, legs: tuple[Leg, ...], constants: WorldConstants = DEFAULT_CONSTANTS):
+def replay(
+    start: Pose, legs: tuple[Leg, ...], constants: WorldConstants = DEFAULT_CONSTANTS
+) -> tuple[tuple[Action, ...], tuple[Pose, ...]]:
     """The actions and poses of walking ``legs`` from ``start``."""
     actions: list[Action] = []
     for leg in legs:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import zlib
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -14,19 +15,23 @@ from agrivln.world._layout import Landmark, Look, Placer, Prim, footprint, jitte
 _FLAT = lambda x, y: 0.0  # noqa: E731
 _AXES4 = (0.0, math.pi / 2, math.pi, -math.pi / 2)
 Slot = tuple[float, float, float]  # x, y, facing
+RGB = tuple[float, float, float]
+Maker = Callable[[float, float], list[Prim]]
+"""Builds a small thing standing at ``(x, y)``."""
 
 
 def _rng(scene: str, seed: int) -> np.random.Generator:
     return np.random.default_rng([zlib.crc32(scene.encode()), int(seed)])
 
 
-def _look(rng: np.random.Generator, ground1, ground2, **kw) -> Look:
+def _look(rng: np.random.Generator, ground1: RGB, ground2: RGB, **kw: Any) -> Look:
     """A seeded look: ground colours jittered, sky and sun varied (``ambient_add`` brightens)."""
     g1 = jitter(rng, ground1, 0.05)[:3]
     # the second checker colour follows the first, so the ground reads as one surface
-    g2 = tuple(
+    r2, g2_, b2 = (
         round(max(0.0, c + (b - a)), 3) for c, a, b in zip(g1, ground1, ground2, strict=True)
     )
+    g2 = (r2, g2_, b2)
     az = rng.uniform(0, 2 * math.pi)
     el = rng.uniform(0.5, 1.2)
     sun = (
@@ -77,7 +82,9 @@ def _place_landmarks(
     return prims, marks
 
 
-def _free_slots(rng, placer: Placer, h: float, r: float, count: int = 12) -> list[Slot]:
+def _free_slots(
+    rng: np.random.Generator, placer: Placer, h: float, r: float, count: int = 12
+) -> list[Slot]:
     """Landmark spots away from the edge, each facing roughly towards the middle of the area."""
     slots: list[Slot] = []
     inner = h - 3.0
@@ -89,7 +96,9 @@ def _free_slots(rng, placer: Placer, h: float, r: float, count: int = 12) -> lis
     return slots
 
 
-def _horizon_trees(rng, g, radius_m: float, count: int, leaf) -> list[Prim]:
+def _horizon_trees(
+    rng: np.random.Generator, g: ob.Ground, radius_m: float, count: int, leaf: RGB
+) -> list[Prim]:
     prims: list[Prim] = []
     for i in range(count):
         a = 2 * math.pi * (i + rng.uniform(0, 0.6)) / count
@@ -106,7 +115,14 @@ def _horizon_trees(rng, g, radius_m: float, count: int, leaf) -> list[Prim]:
     return prims
 
 
-def _clutter(rng, placer: Placer, g, count: int, makers: list[Callable], feet) -> list[Prim]:
+def _clutter(
+    rng: np.random.Generator,
+    placer: Placer,
+    g: ob.Ground,
+    count: int,
+    makers: list[Maker],
+    feet: tuple[tuple[float, ...], ...],
+) -> list[Prim]:
     prims: list[Prim] = []
     for _ in range(count):
         spot = placer.spot(0.45, feet=feet)
@@ -121,8 +137,8 @@ def _feet(prims: list[Prim]) -> tuple[tuple[float, ...], ...]:
     return tuple(f for f in (footprint(p) for p in prims) if f is not None)
 
 
-def _small_things(rng, g) -> list[Callable]:
-    def bucket(x, y):
+def _small_things(rng: np.random.Generator, g: ob.Ground) -> list[Maker]:
+    def bucket(x: float, y: float) -> list[Prim]:
         return [
             Prim(
                 "cylinder",
@@ -136,7 +152,7 @@ def _small_things(rng, g) -> list[Callable]:
             )
         ]
 
-    def sack(x, y):
+    def sack(x: float, y: float) -> list[Prim]:
         return [
             Prim(
                 "ellipsoid",
@@ -150,10 +166,10 @@ def _small_things(rng, g) -> list[Callable]:
             )
         ]
 
-    def stone(x, y):
+    def stone(x: float, y: float) -> list[Prim]:
         return [ob.rock(g, x, y, float(rng.uniform(0.15, 0.35)), jitter(rng, (0.5, 0.5, 0.48)))]
 
-    def pallet(x, y):
+    def pallet(x: float, y: float) -> list[Prim]:
         return [
             ob.box(
                 g,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -21,6 +21,7 @@ from agrivln.world._layout import (
 from agrivln.world._scene_kit import (
     _AXES4,
     _FLAT,
+    RGB,
     Slot,
     _clutter,
     _feet,
@@ -64,7 +65,7 @@ def farm(seed: int, params: SceneParams) -> SceneLayout:
                     material="crop",
                 )
             )
-            shade = crop if k % 2 else tuple(c * 0.75 for c in crop)
+            shade = crop if k % 2 else (crop[0] * 0.75, crop[1] * 0.75, crop[2] * 0.75)
             if k < 3:  # single plants at a regular spacing on the near rows: a crop, not a hedge
                 gap = float(rng.uniform(0.55, 0.7))
                 for x in np.arange(-row_half + 0.4, row_half - 0.2, gap):
@@ -215,7 +216,7 @@ def greenhouse(seed: int, params: SceneParams) -> SceneLayout:
     for x, y, _ in slots:
         placer.reserve(x, y, 1.2)
 
-    def pot(x, y):
+    def pot(x: float, y: float) -> list[Prim]:
         return [
             Prim(
                 "cylinder", (x, y, 0.15), (0.15, 0.15), jitter(rng, (0.7, 0.35, 0.2)), 0, 0, 0, True
@@ -223,7 +224,7 @@ def greenhouse(seed: int, params: SceneParams) -> SceneLayout:
             Prim("sphere", (x, y, 0.4), (0.18,), jitter(rng, plant, 0.08)),
         ]
 
-    def hose(x, y):
+    def hose(x: float, y: float) -> list[Prim]:
         return [
             Prim(
                 "capsule",
@@ -620,7 +621,7 @@ def village(seed: int, params: SceneParams) -> SceneLayout:
     )
 
 
-def _village_backdrop(rng: np.random.Generator, h: float, wall_colours) -> list[Prim]:
+def _village_backdrop(rng: np.random.Generator, h: float, wall_colours: list[RGB]) -> list[Prim]:
     """Houses just outside the walkable square, facing in: whichever way the robot looks past
     the fence or down the street, it sees a village (no effect on where it can walk)."""
     prims: list[Prim] = []
@@ -661,7 +662,9 @@ def _village_backdrop(rng: np.random.Generator, h: float, wall_colours) -> list[
     return prims
 
 
-def _recolour(marks: list[Landmark], prims: list[Prim], used: set[str], offset: int):
+def _recolour(
+    marks: list[Landmark], prims: list[Prim], used: set[str], offset: int
+) -> Iterator[tuple[Landmark, list[Prim]]]:
     """Renumber landmarks placed in a second pass and give them colours not used yet."""
     free = [c for c in ob.COLOURS if c not in used]
     for k, m in enumerate(marks):

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agrivln.world._config import DEFAULT_CONSTANTS, WorldConstants
-from agrivln.world._layout import SceneLayout
+from agrivln.world._layout import Landmark, SceneLayout
 from agrivln.world._route import Route
 
 _NUMBERS = [
@@ -167,6 +167,7 @@ def _distance(rng: np.random.Generator, metres: float) -> str:
     """A vague, sometimes rounded-off spoken distance (the speaker guesses)."""
     guess = max(1, round(metres * float(rng.uniform(0.75, 1.3))))
     steps = max(2, round(metres / 0.7 * float(rng.uniform(0.8, 1.2))))
+    options: tuple[str, ...]
     if metres < 2.0:
         options = ("just a little bit", "a couple of steps", "only a few steps")
     else:
@@ -184,6 +185,7 @@ def _turn(rng: np.random.Generator, steps: int, constants: WorldConstants) -> st
     """How a speaker says a turn of ``steps`` (positive: left)."""
     side = "left" if steps > 0 else "right"
     deg = abs(steps) * constants.turn_rate_deg_s * constants.step_s
+    options: tuple[str, ...]
     if deg < 35:
         options = (f"turn a little to the {side}", f"bear {side} a bit", f"turn slightly {side}")
     elif deg < 70:
@@ -206,7 +208,7 @@ def _pick(rng: np.random.Generator, options: tuple[str, ...]) -> str:
 _CUES = ("when you get near {lm}, ", "right by {lm}, ", "once you're close to {lm}, ", "at {lm}, ")
 
 
-def _turn_cues(route: Route, others, rng: np.random.Generator) -> list[str]:
+def _turn_cues(route: Route, others: list[Landmark], rng: np.random.Generator) -> list[str]:
     """For each leg, a phrase naming a landmark near the corner where its turn happens (or "")."""
     cues = [""]
     index = 0

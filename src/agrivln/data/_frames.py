@@ -14,10 +14,15 @@ import re
 import threading
 from collections import OrderedDict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from agrivln._bounded import FileKindError, FileTooLargeError, read_bytes_bounded
 from agrivln._limits import MAX_FRAME_BYTES, MAX_IMAGE_PIXELS
 from agrivln._time import STEP_MS, frame_name
+
+if TYPE_CHECKING:
+    import cv2
+    import numpy as np
 
 VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".avi", ".mov")
 """File endings of the episode videos that are recognised (any case)."""
@@ -237,7 +242,7 @@ class VideoFrames:
         self.cache_frames = cache_frames
         self._lock = threading.RLock()
         self._cache: OrderedDict[int, bytes] = OrderedDict()
-        self._capture = None
+        self._capture: cv2.VideoCapture | None = None
         self._next_index = 0  # index of the frame the open capture reads next
         self._meta: tuple[float, int] | None = None
         self._meta_error: str | None = None  # why the header could not be read (kept)
@@ -251,7 +256,7 @@ class VideoFrames:
             (self.path, self.size, self.jpeg_quality, self.cache_frames),
         )
 
-    def _open(self):
+    def _open(self) -> cv2.VideoCapture:
         import cv2
 
         capture = cv2.VideoCapture(str(self.path))
@@ -326,7 +331,7 @@ class VideoFrames:
             return False
 
     # -- decoding ---------------------------------------------------------------------------
-    def _encode(self, frame) -> bytes:
+    def _encode(self, frame: np.ndarray) -> bytes:
         import cv2
 
         if (frame.shape[1], frame.shape[0]) != tuple(self.size):

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING
 
 from pydantic import BaseModel, Field
 
 from agrivln.actions import Action
 from agrivln.data._episode import SCENES, Episode
+
+if TYPE_CHECKING:
+    from agrivln.data._dataset import Dataset
 
 
 class Summary(BaseModel):
@@ -88,7 +92,9 @@ def word_histogram(
     ]
 
 
-def dataset_stats(dataset, *, bin_words: int | None = None) -> DatasetStats:
+def dataset_stats(
+    dataset: Dataset | Iterable[Episode], *, bin_words: int | None = None
+) -> DatasetStats:
     """Statistics of a dataset (a :class:`Dataset` or a list of episodes).
 
     Args:

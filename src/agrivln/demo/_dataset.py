@@ -100,8 +100,11 @@ def _dataset_problem(path: Path, expected: Mapping[str, Any]) -> str | None:
             same = False
         if not same:
             return f"{plan.episode_id} differs from what this generator writes"
+    frames = dataset.episodes[0].frames
+    if frames is None:
+        return "first episode has no frames"
     try:
-        with Image.open(io.BytesIO(dataset.episodes[0].frames.jpeg(0))) as image:
+        with Image.open(io.BytesIO(frames.jpeg(0))) as image:
             if list(image.size) != list(expected["size"]):
                 return f"frames are {image.size[0]}x{image.size[1]}"
     except Exception as exc:

@@ -125,7 +125,14 @@ def check_model(model: ModelChoice, timeout_s: float = 120.0) -> str | None:
     """
     import asyncio
 
-    from agrivln.models import GenerationConfig, Message, ModelError, ModelSettings, load_model
+    from agrivln.models import (
+        ChatModel,
+        GenerationConfig,
+        Message,
+        ModelError,
+        ModelSettings,
+        load_model,
+    )
 
     settings = ModelSettings(
         base_url=model.base_url,
@@ -139,7 +146,7 @@ def check_model(model: ModelChoice, timeout_s: float = 120.0) -> str | None:
             continue
         chat_model = load_model(spec, settings)
 
-        async def ask(chat_model=chat_model) -> None:
+        async def ask(chat_model: ChatModel = chat_model) -> None:
             try:
                 await chat_model.chat(
                     [Message("user", "Reply with the single word OK.")],

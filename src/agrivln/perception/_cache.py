@@ -105,7 +105,8 @@ class PerceptionCache:
     def put(self, key: str, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
         """Store ``meta`` (JSON) and ``arrays`` under ``key``."""
         buf = io.BytesIO()
-        np.savez_compressed(buf, **arrays)
+        # numpy's stub types **kwds against its allow_pickle: bool keyword as well.
+        np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
         with self._file.lock:
             conn = self._file.connect()
             if conn is None:

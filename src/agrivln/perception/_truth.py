@@ -199,6 +199,11 @@ class TruthStore:
         )
 
 
+def _file_reader(read: Callable[[bytes, str], np.ndarray], path: Path) -> Callable[[], np.ndarray]:
+    """A reader of the image file ``path`` (read when called, errors naming the file)."""
+    return lambda: read(path.read_bytes(), str(path))
+
+
 def _index_root(root: Path) -> dict[str, FrameTruth]:
     index: dict[str, FrameTruth] = {}
     folders = (
@@ -216,12 +221,8 @@ def _index_root(root: Path) -> dict[str, FrameTruth]:
             if not depth.is_file() and not seg.is_file():
                 continue
             index[frame_key(frame.read_bytes())] = FrameTruth(
-                depth_m=(lambda p=depth: read_depth_png(p.read_bytes(), str(p)))
-                if depth.is_file()
-                else None,
-                object_ids=(lambda p=seg: read_ids_png(p.read_bytes(), str(p)))
-                if seg.is_file()
-                else None,
+                depth_m=_file_reader(read_depth_png, depth) if depth.is_file() else None,
+                object_ids=_file_reader(read_ids_png, seg) if seg.is_file() else None,
                 objects=objects,
                 where=str(frame),
             )

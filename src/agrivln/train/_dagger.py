@@ -87,6 +87,7 @@ def collect_round(
         arrays[f"actions_{k}"] = ex.actions
     cache.parent.mkdir(parents=True, exist_ok=True)
     tmp = cache.with_name(f".{cache.name}.tmp.npz")
-    np.savez_compressed(tmp, **arrays)
+    # numpy's stub types **kwds against its allow_pickle: bool keyword as well.
+    np.savez_compressed(tmp, **arrays)  # type: ignore[arg-type]
     tmp.replace(cache)
     return out

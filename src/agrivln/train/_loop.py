@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 import torch
@@ -29,6 +30,9 @@ from agrivln.train._data import (
 from agrivln.train._export import export_policy
 from agrivln.train._model import CompactNet, parameter_bytes
 from agrivln.train._options import TrainError, TrainOptions
+
+if TYPE_CHECKING:
+    from rich.progress import Progress
 
 CHECKPOINT_NAME = "checkpoint.pt"
 """The resumable checkpoint in the run folder, rewritten after every epoch."""
@@ -154,7 +158,7 @@ def replay_score(
     return summary.sr, summary.ne_m, right / max(total, 1)
 
 
-def _write_atomic(path: Path, write) -> None:
+def _write_atomic(path: Path, write: Callable[[Path], object]) -> None:
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     write(tmp)
     os.replace(tmp, path)
@@ -196,7 +200,7 @@ def _load_checkpoint(path: Path, options: TrainOptions) -> dict[str, Any]:
     return state
 
 
-def _progress(enabled: bool):
+def _progress(enabled: bool) -> Progress:
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -397,7 +401,7 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
                 "history": [asdict(r) for r in history],
                 "best": best,
             }
-            _write_atomic(checkpoint_path, lambda p, payload=payload: torch.save(payload, p))
+            _write_atomic(checkpoint_path, functools.partial(torch.save, payload))
             print(f"epoch {epoch}: {_describe(record)}", file=log)
 
     if best is None:

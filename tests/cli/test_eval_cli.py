@@ -16,13 +16,6 @@ from agrivln.cli import app
 from agrivln.evaluation import rescore_official
 from eval_args import eval_args
 
-STL_REPLY = (
-    "<thought>two parts</thought><subtask_list>["
-    '{"step": 1, "subtask": "walk down the row", "start_condition": "always", '
-    '"end_condition": "at the gate"}, '
-    '{"step": 2, "subtask": "stop at the gate", "start_condition": "at the gate", '
-    '"end_condition": "stopped"}]</subtask_list>'
-)
 DECISION_REPLY = (
     "<thought>the row goes on</thought> <action>[FORWARD]</action> "
     "<state>Subtask NO.1 changes from pending to doing</state>"
@@ -30,7 +23,7 @@ DECISION_REPLY = (
 
 
 def responder(request):
-    return DECISION_REPLY if request.image_urls else STL_REPLY
+    return DECISION_REPLY if request.image_urls else kit.STL_REPLY
 
 
 @pytest.fixture

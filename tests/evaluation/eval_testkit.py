@@ -15,6 +15,16 @@ from agrivln.models import Usage
 from agrivln.protocol import Answer, ProtocolConfig
 from factory import BareAgent
 
+# The chat server's answer to a decomposition request in the eval tests: two subtasks, so a
+# run that finishes both scores isr_total 2.
+STL_REPLY = (
+    "<thought>two parts</thought><subtask_list>["
+    '{"step": 1, "subtask": "walk down the row", "start_condition": "always", '
+    '"end_condition": "at the gate"}, '
+    '{"step": 2, "subtask": "stop at the gate", "start_condition": "at the gate", '
+    '"end_condition": "stopped"}]</subtask_list>'
+)
+
 EPISODES: dict[str, dict] = {
     "farm_1": {"info_extra": {"subtask_quantity": 2}},
     "farm_2": {

@@ -27,20 +27,12 @@ from tests.chat_server import ChatServer  # noqa: E402
 import factory  # noqa: E402
 from agrivln.evaluation import EvalOptions, run_eval  # noqa: E402
 
-STL_REPLY = (
-    "<thought>two parts</thought><subtask_list>["
-    '{"step": 1, "subtask": "walk down the row", "start_condition": "always", '
-    '"end_condition": "at the gate"}, '
-    '{"step": 2, "subtask": "stop at the gate", "start_condition": "at the gate", '
-    '"end_condition": "stopped"}]</subtask_list>'
-)
-
 
 def _answer(request):
     """The same answer for the same request, wherever it is sent from: the step's text
     decides it, so local and Ray runs see the same answers."""
     if not request.image_urls:
-        return STL_REPLY
+        return kit.STL_REPLY
     action = "[STOP]" if len(request.text) % 7 == 0 else "[FORWARD]"
     return f"<thought>t</thought> <action>{action}</action>"
 

@@ -11,9 +11,9 @@ from PIL import Image
 from agrivln.actions import Action
 from agrivln.agents import check_agent, make_agent
 from agrivln.data import Observation
-from agrivln.models import ModelSettings, load_model
 from chat_server import Fault, Reply
 from factory import episode_start
+from server_model import server_model
 
 STL = (
     "<thought>Two pieces.</thought>\n<subtask_list>[\n"
@@ -31,17 +31,6 @@ def _jpeg() -> bytes:
     return buf.getvalue()
 
 
-def _model(server):
-    settings = ModelSettings(
-        base_url=server.url,
-        api_key="test",
-        use_cache=False,
-        backoff_base_s=0.01,
-        backoff_max_s=0.05,
-    )
-    return load_model("openai:test-model", settings)
-
-
 def test_agrivln_runs_against_a_chat_completions_server(chat_server) -> None:
     chat_server.push(
         STL,
@@ -56,7 +45,7 @@ def test_agrivln_runs_against_a_chat_completions_server(chat_server) -> None:
             "<state>Subtask NO.2 changes from done to doing</state>"
         ),
     )
-    model = _model(chat_server)
+    model = server_model(chat_server)
     agent = make_agent("agrivln", llm=model, vlm=model)
     jpeg = _jpeg()
 
@@ -108,7 +97,7 @@ def test_check_agent_through_the_server(chat_server) -> None:
         return "<action>[FORWARD]</action>"
 
     chat_server.responder = responder
-    model = _model(chat_server)
+    model = server_model(chat_server)
     agent = make_agent("vlm", vlm=model)
     jpeg = _jpeg()
 

@@ -8,9 +8,9 @@ import base64
 from agrivln.actions import Action
 from agrivln.agents import make_agent
 from agrivln.data import Observation
-from agrivln.models import ModelSettings, load_model
 from chat_server import Fault, Reply
 from factory import episode_start, jpeg_bytes
+from server_model import server_model
 
 INSTRUCTION = "Um, so walk along the crop row, then turn left at the shed and stop by the red door."
 FORMAL = "Walk forward along the crop row to the shed. Turn left at the shed. Stop by the red door."
@@ -21,17 +21,6 @@ STL = (
     '{"step": 2, "subtask": "Turn left at the shed and stop by the red door", '
     '"start_condition": "The shed is reached", "end_condition": "At the red door"}]</subtask_list>'
 )
-
-
-def _model(server, name: str = "test-model"):
-    settings = ModelSettings(
-        base_url=server.url,
-        api_key="test",
-        use_cache=False,
-        backoff_base_s=0.01,
-        backoff_max_s=0.05,
-    )
-    return load_model(f"openai:{name}", settings)
 
 
 def test_tara_over_http_translation_reaches_the_subtask_list(chat_server) -> None:
@@ -45,8 +34,8 @@ def test_tara_over_http_translation_reaches_the_subtask_list(chat_server) -> Non
         "<action>[FORWARD]</action><state>Subtask NO.1 changes from pending to doing</state>",
         Reply("I would go [LEFT ROTATE] now."),
     )
-    translator = _model(chat_server, "translator-model")
-    model = _model(chat_server)
+    translator = server_model(chat_server, "translator-model")
+    model = server_model(chat_server)
     agent = make_agent("tara", llm=model, vlm=model, translator=translator)
 
     async def go():
@@ -110,7 +99,7 @@ def test_imac_over_http_corrects_at_step_0_and_at_a_step(chat_server) -> None:
         return "<action>[RIGHT ROTATE]</action><state>Subtask NO.2 changes from pending to doing</state>"
 
     chat_server.responder = responder
-    model = _model(chat_server)
+    model = server_model(chat_server)
     agent = make_agent("imac", llm=model, vlm=model)
 
     async def go():

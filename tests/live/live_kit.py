@@ -9,6 +9,7 @@ import threading
 from collections.abc import Sequence
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
+from typing import Self
 
 from agrivln.models import ChatReply, GenerationConfig, Message, Usage
 
@@ -79,26 +80,34 @@ class _Handler(BaseHTTPRequestHandler):
         pass
 
 
-class CommandServer:
-    """An HTTP server on 127.0.0.1 that keeps every JSON body POSTed to it."""
+class _LocalHttpServer:
+    """A ``ThreadingHTTPServer`` on 127.0.0.1 (a free port) with ``handler``, serving from a
+    daemon thread while the ``with`` block runs; ``url`` ends in ``path``."""
 
-    def __init__(self) -> None:
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), _Handler)
-        self.server.received = []  # type: ignore[attr-defined]
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/cmd"
+    def __init__(self, handler: type[BaseHTTPRequestHandler], path: str) -> None:
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), handler)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}{path}"
         self._thread = threading.Thread(target=self.server.serve_forever, daemon=True)
 
-    @property
-    def received(self) -> list[dict]:
-        return self.server.received  # type: ignore[attr-defined]
-
-    def __enter__(self) -> CommandServer:
+    def __enter__(self) -> Self:
         self._thread.start()
         return self
 
     def __exit__(self, *exc) -> None:
         self.server.shutdown()
         self.server.server_close()
+
+
+class CommandServer(_LocalHttpServer):
+    """An HTTP server on 127.0.0.1 that keeps every JSON body POSTed to it."""
+
+    def __init__(self) -> None:
+        super().__init__(_Handler, "/cmd")
+        self.server.received = []  # type: ignore[attr-defined]
+
+    @property
+    def received(self) -> list[dict]:
+        return self.server.received  # type: ignore[attr-defined]
 
 
 class WebSocketServer:
@@ -173,23 +182,16 @@ class _MjpegHandler(BaseHTTPRequestHandler):
         pass
 
 
-class MjpegServer:
+class MjpegServer(_LocalHttpServer):
     """An MJPEG-over-HTTP camera on 127.0.0.1 (``url`` is its stream)."""
 
     def __init__(self) -> None:
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), _MjpegHandler)
+        super().__init__(_MjpegHandler, "/stream.mjpg")
         self.server.daemon_threads = True
         self.server.stopping = threading.Event()  # type: ignore[attr-defined]
         self.server.paused = threading.Event()  # type: ignore[attr-defined]
         self.paused = self.server.paused  # type: ignore[attr-defined]
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/stream.mjpg"
-        self._thread = threading.Thread(target=self.server.serve_forever, daemon=True)
-
-    def __enter__(self) -> MjpegServer:
-        self._thread.start()
-        return self
 
     def __exit__(self, *exc) -> None:
         self.server.stopping.set()  # type: ignore[attr-defined]
-        self.server.shutdown()
-        self.server.server_close()
+        super().__exit__(*exc)

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from hf_folder import save_hf_folder
+
 CHAT_TEMPLATE = (
     "{% for message in messages %}{{ message['role'] }}: "
     "{% if message['content'] is string %}{{ message['content'] }}"
@@ -121,9 +123,7 @@ def build_tiny_vlm(folder: Path | str, *, seed: int = 0) -> Path:
         chat_template=CHAT_TEMPLATE,
         num_additional_image_tokens=1,
     )
-    model.save_pretrained(folder)
-    processor.save_pretrained(folder)
-    return folder
+    return save_hf_folder(folder, model, processor)
 
 
 def build_tiny_llm(folder: Path | str, *, seed: int = 0) -> Path:
@@ -137,6 +137,4 @@ def build_tiny_llm(folder: Path | str, *, seed: int = 0) -> Path:
     model = LlamaForCausalLM(_llama_config(len(tokenizer), tokenizer)).eval()
     model.generation_config.eos_token_id = tokenizer.eos_token_id
     model.generation_config.pad_token_id = tokenizer.pad_token_id
-    model.save_pretrained(folder)
-    tokenizer.save_pretrained(folder)
-    return folder
+    return save_hf_folder(folder, model, tokenizer)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from hf_folder import save_hf_folder
+
 
 def build_tiny_depth(folder: Path, *, metric: bool = False) -> Path:
     """A tiny Depth Anything (relative, or metric with ``metric``) saved in ``folder``."""
@@ -48,10 +50,7 @@ def build_tiny_depth(folder: Path, *, metric: bool = False) -> Path:
     processor = DPTImageProcessor(
         size={"height": 56, "width": 56}, keep_aspect_ratio=True, ensure_multiple_of=14
     )
-    folder.mkdir(parents=True, exist_ok=True)
-    model.save_pretrained(folder)
-    processor.save_pretrained(folder)
-    return folder
+    return save_hf_folder(folder, model, processor)
 
 
 def build_tiny_sam(folder: Path) -> Path:
@@ -98,7 +97,4 @@ def build_tiny_sam(folder: Path) -> Path:
             size={"longest_edge": 64}, pad_size={"height": 64, "width": 64}
         )
     )
-    folder.mkdir(parents=True, exist_ok=True)
-    model.save_pretrained(folder)
-    processor.save_pretrained(folder)
-    return folder
+    return save_hf_folder(folder, model, processor)

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from agrivln.evaluation._files import (
+    LOCK_FILE,
     NOFOLLOW,
     FolderInUseError,
     append_line_durable,
@@ -283,7 +284,7 @@ class RunStore:
             self.manifest_path,
             self.results_path,
             self.episodes_dir,
-            self.run_dir / ".lock",
+            self.run_dir / LOCK_FILE,
             self.run_dir / OFFICIAL,
             self.run_dir / FRAMES,
             self.run_dir / SUPERSEDED,
@@ -292,7 +293,7 @@ class RunStore:
                 raise RunStoreError(
                     f"{path} is a symbolic link (to {os.readlink(path)}); agrivln never writes "
                     "through a link in a run folder: replace it with the real "
-                    f"{'folder' if path.suffix == '' and path.name != '.lock' else 'file'}, "
+                    f"{'folder' if path.suffix == '' and path.name != LOCK_FILE else 'file'}, "
                     "or pass another --out"
                 )
         for path, want in (
@@ -349,7 +350,7 @@ class RunStore:
                 raise RunFolderInUseError(str(exc)) from None
             except OSError as exc:  # .lock is a symlink (ELOOP) or cannot be made
                 raise RunStoreError(
-                    f"{self.run_dir / '.lock'}: cannot be used as the run's lock "
+                    f"{self.run_dir / LOCK_FILE}: cannot be used as the run's lock "
                     f"({exc.strerror or exc}); remove it, or pass another --out"
                 ) from None
         try:

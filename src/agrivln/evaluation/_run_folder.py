@@ -136,8 +136,14 @@ def read_lines(folder: Path) -> list[dict[str, Any]]:
     Raises:
         RunFolderError: when ``results.jsonl`` exists but is not a regular file.
     """
+    return whole_lines(raw_lines(folder))
+
+
+def whole_lines(lines: Iterable[str]) -> list[dict[str, Any]]:
+    """The whole lines among ``lines`` (from :func:`raw_lines`), parsed, in order; the rule of
+    :func:`read_lines`."""
     rows: list[dict[str, Any]] = []
-    for line in raw_lines(folder):
+    for line in lines:
         try:
             row = loads_checked(line)
         except ValueError:

@@ -51,6 +51,7 @@ from agrivln.evaluation._run_folder import (
     read_record,
     record_ids,
     result_row,
+    whole_lines,
 )
 from agrivln.protocol import ProtocolConfig
 
@@ -438,10 +439,11 @@ class RunStore:
         if repair_torn_tail(self.results_path):
             report.repairs.append("results.jsonl: cut a torn last line (from a crash)")
         try:
-            n_lines = sum(1 for ln in raw_lines(self.run_dir) if ln.strip())
+            lines = raw_lines(self.run_dir)
         except RunFolderError as exc:
             raise RunStoreError(str(exc)) from None
-        rows = self.read_results()
+        n_lines = sum(1 for ln in lines if ln.strip())
+        rows = whole_lines(lines)  # the rule of read_results, on the lines read once
         if len(rows) != n_lines:
             report.repairs.append(
                 f"results.jsonl: dropped {n_lines - len(rows)} unreadable line(s)"

@@ -56,11 +56,8 @@ def read_json(path: Path, episode: str) -> tuple[Any, list[DatasetProblem]]:
 
     if not path.exists():
         return None, problem("the file is missing", f"add {path.name} to the episode folder")
-    if not path.is_file():
-        return None, problem(
-            f"is not a file (it is {_kind_of(path)})", f"replace it with a regular {path.name} file"
-        )
     try:
+        # Refuses a folder, a pipe or a device from stat, before anything is opened.
         raw = read_bytes_bounded(path, MAX_JSON_FILE_BYTES, what=path.name)
     except FileKindError:
         return None, problem(

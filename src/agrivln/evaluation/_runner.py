@@ -307,7 +307,7 @@ def record_played(
     record = played.record
     episode_id = record["episode"]
     for name, jpeg in played.frames:
-        write_bytes_atomic(store.run_dir / "frames" / episode_id / name, jpeg)
+        write_bytes_atomic(store.frames_dir(episode_id) / name, jpeg)
     row = store.record_episode(record)
     replay = record.get("closed_loop") is None
     if official_layout and replay and record.get("score") is not None and not record["error"]:
@@ -315,7 +315,7 @@ def record_played(
         if session is not None and session.kind == "replay":
             _write_official(store, session, record)
         else:  # played elsewhere: the same files, from the record
-            write_official_from_record(store.run_dir / "official" / episode_id, record, step_ms)
+            write_official_from_record(store.official_dir(episode_id), record, step_ms)
     return row
 
 
@@ -452,7 +452,7 @@ def _step_record(episode: Episode, observation: Observation, decision: Decision)
 def _write_official(store: RunStore, session: Session, record: dict[str, Any]) -> None:
     """The authors' predict.json, log.json, STL.json under ``RUN_DIR/official/<id>/``."""
     write_official_episode(
-        store.run_dir / "official" / record["episode"],
+        store.official_dir(record["episode"]),
         session.answers,
         session.state_records,
         record["subtask_list"] or None,
@@ -464,13 +464,13 @@ def _complete_official_layout(store: RunStore, episode_ids: Sequence[str], step_
     """Write the official files of finished episodes that lack them (a run resumed with
     ``--official-layout`` whose earlier episodes ran without it)."""
     for episode_id in episode_ids:
-        if (store.run_dir / "official" / episode_id / "predict.json").is_file():
+        if (store.official_dir(episode_id) / "predict.json").is_file():
             continue
         record = store.read_episode(episode_id)
         # Closed-loop records (with closed_loop metrics) have no official layout.
         replay = record is not None and record.get("closed_loop") is None
         if record and replay and record.get("score") and not record.get("error"):
-            write_official_from_record(store.run_dir / "official" / episode_id, record, step_ms)
+            write_official_from_record(store.official_dir(episode_id), record, step_ms)
 
 
 async def _close_all(resources: Sequence[Closeable | None]) -> None:

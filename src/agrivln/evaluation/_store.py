@@ -242,6 +242,14 @@ class RunStore:
         """``RUN_DIR/episodes/<id>.json``."""
         return self.episodes_dir / f"{episode_id}.json"
 
+    def official_dir(self, episode_id: str) -> Path:
+        """``RUN_DIR/official/<id>``: the authors' predict.json, log.json, STL.json."""
+        return self.run_dir / OFFICIAL / episode_id
+
+    def frames_dir(self, episode_id: str) -> Path:
+        """``RUN_DIR/frames/<id>``: the frames rendered in closed loop."""
+        return self.run_dir / FRAMES / episode_id
+
     # ---------------------------------------------------------------- reading
     def read_manifest(self) -> dict[str, Any] | None:
         """The manifest on disk, or ``None`` when there is none.

@@ -191,14 +191,18 @@ class SceneRenderer:
         """The frame as JPEG bytes."""
         return encode_jpeg(self.rgb(x, y, yaw), quality)
 
-    def group_pixels(self, x: float, y: float, yaw: float, group: str) -> int:
-        """How many pixels show a prim of landmark ``group`` (a segmentation render)."""
+    def _segmentation(self, x: float, y: float, yaw: float) -> np.ndarray:
+        """MuJoCo's segmentation render (``height x width x 2``: object id, object type)."""
         self._renderer.enable_segmentation_rendering()
         try:
             self._place(x, y, yaw)
-            seg = self._renderer.render()
+            return self._renderer.render()
         finally:
             self._renderer.disable_segmentation_rendering()
+
+    def group_pixels(self, x: float, y: float, yaw: float, group: str) -> int:
+        """How many pixels show a prim of landmark ``group`` (a segmentation render)."""
+        seg = self._segmentation(x, y, yaw)
         ids = {
             i
             for i in range(self.model.ngeom)
@@ -232,12 +236,7 @@ class SceneRenderer:
                 for i in range(self.model.ngeom)
             ]
             self._geom_objects = geom_objects(self.layout, names)
-        self._renderer.enable_segmentation_rendering()
-        try:
-            self._place(x, y, yaw)
-            seg = self._renderer.render()
-        finally:
-            self._renderer.disable_segmentation_rendering()
+        seg = self._segmentation(x, y, yaw)
         geom = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
         return self._geom_objects[geom]
 

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 from agrivln.perception._cache import CachedDepthEstimator, CachedSegmenter, PerceptionCache
 from agrivln.perception._types import DepthEstimator, Segmenter
@@ -11,6 +13,7 @@ from agrivln.perception._types import DepthEstimator, Segmenter
 PREFIXES = ("world", "hf")
 """The spec prefixes perception knows."""
 
+_T = TypeVar("_T")
 _memo: dict[tuple[str, str, str | None], object] = {}
 _memo_lock = threading.Lock()
 _caches: dict[Path, PerceptionCache] = {}
@@ -34,6 +37,16 @@ def shared_perception_cache(path: str | Path | None = None) -> PerceptionCache:
         return _caches.setdefault(cache.path.resolve(), cache)
 
 
+def _memoised(key: tuple[str, str, str | None], make: Callable[[], _T]) -> _T:
+    """The object of ``key`` made once per process (a race keeps the first one stored)."""
+    with _memo_lock:
+        if key in _memo:
+            return _memo[key]  # type: ignore[return-value]
+    made = make()
+    with _memo_lock:
+        return _memo.setdefault(key, made)  # type: ignore[return-value]
+
+
 def load_depth_estimator(
     spec: str, *, cache: bool = True, cache_path: str | Path | None = None
 ) -> DepthEstimator:
@@ -46,22 +59,18 @@ def load_depth_estimator(
         ValueError: for a spec of an unknown kind (the message shows the known ones).
     """
     prefix = _prefix(spec, "depth estimator")
-    key = ("depth", spec, str(cache_path) if cache and prefix == "hf" else None)
-    with _memo_lock:
-        if key in _memo:
-            return _memo[key]  # type: ignore[return-value]
-    if prefix == "world":
-        from agrivln.perception._world import WorldDepth
 
-        made: DepthEstimator = WorldDepth(spec)
-    else:
+    def make() -> DepthEstimator:
+        if prefix == "world":
+            from agrivln.perception._world import WorldDepth
+
+            return WorldDepth(spec)
         from agrivln.perception._hf import HFDepthEstimator
 
         made = HFDepthEstimator(spec)
-        if cache:
-            made = CachedDepthEstimator(made, shared_perception_cache(cache_path))
-    with _memo_lock:
-        return _memo.setdefault(key, made)  # type: ignore[return-value]
+        return CachedDepthEstimator(made, shared_perception_cache(cache_path)) if cache else made
+
+    return _memoised(("depth", spec, str(cache_path) if cache and prefix == "hf" else None), make)
 
 
 def load_segmenter(
@@ -73,19 +82,17 @@ def load_segmenter(
         ValueError: for a spec of an unknown kind.
     """
     prefix = _prefix(spec, "segmenter")
-    key = ("segments", spec, str(cache_path) if cache and prefix == "hf" else None)
-    with _memo_lock:
-        if key in _memo:
-            return _memo[key]  # type: ignore[return-value]
-    if prefix == "world":
-        from agrivln.perception._world import WorldSegmenter
 
-        made: Segmenter = WorldSegmenter(spec)
-    else:
+    def make() -> Segmenter:
+        if prefix == "world":
+            from agrivln.perception._world import WorldSegmenter
+
+            return WorldSegmenter(spec)
         from agrivln.perception._hf import HFSegmenter
 
         made = HFSegmenter(spec)
-        if cache:
-            made = CachedSegmenter(made, shared_perception_cache(cache_path))
-    with _memo_lock:
-        return _memo.setdefault(key, made)  # type: ignore[return-value]
+        return CachedSegmenter(made, shared_perception_cache(cache_path)) if cache else made
+
+    return _memoised(
+        ("segments", spec, str(cache_path) if cache and prefix == "hf" else None), make
+    )

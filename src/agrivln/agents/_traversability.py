@@ -194,6 +194,7 @@ class AlarmCheck:
     traversable: float
     non_traversable: float
     map_png: bytes | None
+    """The map as PNG, shown to the VLM on a recheck; ``None`` when the alarm did not fire."""
     usage: Usage = NO_USAGE
     record: dict[str, Any] = field(default_factory=dict)
 
@@ -264,7 +265,6 @@ class TraversabilityAlarm:
         width, height = tmap.shape[1], tmap.shape[0]
         trav, non = shares(tmap, trapezoid_mask(width, height))
         fired = alarm_fires(action, non, trav, self.settings)
-        rgb = map_colours(tmap)
         record: dict[str, Any] = {
             "checked": True,
             "segmenter": self.segmenter.name,
@@ -277,9 +277,12 @@ class TraversabilityAlarm:
             "alarm": fired,
             **classify_record,
         }
-        if fired:
-            small = encode_png(_resized(rgb, RECORD_MAP_WIDTH))
-            record["map_png_base64"] = base64.b64encode(small).decode("ascii")
+        if not fired:
+            return AlarmCheck(fired, trav, non, None, usage, record)
+        # the map is drawn only for a recheck: most steps never show it
+        rgb = map_colours(tmap)
+        small = encode_png(_resized(rgb, RECORD_MAP_WIDTH))
+        record["map_png_base64"] = base64.b64encode(small).decode("ascii")
         return AlarmCheck(fired, trav, non, encode_png(rgb), usage, record)
 
     async def _classify(

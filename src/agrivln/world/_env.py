@@ -283,12 +283,11 @@ class WorldEnv:
     def _register_truth(self, image: bytes) -> None:
         """Render the current frame's depth and object ids for ``world:`` perception."""
         from agrivln.perception import FrameTruth, add_truth_frame
-        from agrivln.world._ground_truth import object_table
 
-        assert self._renderer is not None and self.layout is not None
+        assert self._renderer is not None
         depth = self._renderer.depth_m(*self.pose)
         ids = self._renderer.object_ids(*self.pose)
-        table = object_table(self.layout)
+        table = self._renderer.objects()
         where = f"closed-loop frame {frame_name(self.time_ms)}"
         add_truth_frame(image, FrameTruth(lambda: depth, lambda: ids, lambda: table, where))
 

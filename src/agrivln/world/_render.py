@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Iterable
+from typing import TYPE_CHECKING
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -14,6 +15,9 @@ import numpy as np
 
 from agrivln.world._config import DEFAULT_CONSTANTS, WorldConstants
 from agrivln.world._layout import Prim, SceneLayout
+
+if TYPE_CHECKING:
+    from agrivln.perception import ObjectLabel
 
 
 def _f(values: Iterable[float]) -> str:
@@ -155,6 +159,7 @@ class SceneRenderer:
         self._renderer = mujoco.Renderer(self.model, height, width)
         self._fog = layout.look.fog_rgb is not None
         self._geom_objects: np.ndarray | None = None
+        self._objects: tuple[ObjectLabel, ...] | None = None
 
     def close(self) -> None:
         """Free the GL context."""
@@ -224,6 +229,15 @@ class SceneRenderer:
             self._renderer.disable_depth_rendering()
         depth[depth > 65.534] = np.nan
         return depth
+
+    def objects(self) -> tuple[ObjectLabel, ...]:
+        """The label table of :meth:`object_ids`
+        (:func:`agrivln.world._ground_truth.object_table`), worked out once per renderer."""
+        from agrivln.world._ground_truth import object_table
+
+        if self._objects is None:
+            self._objects = object_table(self.layout)
+        return self._objects
 
     def object_ids(self, x: float, y: float, yaw: float) -> np.ndarray:
         """The object id of every pixel (``height x width`` int32; 0 for the sky), the ids of

@@ -67,6 +67,23 @@ def _select(dataset: Dataset, options: EvalOptions) -> list[Episode]:
     return episodes
 
 
+def _model_roles(
+    flags: ModelFlags,
+    needs_llm: bool,
+    needs_vlm: bool,
+    translator: str | None,
+    classifier: str | None,
+) -> list[tuple[str, str | None, bool]]:
+    """Each role a run may build a model for: ``(role, spec, needed)``; ``translator`` and
+    ``classifier`` only when named."""
+    roles = [("llm", flags.llm, needs_llm), ("vlm", flags.vlm, needs_vlm)]
+    if translator is not None:
+        roles.append(("translator", translator, True))
+    if classifier is not None:
+        roles.append(("classifier", classifier, True))
+    return roles
+
+
 def _models(
     flags: ModelFlags,
     needs_llm: bool,
@@ -91,12 +108,7 @@ def _models(
         kwargs["max_reply_bytes"] = flags.max_reply_bytes
     built: dict[str, Any] = {}
     cache: dict[tuple[str, tuple[str, ...]], Any] = {}
-    roles = [("llm", flags.llm, needs_llm), ("vlm", flags.vlm, needs_vlm)]
-    if translator is not None:
-        roles.append(("translator", translator, True))
-    if classifier is not None:
-        roles.append(("classifier", classifier, True))
-    for role, spec, needed in roles:
+    for role, spec, needed in _model_roles(flags, needs_llm, needs_vlm, translator, classifier):
         if spec is None or not needed:
             built[role] = None
             continue

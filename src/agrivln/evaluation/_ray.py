@@ -217,7 +217,12 @@ def run_models(
     ``hf:`` specs as :class:`ReplicaModel` (never loaded here), the rest built as locally
     (the classifier of ``classifier_vlm`` too); with ``cache``, every model answers from the
     run's one cache first."""
-    from agrivln.evaluation._command import _check_method, _models, classifier_spec
+    from agrivln.evaluation._command import (
+        _check_method,
+        _model_roles,
+        _models,
+        classifier_spec,
+    )
 
     flags = replace(options.model_flags, use_cache=False)
     needs_llm, needs_vlm = _check_method(options.method, flags)
@@ -235,12 +240,7 @@ def run_models(
         None if translator in replicas else translator,
         None if classifier in replicas else classifier,
     )
-    for role, spec, needed in (
-        ("llm", flags.llm, needs_llm),
-        ("vlm", flags.vlm, needs_vlm),
-        ("translator", translator, translator is not None),
-        ("classifier", classifier, classifier is not None),
-    ):
+    for role, spec, needed in _model_roles(flags, needs_llm, needs_vlm, translator, classifier):
         if needed and spec is not None and spec in replicas:
             handles, identity = replicas[spec]
             models[role] = ReplicaModel(spec, handles, identity)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
+pytest.importorskip("onnx")  # the export at the end of every run (the train extra)
 
 from agrivln.actions import AGENT_ACTIONS  # noqa: E402
 from agrivln.agents import (  # noqa: E402

@@ -28,7 +28,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("_time",),
     ("_limits",),  # the documented bounds
     ("_bounded",),  # bounded file reads and checked JSON
-    ("_sqlite",),  # the SQLite file of the response and perception caches
+    ("_sqlite",),
+    ("_extras",),  # which optional extras import  # the SQLite file of the response and perception caches
     ("_cluster",),  # joining a Ray cluster (the ray extra, loaded lazily)
     ("actions",),
     ("agrivln",),  # the root package: __version__

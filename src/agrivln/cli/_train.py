@@ -43,6 +43,11 @@ def train_command(
     no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
 ) -> None:
     """Train a compact policy on DATASET(s) into OUT and export it to OUT/policy.onnx."""
+    from agrivln._extras import TRAIN_EXTRA, extra_problem
+
+    if problem := extra_problem("train", TRAIN_EXTRA):
+        typer.echo(f"error: {problem}", err=True)
+        raise typer.Exit(2)
     try:
         from agrivln.train import TrainError, TrainOptions, train_policy
     except ImportError as exc:

@@ -11,7 +11,6 @@ ONNX for :class:`agrivln.agents.CompactAgent`::
     result.policy  # run/policy.onnx, with run/policy.json beside it
 """
 
-import agrivln.train._extra  # noqa: F401  (first: says what to install when torch or onnx is missing)
 from agrivln.train._data import load_examples, target_actions
 from agrivln.train._export import export_policy
 from agrivln.train._loop import EpochRecord, TrainResult, replay_score, train_policy

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 import numpy as np
 import torch
 
+from agrivln._extras import TRAIN_EXTRA, extra_problem
 from agrivln.actions import AGENT_ACTIONS
 from agrivln.agents import CHECKPOINT_VERSION
 from agrivln.protocol import ReplaySession, aggregate
@@ -233,9 +234,11 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
 
     Raises:
         TrainError: bad options, a dataset with no usable episode, a run folder holding another
-            run or a checkpoint of another version.
+            run or a checkpoint of another version, onnx missing (the export needs it).
     """
     log = log or sys.stderr
+    if problem := extra_problem("train", TRAIN_EXTRA):
+        raise TrainError(problem)  # before the run, not at its export
     options.check()
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)

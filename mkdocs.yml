@@ -101,5 +101,6 @@ nav:
       - "Hardening: limits, the lock, fuzzing": hardening.md
   - Reference:
       - The A2A protocol specification: spec.md
+      - Run-folder records and schemas: records.md
       - Command line: reference/cli.md
       - Python API: reference/api/index.md

@@ -15,7 +15,7 @@ from agrivln.agents import (
     read_plain_list,
 )
 from agrivln.agents._read_subtasks import read_subtask_list
-from agrivln.agents._subtasks import STATES
+from agrivln.protocol import SUBTASK_STATES as STATES
 
 PIECES = [
     "<thought>",

@@ -130,3 +130,14 @@ def manifest(ds, root, **overrides) -> dict:
     )
     kwargs.update(overrides)
     return build_manifest(**kwargs)
+
+
+def lines_json(store) -> list[dict]:
+    """The store's results lines as the JSON the file holds (the contract users read)."""
+    return [row.to_json() for row in store.read_results()]
+
+
+def record_of(store, episode_id: str) -> dict | None:
+    """The episode's record as the JSON the file holds; ``None`` when it cannot be read."""
+    record = store.read_episode(episode_id)
+    return None if record is None else record.to_json()

@@ -30,7 +30,7 @@ def test_scores_equal_full_loop_with_fewer_calls(tmp_path, preset):
         progress=False,
     )
     assert summary.finished == 10 and summary.errors == 0 and not summary.interrupted
-    rows = {r["episode"]: r for r in store.read_results()}
+    rows = {r["episode"]: r for r in kit.lines_json(store)}
     assert len(rows) == 10
     full_calls = 0
     for episode in ds.episodes:
@@ -40,7 +40,7 @@ def test_scores_equal_full_loop_with_fewer_calls(tmp_path, preset):
         row = rows[episode.id]
         for key, value in expected.to_record().items():
             assert row[key] == value, (episode.id, key)
-        record = store.read_episode(episode.id)
+        record = kit.record_of(store, episode.id)
         assert record["score"]["sr"] == expected.sr
         assert len(record["steps"]) == row["model_calls"] <= len(full)
         for step, answer in zip(record["steps"], full, strict=False):
@@ -63,7 +63,7 @@ def test_step_record_fields(tmp_path):
         manifest=kit.manifest(ds, root, protocol=ProtocolConfig()),
         progress=False,
     )
-    record = store.read_episode("garden_1")
+    record = kit.record_of(store, "garden_1")
     step = record["steps"][0]
     assert step["frame"] == "frame_0'0.jpg" and step["expert_action"] == "[WAIT]"
     assert set(step) >= {
@@ -94,10 +94,10 @@ def test_error_episode_recorded_then_rerun(tmp_path):
     store = RunStore(tmp_path / "run")
     summary = evaluate(ds, flaky, store=store, manifest=manifest, progress=False)
     assert summary.errors == 1 and summary.finished == 4 and summary.exit_code == 1
-    rows = {r["episode"]: r for r in store.read_results()}
+    rows = {r["episode"]: r for r in kit.lines_json(store)}
     assert rows["forest_1"]["error"].startswith("RuntimeError: backend down")
     assert rows["forest_1"]["sr"] is None and rows["forest_1"]["ne_m"] is None
-    record = store.read_episode("forest_1")
+    record = kit.record_of(store, "forest_1")
     assert record["score"] is None and len(record["steps"]) == 5
     # The same run again: only the errored episode runs, and it now has exactly one line.
     calls = []
@@ -109,7 +109,7 @@ def test_error_episode_recorded_then_rerun(tmp_path):
     store2 = RunStore(tmp_path / "run")
     summary2 = evaluate(ds, counting, store=store2, manifest=manifest, progress=False)
     assert calls == ["forest_1"] and summary2.errors == 0 and summary2.exit_code == 0
-    lines = store2.read_results()
+    lines = kit.lines_json(store2)
     assert sorted(r["episode"] for r in lines) == sorted(e.id for e in ds.episodes)
     assert all(r["error"] is None for r in lines)
 
@@ -149,15 +149,19 @@ def test_concurrency_runs_episodes_at_once(tmp_path):
 
 
 def test_progress_counters_and_line():
+    from agrivln.evaluation import ResultRow
     from agrivln.evaluation._progress import RunProgress
     from agrivln.models import Usage
 
-    bar = RunProgress(total=4, done=1, rows=[{"sr": 1, "ne_m": 0.5}], enabled=False)
+    def row(**fields):
+        return ResultRow(episode="farm_1", **fields)
+
+    bar = RunProgress(total=4, done=1, rows=[row(sr=1, ne_m=0.5, error=None)], enabled=False)
     bar.on_start()
     bar.on_step(Usage(input_tokens=900, output_tokens=300, cost_usd=0.002))
     bar.on_leave()
-    bar.on_done({"sr": 0, "ne_m": 3.5, "error": None})
-    bar.on_done({"sr": None, "error": "ModelUnavailableError: 503"})
+    bar.on_done(row(sr=0, ne_m=3.5, error=None))
+    bar.on_done(row(sr=None, error="ModelUnavailableError: 503"))
     line = bar.line()
     assert bar.done == 3 and bar.errors == 1 and bar.in_flight == 0
     assert "SR 0.50 NE 2.00" in line and "1.2k tok" in line and "$0.0020" in line
@@ -182,9 +186,9 @@ def test_non_finite_numbers_in_a_record_do_not_lose_the_episode(tmp_path):
         manifest=kit.manifest(ds, root, protocol=ProtocolConfig()),
     )
     assert summary.finished == 5 and summary.errors == 0 and not summary.interrupted
-    record = store.read_episode("farm_1")
+    record = kit.record_of(store, "farm_1")
     assert record["agent"] == {"temperature": None, "budget": None}
-    assert record["score"] is not None and len(store.read_results()) == 5
+    assert record["score"] is not None and len(kit.lines_json(store)) == 5
 
 
 def test_an_object_that_is_not_an_agent_is_an_episode_error_naming_what_it_lacks(tmp_path):
@@ -208,7 +212,7 @@ def test_an_object_that_is_not_an_agent_is_an_episode_error_naming_what_it_lacks
         ds, StartAndActOnly, store=store, progress=False, manifest=kit.manifest(ds, root)
     )
     assert summary.errors == 5 and summary.finished == 0
-    error = store.read_episode("farm_1")["error"]
+    error = kit.record_of(store, "farm_1")["error"]
     assert "does not implement agrivln.agents.Agent" in error
     assert "start_usage, subtask_list, prompt_hashes, episode_record" in error
 
@@ -273,5 +277,5 @@ def test_an_episode_settled_before_its_first_step_still_starts_on_frame_zero(tmp
         ds, kit.TimeAgent, store=store, progress=False, manifest=kit.manifest(ds, root)
     )
     assert summary.finished == 1 and summary.errors == 0
-    record = store.read_episode("farm_1")
+    record = kit.record_of(store, "farm_1")
     assert record["steps"] == [] and record["score"]["outcome"] == "no_stop"

@@ -35,7 +35,7 @@ def _count_agent():
 def test_manifest_contents(finished_run):
     _, root, run = finished_run
     m = json.loads((run / "manifest.json").read_text())
-    assert m["schema"] == "agrivln.run/1" and m["status"] == "finished"
+    assert m["schema"] == "agrivln.run/2" and m["status"] == "finished"
     assert m["dataset"]["path"] == str(root.resolve()) and len(m["dataset"]["fingerprint"]) == 64
     assert m["protocol"]["first_scan_ms"] == 2000 and m["protocol"]["name"] == "a2a"
     assert m["agrivln_version"] and "git_revision" in m and m["finished_at"]
@@ -166,7 +166,7 @@ def test_records_are_written_atomically(finished_run, monkeypatch):
         files.write_json_atomic(run / "episodes" / "farm_1.json", {"episode": "farm_1"})
     assert (run / "episodes" / "farm_1.json").read_bytes() == before
     assert not list((run / "episodes").glob(".*.tmp"))
-    assert store.read_episode("farm_1")["score"] is not None
+    assert kit.record_of(store, "farm_1")["score"] is not None
 
 
 def test_a_second_runner_on_a_folder_in_use_is_refused_at_once(tmp_path):

@@ -28,7 +28,7 @@ def test_every_line_holds_the_result_keys_and_its_records_values(tmp_path):
     by_id = {e.id: e for e in ds.episodes}
     for line in lines:
         assert list(line) == list(RESULT_KEYS), sorted(set(line) ^ set(RESULT_KEYS))
-        record = store.read_episode(line["episode"])
+        record = kit.record_of(store, line["episode"])
         episode = by_id[line["episode"]]
         assert line["scene"] == record["scene"] == episode.scene
         assert line["instruction_words"] == record["instruction_words"]

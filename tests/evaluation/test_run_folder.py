@@ -44,9 +44,9 @@ def test_readers_and_the_repair_keep_the_same_line_of_each_episode(finished_run)
     results.write_text(results.read_text().replace(lines[-1] + "\n", ""))
     folder = read_run(run)
     table_rows = {r["episode"]: r for r in load_run(run).rows}
-    assert folder.results[episode] == first == table_rows[episode]
-    assert dropped not in folder.results and folder.row(dropped)["unfinished"] is True
-    assert folder.row(dropped)["sr"] == json.loads(lines[-1])["sr"]
+    assert folder.results[episode].to_json() == first == table_rows[episode]
+    assert dropped not in folder.results and folder.unfinished(dropped)
+    assert folder.row(dropped).sr == json.loads(lines[-1])["sr"]
     # The run's repair keeps the same lines and rebuilds the missing one from its record.
     report = RunStore(run).open(kit.manifest(ds, root))
     assert report.finished == {e.id for e in ds.episodes}

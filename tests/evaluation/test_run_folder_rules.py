@@ -8,48 +8,46 @@ from __future__ import annotations
 import json
 
 import pytest
+from records_kit import SCORE, record_json, run_folder
 
 from agrivln.data import SCENES
-from agrivln.evaluation import read_run
+from agrivln.evaluation import EpisodeRecord, ResultRow, read_run, result_row
+from agrivln.evaluation._records import CLOSED_LOOP_KEYS, SCHEMA, SCHEMA_V1
 from agrivln.evaluation._run_folder import (
-    CLOSED_LOOP_KEYS,
-    SCHEMA,
-    checked_manifest,
     episode_sort_key,
     is_finished,
-    is_line,
     is_scored,
     read_lines,
     read_record,
-    result_row,
     safe_episode_id,
+    whole_lines,
 )
-
-SCORE = {"sr": 1, "ne_m": 0.5, "isr_done": 2, "isr_total": 2, "outcome": "stop"}
 
 
 def _folder(tmp_path, lines=(), records=None, **manifest):
-    run = tmp_path / "run"
-    (run / "episodes").mkdir(parents=True)
-    body = {"schema": SCHEMA, "method": "random", **manifest}
-    (run / "manifest.json").write_text(json.dumps(body))
-    (run / "results.jsonl").write_text("".join(line + "\n" for line in lines))
-    for episode, record in (records or {}).items():
-        (run / "episodes" / f"{episode}.json").write_text(json.dumps(record))
-    return run
+    return run_folder(tmp_path, lines, records, **manifest)
 
 
 def _line(episode, error=None, **extra):
     return json.dumps({"episode": episode, "error": error, **extra})
 
 
-def test_a_whole_line_has_a_string_episode_and_an_error_key():
+def _record(episode="farm_1", **overrides) -> EpisodeRecord:
+    return EpisodeRecord.model_validate(record_json(episode, **overrides))
+
+
+def test_a_whole_line_is_a_results_row_with_a_string_episode_and_an_error_key():
     """Anything else is torn or broken, however much of it is there."""
-    assert is_line({"episode": "farm_1", "error": None})
-    assert not is_line({"episode": "farm_1"})  # no error key: torn
-    assert not is_line({"episode": 1, "error": None})
-    assert not is_line({"error": None})
-    assert not is_line(["episode", "error"])  # not a mapping at all
+    assert [r.episode for r in whole_lines([_line("farm_1")])] == ["farm_1"]
+    for broken in (
+        json.dumps({"episode": "farm_1"}),  # no error key: torn
+        json.dumps({"episode": 1, "error": None}),
+        json.dumps({"error": None}),
+        json.dumps(["episode", "error"]),  # not a mapping at all
+        _line("farm_1", sr=7),  # a value outside its bounds
+        _line("farm_1", surprise=1),  # a key no line has
+    ):
+        assert whole_lines([broken]) == [], broken
 
 
 def test_broken_lines_are_left_out_and_reading_goes_on(tmp_path):
@@ -65,7 +63,7 @@ def test_broken_lines_are_left_out_and_reading_goes_on(tmp_path):
             _line("farm_3"),
         ],
     )
-    assert [row["episode"] for row in read_lines(run)] == ["farm_1", "farm_3"]
+    assert [row.episode for row in read_lines(run)] == ["farm_1", "farm_3"]
 
 
 def test_an_episode_name_is_never_a_path_or_a_hidden_file():
@@ -77,40 +75,48 @@ def test_an_episode_name_is_never_a_path_or_a_hidden_file():
 
 def test_a_record_with_an_error_is_not_scored_and_its_episode_not_finished():
     """A score and an error together (an episode that failed after scoring) runs again."""
-    good = {"score": SCORE, "error": None}
-    failed = {"score": SCORE, "error": "ModelUnavailableError: 503"}
-    assert is_scored(good) and not is_scored(failed) and not is_scored({"error": None})
-    assert is_finished({"error": None}, good)
-    assert not is_finished({"error": "TimeoutError"}, good)
-    assert not is_finished({"error": None}, failed)
+    good = _record()
+    failed = _record(error="ModelUnavailableError: 503")
+    assert is_scored(good) and not is_scored(failed) and not is_scored(_record(score=None))
+    fine, erred = ResultRow(episode="farm_1", error=None), ResultRow(episode="farm_1", error="x")
+    assert is_finished(fine, good)
+    assert not is_finished(erred, good)
+    assert not is_finished(fine, failed)
     assert not is_finished(None, good)
 
 
-def test_a_record_that_is_not_a_json_object_reads_as_missing(tmp_path):
-    """Not JSON, a list, or a folder in its place: no record, never an exception."""
+def test_a_record_that_is_not_an_episode_record_reads_as_missing(tmp_path):
+    """Not JSON, a list, a folder in its place, a field out of its bounds: no record, never an
+    exception; the folder says why."""
     run = _folder(tmp_path)
     (run / "episodes" / "farm_1.json").write_text("[1, 2]")
     (run / "episodes" / "farm_2.json").write_text("{torn")
     (run / "episodes" / "farm_3.json").mkdir()
-    assert [read_record(run, e) for e in ("farm_1", "farm_2", "farm_3", "farm_4")] == [None] * 4
+    bad = record_json("farm_5", steps=[{"step": 0, "time_ms": -5, "time_s": 0, "frame": None}])
+    (run / "episodes" / "farm_5.json").write_text(json.dumps(bad))
+    ids = ("farm_1", "farm_2", "farm_3", "farm_4", "farm_5")
+    assert [read_record(run, e) for e in ids] == [None] * 5
+    problem = read_run(run).record_problem("farm_5")
+    assert "farm_5.json: not an episode record agrivln can read: steps.0.time_ms" in problem
 
 
-def test_the_rebuilt_line_counts_missing_usage_as_zero_calls():
-    """A record without usage rebuilds a line of 0 calls and tokens, cost unknown."""
-    row = result_row({"episode": "farm_1", "scene": "farm", "score": SCORE})
-    assert (row["model_calls"], row["input_tokens"], row["output_tokens"]) == (0, 0, 0)
-    assert row["cost_usd"] is None and row["error"] is None and row["sr"] == 1
+def test_the_rebuilt_line_counts_usage_from_the_record():
+    """A record without calls rebuilds a line of 0 calls and tokens, cost unknown."""
+    row = result_row(_record(usage={"cost_usd": None}))
+    assert (row.model_calls, row.input_tokens, row.output_tokens) == (0, 0, 0)
+    assert row.cost_usd is None and row.error is None and row.sr == 1
     usage = {"model_calls": 7, "input_tokens": 70, "output_tokens": 9, "cost_usd": 0.01}
-    row = result_row({"episode": "farm_1", "score": SCORE, "usage": usage})
-    assert [row[k] for k in usage] == [7, 70, 9, 0.01]
+    row = result_row(_record(usage=usage))
+    assert [getattr(row, k) for k in usage] == [7, 70, 9, 0.01]
 
 
 def test_the_rebuilt_line_of_a_closed_loop_record_has_its_metrics():
     """Closed-loop metrics come back under ``cl_`` keys, each from its own field."""
     metrics = {key: index + 1 for index, key in enumerate(CLOSED_LOOP_KEYS)}
-    row = result_row({"episode": "farm_1", "score": SCORE, "closed_loop": metrics})
+    metrics |= {"success": 1, "spl": 0.5, "ndtw": 0.25}
+    row = result_row(_record(closed_loop=metrics)).to_json()
     assert {key: row[f"cl_{key}"] for key in CLOSED_LOOP_KEYS} == metrics
-    assert not any(k.startswith("cl_") for k in result_row({"score": SCORE, "closed_loop": 3}))
+    assert not any(k.startswith("cl_") for k in result_row(_record()).to_json())
 
 
 def test_episodes_sort_by_the_papers_scenes_then_number():
@@ -128,7 +134,7 @@ def test_a_run_lists_its_episodes_in_that_order(tmp_path):
     run = _folder(
         tmp_path,
         [_line("village_1"), _line("farm_10"), _line("farm_9")],
-        {"farm_2": {"episode": "farm_2", "score": SCORE}},
+        {"farm_2": record_json("farm_2")},
     )
     folder = read_run(run)
     assert folder.episode_ids == ["farm_2", "farm_9", "farm_10", "village_1"]
@@ -136,24 +142,26 @@ def test_a_run_lists_its_episodes_in_that_order(tmp_path):
 
 def test_an_episode_with_a_record_and_no_line_is_shown_unfinished(tmp_path):
     """Its line is rebuilt from the record under the folder's own name for it."""
-    record = {"episode": "something_else", "scene": "farm", "score": SCORE}
+    record = record_json("something_else")
     run = _folder(tmp_path, [_line("farm_1", sr=0)], {"farm_2": record})
     folder = read_run(run)
-    assert folder.row("farm_1") == {"episode": "farm_1", "error": None, "sr": 0}
+    assert folder.row("farm_1") == ResultRow(episode="farm_1", error=None, sr=0)
+    assert not folder.unfinished("farm_1")
     row = folder.row("farm_2")
-    assert row["episode"] == "farm_2" and row["unfinished"] is True and row["sr"] == 1
+    assert row.episode == "farm_2" and folder.unfinished("farm_2") and row.sr == 1
 
 
 def test_a_forgotten_record_is_read_again(tmp_path):
     """``forget`` drops the cached record of that episode only."""
-    run = _folder(tmp_path, records={"farm_1": {"score": SCORE}, "farm_2": {"score": SCORE}})
+    run = _folder(tmp_path, records={"farm_1": record_json(), "farm_2": record_json("farm_2")})
     folder = read_run(run)
     assert folder.episode("farm_1") and folder.episode("farm_2")
-    (run / "episodes" / "farm_1.json").write_text(json.dumps({"score": {"sr": 0}}))
-    (run / "episodes" / "farm_2.json").write_text(json.dumps({"score": {"sr": 0}}))
+    failed = dict(SCORE, sr=0)
+    (run / "episodes" / "farm_1.json").write_text(json.dumps(record_json(score=failed)))
+    (run / "episodes" / "farm_2.json").write_text(json.dumps(record_json("farm_2", score=failed)))
     folder.forget("farm_1")
-    assert folder.episode("farm_1") == {"score": {"sr": 0}}
-    assert folder.episode("farm_2") == {"score": SCORE}  # still the cached one
+    assert folder.episode("farm_1").score.sr == 0
+    assert folder.episode("farm_2").score.sr == 1  # still the cached one
     folder.forget("farm_7")  # never read: nothing to drop, no error
 
 
@@ -167,7 +175,7 @@ def test_a_frame_name_that_could_leave_the_folders_finds_nothing(tmp_path, name)
     # A backslash separates folders on Windows: refused everywhere, even where it is a
     # plain character of a file name.
     (dataset / "farm_1" / "frames" / "a\\b.jpg").write_bytes(b"x")
-    run = _folder(tmp_path, dataset={"path": str(dataset)})
+    run = _folder(tmp_path, dataset={"path": str(dataset), "fingerprint": "f", "episodes": 1})
     assert read_run(run).frame_path("farm_1", name) is None
 
 
@@ -177,7 +185,8 @@ def test_a_frame_is_looked_for_first_where_the_run_kind_puts_it(tmp_path, closed
     dataset = tmp_path / "ds"
     (dataset / "farm_1" / "frames").mkdir(parents=True)
     (dataset / "farm_1" / "frames" / "0000.jpg").write_bytes(b"dataset")
-    run = _folder(tmp_path, dataset={"path": str(dataset)}, closed_loop=closed_loop)
+    info = {"path": str(dataset), "fingerprint": "f", "episodes": 1}
+    run = _folder(tmp_path, dataset=info, closed_loop=closed_loop)
     (run / "frames" / "farm_1").mkdir(parents=True)
     (run / "frames" / "farm_1" / "0000.jpg").write_bytes(b"rendered")
     found = read_run(run).frame_path("farm_1", "0000.jpg")
@@ -185,29 +194,34 @@ def test_a_frame_is_looked_for_first_where_the_run_kind_puts_it(tmp_path, closed
     assert found.read_bytes() == (b"rendered" if closed_loop else b"dataset")
 
 
-def test_manifest_fields_of_the_wrong_type_read_as_missing():
-    """Objects that are not objects become ``{}``, texts that are not text ``None``, a
-    dataset path that is not text ``None``, a closed_loop that is not a boolean ``False``;
-    fields of the right type are kept as they are."""
-    bad = {"schema": SCHEMA, "dataset": {"path": 3, "episodes": 2}, "models": "gpt",
-           "method": 7, "status": None, "closed_loop": "yes"}  # fmt: skip
-    out = checked_manifest(bad)
-    assert out["models"] == {} and out["method"] is None and out["status"] is None
-    assert out["dataset"] == {"path": None, "episodes": 2}
-    assert out["closed_loop"] is False
-    good = {"schema": SCHEMA, "dataset": {"path": "/data/a2a"}, "method": "agrivln",
-            "closed_loop": True, "models": {"vlm": "x"}}  # fmt: skip
-    assert checked_manifest(good) == good
-    assert "closed_loop" not in checked_manifest({"schema": SCHEMA})
+def test_a_manifest_field_of_the_wrong_type_is_refused_naming_it(tmp_path):
+    """A manifest whose fields are not of their types is no manifest agrivln wrote: the
+    error names the file and each field, and says what to do."""
+    from agrivln.evaluation import RunFolderError
+
+    run = _folder(tmp_path, models="gpt", method=7, closed_loop="yes")
+    with pytest.raises(RunFolderError) as caught:
+        read_run(run)
+    text = str(caught.value)
+    assert text.startswith(f"{run / 'manifest.json'}: not a manifest agrivln can read: ")
+    assert "models: Input should be a valid dictionary" in text and "method" in text
+    assert text.endswith("move the folder away, or pass another run folder")
+
+
+def test_a_manifest_of_release_0_1_0_reads_as_the_current_schema(tmp_path):
+    """``agrivln.run/1`` is migrated when read (the file is left as it is)."""
+    run = _folder(tmp_path, schema=SCHEMA_V1)
+    assert read_run(run).manifest.schema_id == SCHEMA
+    assert json.loads((run / "manifest.json").read_text())["schema"] == SCHEMA_V1
 
 
 def test_each_episode_keeps_one_line_and_later_episodes_still_count():
     """After an episode's finished line, its later lines are skipped, not the file's rest."""
     from agrivln.evaluation._run_folder import episode_lines
 
-    rows = [{"episode": "farm_1", "error": None, "sr": 1},
-            {"episode": "farm_1", "error": None, "sr": 0},
-            {"episode": "farm_2", "error": None, "sr": 0}]  # fmt: skip
+    rows = [ResultRow(episode="farm_1", error=None, sr=1),
+            ResultRow(episode="farm_1", error=None, sr=0),
+            ResultRow(episode="farm_2", error=None, sr=0)]  # fmt: skip
     assert episode_lines(rows) == {"farm_1": rows[0], "farm_2": rows[2]}
 
 
@@ -220,10 +234,10 @@ def test_raw_lines_bound_each_line_and_go_on_after_an_overlong_one(tmp_path):
     from agrivln.evaluation._run_folder import _OVERLONG, raw_lines
 
     run = _folder(tmp_path)
-    exact = _line("farm_2", pad="")
-    exact = _line("farm_2", pad="x" * (MAX_RESULTS_LINE_BYTES - len(exact) - 1))
+    exact = _line("farm_2", scene="")
+    exact = _line("farm_2", scene="x" * (MAX_RESULTS_LINE_BYTES - len(exact) - 1))
     assert len(exact) + 1 == MAX_RESULTS_LINE_BYTES
-    huge = _line("farm_9", pad="y" * (20 * MAX_RESULTS_LINE_BYTES))
+    huge = _line("farm_9", scene="y" * (20 * MAX_RESULTS_LINE_BYTES))
     with open(run / "results.jsonl", "w") as handle:
         handle.write("\n".join([_line("farm_1"), huge, exact, _line("farm_3"), ""]))
     tracemalloc.start()
@@ -234,7 +248,7 @@ def test_raw_lines_bound_each_line_and_go_on_after_an_overlong_one(tmp_path):
         tracemalloc.stop()
     assert lines == [_line("farm_1"), _OVERLONG, exact, _line("farm_3")]
     assert peak < 6 * MAX_RESULTS_LINE_BYTES, peak  # the 20 MiB line was never read whole
-    assert [row["episode"] for row in read_lines(run)] == ["farm_1", "farm_2", "farm_3"]
+    assert [row.episode for row in read_lines(run)] == ["farm_1", "farm_2", "farm_3"]
 
 
 def test_undecodable_bytes_break_their_line_only(tmp_path):
@@ -244,7 +258,7 @@ def test_undecodable_bytes_break_their_line_only(tmp_path):
         _line("farm_1").encode() + b"\n" + b'{"episode": "farm_\xff2", "error": null}\n'
         + _line("farm_3").encode() + b"\n"
     )  # fmt: skip
-    assert [row["episode"] for row in read_lines(run)] == ["farm_1", "farm_3"]
+    assert [row.episode for row in read_lines(run)] == ["farm_1", "farm_3"]
 
 
 def test_results_and_manifest_of_the_wrong_kind_are_named_in_the_error(tmp_path):

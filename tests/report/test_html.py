@@ -490,10 +490,12 @@ def test_odd_records_never_crash_the_site(tmp_path: Path) -> None:
         encoding="utf-8",
     )
     site = render_site(run).parent
-    assert (site / "episodes" / "village_8.html").is_file()
-    assert not (site / "episodes" / "village_7.html").exists()
-    data = panel_data(site / "episodes" / "village_8.html")[0]
-    assert [s["frame_url"] for s in data["steps"]] == [None, None]
+    for torn in ("village_7", "village_8"):  # each says why, and shows nothing of itself
+        page = (site / "episodes" / f"{torn}.html").read_text()
+        assert "This record is unreadable" in page and "viewer-data" not in page
+    assert "subtask_list: Input should be a valid list" in (
+        site / "episodes" / "village_8.html"
+    ).read_text()
     outcomes = {
         a["data-episode"]: a["data-outcome"]
         for t, a in parse(site / "index.html").tags

@@ -44,6 +44,7 @@ def _run(path, method, rows, *, models=None, protocol="a2a", closed=False, torn=
     manifest = {
         "schema": "agrivln.run/1",
         "status": "finished",
+        "dataset": {"path": None, "fingerprint": "f" * 64, "episodes": len(rows)},
         "method": method,
         "models": models or {"llm": "openai:a", "vlm": "openai:a"},
         "protocol": {"name": protocol},

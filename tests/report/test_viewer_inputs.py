@@ -118,9 +118,10 @@ def test_hostile_frames_show_as_missing(tmp_path, copy):
     assert urls[:3] == [None, None, None] and all(urls[3:])
 
 
-def test_malformed_fields_are_marked_unreadable(tmp_path):
+def test_a_record_that_fails_its_model_is_named_unreadable_with_its_fields(tmp_path):
     """Strings for times, an absurd T_stop, a number for an action, a list for a score, a
-    dict for the steps: the page is written quickly and names each unreadable field."""
+    dict for the steps: the page is written quickly, shows nothing of the record, and names
+    each field that failed; a line that fails its model is no line."""
     run = run_fixture.write_run(tmp_path)
     record_path = run / "episodes" / "forest_3.json"
     record = json.loads(record_path.read_text())
@@ -141,10 +142,15 @@ def test_malformed_fields_are_marked_unreadable(tmp_path):
     site = render_site(run).parent
     assert time.process_time() - start < 30
     page = (site / "episodes" / "forest_3.html").read_text()
-    for field in ("t_stop_s", "steps[0].time_s", "steps[1].action", "subtask_states", "score",
-                  "subtask_list"):  # fmt: skip
+    assert "This record is unreadable" in page and 'class="card"' not in page
+    for field in ("t_stop_s", "steps.0.time_s", "steps.1.action", "steps.2.subtask_states",
+                  "score", "subtask_list"):  # fmt: skip
         assert field in page, field
     assert "unreadable" in (site / "episodes" / "garden_5.html").read_text()
-    # A record that is not an object, or nests too deep, is no record: listed, no page.
-    assert not (site / "episodes" / "village_9.html").exists()
+    # A record that is not an object, or nests too deep: its page says why.
+    assert "not an episode record" in (site / "episodes" / "village_9.html").read_text()
+    assert "unreadable" in (site / "episodes" / "village_10.html").read_text()
+    # The broken lines are no lines: farm_1 keeps its good one, farm_9 has none.
+    index = (site / "index.html").read_text()
+    assert 'data-episode="farm_9"' not in index
     assert "village_10" in (site / "index.html").read_text()

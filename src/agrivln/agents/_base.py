@@ -5,16 +5,17 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from agrivln.actions import Action
 from agrivln.data import Episode, Observation
 from agrivln.models import NO_USAGE, Usage
+from agrivln.protocol import SubtaskState
 
 if TYPE_CHECKING:
     from agrivln.agents._subtasks import SubtaskList
 
-SubtaskState = Literal["pending", "doing", "done"]
+__all__ = ["AGENT_MEMBERS", "Agent", "Decision", "EpisodeStart", "SubtaskState", "require_agent"]
 
 
 @dataclass(frozen=True)

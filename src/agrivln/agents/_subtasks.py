@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from agrivln.agents._base import SubtaskState
+from agrivln.protocol import SUBTASK_STATES
 
 __all__ = [
-    "STATES",
     "ChangeResult",
     "StateChange",
     "StepResult",
@@ -34,9 +34,6 @@ __all__ = [
     "check_state_sequence",
     "check_transition",
 ]
-
-STATES: tuple[SubtaskState, ...] = ("pending", "doing", "done")
-"""The three subtask states, in the order a subtask passes through them."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -215,7 +212,7 @@ def check_state_sequence(
         before, after = tuple(history[i - 1]), tuple(history[i])
         if len(after) != n:
             return f"record {i} has {len(after)} states, the list has {n}"
-        if any(s not in STATES for s in after):
+        if any(s not in SUBTASK_STATES for s in after):
             return f"record {i} has an unknown state: {after}"
         diff = [k for k in range(n) if before[k] != after[k]]
         if len(diff) > 1:

@@ -8,7 +8,18 @@ from __future__ import annotations
 
 import typer
 
-from agrivln.cli import _agents, _data, _demo, _eval, _live, _models, _train, _view, _world
+from agrivln.cli import (
+    _agents,
+    _data,
+    _demo,
+    _eval,
+    _live,
+    _models,
+    _schema,
+    _train,
+    _view,
+    _world,
+)
 
 app = typer.Typer(
     name="agrivln",
@@ -41,7 +52,7 @@ def _root(
     pass
 
 
-for _module in (_data, _models, _agents, _eval, _world, _demo, _view, _live, _train):
+for _module in (_data, _models, _agents, _eval, _schema, _world, _demo, _view, _live, _train):
     _module.register(app)
 
 __all__ = ["app", "main"]

@@ -29,8 +29,8 @@ def _first_error(run_dir: Path) -> str | None:
     from agrivln.evaluation import read_lines
 
     for row in read_lines(run_dir):
-        if row.get("error"):
-            return str(row["error"])
+        if row.error:
+            return row.error
     return None
 
 

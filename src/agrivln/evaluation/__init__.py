@@ -6,6 +6,17 @@ A run is ``store.open(build_manifest(...))`` then ``evaluate(dataset, factory, s
 the same two calls on the same folder resume it.
 """
 
+from agrivln.evaluation._build import (
+    build_episode,
+    build_manifest,
+    decided_step,
+    git_revision,
+    judge_step,
+    new_step,
+    result_row,
+    subtask_entries,
+    take_decision,
+)
 from agrivln.evaluation._command import run_eval
 from agrivln.evaluation._files import jsonable
 from agrivln.evaluation._official import (
@@ -27,13 +38,27 @@ from agrivln.evaluation._options import (
     options_model,
     positive_seconds,
 )
-from agrivln.evaluation._run_folder import (
+from agrivln.evaluation._records import (
+    RECORDS,
     RESULT_KEYS,
+    AgentSection,
+    ClosedLoopRecord,
+    EpisodeRecord,
+    EpisodeUsage,
+    LabelSpan,
+    LiveSection,
+    Manifest,
+    ResultRow,
+    ScoreRecord,
+    StepRecord,
+    SubtaskEntry,
+    json_schema,
+)
+from agrivln.evaluation._run_folder import (
     RunFolder,
     RunFolderError,
     read_lines,
     read_run,
-    result_row,
 )
 from agrivln.evaluation._runner import (
     AgentFactory,
@@ -41,7 +66,6 @@ from agrivln.evaluation._runner import (
     SessionFactory,
     evaluate,
     evaluate_async,
-    subtask_records,
 )
 from agrivln.evaluation._setup import load_method_models
 from agrivln.evaluation._store import (
@@ -49,35 +73,50 @@ from agrivln.evaluation._store import (
     RunMismatchError,
     RunStore,
     RunStoreError,
-    build_manifest,
-    git_revision,
 )
 
 __all__ = [
     "CONFIG_DEFAULTS",
+    "RECORDS",
     "RESULT_KEYS",
     "RUNTIME_KEYS",
     "AgentFactory",
+    "AgentSection",
+    "ClosedLoopRecord",
+    "EpisodeRecord",
+    "EpisodeUsage",
     "EvalOptions",
     "EvalSetupError",
+    "LabelSpan",
+    "LiveSection",
+    "Manifest",
     "ModelFlags",
     "OpenReport",
     "Option",
+    "ResultRow",
     "RunFolder",
     "RunFolderError",
     "RunMismatchError",
     "RunStore",
     "RunStoreError",
     "RunSummary",
+    "ScoreRecord",
     "SessionFactory",
+    "StepRecord",
+    "SubtaskEntry",
     "at_least_one",
+    "build_episode",
     "build_manifest",
+    "decided_step",
     "declared_options",
     "evaluate",
     "evaluate_async",
     "git_revision",
+    "json_schema",
     "jsonable",
+    "judge_step",
     "load_method_models",
+    "new_step",
     "option",
     "option_problems",
     "options_model",
@@ -88,6 +127,7 @@ __all__ = [
     "rescore_official",
     "result_row",
     "run_eval",
-    "subtask_records",
+    "subtask_entries",
+    "take_decision",
     "write_official_episode",
 ]

@@ -121,15 +121,16 @@ def _fsync_dir(folder: Path) -> None:
             os.close(fd)
 
 
-def write_json_atomic(path: Path, data: Any, *, indent: int = 1) -> None:
-    """Write ``data`` as JSON to ``path`` atomically (temporary file, fsync, rename, fsync dir)."""
+def write_atomic(path: Path, data: str | bytes) -> None:
+    """Write ``data`` (text as UTF-8) to ``path`` atomically: a temporary file in the same
+    folder, fsync, rename, fsync of the folder. A process killed at any instant leaves the
+    old file or the new one, never half of one."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(data, indent=indent, ensure_ascii=False, allow_nan=False)
+    payload = data.encode("utf-8") if isinstance(data, str) else data
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-            handle.write("\n")
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(payload)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
@@ -140,18 +141,15 @@ def write_json_atomic(path: Path, data: Any, *, indent: int = 1) -> None:
     _fsync_dir(path.parent)
 
 
+def write_json_atomic(path: Path, data: Any, *, indent: int = 1) -> None:
+    """Write ``data`` as JSON to ``path`` atomically (:func:`write_atomic`)."""
+    text = json.dumps(data, indent=indent, ensure_ascii=False, allow_nan=False)
+    write_atomic(path, text + "\n")
+
+
 def write_bytes_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically (used for frames rendered in closed loop)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, data)
 
 
 def append_line_durable(path: Path, line: str) -> None:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,8 +31,10 @@ from agrivln._time import STEP_MS, parse_time_label, time_label
 from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.data import Dataset, Episode, load_dataset, parse_episode_name
 from agrivln.evaluation._files import write_json_atomic
+from agrivln.evaluation._records import EpisodeRecord
 from agrivln.protocol import (
     SCORE_KEYS,
+    SUBTASK_STATES,
     Answer,
     EpisodeScore,
     ProtocolConfig,
@@ -43,7 +45,6 @@ from agrivln.protocol import (
 RESCORE_KEYS: tuple[str, ...] = ("episode", *SCORE_KEYS)
 """The keys of one re-scored episode, in order (``agrivln rescore --output``)."""
 
-SUBTASK_STATES: tuple[str, ...] = ("pending", "doing", "done")
 _STL_KEYS: tuple[str, ...] = ("subtask_list", "subtasks", "STL", "stl", "list")
 
 
@@ -288,8 +289,8 @@ def write_official_episode(
     return folder
 
 
-def write_official_from_record(folder: Path, record: Mapping[str, Any], step_ms: int) -> Path:
-    """The authors' files of an episode finished earlier, rebuilt from its run record.
+def write_official_from_record(folder: Path, record: EpisodeRecord, step_ms: int) -> Path:
+    """The authors' files of an episode, made from its run record.
 
     The record holds every answer (time, action, thought) and the subtask states after each
     step, which is all ``predict.json``, ``log.json`` and ``STL.json`` hold.
@@ -297,23 +298,19 @@ def write_official_from_record(folder: Path, record: Mapping[str, Any], step_ms:
     Returns:
         The folder.
     """
-    steps = record.get("steps") or []
-    subtasks = record.get("subtask_list") or None
-    answers = [
-        Answer(int(s["time_ms"]), None if s.get("action") is None else Action(s["action"]))
-        for s in steps
-    ]
-    with_states = [s for s in steps if s.get("subtask_states") is not None]
+    steps = record.steps
+    subtasks = [s.to_json() for s in record.subtask_list] or None
+    answers = [Answer(s.time_ms, s.action) for s in steps]
+    with_states = [s for s in steps if s.subtask_states is not None]
     records: list[StateRecord] = []
-    count = (
-        len(subtasks) if subtasks else (len(with_states[0]["subtask_states"]) if with_states else 0)
-    )
+    first = with_states[0].subtask_states if with_states else None
+    count = len(subtasks) if subtasks else len(first or ())
     if count:
         records.append(StateRecord(0, ("pending",) * count))
     for s in with_states:
-        records.append(StateRecord(int(s["time_ms"]) + step_ms, tuple(s["subtask_states"])))
+        records.append(StateRecord(s.time_ms + step_ms, tuple(s.subtask_states or ())))
     return write_official_episode(
-        folder, answers, records, subtasks, thoughts=[s.get("thought") or "" for s in steps]
+        folder, answers, records, subtasks, thoughts=[s.thought or "" for s in steps]
     )
 
 

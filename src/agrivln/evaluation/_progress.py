@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from typing import Any
 
+from agrivln.evaluation._records import ResultRow
 from agrivln.models import NO_USAGE, Usage
 
 
@@ -38,7 +39,7 @@ class RunProgress:
         self,
         total: int,
         done: int = 0,
-        rows: Iterable[Mapping[str, Any]] = (),
+        rows: Iterable[ResultRow] = (),
         *,
         enabled: bool = True,
     ) -> None:
@@ -60,10 +61,10 @@ class RunProgress:
         self._task: Any = None
         self._last_refresh = 0.0
 
-    def _add_score(self, row: Mapping[str, Any]) -> None:
-        if row.get("sr") is not None:
-            self._sr_sum += float(row["sr"])
-            self._ne_sum += float(row.get("ne_m") or 0.0)
+    def _add_score(self, row: ResultRow) -> None:
+        if row.sr is not None:
+            self._sr_sum += float(row.sr)
+            self._ne_sum += float(row.ne_m or 0.0)
             self._scored += 1
 
     # ------------------------------------------------------------ live values
@@ -118,11 +119,11 @@ class RunProgress:
             if now - self._last_refresh > 0.25:
                 self._refresh()
 
-    def on_done(self, row: Mapping[str, Any]) -> None:
+    def on_done(self, row: ResultRow) -> None:
         """An episode's record was written."""
         self.done += 1
         self._done_here += 1
-        if row.get("error"):
+        if row.error:
             self.errors += 1
         else:
             self._add_score(row)

@@ -2,7 +2,7 @@
 
 Layout::
 
-    RUN_DIR/manifest.json        what was run, with what, status (schema ``agrivln.run/1``)
+    RUN_DIR/manifest.json        what was run, with what, status (schema ``agrivln.run/2``)
     RUN_DIR/episodes/<id>.json   the whole story of one episode (written atomically)
     RUN_DIR/results.jsonl        one line per ended episode (appended, synced line by line)
     RUN_DIR/official/<id>/       the authors' predict.json, log.json, STL.json (optional)
@@ -12,34 +12,72 @@ Layout::
 The rules, the same for the runner (writing, resuming, repairing: :class:`RunStore`) and for
 the report and the viewer (reading: :class:`RunFolder`):
 
-- **A torn or broken line** (not JSON, or not an object with a string ``episode`` and an
-  ``error`` key) is not a line: readers leave it out; opening the folder for a run removes it.
+Every file holds one of the records of :mod:`agrivln.evaluation._records`, and the readers
+here give those models back, validated: the manifest a :class:`Manifest`, a line a
+:class:`ResultRow`, an episode record an :class:`EpisodeRecord`.
+
+- **A torn or broken line** (not JSON, or not a valid :class:`ResultRow`) is not a line:
+  readers leave it out; opening the folder for a run removes it.
 - **The line of an episode** is its first line without an error, else its last line
   (:func:`episode_lines`); a run repairs the file down to exactly these lines.
 - **A finished episode** has a line without an error and a record with a score
   (:func:`is_finished`); every other episode runs again on resume. An **unfinished** one
   with a record but no line (a crash between the two writes) gets its line rebuilt from the
   record (:func:`result_row`): a run writes it back, a reader shows it marked ``unfinished``.
-- **The manifest** is a JSON object of schema :data:`SCHEMA`; anything else is a
-  :class:`RunFolderError` naming the file and what to do. A changed setting is found by
-  the store's manifest comparison (``compare_manifests``).
+- **An unreadable record** (not JSON, not a valid :class:`EpisodeRecord`) counts as
+  missing: its episode runs again; a reader says why (:meth:`RunFolder.record_problem`).
+- **The manifest** is a valid :class:`Manifest` of schema :data:`SCHEMA`, or of
+  ``agrivln.run/1`` (release 0.1.0, read as its migration: :func:`migrate_manifest`);
+  anything else is a :class:`RunFolderError` naming the file, the field and what to do. A
+  changed setting is found by the store's manifest comparison (``compare_manifests``).
 """
 
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+
+from pydantic import ValidationError
 
 from agrivln._bounded import check_regular_file, loads_checked, read_bytes_bounded
 from agrivln._limits import MAX_JSON_FILE_BYTES, MAX_RECORD_BYTES, MAX_RESULTS_LINE_BYTES
 from agrivln.data import SCENES
-from agrivln.protocol import SCORE_KEYS
+from agrivln.evaluation._records import (
+    SCHEMA,
+    SCHEMA_V1,
+    EpisodeRecord,
+    Manifest,
+    ResultRow,
+    migrate_manifest,
+)
 
-SCHEMA = "agrivln.run/1"
-"""The schema id written into every manifest."""
+__all__ = [
+    "EPISODES",
+    "FRAMES",
+    "MANIFEST",
+    "OFFICIAL",
+    "RESULTS",
+    "SCHEMA",
+    "SUPERSEDED",
+    "RunFolder",
+    "RunFolderError",
+    "episode_lines",
+    "episode_sort_key",
+    "invalid_sentence",
+    "is_finished",
+    "is_scored",
+    "load_record",
+    "raw_lines",
+    "read_lines",
+    "read_manifest",
+    "read_record",
+    "read_run",
+    "record_ids",
+    "safe_episode_id",
+    "whole_lines",
+]
 
 MANIFEST = "manifest.json"
 RESULTS = "results.jsonl"
@@ -48,42 +86,33 @@ OFFICIAL = "official"
 FRAMES = "frames"
 SUPERSEDED = "superseded"
 
-RESULT_KEYS: tuple[str, ...] = (
-    "episode",
-    "scene",
-    "subtask_quantity",
-    "instruction_words",
-    *SCORE_KEYS,
-    "model_calls",
-    "input_tokens",
-    "output_tokens",
-    "cost_usd",
-    "error",
-)
-"""The keys of every results.jsonl line (closed-loop runs add ``cl_*`` keys)."""
-
-CLOSED_LOOP_KEYS: tuple[str, ...] = (
-    "success",
-    "ne_m",
-    "path_length_m",
-    "spl",
-    "ndtw",
-    "collisions",
-    "steps",
-)
-"""Closed-loop metrics copied into results.jsonl with a ``cl_`` prefix."""
-
 
 class RunFolderError(ValueError):
     """A folder that cannot be read as a run folder; the message names the file and the fix."""
 
 
-def read_manifest(folder: Path, *, missing_ok: bool = False) -> dict[str, Any] | None:
+def invalid_sentence(exc: ValidationError, most: int = 3) -> str:
+    """The first problems of a record that failed its model, as ``field: problem`` phrases
+    (``steps.3.time_ms: Input should be greater than or equal to 0 (got -200)``)."""
+    parts = []
+    for error in exc.errors()[:most]:
+        where = ".".join(str(p) for p in error["loc"]) or "the record"
+        given = error.get("input")
+        shown = "" if isinstance(given, dict | list) else f" (got {str(given)[:60]!r})"
+        parts.append(f"{where}: {error['msg']}{shown}")
+    more = exc.error_count() - len(parts)
+    return "; ".join(parts) + (f"; and {more} more" if more > 0 else "")
+
+
+def read_manifest(folder: Path, *, missing_ok: bool = False) -> Manifest | None:
     """The manifest of ``folder``; ``None`` when there is none and ``missing_ok``.
+
+    A manifest of ``agrivln.run/1`` (release 0.1.0) is read as its migration to
+    :data:`SCHEMA` (the file is not changed here; a run that resumes the folder writes it).
 
     Raises:
         RunFolderError: no such folder, no manifest (unless ``missing_ok``), not valid JSON,
-            not an object, or another schema.
+            another schema, or a field that fails its model (named).
     """
     path = folder / MANIFEST
     try:
@@ -113,25 +142,27 @@ def read_manifest(folder: Path, *, missing_ok: bool = False) -> dict[str, Any] |
     except ValueError as exc:
         raise RunFolderError(f"{path}: not valid JSON ({exc})") from None
     schema = data.get("schema") if isinstance(data, dict) else None
-    if not isinstance(data, dict) or schema != SCHEMA:
+    if not isinstance(data, dict) or schema not in (SCHEMA, SCHEMA_V1):
         raise RunFolderError(
-            f"{path}: not an agrivln run manifest (schema {schema!r}, expected {SCHEMA!r})"
+            f"{path}: not an agrivln run manifest (schema {schema!r}, expected {SCHEMA!r} "
+            f"or {SCHEMA_V1!r})"
         )
-    return data
+    try:
+        return Manifest.model_validate(migrate_manifest(data))
+    except ValidationError as exc:
+        raise RunFolderError(
+            f"{path}: not a manifest agrivln can read: {invalid_sentence(exc)}; move the "
+            "folder away, or pass another run folder"
+        ) from None
 
 
-def is_line(row: object) -> bool:
-    """Whether a parsed results line is whole: an object with a string ``episode`` and an
-    ``error`` key (anything else is torn or broken)."""
-    return isinstance(row, dict) and isinstance(row.get("episode"), str) and "error" in row
-
-
-def read_lines(folder: Path) -> list[dict[str, Any]]:
+def read_lines(folder: Path) -> list[ResultRow]:
     """Every whole line of ``results.jsonl``, in file order (torn or broken lines left out).
 
-    A line longer than :data:`~agrivln._limits.MAX_RESULTS_LINE_BYTES`, or one that
-    :func:`agrivln._bounded.loads_checked` refuses (NaN, deep nesting, lone surrogates), is
-    broken; so is a line whose ``episode`` is not a safe name (:func:`safe_episode_id`).
+    A line longer than :data:`~agrivln._limits.MAX_RESULTS_LINE_BYTES`, one that
+    :func:`agrivln._bounded.loads_checked` refuses (NaN, deep nesting, lone surrogates), one
+    that is not a valid :class:`ResultRow`, and one whose ``episode`` is not a safe name
+    (:func:`safe_episode_id`) are broken.
 
     Raises:
         RunFolderError: when ``results.jsonl`` exists but is not a regular file.
@@ -139,16 +170,16 @@ def read_lines(folder: Path) -> list[dict[str, Any]]:
     return whole_lines(raw_lines(folder))
 
 
-def whole_lines(lines: Iterable[str]) -> list[dict[str, Any]]:
-    """The whole lines among ``lines`` (from :func:`raw_lines`), parsed, in order; the rule of
+def whole_lines(lines: Iterable[str]) -> list[ResultRow]:
+    """The whole lines among ``lines`` (from :func:`raw_lines`), read, in order; the rule of
     :func:`read_lines`."""
-    rows: list[dict[str, Any]] = []
+    rows: list[ResultRow] = []
     for line in lines:
         try:
-            row = loads_checked(line)
-        except ValueError:
+            row = ResultRow.model_validate(loads_checked(line))
+        except (ValueError, ValidationError):
             continue
-        if is_line(row) and safe_episode_id(row["episode"]):
+        if safe_episode_id(row.episode):
             rows.append(row)
     return rows
 
@@ -185,26 +216,46 @@ def raw_lines(folder: Path) -> list[str]:
     return lines
 
 
-def episode_lines(rows: Iterable[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+def episode_lines(rows: Iterable[ResultRow]) -> dict[str, ResultRow]:
     """The line of each episode: its first line without an error, else its last line (in the
     order episodes first appear; the lines themselves, not copies)."""
-    kept: dict[str, dict[str, Any]] = {}
+    kept: dict[str, ResultRow] = {}
     for row in rows:
-        episode = str(row["episode"])
-        if episode in kept and kept[episode].get("error") is None:
+        if row.episode in kept and kept[row.episode].error is None:
             continue
-        kept[episode] = row
+        kept[row.episode] = row
     return kept
 
 
-def read_record(folder: Path, episode_id: str) -> dict[str, Any] | None:
-    """The record ``episodes/<id>.json``, or ``None`` when missing or unreadable."""
+def load_record(folder: Path, episode_id: str) -> EpisodeRecord:
+    """The record ``episodes/<id>.json``.
+
+    Raises:
+        RunFolderError: missing, not a regular file, too large, not JSON, or not a valid
+            :class:`EpisodeRecord` (the sentence names the file and the fields).
+    """
     path = folder / EPISODES / f"{episode_id}.json"
     try:
         data = loads_checked(read_bytes_bounded(path, MAX_RECORD_BYTES, what="record").decode())
-    except (OSError, ValueError):  # missing, not a regular file, too large, not JSON
+    except FileNotFoundError:
+        raise RunFolderError(f"{path}: no such record") from None
+    except (OSError, ValueError) as exc:  # not a regular file, too large, not JSON
+        raise RunFolderError(f"{path}: unreadable ({exc})") from None
+    try:
+        return EpisodeRecord.model_validate(data)
+    except ValidationError as exc:
+        raise RunFolderError(
+            f"{path}: not an episode record agrivln can read: {invalid_sentence(exc, most=10)}"
+        ) from None
+
+
+def read_record(folder: Path, episode_id: str) -> EpisodeRecord | None:
+    """The record ``episodes/<id>.json``, or ``None`` when missing or unreadable
+    (:func:`load_record` says why)."""
+    try:
+        return load_record(folder, episode_id)
+    except RunFolderError:
         return None
-    return data if isinstance(data, dict) else None
 
 
 def record_ids(folder: Path) -> list[str]:
@@ -224,37 +275,14 @@ def safe_episode_id(value: object) -> bool:
     return isinstance(value, str) and _SAFE_ID.match(value) is not None
 
 
-def is_scored(record: Mapping[str, Any] | None) -> bool:
+def is_scored(record: EpisodeRecord | None) -> bool:
     """Whether an episode record holds a score (and no error): its line can be rebuilt."""
-    return record is not None and bool(record.get("score")) and record.get("error") is None
+    return record is not None and record.score is not None and record.error is None
 
 
-def is_finished(line: Mapping[str, Any] | None, record: Mapping[str, Any] | None) -> bool:
+def is_finished(line: ResultRow | None, record: EpisodeRecord | None) -> bool:
     """An episode is finished when its line has no error and its record has a score."""
-    return line is not None and line.get("error") is None and is_scored(record)
-
-
-def result_row(record: Mapping[str, Any]) -> dict[str, Any]:
-    """The results.jsonl line of one episode record (pure; rebuilt from the record on repair)."""
-    score = record.get("score") or {}
-    usage = record.get("usage") or {}
-    row: dict[str, Any] = {
-        "episode": record.get("episode"),
-        "scene": record.get("scene"),
-        "subtask_quantity": record.get("subtask_quantity"),
-        "instruction_words": record.get("instruction_words"),
-        **{key: score.get(key) for key in SCORE_KEYS},
-        "model_calls": usage.get("model_calls", 0),
-        "input_tokens": usage.get("input_tokens", 0),
-        "output_tokens": usage.get("output_tokens", 0),
-        "cost_usd": usage.get("cost_usd"),
-        "error": record.get("error"),
-    }
-    closed = record.get("closed_loop")
-    if isinstance(closed, Mapping):
-        for key in CLOSED_LOOP_KEYS:
-            row[f"cl_{key}"] = closed.get(key)
-    return row
+    return line is not None and line.error is None and is_scored(record)
 
 
 _ID = re.compile(r"^(.*?)_(\d+)$")
@@ -274,60 +302,80 @@ class RunFolder:
 
     Attributes:
         path: the run folder.
-        manifest: the parsed ``manifest.json``.
+        manifest: its manifest.
         results: the line of each episode (:func:`episode_lines`), in file order.
         episode_ids: every episode with a record or a line, in scene/number order.
     """
 
     path: Path
-    manifest: dict[str, Any]
-    results: dict[str, dict[str, Any]]
+    manifest: Manifest
+    results: dict[str, ResultRow]
     episode_ids: list[str]
-    _cache: dict[str, dict[str, Any] | None] = field(default_factory=dict, repr=False)
+    _cache: dict[str, EpisodeRecord | str | None] = field(default_factory=dict, repr=False)
 
     @property
     def method(self) -> str:
         """The method name from the manifest."""
-        return str(self.manifest.get("method") or "?")
+        return self.manifest.method or "?"
 
     @property
     def label(self) -> str:
         """A short human name: ``method (llm / vlm)``."""
-        models = self.manifest.get("models") or {}
-        names = sorted({str(v) for v in models.values() if v}) if isinstance(models, dict) else []
+        names = sorted({v for v in self.manifest.models.values() if v})
         return f"{self.method} ({' / '.join(names)})" if names else self.method
 
     @property
     def closed_loop(self) -> bool:
         """Whether the run was closed loop (frames rendered by the world)."""
-        config = self.manifest.get("config") or {}
-        return bool(self.manifest.get("closed_loop") or config.get("closed_loop"))
+        return self.manifest.closed_loop or self.manifest.config.get("closed_loop") is True
 
     @property
     def dataset_path(self) -> Path | None:
         """The dataset folder the manifest names, when it names one."""
-        dataset = self.manifest.get("dataset") or {}
-        path = dataset.get("path") if isinstance(dataset, dict) else None
+        path = self.manifest.dataset.path
         return Path(path) if path else None
 
-    def episode(self, episode_id: str) -> dict[str, Any] | None:
-        """The record ``episodes/<id>.json`` (``None`` when missing or unreadable)."""
+    def _load(self, episode_id: str) -> EpisodeRecord | str | None:
+        """The record, why it cannot be read, or ``None`` when there is none."""
         if episode_id not in self._cache:
-            self._cache[episode_id] = read_record(self.path, episode_id)
+            try:
+                self._cache[episode_id] = load_record(self.path, episode_id)
+            except RunFolderError as exc:
+                missing = not (self.path / EPISODES / f"{episode_id}.json").exists()
+                self._cache[episode_id] = None if missing else str(exc)
         return self._cache[episode_id]
+
+    def episode(self, episode_id: str) -> EpisodeRecord | None:
+        """The record ``episodes/<id>.json`` (``None`` when missing or unreadable)."""
+        record = self._load(episode_id)
+        return record if isinstance(record, EpisodeRecord) else None
+
+    def record_problem(self, episode_id: str) -> str | None:
+        """Why the record of ``episode_id`` cannot be read (``None`` when it can, or when the
+        episode has no record at all)."""
+        record = self._load(episode_id)
+        return record if isinstance(record, str) else None
 
     def forget(self, episode_id: str) -> None:
         """Drop a cached record (to keep memory flat over a large run)."""
         self._cache.pop(episode_id, None)
 
-    def row(self, episode_id: str) -> dict[str, Any]:
-        """The line of an episode, rebuilt from its record (:func:`result_row`, marked
-        ``unfinished``) when it has none."""
+    def unfinished(self, episode_id: str) -> bool:
+        """Whether the episode has a record but no line (a crash between the two writes)."""
+        return episode_id not in self.results
+
+    def row(self, episode_id: str) -> ResultRow:
+        """The line of an episode, rebuilt from its record (:func:`result_row`) when it has
+        none (:meth:`unfinished`); an episode with neither gets a line with no score."""
+        from agrivln.evaluation._build import result_row
+
         line = self.results.get(episode_id)
         if line is not None:
-            return dict(line)
-        row = result_row(self.episode(episode_id) or {})
-        return {**row, "episode": episode_id, "unfinished": True}
+            return line
+        record = self.episode(episode_id)
+        if record is None:
+            return ResultRow(episode=episode_id, error=None)
+        return result_row(record).model_copy(update={"episode": episode_id})
 
     def frame_path(self, episode_id: str, frame: str | None) -> Path | None:
         """Where the frame of a step lies (run frames for closed loop, else the dataset's)."""
@@ -344,40 +392,15 @@ class RunFolder:
         return None
 
 
-_MANIFEST_OBJECTS = ("dataset", "models", "protocol", "config", "prompt_hashes")
-_MANIFEST_TEXTS = ("method", "status", "started_at", "finished_at", "agrivln_version",
-                   "git_revision")  # fmt: skip
-
-
-def checked_manifest(manifest: dict[str, Any]) -> dict[str, Any]:
-    """The manifest with the fields readers use in their types: an object that is not an
-    object becomes ``{}``, a text that is not text ``None`` (the report and the viewer then
-    show it as missing instead of failing). The folder's file is not changed."""
-    out = dict(manifest)
-    for key in _MANIFEST_OBJECTS:
-        if key in out and not isinstance(out[key], dict):
-            out[key] = {}
-    for key in _MANIFEST_TEXTS:
-        if key in out and out[key] is not None and not isinstance(out[key], str):
-            out[key] = None
-    dataset = out.get("dataset") or {}
-    if "path" in dataset and not isinstance(dataset["path"], str):
-        out["dataset"] = {**dataset, "path": None}
-    if not isinstance(out.get("closed_loop", False), bool):
-        out["closed_loop"] = False
-    return out
-
-
 def read_run(path: str | Path) -> RunFolder:
     """Read a run folder's manifest and lines; episode records are read when asked.
 
     Raises:
-        RunFolderError: when ``path`` has no readable manifest of schema :data:`SCHEMA`.
+        RunFolderError: when ``path`` has no readable manifest (see :func:`read_manifest`).
     """
     folder = Path(path)
     manifest = read_manifest(folder)
     assert manifest is not None
-    manifest = checked_manifest(manifest)
     results = episode_lines(read_lines(folder))
     ids = set(results) | set(record_ids(folder))
     return RunFolder(folder, manifest, results, sorted(ids, key=episode_sort_key))

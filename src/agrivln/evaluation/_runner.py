@@ -32,17 +32,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
-from agrivln._bounded import cap_strings, cap_text
-from agrivln._time import frame_name
-from agrivln.agents import Agent, Decision, EpisodeStart, require_agent
+from agrivln.agents import Agent, EpisodeStart, require_agent
 from agrivln.data import Dataset, Episode, Observation
-from agrivln.evaluation._files import jsonable, write_bytes_atomic
+from agrivln.evaluation._build import build_episode, decided_step
+from agrivln.evaluation._files import write_atomic
 from agrivln.evaluation._official import write_official_episode, write_official_from_record
 from agrivln.evaluation._options import at_least_one
 from agrivln.evaluation._progress import RunProgress
+from agrivln.evaluation._records import EpisodeRecord, Manifest, ResultRow, StepRecord
 from agrivln.evaluation._store import OpenReport, RunStore
 from agrivln.models import NO_USAGE, Usage
-from agrivln.protocol import ProtocolConfig, ReplaySession, Session, judge_answer
+from agrivln.protocol import EpisodeScore, ProtocolConfig, ReplaySession, Session
 
 AgentFactory = Callable[[Episode], Agent]
 """Builds a fresh agent for one episode."""
@@ -139,32 +139,6 @@ def _disk_full(exc: BaseException) -> bool:
     return isinstance(exc, OSError) and exc.errno in _DISK_FULL
 
 
-def _usage_record(usage: Usage) -> dict[str, Any]:
-    return {
-        "calls": usage.calls,
-        "input_tokens": usage.input_tokens,
-        "output_tokens": usage.output_tokens,
-        "latency_s": round(usage.latency_s, 4),
-        "cost_usd": usage.cost_usd,
-        "cached": usage.cache_hits > 0 and usage.cache_hits >= usage.calls,
-    }
-
-
-def subtask_records(agent: Agent | None) -> list[dict[str, Any]]:
-    """An agent's subtask list as ``[{"step", "subtask", "start_condition", "end_condition"}]``
-    (empty for an agent without one, or none at all)."""
-    if agent is None or agent.subtask_list is None:
-        return []
-    return [dict(jsonable(item)) for item in agent.subtask_list.to_records()]
-
-
-def _expert_action(episode: Episode, time_ms: int) -> str | None:
-    for interval in episode.labels:
-        if interval.covers(time_ms):
-            return interval.action.value
-    return None
-
-
 class _Interrupt:
     """SIGINT/SIGTERM handling for the duration of one run (main thread only)."""
 
@@ -203,7 +177,7 @@ class Played:
     runner records it at once. ``session`` is kept only in the process that played it.
     """
 
-    record: dict[str, Any]
+    record: EpisodeRecord
     """The episode's record (``episodes/<id>.json``)."""
     frames: list[tuple[str, bytes]]
     """Closed-loop frames rendered during the episode: (file name, JPEG bytes)."""
@@ -228,14 +202,14 @@ async def play_episode(
     on_step: Callable[[Usage], None] | None = None,
 ) -> Played:
     """Play one episode to its end; nothing is written (see :func:`record_played`)."""
-    steps: list[dict[str, Any]] = []
+    steps: list[StepRecord] = []
     frames: list[tuple[str, bytes]] = []
     usages: list[Usage] = []
     step_usage = NO_USAGE
     agent: Agent | None = None
     session: Session | None = None
     error: str | None = None
-    score_record: dict[str, Any] | None = None
+    score: EpisodeScore | None = None
     closed_loop: dict[str, Any] | None = None
     stops_run = False
     try:
@@ -253,64 +227,43 @@ async def play_episode(
             usages.append(decision.usage)
             if on_step is not None:
                 on_step(decision.usage)
-            steps.append(_step_record(episode, observation, decision))
-            if closed and observation.image_jpeg:
-                frames.append((steps[-1]["frame"], observation.image_jpeg))
+            steps.append(decided_step(episode, observation, decision))
+            if closed and observation.image_jpeg and steps[-1].frame:
+                frames.append((steps[-1].frame, observation.image_jpeg))
             # Yield once per step: an in-process model that never awaits must not hold the
             # loop (other episodes, the progress bar and signals get their turn).
             await asyncio.sleep(0)
         score = session.score()
-        score_record = dict(score.to_record())
-        if score.warnings:
-            score_record["warnings"] = list(score.warnings)
         closed_loop = session.closed_loop_record()
     except Exception as exc:
         error = f"{type(exc).__name__}: {exc}"[:2000]
-        score_record = None
+        score = None
         stops_run = run_stopping_error(exc)
-    total = _agent_usage(agent, step_usage)
-    record = {
-        "episode": episode.id,
-        "scene": episode.scene,
-        "instruction": episode.instruction,
-        "instruction_words": episode.instruction_words,
-        "subtask_quantity": episode.subtask_quantity,
-        "method": method,
-        "error": error,
-        "labels": [
-            {"action": i.action.value, "start_s": i.start_ms / 1000, "end_s": i.end_ms / 1000}
-            for i in episode.labels
-        ],
-        "t_stop_s": _t_stop_s(episode),
-        "subtask_list": subtask_records(agent),
-        "agent": _agent_record(agent),
-        "steps": steps,
-        "score": score_record,
-        "usage": {
-            "model_calls": total.calls,
-            "decision_calls": len(steps),
-            "input_tokens": total.input_tokens,
-            "output_tokens": total.output_tokens,
-            "cost_usd": total.cost_usd,
-            "cache_hits": total.cache_hits,
-        },
-        "closed_loop": jsonable(closed_loop) if closed_loop is not None else None,
-    }
-    return Played(record, frames, usages, _minus(total, step_usage), stops_run, session)
+    record = build_episode(
+        episode,
+        method=method,
+        agent=agent,
+        steps=steps,
+        score=score,
+        closed_loop=closed_loop,
+        error=error,
+    )
+    other = agent.start_usage if agent is not None else NO_USAGE
+    return Played(record, frames, usages, other, stops_run, session)
 
 
 def record_played(
     played: Played, store: RunStore, official_layout: bool, step_ms: int
-) -> dict[str, Any]:
+) -> ResultRow:
     """Write one played episode into the run folder (frames, record, results line, official
     files); returns its results.jsonl line. Only the driver calls it."""
     record = played.record
-    episode_id = record["episode"]
+    episode_id = record.episode
     for name, jpeg in played.frames:
-        write_bytes_atomic(store.frames_dir(episode_id) / name, jpeg)
+        write_atomic(store.frames_dir(episode_id) / name, jpeg)
     row = store.record_episode(record)
-    replay = record.get("closed_loop") is None
-    if official_layout and replay and record.get("score") is not None and not record["error"]:
+    replay = record.closed_loop is None
+    if official_layout and replay and record.score is not None and not record.error:
         session = played.session
         if session is not None and session.kind == "replay":
             _write_official(store, session, record)
@@ -385,7 +338,7 @@ async def _observe(session: Session, closed: bool) -> Observation:
 
 
 class _EpisodeDone(NamedTuple):
-    row: dict[str, Any]
+    row: ResultRow
     """The episode's results.jsonl line."""
     stops_run: bool
     """Its error would fail every other episode too (see :func:`run_stopping_error`)."""
@@ -409,79 +362,14 @@ def run_stopping_error(exc: BaseException) -> bool:
     return isinstance(exc, ModelRequestError) and exc.status_code in _FATAL_STATUS
 
 
-def _t_stop_s(episode: Episode) -> float | None:
-    try:
-        return episode.t_stop_ms / 1000
-    except ValueError:
-        return None
-
-
-def _agent_usage(agent: Agent | None, step_usage: Usage) -> Usage:
-    """The episode's whole usage: the agent's calls outside the steps plus its steps'."""
-    if agent is None:
-        return step_usage
-    return agent.start_usage + step_usage
-
-
-def _minus(a: Usage, b: Usage) -> Usage:
-    cost = None if a.cost_usd is None or b.cost_usd is None else a.cost_usd - b.cost_usd
-    return Usage(
-        input_tokens=a.input_tokens - b.input_tokens,
-        output_tokens=a.output_tokens - b.output_tokens,
-        calls=a.calls - b.calls,
-        cache_hits=a.cache_hits - b.cache_hits,
-        latency_s=a.latency_s - b.latency_s,
-        cost_usd=cost,
-    )
-
-
-def _agent_record(agent: Agent | None) -> dict[str, Any]:
-    if agent is None:
-        return {}
-    try:
-        # Raw replies kept in it (the decomposition's) are capped as the steps' are.
-        record = dict(cap_strings(jsonable(agent.episode_record())))
-    except Exception as exc:
-        record = {"episode_record_error": f"{type(exc).__name__}: {exc}"}
-    hashes = agent.prompt_hashes
-    if hashes and "prompt_hashes" not in record:
-        record["prompt_hashes"] = jsonable(hashes)
-    return record
-
-
-def _step_record(episode: Episode, observation: Observation, decision: Decision) -> dict[str, Any]:
-    time_ms = observation.time_ms
-    name = frame_name(time_ms)
-    action = decision.action
-    states = decision.subtask_states
-    return {
-        "step": observation.step,
-        "time_ms": time_ms,
-        "time_s": time_ms / 1000,
-        "frame": name,
-        "prompt_hash": decision.prompt_hash,
-        "raw_reply": cap_text(decision.raw_text),
-        "action": action.value if action is not None else None,
-        "thought": cap_text(decision.thought),
-        "subtask_states": list(states) if states is not None else None,
-        "expert_action": _expert_action(episode, time_ms),
-        "correct": judge_answer(episode.labels, time_ms, action),
-        "usage": _usage_record(decision.usage),
-        "notes": list(decision.notes),
-        # What the agent's modules did in the step (a mistake check, an alarm ...).
-        **({"extra": jsonable(decision.extra)} if decision.extra else {}),
-        **({"observation": jsonable(observation.extra)} if observation.extra else {}),
-    }
-
-
-def _write_official(store: RunStore, session: Session, record: dict[str, Any]) -> None:
+def _write_official(store: RunStore, session: Session, record: EpisodeRecord) -> None:
     """The authors' predict.json, log.json, STL.json under ``RUN_DIR/official/<id>/``."""
     write_official_episode(
-        store.official_dir(record["episode"]),
+        store.official_dir(record.episode),
         session.answers,
         session.state_records,
-        record["subtask_list"] or None,
-        thoughts=[step["thought"] for step in record["steps"]],
+        [s.to_json() for s in record.subtask_list] or None,
+        thoughts=[step.thought or "" for step in record.steps],
     )
 
 
@@ -493,8 +381,9 @@ def _complete_official_layout(store: RunStore, episode_ids: Sequence[str], step_
             continue
         record = store.read_episode(episode_id)
         # Closed-loop records (with closed_loop metrics) have no official layout.
-        replay = record is not None and record.get("closed_loop") is None
-        if record and replay and record.get("score") and not record.get("error"):
+        if record is None or record.closed_loop is not None:
+            continue
+        if record.score is not None and not record.error:
             write_official_from_record(store.official_dir(episode_id), record, step_ms)
 
 
@@ -558,13 +447,13 @@ async def evaluate_async(
         _complete_official_layout(
             store, [e.id for e in episodes if e.id not in todo_set], protocol.step_ms
         )
-    method = method or (store.manifest or {}).get("method")
+    method = method or store.manifest.method
 
-    prior_rows = {r["episode"]: r for r in store.read_results() if r["episode"] in by_id}
+    prior_rows = {r.episode: r for r in store.read_results() if r.episode in by_id}
     bar = RunProgress(
         total=len(episodes),
         done=already,
-        rows=[r for r in prior_rows.values() if r.get("error") is None],
+        rows=[r for r in prior_rows.values() if r.error is None],
         enabled=progress,
     )
     started = time.monotonic()
@@ -617,10 +506,10 @@ async def evaluate_async(
                 bar.on_leave()
             row = done.row
             if done.stops_run and stopped_by is None:
-                stopped_by = row["error"]
+                stopped_by = row.error
                 stop.set()  # no new episode; those in flight end on their own
-            counts["errors" if row.get("error") else "finished"] += 1
-            prior_rows[row["episode"]] = row
+            counts["errors" if row.error else "finished"] += 1
+            prior_rows[row.episode] = row
             bar.on_done(row)
 
     def interrupt(_signum: int) -> None:
@@ -653,7 +542,7 @@ async def evaluate_async(
             raise
         # The manifest keeps its last whole state ("running"); resume does not need more.
         disk_full = disk_full or f"{exc.strerror or exc} while writing the manifest"
-    scored = [r for r in prior_rows.values() if r.get("error") is None and r.get("sr") is not None]
+    scored = [r for r in prior_rows.values() if r.scored]
     usage = bar.usage
     return RunSummary(
         run_dir=store.run_dir,
@@ -663,8 +552,8 @@ async def evaluate_async(
         errors=counts["errors"],
         interrupted=interrupted,
         signal_number=signum,
-        sr=sum(r["sr"] for r in scored) / len(scored) if scored else None,
-        ne_m=sum(r["ne_m"] for r in scored) / len(scored) if scored else None,
+        sr=sum(r.sr or 0 for r in scored) / len(scored) if scored else None,
+        ne_m=sum(r.ne_m or 0.0 for r in scored) / len(scored) if scored else None,
         model_calls=usage.calls,
         decision_calls=bar.steps,
         input_tokens=usage.input_tokens,
@@ -687,7 +576,7 @@ def evaluate(
     progress: bool = True,
     method: str | None = None,
     official_layout: bool = False,
-    manifest: Mapping[str, Any] | None = None,
+    manifest: Manifest | Mapping[str, Any] | None = None,
     force: bool = False,
     handle_signals: bool = True,
     resources: Sequence[Closeable | None] = (),
@@ -746,9 +635,11 @@ def evaluate(
         store.close()  # the run's life is over: the folder is free for the next runner
 
 
-def _open(store: RunStore, manifest: Mapping[str, Any] | None, force: bool) -> OpenReport:
+def _open(
+    store: RunStore, manifest: Manifest | Mapping[str, Any] | None, force: bool
+) -> OpenReport:
     if manifest is not None:
-        return store.open(dict(manifest), force=force)
+        return store.open(manifest, force=force)
     if store.last_open is not None:
         return store.last_open
     raise ValueError("pass manifest= (build_manifest(...)) or call store.open(manifest) first")

@@ -12,14 +12,13 @@ import contextlib
 import json
 import os
 import stat
-import subprocess
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from agrivln.evaluation._build import build_manifest, git_revision, now_iso, result_row
 from agrivln.evaluation._files import (
     LOCK_FILE,
     NOFOLLOW,
@@ -30,16 +29,22 @@ from agrivln.evaluation._files import (
     jsonable,
     release_folder,
     repair_torn_tail,
-    write_json_atomic,
+    write_atomic,
 )
 from agrivln.evaluation._options import CONFIG_DEFAULTS, RUNTIME_KEYS
+from agrivln.evaluation._records import (
+    EpisodeRecord,
+    Manifest,
+    Override,
+    ResultRow,
+    RunStatus,
+)
 from agrivln.evaluation._run_folder import (
     EPISODES,
     FRAMES,
     MANIFEST,
     OFFICIAL,
     RESULTS,
-    SCHEMA,
     SUPERSEDED,
     RunFolderError,
     episode_lines,
@@ -50,10 +55,21 @@ from agrivln.evaluation._run_folder import (
     read_manifest,
     read_record,
     record_ids,
-    result_row,
     whole_lines,
 )
-from agrivln.protocol import ProtocolConfig
+
+__all__ = [
+    "SCORING_FIELDS",
+    "OpenReport",
+    "RunFolderInUseError",
+    "RunMismatchError",
+    "RunStore",
+    "RunStoreError",
+    "build_manifest",
+    "compare_manifests",
+    "git_revision",
+    "now_iso",
+]
 
 SCORING_FIELDS: tuple[str, ...] = ("protocol.", "dataset.fingerprint", "closed_loop")
 """Manifest differences under which finished scores no longer hold (``--force`` re-runs)."""
@@ -83,84 +99,9 @@ class RunMismatchError(RunStoreError):
         )
 
 
-def now_iso() -> str:
-    """The current time, ISO-8601 in UTC, to the second."""
-    return datetime.now(UTC).replace(microsecond=0).isoformat()
-
-
-def git_revision(start: Path | None = None) -> str | None:
-    """``git rev-parse HEAD`` of the folder holding agrivln, or ``None`` when unknown."""
-    folder = start or Path(__file__).resolve().parent
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=folder,
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=False,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    rev = out.stdout.strip()
-    return rev if out.returncode == 0 and rev else None
-
-
-def build_manifest(
-    *,
-    dataset_path: str | Path,
-    dataset_fingerprint: str,
-    dataset_episodes: int,
-    method: str,
-    models: Mapping[str, str | None],
-    protocol: ProtocolConfig,
-    config: Mapping[str, Any],
-    prompt_hashes: Mapping[str, str] | None = None,
-    closed_loop: bool = False,
-    skipped: Iterable[Mapping[str, Any]] = (),
-) -> dict[str, Any]:
-    """The manifest of a new run (``status`` ``running``).
-
-    Args:
-        dataset_path: the dataset folder (made absolute).
-        dataset_fingerprint: :func:`agrivln.data.dataset_fingerprint` of the whole dataset.
-        dataset_episodes: number of episodes loaded (skipped ones not counted).
-        method: the method name (``agrivln``, ``vlm``, ``random`` ...).
-        models: ``{"llm": spec or None, "vlm": spec or None}``.
-        protocol: the ``ProtocolConfig`` (every field is recorded, its preset name included).
-        config: every other setting (seed, concurrency, options ...).
-        prompt_hashes: the hash of each prompt template the agent uses.
-        closed_loop: whether episodes run in the synthetic world.
-        skipped: the dataset's skipped episodes, each ``{"episode", "problem"}``.
-    """
-    from agrivln import __version__
-
-    proto = protocol.to_dict()
-    skipped_list = [jsonable(s) for s in skipped]
-    return {
-        "schema": SCHEMA,
-        "status": "running",
-        "dataset": {
-            "path": str(Path(dataset_path).resolve()),
-            "fingerprint": dataset_fingerprint,
-            "episodes": dataset_episodes,
-            "skipped": len(skipped_list),
-            "skipped_episodes": skipped_list,
-        },
-        "method": method,
-        "models": dict(jsonable(dict(models))),
-        "protocol": proto,
-        "config": dict(jsonable(dict(config)), closed_loop=closed_loop),
-        "prompt_hashes": dict(prompt_hashes or {}),
-        "agrivln_version": __version__,
-        "git_revision": git_revision(),
-        "started_at": now_iso(),
-        "finished_at": None,
-        "closed_loop": closed_loop,
-    }
-
-
-def compare_manifests(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
+def compare_manifests(
+    old: Manifest | Mapping[str, Any], new: Manifest | Mapping[str, Any]
+) -> list[str]:
     """Every setting that differs between two manifests, as ``"field: old -> new"`` lines.
 
     Compared: method, models, every protocol field, every config value except
@@ -168,6 +109,10 @@ def compare_manifests(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[st
     :data:`CONFIG_DEFAULTS`), the dataset fingerprint, closed loop, and prompt hashes (when both
     manifests know them).
     """
+    if isinstance(old, Manifest):
+        old = old.to_json()
+    if isinstance(new, Manifest):
+        new = new.to_json()
     diffs: list[str] = []
 
     def cmp(name: str, a: Any, b: Any) -> None:
@@ -217,7 +162,7 @@ class RunStore:
 
     def __init__(self, run_dir: str | Path) -> None:
         self.run_dir = Path(run_dir)
-        self.manifest: dict[str, Any] | None = None
+        self.manifest: Manifest | None = None
         self.last_open: OpenReport | None = None
         """What the last :meth:`open` found (used by ``evaluate`` to resume)."""
         self._held: int | None = None  # the lock's descriptor while this store holds it
@@ -251,7 +196,7 @@ class RunStore:
         return self.run_dir / FRAMES / episode_id
 
     # ---------------------------------------------------------------- reading
-    def read_manifest(self) -> dict[str, Any] | None:
+    def read_manifest(self) -> Manifest | None:
         """The manifest on disk, or ``None`` when there is none.
 
         Raises:
@@ -262,11 +207,11 @@ class RunStore:
         except RunFolderError as exc:
             raise RunStoreError(f"{exc}; move the folder away or pick another --out") from None
 
-    def read_episode(self, episode_id: str) -> dict[str, Any] | None:
+    def read_episode(self, episode_id: str) -> EpisodeRecord | None:
         """The record of one episode, or ``None`` when missing or unreadable."""
         return read_record(self.run_dir, episode_id)
 
-    def read_results(self) -> list[dict[str, Any]]:
+    def read_results(self) -> list[ResultRow]:
         """Every whole line of results.jsonl, in file order (torn or broken lines left out)."""
         try:
             return read_lines(self.run_dir)
@@ -336,11 +281,12 @@ class RunStore:
         with contextlib.suppress(Exception):
             self.close()
 
-    def open(self, manifest: dict[str, Any], *, force: bool = False) -> OpenReport:
+    def open(self, manifest: Manifest | Mapping[str, Any], *, force: bool = False) -> OpenReport:
         """Create the run folder, or check and resume an existing one.
 
         Args:
-            manifest: the manifest of this invocation (:func:`build_manifest`).
+            manifest: the manifest of this invocation (:func:`build_manifest`; a mapping is
+                validated as a :class:`Manifest`).
             force: continue even when the settings differ from the folder's manifest.
 
         Raises:
@@ -348,6 +294,8 @@ class RunStore:
             RunStoreError: the folder's manifest is unreadable.
         """
         report = OpenReport()
+        if not isinstance(manifest, Manifest):
+            manifest = Manifest.model_validate(jsonable(dict(manifest)))
         self.check_layout()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         if self._held is None:
@@ -368,31 +316,29 @@ class RunStore:
             self.close()  # refused (a mismatch, a bad folder): the folder stays free
             raise
 
-    def _open_held(self, report: OpenReport, manifest: dict[str, Any], force: bool) -> OpenReport:
+    def _open_held(self, report: OpenReport, manifest: Manifest, force: bool) -> OpenReport:
         """:meth:`open` once the lock is held."""
         self.check_layout()  # again, now that no other runner can change the folder
         self.episodes_dir.mkdir(exist_ok=True)
         old = self.read_manifest()
-        merged = dict(manifest)
+        update: dict[str, Any] = {"status": "running", "finished_at": None, "failure": None}
         if old is not None:
             report.resumed = True
             diffs = compare_manifests(old, manifest)
             if diffs and not force:
                 raise RunMismatchError(self.run_dir, diffs)
-            merged["started_at"] = old.get("started_at", manifest.get("started_at"))
-            history = list(old.get("overrides") or [])
+            update["started_at"] = old.started_at or manifest.started_at
+            history = list(old.overrides)
             if diffs:
-                entry: dict[str, Any] = {"at": now_iso(), "differences": diffs}
+                superseded = None
                 if any(d.startswith(SCORING_FIELDS) for d in diffs):
-                    entry["superseded"] = self._set_aside_scores()
-                history.append(entry)
+                    superseded = self._set_aside_scores()
+                history.append(Override(at=now_iso(), differences=diffs, superseded=superseded))
                 report.overrides = diffs
-            if history:
-                merged["overrides"] = history
-            merged["resumed_at"] = now_iso()
-        merged["status"] = "running"
-        merged["finished_at"] = None
-        write_json_atomic(self.manifest_path, merged)
+            update["overrides"] = history
+            update["resumed_at"] = now_iso()
+        merged = manifest.model_copy(update=update)
+        self._write_manifest(merged)
         self.manifest = merged
         self._remove_stale_tmp()
         with self._exclusive():
@@ -459,9 +405,9 @@ class RunStore:
         kept = episode_lines(rows)
         seen: set[str] = set()
         for row in rows:  # say what the rule of episode_lines dropped
-            episode = row["episode"]
+            episode = row.episode
             if episode in seen:
-                if row is not kept[episode] and kept[episode].get("error") is None:
+                if row is not kept[episode] and kept[episode].error is None:
                     report.repairs.append(f"results.jsonl: dropped a second line for {episode}")
                 else:
                     report.repairs.append(
@@ -469,7 +415,7 @@ class RunStore:
                     )
             seen.add(episode)
         for episode, row in list(kept.items()):
-            if row.get("error") is not None:
+            if row.error is not None:
                 report.errored.add(episode)
                 continue
             if not is_finished(row, self.read_episode(episode)):
@@ -495,7 +441,7 @@ class RunStore:
         ):
             self._rewrite_results(list(kept.values()))
 
-    def _rewrite_results(self, rows: list[dict[str, Any]]) -> None:
+    def _rewrite_results(self, rows: list[ResultRow]) -> None:
         tmp = self.results_path.with_name(".results.jsonl.rewrite.tmp")
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()  # a stale one, or a link someone left: never written through
@@ -504,7 +450,7 @@ class RunStore:
         )
         with os.fdopen(fd, "w", encoding="utf-8") as handle:
             for row in rows:
-                handle.write(json.dumps(row, ensure_ascii=False) + "\n")
+                handle.write(row.model_dump_json() + "\n")
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, self.results_path)
@@ -520,32 +466,37 @@ class RunStore:
         if rerun:
             with self._exclusive():
                 drop = set(rerun)
-                rows = [r for r in self.read_results() if r["episode"] not in drop]
+                rows = [r for r in self.read_results() if r.episode not in drop]
                 self._rewrite_results(rows)
         return [e for e in ids if e not in report.finished]
 
     # ---------------------------------------------------------------- writing
-    def record_episode(self, record: Mapping[str, Any]) -> dict[str, Any]:
+    def record_episode(self, record: EpisodeRecord) -> ResultRow:
         """Write ``episodes/<id>.json`` atomically, then append its results.jsonl line.
 
         Returns:
             The results.jsonl line written.
         """
-        data = jsonable(record)
-        row = result_row(data)
-        line = json.dumps(row, ensure_ascii=False, allow_nan=False)
+        row = result_row(record)
+        text = record.model_dump_json(indent=1) + "\n"
         # Both writes under the lock: a runner opening the folder meanwhile (its repair
         # rebuilds lines from records) sees either both or neither.
         with self._exclusive():
-            write_json_atomic(self.episode_path(data["episode"]), data)
-            append_line_durable(self.results_path, line)
+            write_atomic(self.episode_path(record.episode), text)
+            append_line_durable(self.results_path, row.model_dump_json())
         return row
 
-    def set_status(self, status: str, **extra: Any) -> None:
-        """Set the manifest's ``status`` (``running``, ``finished``, ``interrupted``)."""
-        manifest = self.manifest or self.read_manifest() or {}
-        manifest = dict(manifest, status=status, **extra)
+    def set_status(self, status: RunStatus, failure: str | None = None) -> None:
+        """Set the manifest's ``status`` (``running``, ``finished``, ``interrupted``), and the
+        error that stopped the run early, if one did."""
+        manifest = self.manifest or self.read_manifest()
+        if manifest is None:
+            raise RunStoreError(f"{self.manifest_path}: no manifest; open the run folder first")
+        update: dict[str, Any] = {"status": status, "failure": failure}
         if status in ("finished", "interrupted"):
-            manifest["finished_at"] = now_iso()
-        write_json_atomic(self.manifest_path, manifest)
+            update["finished_at"] = now_iso()
+        self._write_manifest(manifest.model_copy(update=update))
+
+    def _write_manifest(self, manifest: Manifest) -> None:
+        write_atomic(self.manifest_path, manifest.model_dump_json(indent=1) + "\n")
         self.manifest = manifest

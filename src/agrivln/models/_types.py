@@ -47,6 +47,11 @@ class Usage:
     cost_usd: float | None = 0.0
     """``None`` when no price is known for the model (never guessed)."""
 
+    @property
+    def all_cached(self) -> bool:
+        """Whether every call was answered from the response cache (and there was one)."""
+        return self.cache_hits > 0 and self.cache_hits >= self.calls
+
     def __add__(self, other: Usage) -> Usage:
         cost = (
             None

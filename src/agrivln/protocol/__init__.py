@@ -9,8 +9,12 @@ from agrivln.protocol._aggregate import Aggregate, aggregate, group_rows, subtas
 from agrivln.protocol._config import DEFAULT_PRESET, PRESETS, ProtocolConfig
 from agrivln.protocol._interface import Session, SessionKind
 from agrivln.protocol._rules import (
+    OUTCOMES,
+    SUBTASK_STATES,
     Answer,
+    Outcome,
     StateRecord,
+    SubtaskState,
     judge_answer,
 )
 from agrivln.protocol._score import SCORE_KEYS, EpisodeScore, score_episode
@@ -18,17 +22,21 @@ from agrivln.protocol._session import ReplaySession, SessionFinishedError
 
 __all__ = [
     "DEFAULT_PRESET",
+    "OUTCOMES",
     "PRESETS",
     "SCORE_KEYS",
+    "SUBTASK_STATES",
     "Aggregate",
     "Answer",
     "EpisodeScore",
+    "Outcome",
     "ProtocolConfig",
     "ReplaySession",
     "Session",
     "SessionFinishedError",
     "SessionKind",
     "StateRecord",
+    "SubtaskState",
     "aggregate",
     "group_rows",
     "judge_answer",

@@ -21,7 +21,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from agrivln.evaluation import RunFolder, read_run
+from agrivln.evaluation import EpisodeRecord, RunFolder, StepRecord, read_run
 from agrivln.report._svg import ACTION_ABBREVIATIONS, SERIES_COLOURS, STATE_COLOURS
 
 __all__ = [
@@ -59,15 +59,12 @@ def _runs(run_dirs: str | Path | RunFolder | Iterable[str | Path | RunFolder]) -
 # ----------------------------------------------------------------------------- qualitative
 
 
-def _interest(record: dict[str, Any]) -> tuple[int, int, int]:
-    steps = record.get("steps") or []
+def _interest(record: EpisodeRecord) -> tuple[int, int, int]:
     changes = sum(
-        1
-        for a, b in itertools.pairwise(steps)
-        if a.get("subtask_states") != b.get("subtask_states")
+        1 for a, b in itertools.pairwise(record.steps) if a.subtask_states != b.subtask_states
     )
-    score = record.get("score") or {}
-    return (int(bool(score.get("sr"))), len(record.get("subtask_list") or []), changes)
+    sr = record.score.sr if record.score is not None else 0
+    return (sr, len(record.subtask_list), changes)
 
 
 def pick_episode(run: RunFolder) -> str | None:
@@ -76,7 +73,7 @@ def pick_episode(run: RunFolder) -> str | None:
     best, best_key = None, None
     for eid in run.episode_ids:
         record = run.episode(eid)
-        if not record or not record.get("steps") or record.get("error"):
+        if record is None or not record.steps or record.error:
             continue
         key = _interest(record)
         if best_key is None or key > best_key:
@@ -85,14 +82,14 @@ def pick_episode(run: RunFolder) -> str | None:
     return best
 
 
-def _pick_steps(steps: Sequence[dict[str, Any]], n_frames: int) -> list[int]:
+def _pick_steps(steps: Sequence[StepRecord], n_frames: int) -> list[int]:
     """First and last step and the steps where a subtask changes state, thinned or filled up
     with evenly spaced steps to ``n_frames``."""
     if len(steps) <= n_frames:
         return list(range(len(steps)))
     last = len(steps) - 1
     chosen = [0] + [
-        i for i in range(1, last) if steps[i].get("subtask_states") != steps[i - 1].get("subtask_states")
+        i for i in range(1, last) if steps[i].subtask_states != steps[i - 1].subtask_states
     ] + [last]  # fmt: skip
     if len(chosen) > n_frames:
         return sorted(
@@ -149,12 +146,12 @@ def qualitative_figure(
     run = _runs(run_dir)[0]
     eid = episode or pick_episode(run)
     record = run.episode(eid) if eid else None
-    if not record or not record.get("steps"):
+    if record is None or not record.steps:
         raise ValueError(f"{run.path}: no episode {eid or ''} with recorded steps to draw")
-    steps = record["steps"]
+    steps = record.steps
     picks = _pick_steps(steps, n_frames)
-    subtasks = [str(s.get("subtask", "")) for s in record.get("subtask_list") or []]
-    n_sub = max([len(steps[i].get("subtask_states") or []) for i in picks] + [len(subtasks)])
+    subtasks = [s.subtask for s in record.subtask_list]
+    n_sub = max([len(steps[i].subtask_states or []) for i in picks] + [len(subtasks)])
     plt = _pyplot()
     cols = len(picks)
     fig_w = 1.9 * cols + 2.6
@@ -169,23 +166,22 @@ def qualitative_figure(
     for c, i in enumerate(picks):
         step = steps[i]
         ax = fig.add_subplot(grid[0, c])
-        ax.imshow(_frame_image(run, eid, step.get("frame")), aspect="auto")
+        ax.imshow(_frame_image(run, eid, step.frame), aspect="auto")
         ax.set_xticks([])
         ax.set_yticks([])
-        ok = bool(step.get("correct"))
+        ok = bool(step.correct)
         for spine in ax.spines.values():
             spine.set_edgecolor("#2e9e4f" if ok else "#d32f2f")
             spine.set_linewidth(2)
-        action = ACTION_ABBREVIATIONS.get(
-            str(step.get("action")), "—" if step.get("action") is None else str(step.get("action"))
-        )
-        ax.set_title(f"t = {float(step.get('time_s', 0)):.1f} s · {action}", fontsize=8, pad=2)
+        action = "—" if step.action is None else ACTION_ABBREVIATIONS[step.action]
+        ax.set_title(f"t = {step.time_s:.1f} s · {action}", fontsize=8, pad=2)
         dots = fig.add_subplot(grid[1, c])
-        states = step.get("subtask_states") or []
+        states = step.subtask_states or []
         for k in range(n_sub):
             state = states[k] if k < len(states) else None
             dots.scatter(
-                [0.5], [n_sub - 1 - k], s=70, color=STATE_COLOURS.get(str(state), "white"),
+                [0.5], [n_sub - 1 - k], s=70,
+                color="white" if state is None else STATE_COLOURS[state],
                 edgecolors="#555" if state is None else "none",
             )  # fmt: skip
         dots.set_xlim(0, 1)
@@ -204,14 +200,10 @@ def qualitative_figure(
                     fontsize=7,
                     transform=dots.transData,
                 )
-    score = record.get("score") or {}
-    outcome = (
-        f"{score.get('outcome', '?')}, SR {score.get('sr', '?')}, NE {score.get('ne_m', '?')} m"
-    )
+    score = record.score
+    outcome = "?" if score is None else f"{score.outcome}, SR {score.sr}, NE {score.ne_m} m"
     width_chars = int(fig_w * 15)
-    instruction = textwrap.shorten(
-        str(record.get("instruction", "")), width=2 * width_chars, placeholder=" …"
-    )
+    instruction = textwrap.shorten(record.instruction, width=2 * width_chars, placeholder=" …")
     title = textwrap.fill(f"{eid} ({outcome}): “{instruction}”", width=width_chars)
     fig.suptitle(title, fontsize=9, x=0.01, y=0.995, ha="left", va="top")
     handles = [

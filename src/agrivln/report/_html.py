@@ -11,8 +11,9 @@ escapes), and the page script only ever sets ``textContent``.
 The viewer renders what it is given, never where it is pointed: episode ids come from the
 run's own list (record files and results lines with safe names), never from a record's
 ``episode`` field; frames are found from the id and the step's time through the dataset's
-loader; every field shown is checked (:mod:`agrivln.report._fields`) and a field that fails
-is marked "unreadable" on the page.
+loader; every record shown has been validated as its model (:class:`EpisodeRecord`) by the
+run folder's reader, and a record that fails is listed with the reason (the fields named) on a
+page of its own, with nothing of it shown.
 
 Site layout, one run: ``index.html``, ``episodes/<id>.html``. Several runs: ``index.html``
 (the comparison), ``run-<k>/index.html``, ``run-<k>/episodes/<id>.html`` and
@@ -30,9 +31,17 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from agrivln.evaluation import RunFolder, read_run
+from agrivln._bounded import cap_strings, cap_text
+from agrivln.actions import Action
+from agrivln.evaluation import (
+    EpisodeRecord,
+    ResultRow,
+    RunFolder,
+    StepRecord,
+    SubtaskEntry,
+    read_run,
+)
 from agrivln.report import _svg
-from agrivln.report._fields import UNREADABLE, clean_record, clean_row
 from agrivln.report._run_page import (
     charts_html,
     episode_list_html,
@@ -65,12 +74,8 @@ def _json_script(data: Any, css_class: str) -> str:
     return f'<script type="application/json" class="{css_class}">{text}</script>'
 
 
-def _abbrev(action: Any) -> str:
-    if action is None:
-        return "—"
-    if action == UNREADABLE:
-        return "?"
-    return _svg.ACTION_ABBREVIATIONS.get(str(action), str(action)[:8])
+def _abbrev(action: Action | None) -> str:
+    return "—" if action is None else _svg.ACTION_ABBREVIATIONS[action]
 
 
 def _page(title: str, body: str, depth: int, attrs: dict[str, str] | None = None) -> str:
@@ -105,11 +110,10 @@ _MAP_LIMIT = 400_000
 """Largest traversability map (base64 characters) a page shows."""
 
 
-def alarm_map_url(step: dict[str, Any]) -> str | None:
+def alarm_map_url(step: StepRecord) -> str | None:
     """The ``data:`` URL of the traversability map of a step where TEA's alarm fired, or
     ``None`` (no alarm, or a map that is not plain base64 PNG data)."""
-    extra = step.get("extra")
-    record = extra.get("traversability") if isinstance(extra, dict) else None
+    record = step.extra.get("traversability")
     if not isinstance(record, dict) or record.get("alarm") is not True:
         return None
     data = record.get("map_png_base64")
@@ -119,18 +123,18 @@ def alarm_map_url(step: dict[str, Any]) -> str | None:
 
 
 def _step_card(
-    i: int, step: dict[str, Any], url: str | None, flags: dict[int, list[tuple[str, str]]]
+    i: int, step: StepRecord, url: str | None, flags: dict[int, list[tuple[str, str]]]
 ) -> str:
-    time_s = step["time_s"] if step.get("time_s") is not None else i * 0.2
+    time_s = step.time_s
     img = (
         f'<img loading="lazy" src="{escape(url)}" alt="frame at {time_s:.1f} s">'
         if url
         else '<div class="missing">frame missing</div>'
     )
-    ok = bool(step.get("correct"))
+    ok = bool(step.correct)
     dots = "".join(
-        f'<span class="dot {escape(str(s))}" title="subtask {k + 1}: {escape(str(s))}"></span>'
-        for k, s in enumerate(step.get("subtask_states") or [])
+        f'<span class="dot {s}" title="subtask {k + 1}: {s}"></span>'
+        for k, s in enumerate(step.subtask_states or [])
     )
     flag = "".join(
         f'<span class="flag {cls}">{escape(text)}</span>' for cls, text in flags.get(i, [])
@@ -144,8 +148,8 @@ def _step_card(
         )
     return (
         f'<div class="card" data-step="{i}">{flag}{img}<div class="t">{time_s:.1f} s</div>'
-        f'<div class="acts"><span title="expert">E {escape(_abbrev(step.get("expert_action")))}</span>'
-        f'<span class="{"ok" if ok else "bad"}" title="agent">A {escape(_abbrev(step.get("action")))} '
+        f'<div class="acts"><span title="expert">E {escape(_abbrev(step.expert_action))}</span>'
+        f'<span class="{"ok" if ok else "bad"}" title="agent">A {escape(_abbrev(step.action))} '
         f'{"✓" if ok else "✗"}</span></div><div class="dots">{dots}</div></div>'
     )
 
@@ -163,30 +167,28 @@ def _legend() -> str:
     )
 
 
-def _unreadable_html(unreadable: Sequence[str]) -> str:
-    """The visible mark of the fields of a record that failed their checks."""
-    if not unreadable:
-        return ""
-    items = "".join(f"<li>{escape(u)}</li>" for u in unreadable)
+def _unreadable_html(problem: str) -> str:
+    """The visible mark of a record that failed its model: why, the fields named."""
     return (
-        f'<div class="unreadable error-text"><b>{len(unreadable)} field(s) of this record are '
-        f"unreadable</b> and are shown as “{UNREADABLE}” or left out:<ul>{items}</ul></div>"
+        '<div class="unreadable error-text"><b>This record is unreadable</b>, so nothing of it '
+        f"is shown: {escape(problem)}</div>"
     )
 
 
 def _panel(
-    run: RunFolder, record: dict[str, Any], frames: SiteFrames, depth: int, title: str = ""
+    run: RunFolder,
+    eid: str,
+    record: EpisodeRecord,
+    frames: SiteFrames,
+    depth: int,
+    title: str = "",
 ) -> str:
-    """The timeline, frame strip and step detail of one episode of one run.
-
-    ``record`` is a checked record (:func:`agrivln.report._fields.clean_record`): its
-    ``episode`` is the id from the run's own list, and every field has its type.
-    """
-    eid = record["episode"]
-    steps = record["steps"]
-    t_stop = record.get("t_stop_s")
-    last_ms = max([s["time_ms"] or 0 for s in steps] + [0])
-    axis_ms = max(last_ms, round(float(t_stop) * 1000) if t_stop is not None else 0)
+    """The timeline, frame strip and step detail of episode ``eid`` (the id from the run's
+    own list, never the record's ``episode`` field) of one run."""
+    steps = record.steps
+    t_stop = record.t_stop_s
+    last_ms = max([s.time_ms for s in steps] + [0])
+    axis_ms = max(last_ms, round(t_stop * 1000) if t_stop is not None else 0)
     axis_steps = max(len(steps), axis_ms // _svg.STEP_MS + 1)
     cw = max(7.0, min(22.0, 1100 / max(axis_steps, 1)))
     x0 = 92
@@ -198,39 +200,38 @@ def _panel(
             flag = ("stop", "STOP") if "STOP" in text else ("", "DEVIATION")
         flags.setdefault(round(time_s * 5), []).append(flag)
     cards, data_steps = [], []
-    frames.prepare(run, eid, (step["time_ms"] for step in steps))
+    frames.prepare(run, eid, (step.time_ms for step in steps))
     for i, step in enumerate(steps):
-        url = frames.url(run, eid, step["time_ms"], depth)
+        url = frames.url(run, eid, step.time_ms, depth)
         cards.append(_step_card(i, step, url, flags))
-        usage = step.get("usage") or {}
+        usage = step.to_json()["usage"]
         data_steps.append(
             {
-                "step": step["step"] if step["step"] is not None else i,
-                "time_s": step["time_s"] if step["time_s"] is not None else i * 0.2,
-                "frame": step.get("frame"),
+                "step": step.step,
+                "time_s": step.time_s,
+                "frame": step.frame,
                 "frame_url": url,
-                "action": step.get("action"),
-                "expert_action": step.get("expert_action"),
-                "correct": bool(step.get("correct")),
-                "thought": step.get("thought") or "",
-                "raw_reply": step.get("raw_reply") or "",
-                "subtask_states": list(step.get("subtask_states") or []),
-                "prompt_hash": step.get("prompt_hash"),
-                "usage": ", ".join(f"{k} {v}" for k, v in usage.items())
-                if isinstance(usage, dict)
-                else str(usage),
-                "notes": "; ".join(map(str, step.get("notes") or [])) or "none",
+                "action": None if step.action is None else step.action.value,
+                "expert_action": None if step.expert_action is None else step.expert_action.value,
+                "correct": bool(step.correct),
+                "thought": cap_text(step.thought or ""),
+                "raw_reply": cap_text(step.raw_reply or ""),
+                "subtask_states": list(step.subtask_states or []),
+                "prompt_hash": step.prompt_hash,
+                "usage": ", ".join(f"{k} {v}" for k, v in usage.items()),
+                "notes": "; ".join(step.notes) or "none",
                 "alarm_map": alarm_map_url(step),
             }
         )
     traj_html = ""
     poses: list[Any] = []
-    if isinstance(record.get("closed_loop"), dict):
-        cl = record["closed_loop"]
+    cl = record.closed_loop
+    if cl is not None:
         svg, poses = _svg.trajectory_svg(cl)
-        summary = ", ".join(
-            f"{k} {fmt(cl.get(k))}"
-            for k in ("success", "ne_m", "path_length_m", "spl", "ndtw", "collisions")
+        summary = (
+            f"success {fmt(cl.success)}, ne_m {fmt(cl.ne_m)}, path_length_m "
+            f"{fmt(cl.path_length_m)}, spl {fmt(cl.spl)}, ndtw {fmt(cl.ndtw)}, collisions "
+            f"{fmt(cl.collisions)}"
         )
         traj_html = (
             f"<h3>Closed loop: trajectory (blue) against the expert path (dashed)</h3>{svg}"
@@ -240,13 +241,13 @@ def _panel(
         "x0": x0,
         "cw": cw,
         "axis_steps": axis_steps,
-        "subtasks": [str(s.get("subtask", "")) for s in record.get("subtask_list") or []],
+        "subtasks": [s.subtask for s in record.subtask_list],
         "steps": data_steps,
         "poses": poses,
     }
     first = data_steps[0] if data_steps else {}
     big = (
-        f'<img src="{escape(first["frame_url"])}" alt="frame of the current step">'
+        f'<img src="{escape(str(first["frame_url"]))}" alt="frame of the current step">'
         if first.get("frame_url")
         else '<img alt="frame of the current step" hidden>'
     )
@@ -266,7 +267,7 @@ def _panel(
         f'<h3>Raw reply</h3><pre data-field="raw"></pre></div></div>'
     )
     head = f"<h2>{title}</h2>" if title else ""
-    timeline = _svg.timeline_svg(record, steps, axis_steps, x0=x0, cw=cw)
+    timeline = _svg.timeline_svg(record, axis_steps, x0=x0, cw=cw)
     return (
         f'<section class="viewer">{head}<div class="timeline-wrap">{timeline}</div>{_legend()}'
         f'<div class="strip">{"".join(cards) or "<p class=muted>No steps recorded.</p>"}</div>'
@@ -274,49 +275,43 @@ def _panel(
     )
 
 
-def _score_line(record: dict[str, Any]) -> str:
-    score = record.get("score") or {}
-    if record.get("error"):
-        return f'<span class="badge error">error</span> <span class="error-text">{escape(str(record["error"]))}</span>'
-    if not score:
+def _score_line(record: EpisodeRecord) -> str:
+    score = record.score
+    if record.error:
+        return f'<span class="badge error">error</span> <span class="error-text">{escape(cap_text(record.error, 4000))}</span>'
+    if score is None:
         return '<span class="badge unfinished">unfinished</span>'
-    outcome = str(score.get("outcome"))
-    isr = (
-        "–"
-        if score.get("isr_total") is None
-        else f"{score.get('isr_done')} / {score.get('isr_total')}"
-    )
+    outcome = score.outcome
+    isr = "–" if score.isr_total is None else f"{score.isr_done} / {score.isr_total}"
     return (
-        f'<span class="badge {escape(outcome)}{" fail" if not score.get("sr") else ""}">{escape(outcome)}</span> SR {fmt(score.get("sr"))} · '
-        f"NE {fmt(score.get('ne_m'))} m · ISR {escape(isr)} · stop time {fmt(score.get('stop_time_s'), 1)} s"
+        f'<span class="badge {outcome}{" fail" if not score.sr else ""}">{outcome}</span> SR {fmt(score.sr)} · '
+        f"NE {fmt(score.ne_m)} m · ISR {escape(isr)} · stop time {fmt(score.stop_time_s, 1)} s"
     )
 
 
-def _conditions(subtask: dict[str, Any]) -> str:
+def _conditions(subtask: SubtaskEntry) -> str:
     parts = [
-        f"{word}: {escape(str(subtask[key]))}"
-        for word, key in (("from", "start_condition"), ("until", "end_condition"))
-        if subtask.get(key)
+        f"{word}: {escape(text)}"
+        for word, text in (("from", subtask.start_condition), ("until", subtask.end_condition))
+        if text
     ]
     return f' <span class="cond">({"; ".join(parts)})</span>' if parts else ""
 
 
-def _instruction_block(record: dict[str, Any]) -> str:
+def _instruction_block(record: EpisodeRecord) -> str:
     items = "".join(
-        f"<li>{escape(str(s.get('subtask', '')))}{_conditions(s)}</li>"
-        for s in record.get("subtask_list") or []
-        if isinstance(s, dict)
+        f"<li>{escape(s.subtask)}{_conditions(s)}</li>" for s in record.subtask_list
     )
-    agent = record.get("agent") or {}
-    warnings = agent.get("warnings") if isinstance(agent, dict) else None
+    agent = record.agent.model_dump(mode="json")
+    warnings = agent.get("warnings")
     warn = (
         f'<p class="error-text">Agent warnings: {escape("; ".join(map(str, warnings)))}</p>'
-        if warnings
+        if isinstance(warnings, list) and warnings
         else ""
     )
-    raw = json.dumps(agent, indent=2, ensure_ascii=False) if agent else ""
+    raw = json.dumps(cap_strings(agent, 4000), indent=2, ensure_ascii=False) if agent else ""
     return (
-        f'<p class="instruction">{escape(str(record.get("instruction", "")))}</p>'
+        f'<p class="instruction">{escape(record.instruction)}</p>'
         f"<p>{_score_line(record)}</p>"
         + (
             f'<h3>Subtask list</h3><ol class="subtasks">{items}</ol>'
@@ -355,21 +350,6 @@ def _copy_assets(site: Path) -> None:
             shutil.copyfile(source, target / name)
 
 
-def _checked_record(run: RunFolder, eid: str) -> tuple[dict[str, Any] | None, list[str]]:
-    """The record of ``eid`` with every shown field checked (``None`` when there is none)."""
-    raw = run.episode(eid)
-    if raw is None:
-        return None, []
-    return clean_record(raw, eid)
-
-
-def _checked_row(run: RunFolder, eid: str) -> dict[str, Any]:
-    """The results line of ``eid`` (rebuilt from its record when missing), fields checked."""
-    try:
-        raw = run.row(eid)
-    except Exception:  # a record too malformed to rebuild a line from
-        raw = {"episode": eid, "unfinished": True}
-    return clean_row(raw, eid)[0]
 
 
 def _render_run(
@@ -379,19 +359,21 @@ def _render_run(
     frames: SiteFrames,
     up_link: str,
     compare: set[str],
-) -> list[dict[str, Any]]:
+) -> list[ResultRow]:
     """Write the episode pages and the run page of one run under ``site / base``; return its rows."""
     depth = base.count("/")
     ids = run.episode_ids
-    rows, search, hrefs = [], {}, {}
+    rows: list[ResultRow] = []
+    search: dict[str, str] = {}
+    hrefs: dict[str, str] = {}
     frames.load_run(run)
     for k, eid in enumerate(ids):
-        record, unreadable = _checked_record(run, eid)
-        rows.append(_checked_row(run, eid))
-        if record is None:
+        record, problem = run.episode(eid), run.record_problem(eid)
+        rows.append(run.row(eid))
+        if record is None and problem is None:  # a line without a record: no page
             continue
         hrefs[eid] = f"episodes/{_page_name(eid)}"
-        search[eid] = record["instruction"][:2000]
+        search[eid] = record.instruction[:2000] if record is not None else ""
         prev, nxt = _neighbours(ids, k)
         links = [("run", "../index.html")]
         if up_link:
@@ -399,11 +381,15 @@ def _render_run(
         if eid in compare:
             links.append(("compare runs", "../" * (depth + 1) + f"compare/{_page_name(eid)}"))
         links += [("◀ previous", prev), ("next ▶", nxt)]
-        title = f"{eid} · {record.get('scene') or ''}"
-        body = _header(title, links, keys=True) + (
-            f"<main><section>{_unreadable_html(unreadable)}{_instruction_block(record)}</section>"
-            f"{_panel(run, record, frames, depth + 1)}</main>"
-        )
+        if record is None:
+            content = f"<main><section>{_unreadable_html(problem or '')}</section></main>"
+        else:
+            content = (
+                f"<main><section>{_instruction_block(record)}</section>"
+                f"{_panel(run, eid, record, frames, depth + 1)}</main>"
+            )
+        title = f"{eid} · {record.scene or '' if record is not None else 'unreadable'}"
+        body = _header(title, links, keys=True) + content
         attrs = {"prev": prev, "next": nxt, "up": "../index.html"}
         _write(
             site / base / "episodes" / _page_name(eid),
@@ -428,26 +414,27 @@ def _render_compare(
     runs: Sequence[RunFolder], site: Path, shared: list[str], frames: SiteFrames
 ) -> None:
     for k, eid in enumerate(shared):
-        checked = [_checked_record(run, eid) for run in runs]
-        records = [record for record, _ in checked]
+        records = [run.episode(eid) for run in runs]
         prev, nxt = _neighbours(shared, k)
-        if not any(records):
+        first = next((r for r in records if r is not None), None)
+        if first is None:
             continue
-        panels, first = [], next(r for r in records if r)
-        for n, (run, (record, unreadable)) in enumerate(zip(runs, checked, strict=True)):
+        panels = []
+        for n, (run, record) in enumerate(zip(runs, records, strict=True)):
+            problem = run.record_problem(eid)
             if record is None:
+                if problem is not None:
+                    panels.append(f"<h2>run {n + 1}: {escape(run.label)}</h2>" + _unreadable_html(problem))
                 continue
             title = f"run {n + 1}: {escape(run.label)} — {_score_line(record)}"
-            panels.append(
-                _unreadable_html(unreadable) + _panel(run, record, frames, 1, title=title)
-            )
+            panels.append(_panel(run, eid, record, frames, 1, title=title))
             run.forget(eid)
         body = _header(
             f"{eid} · compare",
             [("all runs", "../index.html"), ("◀ previous", prev), ("next ▶", nxt)],
             keys=True,
         ) + (
-            f'<main><section><p class="instruction">{escape(str(first.get("instruction", "")))}</p>'
+            f'<main><section><p class="instruction">{escape(first.instruction)}</p>'
             '<p class="muted">The cursor moves both runs to the same step.</p></section>'
             f'<div class="compare">{"".join(panels)}</div></main>'
         )
@@ -457,13 +444,15 @@ def _render_compare(
         )
 
 
-def _overview(runs: Sequence[RunFolder], rows_of: dict[int, list], shared: list[str]) -> str:
+def _overview(
+    runs: Sequence[RunFolder], rows_of: dict[int, list[ResultRow]], shared: list[str]
+) -> str:
     run_links = "".join(
         f'<li><a href="run-{k + 1}/index.html">run {k + 1}: {escape(run.label)}</a> '
         f'<span class="muted">{escape(str(run.path.resolve()))}</span></li>'
         for k, run in enumerate(runs)
     )
-    index = {k: {str(r["episode"]): r for r in rows_of[k]} for k in rows_of}
+    index = {k: {r.episode: r for r in rows_of[k]} for k in rows_of}
     heads = "".join(f"<th>run {k + 1}</th>" for k in range(len(runs)))
     lines = []
     for eid in shared:
@@ -523,7 +512,7 @@ def render_site(
         _render_run(runs[0], site, "", frames, "", set())
         return site / "index.html"
     shared = [e for e in runs[0].episode_ids if e in set(runs[1].episode_ids)]
-    rows_of = {}
+    rows_of: dict[int, list[ResultRow]] = {}
     for k, run in enumerate(runs):
         rows_of[k] = _render_run(run, site, f"run-{k + 1}/", frames, "../index.html", set(shared))
     _render_compare(runs[:2], site, shared, frames)

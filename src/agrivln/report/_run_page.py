@@ -9,7 +9,7 @@ from collections.abc import Iterable, Sequence
 from html import escape
 from typing import Any
 
-from agrivln.evaluation import RunFolder
+from agrivln.evaluation import ResultRow, RunFolder
 from agrivln.report import _svg
 
 
@@ -65,7 +65,7 @@ def tables_html(runs: Sequence[RunFolder]) -> str:
     return f'<div class="tables">{"".join(parts)}</div>{notes}'
 
 
-def charts_html(runs: Sequence[RunFolder], rows_of: dict[int, list]) -> str:
+def charts_html(runs: Sequence[RunFolder], rows_of: dict[int, list[ResultRow]]) -> str:
     """SR by scene, SR by subtask quantity and NE by scene as inline SVG bar charts."""
     from agrivln.protocol import aggregate, group_rows
 
@@ -91,22 +91,18 @@ def charts_html(runs: Sequence[RunFolder], rows_of: dict[int, list]) -> str:
     return f'<div class="charts">{"".join(out)}</div>'
 
 
-def usage_html(rows: Sequence[dict[str, Any]]) -> str:
+def usage_html(rows: Sequence[ResultRow]) -> str:
     """Episodes, scored, errors, model calls, tokens and cost of a run, summed."""
-
-    def total(key: str) -> float:
-        return sum(float(r.get(key) or 0) for r in rows)
-
-    scored = sum(1 for r in rows if r.get("sr") is not None)
-    errors = sum(1 for r in rows if r.get("error"))
+    scored = sum(1 for r in rows if r.sr is not None)
+    errors = sum(1 for r in rows if r.error)
     items = [
         (f"{len(rows)}", "episodes"),
         (f"{scored}", "scored"),
         (f"{errors}", "errors"),
-        (f"{total('model_calls'):,.0f}", "model calls"),
-        (f"{total('input_tokens'):,.0f}", "input tokens"),
-        (f"{total('output_tokens'):,.0f}", "output tokens"),
-        (f"${total('cost_usd'):,.4f}", "cost"),
+        (f"{sum(r.model_calls for r in rows):,.0f}", "model calls"),
+        (f"{sum(r.input_tokens for r in rows):,.0f}", "input tokens"),
+        (f"{sum(r.output_tokens for r in rows):,.0f}", "output tokens"),
+        (f"${sum(r.cost_usd or 0.0 for r in rows):,.4f}", "cost"),
     ]
     return (
         '<div class="numbers">'
@@ -118,51 +114,52 @@ def usage_html(rows: Sequence[dict[str, Any]]) -> str:
 # ----------------------------------------------------------------------------- run page
 
 
-def outcome_of(row: dict[str, Any]) -> str:
+def outcome_of(row: ResultRow) -> str:
     """``stop``, ``deviation``, ``no_stop``, ``error`` or ``unfinished``."""
-    if row.get("error"):
+    if row.error:
         return "error"
-    if row.get("outcome"):
-        return str(row["outcome"])
-    return "unfinished"
+    return row.outcome or "unfinished"
+
+
+def _text(value: object) -> str:
+    return "" if value is None else str(value)
 
 
 def episode_list_html(
-    rows: Sequence[dict[str, Any]], hrefs: dict[str, str], search: dict[str, str]
+    rows: Sequence[ResultRow], hrefs: dict[str, str], search: dict[str, str]
 ) -> str:
     """The sortable, filterable table of episodes (sorting and filtering in viewer.js)."""
-    scenes = sorted({str(r.get("scene") or "") for r in rows} - {""})
+    scenes = sorted({r.scene or "" for r in rows} - {""})
     outcomes = sorted({outcome_of(r) for r in rows})
     body = []
     for r in rows:
-        eid = str(r["episode"])
+        eid = r.episode
         outcome = outcome_of(r)
-        isr = "–" if r.get("isr_total") is None else f"{r.get('isr_done') or 0} / {r['isr_total']}"
-        isr_val = (
-            "" if not r.get("isr_total") else f"{(r.get('isr_done') or 0) / r['isr_total']:.4f}"
-        )
+        done = r.isr_done or 0
+        isr = "–" if r.isr_total is None else f"{done} / {r.isr_total}"
+        isr_val = "" if not r.isr_total else f"{done / r.isr_total:.4f}"
         attrs = {
             "episode": eid,
-            "scene": str(r.get("scene") or ""),
+            "scene": r.scene or "",
             "outcome": outcome,
-            "sr": "" if r.get("sr") is None else str(r["sr"]),
-            "ne": "" if r.get("ne_m") is None else str(r["ne_m"]),
+            "sr": _text(r.sr),
+            "ne": _text(r.ne_m),
             "isr": isr_val,
-            "words": str(r.get("instruction_words") or ""),
-            "subtasks": str(r.get("subtask_quantity") or ""),
-            "calls": str(r.get("model_calls") or ""),
-            "cost": "" if r.get("cost_usd") is None else str(r["cost_usd"]),
-            "search": f"{eid} {r.get('scene') or ''} {outcome} {search.get(eid, '')}".lower(),
+            "words": str(r.instruction_words or ""),
+            "subtasks": str(r.subtask_quantity or ""),
+            "calls": str(r.model_calls or ""),
+            "cost": _text(r.cost_usd),
+            "search": f"{eid} {r.scene or ''} {outcome} {search.get(eid, '')}".lower(),
         }
         data = "".join(f' data-{k}="{escape(v)}"' for k, v in attrs.items())
         link = f'<a href="{escape(hrefs[eid])}">{escape(eid)}</a>' if eid in hrefs else escape(eid)
-        err = f' title="{escape(str(r.get("error")))}"' if r.get("error") else ""
+        err = f' title="{escape(r.error)}"' if r.error else ""
         body.append(
             f'<tr{data}><td>{link}</td><td class="text">{escape(attrs["scene"])}</td>'
-            f'<td class="text"><span class="badge {escape(outcome)}{" fail" if r.get("sr") == 0 else ""}"{err}>{escape(outcome)}</span></td>'
-            f"<td>{fmt(r.get('sr'))}</td><td>{fmt(r.get('ne_m'))}</td><td>{escape(isr)}</td>"
-            f"<td>{fmt(r.get('instruction_words'))}</td><td>{fmt(r.get('subtask_quantity'))}</td>"
-            f"<td>{fmt(r.get('model_calls'))}</td><td>{fmt(r.get('cost_usd'), 4)}</td></tr>"
+            f'<td class="text"><span class="badge {escape(outcome)}{" fail" if r.sr == 0 else ""}"{err}>{escape(outcome)}</span></td>'
+            f"<td>{fmt(r.sr)}</td><td>{fmt(r.ne_m)}</td><td>{escape(isr)}</td>"
+            f"<td>{fmt(r.instruction_words)}</td><td>{fmt(r.subtask_quantity)}</td>"
+            f"<td>{fmt(r.model_calls)}</td><td>{fmt(r.cost_usd, 4)}</td></tr>"
         )
 
     def opts(values: Iterable[str]) -> str:
@@ -187,30 +184,17 @@ def episode_list_html(
 def manifest_html(run: RunFolder) -> str:
     """The manifest facts of a run as a definition list."""
     m = run.manifest
-    dataset = m.get("dataset") or {}
-    models = m.get("models") or {}
     items = [
         ("run folder", str(run.path.resolve())),
-        ("status", m.get("status")),
-        ("method", m.get("method")),
-        (
-            "models",
-            (", ".join(f"{k}: {v}" for k, v in models.items() if v) or "none (no model)")
-            if isinstance(models, dict)
-            else models,
-        ),
-        ("protocol", (m.get("protocol") or {}).get("name")),
-        (
-            "dataset",
-            f"{dataset.get('path')} ({dataset.get('episodes')} episodes)" if dataset else None,
-        ),
+        ("status", m.status),
+        ("method", m.method),
+        ("models", ", ".join(f"{k}: {v}" for k, v in m.models.items() if v) or "none (no model)"),
+        ("protocol", m.protocol.get("name")),
+        ("dataset", f"{m.dataset.path} ({m.dataset.episodes} episodes)"),
         ("closed loop", "yes" if run.closed_loop else "no"),
-        ("started", m.get("started_at")),
-        ("finished", m.get("finished_at")),
-        (
-            "version",
-            f"agrivln {m.get('agrivln_version')} · git {m.get('git_revision') or 'unknown'}",
-        ),
+        ("started", m.started_at),
+        ("finished", m.finished_at),
+        ("version", f"agrivln {m.agrivln_version} · git {m.git_revision or 'unknown'}"),
     ]
     return (
         '<dl class="meta">'
@@ -219,14 +203,14 @@ def manifest_html(run: RunFolder) -> str:
     )
 
 
-def errors_html(rows: Sequence[dict[str, Any]], hrefs: dict[str, str]) -> str:
+def errors_html(rows: Sequence[ResultRow], hrefs: dict[str, str]) -> str:
     """The episodes that ended with an error, with the reason."""
-    bad = [r for r in rows if r.get("error")]
+    bad = [r for r in rows if r.error]
     if not bad:
         return '<p class="muted">No errors.</p>'
     items = "".join(
-        f'<li><a href="{escape(hrefs.get(str(r["episode"]), "#"))}">{escape(str(r["episode"]))}</a>: '
-        f'<span class="error-text">{escape(str(r["error"]))}</span></li>'
+        f'<li><a href="{escape(hrefs.get(r.episode, "#"))}">{escape(r.episode)}</a>: '
+        f'<span class="error-text">{escape(str(r.error))}</span></li>'
         for r in bad
     )
     return f"<ul>{items}</ul>"

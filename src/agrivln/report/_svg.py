@@ -9,29 +9,35 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from html import escape
-from typing import Any
 
 from agrivln._time import STEP_MS
+from agrivln.actions import Action
+from agrivln.evaluation import ClosedLoopRecord, EpisodeRecord, LabelSpan
+from agrivln.protocol import SubtaskState
 
-ACTION_COLOURS = {
-    "[FORWARD]": "#9ccc65",
-    "[LEFT ROTATE]": "#4fc3f7",
-    "[RIGHT ROTATE]": "#ffb74d",
-    "[STOP]": "#e57373",
-    "[WAIT]": "#cfcfcf",
+ACTION_COLOURS: dict[Action, str] = {
+    Action.FORWARD: "#9ccc65",
+    Action.LEFT_ROTATE: "#4fc3f7",
+    Action.RIGHT_ROTATE: "#ffb74d",
+    Action.STOP: "#e57373",
+    Action.WAIT: "#cfcfcf",
 }
 """Fill of each action in the timeline rows (the legend on the page uses the same)."""
 
-ACTION_ABBREVIATIONS = {
-    "[FORWARD]": "FWD",
-    "[LEFT ROTATE]": "LEFT",
-    "[RIGHT ROTATE]": "RIGHT",
-    "[STOP]": "STOP",
-    "[WAIT]": "WAIT",
+ACTION_ABBREVIATIONS: dict[Action, str] = {
+    Action.FORWARD: "FWD",
+    Action.LEFT_ROTATE: "LEFT",
+    Action.RIGHT_ROTATE: "RIGHT",
+    Action.STOP: "STOP",
+    Action.WAIT: "WAIT",
 }
 """Short action names for step labels in the viewer and the figures."""
 
-STATE_COLOURS = {"pending": "#b5b5b5", "doing": "#1e6fd9", "done": "#2e9e4f"}
+STATE_COLOURS: dict[SubtaskState, str] = {
+    "pending": "#b5b5b5",
+    "doing": "#1e6fd9",
+    "done": "#2e9e4f",
+}
 """The paper's subtask-state colours: grey pending, blue doing, green done."""
 
 SERIES_COLOURS = ("#1e6fd9", "#e0793a", "#2e9e4f", "#8e44ad", "#c0392b", "#7f8c8d")
@@ -122,29 +128,23 @@ def bar_chart(
     return "".join(out)
 
 
-def expert_action_at(labels: Sequence[dict[str, Any]], time_ms: int) -> str | None:
+def expert_action_at(labels: Sequence[LabelSpan], time_ms: int) -> Action | None:
     """The label action covering ``time_ms`` (``start <= t < end``), from a record's labels."""
     for label in labels:
-        try:
-            start = round(float(label["start_s"]) * 1000)
-            end = round(float(label["end_s"]) * 1000)
-        except (KeyError, TypeError, ValueError):
-            continue
-        if start <= time_ms < end:
-            return str(label.get("action"))
+        if round(label.start_s * 1000) <= time_ms < round(label.end_s * 1000):
+            return label.action
     return None
 
 
-def timeline_svg(
-    record: dict[str, Any], steps: Sequence[dict[str, Any]], axis_steps: int, *, x0: int, cw: float
-) -> str:
+def timeline_svg(record: EpisodeRecord, axis_steps: int, *, x0: int, cw: float) -> str:
     """The episode at a glance: expert actions, answers, judgements, subtask states, markers.
 
     One column per 0.2 s step; the markers are the agent's stop or deviation point and the
     expert's STOP (the start of the first ``[STOP]`` label).
     """
-    subtasks = [str(s.get("subtask", "")) for s in record.get("subtask_list") or []]
-    n_states = max([len(s.get("subtask_states") or []) for s in steps] + [len(subtasks)])
+    steps = record.steps
+    subtasks = [s.subtask for s in record.subtask_list]
+    n_states = max([len(s.subtask_states or []) for s in steps] + [len(subtasks)])
     row_h = 15
     y_expert, y_agent, y_judge, y_states = 18, 18 + row_h, 18 + 2 * row_h, 18 + 3 * row_h + 4
     height = y_states + n_states * row_h + 36
@@ -163,7 +163,7 @@ def timeline_svg(
         y = [y_expert, y_agent, y_judge][k] if k < 3 else y_states + (k - 3) * row_h
         full = subtasks[k - 3] if 3 <= k < 3 + len(subtasks) else name
         out.append(f'<text x="2" y="{y + 10}"><title>{escape(full)}</title>{escape(name)}</text>')
-    labels = record.get("labels") or []
+    labels = record.labels
     for i in range(axis_steps):
         x = x0 + i * cw
         if i % 5 == 0:
@@ -179,17 +179,17 @@ def timeline_svg(
             )
     for i, step in enumerate(steps):
         x = x0 + i * cw
-        action = step.get("action")
-        fill = ACTION_COLOURS.get(str(action), "#ffffff") if action else "#ffffff"
+        action = step.action
+        fill = ACTION_COLOURS[action] if action is not None else "#ffffff"
         out.append(
             f'<rect x="{x + 0.5:.1f}" y="{y_agent}" width="{max(cw - 1, 1):.2f}" height="{row_h - 3}" '
             f'fill="{fill}" stroke="{"#999" if not action else fill}"/>'
         )
         cx = x + cw / 2
-        colour = RIGHT if step.get("correct") else WRONG
+        colour = RIGHT if step.correct else WRONG
         out.append(f'<circle cx="{cx:.1f}" cy="{y_judge + 6}" r="{r:.1f}" fill="{colour}"/>')
-        for k, state in enumerate(step.get("subtask_states") or []):
-            fill = STATE_COLOURS.get(str(state), "#ffffff")
+        for k, state in enumerate(step.subtask_states or []):
+            fill = STATE_COLOURS[state]
             out.append(
                 f'<circle cx="{cx:.1f}" cy="{y_states + k * row_h + 6}" r="{r:.1f}" fill="{fill}"/>'
             )
@@ -216,29 +216,23 @@ def timeline_svg(
     return "".join(out)
 
 
-def markers(record: dict[str, Any]) -> list[tuple[float, str, str]]:
+def markers(record: EpisodeRecord) -> list[tuple[float, str, str]]:
     """``(time_s, text, colour)`` of the agent's stop or deviation point and the expert's STOP."""
     found: list[tuple[float, str, str]] = []
-    score = record.get("score") or {}
-    outcome, stop_s = score.get("outcome"), score.get("stop_time_s")
-    if outcome == "stop" and stop_s is not None:
-        found.append(
-            (
-                float(stop_s),
-                f"agent STOP {float(stop_s):.1f} s",
-                RIGHT if score.get("sr") else "#c25d00",
-            )
-        )
-    elif outcome == "deviation" and stop_s is not None:
-        found.append((float(stop_s), f"deviation at {float(stop_s):.1f} s", WRONG))
-    t_stop = record.get("t_stop_s")
+    score = record.score
+    if score is not None and score.outcome == "stop":
+        stop_s = score.stop_time_s
+        found.append((stop_s, f"agent STOP {stop_s:.1f} s", RIGHT if score.sr else "#c25d00"))
+    elif score is not None and score.outcome == "deviation":
+        found.append((score.stop_time_s, f"deviation at {score.stop_time_s:.1f} s", WRONG))
+    t_stop = record.t_stop_s
     if t_stop is not None:
-        found.append((float(t_stop), f"expert STOP {float(t_stop):.1f} s", "#222222"))
+        found.append((t_stop, f"expert STOP {t_stop:.1f} s", "#222222"))
     return found
 
 
 def trajectory_svg(
-    closed_loop: dict[str, Any], size_px: int = 320
+    closed_loop: ClosedLoopRecord, size_px: int = 320
 ) -> tuple[str, list[list[float]]]:
     """Top-down view of the agent's trajectory against the expert path.
 
@@ -246,22 +240,10 @@ def trajectory_svg(
         The SVG markup and one ``[x_px, y_px, rotation_deg]`` pose per trajectory point, for
         the cursor marker the page moves.
     """
-    traj = [
-        p
-        for p in closed_loop.get("trajectory") or []
-        if isinstance(p, list | tuple) and len(p) >= 2
-    ]
-    expert = [
-        p
-        for p in closed_loop.get("expert_path") or []
-        if isinstance(p, list | tuple) and len(p) >= 2
-    ]
-    goal = closed_loop.get("goal")
-    points = [
-        *traj,
-        *expert,
-        *([goal] if isinstance(goal, list | tuple) and len(goal) >= 2 else []),
-    ]
+    traj = [p for p in closed_loop.trajectory if len(p) >= 2]
+    expert = [p for p in closed_loop.expert_path if len(p) >= 2]
+    goal = closed_loop.goal
+    points = [*traj, *expert, *([goal] if goal is not None and len(goal) >= 2 else [])]
     if not points:
         return '<p class="muted">No trajectory recorded.</p>', []
     xs = [float(p[0]) for p in points]
@@ -304,7 +286,7 @@ def trajectory_svg(
         )
         sx, sy = px(traj[0])
         out.append(f'<circle cx="{sx:.1f}" cy="{sy:.1f}" r="4" fill="#222"/>')
-    if isinstance(goal, list | tuple) and len(goal) >= 2:
+    if goal is not None and len(goal) >= 2:
         gx, gy = px(goal)
         out.append(
             f'<circle cx="{gx:.1f}" cy="{gy:.1f}" r="6" fill="none" stroke="#d32f2f" stroke-width="2"/>'

@@ -25,14 +25,13 @@ from __future__ import annotations
 import csv
 import io
 import json
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from agrivln.evaluation import RunFolder, read_run
+from agrivln.evaluation import Manifest, ResultRow, RunFolder, read_run
 from agrivln.protocol import DEFAULT_PRESET, aggregate, group_rows, subtask_quantity
-from agrivln.report._fields import clean_row
 
 Better = Literal["high", "low"] | None
 Mark = Literal["best", "worst"] | None
@@ -57,8 +56,8 @@ class Run:
     """
 
     path: Path
-    manifest: Mapping[str, Any]
-    rows: tuple[Mapping[str, Any], ...]
+    manifest: Manifest
+    rows: tuple[ResultRow, ...]
     name: str | None = None
 
     @property
@@ -69,13 +68,12 @@ class Run:
     @property
     def method(self) -> str:
         """The method name."""
-        return str(self.manifest.get("method") or "?")
+        return self.manifest.method or "?"
 
     @property
     def closed_loop(self) -> bool:
         """Whether the run was closed loop."""
-        config = self.manifest.get("config") or {}
-        return bool(self.manifest.get("closed_loop") or config.get("closed_loop"))
+        return self.manifest.closed_loop or self.manifest.config.get("closed_loop") is True
 
     @property
     def method_label(self) -> str:
@@ -86,13 +84,12 @@ class Run:
     def instruction_variant(self) -> str:
         """Which instruction the agents got (``eval --instruction``): ``instruction`` (the
         original, also for runs made before the flag) or ``MIa``, ``MIn``, ``MIv``."""
-        return str((self.manifest.get("config") or {}).get("instruction") or "instruction")
+        return str(self.manifest.config.get("instruction") or "instruction")
 
     @property
     def models_text(self) -> str:
         """``llm / vlm`` model specs (one when both are the same, ``-`` when none)."""
-        models = self.manifest.get("models") or {}
-        llm, vlm = models.get("llm"), models.get("vlm")
+        llm, vlm = self.manifest.models.get("llm"), self.manifest.models.get("vlm")
         if llm and vlm and llm != vlm:
             return f"{llm} / {vlm}"
         return str(llm or vlm or "-")
@@ -100,17 +97,17 @@ class Run:
     @property
     def protocol_name(self) -> str:
         """The protocol preset the run used."""
-        return str((self.manifest.get("protocol") or {}).get("name") or DEFAULT_PRESET)
+        return str(self.manifest.protocol.get("name") or DEFAULT_PRESET)
 
     @property
     def status(self) -> str:
         """``running``, ``finished`` or ``interrupted``."""
-        return str(self.manifest.get("status") or "?")
+        return self.manifest.status
 
     @property
-    def scored(self) -> list[Mapping[str, Any]]:
-        """Rows without an error."""
-        return [r for r in self.rows if r.get("error") is None and r.get("sr") is not None]
+    def scored(self) -> list[ResultRow]:
+        """Rows with a score (no error)."""
+        return [r for r in self.rows if r.scored]
 
 
 def load_run(run_dir: str | Path | RunFolder) -> Run:
@@ -120,9 +117,7 @@ def load_run(run_dir: str | Path | RunFolder) -> Run:
         agrivln.evaluation.RunFolderError: no readable manifest.json.
     """
     folder = run_dir if isinstance(run_dir, RunFolder) else read_run(run_dir)
-    # Every value the tables aggregate is checked: a malformed one counts as missing.
-    rows = (clean_row(row, eid)[0] for eid, row in folder.results.items())
-    return Run(folder.path, folder.manifest, tuple(rows))
+    return Run(folder.path, folder.manifest, tuple(folder.results.values()))
 
 
 # ---------------------------------------------------------------------------- table model
@@ -182,9 +177,9 @@ def _num(value: float | None, digits: int = 2) -> Cell:
     return Cell(f"{value:.{digits}f}", round(value, digits))
 
 
-def _metric_cells(rows: Sequence[Mapping[str, Any]]) -> list[Cell]:
+def _metric_cells(rows: Sequence[ResultRow]) -> list[Cell]:
     """SR, NE, ISR and N cells of one group of rows (errors counted, not scored)."""
-    scored = [r for r in rows if r.get("error") is None and r.get("sr") is not None]
+    scored = [r for r in rows if r.scored]
     errors = len(rows) - len(scored)
     agg = aggregate(scored)
     isr = Cell(agg.isr_text(2), None if agg.isr_ratio is None else round(agg.isr_ratio, 4))
@@ -218,7 +213,7 @@ def _grouped_table(
     key: str,
     title: str,
     runs: Sequence[Run],
-    groups: Sequence[tuple[str, Callable[[Run], list[Mapping[str, Any]]]]],
+    groups: Sequence[tuple[str, Callable[[Run], list[ResultRow]]]],
 ) -> Table:
     rows = []
     for run in runs:
@@ -231,16 +226,16 @@ def _grouped_table(
     return Table(key, title, columns, rows, row_kinds=kinds)
 
 
-def _subtask_picker(by: str, *keys: str) -> Callable[[Run], list[Mapping[str, Any]]]:
-    def pick(run: Run) -> list[Mapping[str, Any]]:
+def _subtask_picker(by: str, *keys: str) -> Callable[[Run], list[ResultRow]]:
+    def pick(run: Run) -> list[ResultRow]:
         grouped = group_rows(run.rows, by=by)  # type: ignore[arg-type]
         return [row for k in keys for row in grouped.get(k, [])]
 
     return pick
 
 
-def _scene_picker(scene: str) -> Callable[[Run], list[Mapping[str, Any]]]:
-    return lambda run: [r for r in run.rows if (r.get("scene") or "unknown") == scene]
+def _scene_picker(scene: str) -> Callable[[Run], list[ResultRow]]:
+    return lambda run: [r for r in run.rows if (r.scene or "unknown") == scene]
 
 
 def _closed_loop_table(runs: Sequence[Run]) -> Table | None:
@@ -258,23 +253,23 @@ def _closed_loop_table(runs: Sequence[Run]) -> Table | None:
     ]
     rows = []
     for run in closed:
-        scored = [r for r in run.scored if r.get("cl_success") is not None]
+        scored = [r for r in run.scored if r.cl_success is not None]
         errors = len(run.rows) - len(scored)
 
-        def mean(key: str, rows: list[Mapping[str, Any]] = scored) -> float | None:
-            values = [float(r[key]) for r in rows if r.get(key) is not None]
-            return sum(values) / len(values) if values else None
+        def mean(values: Iterable[float | None]) -> float | None:
+            given = [float(v) for v in values if v is not None]
+            return sum(given) / len(given) if given else None
 
         n_text = f"{len(scored)} ({errors} err)" if errors else str(len(scored))
         n_cell = Cell(n_text, len(scored), errors=errors)
         rows.append(
             [
                 *_labels(run),
-                _num(mean("cl_success")),
-                _num(mean("cl_ne_m")),
-                _num(mean("cl_spl")),
-                _num(mean("cl_ndtw")),
-                _num(mean("cl_collisions")),
+                _num(mean(r.cl_success for r in scored)),
+                _num(mean(r.cl_ne_m for r in scored)),
+                _num(mean(r.cl_spl for r in scored)),
+                _num(mean(r.cl_ndtw for r in scored)),
+                _num(mean(r.cl_collisions for r in scored)),
                 n_cell,
             ]
         )
@@ -394,9 +389,9 @@ def build_tables(runs: Sequence[Run]) -> Tables:
     words: dict[str, dict[str, float]] = {}
     for run in runs:
         for row in run.rows:
-            if row.get("instruction_words") is not None:
-                scene = str(row.get("scene") or "unknown")
-                words.setdefault(scene, {})[str(row["episode"])] = float(row["instruction_words"])
+            if row.instruction_words is not None:
+                scene = row.scene or "unknown"
+                words.setdefault(scene, {})[row.episode] = float(row.instruction_words)
     all_rows = [row for run in runs for row in run.rows]
     scenes = list(group_rows(all_rows, by="scene"))
     scene_groups = []
@@ -576,7 +571,7 @@ def tables_to_dict(tables: Tables, *, by: str = "all") -> dict[str, Any]:
             {
                 "path": str(run.path),
                 "method": run.method,
-                "models": dict(run.manifest.get("models") or {}),
+                "models": dict(run.manifest.models),
                 "protocol": run.protocol_name,
                 "closed_loop": run.closed_loop,
                 "status": run.status,

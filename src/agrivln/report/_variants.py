@@ -11,10 +11,10 @@ episodes both runs scored (so a run that is still going or has errors compares f
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Sequence
 
 from agrivln.data import INSTRUCTION_KEYS, MISTAKE_KEYS
+from agrivln.evaluation import ResultRow
 from agrivln.protocol import aggregate
 from agrivln.report._tables import Cell, Column, Run, Table
 
@@ -26,24 +26,23 @@ _HEADS = {"instruction": "original"} | {
 
 
 def _setting_key(run: Run) -> str:
-    config = dict(run.manifest.get("config") or {})
-    dataset = run.manifest.get("dataset") or {}
+    manifest = run.manifest
     return json.dumps(
         [
             run.method,
-            run.manifest.get("models") or {},
+            manifest.models,
             run.protocol_name,
             run.closed_loop,
-            config.get("agent_options") or {},
-            dataset.get("fingerprint"),
+            manifest.config.get("agent_options") or {},
+            manifest.dataset.fingerprint,
         ],
         sort_keys=True,
         default=str,
     )
 
 
-def _scored(run: Run) -> dict[str, Mapping[str, Any]]:
-    return {str(r["episode"]): r for r in run.scored}
+def _scored(run: Run) -> dict[str, ResultRow]:
+    return {r.episode: r for r in run.scored}
 
 
 def _cell(value: float | None, digits: int = 2, signed: bool = False) -> Cell:

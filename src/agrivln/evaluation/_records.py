@@ -1,0 +1,618 @@
+"""The run folder's records as pydantic models: what ``manifest.json``, each line of
+``results.jsonl`` and each ``episodes/<id>.json`` hold, declared once.
+
+Every writer builds them (the one builder, :mod:`agrivln.evaluation._build`, for the runner
+and the live loop alike), every reader gets them back validated (:class:`RunFolder`), and
+their JSON Schemas are published (``agrivln schema``, docs/records.md). The JSON keys are
+those the run folder has always had: the models describe the files, they do not rename them.
+
+Unknown keys are refused (``extra="forbid"``) everywhere except in the places declared open,
+each typed as JSON values and said so in its docstring: the agent's own section
+(:class:`AgentSection`, whose fields each agent declares), a step's ``extra`` (what the
+agent's modules did), a step's ``observation`` (what the session added to the frame), the
+manifest's ``config`` (the recorded options, declared by the options models) and ``protocol``
+(the fields of :class:`~agrivln.protocol.ProtocolConfig`).
+
+Keys marked "written only when set" below are left out of the file when they hold nothing
+(``None``, or an empty list or object), as the run folder has always left them out.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    JsonValue,
+    PlainSerializer,
+    TypeAdapter,
+    WithJsonSchema,
+)
+
+from agrivln._limits import MAX_EPISODE_MS, MAX_EPISODE_S, MAX_SUBTASKS
+from agrivln.actions import Action
+from agrivln.models import Usage
+from agrivln.protocol import Outcome, SubtaskState
+
+__all__ = [
+    "CLOSED_LOOP_KEYS",
+    "RECORDS",
+    "RESULT_KEYS",
+    "SCHEMA",
+    "SCHEMA_V1",
+    "AgentSection",
+    "ClosedLoopRecord",
+    "DatasetInfo",
+    "EpisodeRecord",
+    "EpisodeUsage",
+    "LabelSpan",
+    "LiveSection",
+    "Manifest",
+    "Override",
+    "RecordedUsage",
+    "ResultRow",
+    "ScoreRecord",
+    "SkippedEpisode",
+    "StepRecord",
+    "SubtaskEntry",
+    "json_schema",
+    "migrate_manifest",
+]
+
+SCHEMA = "agrivln.run/2"
+"""The schema id written into every manifest."""
+
+SCHEMA_V1 = "agrivln.run/1"
+"""The schema of run folders written before the records were models (agrivln 0.1.0); read
+and resumed as they are (:func:`migrate_manifest`)."""
+
+RunStatus = Literal["running", "finished", "interrupted"]
+"""A run's ``status``."""
+
+
+def _none(value: Any) -> bool:
+    return value is None
+
+
+def _empty(value: Any) -> bool:
+    return value is None or value == [] or value == {}
+
+
+def when_set(default: Any = None) -> Any:
+    """A field written only when set: ``None``, ``[]`` and ``{}`` are left out of the file."""
+    if isinstance(default, list | dict):
+        return Field(default_factory=type(default), exclude_if=_empty)
+    return Field(default=default, exclude_if=_empty)
+
+
+class Record(BaseModel):
+    """The base of every record: unknown keys refused, attribute docstrings as the schema's
+    descriptions."""
+
+    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
+
+    def to_json(self) -> dict[str, Any]:
+        """The record as plain JSON data, with the run folder's keys."""
+        return self.model_dump(mode="json")
+
+
+# ------------------------------------------------------------------------------- usage
+def _usage_in(value: Any) -> Any:
+    """A recorded usage object as :class:`~agrivln.models.Usage`'s fields: ``cached`` is
+    derived from them, so it is dropped (a field it lacks takes Usage's default: release
+    0.1.0's live steps wrote no ``calls``, one call each, as their totals counted)."""
+    if isinstance(value, dict) and "cached" in value:
+        return {k: v for k, v in value.items() if k != "cached"}
+    return value
+
+
+def _usage_out(usage: Usage) -> dict[str, Any]:
+    record = {f.name: getattr(usage, f.name) for f in dataclasses.fields(usage)}
+    record["latency_s"] = round(usage.latency_s, 4)
+    record["cached"] = usage.all_cached
+    return record
+
+
+def _usage_schema() -> dict[str, Any]:
+    schema: dict[str, Any] = TypeAdapter(Usage).json_schema()
+    schema["properties"]["cached"] = {
+        "type": "boolean",
+        "title": "Cached",
+        "description": "Every call was answered from the response cache (derived; ignored "
+        "when read).",
+    }
+    schema["additionalProperties"] = False
+    return schema
+
+
+RecordedUsage = Annotated[
+    Usage,
+    BeforeValidator(_usage_in),
+    PlainSerializer(_usage_out, return_type=dict),
+    WithJsonSchema(_usage_schema()),
+]
+""":class:`agrivln.models.Usage` as the run folder writes it: its fields, the latency
+rounded to 0.1 ms, and ``cached`` (every call a cache hit)."""
+
+
+class EpisodeUsage(Record):
+    """The usage of a whole episode (``episodes/<id>.json``'s ``usage``): the agent's calls
+    outside the steps plus every step's, summed from the same :class:`~agrivln.models.Usage`
+    values the steps record."""
+
+    model_calls: int = Field(default=0, ge=0)
+    """Model calls of the episode (the start's and every step's)."""
+    decision_calls: int = Field(default=0, ge=0)
+    """Steps answered (one decision each)."""
+    input_tokens: int = Field(default=0, ge=0)
+    """Input tokens of every call."""
+    output_tokens: int = Field(default=0, ge=0)
+    """Output tokens of every call."""
+    cost_usd: float | None = None
+    """Cost of every call; ``None`` when a price is unknown (never guessed)."""
+    cache_hits: int = Field(default=0, ge=0)
+    """Calls answered from the response cache."""
+
+
+# ------------------------------------------------------------------------------- pieces
+class LabelSpan(Record):
+    """One interval of the expert's label, in seconds."""
+
+    action: Action
+    """The expert's action (``[WAIT]`` included)."""
+    start_s: float = Field(ge=0, le=MAX_EPISODE_S)
+    """Start of the interval."""
+    end_s: float = Field(ge=0, le=MAX_EPISODE_S)
+    """End of the interval."""
+
+
+class SubtaskEntry(Record):
+    """One subtask of the agent's Subtask List."""
+
+    step: int
+    """Its number, from 1."""
+    subtask: str
+    """What to do."""
+    start_condition: str
+    """When it begins."""
+    end_condition: str
+    """When it is done."""
+
+
+class ScoreRecord(Record):
+    """The protocol's verdict on one episode (spec §4 and §5)."""
+
+
+    outcome: Outcome
+    """``stop``, ``deviation`` or ``no_stop``."""
+    sr: int = Field(ge=0, le=1)
+    """Success: 1 when the navigation error is under the success distance."""
+    ne_m: float = Field(ge=0)
+    """Navigation error in metres."""
+    stop_time_s: float = Field(ge=0, le=MAX_EPISODE_S)
+    """The time of the stop or the deviation (T_stop for ``no_stop``)."""
+    isr_done: int | None = Field(default=None, ge=0, le=MAX_SUBTASKS)
+    """Subtasks done at the stop; ``None`` for an agent without a Subtask List."""
+    isr_total: int | None = Field(default=None, ge=0, le=MAX_SUBTASKS)
+    """Subtasks of the list; ``None`` for an agent without one."""
+    warnings: list[str] = when_set([])
+    """What the scoring noticed (written only when set)."""
+
+
+class ClosedLoopRecord(Record):
+    """The closed-loop metrics of an episode played in the world, with its paths."""
+
+
+    success: int = Field(ge=0, le=1)
+    """1 when the robot stopped within the success distance of the goal."""
+    ne_m: float = Field(ge=0)
+    """Distance from where the robot stopped to the goal, in metres."""
+    path_length_m: float = Field(ge=0)
+    """Length of the path the robot walked."""
+    spl: float = Field(ge=0, le=1)
+    """Success weighted by path length."""
+    ndtw: float = Field(ge=0, le=1)
+    """Normalised dynamic time warping against the expert's path."""
+    collisions: int = Field(ge=0)
+    """Steps that ran into something."""
+    steps: int = Field(ge=0)
+    """Steps played."""
+    trajectory: list[list[float]] = when_set([])
+    """The robot's poses ``[x, y, yaw_rad]``, one per step (written only when set)."""
+    expert_path: list[list[float]] = when_set([])
+    """The expert's path ``[x, y]`` (written only when set)."""
+    goal: list[float] | None = when_set()
+    """The goal ``[x, y]`` (written only when set)."""
+    final_pose: list[float] | None = when_set()
+    """Where the robot ended, ``[x, y, yaw_rad]`` (live runs; written only when set)."""
+
+
+LiveStatus = Literal[
+    "pending", "answered", "unreadable", "late", "busy", "stale_source", "error", "cancelled"
+]
+"""What became of a live step: ``answered`` (its command went out), ``unreadable`` (no action
+could be read: a stop went out), ``late`` (decided on a frame older than the budget: not
+sent), ``busy`` (the previous decision was still being made), ``stale_source`` (no fresh
+frame), ``error`` (the agent raised), ``cancelled`` (the run ended while deciding),
+``pending`` (the run ended before the decision came)."""
+
+
+class StepRecord(Record):
+    """One step of an episode (an entry of ``episodes/<id>.json``'s ``steps``).
+
+    Replay and closed-loop steps have every field up to ``observation``; a live step adds
+    the fields from ``status`` on (what became of it, its timing and its command).
+    """
+
+
+    step: int = Field(ge=0)
+    """The step's number, from 0."""
+    time_ms: int = Field(ge=0, le=MAX_EPISODE_MS)
+    """The step's time in milliseconds (step x 200 ms)."""
+    time_s: float = Field(ge=0, le=MAX_EPISODE_S)
+    """The same time in seconds."""
+    frame: str | None
+    """The frame's file name (the dataset's, or ``frames/<id>/`` in closed loop)."""
+    prompt_hash: str | None = None
+    """The hash of the prompt template the step used."""
+    raw_reply: str | None = None
+    """The model's whole reply (capped at 20,000 characters with a marker)."""
+    action: Action | None = None
+    """The action answered (the one sent, for a live step); ``None`` when none could be read."""
+    thought: str | None = None
+    """The model's reasoning (capped like ``raw_reply``)."""
+    subtask_states: list[SubtaskState] | None = None
+    """The state of every subtask after the step; ``None`` without a Subtask List."""
+    expert_action: Action | None = None
+    """The expert's action at the step's time (``None`` when no label covers it)."""
+    correct: bool | None = None
+    """Whether the answer is correct (spec §3); ``None`` when the episode has no label."""
+    usage: RecordedUsage = Usage(calls=0)
+    """The usage of every model call of the step."""
+    notes: list[str] = []
+    """Anything worth recording (rejected state changes, parse problems)."""
+    extra: dict[str, JsonValue] = when_set({})
+    """What the agent's modules did in the step (``Decision.extra``: the state change, where
+    the action was read from, a mistake check, an alarm); an open place, declared by each
+    agent (written only when set)."""
+    observation: dict[str, JsonValue] = when_set({})
+    """What the session added to the frame (``Observation.extra``: the pose in closed loop);
+    an open place (written only when set)."""
+    status: LiveStatus | None = when_set()
+    """Live: what became of the step."""
+    tick_s: float | None = when_set()
+    """Live: when the step came, seconds after the run's start."""
+    frame_index: int | None = when_set()
+    """Live: the number of the source's frame the step took."""
+    pose: list[float] | None = when_set()
+    """Live in the world: the robot's pose ``[x, y, yaw_rad]`` at the step."""
+    agent_action: Action | None = when_set()
+    """Live: the agent's answer, sent or not."""
+    latency: dict[str, float] | None = when_set()
+    """Live: ``frame_age_s``, ``model_s`` and ``end_to_end_s`` of the decision."""
+    decided_at_s: float | None = when_set()
+    """Live: when the decision came, seconds after the run's start."""
+    command_seq: int | None = when_set()
+    """Live: the number of the command the step sent."""
+    error: str | None = when_set()
+    """Live: the error the agent raised (written only when set)."""
+
+
+class AgentSection(BaseModel):
+    """The agent's own section of an episode record (``agent``): its ``episode_record()``.
+
+    An open place: each agent declares its fields (the decomposition and its raw reply, the
+    modules switched on, a checkpoint ...), so the keys a method adds are kept as JSON values
+    beside the ones every agent of agrivln writes, typed here.
+    """
+
+    model_config = ConfigDict(extra="allow", use_attribute_docstrings=True)
+
+    method: str | None = Field(default=None, exclude_if=_none)
+    """The method that wrote it."""
+    models: dict[str, str | None] | None = Field(default=None, exclude_if=_none)
+    """The model of each role (``llm``, ``vlm`` ...)."""
+    options: dict[str, JsonValue] | None = Field(default=None, exclude_if=_none)
+    """The agent options in force."""
+    prompt_hashes: dict[str, str] | None = Field(default=None, exclude_if=_none)
+    """SHA-256 of every prompt template used, by name."""
+    start_usage: RecordedUsage | None = Field(default=None, exclude_if=_none)
+    """The usage of the calls made at the start (decomposition, translation)."""
+    __pydantic_extra__: dict[str, JsonValue] = Field(init=False)
+
+
+class LiveSection(Record):
+    """What the live loop adds to its episode record (``live``; also ``live.json``)."""
+
+
+    episode: str
+    """The episode's id."""
+    steps: int = Field(ge=0)
+    """Steps of the decision loop."""
+    answered: int = Field(ge=0)
+    """Steps whose decision came and was acted on."""
+    commands: int = Field(ge=0)
+    """Commands sent."""
+    watchdog_stops: list[dict[str, JsonValue]]
+    """Every stop of the watchdog: ``cause``, ``time_s``, ``since_decision_s``, ``detail``."""
+    latency: dict[str, dict[str, float | int | None]]
+    """``frame_age``, ``model``, ``end_to_end``: ``n``, ``p50_ms``, ``p95_ms``, ``max_ms``."""
+    frames_produced: int = Field(ge=0)
+    """Frames the source gave."""
+    frames_dropped: int = Field(ge=0)
+    """Frames never used (a newer one came first)."""
+    ended_by: str
+    """What ended the run."""
+    sinks: list[dict[str, JsonValue]]
+    """What each sink reports of itself (its name, delivered, errors ...)."""
+    error: str | None = None
+    """The error that ended the run, if any."""
+    source: str
+    """The source, as described by itself."""
+    budget_ms: int
+    """The watchdog's budget."""
+    speeds: dict[str, float]
+    """``forward_m_s`` and ``turn_rate_deg_s``."""
+    commands_by_cause: dict[str, int]
+    """Commands sent, by cause."""
+    watchdog_causes: list[str]
+    """The causes a watchdog stop can have."""
+    mcap: dict[str, JsonValue]
+    """The MCAP file and its message counts."""
+    world: dict[str, JsonValue] | None = when_set()
+    """With a ``world:`` source: the source and the collisions (written only when set)."""
+
+
+class EpisodeRecord(Record):
+    """The whole story of one episode (``episodes/<id>.json``)."""
+
+
+    episode: str
+    """The episode's id."""
+    scene: str | None
+    """Its scene (``farm``)."""
+    instruction: str
+    """The instruction the agent got."""
+    instruction_words: int = Field(ge=0)
+    """The instruction's number of words."""
+    subtask_quantity: int | None
+    """The dataset's subtask quantity, when it gives one."""
+    method: str | None
+    """The method."""
+    error: str | None
+    """Why the episode failed (``None`` when it ran to its end)."""
+    labels: list[LabelSpan]
+    """The expert's label (empty for an unlabelled live recording)."""
+    t_stop_s: float | None
+    """T_stop of spec §2 (``None`` without a label)."""
+    subtask_list: list[SubtaskEntry]
+    """The agent's Subtask List (empty for agents without one)."""
+    agent: AgentSection
+    """The agent's own section (see :class:`AgentSection`)."""
+    steps: list[StepRecord]
+    """Every step, in order."""
+    score: ScoreRecord | None
+    """The protocol's score (``None`` after an error, or without a label)."""
+    usage: EpisodeUsage
+    """The usage of the whole episode."""
+    closed_loop: ClosedLoopRecord | None
+    """The closed-loop metrics (``None`` in replay)."""
+    live: LiveSection | None = when_set()
+    """What the live loop adds (written only for live runs)."""
+
+
+# ------------------------------------------------------------------------------- results
+CLOSED_LOOP_KEYS: tuple[str, ...] = (
+    "success",
+    "ne_m",
+    "path_length_m",
+    "spl",
+    "ndtw",
+    "collisions",
+    "steps",
+)
+"""Closed-loop metrics copied into results.jsonl with a ``cl_`` prefix."""
+
+
+class ResultRow(Record):
+    """One line of ``results.jsonl``: an ended episode, its score and its usage.
+
+    Closed-loop runs add the ``cl_`` metrics (each written only when set).
+    """
+
+
+    episode: str
+    """The episode's id."""
+    scene: str | None = None
+    """Its scene."""
+    subtask_quantity: int | None = None
+    """The dataset's subtask quantity."""
+    instruction_words: int | None = None
+    """The instruction's number of words."""
+    outcome: Outcome | None = None
+    """The score's outcome (``None`` after an error)."""
+    sr: int | None = Field(default=None, ge=0, le=1)
+    """Success."""
+    ne_m: float | None = Field(default=None, ge=0)
+    """Navigation error in metres."""
+    stop_time_s: float | None = Field(default=None, ge=0, le=MAX_EPISODE_S)
+    """The time of the stop or the deviation."""
+    isr_done: int | None = Field(default=None, ge=0, le=MAX_SUBTASKS)
+    """Subtasks done."""
+    isr_total: int | None = Field(default=None, ge=0, le=MAX_SUBTASKS)
+    """Subtasks of the list."""
+    model_calls: int = Field(default=0, ge=0)
+    """Model calls of the episode."""
+    input_tokens: int = Field(default=0, ge=0)
+    """Input tokens."""
+    output_tokens: int = Field(default=0, ge=0)
+    """Output tokens."""
+    cost_usd: float | None = None
+    """Cost; ``None`` when a price is unknown."""
+    error: str | None
+    """Why the episode failed; ``None`` for a finished one."""
+    cl_success: int | None = when_set()
+    """Closed loop: success."""
+    cl_ne_m: float | None = when_set()
+    """Closed loop: distance to the goal."""
+    cl_path_length_m: float | None = when_set()
+    """Closed loop: path length."""
+    cl_spl: float | None = when_set()
+    """Closed loop: SPL."""
+    cl_ndtw: float | None = when_set()
+    """Closed loop: nDTW."""
+    cl_collisions: int | None = when_set()
+    """Closed loop: collisions."""
+    cl_steps: int | None = when_set()
+    """Closed loop: steps."""
+
+    @property
+    def scored(self) -> bool:
+        """Whether the line holds a score (no error, SR and NE given)."""
+        return self.error is None and self.sr is not None and self.ne_m is not None
+
+
+RESULT_KEYS: tuple[str, ...] = tuple(
+    name for name in ResultRow.model_fields if not name.startswith("cl_")
+)
+"""The keys of every results.jsonl line (closed-loop runs add ``cl_*`` keys)."""
+
+
+# ------------------------------------------------------------------------------- manifest
+class SkippedEpisode(Record):
+    """An episode of the dataset that could not be loaded."""
+
+    episode: str
+    """Its id (its folder's name)."""
+    problem: str
+    """Why, as a sentence."""
+
+
+class DatasetInfo(Record):
+    """The dataset a run was made on."""
+
+    path: str | None
+    """Its folder, absolute."""
+    fingerprint: str
+    """SHA-256 of every episode's id, instruction, labels and length."""
+    episodes: int = Field(ge=0)
+    """Episodes loaded."""
+    skipped: int = Field(default=0, ge=0)
+    """Episodes that could not be loaded."""
+    skipped_episodes: list[SkippedEpisode] = []
+    """Each of them, with its problem."""
+
+
+class Override(Record):
+    """One ``--force`` that continued a run under other settings."""
+
+
+    at: str
+    """When (ISO-8601, UTC)."""
+    differences: list[str]
+    """Each setting that differed, ``"field: old -> new"``."""
+    superseded: str | None = when_set()
+    """Where the records scored under the old rules were moved (``superseded/<time>``),
+    written only when some were."""
+
+
+class Manifest(Record):
+    """What was run, with what, and how it stands (``manifest.json``)."""
+
+
+    schema_: Literal["agrivln.run/2"] = Field(default=SCHEMA, alias="schema")
+    """The schema id, ``agrivln.run/2`` (a folder of ``agrivln.run/1`` is read as its
+    migration)."""
+    status: RunStatus
+    """``running``, ``finished`` or ``interrupted``."""
+    dataset: DatasetInfo
+    """The dataset."""
+    method: str
+    """The method's name."""
+    models: dict[str, str | None]
+    """The model spec of each role (``llm``, ``vlm``, ``translator`` ...); ``None`` for a
+    role the method does not use."""
+    protocol: dict[str, JsonValue]
+    """Every field of :class:`~agrivln.protocol.ProtocolConfig`, the preset's ``name``
+    included; an open place, declared by that class."""
+    config: dict[str, JsonValue]
+    """Every recorded setting under its field's name (declared by the options models:
+    :class:`~agrivln.evaluation.EvalOptions` and the live options), and ``closed_loop``; an
+    open place."""
+    prompt_hashes: dict[str, str] = {}
+    """SHA-256 of every prompt template the agent uses, by name."""
+    agrivln_version: str | None = None
+    """The agrivln that made the run."""
+    git_revision: str | None = None
+    """``git rev-parse HEAD`` of that agrivln, or ``None``."""
+    started_at: str | None = None
+    """When the run began (ISO-8601, UTC)."""
+    resumed_at: str | None = when_set()
+    """When it was last resumed (written only when it was)."""
+    finished_at: str | None = None
+    """When it ended; ``None`` while it runs."""
+    closed_loop: bool = False
+    """Whether the episodes ran in the synthetic world."""
+    overrides: list[Override] = when_set([])
+    """What ``--force`` accepted, when (written only when set)."""
+    failure: str | None = when_set()
+    """The error that stopped the run early (written only when set)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        use_attribute_docstrings=True,
+        validate_by_name=True,
+        validate_by_alias=True,
+        serialize_by_alias=True,
+    )
+
+    @property
+    def schema_id(self) -> str:
+        """The schema id (:data:`SCHEMA`)."""
+        return self.schema_
+
+
+def migrate_manifest(data: dict[str, Any]) -> dict[str, Any]:
+    """A manifest of schema ``agrivln.run/1`` (release 0.1.0) as ``agrivln.run/2``.
+
+    The keys of the two are the same; what changed is what the records promise (every record
+    validates as its model, live records carry the same caps and usage as the runner's), so
+    the migration is the schema id. Other manifests are returned as they are.
+    """
+    if data.get("schema") == SCHEMA_V1:
+        return {**data, "schema": SCHEMA}
+    return data
+
+
+RECORDS: dict[str, type[BaseModel]] = {
+    "manifest": Manifest,
+    "result": ResultRow,
+    "episode": EpisodeRecord,
+    "step": StepRecord,
+}
+"""The run folder's records by the name ``agrivln schema`` takes: ``manifest``
+(``manifest.json``), ``result`` (a line of ``results.jsonl``), ``episode``
+(``episodes/<id>.json``), ``step`` (one of its steps)."""
+
+
+def json_schema(name: str) -> dict[str, Any]:
+    """The JSON Schema of the record ``name`` (one of :data:`RECORDS`), as published in
+    ``docs/schemas/<name>.schema.json``: what agrivln's readers accept.
+
+    Raises:
+        KeyError: for another name (the message lists the known ones).
+    """
+    try:
+        model = RECORDS[name]
+    except KeyError:
+        raise KeyError(f"no record {name!r}; choose one of {', '.join(RECORDS)}") from None
+    schema = model.model_json_schema()
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "$id": f"urn:agrivln:run:{SCHEMA.rsplit('/', 1)[-1]}:{name}",
+        **schema,
+    }

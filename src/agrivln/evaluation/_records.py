@@ -348,13 +348,18 @@ class LiveSection(Record):
     ended_by: str
     """What ended the run."""
     sinks: list[dict[str, JsonValue]]
-    """What each sink reports of itself (its name, delivered, errors ...)."""
+    """What each sink reports of itself (its name, commands, sends, delivered, failed ...)."""
+    command_failures: list[str] = []
+    """One sentence per sink through which the robot could not be commanded (the run then
+    fails)."""
     error: str | None = None
     """The error that ended the run, if any."""
     source: str
     """The source, as described by itself."""
     budget_ms: int
-    """The watchdog's budget."""
+    """How long a frame's evidence lasts, in milliseconds from its capture."""
+    command_hz: float | None = None
+    """Sends a second of the current command by each sink (0: only on change)."""
     speeds: dict[str, float]
     """``forward_m_s`` and ``turn_rate_deg_s``."""
     commands_by_cause: dict[str, int]

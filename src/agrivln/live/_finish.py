@@ -10,6 +10,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from agrivln.actions import Action
+from agrivln.data import Episode
+from agrivln.evaluation import LiveSection, Manifest, jsonable
 from agrivln.live._commands import WATCHDOG_CAUSES
 from agrivln.live._latency import summarize
 from agrivln.live._options import LiveOptions
@@ -20,7 +22,7 @@ from agrivln.live._world import WorldRobot
 if TYPE_CHECKING:
     from agrivln.live._loop import _Loop
 
-__all__ = ["LiveSummary", "finish_record", "live_manifest"]
+__all__ = ["LiveSummary", "finish_record", "live_episode", "live_manifest"]
 
 
 @dataclass
@@ -109,6 +111,28 @@ class LiveSummary:
         return "\n".join(lines)
 
 
+def live_episode(
+    recorder: LiveRecorder, info: Mapping[str, Any], labels: list | None
+) -> Episode:
+    """The one episode of a live run, as the dataset folder of its record holds it (its label
+    only when the expert's is known)."""
+    from agrivln.data import LabelInterval
+
+    parsed = []
+    for item in labels or []:
+        start, end = item["time_range"]
+        parsed.append(LabelInterval(Action(item["action"]), round(start * 1000), round(end * 1000)))
+    quantity = info.get("subtask_quantity")
+    return Episode(
+        id=recorder.episode_id,
+        scene=str(info.get("scene", "live")),
+        instruction=str(info["instruction"]),
+        labels=tuple(parsed),
+        length_m=info.get("length"),
+        subtask_quantity=quantity if isinstance(quantity, int) else None,
+    )
+
+
 def live_manifest(
     options: LiveOptions,
     recorder: LiveRecorder,
@@ -117,23 +141,13 @@ def live_manifest(
     protocol: Any,
     agent: Any,
     model_specs: Mapping[str, str | None],
-) -> dict[str, Any]:
+) -> Manifest:
     """The run folder's manifest of a live run: its one-episode dataset, the method and its
     models, the protocol preset and the live settings (``config``)."""
-    from agrivln.data import Episode, LabelInterval, dataset_fingerprint
+    from agrivln.data import dataset_fingerprint
     from agrivln.evaluation import build_manifest
 
-    parsed = []
-    for item in labels or []:
-        start, end = item["time_range"]
-        parsed.append(LabelInterval(Action(item["action"]), round(start * 1000), round(end * 1000)))
-    episode = Episode(
-        id=recorder.episode_id,
-        scene=str(info.get("scene", "live")),
-        instruction=str(info["instruction"]),
-        labels=tuple(parsed),
-        length_m=info.get("length"),
-    )
+    episode = live_episode(recorder, info, labels)
     return build_manifest(
         dataset_path=recorder.dataset_dir,
         dataset_fingerprint=dataset_fingerprint([episode]),
@@ -171,7 +185,12 @@ def finish_record(
     source: Any,
 ) -> LiveSummary:
     """Write the record: padding frames (world), official files, the score, the run record."""
-    from agrivln.evaluation import jsonable, subtask_records, write_official_episode
+    from agrivln.evaluation import (
+        build_episode,
+        judge_step,
+        subtask_entries,
+        write_official_episode,
+    )
     from agrivln.evaluation._files import write_json_atomic
     from agrivln.protocol import Answer, StateRecord
 
@@ -189,45 +208,34 @@ def finish_record(
         now = time.time()
         for t, jpeg in zip(needed, still, strict=True):
             recorder.frame(t, jpeg, now)
-    answers = [
-        Answer(s["time_ms"], None if s.get("action") is None else Action(s["action"]))
-        for s in steps
-    ]
-    subtask_list = subtask_records(agent)
+    answers = [Answer(s.time_ms, s.action) for s in steps]
+    subtask_list = [entry.to_json() for entry in subtask_entries(agent)]
     states: list[StateRecord] = []
     if subtask_list:
         states.append(StateRecord(0, ("pending",) * len(subtask_list)))
     for s in steps:
-        if s.get("status") in ("answered", "unreadable") and s.get("subtask_states") is not None:
-            states.append(StateRecord(s["time_ms"] + step_ms, tuple(s["subtask_states"])))
+        if s.status in ("answered", "unreadable") and s.subtask_states is not None:
+            states.append(StateRecord(s.time_ms + step_ms, tuple(s.subtask_states)))
     write_official_episode(
         recorder.root / "official" / recorder.episode_id,
         answers,
         states,
         subtask_list or None,
-        thoughts=[s.get("thought") or "" for s in steps],
+        thoughts=[s.thought or "" for s in steps],
     )
     score = None
     closed = None
-    expert = {}
-    t_stop_s = None
+    episode = live_episode(recorder, info, labels)
     if labels is not None:
         from agrivln.data import load_episode
-        from agrivln.protocol import judge_answer, score_episode
+        from agrivln.protocol import score_episode
 
         episode = load_episode(recorder.episode_dir, config=protocol)
-        t_stop_s = episode.t_stop_ms / 1000
-        result = score_episode(
+        score = score_episode(
             episode.labels, episode.length_m, answers, states, len(subtask_list) or None, protocol
         )
-        score = dict(result.to_record())
         for s in steps:
-            interval = next((i for i in episode.labels if i.covers(s["time_ms"])), None)
-            expert[s["step"]] = interval.action.value if interval else None
-            s["expert_action"] = expert[s["step"]]
-            s["correct"] = judge_answer(
-                episode.labels, s["time_ms"], None if s["action"] is None else Action(s["action"])
-            )
+            judge_step(s, episode.labels)
     if world is not None:
         from agrivln.world import closed_loop_metrics
 
@@ -256,7 +264,7 @@ def finish_record(
         record=recorder.root,
         episode_id=recorder.episode_id,
         steps=len(steps),
-        answered=sum(1 for s in steps if s.get("status") in ("answered", "unreadable")),
+        answered=sum(1 for s in steps if s.status in ("answered", "unreadable")),
         commands=len(loop.commands),
         watchdog_stops=watchdog_stops,
         latency=latency,
@@ -264,67 +272,43 @@ def finish_record(
         frames_dropped=source.frames.dropped,
         ended_by=loop.ended_by,
         sinks=sink_stats,
-        score=score,
+        score=None if score is None else dict(score.to_record()),
         closed_loop=closed,
         error=loop.error,
         command_failures=command_failures(reports),
     )
-    live_record = {
-        **summary.to_record(),
-        "source": source.description,
-        "budget_ms": loop.options.budget_ms,
-        "command_hz": loop.options.command_hz,
-        "speeds": {
-            "forward_m_s": loop.options.speeds.forward_m_s,
-            "turn_rate_deg_s": loop.options.speeds.turn_rate_deg_s,
-        },
-        "commands_by_cause": _count(c.cause for c in loop.commands),
-        "watchdog_causes": sorted(WATCHDOG_CAUSES),
-        "mcap": {"file": "live.mcap", "messages": dict(recorder.mcap.counts)},
-    }
-    if world is not None:
-        live_record["world"] = world.record()
-    write_json_atomic(recorder.root / "live.json", jsonable(live_record), indent=2)
-    start_usage = agent.start_usage  # the decomposition's calls, if any
-    usage_in = start_usage.input_tokens + sum(
-        (s.get("usage") or {}).get("input_tokens", 0) for s in steps
+    live = LiveSection.model_validate(
+        jsonable(
+            {
+                **summary.to_record(),
+                "source": source.description,
+                "budget_ms": loop.options.budget_ms,
+                "command_hz": loop.options.command_hz,
+                "speeds": {
+                    "forward_m_s": loop.options.speeds.forward_m_s,
+                    "turn_rate_deg_s": loop.options.speeds.turn_rate_deg_s,
+                },
+                "commands_by_cause": _count(c.cause for c in loop.commands),
+                "watchdog_causes": sorted(WATCHDOG_CAUSES),
+                "mcap": {"file": "live.mcap", "messages": dict(recorder.mcap.counts)},
+                "world": world.record() if world is not None else None,
+            }
+        )
     )
-    usage_out = start_usage.output_tokens + sum(
-        (s.get("usage") or {}).get("output_tokens", 0) for s in steps
+    write_json_atomic(recorder.root / "live.json", live.to_json(), indent=2)
+    record = build_episode(
+        episode,
+        method=loop.options.method,
+        agent=agent,
+        steps=steps,
+        score=score,
+        closed_loop=closed,
+        error=loop.error,
+        live=live,
     )
-    record = {
-        "episode": recorder.episode_id,
-        "scene": info.get("scene"),
-        "instruction": info.get("instruction"),
-        "instruction_words": len(str(info.get("instruction", "")).split()),
-        "subtask_quantity": info.get("subtask_quantity"),
-        "method": loop.options.method,
-        "error": loop.error,
-        "labels": [
-            {"action": i["action"], "start_s": i["time_range"][0], "end_s": i["time_range"][1]}
-            for i in labels or []
-        ],
-        "t_stop_s": t_stop_s,
-        "subtask_list": subtask_list,
-        "agent": dict(jsonable(agent.episode_record())),
-        "steps": steps,
-        "score": score,
-        "usage": {
-            "model_calls": start_usage.calls + sum(1 for s in steps if s.get("usage")),
-            "decision_calls": sum(1 for s in steps if s.get("usage")),
-            "input_tokens": usage_in,
-            "output_tokens": usage_out,
-            "cost_usd": None,
-            "cache_hits": 0,
-        },
-        "closed_loop": closed,
-        "live": live_record,
-    }
     store.record_episode(record)
     store.set_status("interrupted" if loop.ended_by == "signal" else "finished")
     return summary
-
-
 def _count(items: Iterable[str]) -> dict[str, int]:
     counts: dict[str, int] = {}
     for item in items:

@@ -21,6 +21,7 @@ from typing import IO, Any
 
 from agrivln.actions import Action
 from agrivln.data import Observation
+from agrivln.evaluation import StepRecord, new_step, take_decision
 from agrivln.live._commands import STOP_CAUSES, Command, command_for
 from agrivln.live._finish import LiveSummary, finish_record, live_manifest
 from agrivln.live._options import LiveOptions, LiveSetupError
@@ -151,7 +152,7 @@ class _Loop:
         self.watchdog = Watchdog(
             self.budget_s, self._watchdog_stop, self.origin_s, lock=self._send_lock
         )
-        self.steps: list[dict[str, Any]] = []
+        self.steps: list[StepRecord] = []
         self.stop_requested = threading.Event()
         self.ended_by = "?"
         self.stop_answers = 0
@@ -239,40 +240,25 @@ class _Loop:
             extra={"live": True, "frame_index": frame.index},
         )
 
-    async def _decide(self, record: dict[str, Any], frame: Frame) -> None:
-        step = record["step"]
+    async def _decide(self, record: StepRecord, frame: Frame) -> None:
+        step = record.step
         observation = self._observation(step, frame)
         began = time.monotonic()
         try:
             decision = await self.agent.act(observation)
         except asyncio.CancelledError:
-            record["status"] = "cancelled"
+            record.status = "cancelled"
             raise
         except Exception as exc:
             text = f"{type(exc).__name__}: {exc}"[:500]
-            record.update(status="error", error=text)
+            record.status, record.error = "error", text
             self.watchdog.trip("model_error", text)
             return
         done = time.monotonic()
         age_s, model_s = began - frame.captured_s, done - began
-        record.update(
-            raw_reply=decision.raw_text,
-            thought=decision.thought,
-            agent_action=None if decision.action is None else decision.action.value,
-            subtask_states=None
-            if decision.subtask_states is None
-            else list(decision.subtask_states),
-            prompt_hash=decision.prompt_hash,
-            notes=list(decision.notes),
-            usage={
-                "input_tokens": decision.usage.input_tokens,
-                "output_tokens": decision.usage.output_tokens,
-                "latency_s": round(decision.usage.latency_s, 4),
-                "cost_usd": decision.usage.cost_usd,
-            },
-            latency={"frame_age_s": round(age_s, 4), "model_s": round(model_s, 4)},
-            decided_at_s=round(done - self.origin_s, 4),
-        )
+        take_decision(record, decision, live=True)
+        record.latency = {"frame_age_s": round(age_s, 4), "model_s": round(model_s, 4)}
+        record.decided_at_s = round(done - self.origin_s, 4)
         self.frame_age_s.append(age_s)
         self.model_s.append(model_s)
         action = decision.action
@@ -286,22 +272,22 @@ class _Loop:
         )
         if command is None:
             # Too old to act on: the robot stays stopped (the watchdog has stopped it).
-            record["status"] = "late"
-            record["notes"].append(
+            record.status = "late"
+            record.notes.append(
                 f"decision made on a frame {1000 * (time.monotonic() - frame.captured_s):.0f} "
                 f"ms old, over the budget of {self.options.budget_ms} ms: not sent"
             )
             return
         if readable and action is not None:
-            record["status"] = "answered"
-            record["action"] = action.value
+            record.status = "answered"
+            record.action = action
         else:
-            record["status"] = "unreadable"
+            record.status = "unreadable"
         end_to_end = command.time_s - (frame.captured_s - self.origin_s)
         self.end_to_end_s.append(end_to_end)
-        record["latency"]["end_to_end_s"] = round(end_to_end, 4)
-        record["command_seq"] = command.seq
-        self.recorder.decision(record, command.unix_time_s)
+        record.latency["end_to_end_s"] = round(end_to_end, 4)
+        record.command_seq = command.seq
+        self.recorder.decision(record.to_json(), command.unix_time_s)
         if action is Action.STOP:
             self.stop_answers += 1
             if self.protocol.stops_end_loop(self.stop_answers):
@@ -338,32 +324,29 @@ class _Loop:
                 now = time.monotonic()
                 assert frame is not None  # the loop starts after the first frame
                 time_ms = step * self.step_ms
-                record: dict[str, Any] = {
-                    "step": step,
-                    "time_ms": time_ms,
-                    "time_s": time_ms / 1000,
-                    "tick_s": round(now - self.origin_s, 4),
-                    "frame": self.recorder.frame(time_ms, frame.jpeg, self.unix(frame.captured_s)),
-                    "frame_index": frame.index,
-                    "action": None,
-                    "status": "pending",
-                    "notes": [],
-                }
+                record = new_step(
+                    step,
+                    time_ms,
+                    self.recorder.frame(time_ms, frame.jpeg, self.unix(frame.captured_s)),
+                    tick_s=round(now - self.origin_s, 4),
+                    frame_index=frame.index,
+                    status="pending",
+                )
                 if isinstance(self.source, WorldRobot):
-                    record["pose"] = [round(v, 4) for v in self.source.pose]
-                    self.trajectory.append(record["pose"])
+                    record.pose = [round(v, 4) for v in self.source.pose]
+                    self.trajectory.append(record.pose)
                 self.steps.append(record)
                 if now - frame.captured_s > self.budget_s:
-                    record["status"] = "stale_source"
-                    record["notes"].append(
+                    record.status = "stale_source"
+                    record.notes.append(
                         f"newest frame {1000 * (now - frame.captured_s):.0f} ms old: no decision"
                     )
                     self.watchdog.trip(
                         "source", f"newest frame {1000 * (now - frame.captured_s):.0f} ms old"
                     )
                 elif in_flight is not None and not in_flight.done():
-                    record["status"] = "busy"
-                    record["notes"].append("the previous decision was still being made")
+                    record.status = "busy"
+                    record.notes.append("the previous decision was still being made")
                 else:
                     in_flight = asyncio.create_task(self._decide(record, frame))
                 step += 1

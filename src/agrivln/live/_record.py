@@ -31,7 +31,7 @@ from agrivln.live._commands import Command
 from agrivln.live._mcap import McapRecorder
 
 if TYPE_CHECKING:
-    from agrivln.evaluation import RunStore
+    from agrivln.evaluation import Manifest, RunStore
 
 __all__ = ["LiveRecorder", "RecordError"]
 
@@ -99,7 +99,7 @@ class LiveRecorder:
         if labels is not None:
             self.episode.write_labels(labels)
 
-    def open_run(self, manifest: dict[str, Any]) -> RunStore:
+    def open_run(self, manifest: Manifest) -> RunStore:
         """Open the run folder (``manifest.json`` with status ``running``)."""
         from agrivln.evaluation import RunStore
 

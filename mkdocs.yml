@@ -35,6 +35,7 @@ watch:
 hooks:
   - docs/hooks/cli_reference.py
   - docs/hooks/api_reference.py
+  - docs/hooks/method_table.py
 
 plugins:
   - search

@@ -9,7 +9,7 @@ import pytest
 
 from agrivln.actions import Action
 from agrivln.agents import AlarmSettings, ScriptedModel, TraversabilityAlarm, alarm_fires
-from agrivln.agents._methods import TEAAgent
+from agrivln.agents._methods import AgriVLNAgent
 from agrivln.agents._traversability import (
     MAP_COLOURS,
     filter_masks,
@@ -174,7 +174,9 @@ def _reply(action: str) -> str:
 def _run_step(segmenter, first: str, second: str = "LEFT ROTATE"):
     vlm = ScriptedModel([_reply(first), _reply(second)], name="vlm")
     llm = ScriptedModel(default=STL, name="llm")
-    agent = TEAAgent(llm=llm, vlm=vlm, alarm=TraversabilityAlarm(segmenter, None))
+    agent = AgriVLNAgent(
+        method="tea", llm=llm, vlm=vlm, alarm=TraversabilityAlarm(segmenter, None)
+    )
     frame = encode_image_jpeg(np.full((H, W, 3), 120, np.uint8))
 
     async def go():

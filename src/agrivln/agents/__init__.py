@@ -1,7 +1,8 @@
 """Agents: AgriVLN (Subtask List + decision making), the paper's baselines, the registry.
 
 ``make_agent("agrivln", llm=..., vlm=...)`` gives a fresh agent for one episode;
-:data:`METHODS` names every method, :func:`method_info` says which models each needs,
+:data:`METHOD_TABLE` holds every method (its factory, the models it needs, its modules and
+its description; :data:`METHODS` names them, :func:`method_info` gives one entry),
 :func:`check_agent` is the conformance check every agent passes, and :class:`ScriptedModel`
 is an in-process chat model that answers from a script. See docs/agents.md.
 """
@@ -47,10 +48,15 @@ from agrivln.agents._read_decision import ReadDecision, read_decision
 from agrivln.agents._read_subtasks import ReadSubtasks, read_plain_list
 from agrivln.agents._registry import (
     DEFAULT_DEPTH_ESTIMATOR,
+    METHOD_TABLE,
     METHODS,
+    MODULES,
+    AgentParts,
     MethodInfo,
     make_agent,
     method_info,
+    method_options,
+    methods_using,
     perception_settings,
     uses_translator,
 )
@@ -73,9 +79,12 @@ __all__ = [
     "CHECKPOINT_VERSION",
     "DEFAULT_DEPTH_ESTIMATOR",
     "METHODS",
+    "METHOD_TABLE",
+    "MODULES",
     "Agent",
     "AgentCheckError",
     "AgentOptions",
+    "AgentParts",
     "AlarmSettings",
     "ChangeResult",
     "CheckReport",
@@ -116,6 +125,8 @@ __all__ = [
     "make_agent",
     "make_mistake_dataset",
     "method_info",
+    "method_options",
+    "methods_using",
     "perception_settings",
     "read_check",
     "read_decision",

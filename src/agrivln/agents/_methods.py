@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import random
 from dataclasses import asdict, replace
-from typing import Any, ClassVar
+from typing import Any
 
 from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.agents._base import Decision, EpisodeStart
@@ -29,12 +29,8 @@ from agrivln.models import NO_USAGE, ChatModel, ChatReply, GenerationConfig, Mes
 __all__ = [
     "AgriVLNAgent",
     "DILLMAgent",
-    "IMACAgent",
-    "MDEAgent",
     "RandomAgent",
     "SIAAgent",
-    "TEAAgent",
-    "TaraAgent",
     "VLMAgent",
 ]
 
@@ -316,9 +312,11 @@ class AgriVLNAgent(_ListAgent):
     With the agent options ``translate`` (T-araVLN) and ``mistake_check`` (IMAC) on, the
     modules of :class:`~agrivln.agents._language.LanguageModules` run around it: the
     instruction is checked against frame 0 and translated before the STL, and each step's
-    subtask is checked beside the decision.
+    subtask is checked beside the decision. The methods built on AgriVLN (``tara``, ``imac``,
+    ``mde``, ``tea``) are this agent with their modules switched on by the method table.
 
     Args:
+        method: the method's name, as the episode record gives it.
         llm: the model that decomposes the instruction.
         vlm: the model that sees the frames and decides (and checks, with ``mistake_check``).
         options: agent settings.
@@ -330,8 +328,6 @@ class AgriVLNAgent(_ListAgent):
 
     method = "agrivln"
     _prompt_names = ("stl", "stl_retry", "decision")
-    _forced_options: ClassVar[dict[str, Any]] = {}
-    """Options a named variant always sets (``tara``: translate; ``imac``: mistake_check)."""
 
     def __init__(
         self,
@@ -343,8 +339,9 @@ class AgriVLNAgent(_ListAgent):
         prompts: PromptSet | None = None,
         depth_hint: DepthHint | None = None,
         alarm: TraversabilityAlarm | None = None,
+        method: str = "agrivln",
     ) -> None:
-        options = replace(options or AgentOptions(), **self._forced_options)
+        self.method = method
         super().__init__(
             llm=llm, vlm=vlm, options=options, prompts=prompts, depth_hint=depth_hint, alarm=alarm
         )
@@ -400,37 +397,6 @@ class AgriVLNAgent(_ListAgent):
         if self.options.translate:
             record["models"]["translator"] = self.translator.name
         return record
-
-
-class TaraAgent(AgriVLNAgent):
-    """T-araVLN: AgriVLN with the instruction translator always on (``translate=true``)."""
-
-    method = "tara"
-    _forced_options: ClassVar[dict[str, Any]] = {"translate": True}
-
-
-class IMACAgent(AgriVLNAgent):
-    """IMAC-AgriVLN: AgriVLN with the mistake check always on (``mistake_check=true``)."""
-
-    method = "imac"
-    _forced_options: ClassVar[dict[str, Any]] = {"mistake_check": True}
-
-
-class MDEAgent(AgriVLNAgent):
-    """MDE-AgriVLN: AgriVLN with a monocular depth estimate of each frame shown to the VLM
-    (agent option ``depth``: a matrix by default, a colour map, or both; see
-    :class:`~agrivln.agents.DepthHint`)."""
-
-    method = "mde"
-
-
-class TEAAgent(AgriVLNAgent):
-    """TEA-AgriVLN: AgriVLN with the traversability alarm always on (``traversability=true``;
-    see :class:`~agrivln.agents.TraversabilityAlarm`): when the chosen action would walk into,
-    or stop short of, what lies ahead, the VLM decides again with the map."""
-
-    method = "tea"
-    _forced_options: ClassVar[dict[str, bool]] = {"traversability": True}
 
 
 class DILLMAgent(_ListAgent):

@@ -1,10 +1,18 @@
-"""The registry of methods: names, the models each needs, and a cheap factory."""
+"""The methods, one table: for each, how its agent is made, what it needs and what it is.
+
+Every other place that knows about methods reads :data:`METHOD_TABLE`: :func:`make_agent`,
+``--method``'s choices and help, ``agrivln prompts``, the model roles a run loads, the
+protocol note of a run, and the method list of the manual (docs/agents.md). Adding a method
+is adding one :class:`MethodInfo` entry (docs/development.md, "Adding a method"); no code
+outside this table branches on a method's name.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass
-from typing import Any
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
 
 from agrivln.agents._base import Agent
 from agrivln.agents._compact import CompactAgent
@@ -12,12 +20,8 @@ from agrivln.agents._depth_hint import DepthHint
 from agrivln.agents._methods import (
     AgriVLNAgent,
     DILLMAgent,
-    IMACAgent,
-    MDEAgent,
     RandomAgent,
     SIAAgent,
-    TaraAgent,
-    TEAAgent,
     VLMAgent,
 )
 from agrivln.agents._options import AgentOptions
@@ -29,139 +33,295 @@ from agrivln.perception import ROBOT_DESCRIPTIONS
 __all__ = [
     "DEFAULT_DEPTH_ESTIMATOR",
     "METHODS",
+    "METHOD_TABLE",
+    "MODULES",
+    "AgentParts",
     "MethodInfo",
+    "Module",
     "make_agent",
     "method_info",
+    "method_options",
+    "methods_using",
     "perception_settings",
     "uses_translator",
 ]
 
+Module = Literal["translate", "mistake_check", "depth", "traversability"]
+"""The agent options that switch a module of AgriVLN on: T-araVLN's translator
+(``translate``), IMAC's mistake check (``mistake_check``), MDE's depth hint (``depth``), TEA's
+traversability alarm (``traversability``)."""
+
+MODULES: tuple[Module, ...] = ("translate", "mistake_check", "depth", "traversability")
+"""Every :data:`Module`."""
+
+_AGRIVLN_PROMPTS = ("stl", "stl_retry", "decision")
+
+
+@dataclass(frozen=True)
+class AgentParts:
+    """What :func:`make_agent` hands a method's factory: the options with the method's own
+    settings applied, and the models and helpers it was given.
+
+    Attributes:
+        method: the method's name.
+        options: the agent options (the method's :attr:`MethodInfo.forced` applied).
+        llm: the decomposition model, if given.
+        vlm: the decision model, if given.
+        seed: the seed of a seeded agent (``random``).
+        translator: the translator model (``translate``), if given.
+        prompts: the prompt templates, if not the shipped ones.
+        classifier: the VLM labelling segments for the traversability alarm, if given.
+    """
+
+    method: str
+    options: AgentOptions
+    llm: ChatModel | None = None
+    vlm: ChatModel | None = None
+    seed: int = 0
+    translator: ChatModel | None = None
+    prompts: PromptSet | None = None
+    classifier: ChatModel | None = None
+
+    def need_llm(self) -> ChatModel:
+        """The LLM (:func:`make_agent` has checked that a method that needs one got one)."""
+        assert self.llm is not None, f"{self.method} needs an LLM"
+        return self.llm
+
+    def need_vlm(self) -> ChatModel:
+        """The VLM (checked as :meth:`need_llm`)."""
+        assert self.vlm is not None, f"{self.method} needs a VLM"
+        return self.vlm
+
 
 @dataclass(frozen=True)
 class MethodInfo:
-    """What a method is and which models it needs.
+    """One method: its agent's factory, what it needs and what it is.
 
     Attributes:
         name: the method's name (``--method``).
+        summary: one line for help texts and the manual's method list.
+        factory: makes a fresh agent from :class:`AgentParts` (cheap: nothing loaded or called).
         needs_llm: whether ``--llm`` is required.
         needs_vlm: whether ``--vlm`` is required.
         has_subtask_list: whether the agent keeps a subtask list (and so gets an ISR).
-        prompts: the prompt templates it uses.
-        summary: one line for help texts.
+        prompts: the prompt templates it uses (besides those of the modules switched on).
+        modules: the modules its agent options may switch on (:data:`MODULES`).
+        forced: agent options the method sets itself, where the user left them at their
+            default (``tara``: ``translate=true``; ``mde``: ``depth=matrix``).
+        protocol: the protocol preset its published numbers were measured under, when that
+            is not the default (a run under another preset is told so).
+        paper: where the method comes from (``the AgriVLN paper``, ``T-araVLN`` ...).
+        demo: whether ``agrivln demo`` runs it (the offline ones always, the others when a
+            model is found).
     """
 
     name: str
-    needs_llm: bool
-    needs_vlm: bool
-    has_subtask_list: bool
-    prompts: tuple[str, ...]
     summary: str
+    factory: Callable[[AgentParts], Agent]
+    needs_llm: bool = False
+    needs_vlm: bool = False
+    has_subtask_list: bool = False
+    prompts: tuple[str, ...] = ()
+    modules: frozenset[Module] = frozenset()
+    forced: Mapping[str, Any] = field(default_factory=dict)
+    protocol: str | None = None
+    paper: str = "the AgriVLN paper"
+    demo: bool = False
+
+    def __post_init__(self) -> None:
+        for key in self.forced:
+            if key not in _OPTION_DEFAULTS:
+                raise ValueError(f"method {self.name!r} forces unknown agent option {key!r}")
+
+    def protocol_note(self, preset: str) -> str | None:
+        """What to tell a user who runs this method under ``preset``, or ``None``."""
+        if self.protocol is None or self.protocol == preset:
+            return None
+        return (
+            f"note: {self.paper}'s published numbers for {self.name} were measured under "
+            f"--protocol {self.protocol}; this run uses {preset}"
+        )
 
 
-_INFO: dict[str, MethodInfo] = {
-    "agrivln": MethodInfo(
-        "agrivln",
-        True,
-        True,
-        True,
-        AgriVLNAgent._prompt_names,
-        "AgriVLN: LLM Subtask List + VLM decision making",
-    ),
-    "vlm": MethodInfo(
-        "vlm",
-        False,
-        True,
-        False,
-        VLMAgent._prompt_names,
-        "VLM prompted with the whole instruction, no subtask list",
-    ),
-    "sia": MethodInfo(
-        "sia",
-        False,
-        True,
-        True,
-        SIAAgent._prompt_names,
-        "sub-instructions split by rules (no model) + VLM decision making",
-    ),
-    "dillm": MethodInfo(
-        "dillm",
-        True,
-        True,
-        True,
-        DILLMAgent._prompt_names,
-        "LLM plain list of sub-instructions (one-line prompt) + VLM decision making",
-    ),
-    "random": MethodInfo(
-        "random", False, False, False, (), "uniform over the four actions, seeded"
-    ),
-    "tara": MethodInfo(
-        "tara",
-        True,
-        True,
-        True,
-        ("translate", *AgriVLNAgent._prompt_names),
-        "T-araVLN: LLM instruction translator, then AgriVLN (run with --protocol a2a-tara)",
-    ),
-    "imac": MethodInfo(
-        "imac",
-        True,
-        True,
-        True,
-        ("check_instruction", "check_subtask", *AgriVLNAgent._prompt_names),
-        "IMAC-AgriVLN: VLM mistake check of the instruction and of each step's subtask",
-    ),
-    "compact": MethodInfo(
-        "compact",
-        False,
-        False,
-        False,
-        (),
-        "agrivln's own small policy (CNN + GRU, ONNX on one CPU core, no model server)",
-    ),
-    "mde": MethodInfo(
-        "mde",
-        True,
-        True,
-        True,
-        (*AgriVLNAgent._prompt_names, "depth_matrix", "depth_map", "depth_hybrid"),
-        "MDE-AgriVLN: AgriVLN + a depth hint per frame (matrix, colour map or both)",
-    ),
-    "tea": MethodInfo(
-        "tea",
-        True,
-        True,
-        True,
-        (*AgriVLNAgent._prompt_names, "traversability_classify", "traversability_recheck"),
-        "TEA-AgriVLN: AgriVLN + the traversability alarm (segments, classifier, re-decision)",
-    ),
+_OPTION_DEFAULTS: dict[str, Any] = {
+    f.name: f.default for f in dataclasses.fields(AgentOptions)
 }
 
-LANGUAGE_MODULE_METHODS: tuple[str, ...] = ("agrivln", "tara", "imac", "mde", "tea")
-"""The methods the agent options of the modules apply to: ``translate`` and
-``mistake_check`` (language), ``depth`` and ``traversability`` (perception)."""
 
-METHODS: tuple[str, ...] = tuple(_INFO)
-"""Every method name, in the paper's order of presentation."""
+def _agrivln(parts: AgentParts) -> Agent:
+    """AgriVLN and the methods built on it (its modules switched on by the options)."""
+    depth_hint, alarm = perception_modules(parts)
+    return AgriVLNAgent(
+        method=parts.method,
+        llm=parts.need_llm(),
+        vlm=parts.need_vlm(),
+        options=parts.options,
+        translator=parts.translator,
+        prompts=parts.prompts,
+        depth_hint=depth_hint,
+        alarm=alarm,
+    )
+
+
+_ALL_MODULES: frozenset[Module] = frozenset(MODULES)
+
+METHOD_TABLE: tuple[MethodInfo, ...] = (
+    MethodInfo(
+        "agrivln",
+        "AgriVLN: LLM Subtask List + VLM decision making",
+        _agrivln,
+        needs_llm=True,
+        needs_vlm=True,
+        has_subtask_list=True,
+        prompts=_AGRIVLN_PROMPTS,
+        modules=_ALL_MODULES,
+        demo=True,
+    ),
+    MethodInfo(
+        "vlm",
+        "VLM prompted with the whole instruction, no subtask list (the paper's \"without STL\")",
+        lambda p: VLMAgent(vlm=p.need_vlm(), options=p.options, prompts=p.prompts),
+        needs_vlm=True,
+        prompts=("decision_instruction",),
+        demo=True,
+    ),
+    MethodInfo(
+        "sia",
+        "sub-instructions split by rules (no model) + VLM decision making",
+        lambda p: SIAAgent(vlm=p.need_vlm(), options=p.options, prompts=p.prompts),
+        needs_vlm=True,
+        has_subtask_list=True,
+        prompts=("decision",),
+        demo=True,
+    ),
+    MethodInfo(
+        "dillm",
+        "LLM plain list of sub-instructions (one-line prompt) + VLM decision making",
+        lambda p: DILLMAgent(
+            llm=p.need_llm(), vlm=p.need_vlm(), options=p.options, prompts=p.prompts
+        ),
+        needs_llm=True,
+        needs_vlm=True,
+        has_subtask_list=True,
+        prompts=("dillm", "decision"),
+        demo=True,
+    ),
+    MethodInfo(
+        "random",
+        "uniform over the four actions, seeded from --seed and the episode",
+        lambda p: RandomAgent(seed=p.seed, options=p.options),
+        demo=True,
+    ),
+    MethodInfo(
+        "tara",
+        "T-araVLN: LLM instruction translator, then AgriVLN",
+        _agrivln,
+        needs_llm=True,
+        needs_vlm=True,
+        has_subtask_list=True,
+        prompts=("translate", *_AGRIVLN_PROMPTS),
+        modules=_ALL_MODULES,
+        forced={"translate": True},
+        protocol="a2a-tara",
+        paper="T-araVLN",
+    ),
+    MethodInfo(
+        "imac",
+        "IMAC-AgriVLN: VLM mistake check of the instruction and of each step's subtask",
+        _agrivln,
+        needs_llm=True,
+        needs_vlm=True,
+        has_subtask_list=True,
+        prompts=("check_instruction", "check_subtask", *_AGRIVLN_PROMPTS),
+        modules=_ALL_MODULES,
+        forced={"mistake_check": True},
+        paper="IMAC-AgriVLN",
+    ),
+    MethodInfo(
+        "compact",
+        "agrivln's own small policy (CNN + GRU, ONNX on one CPU core, no model server)",
+        lambda p: CompactAgent(options=p.options),
+        paper="agrivln",
+        demo=True,
+    ),
+    MethodInfo(
+        "mde",
+        "MDE-AgriVLN: AgriVLN + a depth hint per frame (matrix, colour map or both)",
+        _agrivln,
+        needs_llm=True,
+        needs_vlm=True,
+        has_subtask_list=True,
+        prompts=(*_AGRIVLN_PROMPTS, "depth_matrix", "depth_map", "depth_hybrid"),
+        modules=_ALL_MODULES,
+        forced={"depth": "matrix"},
+        paper="MDE-AgriVLN",
+    ),
+    MethodInfo(
+        "tea",
+        "TEA-AgriVLN: AgriVLN + the traversability alarm (segments, classifier, re-decision)",
+        _agrivln,
+        needs_llm=True,
+        needs_vlm=True,
+        has_subtask_list=True,
+        prompts=(*_AGRIVLN_PROMPTS, "traversability_classify", "traversability_recheck"),
+        modules=_ALL_MODULES,
+        forced={"traversability": True},
+        paper="TEA-AgriVLN",
+    ),
+)
+"""Every method, in the paper's order of presentation, then the follow-ups and ours."""
+
+_BY_NAME: dict[str, MethodInfo] = {m.name: m for m in METHOD_TABLE}
+
+METHODS: tuple[str, ...] = tuple(_BY_NAME)
+"""Every method name, in the order of :data:`METHOD_TABLE`."""
 
 
 def method_info(method: str) -> MethodInfo:
-    """What ``method`` needs.
+    """The entry of ``method`` in :data:`METHOD_TABLE`.
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones).
     """
     try:
-        return _INFO[method]
+        return _BY_NAME[method]
     except KeyError:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}") from None
 
 
+def methods_using(prompt: str) -> tuple[str, ...]:
+    """The methods whose entry lists the prompt template ``prompt``."""
+    return tuple(m.name for m in METHOD_TABLE if prompt in m.prompts)
+
+
+def method_options(method: str, options: AgentOptions | Mapping[str, Any] | None) -> AgentOptions:
+    """``options`` with the method's own settings applied (:attr:`MethodInfo.forced`, where
+    an option is left at its default), after checking that every module the options switch
+    on applies to the method.
+
+    Raises:
+        ValueError: an unknown method or option, or a module the method has not.
+    """
+    info = method_info(method)
+    opts = AgentOptions.from_value(options)
+    unset = {
+        key: value for key, value in info.forced.items() if getattr(opts, key) == _OPTION_DEFAULTS[key]
+    }
+    opts = dataclasses.replace(opts, **unset)
+    on = [m for m in MODULES if getattr(opts, m) not in (None, False) and m not in info.modules]
+    if on:
+        with_it = [m.name for m in METHOD_TABLE if set(on) <= m.modules]
+        raise ValueError(
+            f"agent option {'/'.join(on)} applies to the methods {', '.join(with_it)}, not "
+            f"{method!r}"
+        )
+    return opts
+
+
 def uses_translator(method: str, options: AgentOptions | Mapping[str, Any] | None) -> bool:
     """Whether ``method`` with ``options`` calls a translator model (``tara``, or
-    ``translate=true`` on ``agrivln`` / ``imac``)."""
-    if method == "tara":
-        return True
-    return method in LANGUAGE_MODULE_METHODS and AgentOptions.from_value(options).translate
+    ``translate=true`` on a method with that module)."""
+    return method_options(method, options).translate
 
 
 def make_agent(
@@ -180,7 +340,7 @@ def make_agent(
     Args:
         method: one of :data:`METHODS`.
         llm: the decomposition model (``agrivln``, ``dillm``).
-        vlm: the decision model (every method but ``random``).
+        vlm: the decision model (every method but ``random`` and ``compact``).
         seed: the seed of ``random``.
         options: :class:`AgentOptions` or a mapping of its fields.
         translator: the translator model of ``tara`` / ``translate=true`` (default: ``llm``).
@@ -195,17 +355,7 @@ def make_agent(
             not given (the message names the flag to set).
     """
     info = method_info(method)
-    opts = AgentOptions.from_value(options)
-    if (opts.translate or opts.mistake_check) and method not in LANGUAGE_MODULE_METHODS:
-        on = [
-            n
-            for n, v in (("translate", opts.translate), ("mistake_check", opts.mistake_check))
-            if v
-        ]
-        raise ValueError(
-            f"agent option {'/'.join(on)} applies to the methods "
-            f"{', '.join(LANGUAGE_MODULE_METHODS)}, not {method!r}"
-        )
+    opts = method_options(method, options)
     if info.needs_llm and llm is None:
         raise ValueError(
             f"method {method!r} needs an LLM: pass --llm (for example openai:gpt-4.1-mini)"
@@ -214,45 +364,8 @@ def make_agent(
         raise ValueError(
             f"method {method!r} needs a VLM: pass --vlm (for example openai:gpt-4.1-mini)"
         )
-    perception_on = [
-        name
-        for name, on in (
-            ("depth", opts.depth is not None),
-            ("traversability", bool(opts.traversability)),
-        )
-        if on
-    ]
-    if perception_on and method not in LANGUAGE_MODULE_METHODS:
-        raise ValueError(
-            f"agent option {'/'.join(perception_on)} applies to the methods "
-            f"{', '.join(LANGUAGE_MODULE_METHODS)}, not {method!r}"
-        )
-    family = {
-        "agrivln": AgriVLNAgent,
-        "tara": TaraAgent,
-        "imac": IMACAgent,
-        "mde": MDEAgent,
-        "tea": TEAAgent,
-    }
-    if method in family:
-        depth_hint, alarm = perception_modules(method, opts, vlm, classifier, prompts)
-        return family[method](
-            llm=llm,  # type: ignore[arg-type]
-            vlm=vlm,  # type: ignore[arg-type]
-            options=opts,
-            translator=translator,
-            prompts=prompts,
-            depth_hint=depth_hint,
-            alarm=alarm,
-        )
-    factories: dict[str, Callable[[], Agent]] = {
-        "vlm": lambda: VLMAgent(vlm=vlm, options=opts, prompts=prompts),  # type: ignore[arg-type]
-        "sia": lambda: SIAAgent(vlm=vlm, options=opts, prompts=prompts),  # type: ignore[arg-type]
-        "dillm": lambda: DILLMAgent(llm=llm, vlm=vlm, options=opts, prompts=prompts),  # type: ignore[arg-type]
-        "random": lambda: RandomAgent(seed=seed, options=opts),
-        "compact": lambda: CompactAgent(options=opts),
-    }
-    return factories[method]()
+    parts = AgentParts(method, opts, llm, vlm, seed, translator, prompts, classifier)
+    return info.factory(parts)
 
 
 DEFAULT_DEPTH_ESTIMATOR = "hf:apple/DepthPro-hf"
@@ -260,16 +373,6 @@ DEFAULT_DEPTH_ESTIMATOR = "hf:apple/DepthPro-hf"
 Depth Pro, metric, the estimator MDE-AgriVLN publishes its results with."""
 DEFAULT_SEGMENTER = "hf:facebook/sam2.1-hiera-small"
 """The segmenter of ``tea`` (and of ``traversability=true``) when ``segmenter`` is unset."""
-
-
-def _depth_form(method: str, opts: AgentOptions) -> str | None:
-    """The depth hint's form, or ``None`` when it is off (``mde`` turns it on)."""
-    return opts.depth or ("matrix" if method == "mde" else None)
-
-
-def _alarm_on(method: str, opts: AgentOptions) -> bool:
-    """Whether the traversability alarm is on (``tea`` turns it on)."""
-    return bool(opts.traversability) or method == "tea"
 
 
 def _alarm_settings(opts: AgentOptions) -> AlarmSettings:
@@ -285,25 +388,25 @@ def _alarm_settings(opts: AgentOptions) -> AlarmSettings:
 def perception_settings(
     method: str, options: AgentOptions | Mapping[str, Any] | None
 ) -> dict[str, Any]:
-    """The perception modules ``options`` switch on for ``method``, every default resolved
-    (the depth estimator's and the segmenter's specs above all): what a run folder records, so
+    """The perception modules ``options`` switch on for ``method`` (the method's own settings
+    applied: ``mde`` turns the depth hint on, ``tea`` the alarm), every default resolved (the
+    depth estimator's and the segmenter's specs above all): what a run folder records, so
     that resuming it where a default has changed is refused like any other changed setting.
     Empty when no module is on.
 
     Raises:
-        ValueError: for an unknown option.
+        ValueError: for an unknown method or option.
     """
-    opts = AgentOptions.from_value(options)
+    opts = method_options(method, options)
     out: dict[str, Any] = {}
-    form = _depth_form(method, opts)
-    if form is not None:
+    if opts.depth is not None:
         out["depth_hint"] = {
-            "form": form,
+            "form": opts.depth,
             "estimator": opts.depth_estimator or DEFAULT_DEPTH_ESTIMATOR,
             "grid": opts.depth_grid,
             "style": opts.depth_style,
         }
-    if _alarm_on(method, opts):
+    if opts.traversability:
         world_labels = opts.classifier_vlm == "world:"
         out["traversability"] = {
             "segmenter": opts.segmenter or DEFAULT_SEGMENTER,
@@ -317,33 +420,28 @@ def perception_settings(
     return out
 
 
-def perception_modules(
-    method: str,
-    opts: AgentOptions,
-    vlm: ChatModel | None,
-    classifier: ChatModel | None,
-    prompts: PromptSet | None = None,
-) -> tuple[DepthHint | None, TraversabilityAlarm | None]:
-    """The depth hint and the traversability alarm the options ask for (``mde`` turns the hint
-    on, ``tea`` the alarm); nothing heavy is loaded here (models load on first use).
+def perception_modules(parts: AgentParts) -> tuple[DepthHint | None, TraversabilityAlarm | None]:
+    """The depth hint and the traversability alarm the options switch on; nothing heavy is
+    loaded here (models load on first use).
 
     Raises:
         ValueError: for a perception spec of an unknown kind.
     """
     from agrivln.perception import load_depth_estimator, load_segmenter, shared_perception_cache
 
-    resolved = perception_settings(method, opts)
+    opts = parts.options
+    resolved = perception_settings(parts.method, opts)
     hint = None
     if "depth_hint" in resolved:
         depth = resolved["depth_hint"]
         estimator = load_depth_estimator(depth["estimator"], cache_path=opts.perception_cache)
-        hint = DepthHint(estimator, depth["form"], depth["grid"], prompts, depth["style"])
+        hint = DepthHint(estimator, depth["form"], depth["grid"], parts.prompts, depth["style"])
     alarm = None
     if "traversability" in resolved:
         segmenter = load_segmenter(
             resolved["traversability"]["segmenter"], cache_path=opts.perception_cache
         )
-        judge = None if opts.classifier_vlm == "world:" else (classifier or vlm)
+        judge = None if opts.classifier_vlm == "world:" else (parts.classifier or parts.vlm)
         cache = shared_perception_cache(opts.perception_cache)
         alarm = TraversabilityAlarm(
             segmenter,
@@ -351,7 +449,7 @@ def perception_modules(
             _alarm_settings(opts),
             cache,
             opts.max_tokens,
-            prompts,
+            parts.prompts,
             robot_kind=opts.robot_kind,
             robot_information=opts.robot_information,
         )

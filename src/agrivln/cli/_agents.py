@@ -8,20 +8,22 @@ import typer
 
 prompts_app = typer.Typer(
     name="prompts",
-    help="List the agents' prompt templates (name, version, sha256) or print one exactly.",
+    help="List the agents' prompt templates (name, version, sha256, the methods that use "
+    "them) or print one exactly.",
     invoke_without_command=True,
     no_args_is_help=False,
 )
 
 
 def _list() -> None:
-    from agrivln.agents import list_prompts, load_prompt
+    from agrivln.agents import list_prompts, load_prompt, methods_using
 
     rows = [load_prompt(name) for name in list_prompts()]
     width = max(len(p.name) for p in rows)
-    typer.echo(f"{'name':<{width}}  version  sha256")
+    typer.echo(f"{'name':<{width}}  version  {'sha256':<64}  methods")
     for p in rows:
-        typer.echo(f"{p.name:<{width}}  {p.version:<7}  {p.sha256}")
+        used = ", ".join(methods_using(p.name)) or "-"
+        typer.echo(f"{p.name:<{width}}  {p.version:<7}  {p.sha256}  {used}")
 
 
 @prompts_app.callback()
@@ -33,7 +35,7 @@ def _prompts(ctx: typer.Context) -> None:
 
 @prompts_app.command("list")
 def list_command() -> None:
-    """List every template: name, version, sha256 of the file."""
+    """List every template: name, version, sha256 of the file, the methods that use it."""
     _list()
 
 

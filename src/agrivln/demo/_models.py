@@ -187,9 +187,9 @@ def _split_agents(values: Sequence[str]) -> list[str]:
 def _plan_agents(
     options: DemoOptions, model: ModelChoice | None, reason: str
 ) -> tuple[list[str], list[SkippedAgent]]:
-    # The demo runs these; other registered methods (tara, imac) are refused by name rather
-    # than dropped without a word.
-    known = ("random", *MODEL_METHODS)
+    # The demo runs these; other methods (tara, imac ...) are refused by name rather than
+    # dropped without a word.
+    known = (*OFFLINE_METHODS, *MODEL_METHODS)
     wanted = _split_agents(options.agents)
     unknown = [a for a in wanted if a not in known]
     if unknown:

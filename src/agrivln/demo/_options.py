@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from agrivln.agents import METHOD_TABLE
 from agrivln.report import Tables
 
 DEMO_CACHE_ENV = "AGRIVLN_DEMO_CACHE"
@@ -15,10 +16,14 @@ OLLAMA_URL = "http://localhost:11434"
 """Where the demo looks for a local Ollama server."""
 OPENAI_DEFAULT_SPEC = "openai:gpt-4.1-mini"
 """The model used for both roles when only ``OPENAI_API_KEY`` is set."""
-MODEL_METHODS: tuple[str, ...] = ("agrivln", "vlm", "sia", "dillm")
-"""The agents that need a model, in the paper's order."""
-OFFLINE_METHODS: tuple[str, ...] = ("random", "compact")
-"""The agents that run with no model: the random baseline and the shipped compact policy."""
+MODEL_METHODS: tuple[str, ...] = tuple(
+    m.name for m in METHOD_TABLE if m.demo and (m.needs_llm or m.needs_vlm)
+)
+"""The demo's agents that need a model, in the method table's order."""
+OFFLINE_METHODS: tuple[str, ...] = tuple(
+    m.name for m in METHOD_TABLE if m.demo and not (m.needs_llm or m.needs_vlm)
+)
+"""The demo's agents that run with no model (the random baseline, the compact policy ...)."""
 _MARKER = "agrivln-demo.json"
 _PROBE_TIMEOUT_S = 0.3
 _SUGGESTED_OLLAMA_MODEL = "qwen2.5vl:7b"

@@ -280,7 +280,7 @@ calls wait for their answers."""
 
 async def _record(
     played: Played, store: RunStore, official_layout: bool, step_ms: int
-) -> dict[str, Any]:
+) -> ResultRow:
     """:func:`record_played` off the event loop's thread, one episode at a time.
 
     Only a replay session goes along (the official layout is written from it): a closed-loop
@@ -290,7 +290,7 @@ async def _record(
     if session is not None and session.kind != "replay":
         played = played.without_session()
 
-    def write() -> dict[str, Any]:
+    def write() -> ResultRow:
         with _WRITING:
             return record_played(played, store, official_layout, step_ms)
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
-from agrivln.agents import Agent, PromptSet
+from agrivln.agents import Agent, PromptSet, method_info
 from agrivln.data import Dataset, Episode
 from agrivln.evaluation._options import EvalOptions, EvalSetupError, ModelFlags
 from agrivln.evaluation._runner import AgentFactory, SessionFactory
@@ -127,7 +127,6 @@ def _role_models(
 
 def check_method(method: str, flags: ModelFlags) -> tuple[bool, bool]:
     """(needs llm, needs vlm) of the method, from the agents' registry; refuses a missing one."""
-    from agrivln.agents import method_info
 
     try:
         info = method_info(method)
@@ -400,12 +399,9 @@ def prepare_run(options: EvalOptions, *, log: TextIO | None = None) -> RunSetup:
     episodes = with_instruction(select_episodes(dataset, options), options)
     prompts = load_prompts(options)
     translator = translator_spec(options)
-    if options.method == "tara" and options.protocol != "a2a-tara":
-        print(
-            "note: T-araVLN's published numbers were measured under --protocol a2a-tara; "
-            f"this run uses {options.protocol}",
-            file=log,
-        )
+    note = method_info(options.method).protocol_note(options.protocol)
+    if note is not None:
+        print(note, file=log)
     register_world_truth(options)
     sessions = session_factory(options, protocol)
     if options.closed_loop:

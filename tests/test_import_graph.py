@@ -39,6 +39,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("perception",),
     ("agents",),
     ("world",),
+    ("_options",),  # every command's options, declared once (over agents, protocol, models)
     ("evaluation",),
     ("report", "live", "train"),
     ("demo",),

@@ -14,6 +14,7 @@ from typing import Any
 
 import typer
 
+from agrivln._options import DEFAULT_CONCURRENCY
 from agrivln.cli._common import refuse_contradicting_cache_flags
 
 
@@ -89,7 +90,9 @@ def demo_command(
         False, "--no-closed-loop", help="Replay only (no closed-loop runs in the world)."
     ),
     no_view: bool = typer.Option(False, "--no-view", help="No figures, no viewer site."),
-    concurrency: int = typer.Option(8, "--concurrency", help="Episodes in flight at once."),
+    concurrency: int = typer.Option(
+        DEFAULT_CONCURRENCY, "--concurrency", help="Episodes in flight at once."
+    ),
     fresh: bool = typer.Option(False, "--fresh", help="Start every run over (no resume)."),
     no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
     no_cache: bool = typer.Option(

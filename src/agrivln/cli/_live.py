@@ -30,7 +30,9 @@ def _live(options: LiveOptions) -> None:
         problems = options.problems()
         if problems:
             raise LiveSetupError("; ".join(problems))
-        models = load_method_models(options.method, options.model_flags)
+        models = load_method_models(
+            options.method, options.model_flags, max_in_flight=options.requests_in_flight
+        )
         agent = make_agent(
             options.method,
             llm=models["llm"],

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from agrivln._options import DEFAULT_CONCURRENCY
 from agrivln.agents import METHOD_TABLE
 from agrivln.report import Tables
 
@@ -76,7 +77,7 @@ class DemoOptions:
     """Also run every agent in closed loop (``--no-closed-loop`` turns it off)."""
     view: bool = True
     """Write the figures and the viewer site (``--no-view`` turns it off)."""
-    concurrency: int = 8
+    concurrency: int = DEFAULT_CONCURRENCY
     """Episodes in flight at once per run (``--concurrency``)."""
     fresh: bool = False
     """Start every run folder over instead of resuming (``--fresh``)."""

@@ -6,6 +6,16 @@ A run is ``store.open(build_manifest(...))`` then ``evaluate(dataset, factory, s
 the same two calls on the same folder resume it.
 """
 
+from agrivln._options import (
+    ModelFlags,
+    Option,
+    at_least_one,
+    declared_options,
+    option,
+    option_problems,
+    options_model,
+    positive_seconds,
+)
 from agrivln.evaluation._build import (
     build_episode,
     build_manifest,
@@ -29,14 +39,6 @@ from agrivln.evaluation._options import (
     RUNTIME_KEYS,
     EvalOptions,
     EvalSetupError,
-    ModelFlags,
-    Option,
-    at_least_one,
-    declared_options,
-    option,
-    option_problems,
-    options_model,
-    positive_seconds,
 )
 from agrivln.evaluation._records import (
     RECORDS,

@@ -32,12 +32,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
+from agrivln._options import DEFAULT_CONCURRENCY, at_least_one
 from agrivln.agents import Agent, EpisodeStart, require_agent
 from agrivln.data import Dataset, Episode, Observation
 from agrivln.evaluation._build import build_episode, decided_step
 from agrivln.evaluation._files import write_atomic
 from agrivln.evaluation._official import write_official_episode, write_official_from_record
-from agrivln.evaluation._options import at_least_one
 from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._records import EpisodeRecord, Manifest, ResultRow, StepRecord
 from agrivln.evaluation._store import OpenReport, RunStore
@@ -417,7 +417,7 @@ async def evaluate_async(
     agent_factory: AgentFactory,
     *,
     store: RunStore,
-    concurrency: int = 8,
+    concurrency: int = DEFAULT_CONCURRENCY,
     protocol: ProtocolConfig | None = None,
     session_factory: SessionFactory | None = None,
     progress: bool = True,
@@ -570,7 +570,7 @@ def evaluate(
     agent_factory: AgentFactory,
     *,
     store: RunStore,
-    concurrency: int = 8,
+    concurrency: int = DEFAULT_CONCURRENCY,
     protocol: ProtocolConfig | None = None,
     session_factory: SessionFactory | None = None,
     progress: bool = True,

@@ -18,9 +18,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
+from agrivln._options import ModelFlags, option_problems
 from agrivln.agents import Agent, PromptSet, method_info
 from agrivln.data import Dataset, Episode
-from agrivln.evaluation._options import EvalOptions, EvalSetupError, ModelFlags
+from agrivln.evaluation._options import EvalOptions, EvalSetupError
 from agrivln.evaluation._runner import AgentFactory, SessionFactory
 from agrivln.models import CachedModel, ChatModel
 from agrivln.protocol import ProtocolConfig, ReplaySession, Session
@@ -147,17 +148,20 @@ def check_method(method: str, flags: ModelFlags) -> tuple[bool, bool]:
     return needs_llm, needs_vlm
 
 
-def load_method_models(method: str, flags: ModelFlags, *, max_in_flight: int = 1) -> dict[str, Any]:
+def load_method_models(method: str, flags: ModelFlags, *, max_in_flight: int) -> dict[str, Any]:
     """The models ``method`` needs, built from ``flags`` (``{"llm": ..., "vlm": ...}``).
 
     A model the method does not use is ``None`` even when its flag is given; one spec given
-    for both roles is built once.
+    for both roles is built once. ``max_in_flight`` bounds each backend's requests in flight.
 
     Raises:
-        EvalSetupError: an unknown method, or a model the method needs but was not given.
+        EvalSetupError: a model flag that fails its check, an unknown method, or a model the
+            method needs but was not given.
         agrivln.models.ModelConfigError: a spec that cannot be used (prefix, key, URL).
     """
-    flags.check()
+    problems = option_problems(flags)
+    if problems:
+        raise EvalSetupError("; ".join(problems))
     needs_llm, needs_vlm = check_method(method, flags)
     return _role_models(flags, needs_llm, needs_vlm, max_in_flight)
 

@@ -4,19 +4,23 @@ line is derived from :class:`LiveOptions`."""
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from agrivln._bounded import FileKindError, FileTooLargeError, read_bytes_bounded
 from agrivln._limits import MAX_INSTRUCTION_CHARS, MAX_INSTRUCTION_FILE_BYTES
-from agrivln.evaluation import (
-    EvalOptions,
+from agrivln._options import (
     ModelFlags,
+    agent_options_option,
+    max_in_flight_option,
+    method_option,
     option,
     option_problems,
     options_model,
+    positive,
     positive_seconds,
+    protocol_option,
 )
 from agrivln.live._commands import Speeds
 from agrivln.live._sinks import DEFAULT_COMMAND_HZ, MAX_COMMAND_HZ
@@ -50,15 +54,6 @@ DEFAULT_ZENOH_CONNECT: tuple[str, ...] = ("tcp/localhost:7447",)
 
 class LiveSetupError(RuntimeError):
     """A live run that cannot start (bad source, sink, flags); the message says what to do."""
-
-
-def _positive(unit: str) -> Callable[[Any], str | None]:
-    def check(value: Any) -> str | None:
-        if value is not None and not (isinstance(value, int | float) and value > 0):
-            return f"must be a positive number of {unit} (got {value})"
-        return None
-
-    return check
 
 
 def _budget_problem(value: Any) -> str | None:
@@ -99,25 +94,18 @@ def _frame_size_problem(value: str) -> str | None:
     return None
 
 
-def _eval_option(name: str) -> Any:
-    """The declaration of an ``agrivln eval`` setting that means the same here (one home)."""
-    (f,) = [f for f in dataclasses.fields(EvalOptions) if f.name == name]
-    if f.default_factory is not dataclasses.MISSING:
-        return dataclasses.field(default_factory=f.default_factory, metadata=f.metadata)
-    return dataclasses.field(default=f.default, metadata=f.metadata)
-
-
 @options_model
 class LiveOptions(ModelFlags):
     """The settings of one ``agrivln live`` run: one field per flag, each declared once with
     its flag, help and check (the CLI is derived from them); the model settings, the method,
-    the protocol preset and the agent options are declared as in ``agrivln eval``."""
+    the protocol preset, the agent options and the request bound are the shared declarations
+    of ``agrivln._options``, as in ``agrivln eval``."""
 
     source: str = option(
         flag="--source",
         help="camera:N, rtsp://..., an MJPEG http:// URL, a video file, or world:SCENE[:SEED].",
     )
-    method: str = _eval_option("method")
+    method: str = method_option()
     sink: str = option(
         default="jsonl",
         flag="--sink",
@@ -166,13 +154,13 @@ class LiveOptions(ModelFlags):
         default=Speeds().forward_m_s,
         flag="--forward-speed",
         help="[FORWARD] speed in m/s (default: the world's walking speed).",
-        check=_positive("m/s"),
+        check=positive("m/s"),
     )
     turn_rate_deg_s: float = option(
         default=Speeds().turn_rate_deg_s,
         flag="--turn-rate",
         help="Rotation speed in deg/s (default: the world's turn rate).",
-        check=_positive("deg/s"),
+        check=positive("deg/s"),
     )
     frame_size: str = option(
         default="640x360",
@@ -181,7 +169,8 @@ class LiveOptions(ModelFlags):
         check=_frame_size_problem,
     )
     seed: int = option(default=0, flag="--seed", help="Seed of the agent (random).")
-    protocol: str = _eval_option("protocol")
+    protocol: str = protocol_option()
+    max_in_flight: int | None = max_in_flight_option()
     ros_domain_id: int | None = option(
         default=None,
         flag="--ros-domain-id",
@@ -193,13 +182,19 @@ class LiveOptions(ModelFlags):
         help="Zenoh endpoint of --sink ros2, repeatable (default tcp/localhost:7447, rmw_zenohd).",
         form="many",
     )
-    agent_options: Mapping[str, Any] = _eval_option("agent_options")
+    agent_options: Mapping[str, Any] = agent_options_option()
     handle_signals: bool = dataclasses.field(default=True)
     """Stop the robot on Ctrl-C and SIGTERM (main thread only; not a flag)."""
 
     def __post_init__(self) -> None:
         if not self.zenoh_connect:  # the flag not given
             object.__setattr__(self, "zenoh_connect", DEFAULT_ZENOH_CONNECT)
+
+    @property
+    def requests_in_flight(self) -> int:
+        """The per-backend request bound: ``max_in_flight``, else one (a live run decides one
+        step at a time)."""
+        return self.max_in_flight if self.max_in_flight is not None else 1
 
     @property
     def speeds(self) -> Speeds:

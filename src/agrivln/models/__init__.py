@@ -18,7 +18,12 @@ from agrivln.models._errors import (
 from agrivln.models._images import encode_image_jpeg, to_data_url
 from agrivln.models._load import load_model
 from agrivln.models._prices import load_price_table
-from agrivln.models._settings import CACHE_ENV, ModelSettings, default_cache_path
+from agrivln.models._settings import (
+    CACHE_ENV,
+    DEFAULT_IN_FLIGHT,
+    ModelSettings,
+    default_cache_path,
+)
 from agrivln.models._types import (
     NO_USAGE,
     ChatModel,
@@ -30,6 +35,7 @@ from agrivln.models._types import (
 
 __all__ = [
     "CACHE_ENV",
+    "DEFAULT_IN_FLIGHT",
     "NO_USAGE",
     "CachedModel",
     "ChatModel",

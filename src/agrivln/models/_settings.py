@@ -8,6 +8,11 @@ from pathlib import Path
 
 from agrivln._limits import MAX_REPLY_BYTES
 
+DEFAULT_IN_FLIGHT = 8
+"""Requests in flight per backend by default (``ModelSettings.max_in_flight``); a run's
+default too: episodes in flight (``--concurrency``), whose number bounds the requests unless
+``--max-in-flight`` says otherwise."""
+
 CACHE_ENV = "AGRIVLN_CACHE"
 """Environment variable naming the default response-cache file."""
 
@@ -39,7 +44,7 @@ class ModelSettings:
     """Budget for one call including every retry and wait."""
     max_retries: int = 6
     """Retries after the first attempt for transient faults (429, 5xx, timeouts, ...)."""
-    max_in_flight: int = 8
+    max_in_flight: int = DEFAULT_IN_FLIGHT
     """Most requests in flight through one model instance (``--max-in-flight``); the episodes
     of a run share their model instances, and so this bound."""
     cache_path: Path | None = None

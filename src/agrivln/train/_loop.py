@@ -30,7 +30,7 @@ from agrivln.train._data import (
 )
 from agrivln.train._export import export_policy
 from agrivln.train._model import CompactNet, parameter_bytes
-from agrivln.train._options import TrainError, TrainOptions
+from agrivln.train._options import TrainError, TrainOptions, check_options
 
 if TYPE_CHECKING:
     from rich.progress import Progress
@@ -239,7 +239,7 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
     log = log or sys.stderr
     if problem := extra_problem("train", TRAIN_EXTRA):
         raise TrainError(problem)  # before the run, not at its export
-    options.check()
+    check_options(options)
     out = Path(options.out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoint_path = out / CHECKPOINT_NAME

@@ -1,0 +1,106 @@
+"""Every option declared once (``agrivln._options``): the commands' flags are derived from
+the options models, a setting several commands take has one declaration, one type, one
+default and one help text, and ``agrivln train`` and ``agrivln live`` declare no flag by hand."""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+from pathlib import Path
+
+import pytest
+import typer.main
+
+import agrivln
+from agrivln._options import (
+    DEFAULT_CONCURRENCY,
+    ModelFlags,
+    TrainOptions,
+    declared_options,
+    option_problems,
+)
+from agrivln.cli import app
+from agrivln.evaluation import EvalOptions
+from agrivln.live import LiveOptions
+from agrivln.models import DEFAULT_IN_FLIGHT, ModelSettings
+
+CLI = Path(agrivln.__file__).parent / "cli"
+
+
+def _flags(command: str) -> set[str]:
+    click = typer.main.get_command(app).commands[command]
+    return {opt for p in click.params for opt in p.opts} - {"--help"}
+
+
+@pytest.mark.parametrize(("command", "options"), [("eval", EvalOptions), ("live", LiveOptions),
+                                                  ("train", TrainOptions)])  # fmt: skip
+def test_a_commands_flags_are_exactly_its_declared_options(command, options):
+    assert _flags(command) == {opt.flag for _, opt in declared_options(options)}
+
+
+def test_the_train_and_live_commands_declare_no_flag_by_hand():
+    for name in ("_train.py", "_live.py"):
+        tree = ast.parse((CLI / name).read_text(encoding="utf-8"))
+        calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)]
+        by_hand = [ast.unparse(n.func) for n in calls if ast.unparse(n.func).endswith("Option")]
+        assert by_hand == [], name
+
+
+def test_a_setting_shared_by_commands_is_one_declaration():
+    """The method, protocol, agent options, request bound and model flags of eval and live
+    are the same Option (flag, help, check) with the same default."""
+    def by_name(cls):
+        return {f.name: (f, opt) for f, opt in declared_options(cls)}
+
+    ev, live = by_name(EvalOptions), by_name(LiveOptions)
+    shared = {"method", "protocol", "agent_options", "max_in_flight"} | {
+        f.name for f, _ in declared_options(ModelFlags)
+    }
+    for name in shared:
+        (fe, oe), (fl, ol) = ev[name], live[name]
+        assert oe == ol, name
+        assert (fe.default, fe.default_factory) == (fl.default, fl.default_factory), name
+
+
+def test_one_default_for_the_requests_in_flight():
+    """--max-in-flight defaults to the concurrency (eval) or to the one decision at a time
+    of a live run; the concurrency's default is the models' default bound."""
+    assert DEFAULT_CONCURRENCY == DEFAULT_IN_FLIGHT == ModelSettings().max_in_flight
+    base = {"dataset": Path("d"), "method": "random", "out": Path("o")}
+    assert EvalOptions(**base).requests_in_flight == DEFAULT_CONCURRENCY
+    assert EvalOptions(**base, concurrency=3).requests_in_flight == 3
+    assert LiveOptions(source="world:farm", method="random").requests_in_flight == 1
+    assert LiveOptions(source="world:farm", method="random", max_in_flight=4).requests_in_flight == 4
+    import inspect
+
+    from agrivln.evaluation import evaluate
+
+    assert inspect.signature(evaluate).parameters["concurrency"].default == DEFAULT_CONCURRENCY
+
+
+def test_train_options_check_each_flag_and_keep_the_library_fields():
+    bad = TrainOptions(datasets=(), out=Path("o"), epochs=0, lr=0.0, dagger_rounds=-1, threads=0)
+    problems = option_problems(bad)
+    assert "--dataset is needed at least once (a dataset DIR to learn from)" in problems
+    assert "--epochs must be at least 1 (got 0)" in problems
+    assert "--lr must be positive (got 0.0)" in problems
+    assert "--dagger-rounds must be 0 or more (got -1)" in problems
+    assert "--threads must be at least 1 (got 0)" in problems
+    good = TrainOptions(datasets=("a", Path("b")), out=Path("o"))
+    assert option_problems(good) == [] and good.datasets == (Path("a"), Path("b"))
+    flagless = {f.name for f in dataclasses.fields(TrainOptions)} - {
+        f.name for f, _ in declared_options(TrainOptions)
+    }
+    assert {"width", "height", "hidden_size", "flip"} <= flagless
+
+
+def test_agrivln_train_refuses_a_bad_flag_in_one_sentence(tmp_path):
+    pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    from typer.testing import CliRunner
+
+    result = CliRunner().invoke(
+        app, ["train", "--dataset", str(tmp_path), "--out", str(tmp_path / "o"), "--epochs", "0"]
+    )
+    assert result.exit_code == 2
+    assert "error: --epochs must be at least 1 (got 0)" in result.output

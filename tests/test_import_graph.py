@@ -28,6 +28,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("_time",),
     ("_limits",),  # the documented bounds
     ("_bounded",),  # bounded file reads and checked JSON
+    ("_atomic",),  # crash-safe writes of a whole file
     ("_sqlite",),
     ("_extras",),  # which optional extras import  # the SQLite file of the response and perception caches
     ("_cluster",),  # joining a Ray cluster (the ray extra, loaded lazily)

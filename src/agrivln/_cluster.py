@@ -29,7 +29,7 @@ def import_ray() -> Any:
     return ray
 
 
-def connect(address: str | None) -> Any:
+def join_cluster(address: str | None) -> Any:
     """Join the cluster at ``address`` (else ``RAY_ADDRESS``), or start a local one; a
     process already connected stays on its cluster.
 
@@ -48,4 +48,4 @@ def connect(address: str | None) -> Any:
     return ray
 
 
-__all__ = ["RAY_HINT", "RayMissingError", "connect", "import_ray"]
+__all__ = ["RAY_HINT", "RayMissingError", "import_ray", "join_cluster"]

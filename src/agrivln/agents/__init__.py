@@ -28,7 +28,7 @@ from agrivln.agents._compact import (
     CompactPolicy,
     encode_instruction,
     frame_tensor,
-    instruction_words,
+    instruction_tokens,
     shipped_checkpoint,
 )
 from agrivln.agents._decompose import Decomposition, split_instruction
@@ -118,7 +118,7 @@ __all__ = [
     "check_transition",
     "encode_instruction",
     "frame_tensor",
-    "instruction_words",
+    "instruction_tokens",
     "list_prompts",
     "load_prompt",
     "load_prompt_folder",

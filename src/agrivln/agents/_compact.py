@@ -55,7 +55,7 @@ __all__ = [
     "CompactPolicy",
     "encode_instruction",
     "frame_tensor",
-    "instruction_words",
+    "instruction_tokens",
     "shipped_checkpoint",
     "undecided",
 ]
@@ -74,7 +74,7 @@ class CompactCheckpointError(ValueError):
     """A compact checkpoint that cannot be used: missing, of another version, malformed."""
 
 
-def instruction_words(text: str) -> list[str]:
+def instruction_tokens(text: str) -> list[str]:
     """The instruction as lower-case words (letters only), the unit of the vocabulary."""
     return _WORD.findall(text.lower())
 
@@ -85,7 +85,7 @@ def encode_instruction(text: str, vocab: Mapping[str, int], max_tokens: int) -> 
     Left padding puts the last real word at the end, so a recurrent text encoder ends on it.
     """
     unk = vocab[UNK]
-    ids = [vocab.get(w, unk) for w in instruction_words(text)][:max_tokens]
+    ids = [vocab.get(w, unk) for w in instruction_tokens(text)][:max_tokens]
     out = np.zeros(max_tokens, dtype=np.int64)
     if ids:
         out[max_tokens - len(ids) :] = ids

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from agrivln._atomic import write_atomic
 from agrivln._time import frame_name
 from agrivln.data._frames import DEFAULT_FRAME_SIZE, VideoFrames, find_video
 from agrivln.data._problems import DatasetError, DatasetProblem
@@ -40,12 +40,6 @@ def _is_good_frame(path: Path, size: tuple[int, int]) -> bool:
     except Exception:
         return False
     return True
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
 
 
 def extract_frames(
@@ -111,7 +105,7 @@ def extract_frames(
                 if target.exists() and _is_good_frame(target, size):
                     result.kept += 1
                 else:
-                    _write_atomic(target, source.jpeg(t))
+                    write_atomic(target, source.jpeg(t), durable=False)
                     result.written += 1
                 done += 1
                 if progress is not None:

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from agrivln._atomic import write_atomic
 from agrivln.data._world_words import InstructionWord, word_choice
 
 __all__ = [
@@ -527,7 +528,7 @@ def write_mistake_dataset(
                 line["attempts"] = [dict(a) for a in tried[kind]]
             lines.append(line)
     text = "".join(json.dumps(line, ensure_ascii=False) + "\n" for line in lines)
-    (dst / MISTAKES_FILE).write_text(text, encoding="utf-8")
+    write_atomic(dst / MISTAKES_FILE, text)
     return report
 
 

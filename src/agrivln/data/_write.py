@@ -13,11 +13,11 @@ The text of each file is decided here once: JSON with a two-space indent and a f
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from agrivln._atomic import write_atomic
 from agrivln._time import frame_name
 from agrivln.data._episode import LabelInterval
 
@@ -38,13 +38,6 @@ def label_text(labels: Sequence[LabelInterval]) -> str:
     return json.dumps(items, indent=2) + "\n"
 
 
-def _write_whole(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file renamed into place."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 class EpisodeWriter:
     """Writes one episode folder (``<dataset>/<scene>_<number>/``), file by file.
 
@@ -61,18 +54,19 @@ class EpisodeWriter:
     def write_info(self, info: Mapping[str, Any]) -> Path:
         """Write ``info.json`` (see :func:`info_text`); returns its path."""
         path = self.folder / "info.json"
-        _write_whole(path, info_text(info).encode("utf-8"))
+        write_atomic(path, info_text(info))
         return path
 
     def write_labels(self, labels: Sequence[LabelInterval]) -> Path:
         """Write ``label.json`` (see :func:`label_text`); returns its path."""
         path = self.folder / "label.json"
-        _write_whole(path, label_text(labels).encode("utf-8"))
+        write_atomic(path, label_text(labels))
         return path
 
     def write_frame(self, time_ms: int, jpeg: bytes) -> str:
         """Write the frame at ``time_ms`` as ``frames/frame_S'D.jpg``; returns its file name."""
         name = frame_name(time_ms)
         self.frames_dir.mkdir(exist_ok=True)
-        _write_whole(self.frames_dir / name, jpeg)
+        # Frames come by the thousand (and at 5 Hz in a live run): whole or absent, unsynced.
+        write_atomic(self.frames_dir / name, jpeg, durable=False)
         return name

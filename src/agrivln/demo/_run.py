@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
+from agrivln._atomic import write_atomic
 from agrivln.demo._dataset import ensure_dataset
 from agrivln.demo._models import _plan_agents, _split_agents, check_model, choose_model
 from agrivln.demo._options import (
@@ -127,9 +128,7 @@ def _write_report(
     replay = [run for run, demo in zip(loaded, runs, strict=True) if not demo.closed_loop]
     replay_tables = build_tables(replay) if replay else None
     report_md = out / "report.md"
-    report_md.write_text(
-        _header(dataset, runs, skipped) + render_markdown(tables), encoding="utf-8"
-    )
+    write_atomic(report_md, _header(dataset, runs, skipped) + render_markdown(tables))
     data = tables_to_dict(tables)
     data["demo"] = {
         "dataset": str(dataset),
@@ -145,7 +144,7 @@ def _write_report(
         ],
     }
     report_json = out / "report.json"
-    report_json.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    write_atomic(report_json, json.dumps(data, indent=2) + "\n")
     return tables, replay_tables, report_md, report_json
 
 

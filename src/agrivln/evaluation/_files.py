@@ -15,12 +15,13 @@ import enum
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import pydantic
+
+from agrivln._atomic import write_atomic
 
 try:  # POSIX only; elsewhere the lock is a no-op (one runner per run folder).
     import fcntl
@@ -112,44 +113,10 @@ def jsonable(value: Any) -> Any:
     return str(value)
 
 
-def _fsync_dir(folder: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def write_atomic(path: Path, data: str | bytes) -> None:
-    """Write ``data`` (text as UTF-8) to ``path`` atomically: a temporary file in the same
-    folder, fsync, rename, fsync of the folder. A process killed at any instant leaves the
-    old file or the new one, never half of one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    payload = data.encode("utf-8") if isinstance(data, str) else data
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(payload)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)
-
-
 def write_json_atomic(path: Path, data: Any, *, indent: int = 1) -> None:
-    """Write ``data`` as JSON to ``path`` atomically (:func:`write_atomic`)."""
+    """Write ``data`` as JSON to ``path`` atomically (:func:`agrivln._atomic.write_atomic`)."""
     text = json.dumps(data, indent=indent, ensure_ascii=False, allow_nan=False)
     write_atomic(path, text + "\n")
-
-
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (used for frames rendered in closed loop)."""
-    write_atomic(path, data)
 
 
 def append_line_durable(path: Path, line: str) -> None:

@@ -21,12 +21,12 @@ Re-scoring uses :func:`agrivln.protocol.score_episode`, the one scoring function
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agrivln._atomic import write_atomic
 from agrivln._time import STEP_MS, parse_time_label, time_label
 from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.data import Dataset, Episode, load_dataset, parse_episode_name
@@ -503,9 +503,6 @@ def rescore_official(
 def write_rescore_jsonl(rows: Iterable[dict[str, Any]], path: str | Path) -> Path:
     """Write rows as JSON Lines (exactly the keys of :data:`RESCORE_KEYS`, in order)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     lines = [json.dumps({k: row[k] for k in RESCORE_KEYS}) for row in rows]
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
-    os.replace(tmp, path)
+    write_atomic(path, "".join(line + "\n" for line in lines))
     return path

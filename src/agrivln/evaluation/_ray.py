@@ -49,13 +49,12 @@ TASK_RETRIES = 3
 """How many times an episode whose worker died runs again before it is recorded as an error."""
 
 
-def connect(address: str | None) -> Any:
-    """:func:`agrivln._cluster.connect`, with a missing Ray as an :class:`EvalSetupError`."""
-    from agrivln._cluster import RayMissingError
-    from agrivln._cluster import connect as join
+def join_run_cluster(address: str | None) -> Any:
+    """:func:`agrivln._cluster.join_cluster`, with a missing Ray as an :class:`EvalSetupError`."""
+    from agrivln._cluster import RayMissingError, join_cluster
 
     try:
-        return join(address)
+        return join_cluster(address)
     except RayMissingError as exc:
         raise EvalSetupError(str(exc)) from None
 
@@ -269,7 +268,7 @@ class RayExecutor:
         # The workers may run elsewhere: a relative path would be read against their working
         # folder (prepare_run has made it absolute already; a caller of this class may not).
         options = replace(options, dataset=Path(options.dataset).resolve())
-        ray = connect(options.ray_address)
+        ray = join_run_cluster(options.ray_address)
         self.ray = ray
         cache = cache_path = None
         if options.use_cache:
@@ -444,6 +443,6 @@ __all__ = [
     "RemoteCache",
     "ReplicaModel",
     "WorkerSetup",
-    "connect",
+    "join_run_cluster",
     "replica_models",
 ]

@@ -32,11 +32,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
+from agrivln._atomic import write_atomic
 from agrivln._options import DEFAULT_CONCURRENCY, at_least_one
 from agrivln.agents import Agent, EpisodeStart, require_agent
 from agrivln.data import Dataset, Episode, Observation
 from agrivln.evaluation._build import build_episode, decided_step
-from agrivln.evaluation._files import write_atomic
 from agrivln.evaluation._official import write_official_episode, write_official_from_record
 from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._records import EpisodeRecord, Manifest, ResultRow, StepRecord

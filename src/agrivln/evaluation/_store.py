@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agrivln._atomic import write_atomic
 from agrivln.evaluation._build import build_manifest, git_revision, now_iso, result_row
 from agrivln.evaluation._files import (
     LOCK_FILE,
-    NOFOLLOW,
     FolderInUseError,
     append_line_durable,
     folder_lock,
@@ -29,7 +29,6 @@ from agrivln.evaluation._files import (
     jsonable,
     release_folder,
     repair_torn_tail,
-    write_atomic,
 )
 from agrivln.evaluation._options import CONFIG_DEFAULTS, RUNTIME_KEYS
 from agrivln.evaluation._records import (
@@ -442,18 +441,8 @@ class RunStore:
             self._rewrite_results(list(kept.values()))
 
     def _rewrite_results(self, rows: list[ResultRow]) -> None:
-        tmp = self.results_path.with_name(".results.jsonl.rewrite.tmp")
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()  # a stale one, or a link someone left: never written through
-        fd = os.open(
-            tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | NOFOLLOW, 0o644
-        )
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            for row in rows:
-                handle.write(row.model_dump_json() + "\n")
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, self.results_path)
+        # A new temporary file (never one a user left, nor a link), renamed over the file.
+        write_atomic(self.results_path, "".join(row.model_dump_json() + "\n" for row in rows))
 
     def plan(self, episode_ids: Iterable[str], report: OpenReport) -> list[str]:
         """The episodes of ``episode_ids`` still to run, in order; drops their error lines.

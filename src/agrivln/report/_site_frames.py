@@ -25,12 +25,12 @@ import hashlib
 import io
 import os
 import re
-import threading
 from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from urllib.parse import quote
 
+from agrivln._atomic import atomic_path
 from agrivln._bounded import read_bytes_bounded
 from agrivln._limits import MAX_FRAME_BYTES
 from agrivln._time import STEP_MS, frame_name
@@ -192,9 +192,8 @@ class SiteFrames:
                     if img.width > self.width_px:
                         height = max(1, round(img.height * self.width_px / img.width))
                         img = img.resize((self.width_px, height), Image.Resampling.BILINEAR)
-                    tmp = dest.with_suffix(f".{threading.get_ident()}.tmp")
-                    img.save(tmp, format="JPEG", quality=self.quality)
-                    tmp.replace(dest)
+                    with atomic_path(dest) as tmp:
+                        img.save(tmp, format="JPEG", quality=self.quality)
                 ok = True
                 self.copied += 1
         except Exception:  # any unreadable image is a missing frame on the page

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from agrivln._atomic import atomic_path
 from agrivln.actions import AGENT_ACTIONS
 from agrivln.agents import frame_tensor
 from agrivln.train._data import ACTION_INDEX, EpisodeExample
@@ -85,9 +86,7 @@ def collect_round(
     for k, ex in enumerate(out):
         arrays[f"frames_{k}"] = ex.frames
         arrays[f"actions_{k}"] = ex.actions
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    tmp = cache.with_name(f".{cache.name}.tmp.npz")
-    # numpy's stub types **kwds against its allow_pickle: bool keyword as well.
-    np.savez_compressed(tmp, **arrays)  # type: ignore[arg-type]
-    tmp.replace(cache)
+    with atomic_path(cache) as tmp, open(tmp, "wb") as handle:
+        # numpy's stub types **kwds against its allow_pickle: bool keyword as well.
+        np.savez_compressed(handle, **arrays)  # type: ignore[arg-type]
     return out

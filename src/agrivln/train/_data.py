@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from agrivln.actions import AGENT_ACTIONS, Action
-from agrivln.agents import encode_instruction, frame_tensor, instruction_words
+from agrivln.agents import encode_instruction, frame_tensor, instruction_tokens
 from agrivln.agents._compact import PAD, UNK
 from agrivln.data import Episode, LabelInterval, load_dataset
 from agrivln.protocol import ProtocolConfig
@@ -121,7 +121,7 @@ def _pixels(jpeg: bytes, width: int, height: int) -> np.ndarray:
 def build_vocab(instructions: Sequence[str], min_count: int) -> list[str]:
     """The vocabulary: ``<pad>``, ``<unk>``, then every word seen ``min_count`` times or more
     (most frequent first, ties alphabetical); ``left`` and ``right`` always (mirroring)."""
-    counts = Counter(w for text in instructions for w in instruction_words(text))
+    counts = Counter(w for text in instructions for w in instruction_tokens(text))
     for word in ("left", "right"):
         counts[word] = max(counts[word], min_count)
     words = sorted((w for w, c in counts.items() if c >= min_count), key=lambda w: (-counts[w], w))

@@ -11,6 +11,7 @@ from typing import Any
 
 import torch
 
+from agrivln._atomic import atomic_path, write_atomic
 from agrivln.actions import AGENT_ACTIONS
 from agrivln.agents import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
 from agrivln.train._model import CompactNet, StepGraph
@@ -42,8 +43,7 @@ def export_policy(
         torch.zeros(1, max_tokens, dtype=torch.int64),
         torch.zeros(1, net.hidden_size),
     )
-    tmp = path.with_name(f".{path.name}.tmp")
-    with warnings.catch_warnings():
+    with atomic_path(path) as tmp, warnings.catch_warnings():
         # The TorchScript exporter is deprecated in favour of the torch.export one, which
         # needs onnxscript; this graph (convolutions, two GRUs) exports exactly with either.
         warnings.simplefilter("ignore")
@@ -56,7 +56,6 @@ def export_policy(
             opset_version=_OPSET,
             dynamo=False,
         )
-    tmp.replace(path)
     metadata = {
         "format": CHECKPOINT_FORMAT,
         "version": CHECKPOINT_VERSION,
@@ -68,5 +67,5 @@ def export_policy(
         "trained": dict(trained),
         "vocab": list(vocab),
     }
-    path.with_suffix(".json").write_text(json.dumps(metadata, indent=1) + "\n", encoding="utf-8")
+    write_atomic(path.with_suffix(".json"), json.dumps(metadata, indent=1) + "\n")
     return path

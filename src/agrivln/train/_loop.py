@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import functools
 import json
-import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
@@ -15,6 +13,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 import numpy as np
 import torch
 
+from agrivln._atomic import atomic_path, write_atomic
 from agrivln._extras import TRAIN_EXTRA, extra_problem
 from agrivln.actions import AGENT_ACTIONS
 from agrivln.agents import CHECKPOINT_VERSION
@@ -157,12 +156,6 @@ def replay_score(
         scores.append(session.score().to_record())
     summary = aggregate(scores)
     return summary.sr, summary.ne_m, right / max(total, 1)
-
-
-def _write_atomic(path: Path, write: Callable[[Path], object]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    write(tmp)
-    os.replace(tmp, path)
 
 
 def _comparable(options: TrainOptions) -> dict[str, Any]:
@@ -404,7 +397,8 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
                 "history": [asdict(r) for r in history],
                 "best": best,
             }
-            _write_atomic(checkpoint_path, functools.partial(torch.save, payload))
+            with atomic_path(checkpoint_path) as tmp:
+                torch.save(payload, tmp)
             print(f"epoch {epoch}: {_describe(record)}", file=log)
 
     if best is None:
@@ -412,9 +406,7 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
     final = CompactNet(len(vocab), options.width, options.height, options.hidden_size)
     final.load_state_dict(best["model"])
     history_path = out / "history.json"
-    history_path.write_text(
-        json.dumps([asdict(r) for r in history], indent=1) + "\n", encoding="utf-8"
-    )
+    write_atomic(history_path, json.dumps([asdict(r) for r in history], indent=1) + "\n")
     curve = write_curve(history, out / "curve.png")
     trained = _trained_record(options, bc_examples, val, history, best["epoch"], counts)
     policy = export_policy(

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from agrivln._atomic import write_atomic
 from agrivln._time import frame_name
 from agrivln.world._config import SceneParams
 from agrivln.world._plan import EpisodePlan, episode_names, plan_episode
@@ -32,13 +33,6 @@ class GenerationResult:
     episodes: tuple[str, ...]
     frames: int
     seconds: float
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
-    with os.fdopen(fd, "wb") as handle:
-        handle.write(data)
-    os.replace(tmp, path)
 
 
 def render_episode(
@@ -112,7 +106,8 @@ def _write_files(out: Path, episode_id: str, files: list[tuple[str, bytes]]) -> 
     folder = Path(out) / episode_id
     (folder / "frames").mkdir(parents=True, exist_ok=True)
     for name, data in files:
-        _atomic_write(folder / name, data)
+        # Frames and their ground truth by the thousand: whole or absent, unsynced.
+        write_atomic(folder / name, data, durable=False)
     return sum(1 for name, _ in files if name.startswith("frames/") and name.endswith(".jpg"))
 
 
@@ -146,9 +141,9 @@ def _render_job(job: _Job) -> tuple[str, list[tuple[str, bytes]]]:
 def _ray_results(jobs: list[_Job], out: Path, address: str | None) -> Iterator[tuple[str, int]]:
     """Each job rendered as a Ray task (one CPU each), written here as its result comes in;
     a task whose worker died runs again (Ray's retries), and is written once."""
-    from agrivln._cluster import connect
+    from agrivln._cluster import join_cluster
 
-    ray = connect(address)
+    ray = join_cluster(address)
     render = ray.remote(num_cpus=1, max_retries=3)(_render_job)
     pending = [render.remote(job) for job in jobs]
     try:

@@ -122,7 +122,7 @@ def frame_times_ms(t_stop: int, stop_end_ms: int) -> list[int]:
     return sorted(times)
 
 
-def episode_seed(seed: int, scene: str, number: int) -> int:
+def scene_seed(seed: int, scene: str, number: int) -> int:
     """The scene seed of episode ``<scene>_<number>`` in a dataset generated with ``seed``."""
     return int(
         np.random.default_rng([int(seed), zlib.crc32(scene.encode()), int(number)]).integers(2**31)
@@ -138,9 +138,9 @@ def plan_episode(
 ) -> EpisodePlan:
     """Plan episode ``<scene>_<number>`` of a dataset generated with ``seed`` (no rendering)."""
     params = params or SceneParams()
-    scene_seed = episode_seed(seed, scene, number)
-    layout = build_layout(scene, scene_seed, params)
-    rng = np.random.default_rng([scene_seed, 7])
+    seed_of_scene = scene_seed(seed, scene, number)
+    layout = build_layout(scene, seed_of_scene, params)
+    rng = np.random.default_rng([seed_of_scene, 7])
     route = plan_route(layout, rng, constants)
     labels = route_labels(route, constants)
     instruction = write_instruction(layout, route, rng, constants)
@@ -148,7 +148,7 @@ def plan_episode(
         f"{scene}_{number}",
         scene,
         int(seed),
-        scene_seed,
+        seed_of_scene,
         params,
         layout,
         route,

@@ -138,8 +138,8 @@ class MethodInfo:
         if self.protocol is None or self.protocol == preset:
             return None
         return (
-            f"note: {self.paper}'s published numbers for {self.name} were measured under "
-            f"--protocol {self.protocol}; this run uses {preset}"
+            f"note: {self.paper}'s published numbers were measured under --protocol "
+            f"{self.protocol}; this run uses {preset}"
         )
 
 

@@ -20,6 +20,7 @@ from agrivln._options import (
     option_problems,
 )
 from agrivln.cli import app
+from agrivln.demo import DemoOptions
 from agrivln.evaluation import EvalOptions
 from agrivln.live import LiveOptions
 from agrivln.models import DEFAULT_IN_FLIGHT, ModelSettings
@@ -33,13 +34,13 @@ def _flags(command: str) -> set[str]:
 
 
 @pytest.mark.parametrize(("command", "options"), [("eval", EvalOptions), ("live", LiveOptions),
-                                                  ("train", TrainOptions)])  # fmt: skip
+                                                  ("train", TrainOptions), ("demo", DemoOptions)])  # fmt: skip
 def test_a_commands_flags_are_exactly_its_declared_options(command, options):
     assert _flags(command) == {opt.flag for _, opt in declared_options(options)}
 
 
-def test_the_train_and_live_commands_declare_no_flag_by_hand():
-    for name in ("_train.py", "_live.py"):
+def test_the_train_live_and_demo_commands_declare_no_flag_by_hand():
+    for name in ("_train.py", "_live.py", "_demo.py"):
         tree = ast.parse((CLI / name).read_text(encoding="utf-8"))
         calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)]
         by_hand = [ast.unparse(n.func) for n in calls if ast.unparse(n.func).endswith("Option")]
@@ -104,3 +105,15 @@ def test_agrivln_train_refuses_a_bad_flag_in_one_sentence(tmp_path):
     )
     assert result.exit_code == 2
     assert "error: --epochs must be at least 1 (got 0)" in result.output
+
+
+def test_the_demo_takes_its_size_as_text_and_checks_it_with_the_others():
+    assert DemoOptions(size="96x54").size == (96, 54)
+    problems = option_problems(DemoOptions(size=(8, 8), episodes=0, concurrency=0))
+    assert "--size 8x8 is outside 16x16 .. 1280x720" in problems
+    assert "--episodes must be at least 1 (got 0)" in problems
+    assert "--concurrency must be at least 1 (got 0)" in problems
+    from typer.testing import CliRunner
+
+    bad = CliRunner().invoke(app, ["demo", "--size", "big"])
+    assert bad.exit_code == 2 and "error: --size 'big': size 'big' is not of the form" in bad.output

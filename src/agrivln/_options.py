@@ -35,6 +35,7 @@ __all__ = [
     "TrainOptions",
     "agent_options_option",
     "at_least_one",
+    "cache_path_option",
     "concurrency_option",
     "declared_options",
     "max_in_flight_option",
@@ -47,6 +48,9 @@ __all__ = [
     "positive_seconds",
     "progress_option",
     "protocol_option",
+    "request_timeout_option",
+    "split_values",
+    "use_cache_option",
     "within",
 ]
 
@@ -54,10 +58,11 @@ T = TypeVar("T")
 Check = Callable[[Any], str | None]
 """A check of one value: the problem, as words that follow the flag, or ``None``."""
 
-CliForm = Literal["value", "switch_off", "many", "pairs"]
+CliForm = Literal["value", "switch_off", "many", "pairs", "text"]
 """How a flag gives its field's value: ``value`` as typed; ``switch_off``: a flag that sets a
 true-by-default field to false (``--no-cache``); ``many``: a repeatable flag whose values may
-also be comma-separated (a tuple); ``pairs``: repeatable ``KEY=VALUE`` (a mapping)."""
+also be comma-separated (a tuple); ``pairs``: repeatable ``KEY=VALUE`` (a mapping); ``text``:
+text that the option's ``parse`` turns into the value (``--size 640x360``)."""
 
 Resume = Literal["compared", "runtime", "elsewhere"]
 """The part a setting plays when a run folder is resumed: ``compared`` (a change blocks the
@@ -82,6 +87,8 @@ class Option:
         form: how the flag gives the value (see :data:`CliForm`).
         metavar: the placeholder shown in ``--help``.
         to_record: how the manifest's ``config`` writes the value (``None``: as it is).
+        parse: for ``text``: the value of the flag's text (raises ``ValueError`` with the
+            reason); ``show`` writes a value back as that text (the default in ``--help``).
     """
 
     flag: str
@@ -92,6 +99,8 @@ class Option:
     form: CliForm = "value"
     metavar: str | None = None
     to_record: Callable[[Any], Any] | None = None
+    parse: Callable[[str], Any] | None = None
+    show: Callable[[Any], str] | None = None
 
 
 def option(
@@ -106,9 +115,15 @@ def option(
     metavar: str | None = None,
     default_factory: Callable[[], Any] | None = None,
     to_record: Callable[[Any], Any] | None = None,
+    parse: Callable[[str], Any] | None = None,
+    show: Callable[[Any], str] | None = None,
 ) -> Any:
     """A dataclass field declared with its :class:`Option` (no default: the flag is required)."""
-    meta = {"option": Option(flag, help, check, recorded, resume, form, metavar, to_record)}
+    meta = {
+        "option": Option(
+            flag, help, check, recorded, resume, form, metavar, to_record, parse, show
+        )
+    }
     if default_factory is not None:
         return field(default_factory=default_factory, metadata=meta)
     return field(default=default, metadata=meta)
@@ -288,6 +303,33 @@ def progress_option() -> Any:
     return option(default=True, flag="--no-progress", help="No progress bar.", form="switch_off")
 
 
+def use_cache_option() -> Any:
+    """``--no-cache``: neither read nor write the response cache."""
+    return option(
+        default=True,
+        flag="--no-cache",
+        help="Do not read or write the response cache.",
+        recorded=True,
+        form="switch_off",
+    )
+
+
+def cache_path_option() -> Any:
+    """``--cache``: the response-cache file (the models' default when unset)."""
+    return option(default=None, flag="--cache", help="Response-cache file.", recorded=True)
+
+
+def request_timeout_option() -> Any:
+    """``--request-timeout``: seconds per model request attempt."""
+    return option(
+        default=None,
+        flag="--request-timeout",
+        help="Per-attempt model timeout in SECONDS.",
+        check=positive_seconds,
+        recorded=True,
+    )
+
+
 # ------------------------------------------------------------------------------- model flags
 MODEL_ROLES = ("llm", "vlm", "translator")
 """The roles a model plays in a run; ``--base-url ROLE=URL`` gives one role its servers."""
@@ -343,23 +385,9 @@ class ModelFlags:
         form="many",
         to_record=_base_url_record,
     )
-    use_cache: bool = option(
-        default=True,
-        flag="--no-cache",
-        help="Do not read or write the response cache.",
-        recorded=True,
-        form="switch_off",
-    )
-    cache_path: Path | None = option(
-        default=None, flag="--cache", help="Response-cache file.", recorded=True
-    )
-    request_timeout_s: float | None = option(
-        default=None,
-        flag="--request-timeout",
-        help="Per-attempt model timeout in SECONDS.",
-        check=positive_seconds,
-        recorded=True,
-    )
+    use_cache: bool = use_cache_option()
+    cache_path: Path | None = cache_path_option()
+    request_timeout_s: float | None = request_timeout_option()
     max_reply_bytes: int | None = option(
         default=None,
         flag="--max-reply-bytes",

@@ -3,33 +3,25 @@
 Exit status: 0 when every run finished (episodes may have model errors: they are reported);
 1 when the runs and the report were written but the viewer site could not be (the note says
 why); 2 for bad flags or a ``--data`` folder that is not a demo dataset; 130/143 when
-interrupted (run the same command again to resume).
+interrupted (run the same command again to resume). The flags are derived from
+:class:`agrivln.demo.DemoOptions` (each declared once there).
 """
 
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 from typing import Any
 
 import typer
 
-from agrivln._options import DEFAULT_CONCURRENCY
 from agrivln.cli._common import refuse_contradicting_cache_flags
+from agrivln.cli._options import options_command
+from agrivln.demo._options import DemoOptions
 
 
 def register(app: typer.Typer) -> None:
     """Add ``demo`` to ``app``."""
     app.command("demo")(demo_command)
-
-
-def _size(text: str) -> tuple[int, int]:
-    from agrivln.data import parse_size
-
-    try:
-        return parse_size(text)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--size") from None
 
 
 def _rich_table(table: Any) -> Any:
@@ -65,75 +57,12 @@ def _console() -> Any:
     return Console(width=None if sys.stdout.isatty() else 160, highlight=False)
 
 
-def demo_command(
-    episodes: int = typer.Option(12, "--episodes", help="Episodes (round robin over six scenes)."),
-    size: str = typer.Option("640x360", "--size", help="Frame size WIDTHxHEIGHT."),
-    seed: int = typer.Option(0, "--seed", help="Dataset and run seed."),
-    out: Path = typer.Option(
-        Path("agrivln-demo"), "--out", help="Output folder (runs, report, figures, site)."
-    ),
-    data: Path | None = typer.Option(
-        None, "--data", help="Dataset folder (default: a keyed folder in the user cache)."
-    ),
-    vlm: str | None = typer.Option(
-        None, "--vlm", help="Decision model, e.g. ollama:qwen2.5vl:7b (also the LLM if no --llm)."
-    ),
-    llm: str | None = typer.Option(
-        None, "--llm", help="Decomposition model (also the VLM if no --vlm)."
-    ),
-    agents: list[str] = typer.Option(
-        [],
-        "--agents",
-        help="Only these agents (comma-separated): random, compact, agrivln, vlm, sia, dillm.",
-    ),
-    no_closed_loop: bool = typer.Option(
-        False, "--no-closed-loop", help="Replay only (no closed-loop runs in the world)."
-    ),
-    no_view: bool = typer.Option(False, "--no-view", help="No figures, no viewer site."),
-    concurrency: int = typer.Option(
-        DEFAULT_CONCURRENCY, "--concurrency", help="Episodes in flight at once."
-    ),
-    fresh: bool = typer.Option(False, "--fresh", help="Start every run over (no resume)."),
-    no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
-    no_cache: bool = typer.Option(
-        False, "--no-cache", help="Do not read or write the model response cache."
-    ),
-    cache: Path | None = typer.Option(
-        None, "--cache", help="Model response-cache file (default: the user cache)."
-    ),
-    request_timeout: float | None = typer.Option(
-        None, "--request-timeout", min=0.1, help="Seconds per model request attempt."
-    ),
-    base_url: str | None = typer.Option(
-        None, "--base-url", help="Model server URL for both roles (e.g. http://host:8000/v1)."
-    ),
-) -> None:
-    """Generate a small synthetic dataset, evaluate every agent that can run here (replay and
-    closed loop), print the paper-style tables and write a report. No network or key needed."""
-    from agrivln.demo import DemoError, DemoOptions, run_demo
+def _demo(options: DemoOptions) -> None:
+    from agrivln.demo import DemoError, run_demo
     from agrivln.evaluation import RunStoreError
     from agrivln.models import ModelConfigError
 
-    refuse_contradicting_cache_flags(no_cache, cache)
-    options = DemoOptions(
-        episodes=episodes,
-        size=_size(size),
-        seed=seed,
-        out=out,
-        data=data,
-        vlm=vlm,
-        llm=llm,
-        agents=tuple(agents),
-        closed_loop=not no_closed_loop,
-        view=not no_view,
-        concurrency=concurrency,
-        fresh=fresh,
-        progress=not no_progress,
-        use_cache=not no_cache,
-        cache_path=cache,
-        request_timeout_s=request_timeout,
-        base_url=base_url,
-    )
+    refuse_contradicting_cache_flags(not options.use_cache, options.cache_path)
     try:
         result = run_demo(options)
     except (DemoError, ModelConfigError, RunStoreError) as exc:
@@ -196,3 +125,11 @@ def _print_result(result: Any) -> None:
     if result.site_index is not None:
         console.print(f"site:    open {result.site_index}", markup=False)
     console.print(f"done in {result.wall_s:.1f} s", markup=False)
+
+
+demo_command = options_command(
+    DemoOptions,
+    _demo,
+    "Generate a small synthetic dataset, evaluate every agent that can run here (replay and "
+    "closed loop), print the paper-style tables and write a report. No network or key needed.",
+)

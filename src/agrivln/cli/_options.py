@@ -56,6 +56,9 @@ def _flag(f: dataclasses.Field[Any], hint: Any) -> tuple[Any, Any]:
         annotation, default = bool, False
     elif opt.form in ("many", "pairs"):
         annotation, default = list[str], []
+    elif opt.form == "text":
+        shown = opt.show or str
+        annotation, default = str, (... if _required(f) else shown(f.default))
     else:
         default = ... if _required(f) else f.default
     return annotation, typer.Option(default, opt.flag, help=opt.help, metavar=opt.metavar)
@@ -66,6 +69,12 @@ def _field_value(value: Any, opt: Option) -> Any:
         return not value
     if opt.form == "many":
         return tuple(value)
+    if opt.form == "text" and opt.parse is not None:
+        try:
+            return opt.parse(value)
+        except ValueError as exc:
+            typer.echo(f"error: {opt.flag} {value!r}: {exc}", err=True)
+            raise typer.Exit(2) from None
     if opt.form == "pairs":
         pairs: dict[str, str] = {}
         for item in value:

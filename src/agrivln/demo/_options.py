@@ -5,8 +5,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from agrivln._options import DEFAULT_CONCURRENCY
+from agrivln._options import (
+    at_least_one,
+    cache_path_option,
+    concurrency_option,
+    option,
+    options_model,
+    progress_option,
+    request_timeout_option,
+    use_cache_option,
+)
 from agrivln.agents import METHOD_TABLE
+from agrivln.data import parse_size
 from agrivln.report import Tables
 
 DEMO_CACHE_ENV = "AGRIVLN_DEMO_CACHE"
@@ -53,48 +63,115 @@ class DemoError(RuntimeError):
     """The demo cannot go on (a ``--data`` folder that is not ours, bad options); says why."""
 
 
-@dataclass(frozen=True)
-class DemoOptions:
-    """The settings of one ``agrivln demo`` invocation (one field per flag)."""
+def _size_text(size: tuple[int, int]) -> str:
+    return f"{size[0]}x{size[1]}"
 
-    episodes: int = 12
+
+def _size_problem(size: tuple[int, int]) -> str | None:
+    width, height = size
+    if not (16 <= width <= 1280 and 16 <= height <= 720):
+        return f"{width}x{height} is outside 16x16 .. 1280x720"
+    return None
+
+
+def _demo_agents() -> str:
+    return ", ".join((*OFFLINE_METHODS, *MODEL_METHODS))
+
+
+@options_model
+class DemoOptions:
+    """The settings of one ``agrivln demo`` invocation: one field per flag, each declared with
+    its flag, help and check (the command line is derived from them); the concurrency, the
+    progress bar and the cache and timeout settings are the shared declarations of
+    ``agrivln._options``."""
+
+    episodes: int = option(
+        default=12,
+        flag="--episodes",
+        help="Episodes (round robin over six scenes).",
+        check=at_least_one,
+    )
     """Episodes of the synthetic dataset, round robin over the six scenes (``--episodes``)."""
-    size: tuple[int, int] = (640, 360)
+    size: tuple[int, int] = option(
+        default=(640, 360),
+        flag="--size",
+        help="Frame size WIDTHxHEIGHT.",
+        check=_size_problem,
+        form="text",
+        parse=parse_size,
+        show=_size_text,
+    )
     """Frame ``(width, height)`` in pixels (``--size WxH``)."""
-    seed: int = 0
+    seed: int = option(default=0, flag="--seed", help="Dataset and run seed.")
     """Dataset and run seed (``--seed``)."""
-    out: Path = Path("agrivln-demo")
+    out: Path = option(
+        default=Path("agrivln-demo"),
+        flag="--out",
+        help="Output folder (runs, report, figures, site).",
+    )
     """The output folder: run folders, report, figures, site (``--out``)."""
-    data: Path | None = None
+    data: Path | None = option(
+        default=None,
+        flag="--data",
+        help="Dataset folder (default: a keyed folder in the user cache).",
+    )
     """The dataset folder; ``None`` is a keyed folder of :func:`demo_cache_dir` (``--data``)."""
-    vlm: str | None = None
+    vlm: str | None = option(
+        default=None,
+        flag="--vlm",
+        help="Decision model, e.g. ollama:qwen2.5vl:7b (also the LLM if no --llm).",
+    )
     """Decision model spec (``--vlm``); also the LLM when ``llm`` is not given."""
-    llm: str | None = None
+    llm: str | None = option(
+        default=None, flag="--llm", help="Decomposition model (also the VLM if no --vlm)."
+    )
     """Decomposition model spec (``--llm``); also the VLM when ``vlm`` is not given."""
-    agents: tuple[str, ...] = ()
+    agents: tuple[str, ...] = option(
+        default=(),
+        flag="--agents",
+        help=f"Only these agents (comma-separated): {_demo_agents()}.",
+        form="many",
+    )
     """Only these agents (``--agents``); empty: every agent that can run."""
-    closed_loop: bool = True
+    closed_loop: bool = option(
+        default=True,
+        flag="--no-closed-loop",
+        help="Replay only (no closed-loop runs in the world).",
+        form="switch_off",
+    )
     """Also run every agent in closed loop (``--no-closed-loop`` turns it off)."""
-    view: bool = True
+    view: bool = option(
+        default=True, flag="--no-view", help="No figures, no viewer site.", form="switch_off"
+    )
     """Write the figures and the viewer site (``--no-view`` turns it off)."""
-    concurrency: int = DEFAULT_CONCURRENCY
+    concurrency: int = concurrency_option()
     """Episodes in flight at once per run (``--concurrency``)."""
-    fresh: bool = False
+    fresh: bool = option(
+        default=False, flag="--fresh", help="Start every run over (no resume)."
+    )
     """Start every run folder over instead of resuming (``--fresh``)."""
     probe_ollama: bool = True
     """Look for a local Ollama server when no other model is given."""
     check_model: bool = True
     """Ask the model one tiny question first; skip the model agents if it cannot answer."""
-    progress: bool = True
+    progress: bool = progress_option()
     """Progress bars on a terminal (``--no-progress`` turns them off)."""
-    use_cache: bool = True
+    use_cache: bool = use_cache_option()
     """Use the model response cache (``--no-cache`` turns it off)."""
-    cache_path: Path | None = None
+    cache_path: Path | None = cache_path_option()
     """Response-cache file (``--cache``); ``None`` is the models' default cache."""
-    request_timeout_s: float | None = None
+    request_timeout_s: float | None = request_timeout_option()
     """Per-attempt model timeout (``--request-timeout``); the backend's default when None."""
-    base_url: str | None = None
+    base_url: str | None = option(
+        default=None,
+        flag="--base-url",
+        help="Model server URL for both roles (e.g. http://host:8000/v1).",
+    )
     """Model server URL (``--base-url``) for both roles; it wins over a probed Ollama's URL."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.size, str):  # a library caller's "WxH"
+            object.__setattr__(self, "size", parse_size(self.size))
 
 
 @dataclass(frozen=True)

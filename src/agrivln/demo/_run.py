@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TextIO
 
 from agrivln._atomic import write_atomic
+from agrivln._options import option_problems
 from agrivln.demo._dataset import ensure_dataset
 from agrivln.demo._models import _plan_agents, _split_agents, check_model, choose_model
 from agrivln.demo._options import (
@@ -188,15 +189,9 @@ def run_demo(options: DemoOptions | None = None, *, log: TextIO | None = None) -
     start = time.perf_counter()
     options = options or DemoOptions()
     log = log or sys.stderr
-    from agrivln.evaluation import at_least_one
-
-    for flag, value in (("--episodes", options.episodes), ("--concurrency", options.concurrency)):
-        problem = at_least_one(value)
-        if problem:
-            raise DemoError(f"{flag} {problem}")
-    width, height = options.size
-    if not (16 <= width <= 1280 and 16 <= height <= 720):
-        raise DemoError(f"--size {width}x{height} is outside 16x16 .. 1280x720")
+    problems = option_problems(options)
+    if problems:
+        raise DemoError("; ".join(problems))
     model, reason = choose_model(options)
     print(f"models: {reason}", file=log)
     if (

@@ -49,7 +49,7 @@ async def one(episodes, noise: float, preset: str) -> tuple[int, int, int, float
             progress=False,
             handle_signals=False,
         )
-        rows = {r["episode"]: r for r in store.read_results()}
+        rows = {r.episode: r.to_json() for r in store.read_results()}
     full_calls, mismatches, sr = 0, 0, 0.0
     for episode in episodes:
         answers = full_loop(episode, noise, config)

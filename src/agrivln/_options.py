@@ -48,6 +48,7 @@ __all__ = [
     "positive_seconds",
     "progress_option",
     "protocol_option",
+    "recorded_settings",
     "request_timeout_option",
     "split_values",
     "use_cache_option",
@@ -139,6 +140,16 @@ def options_model(cls: type[T]) -> type[T]:
 def declared_options(cls: type) -> list[tuple[dataclasses.Field[Any], Option]]:
     """The fields of the dataclass ``cls`` with their :class:`Option`, in declaration order."""
     return [(f, f.metadata["option"]) for f in dataclasses.fields(cls) if "option" in f.metadata]
+
+
+def recorded_settings(value: object) -> dict[str, Any]:
+    """Every setting of a declared-options instance that a run manifest's ``config`` records,
+    under its field's name (each written by its option's ``to_record``)."""
+    return {
+        f.name: opt.to_record(getattr(value, f.name)) if opt.to_record else getattr(value, f.name)
+        for f, opt in declared_options(type(value))
+        if opt.recorded
+    }
 
 
 def option_problems(value: object) -> list[str]:

@@ -29,6 +29,7 @@ from agrivln._options import (
     options_model,
     progress_option,
     protocol_option,
+    recorded_settings,
     split_values,
 )
 
@@ -177,13 +178,7 @@ class EvalOptions(ModelFlags):
         """The manifest's ``config``: every recorded setting under its field's name."""
         from agrivln.evaluation._files import jsonable
 
-        return {
-            f.name: jsonable(
-                opt.to_record(getattr(self, f.name)) if opt.to_record else getattr(self, f.name)
-            )
-            for f, opt in declared_options(type(self))
-            if opt.recorded
-        }
+        return {k: jsonable(v) for k, v in recorded_settings(self).items()}
 
 
 CONFIG_DEFAULTS: dict[str, Any] = {

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from agrivln._options import recorded_settings
 from agrivln.actions import Action
 from agrivln.data import Episode
 from agrivln.evaluation import LiveSection, Manifest, jsonable
@@ -155,19 +156,7 @@ def live_manifest(
         method=options.method,
         models={"llm": model_specs.get("llm"), "vlm": model_specs.get("vlm")},
         protocol=protocol,
-        config={
-            "live": True,
-            "source": options.source,
-            "sink": options.sink,
-            "budget_ms": options.budget_ms,
-            "command_hz": options.command_hz,
-            "max_seconds": options.max_seconds,
-            "forward_speed_m_s": options.forward_speed_m_s,
-            "turn_rate_deg_s": options.turn_rate_deg_s,
-            "agent_options": dict(options.agent_options),
-            "frame_size": list(options.frame_size_px),
-            "seed": options.seed,
-        },
+        config={"live": True, **recorded_settings(options)},
         prompt_hashes=dict(agent.prompt_hashes),
         closed_loop=isinstance(options.source, str) and options.source.startswith("world:"),
     )

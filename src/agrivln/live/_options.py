@@ -84,6 +84,13 @@ def _instruction_problem(value: str | None) -> str | None:
     return None
 
 
+def _frame_size_record(value: str) -> list[int]:
+    """``640x360`` as the manifest records it, ``[640, 360]``."""
+    from agrivln.data import parse_size
+
+    return list(parse_size(value))
+
+
 def _frame_size_problem(value: str) -> str | None:
     from agrivln.data import parse_size
 
@@ -102,11 +109,13 @@ class LiveOptions(ModelFlags):
     of ``agrivln._options``, as in ``agrivln eval``."""
 
     source: str = option(
+        recorded=True,
         flag="--source",
         help="camera:N, rtsp://..., an MJPEG http:// URL, a video file, or world:SCENE[:SEED].",
     )
     method: str = method_option()
     sink: str = option(
+        recorded=True,
         default="jsonl",
         flag="--sink",
         help="jsonl (stdout), jsonl:PATH, http://HOST:PORT/PATH, ws://HOST:PORT/PATH, ros2 or "
@@ -129,12 +138,14 @@ class LiveOptions(ModelFlags):
         help="Read the instruction from this UTF-8 text file.",
     )
     max_seconds: float | None = option(
+        recorded=True,
         default=None,
         flag="--max-seconds",
         help="End after this many SECONDS of the decision loop.",
         check=positive_seconds,
     )
     budget_ms: int = option(
+        recorded=True,
         default=DEFAULT_BUDGET_MS,
         flag="--budget-ms",
         help="How long a frame's evidence lasts, in MILLISECONDS from its capture: a motion "
@@ -143,6 +154,7 @@ class LiveOptions(ModelFlags):
         check=_budget_problem,
     )
     command_hz: float = option(
+        recorded=True,
         default=DEFAULT_COMMAND_HZ,
         flag="--command-hz",
         help="Sends a second of the current command by each sink: the latest motion while "
@@ -151,24 +163,28 @@ class LiveOptions(ModelFlags):
         check=_command_hz_problem,
     )
     forward_speed_m_s: float = option(
+        recorded=True,
         default=Speeds().forward_m_s,
         flag="--forward-speed",
         help="[FORWARD] speed in m/s (default: the world's walking speed).",
         check=positive("m/s"),
     )
     turn_rate_deg_s: float = option(
+        recorded=True,
         default=Speeds().turn_rate_deg_s,
         flag="--turn-rate",
         help="Rotation speed in deg/s (default: the world's turn rate).",
         check=positive("deg/s"),
     )
     frame_size: str = option(
+        recorded=True,
+        to_record=_frame_size_record,
         default="640x360",
         flag="--frame-size",
         help="WIDTHxHEIGHT of the frames the agent gets and the record keeps.",
         check=_frame_size_problem,
     )
-    seed: int = option(default=0, flag="--seed", help="Seed of the agent (random).")
+    seed: int = option(default=0, flag="--seed", help="Seed of the agent (random).", recorded=True)
     protocol: str = protocol_option()
     max_in_flight: int | None = max_in_flight_option()
     ros_domain_id: int | None = option(

@@ -145,3 +145,19 @@ def test_the_branch_finder_finds_a_branch():
     """The scan above is not vacuous: it catches the kinds of branch it forbids."""
     code = 'if options.method == "tara":\n    pass\nx = method in ("mde", "tea")\n'
     assert _method_branches(ast.parse(code)) == [1, 3]
+
+
+def test_an_agents_record_holds_only_the_keys_it_declares():
+    """Each agent's section of the episode record passes its own declaration: a key written
+    without a field of the declaration is refused where the agent writes it."""
+    from pydantic import ValidationError
+
+    from agrivln.agents import declared
+    from agrivln.agents._methods import RandomRecord
+
+    record = make_agent("random").episode_record()
+    assert declared(RandomRecord, dict(record)) == record
+    with pytest.raises(ValidationError, match="surprise"):
+        declared(RandomRecord, {**record, "surprise": 1})
+    with pytest.raises(ValidationError, match="seed"):
+        declared(RandomRecord, {**record, "seed": "not a number"})

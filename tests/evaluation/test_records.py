@@ -14,7 +14,7 @@ from agrivln.agents import Decision
 from agrivln.data import Observation, load_episode
 from agrivln.evaluation import (
     RECORDS,
-    AgentSection,
+    AgentRecord,
     EpisodeRecord,
     Manifest,
     ResultRow,
@@ -172,7 +172,7 @@ def test_a_record_with_a_score_gives_its_results_line(episode_factory):
     assert (row.sr, row.outcome, row.error) == (score.sr, score.outcome, None)
     assert row.instruction_words == episode.instruction_words
     assert not any(k.startswith("cl_") for k in row.to_json())
-    assert record.agent == AgentSection()
+    assert record.agent == AgentRecord()
 
 
 @pytest.mark.parametrize("name", list(RECORDS))

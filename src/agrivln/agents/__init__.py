@@ -46,6 +46,7 @@ from agrivln.agents._prompts import (
 )
 from agrivln.agents._read_decision import ReadDecision, read_decision
 from agrivln.agents._read_subtasks import ReadSubtasks, read_plain_list
+from agrivln.agents._record import AgentRecord, DeclaredRecord, declared
 from agrivln.agents._registry import (
     DEFAULT_DEPTH_ESTIMATOR,
     METHOD_TABLE,
@@ -85,6 +86,7 @@ __all__ = [
     "AgentCheckError",
     "AgentOptions",
     "AgentParts",
+    "AgentRecord",
     "AlarmSettings",
     "ChangeResult",
     "CheckReport",
@@ -92,6 +94,7 @@ __all__ = [
     "CompactCheckpointError",
     "CompactPolicy",
     "Decision",
+    "DeclaredRecord",
     "Decomposition",
     "DepthHint",
     "EpisodeStart",
@@ -116,6 +119,7 @@ __all__ = [
     "check_agent_async",
     "check_state_sequence",
     "check_transition",
+    "declared",
     "encode_instruction",
     "frame_tensor",
     "instruction_tokens",

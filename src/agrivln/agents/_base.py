@@ -99,8 +99,10 @@ class Agent(Protocol):
         """SHA-256 of every prompt template the agent uses, by name (empty when none)."""
         ...
 
-    def episode_record(self) -> dict[str, Any]:
-        """Everything about the episode outside its steps, JSON-ready (``{}`` when nothing)."""
+    def episode_record(self) -> Mapping[str, Any]:
+        """Everything about the episode outside its steps, JSON-ready (``{}`` when nothing);
+        the run folder keeps it as the record's ``agent`` section. An agent of agrivln
+        declares its keys (:class:`~agrivln.agents.DeclaredRecord`, :func:`declared`)."""
         ...
 
 

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import JsonValue
 
 from agrivln._bounded import (
     FileKindError,
@@ -44,6 +45,7 @@ from agrivln._limits import MAX_CHECKPOINT_BYTES, MAX_JSON_FILE_BYTES
 from agrivln.actions import AGENT_ACTIONS
 from agrivln.agents._base import Decision, EpisodeStart
 from agrivln.agents._options import AgentOptions
+from agrivln.agents._record import DeclaredRecord, declared
 from agrivln.data import Observation
 from agrivln.models import NO_USAGE, Usage
 
@@ -336,6 +338,20 @@ def read_metadata(path: Path) -> dict[str, Any]:
     return metadata
 
 
+class CompactRecord(DeclaredRecord):
+    """What the compact agent writes in its episode record's ``agent`` section."""
+
+    method: str
+    models: dict[str, str | None]
+    options: dict[str, JsonValue]
+    subtask_list: None
+    """No Subtask List."""
+    checkpoint: dict[str, JsonValue]
+    """The policy: its path, SHA-256, version, name and how it was trained."""
+    steps: int
+    """Steps answered."""
+
+
 class CompactAgent:
     """The ``compact`` method: the trained policy, one onnxruntime call per step.
 
@@ -419,7 +435,7 @@ class CompactAgent:
     def episode_record(self) -> dict[str, Any]:
         """The method, its checkpoint (path, SHA-256, version, how it was trained), the steps."""
         meta = self.policy.metadata
-        return {
+        record = {
             "method": self.method,
             "models": {"llm": None, "vlm": None},
             "options": self.options.to_record(),
@@ -433,3 +449,4 @@ class CompactAgent:
             },
             "steps": self.steps_taken,
         }
+        return declared(CompactRecord, record)

@@ -7,6 +7,8 @@ import random
 from dataclasses import asdict, replace
 from typing import Any
 
+from pydantic import JsonValue
+
 from agrivln.actions import AGENT_ACTIONS, Action
 from agrivln.agents._base import Decision, EpisodeStart
 from agrivln.agents._calls import ask, cut_note
@@ -21,10 +23,20 @@ from agrivln.agents._language import LanguageModules
 from agrivln.agents._options import AgentOptions
 from agrivln.agents._prompts import SHIPPED_PROMPTS, PromptSet
 from agrivln.agents._read_decision import ReadDecision, read_decision
+from agrivln.agents._record import DeclaredRecord, declared
 from agrivln.agents._subtasks import SubtaskList
 from agrivln.agents._traversability import TraversabilityAlarm
 from agrivln.data import Observation
-from agrivln.models import NO_USAGE, ChatModel, ChatReply, GenerationConfig, Message, Usage
+from agrivln.models import (
+    NO_USAGE,
+    ChatModel,
+    ChatReply,
+    GenerationConfig,
+    Message,
+    RecordedUsage,
+    Usage,
+)
+from agrivln.protocol import SubtaskState
 
 __all__ = [
     "AgriVLNAgent",
@@ -33,6 +45,67 @@ __all__ = [
     "SIAAgent",
     "VLMAgent",
 ]
+
+
+class BaseAgentRecord(DeclaredRecord):
+    """What every agent of this module writes in its episode record's ``agent`` section."""
+
+    method: str
+    models: dict[str, str | None]
+    options: dict[str, JsonValue]
+    subtask_list: list[dict[str, JsonValue]] | None
+    """The Subtask List as decomposed (``None`` without one)."""
+    decomposition_source: str | None
+    """Where the list came from (``stl``, ``fallback`` ...)."""
+    decomposition_raw_reply: str | None
+    """The decomposition's raw reply."""
+    decomposition_thought: str | None
+    """Its thought."""
+    decomposition_attempts: list[dict[str, JsonValue]]
+    """Every attempt: its raw reply and what was wrong with it."""
+    warnings: list[str]
+    """What the decomposition noticed."""
+    fallback_used: bool
+    """Whether the one-subtask fallback list was used."""
+    fallback_reason: str | None
+    """Why."""
+    prompt_hashes: dict[str, str]
+    prompt_versions: dict[str, str]
+    """The version of every prompt template used."""
+    start_usage: RecordedUsage
+    final_states: list[SubtaskState] | None
+    """The subtask states at the end."""
+    state_changes_applied: int
+    """State changes applied over the episode."""
+    state_changes_rejected: int
+    """State changes refused."""
+    steps: int
+    """Steps answered."""
+
+
+class ListAgentRecord(BaseAgentRecord):
+    """An agent with a Subtask List: also the perception modules switched on."""
+
+    modules: dict[str, JsonValue]
+    """The depth hint and the traversability alarm, with their settings."""
+
+
+class AgriVLNRecord(ListAgentRecord):
+    """AgriVLN and the methods built on it: also its language modules."""
+
+    translation: JsonValue
+    """T-araVLN's translation (``None`` when off)."""
+    mistake_check: JsonValue
+    """IMAC's checks (``None`` when off)."""
+    instruction_used: str | None
+    """The instruction the Subtask List was made from."""
+
+
+class RandomRecord(BaseAgentRecord):
+    """The random baseline: also its seed."""
+
+    seed: int
+    """The seed the generator starts from."""
 
 
 def _usage_record(usage: Usage) -> dict[str, Any]:
@@ -105,7 +178,7 @@ class _BaseAgent:
         dec = self.decomposition
         stl = self.subtask_list
         applied = sum(1 for r in stl.history if r.applied is not None) if stl else 0
-        return {
+        record = {
             "method": self.method,
             "models": {
                 "llm": self.llm.name if self.llm is not None else None,
@@ -128,6 +201,7 @@ class _BaseAgent:
             "state_changes_rejected": stl.rejected_count() if stl else 0,
             "steps": self.steps_taken,
         }
+        return declared(BaseAgentRecord, record)
 
 
 class _ListAgent(_BaseAgent):
@@ -184,7 +258,7 @@ class _ListAgent(_BaseAgent):
                 "settings": asdict(self.alarm.settings),
             }
         record["modules"] = modules
-        return record
+        return declared(ListAgentRecord, record)
 
     async def _decompose(self, instruction: str) -> Decomposition:
         raise NotImplementedError
@@ -396,7 +470,7 @@ class AgriVLNAgent(_ListAgent):
         record.update(self.language.to_record())
         if self.options.translate:
             record["models"]["translator"] = self.translator.name
-        return record
+        return declared(AgriVLNRecord, record)
 
 
 class DILLMAgent(_ListAgent):
@@ -531,4 +605,4 @@ class RandomAgent(_BaseAgent):
         """As for every agent, plus the seed."""
         record = super().episode_record()
         record["seed"] = self.seed
-        return record
+        return declared(RandomRecord, record)

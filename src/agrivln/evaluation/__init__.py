@@ -16,6 +16,7 @@ from agrivln._options import (
     options_model,
     positive_seconds,
 )
+from agrivln.agents import AgentRecord
 from agrivln.evaluation._build import (
     build_episode,
     build_manifest,
@@ -43,7 +44,6 @@ from agrivln.evaluation._options import (
 from agrivln.evaluation._records import (
     RECORDS,
     RESULT_KEYS,
-    AgentSection,
     ClosedLoopRecord,
     EpisodeRecord,
     EpisodeUsage,
@@ -83,7 +83,7 @@ __all__ = [
     "RESULT_KEYS",
     "RUNTIME_KEYS",
     "AgentFactory",
-    "AgentSection",
+    "AgentRecord",
     "ClosedLoopRecord",
     "EpisodeRecord",
     "EpisodeUsage",

@@ -30,7 +30,7 @@ from agrivln.data import Episode, Observation
 from agrivln.evaluation._files import jsonable
 from agrivln.evaluation._records import (
     CLOSED_LOOP_KEYS,
-    AgentSection,
+    AgentRecord,
     ClosedLoopRecord,
     DatasetInfo,
     EpisodeRecord,
@@ -136,18 +136,18 @@ def subtask_entries(agent: Agent | None) -> list[SubtaskEntry]:
     return [SubtaskEntry.model_validate(jsonable(s)) for s in agent.subtask_list.to_records()]
 
 
-def _agent_section(agent: Agent | None) -> AgentSection:
+def _agent_section(agent: Agent | None) -> AgentRecord:
     if agent is None:
-        return AgentSection()
+        return AgentRecord()
     try:
         # Raw replies kept in it (the decomposition's) are capped as the steps' are.
         data = dict(cap_strings(jsonable(agent.episode_record())))
         hashes = agent.prompt_hashes
         if hashes and "prompt_hashes" not in data:
             data["prompt_hashes"] = jsonable(dict(hashes))
-        return AgentSection.model_validate(data)
+        return AgentRecord.model_validate(data)
     except Exception as exc:  # the agent's record must not cost the episode's steps
-        return AgentSection.model_validate(
+        return AgentRecord.model_validate(
             {"episode_record_error": f"{type(exc).__name__}: {exc}"[:2000]}
         )
 

@@ -8,7 +8,7 @@ those the run folder has always had: the models describe the files, they do not 
 
 Unknown keys are refused (``extra="forbid"``) everywhere except in the places declared open,
 each typed as JSON values and said so in its docstring: the agent's own section
-(:class:`AgentSection`, whose fields each agent declares), a step's ``extra`` (what the
+(:class:`AgentRecord`, whose fields each agent declares), a step's ``extra`` (what the
 agent's modules did), a step's ``observation`` (what the session added to the frame), the
 manifest's ``config`` (the recorded options, declared by the options models) and ``protocol``
 (the fields of :class:`~agrivln.protocol.ProtocolConfig`).
@@ -19,23 +19,19 @@ Keys marked "written only when set" below are left out of the file when they hol
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
 from pydantic import (
     BaseModel,
-    BeforeValidator,
     ConfigDict,
     Field,
     JsonValue,
-    PlainSerializer,
-    TypeAdapter,
-    WithJsonSchema,
 )
 
 from agrivln._limits import MAX_EPISODE_MS, MAX_EPISODE_S, MAX_SUBTASKS
 from agrivln.actions import Action
-from agrivln.models import Usage
+from agrivln.agents import AgentRecord
+from agrivln.models import RecordedUsage, Usage
 from agrivln.protocol import Outcome, SubtaskState
 
 __all__ = [
@@ -44,7 +40,6 @@ __all__ = [
     "RESULT_KEYS",
     "SCHEMA",
     "SCHEMA_V1",
-    "AgentSection",
     "ClosedLoopRecord",
     "DatasetInfo",
     "EpisodeRecord",
@@ -53,7 +48,6 @@ __all__ = [
     "LiveSection",
     "Manifest",
     "Override",
-    "RecordedUsage",
     "ResultRow",
     "ScoreRecord",
     "SkippedEpisode",
@@ -98,45 +92,6 @@ class Record(BaseModel):
     def to_json(self) -> dict[str, Any]:
         """The record as plain JSON data, with the run folder's keys."""
         return self.model_dump(mode="json")
-
-
-# ------------------------------------------------------------------------------- usage
-def _usage_in(value: Any) -> Any:
-    """A recorded usage object as :class:`~agrivln.models.Usage`'s fields: ``cached`` is
-    derived from them, so it is dropped (a field it lacks takes Usage's default: release
-    0.1.0's live steps wrote no ``calls``, one call each, as their totals counted)."""
-    if isinstance(value, dict) and "cached" in value:
-        return {k: v for k, v in value.items() if k != "cached"}
-    return value
-
-
-def _usage_out(usage: Usage) -> dict[str, Any]:
-    record = {f.name: getattr(usage, f.name) for f in dataclasses.fields(usage)}
-    record["latency_s"] = round(usage.latency_s, 4)
-    record["cached"] = usage.all_cached
-    return record
-
-
-def _usage_schema() -> dict[str, Any]:
-    schema: dict[str, Any] = TypeAdapter(Usage).json_schema()
-    schema["properties"]["cached"] = {
-        "type": "boolean",
-        "title": "Cached",
-        "description": "Every call was answered from the response cache (derived; ignored "
-        "when read).",
-    }
-    schema["additionalProperties"] = False
-    return schema
-
-
-RecordedUsage = Annotated[
-    Usage,
-    BeforeValidator(_usage_in),
-    PlainSerializer(_usage_out, return_type=dict),
-    WithJsonSchema(_usage_schema()),
-]
-""":class:`agrivln.models.Usage` as the run folder writes it: its fields, the latency
-rounded to 0.1 ms, and ``cached`` (every call a cache hit)."""
 
 
 class EpisodeUsage(Record):
@@ -302,29 +257,6 @@ class StepRecord(Record):
     """Live: the error the agent raised (written only when set)."""
 
 
-class AgentSection(BaseModel):
-    """The agent's own section of an episode record (``agent``): its ``episode_record()``.
-
-    An open place: each agent declares its fields (the decomposition and its raw reply, the
-    modules switched on, a checkpoint ...), so the keys a method adds are kept as JSON values
-    beside the ones every agent of agrivln writes, typed here.
-    """
-
-    model_config = ConfigDict(extra="allow", use_attribute_docstrings=True)
-
-    method: str | None = Field(default=None, exclude_if=_none)
-    """The method that wrote it."""
-    models: dict[str, str | None] | None = Field(default=None, exclude_if=_none)
-    """The model of each role (``llm``, ``vlm`` ...)."""
-    options: dict[str, JsonValue] | None = Field(default=None, exclude_if=_none)
-    """The agent options in force."""
-    prompt_hashes: dict[str, str] | None = Field(default=None, exclude_if=_none)
-    """SHA-256 of every prompt template used, by name."""
-    start_usage: RecordedUsage | None = Field(default=None, exclude_if=_none)
-    """The usage of the calls made at the start (decomposition, translation)."""
-    __pydantic_extra__: dict[str, JsonValue] = Field(init=False)
-
-
 class LiveSection(Record):
     """What the live loop adds to its episode record (``live``; also ``live.json``)."""
 
@@ -396,8 +328,8 @@ class EpisodeRecord(Record):
     """T_stop of spec §2 (``None`` without a label)."""
     subtask_list: list[SubtaskEntry]
     """The agent's Subtask List (empty for agents without one)."""
-    agent: AgentSection
-    """The agent's own section (see :class:`AgentSection`)."""
+    agent: AgentRecord
+    """The agent's own section (see :class:`AgentRecord`)."""
     steps: list[StepRecord]
     """Every step, in order."""
     score: ScoreRecord | None

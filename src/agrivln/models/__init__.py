@@ -30,6 +30,7 @@ from agrivln.models._types import (
     ChatReply,
     GenerationConfig,
     Message,
+    RecordedUsage,
     Usage,
 )
 
@@ -49,6 +50,7 @@ __all__ = [
     "ModelRequestError",
     "ModelSettings",
     "ModelUnavailableError",
+    "RecordedUsage",
     "ResponseCache",
     "Usage",
     "default_cache_path",

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
-from typing import Literal, Protocol, runtime_checkable
+from typing import Annotated, Any, Literal, Protocol, runtime_checkable
+
+from pydantic import BeforeValidator, PlainSerializer, TypeAdapter, WithJsonSchema
 
 Role = Literal["system", "user", "assistant"]
 
@@ -72,6 +75,44 @@ class Usage:
 
 NO_USAGE = Usage(calls=0)
 """The usage of no call at all (the start of a sum)."""
+
+
+def _usage_in(value: Any) -> Any:
+    """A recorded usage object as :class:`~agrivln.models.Usage`'s fields: ``cached`` is
+    derived from them, so it is dropped (a field it lacks takes Usage's default: release
+    0.1.0's live steps wrote no ``calls``, one call each, as their totals counted)."""
+    if isinstance(value, dict) and "cached" in value:
+        return {k: v for k, v in value.items() if k != "cached"}
+    return value
+
+
+def _usage_out(usage: Usage) -> dict[str, Any]:
+    record = {f.name: getattr(usage, f.name) for f in dataclasses.fields(usage)}
+    record["latency_s"] = round(usage.latency_s, 4)
+    record["cached"] = usage.all_cached
+    return record
+
+
+def _usage_schema() -> dict[str, Any]:
+    schema: dict[str, Any] = TypeAdapter(Usage).json_schema()
+    schema["properties"]["cached"] = {
+        "type": "boolean",
+        "title": "Cached",
+        "description": "Every call was answered from the response cache (derived; ignored "
+        "when read).",
+    }
+    schema["additionalProperties"] = False
+    return schema
+
+
+RecordedUsage = Annotated[
+    Usage,
+    BeforeValidator(_usage_in),
+    PlainSerializer(_usage_out, return_type=dict),
+    WithJsonSchema(_usage_schema()),
+]
+""":class:`agrivln.models.Usage` as the run folder writes it: its fields, the latency
+rounded to 0.1 ms, and ``cached`` (every call a cache hit)."""
 
 
 @dataclass(frozen=True, slots=True)

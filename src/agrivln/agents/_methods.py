@@ -99,6 +99,8 @@ class AgriVLNRecord(ListAgentRecord):
     """IMAC's checks (``None`` when off)."""
     instruction_used: str | None
     """The instruction the Subtask List was made from."""
+    replies: dict[str, dict[str, int]]
+    """Per prompt of a language module switched on: its replies ``read`` and ``unreadable``."""
 
 
 class RandomRecord(BaseAgentRecord):

@@ -115,13 +115,20 @@ def _factory(method: str):
         llm = ScriptedModel(_llm, name="llm")
         vlm = ScriptedModel(_vlm, name="vlm")
         if method in ("mde", "tea"):
-            from agrivln.agents._methods import MDEAgent, TEAAgent
+            from agrivln.agents import method_options
+            from agrivln.agents._methods import AgriVLNAgent
 
+            # AgriVLN with the method's modules (its options from the method table), built
+            # here around the test's own depth estimator and segmenter.
+            options = method_options(method, None)
             if method == "mde":
-                agent = MDEAgent(llm=llm, vlm=vlm, depth_hint=DepthHint(_Depth(), "matrix"))
+                agent = AgriVLNAgent(
+                    method=method, llm=llm, vlm=vlm, options=options,
+                    depth_hint=DepthHint(_Depth(), "matrix"),
+                )  # fmt: skip
             else:
                 alarm = TraversabilityAlarm(_Segments(), vlm, AlarmSettings(), None)
-                agent = TEAAgent(llm=llm, vlm=vlm, alarm=alarm)
+                agent = AgriVLNAgent(method=method, llm=llm, vlm=vlm, options=options, alarm=alarm)
             return agent, [llm, vlm]
         return make_agent(method, llm=llm, vlm=vlm, seed=5), [llm, vlm]
 

@@ -40,7 +40,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("perception",),
     ("agents",),
     ("world",),
-    ("_options",),  # every command's options, declared once (over agents, protocol, models)
+    ("options",),  # every command's options, declared once (over agents, protocol, models)
     ("evaluation",),
     ("report", "live", "train"),
     ("demo",),

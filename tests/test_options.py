@@ -1,4 +1,4 @@
-"""Every option declared once (``agrivln._options``): the commands' flags are derived from
+"""Every option declared once (``agrivln.options``): the commands' flags are derived from
 the options models, a setting several commands take has one declaration, one type, one
 default and one help text, and ``agrivln train`` and ``agrivln live`` declare no flag by hand."""
 
@@ -12,18 +12,18 @@ import pytest
 import typer.main
 
 import agrivln
-from agrivln._options import (
+from agrivln.cli import app
+from agrivln.demo import DemoOptions
+from agrivln.evaluation import EvalOptions
+from agrivln.live import LiveOptions
+from agrivln.models import DEFAULT_IN_FLIGHT, ModelSettings
+from agrivln.options import (
     DEFAULT_CONCURRENCY,
     ModelFlags,
     TrainOptions,
     declared_options,
     option_problems,
 )
-from agrivln.cli import app
-from agrivln.demo import DemoOptions
-from agrivln.evaluation import EvalOptions
-from agrivln.live import LiveOptions
-from agrivln.models import DEFAULT_IN_FLIGHT, ModelSettings
 
 CLI = Path(agrivln.__file__).parent / "cli"
 

@@ -74,7 +74,8 @@ def test_a_run_under_another_preset_than_the_published_one_is_told_so():
 
 
 def test_the_command_line_and_the_manual_read_the_table():
-    from agrivln.evaluation import EvalOptions, declared_options
+    from agrivln.evaluation import EvalOptions
+    from agrivln.options import declared_options
 
     (opt,) = [o for f, o in declared_options(EvalOptions) if f.name == "method"]
     assert all(name in opt.help for name in METHODS)

@@ -10,7 +10,8 @@ import pytest
 import typer.main
 
 from agrivln.cli import app
-from agrivln.evaluation import RUNTIME_KEYS, EvalOptions, declared_options
+from agrivln.evaluation import RUNTIME_KEYS, EvalOptions
+from agrivln.options import declared_options
 
 
 def _eval_click_command():
@@ -73,7 +74,7 @@ def test_checks_name_the_flag_and_the_manifest_records_the_declared_settings(tmp
 def test_a_new_setting_is_one_declaration():
     """A field declared with ``option`` becomes a flag, a check and a manifest key at once."""
     from agrivln.cli._options import options_command
-    from agrivln.evaluation import option, options_model
+    from agrivln.options import option, options_model
 
     @options_model
     class Demo:
@@ -111,7 +112,7 @@ def test_agent_option_text_takes_the_field_type_from_its_annotation(text, value)
 def test_base_url_repeats_and_per_role():
     """--base-url repeats (several servers) and ROLE=URL gives one role its own servers; one
     URL is recorded as a string, as before the flag repeated."""
-    from agrivln.evaluation import ModelFlags
+    from agrivln.options import ModelFlags
 
     flags = ModelFlags(base_url=("http://a/v1", "http://b/v1", "vlm=http://v/v1"))
     assert flags.servers_for("llm") == ("http://a/v1", "http://b/v1")

@@ -10,11 +10,10 @@ import pytest
 from pydantic import ValidationError
 
 from agrivln.actions import Action
-from agrivln.agents import Decision
+from agrivln.agents import AgentRecord, Decision
 from agrivln.data import Observation, load_episode
 from agrivln.evaluation import (
     RECORDS,
-    AgentRecord,
     EpisodeRecord,
     Manifest,
     ResultRow,

@@ -43,7 +43,7 @@ def test_readers_and_the_repair_keep_the_same_line_of_each_episode(finished_run)
     dropped = json.loads(lines[-1])["episode"]
     results.write_text(results.read_text().replace(lines[-1] + "\n", ""))
     folder = read_run(run)
-    table_rows = {r["episode"]: r for r in load_run(run).rows}
+    table_rows = {r.episode: r.to_json() for r in load_run(run).rows}
     assert folder.results[episode].to_json() == first == table_rows[episode]
     assert dropped not in folder.results and folder.unfinished(dropped)
     assert folder.row(dropped).sr == json.loads(lines[-1])["sr"]

@@ -141,14 +141,20 @@ def test_a_run_lists_its_episodes_in_that_order(tmp_path):
 
 
 def test_an_episode_with_a_record_and_no_line_is_shown_unfinished(tmp_path):
-    """Its line is rebuilt from the record under the folder's own name for it."""
-    record = record_json("something_else")
-    run = _folder(tmp_path, [_line("farm_1", sr=0)], {"farm_2": record})
+    """Its line is rebuilt from the record; a record naming another episode is refused."""
+    run = _folder(
+        tmp_path,
+        [_line("farm_1", sr=0)],
+        {"farm_2": record_json("farm_2"), "farm_3": record_json("something_else")},
+    )
     folder = read_run(run)
     assert folder.row("farm_1") == ResultRow(episode="farm_1", error=None, sr=0)
     assert not folder.unfinished("farm_1")
     row = folder.row("farm_2")
     assert row.episode == "farm_2" and folder.unfinished("farm_2") and row.sr == 1
+    # A record that names another episode than its file is no record of this one.
+    assert folder.episode("farm_3") is None
+    assert "names another episode ('something_else')" in (folder.record_problem("farm_3") or "")
 
 
 def test_a_forgotten_record_is_read_again(tmp_path):

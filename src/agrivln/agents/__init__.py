@@ -11,7 +11,6 @@ from agrivln.agents._base import (
     Agent,
     Decision,
     EpisodeStart,
-    SubtaskState,
     require_agent,
 )
 from agrivln.agents._check import (
@@ -111,7 +110,6 @@ __all__ = [
     "StepResult",
     "Subtask",
     "SubtaskList",
-    "SubtaskState",
     "TraversabilityAlarm",
     "alarm_fires",
     "apply_changes",

@@ -19,7 +19,6 @@ def schema_command(
         ...,
         help=f"Which record: {', '.join(RECORDS)} (manifest.json, a line of results.jsonl, "
         "episodes/<id>.json, one of its steps).",
-        metavar="|".join(RECORDS),
     ),
 ) -> None:
     """Print the JSON Schema of a run folder's record (what agrivln writes and reads back)."""

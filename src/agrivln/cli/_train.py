@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import typer
 
-from agrivln._options import TrainOptions
 from agrivln.cli._options import options_command
+from agrivln.options import TrainOptions
 
 
 def register(app: typer.Typer) -> None:

@@ -5,7 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from agrivln._options import (
+from agrivln.agents import METHOD_TABLE
+from agrivln.data import parse_size
+from agrivln.options import (
     at_least_one,
     cache_path_option,
     concurrency_option,
@@ -15,8 +17,6 @@ from agrivln._options import (
     request_timeout_option,
     use_cache_option,
 )
-from agrivln.agents import METHOD_TABLE
-from agrivln.data import parse_size
 from agrivln.report import Tables
 
 DEMO_CACHE_ENV = "AGRIVLN_DEMO_CACHE"
@@ -83,7 +83,7 @@ class DemoOptions:
     """The settings of one ``agrivln demo`` invocation: one field per flag, each declared with
     its flag, help and check (the command line is derived from them); the concurrency, the
     progress bar and the cache and timeout settings are the shared declarations of
-    ``agrivln._options``."""
+    ``agrivln.options``."""
 
     episodes: int = option(
         default=12,

@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import TextIO
 
 from agrivln._atomic import write_atomic
-from agrivln._options import option_problems
 from agrivln.demo._dataset import ensure_dataset
 from agrivln.demo._models import _plan_agents, _split_agents, check_model, choose_model
 from agrivln.demo._options import (
@@ -24,6 +23,7 @@ from agrivln.demo._options import (
     ModelChoice,
     SkippedAgent,
 )
+from agrivln.options import option_problems
 from agrivln.report import Tables
 
 

@@ -6,17 +6,6 @@ A run is ``store.open(build_manifest(...))`` then ``evaluate(dataset, factory, s
 the same two calls on the same folder resume it.
 """
 
-from agrivln._options import (
-    ModelFlags,
-    Option,
-    at_least_one,
-    declared_options,
-    option,
-    option_problems,
-    options_model,
-    positive_seconds,
-)
-from agrivln.agents import AgentRecord
 from agrivln.evaluation._build import (
     build_episode,
     build_manifest,
@@ -83,7 +72,6 @@ __all__ = [
     "RESULT_KEYS",
     "RUNTIME_KEYS",
     "AgentFactory",
-    "AgentRecord",
     "ClosedLoopRecord",
     "EpisodeRecord",
     "EpisodeUsage",
@@ -92,9 +80,7 @@ __all__ = [
     "LabelSpan",
     "LiveSection",
     "Manifest",
-    "ModelFlags",
     "OpenReport",
-    "Option",
     "ResultRow",
     "RunFolder",
     "RunFolderError",
@@ -106,11 +92,9 @@ __all__ = [
     "SessionFactory",
     "StepRecord",
     "SubtaskEntry",
-    "at_least_one",
     "build_episode",
     "build_manifest",
     "decided_step",
-    "declared_options",
     "evaluate",
     "evaluate_async",
     "git_revision",
@@ -119,10 +103,6 @@ __all__ = [
     "judge_step",
     "load_method_models",
     "new_step",
-    "option",
-    "option_problems",
-    "options_model",
-    "positive_seconds",
     "read_lines",
     "read_official_episode",
     "read_run",

@@ -1,7 +1,7 @@
 """The settings of ``agrivln eval``, each declared once.
 
-Every field of :class:`EvalOptions` carries an :class:`~agrivln._options.Option` (the shared
-machinery of every command's options, ``agrivln._options``): its flag, help text, check and
+Every field of :class:`EvalOptions` carries an :class:`~agrivln.options.Option` (the shared
+machinery of every command's options, ``agrivln.options``): its flag, help text, check and
 the part it plays in the run folder (recorded in the manifest's ``config`` or not; compared on
 resume or a runtime setting). The command line (``agrivln eval``'s flags), the manifest's
 ``config``, the resume comparison (:data:`RUNTIME_KEYS`) and the checks are all derived from
@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from agrivln._options import (
+from agrivln.options import (
     ModelFlags,
     agent_options_option,
     at_least_one,

@@ -324,7 +324,7 @@ class EpisodeRecord(Record):
     """Why the episode failed (``None`` when it ran to its end)."""
     labels: list[LabelSpan]
     """The expert's label (empty for an unlabelled live recording)."""
-    t_stop_s: float | None
+    t_stop_s: float | None = Field(ge=0, le=MAX_EPISODE_S)
     """T_stop of spec §2 (``None`` without a label)."""
     subtask_list: list[SubtaskEntry]
     """The agent's Subtask List (empty for agents without one)."""

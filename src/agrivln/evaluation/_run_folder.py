@@ -231,8 +231,9 @@ def load_record(folder: Path, episode_id: str) -> EpisodeRecord:
     """The record ``episodes/<id>.json``.
 
     Raises:
-        RunFolderError: missing, not a regular file, too large, not JSON, or not a valid
-            :class:`EpisodeRecord` (the sentence names the file and the fields).
+        RunFolderError: missing, not a regular file, too large, not JSON, not a valid
+            :class:`EpisodeRecord` (the sentence names the file and the fields), or the record
+            of another episode than its file's name.
     """
     path = folder / EPISODES / f"{episode_id}.json"
     try:
@@ -242,11 +243,17 @@ def load_record(folder: Path, episode_id: str) -> EpisodeRecord:
     except (OSError, ValueError) as exc:  # not a regular file, too large, not JSON
         raise RunFolderError(f"{path}: unreadable ({exc})") from None
     try:
-        return EpisodeRecord.model_validate(data)
+        record = EpisodeRecord.model_validate(data)
     except ValidationError as exc:
         raise RunFolderError(
-            f"{path}: not an episode record agrivln can read: {invalid_sentence(exc, most=10)}"
+            f"{path}: not an episode record agrivln can read: {invalid_sentence(exc, most=25)}"
         ) from None
+    if record.episode != episode_id:
+        raise RunFolderError(
+            f"{path}: names another episode ({record.episode!r}) than its file; it is no "
+            "record of this episode (move it away: the episode runs again)"
+        )
+    return record
 
 
 def read_record(folder: Path, episode_id: str) -> EpisodeRecord | None:

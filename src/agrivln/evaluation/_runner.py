@@ -33,7 +33,6 @@ from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
 from agrivln._atomic import write_atomic
-from agrivln._options import DEFAULT_CONCURRENCY, at_least_one
 from agrivln.agents import Agent, EpisodeStart, require_agent
 from agrivln.data import Dataset, Episode, Observation
 from agrivln.evaluation._build import build_episode, decided_step
@@ -42,6 +41,7 @@ from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._records import EpisodeRecord, Manifest, ResultRow, StepRecord
 from agrivln.evaluation._store import OpenReport, RunStore
 from agrivln.models import NO_USAGE, Usage
+from agrivln.options import DEFAULT_CONCURRENCY, at_least_one
 from agrivln.protocol import EpisodeScore, ProtocolConfig, ReplaySession, Session
 
 AgentFactory = Callable[[Episode], Agent]

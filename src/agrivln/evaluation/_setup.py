@@ -18,16 +18,16 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, TextIO
 
-from agrivln._options import ModelFlags, option_problems
 from agrivln.agents import Agent, PromptSet, method_info
 from agrivln.data import Dataset, Episode
 from agrivln.evaluation._options import EvalOptions, EvalSetupError
 from agrivln.evaluation._runner import AgentFactory, SessionFactory
 from agrivln.models import CachedModel, ChatModel
+from agrivln.options import ModelFlags, option_problems
 from agrivln.protocol import ProtocolConfig, ReplaySession, Session
 
 
-def episode_seed(seed: int, episode_id: str) -> int:
+def agent_seed(seed: int, episode_id: str) -> int:
     """The seed of one episode's agent: stable, independent of order and of resumes."""
     digest = hashlib.sha256(f"{seed}:{episode_id}".encode()).hexdigest()
     return int(digest[:8], 16)
@@ -179,7 +179,7 @@ def agent_factory_for(
             options.method,
             llm=models.get("llm"),
             vlm=models.get("vlm"),
-            seed=episode_seed(options.seed, episode.id),
+            seed=agent_seed(options.seed, episode.id),
             options=dict(options.agent_options) or None,
             translator=models.get("translator"),
             prompts=prompts,
@@ -477,9 +477,9 @@ def build_models(
 __all__ = [
     "RunSetup",
     "agent_factory_for",
+    "agent_seed",
     "build_models",
     "classifier_spec",
-    "episode_seed",
     "load_method_models",
     "prepare_run",
     "register_world_truth",

@@ -9,7 +9,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from agrivln._options import recorded_settings
 from agrivln.actions import Action
 from agrivln.data import Episode
 from agrivln.evaluation import LiveSection, Manifest, jsonable
@@ -19,6 +18,7 @@ from agrivln.live._options import LiveOptions
 from agrivln.live._record import LiveRecorder
 from agrivln.live._sinks import command_failures
 from agrivln.live._world import WorldRobot
+from agrivln.options import recorded_settings
 
 if TYPE_CHECKING:
     from agrivln.live._loop import _Loop

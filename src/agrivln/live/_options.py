@@ -10,7 +10,9 @@ from typing import Any
 
 from agrivln._bounded import FileKindError, FileTooLargeError, read_bytes_bounded
 from agrivln._limits import MAX_INSTRUCTION_CHARS, MAX_INSTRUCTION_FILE_BYTES
-from agrivln._options import (
+from agrivln.live._commands import Speeds
+from agrivln.live._sinks import DEFAULT_COMMAND_HZ, MAX_COMMAND_HZ
+from agrivln.options import (
     ModelFlags,
     agent_options_option,
     max_in_flight_option,
@@ -22,8 +24,6 @@ from agrivln._options import (
     positive_seconds,
     protocol_option,
 )
-from agrivln.live._commands import Speeds
-from agrivln.live._sinks import DEFAULT_COMMAND_HZ, MAX_COMMAND_HZ
 
 __all__ = [
     "DEFAULT_BUDGET_MS",
@@ -106,7 +106,7 @@ class LiveOptions(ModelFlags):
     """The settings of one ``agrivln live`` run: one field per flag, each declared once with
     its flag, help and check (the CLI is derived from them); the model settings, the method,
     the protocol preset, the agent options and the request bound are the shared declarations
-    of ``agrivln._options``, as in ``agrivln eval``."""
+    of ``agrivln.options``, as in ``agrivln eval``."""
 
     source: str = option(
         recorded=True,

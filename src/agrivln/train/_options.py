@@ -1,12 +1,12 @@
 """The settings of one training run and the error a run that cannot go on raises.
 
-:class:`TrainOptions` is declared with the other commands' options in ``agrivln._options``
+:class:`TrainOptions` is declared with the other commands' options in ``agrivln.options``
 (so that ``agrivln train --help`` works without torch) and re-exported here.
 """
 
 from __future__ import annotations
 
-from agrivln._options import TrainOptions, option_problems
+from agrivln.options import TrainOptions, option_problems
 
 __all__ = ["TrainError", "TrainOptions", "check_options"]
 

@@ -32,7 +32,6 @@ __all__ = [
     "ModelFlags",
     "Option",
     "Resume",
-    "TrainOptions",
     "agent_options_option",
     "at_least_one",
     "cache_path_option",

@@ -57,6 +57,7 @@ plugins:
             separate_signature: true
             show_signature_annotations: true
             signature_crossrefs: false
+            scoped_crossrefs: true
             show_symbol_type_heading: true
             show_symbol_type_toc: true
             docstring_options:

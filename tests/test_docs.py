@@ -40,6 +40,7 @@ import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -454,6 +455,39 @@ def test_cli_reference_and_api_pages_are_in_the_site() -> None:
     assert {"data", "protocol", "models", "agents", "evaluation", "world", "report"} <= set(parts)
     for part in parts:
         importlib.import_module(f"agrivln.{part}")
+
+
+def test_docstrings_hold_no_rest_role() -> None:
+    """No docstring of the package uses a reST role (``:func:`x```), which the API pages would
+    print as literal text; they cross-reference as mkdocstrings does (``[`x`][]``). The site's
+    build refuses a page that still shows one (``api_reference.on_page_content``), and an
+    unresolved cross-reference fails the strict build too."""
+    hook = _hook("api_reference")
+    found = []
+    for path in sorted((ROOT / "src" / "agrivln").rglob("*.py")):
+        for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            if hook.RAW_ROLE.search(line):
+                found.append(f"{path.relative_to(ROOT)}:{number}: {line.strip()}")
+    assert not found, "reST roles (write [`name`][] instead):\n" + "\n".join(found)
+    yaml = pytest.importorskip("yaml")
+    config = yaml.safe_load((ROOT / "mkdocs.yml").read_text(encoding="utf-8"))
+    (plugin,) = [p["mkdocstrings"] for p in config["plugins"] if isinstance(p, dict)]
+    python = plugin["handlers"]["python"]["options"]
+    assert python["docstring_style"] == "google" and python["scoped_crossrefs"] is True
+
+
+def test_the_site_refuses_a_page_showing_a_raw_role(caplog: pytest.LogCaptureFixture) -> None:
+    """The build hook finds a role as a page renders it and warns (a failure under --strict)."""
+    hook = _hook("api_reference")
+    assert hook.raw_markup("see :func:<code>make_agent</code> and :class:`Usage`")
+    assert len(hook.raw_markup("see :func:<code>a</code> and :class:`B`")) == 2
+    assert hook.raw_markup('see <a href="#x"><code>make_agent</code></a>: it') == []
+
+    page = SimpleNamespace(file=SimpleNamespace(src_uri="reference/api/agents.md"))
+    with caplog.at_level("WARNING", logger="mkdocs.hooks.api_reference"):
+        html = hook.on_page_content("x :meth:<code>start</code> y", page, {}, [])
+    assert html == "x :meth:<code>start</code> y"
+    assert "reference/api/agents.md shows a raw reST role" in caplog.text
 
 
 def test_every_documented_command_line_parses() -> None:

@@ -16,10 +16,21 @@ if TYPE_CHECKING:
     from mkdocs.config.defaults import MkDocsConfig
     from mkdocs.structure.files import Files
 
+import logging
+import re
 from pathlib import Path
 
 INDEX = "reference/api/index.md"
 """The overview page of the Python API (the nav entry the per-part pages are put under)."""
+
+RAW_ROLE = re.compile(r":(?:func|class|meth|data|attr|mod|exc|obj|ref|any):(?:`|<code>)")
+"""A reStructuredText role, in a docstring (``:func:`x```) or as a page renders it
+(``:func:<code>x</code>``): mkdocstrings reads docstrings as Google style and
+Markdown, so such a role would print as literal text. Docstrings cross-reference with
+mkdocstrings' ``[`name`][]`` (resolved in the docstring's scope) or
+``[`name`][agrivln.part.name]`` instead."""
+
+_log = logging.getLogger("mkdocs.hooks.api_reference")
 
 SKIP = frozenset({"cli"})
 """Parts with no API page: the command line has its own, generated reference."""
@@ -108,3 +119,21 @@ def on_files(files: Files, config: MkDocsConfig) -> Files:
     for name in names:
         files.append(File.generated(config, page_path(name), content=part_markdown(name)))
     return files
+
+
+def raw_markup(text: str) -> list[str]:
+    """The reST roles left in ``text`` (a rendered page), each with a little of its context."""
+    return [text[max(0, m.start() - 40) : m.end() + 40] for m in RAW_ROLE.finditer(text)]
+
+
+def on_page_content(html: str, page: Any, config: MkDocsConfig, files: Files) -> str:
+    """Warn (a failure under ``--strict``) for every raw reST role a built page would show."""
+    for context in raw_markup(html):
+        _log.warning(
+            "%s shows a raw reST role (%r): write it as a mkdocstrings cross-reference "
+            "[`name`][] in the docstring it comes from (docs/schemas/ are regenerated from "
+            "them with agrivln schema)",
+            page.file.src_uri,
+            context,
+        )
+    return html

@@ -1,9 +1,9 @@
 """Writing a file so that a crash leaves the old one or the new one, never half of one.
 
 Every file agrivln writes in place (records, datasets, caches, checkpoints, exports) goes
-through :func:`atomic_path`: the content is written to a temporary file in the same folder,
+through [`atomic_path`][]: the content is written to a temporary file in the same folder,
 synced to disk, renamed over the target, and the folder is synced, so a process killed at any
-instant (``kill -9``, a power cut after the sync) leaves either file whole. :func:`write_atomic`
+instant (``kill -9``, a power cut after the sync) leaves either file whole. [`write_atomic`][]
 is the same for content already in memory. ``durable=False`` keeps the all-or-nothing
 rename but skips the syncs, for files written by the thousand where a crash only costs the
 file being written (a dataset's frames, a live recording's camera frames).

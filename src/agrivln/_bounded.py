@@ -1,13 +1,13 @@
-"""Reading files and JSON within the bounds of :mod:`agrivln._limits`, and capping kept text.
+"""Reading files and JSON within the bounds of `agrivln._limits`, and capping kept text.
 
-- :func:`read_bytes_bounded` opens a path only when it is a regular file (a symlink to one is
+- [`read_bytes_bounded`][] opens a path only when it is a regular file (a symlink to one is
   fine); a named pipe, a device, a socket or a folder is refused before it is opened, so a
   read can never block or grow without end. Its size is checked against a bound.
-- :func:`loads_checked` parses JSON text and refuses what JSON should not carry or agrivln
-  cannot hold: nesting past :data:`~agrivln._limits.MAX_JSON_DEPTH`, NaN and infinities,
+- [`loads_checked`][] parses JSON text and refuses what JSON should not carry or agrivln
+  cannot hold: nesting past `MAX_JSON_DEPTH`, NaN and infinities,
   whole numbers of more than 18 digits, and lone surrogates (text no UTF-8 file can hold).
   The error names where in the document the value is.
-- :func:`cap_text` keeps the start of a long text with a marker saying how much was dropped.
+- [`cap_text`][] keeps the start of a long text with a marker saying how much was dropped.
 
 Errors are subclasses of ``OSError`` (file kind and size) and ``ValueError`` (content), so
 existing handlers of those still catch them; their messages are sentences naming the file.
@@ -163,7 +163,7 @@ def _has_surrogate(text: str) -> bool:
 
 
 def check_json_value(value: Any, *, max_depth: int = MAX_JSON_DEPTH) -> None:
-    """Walk a parsed JSON value (without recursion) and refuse what :func:`loads_checked` does.
+    """Walk a parsed JSON value (without recursion) and refuse what [`loads_checked`][] does.
 
     Raises:
         JSONContentError: naming the place of the first bad value.
@@ -256,7 +256,7 @@ def cap_text(text: str, max_chars: int = MAX_KEPT_TEXT_CHARS) -> str:
 
 def cap_strings(value: Any, max_chars: int = MAX_KEPT_TEXT_CHARS) -> Any:
     """``value`` (plain JSON data) with every string longer than ``max_chars`` capped by
-    :func:`cap_text`; everything else as it is (a new structure; ``value`` is not changed)."""
+    [`cap_text`][]; everything else as it is (a new structure; ``value`` is not changed)."""
     if isinstance(value, str):
         return cap_text(value, max_chars)
     if isinstance(value, dict):

@@ -15,7 +15,7 @@ MAX_EPISODE_S = 3600
 lasts under a minute, and the decision loop of a longer one would ask thousands of times."""
 
 MAX_EPISODE_MS = MAX_EPISODE_S * 1000
-""":data:`MAX_EPISODE_S` in milliseconds."""
+"""[`MAX_EPISODE_S`][] in milliseconds."""
 
 MAX_LABEL_INTERVALS = 20_000
 """Most intervals a label.json may hold (one every 0.2 s for an hour is 18,000)."""

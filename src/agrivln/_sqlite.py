@@ -29,7 +29,7 @@ _LOCK_RETRIES = 8
 class SqliteFile:
     """A lazily opened SQLite file with its schema, shared safely.
 
-    Hold :attr:`lock` around :meth:`connect` and every use of the connection it returns.
+    Hold [`lock`][] around [`connect`][] and every use of the connection it returns.
 
     Args:
         path: the file; its folder is created when it is first opened.

@@ -2,11 +2,11 @@
 settings several commands share.
 
 A setting is a field of a frozen options dataclass (``EvalOptions``, ``LiveOptions``,
-``TrainOptions``, ``DemoOptions``) declared with :func:`option`: its type, default, flag, help
+``TrainOptions``, ``DemoOptions``) declared with [`option`][]: its type, default, flag, help
 text and check live there and nowhere else. The command line (``agrivln.cli``), the checks
-(:func:`option_problems`), a run manifest's ``config`` and the resume comparison are derived
+([`option_problems`][]), a run manifest's ``config`` and the resume comparison are derived
 from these declarations. A setting that several commands take (the method, the protocol
-preset, the agent options, the concurrency, the model settings of :class:`ModelFlags`) is
+preset, the agent options, the concurrency, the model settings of [`ModelFlags`][]) is
 declared here once, by a function each options class calls for its field, so that it has one
 type, one default, one help text and one check everywhere.
 """
@@ -83,8 +83,8 @@ class Option:
         help: the flag's help text.
         check: the check of the value (``None``: any value of the type).
         recorded: whether a run manifest's ``config`` records it (under the field's name).
-        resume: its part on resume (see :data:`Resume`).
-        form: how the flag gives the value (see :data:`CliForm`).
+        resume: its part on resume (see [`Resume`][]).
+        form: how the flag gives the value (see [`CliForm`][]).
         metavar: the placeholder shown in ``--help``.
         to_record: how the manifest's ``config`` writes the value (``None``: as it is).
         parse: for ``text``: the value of the flag's text (raises ``ValueError`` with the
@@ -118,7 +118,7 @@ def option(
     parse: Callable[[str], Any] | None = None,
     show: Callable[[Any], str] | None = None,
 ) -> Any:
-    """A dataclass field declared with its :class:`Option` (no default: the flag is required)."""
+    """A dataclass field declared with its [`Option`][] (no default: the flag is required)."""
     meta = {
         "option": Option(
             flag, help, check, recorded, resume, form, metavar, to_record, parse, show
@@ -131,13 +131,13 @@ def option(
 
 @typing.dataclass_transform(frozen_default=True, kw_only_default=True, field_specifiers=(option,))
 def options_model(cls: type[T]) -> type[T]:
-    """A frozen, keyword-only dataclass whose fields are declared with :func:`option`
+    """A frozen, keyword-only dataclass whose fields are declared with [`option`][]
     (keyword-only, so that a subclass may add required fields after inherited defaults)."""
     return dataclass(frozen=True, kw_only=True)(cls)
 
 
 def declared_options(cls: type) -> list[tuple[dataclasses.Field[Any], Option]]:
-    """The fields of the dataclass ``cls`` with their :class:`Option`, in declaration order."""
+    """The fields of the dataclass ``cls`` with their [`Option`][], in declaration order."""
     return [(f, f.metadata["option"]) for f in dataclasses.fields(cls) if "option" in f.metadata]
 
 
@@ -439,7 +439,7 @@ def _positive_lr(value: float) -> str | None:
 @options_model
 class TrainOptions:
     """One ``agrivln train`` invocation and the model's shape: the fields declared with
-    :func:`option` are its flags (the command line is derived from them), the others settings
+    [`option`][] are its flags (the command line is derived from them), the others settings
     of the library call. Declared here, not in ``agrivln.train``, so that the command line
     knows its flags without torch (``agrivln.train`` re-exports it)."""
 

@@ -184,6 +184,16 @@ def test_the_published_schemas_are_the_models(name):
     )
 
 
+@pytest.mark.parametrize("name", list(RECORDS))
+def test_the_schemas_describe_in_plain_text(name):
+    """The models' docstrings link into the manual ([`Usage`][agrivln.models.Usage]); a
+    schema's descriptions show the plain name instead, and no reST role."""
+    text = json.dumps(json_schema(name))
+    assert "][" not in text and ":class:" not in text and ":func:" not in text
+    if name == "episode":
+        assert "summed from the same `Usage`" in text
+
+
 def test_agrivln_schema_prints_each_record(capsys):
     from typer.testing import CliRunner
 

@@ -1,9 +1,9 @@
 """Agents: AgriVLN (Subtask List + decision making), the paper's baselines, the registry.
 
 ``make_agent("agrivln", llm=..., vlm=...)`` gives a fresh agent for one episode;
-:data:`METHOD_TABLE` holds every method (its factory, the models it needs, its modules and
-its description; :data:`METHODS` names them, :func:`method_info` gives one entry),
-:func:`check_agent` is the conformance check every agent passes, and :class:`ScriptedModel`
+[`METHOD_TABLE`][] holds every method (its factory, the models it needs, its modules and
+its description; [`METHODS`][] names them, [`method_info`][] gives one entry),
+[`check_agent`][] is the conformance check every agent passes, and [`ScriptedModel`][]
 is an in-process chat model that answers from a script. See docs/agents.md.
 """
 

@@ -20,13 +20,13 @@ __all__ = ["AGENT_MEMBERS", "Agent", "Decision", "EpisodeStart", "SubtaskState",
 
 @dataclass(frozen=True)
 class EpisodeStart:
-    """What an agent is told when an episode begins (the argument of :meth:`Agent.start`).
+    """What an agent is told when an episode begins (the argument of [`Agent.start`][]).
 
     Attributes:
         instruction: the spoken-style instruction of the episode.
         episode_id: the episode's id (``farm_12``).
         scene: the episode's scene (``farm``).
-        first_observation: the frame at 0.0 s, the one the first :meth:`Agent.act` gets too,
+        first_observation: the frame at 0.0 s, the one the first [`Agent.act`][] gets too,
             so that an agent may look at it before it builds its Subtask List.
     """
 
@@ -72,7 +72,7 @@ class Decision:
 class Agent(Protocol):
     """A navigation agent. One instance serves one episode at a time.
 
-    Everything the runner and :func:`~agrivln.agents.check_agent` use is declared here; an
+    Everything the runner and [`check_agent`][agrivln.agents.check_agent] use is declared here; an
     agent that lacks a member is refused with the member's name, never guessed around.
     """
 
@@ -86,7 +86,7 @@ class Agent(Protocol):
 
     @property
     def start_usage(self) -> Usage:
-        """The usage of the model calls made by :meth:`start` (``NO_USAGE`` when none)."""
+        """The usage of the model calls made by [`start`][] (``NO_USAGE`` when none)."""
         ...
 
     @property
@@ -102,7 +102,7 @@ class Agent(Protocol):
     def episode_record(self) -> Mapping[str, Any]:
         """Everything about the episode outside its steps, JSON-ready (``{}`` when nothing);
         the run folder keeps it as the record's ``agent`` section. An agent of agrivln
-        declares its keys (:class:`~agrivln.agents.DeclaredRecord`, :func:`declared`)."""
+        declares its keys ([`DeclaredRecord`][agrivln.agents.DeclaredRecord], [`declared`][])."""
         ...
 
 
@@ -114,14 +114,14 @@ AGENT_MEMBERS: tuple[str, ...] = (
     "prompt_hashes",
     "episode_record",
 )
-"""The members :class:`Agent` declares, named in the error for an agent that lacks one."""
+"""The members [`Agent`][] declares, named in the error for an agent that lacks one."""
 
 
 def require_agent(agent: object, where: str = "the agent factory") -> Agent:
-    """``agent`` as an :class:`Agent`, or a ``TypeError`` naming every member it lacks.
+    """``agent`` as an [`Agent`][], or a ``TypeError`` naming every member it lacks.
 
     Raises:
-        TypeError: ``where`` gave an object that does not implement :class:`Agent`.
+        TypeError: ``where`` gave an object that does not implement [`Agent`][].
     """
     if isinstance(agent, Agent):
         return agent

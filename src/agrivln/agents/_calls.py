@@ -17,8 +17,8 @@ __all__ = ["ask", "cut_note"]
 async def ask(model: ChatModel, messages: list[Message], config: GenerationConfig) -> ChatReply:
     """``model.chat``, with an empty-reply error turned into an empty reply.
 
-    The backends raise :class:`~agrivln.models.ModelEmptyReplyError` when a server keeps
-    sending nothing; for an agent that is one more unreadable reply (the step is judged
+    The backends raise [`ModelEmptyReplyError`][agrivln.models.ModelEmptyReplyError] when a server
+    keeps sending nothing; for an agent that is one more unreadable reply (the step is judged
     wrong), while outages and auth errors still propagate.
     """
     try:

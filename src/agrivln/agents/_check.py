@@ -2,11 +2,11 @@
 
 The check runs an agent on scripted models that send it a battery of bad replies, for the
 decomposition and for every step, and asserts that the agent never raises, always returns a
-:class:`Decision` with a known action or none, records the raw text of the reply it was given,
+[`Decision`][] with a known action or none, records the raw text of the reply it was given,
 keeps a consistent number of subtask states, never breaks the state rules
-(:func:`check_state_sequence`), ignores and records (in ``Decision.notes``) a proposal that
+([`check_state_sequence`][]), ignores and records (in ``Decision.notes``) a proposal that
 is illegal, and gives a JSON-ready ``episode_record()`` and ``prompt_hashes``. An object that
-does not implement every member of :class:`~agrivln.agents.Agent` fails at once, naming them.
+does not implement every member of [`Agent`][agrivln.agents.Agent] fails at once, naming them.
 """
 
 from __future__ import annotations
@@ -121,7 +121,7 @@ with a subtask list must keep its states and say so in ``Decision.notes``."""
 
 
 class AgentCheckError(AssertionError):
-    """An agent broke a rule of :func:`check_agent`; the message names the case."""
+    """An agent broke a rule of [`check_agent`][]; the message names the case."""
 
 
 @dataclass(frozen=True)
@@ -241,7 +241,7 @@ async def check_agent_async(
     decomposition_replies: Sequence[tuple[str, str]] = DECOMPOSITION_BATTERY,
     step_replies: Sequence[tuple[str, str]] = DECISION_BATTERY,
 ) -> CheckReport:
-    """The check of :func:`check_agent`, inside a running event loop."""
+    """The check of [`check_agent`][], inside a running event loop."""
     image = _jpeg()
     counts: dict[str, int] = {}
     steps = 0
@@ -263,18 +263,18 @@ def check_agent(
 
     Args:
         agent_factory: ``agent_factory(llm, vlm) -> Agent``, called once per episode with two
-            :class:`ScriptedModel` instances, for example
+            [`ScriptedModel`][] instances, for example
             ``lambda llm, vlm: make_agent("agrivln", llm=llm, vlm=vlm)``.
         decomposition_replies: (name, reply) pairs, one episode each; the LLM answers every
             call of that episode with the reply.
         step_replies: (name, reply) pairs the VLM answers at the steps, in order.
 
     Returns:
-        A :class:`CheckReport`.
+        A [`CheckReport`][].
 
     Raises:
         AgentCheckError: naming the episode, the step and the broken rule.
-        RuntimeError: when called inside a running event loop (use :func:`check_agent_async`).
+        RuntimeError: when called inside a running event loop (use [`check_agent_async`][]).
     """
     try:
         asyncio.get_running_loop()

@@ -5,11 +5,11 @@ A checkpoint is two files side by side: ``<name>.onnx`` (the step function) and
 trained). The step function maps ``(frame, tokens, hidden)`` to ``(logits, hidden_out)``:
 
 - ``frame``: float32 ``[1, 3, H, W]``, RGB in ``[0, 1]``, the camera image resized with area
-  interpolation (:func:`frame_tensor`);
+  interpolation ([`frame_tensor`][]);
 - ``tokens``: int64 ``[1, L]``, the instruction's word ids, left-padded with 0
-  (:func:`encode_instruction`);
+  ([`encode_instruction`][]);
 - ``hidden``: float32 ``[1, D]``, the recurrent state (zeros at the first step);
-- ``logits``: float32 ``[1, 4]`` over :data:`~agrivln.actions.AGENT_ACTIONS`.
+- ``logits``: float32 ``[1, 4]`` over [`AGENT_ACTIONS`][agrivln.actions.AGENT_ACTIONS].
 
 Logits that are not all finite (NaN, an infinity), or whose highest value is shared by more
 than one action, are no answer: the agent answers no action and says why in the step's notes,
@@ -129,7 +129,7 @@ def shipped_checkpoint() -> Path:
 class CompactPolicy:
     """A loaded compact checkpoint: its metadata and an onnxruntime session on one thread.
 
-    Use :meth:`load`; one policy serves every episode (``run`` is thread-safe).
+    Use [`load`][]; one policy serves every episode (``run`` is thread-safe).
 
     Attributes:
         path: the ONNX file.
@@ -234,11 +234,11 @@ class CompactPolicy:
         """One decision: ``(probabilities [4], new hidden state [1, D])``.
 
         The probabilities are all NaN when the network's logits are not all finite (a NaN or
-        an infinity in them): such an output says nothing (:func:`undecided` reads it).
+        an infinity in them): such an output says nothing (`undecided` reads it).
 
         Args:
-            frame: float32 ``[3, H, W]`` from :func:`frame_tensor`.
-            tokens: int64 ``[1, L]`` from :meth:`encode`.
+            frame: float32 ``[3, H, W]`` from [`frame_tensor`][].
+            tokens: int64 ``[1, L]`` from [`encode`][].
             hidden: float32 ``[1, D]``.
         """
         logits, new_hidden = self._session.run(
@@ -355,10 +355,10 @@ class CompactRecord(DeclaredRecord):
 class CompactAgent:
     """The ``compact`` method: the trained policy, one onnxruntime call per step.
 
-    The instruction is encoded at :meth:`start`; each :meth:`act` decodes the frame, runs the
+    The instruction is encoded at [`start`][]; each [`act`][] decodes the frame, runs the
     step function and answers the most probable action. The step's ``raw_text`` holds the four
     action probabilities as JSON (``{"[FORWARD]": 0.91, ...}``), so the run record keeps them.
-    An output that names no action (:func:`undecided`: not finite, or a tie at the top) is no
+    An output that names no action (`undecided`: not finite, or a tie at the top) is no
     answer: no action, the reason in the step's notes, ``null`` for a probability that is not
     a number.
 

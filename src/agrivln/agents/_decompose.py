@@ -188,6 +188,6 @@ def split_instruction(instruction: str) -> list[str]:
 
 
 def decompose_sia(instruction: str) -> Decomposition:
-    """The SIA baseline's subtasks (no model): :func:`split_instruction`, chained."""
+    """The SIA baseline's subtasks (no model): [`split_instruction`][], chained."""
     pieces = split_instruction(instruction)
     return Decomposition(subtasks_from_pieces(pieces), "sia")

@@ -1,6 +1,6 @@
 """MDE's depth hint: the frame's depth shown to the decision VLM as a matrix, a map, or both.
 
-A :class:`DepthHint` runs the estimator on the frame (cached per frame by perception) and
+A [`DepthHint`][] runs the estimator on the frame (cached per frame by perception) and
 adds to the decision prompt one paragraph saying what the hint is, the matrix as a
 ``<depth_matrix>`` block (forms ``matrix`` and ``hybrid``) and the colour map as a second
 image after the frame (forms ``map`` and ``hybrid``). Relative depth is never written as
@@ -52,7 +52,7 @@ def parse_grid(text: str) -> tuple[int, int]:
     """``"16x9"`` -> ``(16, 9)``.
 
     Raises:
-        ValueError: for a size other than those of :data:`DEPTH_GRIDS`.
+        ValueError: for a size other than those of `DEPTH_GRIDS`.
     """
     if text not in DEPTH_GRIDS:
         raise ValueError(f"depth_grid {text!r}: choose one of {', '.join(DEPTH_GRIDS)}")
@@ -92,7 +92,7 @@ def depth_matrix_text(
 ) -> str:
     """The matrix as text: one line per row, top first; metres to two decimals (style
     ``authors``) or one (``agrivln``) for metric depth, whole numbers 0..99 for relative depth,
-    :data:`NO_DEPTH` for an empty cell."""
+    [`NO_DEPTH`][] for an empty cell."""
     cells = depth_cells(depth, cols, rows, style)
     cells[~np.isfinite(cells)] = np.nan
     if not depth.metric:
@@ -187,9 +187,9 @@ class DepthHint:
     Args:
         estimator: where depth comes from (``load_depth_estimator(spec)``).
         form: ``matrix``, ``map`` or ``hybrid``.
-        grid: the matrix size, one of :data:`DEPTH_GRIDS`.
+        grid: the matrix size, one of `DEPTH_GRIDS`.
         prompts: where the hint's templates come from (default: the shipped ones).
-        style: ``authors`` or ``agrivln`` (:data:`DEPTH_STYLES`; see the module docstring).
+        style: ``authors`` or ``agrivln`` (`DEPTH_STYLES`; see the module docstring).
     """
 
     def __init__(

@@ -2,17 +2,17 @@
 
 World episodes record where the words the world wrote are (``info.json``'s
 ``world.words.instruction``); each of their variants replaces one such word of the right kind
-(:func:`agrivln.data.world_mistake`), with no model and no guess. Other episodes (real A2A
+([`agrivln.data.world_mistake`][]), with no model and no guess. Other episodes (real A2A
 ones) get theirs from the model with ``--llm``, else from the rules
-(:func:`agrivln.data.rule_mistake`); a world episode whose words hold none of a kind falls back
+([`agrivln.data.rule_mistake`][]); a world episode whose words hold none of a kind falls back
 the same way, and its ``source`` says why.
 
 By a model: an LLM is asked to insert one mistake of a named kind.
 The prompt (``insert_mistake``) asks for ``<thought>`` and ``<mistaken_instruction>``. The
 text read (tag, closing tag optional; else a tag named ``instruction``/``answer``/``output``)
-must pass :func:`agrivln.data.check_mistake` (one place, a few words); when it does not, the
+must pass [`agrivln.data.check_mistake`][] (one place, a few words); when it does not, the
 model is asked once more with the problem (``insert_mistake_retry``), and when that fails too
-the rules (:func:`agrivln.data.rule_mistake`) make the variant, which is recorded as such.
+the rules ([`agrivln.data.rule_mistake`][]) make the variant, which is recorded as such.
 """
 
 from __future__ import annotations
@@ -199,7 +199,7 @@ def make_mistake_dataset(
     Every episode that loads (its info.json and label.json readable; frames are not needed)
     gets one variant of each kind: from the world's recorded words for a world episode, else
     by ``model`` when given, else by the rules; the copy links every frame and video
-    (:func:`agrivln.data.write_mistake_dataset`).
+    ([`agrivln.data.write_mistake_dataset`][]).
 
     Raises:
         ValueError: an unknown kind.

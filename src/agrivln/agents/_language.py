@@ -1,19 +1,20 @@
 """The language-side modules of the AgriVLN agent, switched on by agent options.
 
-- ``translate`` (T-araVLN): :func:`~agrivln.agents._translate.translate_instruction` before
+- ``translate`` (T-araVLN): `translate_instruction` before
   the Subtask List, with the translator model.
-- ``mistake_check`` (IMAC): :func:`~agrivln.agents._mistakes.check_instruction` with frame 0
-  before the Subtask List, and :func:`~agrivln.agents._mistakes.check_subtask` at every step.
+- ``mistake_check`` (IMAC): `check_instruction` with frame 0
+  before the Subtask List, and `check_subtask` at every step.
 
 When both are on, the instruction is checked first (a correction is a minimal change of the
 words the person said, comparable with A2A-MI's original), then the (corrected) instruction is
-translated, and the Subtask List is built from the translation. :class:`LanguageModules` holds
-what they did in one episode; the agent calls :meth:`~LanguageModules.prepare` in ``start``
-and :meth:`~LanguageModules.check_step` / :meth:`~LanguageModules.apply_check` in ``act``.
+translated, and the Subtask List is built from the translation. [`LanguageModules`][] holds
+what they did in one episode; the agent calls [`prepare`][LanguageModules.prepare] in ``start``
+and [`check_step`][LanguageModules.check_step] / [`apply_check`][LanguageModules.apply_check] in
+``act``.
 
 Every reply of a module's prompt is counted as read or unreadable (the episode record's
 ``replies``, by prompt name); an unreadable one is also a note of its step (the start's go to
-the first step). :data:`REPLY_TAGS` says which tags each prompt's reader looks for, for the
+the first step). [`REPLY_TAGS`][] says which tags each prompt's reader looks for, for the
 sentence a run ends with when most replies of a prompt could not be read.
 """
 

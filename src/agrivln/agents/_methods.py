@@ -156,7 +156,7 @@ class _BaseAgent:
 
     @property
     def start_usage(self) -> Usage:
-        """The usage of the calls made by :meth:`start` (the decomposition)."""
+        """The usage of the calls made by [`start`][] (the decomposition)."""
         return self.decomposition.usage if self.decomposition else NO_USAGE
 
     def _require_started(self) -> None:
@@ -386,7 +386,7 @@ class AgriVLNAgent(_ListAgent):
     """AgriVLN: the LLM builds the Subtask List (STL), the VLM decides step by step.
 
     With the agent options ``translate`` (T-araVLN) and ``mistake_check`` (IMAC) on, the
-    modules of :class:`~agrivln.agents._language.LanguageModules` run around it: the
+    modules of `LanguageModules` run around it: the
     instruction is checked against frame 0 and translated before the STL, and each step's
     subtask is checked beside the decision. The methods built on AgriVLN (``tara``, ``imac``,
     ``mde``, ``tea``) are this agent with their modules switched on by the method table.
@@ -433,7 +433,7 @@ class AgriVLNAgent(_ListAgent):
 
     @property
     def start_usage(self) -> Usage:
-        """The usage of the calls made by :meth:`start` (modules and decomposition)."""
+        """The usage of the calls made by [`start`][] (modules and decomposition)."""
         return self.language.start_usage + super().start_usage
 
     async def _prepare_instruction(self, episode_start: EpisodeStart) -> str:
@@ -467,7 +467,7 @@ class AgriVLNAgent(_ListAgent):
 
     def episode_record(self) -> dict[str, Any]:
         """As for every agent, plus ``translation``, ``mistake_check``, ``instruction_used``
-        and ``models.translator`` (see :meth:`LanguageModules.to_record`)."""
+        and ``models.translator`` (see [`LanguageModules.to_record`][])."""
         record = super().episode_record()
         record.update(self.language.to_record())
         if self.options.translate:
@@ -501,7 +501,7 @@ class SIAAgent(_ListAgent):
     """The SIA baseline: sub-instructions split by fixed rules (no model), then the same
     decision maker as AgriVLN.
 
-    The rules (:func:`agrivln.agents.split_instruction`): sentences end at ``.``, ``!``,
+    The rules ([`agrivln.agents.split_instruction`][]): sentences end at ``.``, ``!``,
     ``?``, ``;`` followed by whitespace; within a sentence a new piece begins before each of
     ``and then``, ``after that``, ``afterwards``, ``then``, ``once``, ``until``,
     ``when you see``, ``when you reach``, ``when you get to``, ``as soon as`` (whole words, any
@@ -580,7 +580,7 @@ class VLMAgent(_BaseAgent):
 class RandomAgent(_BaseAgent):
     """Uniform over the four agent actions, with no model.
 
-    The generator is seeded at :meth:`start` from ``seed`` and the instruction, so an episode
+    The generator is seeded at [`start`][] from ``seed`` and the instruction, so an episode
     gets the same actions on every run with the same seed, and different episodes differ.
     """
 

@@ -3,10 +3,10 @@ camera image and corrects a mistake it is confident about.
 
 Two checks, each one VLM call with one image:
 
-- :func:`check_instruction`, once per episode before the Subtask List, with frame 0 and the
+- [`check_instruction`][], once per episode before the Subtask List, with frame 0 and the
   whole instruction (prompt ``check_instruction``); an accepted correction replaces the
   instruction the Subtask List is built from.
-- :func:`check_subtask`, at every step, with the step's frame and the subtask the robot works
+- [`check_subtask`][], at every step, with the step's frame and the subtask the robot works
   on (the one doing, else the first pending; prompt ``check_subtask``); an accepted correction
   replaces that subtask's description from the next step on.
 
@@ -14,7 +14,7 @@ Both prompts ask for ``<thought>...</thought>``, then ``<mistake>none</mistake>`
 ``<mistake>`` holding the wrong words and, with them, ``<corrected_instruction>`` /
 ``<corrected_subtask>``. IMAC's own prompt (the authors' ``IMAC.py``, usable with
 ``--prompts DIR``) answers ``<mistake> None. </mistake>`` or the mistaken span, then
-``<corrected_instruction>`` and ``<decision_summary>``; both are read alike. :func:`read_check`
+``<corrected_instruction>`` and ``<decision_summary>``; both are read alike. [`read_check`][]
 reads a reply and never raises; the rules, in order:
 
 1. Reasoning blocks (``<think>...</think>``) are removed; the thought is the first ``<thought>``;
@@ -30,8 +30,8 @@ reads a reply and never raises; the rules, in order:
 4. A reply with neither verdict nor correction is unusable; so is a mistake claimed without a
    correction. A correction beside a "no" verdict is ignored (the verdict wins; noted).
 
-A correction read is then judged against the text checked (:func:`judge_correction`): the same
-text is no correction; one that keeps less than :data:`MIN_SIMILARITY` of the words, or is much
+A correction read is then judged against the text checked ([`judge_correction`][]): the same
+text is no correction; one that keeps less than [`MIN_SIMILARITY`][] of the words, or is much
 longer, is a rewrite, not a minimal change, and is rejected. Everything, rejected corrections
 included, is recorded; nothing stops the episode.
 """
@@ -178,7 +178,7 @@ class MistakeCheck:
         checked: the text checked (the instruction, or the subtask's description).
         subtask_number: the subtask's number (``None`` for the instruction).
         step: the step whose frame was seen (0 for the instruction check).
-        verdict: as read (:class:`ReadCheck`).
+        verdict: as read ([`ReadCheck`][]).
         span: the mistaken words the model named, else ``None``.
         summary: the model's ``<decision_summary>``, else empty.
         correction: the accepted correction, else ``None``.

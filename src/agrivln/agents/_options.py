@@ -1,6 +1,6 @@
 """The settings every agent accepts (``make_agent(..., options=...)``).
 
-A setting is one field of :class:`AgentOptions`: its type and default, the docstring under it
+A setting is one field of [`AgentOptions`][]: its type and default, the docstring under it
 (its help), and, when a value of the type can still be wrong, a check in ``__post_init__``.
 Values given as text (``--agent-option stop_guard=true``) are converted by the field's type.
 """

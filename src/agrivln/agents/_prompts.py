@@ -5,13 +5,13 @@ A template file starts with header lines beginning ``#:`` (``#: name: stl``,
 fields that a user's version of it may leave out (``#: optional: instruction, end_condition``):
 context that helps agrivln's prompt but that the paper's own prompt does not send. The rest holds one or more
 messages, each begun by a line ``=== system ===`` or ``=== user ===``. ``${name}`` fields are
-filled with :class:`string.Template` (JSON braces in a template need no escaping). The hash of a
+filled with [`string.Template`][] (JSON braces in a template need no escaping). The hash of a
 template is the SHA-256 of the file's bytes, header included, so that any edit changes it.
 
 A user's own texts (a paper's exact prompts) come in a folder of files in the same format,
 named after the templates they replace (``stl.txt``, ``decision.txt`` ...):
-:func:`load_prompt_folder` reads and checks them all before any model is called, and gives a
-:class:`PromptSet`, which every agent asks for its templates.
+[`load_prompt_folder`][] reads and checks them all before any model is called, and gives a
+[`PromptSet`][], which every agent asks for its templates.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ The expected answer is the paper's::
     <thought>...</thought> <action>[FORWARD]</action>
     <state>Subtask NO.2 changes from pending to doing</state>
 
-Models deviate from it in every possible way; :func:`read_decision` takes what it can and
+Models deviate from it in every possible way; [`read_decision`][] takes what it can and
 never raises. The rules, in order:
 
 1. ``<think>...</think>`` blocks (reasoning models) are removed first; so is reasoning whose
@@ -148,7 +148,7 @@ def _normalise_states(text: str) -> str:
 def read_state_changes(text: str) -> tuple[StateChange, ...]:
     """Every state proposal in ``text``, in order (``Subtask NO.2 changes from pending to doing``).
 
-    At most :data:`MAX_PROPOSALS` are read (only the first legal change is ever applied).
+    At most [`MAX_PROPOSALS`][] are read (only the first legal change is ever applied).
     """
     low = _normalise_states(text)
     found: list[tuple[int, StateChange]] = []
@@ -190,7 +190,7 @@ def read_decision(text: str | None, *, with_states: bool = True) -> ReadDecision
         with_states: whether to look for state proposals (off for agents without a list).
 
     Returns:
-        A :class:`ReadDecision`; its ``action`` is ``None`` when nothing could be read.
+        A [`ReadDecision`][]; its ``action`` is ``None`` when nothing could be read.
     """
     notes: list[str] = []
     raw = text or ""

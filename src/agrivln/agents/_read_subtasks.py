@@ -2,7 +2,7 @@
 
 The STL prompt asks for ``<thought>...</thought>`` then
 ``<subtask_list>[{"step": 1, "subtask": "...", "start_condition": "...",
-"end_condition": "..."}, ...]</subtask_list>``. :func:`read_subtask_list` accepts, in order of
+"end_condition": "..."}, ...]</subtask_list>``. [`read_subtask_list`][] accepts, in order of
 preference, the content of the ``<subtask_list>`` tag (closing tag optional), a fenced code
 block, or the outermost ``[...]`` of the reply; the JSON may have trailing commas, single
 quotes, Python literals, ``//`` comments, or be wrapped in an object (``{"subtasks": [...]}``).

@@ -1,10 +1,10 @@
 """The agent's own section of an episode record: what every agent writes, and how an agent
 declares the fields it adds.
 
-A reader gets :class:`AgentRecord`: the fields every agent of agrivln writes, typed, and the
+A reader gets [`AgentRecord`][]: the fields every agent of agrivln writes, typed, and the
 fields a method adds kept as JSON values. Each agent declares the fields it writes with a
-subclass of :class:`DeclaredRecord` (extra keys refused) and returns its
-``episode_record()`` through :func:`declared`, so a key an agent writes without declaring it
+subclass of [`DeclaredRecord`][] (extra keys refused) and returns its
+``episode_record()`` through [`declared`][], so a key an agent writes without declaring it
 fails that agent's tests instead of reaching a run folder unnoticed.
 """
 
@@ -28,7 +28,7 @@ class AgentRecord(BaseModel):
 
     An open place: the fields every agent of agrivln writes are typed here; the fields a
     method adds (the decomposition and its raw reply, the modules switched on, a checkpoint)
-    are declared by that agent (:class:`DeclaredRecord`) and read back as JSON values.
+    are declared by that agent ([`DeclaredRecord`][]) and read back as JSON values.
     """
 
     model_config = ConfigDict(extra="allow", use_attribute_docstrings=True)

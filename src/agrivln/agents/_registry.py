@@ -1,9 +1,9 @@
 """The methods, one table: for each, how its agent is made, what it needs and what it is.
 
-Every other place that knows about methods reads :data:`METHOD_TABLE`: :func:`make_agent`,
+Every other place that knows about methods reads [`METHOD_TABLE`][]: [`make_agent`][],
 ``--method``'s choices and help, ``agrivln prompts``, the model roles a run loads, the
 protocol note of a run, and the method list of the manual (docs/agents.md). Adding a method
-is adding one :class:`MethodInfo` entry (docs/development.md, "Adding a method"); no code
+is adding one [`MethodInfo`][] entry (docs/development.md, "Adding a method"); no code
 outside this table branches on a method's name.
 """
 
@@ -52,19 +52,19 @@ Module = Literal["translate", "mistake_check", "depth", "traversability"]
 traversability alarm (``traversability``)."""
 
 MODULES: tuple[Module, ...] = ("translate", "mistake_check", "depth", "traversability")
-"""Every :data:`Module`."""
+"""Every `Module`."""
 
 _AGRIVLN_PROMPTS = ("stl", "stl_retry", "decision")
 
 
 @dataclass(frozen=True)
 class AgentParts:
-    """What :func:`make_agent` hands a method's factory: the options with the method's own
+    """What [`make_agent`][] hands a method's factory: the options with the method's own
     settings applied, and the models and helpers it was given.
 
     Attributes:
         method: the method's name.
-        options: the agent options (the method's :attr:`MethodInfo.forced` applied).
+        options: the agent options (the method's `MethodInfo.forced` applied).
         llm: the decomposition model, if given.
         vlm: the decision model, if given.
         seed: the seed of a seeded agent (``random``).
@@ -83,12 +83,12 @@ class AgentParts:
     classifier: ChatModel | None = None
 
     def need_llm(self) -> ChatModel:
-        """The LLM (:func:`make_agent` has checked that a method that needs one got one)."""
+        """The LLM ([`make_agent`][] has checked that a method that needs one got one)."""
         assert self.llm is not None, f"{self.method} needs an LLM"
         return self.llm
 
     def need_vlm(self) -> ChatModel:
-        """The VLM (checked as :meth:`need_llm`)."""
+        """The VLM (checked as [`need_llm`][])."""
         assert self.vlm is not None, f"{self.method} needs a VLM"
         return self.vlm
 
@@ -100,12 +100,12 @@ class MethodInfo:
     Attributes:
         name: the method's name (``--method``).
         summary: one line for help texts and the manual's method list.
-        factory: makes a fresh agent from :class:`AgentParts` (cheap: nothing loaded or called).
+        factory: makes a fresh agent from [`AgentParts`][] (cheap: nothing loaded or called).
         needs_llm: whether ``--llm`` is required.
         needs_vlm: whether ``--vlm`` is required.
         has_subtask_list: whether the agent keeps a subtask list (and so gets an ISR).
         prompts: the prompt templates it uses (besides those of the modules switched on).
-        modules: the modules its agent options may switch on (:data:`MODULES`).
+        modules: the modules its agent options may switch on ([`MODULES`][]).
         forced: agent options the method sets itself, where the user left them at their
             default (``tara``: ``translate=true``; ``mde``: ``depth=matrix``).
         protocol: the protocol preset its published numbers were measured under, when that
@@ -274,11 +274,11 @@ METHOD_TABLE: tuple[MethodInfo, ...] = (
 _BY_NAME: dict[str, MethodInfo] = {m.name: m for m in METHOD_TABLE}
 
 METHODS: tuple[str, ...] = tuple(_BY_NAME)
-"""Every method name, in the order of :data:`METHOD_TABLE`."""
+"""Every method name, in the order of [`METHOD_TABLE`][]."""
 
 
 def method_info(method: str) -> MethodInfo:
-    """The entry of ``method`` in :data:`METHOD_TABLE`.
+    """The entry of ``method`` in [`METHOD_TABLE`][].
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones).
@@ -295,7 +295,7 @@ def methods_using(prompt: str) -> tuple[str, ...]:
 
 
 def method_options(method: str, options: AgentOptions | Mapping[str, Any] | None) -> AgentOptions:
-    """``options`` with the method's own settings applied (:attr:`MethodInfo.forced`, where
+    """``options`` with the method's own settings applied (`MethodInfo.forced`, where
     an option is left at its default), after checking that every module the options switch
     on applies to the method.
 
@@ -338,14 +338,14 @@ def make_agent(
     """A fresh agent for one episode (cheap: nothing is loaded or called here).
 
     Args:
-        method: one of :data:`METHODS`.
+        method: one of [`METHODS`][].
         llm: the decomposition model (``agrivln``, ``dillm``).
         vlm: the decision model (every method but ``random`` and ``compact``).
         seed: the seed of ``random``.
-        options: :class:`AgentOptions` or a mapping of its fields.
+        options: [`AgentOptions`][] or a mapping of its fields.
         translator: the translator model of ``tara`` / ``translate=true`` (default: ``llm``).
-        prompts: the prompt templates (:func:`~agrivln.agents.load_prompt_folder`); the
-            shipped ones by default.
+        prompts: the prompt templates ([`load_prompt_folder`][agrivln.agents.load_prompt_folder]);
+            the shipped ones by default.
         classifier: the VLM that labels segments for the traversability alarm (agent option
             ``classifier_vlm``); ``None`` uses ``vlm`` (or the world's labels when
             ``classifier_vlm=world:``).

@@ -1,7 +1,8 @@
 """A scripted in-process chat model: answers from a list or a function, records every call.
 
-It is a real :class:`~agrivln.models.ChatModel` (``name`` and ``async chat``), used by the
-tests, by :func:`~agrivln.agents.check_agent` and by the demo to run agents without a server.
+It is a real [`ChatModel`][agrivln.models.ChatModel] (``name`` and ``async chat``), used by the
+tests, by [`check_agent`][agrivln.agents.check_agent] and by the demo to run agents without a
+server.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ class ScriptedModel:
 
     Args:
         script: a list of replies used in order, or a function from the messages to a reply.
-            A reply is a string or a whole :class:`~agrivln.models.ChatReply`.
+            A reply is a string or a whole [`ChatReply`][agrivln.models.ChatReply].
         name: the model's readable id.
         default: the reply once a list is used up; ``None`` raises ``RuntimeError`` instead
             (a test that makes more calls than it scripted should fail loudly).

@@ -11,8 +11,8 @@ at most one change per step; a proposal is applied only when it is legal:
 4. nothing else: ``pending`` never jumps to ``done`` (doing is never skipped), nothing goes back.
 
 An illegal proposal is recorded and ignored. The rules are pure functions
-(:func:`check_transition`, :func:`apply_changes`, :func:`check_state_sequence`) and
-:class:`SubtaskList` wraps them with the states of one episode and a record of every proposal.
+([`check_transition`][], [`apply_changes`][], [`check_state_sequence`][]) and
+[`SubtaskList`][] wraps them with the states of one episode and a record of every proposal.
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ def check_transition(states: Sequence[SubtaskState], change: StateChange) -> str
     """Why ``change`` is illegal for ``states``, or ``None`` when it may be applied.
 
     Implements rules 2 to 4 of this module (rule 1, one change per step, is
-    :func:`apply_changes`'s). A ``keep`` proposal is never a change: it is legal when its
+    [`apply_changes`][]'s). A ``keep`` proposal is never a change: it is legal when its
     claim is true.
 
     Args:
@@ -172,7 +172,7 @@ def apply_changes(states: Sequence[SubtaskState], changes: Sequence[StateChange]
         changes: the proposals read from the model's answer.
 
     Returns:
-        The new states and one :class:`ChangeResult` per proposal.
+        The new states and one [`ChangeResult`][] per proposal.
     """
     current = tuple(states)
     moved = False
@@ -201,7 +201,7 @@ def check_state_sequence(
     """Why a sequence of state records breaks the rules, or ``None`` when it does not.
 
     ``history[0]`` must have every subtask pending; each later record must differ from the
-    one before in at most one subtask, by a legal change. Used by :func:`check_agent`.
+    one before in at most one subtask, by a legal change. Used by [`check_agent`][].
     """
     if not history:
         return None
@@ -232,7 +232,7 @@ class SubtaskList:
     Attributes:
         subtasks: the subtasks, in order (numbered 1..N).
         states: the current state of each; all ``pending`` at the start.
-        history: one :class:`StepResult` per step in which proposals were made.
+        history: one [`StepResult`][] per step in which proposals were made.
     """
 
     subtasks: tuple[Subtask, ...]
@@ -277,7 +277,7 @@ class SubtaskList:
         return sum(1 for s in self.states if s == "done")
 
     def step(self, changes: Sequence[StateChange]) -> StepResult:
-        """Apply one step's proposals (see :func:`apply_changes`) and remember the result."""
+        """Apply one step's proposals (see [`apply_changes`][]) and remember the result."""
         result = apply_changes(self.states, changes)
         self.states = result.states
         if changes:

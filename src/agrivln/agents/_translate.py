@@ -5,7 +5,7 @@ The prompt (``translate``) sends the instruction inside ``<spoken_instruction>``
 ``<thought>...</thought>`` then ``<formal_instruction>...</formal_instruction>``; T-araVLN's own
 prompt (the authors' ``translator.py``, usable with ``--prompts DIR``) sends
 ``<before_instruction>`` and answers in ``<after_instruction>``, and both are read alike.
-:func:`read_translation` reads a reply robustly and never raises; the rules, in order:
+[`read_translation`][] reads a reply robustly and never raises; the rules, in order:
 
 1. Reasoning blocks (``<think>...</think>``) are removed first, as for every reply.
 2. The thought is the first ``<thought>`` tag's text (a missing closing tag ends at the next tag).
@@ -17,8 +17,8 @@ prompt (the authors' ``translator.py``, usable with ``--prompts DIR``) sends
    line); then a fenced code block; then, when the reply has no tag at all, the whole reply.
 4. Whitespace is collapsed and wrapping quotes are removed.
 5. The reply is unusable (``problem`` set) when no text is left, when the text is an echo of
-   input markup (``<spoken_instruction>``, ``<before_instruction>``), or when it is more than :data:`MAX_GROWTH` times as long
-   as the instruction (a model that rambles on instead of rewriting).
+   input markup (``<spoken_instruction>``, ``<before_instruction>``), or when it is more than
+   [`MAX_GROWTH`][] times as long as the instruction (a model that rambles on instead of rewriting).
 
 An unusable reply is recorded, and the episode goes on with the original instruction.
 """
@@ -154,7 +154,7 @@ class Translation:
             original when the reply was unusable.
         thought: the translator's ``<thought>``.
         raw_reply: the translator's whole reply.
-        source: where the translation was read from (see :class:`ReadTranslation`).
+        source: where the translation was read from (see [`ReadTranslation`][]).
         notes: reading problems.
         problem: why the reply was unusable (the original was kept), else ``None``.
         model: the translator model's name.

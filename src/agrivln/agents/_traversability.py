@@ -2,15 +2,15 @@
 
 In the method's order (AlexTraveling/TEA-AgriVLN: ``tea/filter.py``, ``overlay.py``,
 ``number.py``, ``classifier.py``, ``alarm.py``): the frame is segmented; masks of at most
-:attr:`AlarmSettings.min_area` of the image and near-duplicates (IoU above
-:attr:`AlarmSettings.duplicate_iou` with a larger kept one) are dropped; each remaining segment
+[`AlarmSettings.min_area`][] of the image and near-duplicates (IoU above
+[`AlarmSettings.duplicate_iou`][] with a larger kept one) are dropped; each remaining segment
 is drawn on its own overlay of the frame, tinted pink and labelled ``segment #n`` in the top
 left corner; a classifier VLM, given a free-text description of the robot
 (``robot_information``), says which segments that robot can cross (a tagged answer; segments
 it names in neither tag are unknown); the traversable and non-traversable shares are measured
 inside the trapezoid just in front of the robot (bottom-centre, height 10% of the image, bottom
 width 40%, top width 32%; a pixel under a traversable and a non-traversable mask counts for
-both, as in the authors' ``calculate``); and :func:`alarm_fires` decides whether the VLM must
+both, as in the authors' ``calculate``); and [`alarm_fires`][] decides whether the VLM must
 decide again, with the frame and the traversability map drawn over it (khaki walkable, pink
 not). Rotations never trigger it.
 """
@@ -159,7 +159,7 @@ def shares(masks: np.ndarray, labels: list[int], region: np.ndarray) -> tuple[fl
 def map_over_frame(frame_rgb: np.ndarray, masks: np.ndarray, labels: list[int]) -> np.ndarray:
     """The traversability map as the authors' ``visualize`` draws it: over the frame, each
     traversable segment blended half and half with khaki and outlined in it, then each
-    non-traversable one in pink (:data:`MAP_COLOURS`); unknown segments are left as they are."""
+    non-traversable one in pink ([`MAP_COLOURS`][]); unknown segments are left as they are."""
     import cv2
 
     out = frame_rgb.copy()
@@ -255,7 +255,8 @@ def read_classification(text: str, count: int) -> list[int]:
 
 def world_labels(segments: Segments, kept: list[int], robot_kind: str) -> list[int]:
     """The labels of the kept segments from the segmenter's own knowledge (the world's ground
-    truth): each object's kind looked up in :data:`~agrivln.perception.ROBOT_WALKABLE_KINDS`
+    truth): each object's kind looked up in
+    [`ROBOT_WALKABLE_KINDS`][agrivln.perception.ROBOT_WALKABLE_KINDS]
     for ``robot_kind``, or its ``walkable`` flag where the segmenter gives no kinds.
 
     Raises:
@@ -321,7 +322,8 @@ class TraversabilityAlarm:
         cache: the per-frame cache of classifications (``None``: none).
         max_tokens: most tokens of a classifier reply.
         prompts: where the templates come from (default: the shipped ones).
-        robot_kind: the robot (a key of :data:`~agrivln.perception.ROBOT_WALKABLE_KINDS`):
+        robot_kind: the robot (a key of
+            [`ROBOT_WALKABLE_KINDS`][agrivln.perception.ROBOT_WALKABLE_KINDS]):
             which of the world's object kinds it crosses, with ``classifier_vlm=world:``.
         robot_information: the description of the robot a classifier VLM is given (the
             authors' ``robot_information``); ``None``: that of ``robot_kind``.

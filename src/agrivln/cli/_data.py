@@ -149,7 +149,7 @@ def _summary_row(
 
 
 def print_stats(stats: DatasetStats, console: Console) -> None:
-    """Print :class:`~agrivln.data.DatasetStats` as rich tables and a text histogram."""
+    """Print [`DatasetStats`][agrivln.data.DatasetStats] as rich tables and a text histogram."""
     from rich.table import Table
 
     scenes = Table(title=f"Episodes per scene ({stats.episodes} in all)")

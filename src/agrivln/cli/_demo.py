@@ -4,7 +4,7 @@ Exit status: 0 when every run finished (episodes may have model errors: they are
 1 when the runs and the report were written but the viewer site could not be (the note says
 why); 2 for bad flags or a ``--data`` folder that is not a demo dataset; 130/143 when
 interrupted (run the same command again to resume). The flags are derived from
-:class:`agrivln.demo.DemoOptions` (each declared once there).
+[`agrivln.demo.DemoOptions`][] (each declared once there).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ def register(app: typer.Typer) -> None:
 
 
 def _rich_table(table: Any) -> Any:
-    """A report table (:class:`agrivln.report.Table`) as a Markdown-looking rich table."""
+    """A report table ([`agrivln.report.Table`][]) as a Markdown-looking rich table."""
     from rich import box
     from rich.table import Table
     from rich.text import Text

@@ -1,6 +1,6 @@
 """``agrivln live``: a camera in, commands out to a robot, a watchdog, every run recorded.
 
-The flags are derived from :class:`agrivln.live.LiveOptions` (each declared once there).
+The flags are derived from [`agrivln.live.LiveOptions`][] (each declared once there).
 """
 
 from __future__ import annotations

@@ -16,11 +16,11 @@ T = TypeVar("T")
 
 
 def options_command(cls: type[T], run: Callable[[T], None], doc: str) -> Callable[..., None]:
-    """A typer command whose flags are the :class:`~agrivln.options.Option` of each field
+    """A typer command whose flags are the [`Option`][agrivln.options.Option] of each field
     of ``cls``; it builds one ``cls`` from the flags and calls ``run`` with it.
 
     Args:
-        cls: a dataclass declared with :func:`~agrivln.options.option` fields.
+        cls: a dataclass declared with [`option`][agrivln.options.option] fields.
         run: what the command does with the options.
         doc: the command's help text.
     """

@@ -2,7 +2,7 @@
 
 Exit status: 0 when the policy is exported; 2 for bad input (no usable episode, a run folder
 holding another run, a checkpoint of another version, torch missing). The flags are derived
-from :class:`agrivln.train.TrainOptions` (each declared once there).
+from [`agrivln.train.TrainOptions`][] (each declared once there).
 """
 
 from __future__ import annotations

@@ -1,16 +1,16 @@
 """A2A episodes on disk: loading, validation, frames and statistics.
 
 ``load_dataset(path)`` reads a dataset folder (``specs/a2a-protocol.md`` §1), reports every
-problem of every episode (:class:`DatasetProblem`) and skips the bad ones; frames come lazily
-from a ``frames/`` folder (:class:`FolderFrames`) or from the episode video
-(:class:`VideoFrames`). ``dataset_stats`` gives the figures of the paper's dataset table.
+problem of every episode ([`DatasetProblem`][]) and skips the bad ones; frames come lazily
+from a ``frames/`` folder ([`FolderFrames`][]) or from the episode video
+([`VideoFrames`][]). ``dataset_stats`` gives the figures of the paper's dataset table.
 ``rule_mistake`` and ``write_mistake_dataset`` make A2A-MI (instructions with one inserted
-mistake) from a dataset. :class:`EpisodeWriter` is the one writer of an episode folder's
+mistake) from a dataset. [`EpisodeWriter`][] is the one writer of an episode folder's
 files (``info.json``, ``label.json``, frames), for every part that records episodes.
 
 This package knows nothing of the protocol: which frames a replay needs is the protocol
 preset's rule, passed in (``load_dataset(path, config=ProtocolConfig())``, see
-:class:`DecisionLoop`).
+[`DecisionLoop`][]).
 """
 
 from agrivln.data._dataset import (

@@ -6,11 +6,11 @@ Rules decided here, beyond ``specs/a2a-protocol.md`` §1 (documented in docs/dat
 - Episode folders are named ``<scene>_<number>``; the id is the scene, ``_`` and the number
   without leading zeros (``farm_012`` is read as ``farm_12``, with a warning). A folder
   whose name has no ``_<number>`` ending is an error when it holds an info.json or
-  label.json, and ignored with a warning otherwise. A scene outside :data:`SCENES` is allowed
+  label.json, and ignored with a warning otherwise. A scene outside [`SCENES`][] is allowed
   (other datasets) with a warning.
 - An episode without a label.json (a camera recording, an instruction given by hand) is
   *unlabelled*: a warning, not an error. It is not loaded as an episode (nothing can score it
-  or say how long its decision loop runs) but listed in :attr:`Dataset.unlabelled`, so that
+  or say how long its decision loop runs) but listed in [`Dataset.unlabelled`][], so that
   ``data check`` accepts it and ``eval`` and ``rescore`` list it as skipped, unscored, until a
   label.json is added. Its info.json and frames are checked as usual.
 - Two folders with the same id: the one whose name is exactly the id (else the first by
@@ -18,7 +18,7 @@ Rules decided here, beyond ``specs/a2a-protocol.md`` §1 (documented in docs/dat
 - info.json's ``episode_id`` that names another episode is a warning: the folder name wins,
   as in the official evaluator, which only looks at folder names.
 - Frames: a ``frames/`` folder wins over a video. Given a protocol preset (``config``, a
-  :class:`DecisionLoop` such as ``agrivln.protocol.ProtocolConfig``), every time of its full
+  [`DecisionLoop`][] such as ``agrivln.protocol.ProtocolConfig``), every time of its full
   decision loop must have a frame; without one, only that the episode has frames or a video
   is checked (this package knows nothing of the protocol's rules). Images are decoded only
   when ``check_images`` is set (``agrivln data check``); otherwise they are read when asked
@@ -79,7 +79,7 @@ class Dataset:
 
     Attributes:
         root: the dataset folder.
-        episodes: the episodes that loaded, sorted by scene (in :data:`SCENES` order, other
+        episodes: the episodes that loaded, sorted by scene (in [`SCENES`][] order, other
             scenes after, by name) then number.
         problems: every error and warning found, in folder order.
         skipped: ids (or folder names) of the episodes that were skipped because of an error.
@@ -292,7 +292,7 @@ def _check_frames(
 
 
 _UNLABELLED = "is missing: the episode is unlabelled and cannot be scored until one is added"
-"""The warning of an episode without a label.json (:attr:`Dataset.unlabelled`)."""
+"""The warning of an episode without a label.json ([`Dataset.unlabelled`][])."""
 
 
 def _unlabelled_problem(episode_id: str, label_path: Path) -> DatasetProblem:
@@ -316,7 +316,7 @@ class _Read(NamedTuple):
     problems: list[DatasetProblem]
     """Its errors and warnings."""
     unlabelled: bool
-    """Whether it has no label.json and no error: :attr:`Dataset.unlabelled`."""
+    """Whether it has no label.json and no error: [`Dataset.unlabelled`][]."""
 
 
 def _read_episode(
@@ -496,14 +496,14 @@ def load_dataset(
         config: the protocol preset whose decision loop decides which frames are needed
             (an ``agrivln.protocol.ProtocolConfig``); ``None`` checks only that the
             episode has frames or a video.
-        strict: raise :class:`DatasetError` when any episode has an error, instead of
+        strict: raise [`DatasetError`][] when any episode has an error, instead of
             skipping it.
         check_images: decode every needed frame (slow; ``agrivln data check`` does it).
         require_frames: check that frames exist for the decision loop (off for re-scoring).
         frame_size: (width, height) of frames decoded from a video.
 
     Returns:
-        The :class:`Dataset`: loaded episodes, problems, skipped ids.
+        The [`Dataset`][]: loaded episodes, problems, skipped ids.
 
     Raises:
         DatasetError: when ``path`` is missing or not a folder, or ``strict`` and an episode
@@ -618,7 +618,7 @@ def load_dataset(
 
 
 def check_dataset(path: str | Path, *, config: DecisionLoop) -> Dataset:
-    """Load ``path`` with every check on for the preset ``config``; see :func:`load_dataset`.
+    """Load ``path`` with every check on for the preset ``config``; see [`load_dataset`][].
 
     Every frame the preset's decision loop needs must exist and is decoded (``agrivln data
     check --protocol``).

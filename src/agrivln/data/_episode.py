@@ -49,7 +49,7 @@ def t_stop_ms(labels: Sequence[LabelInterval]) -> int:
 class DecisionLoop(Protocol):
     """What loading needs of a protocol preset to check frames: its name and its loop's times.
 
-    :class:`agrivln.protocol.ProtocolConfig` is one; ``agrivln.data`` does not import the
+    [`agrivln.protocol.ProtocolConfig`][] is one; ``agrivln.data`` does not import the
     protocol, the caller passes the preset in.
     """
 
@@ -98,7 +98,7 @@ class Episode:
 
     Attributes:
         id: the folder name, ``<scene>_<number>`` (``farm_12``).
-        scene: one of :data:`SCENES` (or another name in a non-A2A dataset).
+        scene: one of [`SCENES`][] (or another name in a non-A2A dataset).
         instruction: the spoken-style instruction.
         labels: the expert's intervals, in time order, touching.
         length_m: metres walked by the expert; ``None`` when info.json has no ``length``.
@@ -120,7 +120,7 @@ class Episode:
 
     @property
     def t_stop_ms(self) -> int:
-        """T_stop: the start of the first ``[STOP]`` interval (section 1, :func:`t_stop_ms`)."""
+        """T_stop: the start of the first ``[STOP]`` interval (section 1, [`t_stop_ms`][])."""
         try:
             return t_stop_ms(self.labels)
         except ValueError:

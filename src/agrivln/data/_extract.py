@@ -14,7 +14,7 @@ from agrivln.data._problems import DatasetError, DatasetProblem
 
 @dataclass
 class ExtractResult:
-    """What :func:`extract_frames` did.
+    """What [`extract_frames`][] did.
 
     Attributes:
         episodes: folder names of the episodes that have a video.

@@ -32,7 +32,7 @@ DEFAULT_FRAME_SIZE: tuple[int, int] = (640, 360)
 
 
 MAX_OPEN_VIDEOS = 16
-"""At most this many video files are kept open at once across all :class:`VideoFrames`; the
+"""At most this many video files are kept open at once across all [`VideoFrames`][]; the
 least recently used one is closed (and reopened when asked again). A dataset of 1,560 video
 episodes thus never holds 1,560 decoders."""
 
@@ -55,7 +55,7 @@ def _forget_open(source: VideoFrames) -> None:
 
 
 def open_video_count() -> int:
-    """How many :class:`VideoFrames` hold an open file now."""
+    """How many [`VideoFrames`][] hold an open file now."""
     with _OPEN_LOCK:
         return len(_OPEN)
 
@@ -64,7 +64,7 @@ def frame_file_problem(path: Path) -> str | None:
     """Why the frame file ``path`` cannot be read, judged from ``stat`` alone, or ``None``.
 
     Never opens the file (a named pipe would block): a pipe, a device, a socket or a folder,
-    and a file over :data:`~agrivln._limits.MAX_FRAME_BYTES`, are refused.
+    and a file over `MAX_FRAME_BYTES`, are refused.
     """
     import os
     import stat
@@ -95,7 +95,7 @@ def find_video(folder: Path) -> Path | None:
 
 class FrameError(OSError):
     """A frame that cannot be handed out: not a regular file, too large, or a header that
-    claims more pixels than :data:`~agrivln._limits.MAX_IMAGE_PIXELS`. The message names the
+    claims more pixels than `MAX_IMAGE_PIXELS`. The message names the
     file and the fix."""
 
 
@@ -103,8 +103,8 @@ def header_problem(data: bytes) -> str | None:
     """Why the image header of ``data`` is refused before decoding, or ``None``.
 
     Only the header is read (nothing is decoded): an image whose header claims more than
-    :data:`~agrivln._limits.MAX_IMAGE_PIXELS` pixels is refused, whatever its file size.
-    Bytes that are not an image at all are not judged here (:func:`decode_check` does).
+    `MAX_IMAGE_PIXELS` pixels is refused, whatever its file size.
+    Bytes that are not an image at all are not judged here (`decode_check` does).
     """
     import warnings
 
@@ -185,8 +185,8 @@ class FolderFrames:
         """The bytes of the frame at ``time_ms``.
 
         The file must be a regular file (a symlink to one is fine) of at most
-        :data:`~agrivln._limits.MAX_FRAME_BYTES`, whose image header claims at most
-        :data:`~agrivln._limits.MAX_IMAGE_PIXELS` pixels.
+        `MAX_FRAME_BYTES`, whose image header claims at most
+        `MAX_IMAGE_PIXELS` pixels.
 
         Raises:
             FileNotFoundError: when the file is missing (the message names it).
@@ -312,7 +312,7 @@ class VideoFrames:
         return math.floor(count * 1000 / fps)
 
     def grid_times_ms(self) -> list[int]:
-        """Every 0.2 s time the video covers (0, 200, ... up to :attr:`duration_ms`)."""
+        """Every 0.2 s time the video covers (0, 200, ... up to [`duration_ms`][])."""
         return list(range(0, self.duration_ms + 1, STEP_MS))
 
     def frame_index(self, time_ms: int) -> int:
@@ -348,7 +348,7 @@ class VideoFrames:
             self._cache.popitem(last=False)
 
     def jpeg(self, time_ms: int) -> bytes:
-        """The JPEG of the frame nearest to ``time_ms``, at :attr:`size`.
+        """The JPEG of the frame nearest to ``time_ms``, at `size`.
 
         Raises:
             FileNotFoundError: when ``time_ms`` is off the grid or past the video's end.
@@ -424,7 +424,7 @@ def parse_size(text: str) -> tuple[int, int]:
 
     Raises:
         ValueError: when ``text`` is not ``<width>x<height>`` with two positive whole numbers,
-            or names more than :data:`~agrivln._limits.MAX_IMAGE_PIXELS` pixels.
+            or names more than `MAX_IMAGE_PIXELS` pixels.
     """
     parts = text.lower().replace(" ", "").split("x")
     if len(parts) == 2 and all(p.isdigit() and len(p) <= 9 for p in parts):

@@ -2,9 +2,9 @@
 
 IMAC-AgriVLN's benchmark adds three keys to each episode's ``info.json``: ``MIa``, ``MIn`` and
 ``MIv``, the instruction with one **adjective**, **noun** or **verb** mistake inserted. Here
-they are made by rules over the instruction, with no model (:func:`rule_mistake`), or by a
-model (see ``agrivln.agents``); either way each is checked by :func:`check_mistake` to differ
-from the original in exactly one place, and :func:`write_mistake_dataset` writes a copy of
+they are made by rules over the instruction, with no model ([`rule_mistake`][]), or by a
+model (see ``agrivln.agents``); either way each is checked by [`check_mistake`][] to differ
+from the original in exactly one place, and [`write_mistake_dataset`][] writes a copy of
 the dataset (frames and videos linked, never copied) whose ``info.json`` files gain the keys.
 
 The rules, per kind (the occurrence and the new word are drawn with the seed):
@@ -13,7 +13,7 @@ The rules, per kind (the occurrence and the new word are drawn with the seed):
   not use; without a colour, a size word becomes its opposite (``big`` -> ``small``, ``tall``
   -> ``short`` ...); with neither, a colour is inserted before a landmark noun (``the shed``
   -> ``the blue shed``).
-- **noun**: a landmark noun (``shed``, ``tractor``, ``barrel`` ... see :data:`LANDMARK_NOUNS`)
+- **noun**: a landmark noun (``shed``, ``tractor``, ``barrel`` ... see [`LANDMARK_NOUNS`][])
   becomes another landmark the instruction does not mention.
 - **verb**: a turn direction is reversed (``turn left`` -> ``turn right``, ``to your right``
   -> ``to your left``); without a turn, ``forward`` becomes ``backward``; without either,
@@ -221,7 +221,7 @@ def word_places(original: str, changed: str) -> list[WordPlace]:
     """Every place where ``changed`` differs from ``original``, word by word.
 
     Texts are split into words and punctuation marks (whitespace does not count; case does);
-    places are the non-equal blocks of :class:`difflib.SequenceMatcher` over the two token
+    places are the non-equal blocks of `difflib.SequenceMatcher` over the two token
     lists, so ``"turn left at the shed"`` against ``"turn right at the shed"`` is one place.
     """
     a, b = _tokens(original), _tokens(changed)
@@ -236,8 +236,8 @@ def word_places(original: str, changed: str) -> list[WordPlace]:
 def check_mistake(original: str, changed: str) -> str | None:
     """Why ``changed`` is not a one-place mistake of ``original``, or ``None`` when it is.
 
-    A mistake changes exactly one place (:func:`word_places`), touching at most
-    :data:`MAX_PLACE_WORDS` words on either side, and changes more than letter case.
+    A mistake changes exactly one place ([`word_places`][]), touching at most
+    `MAX_PLACE_WORDS` words on either side, and changes more than letter case.
     """
     if not changed.strip():
         return "the mistaken instruction is empty"
@@ -392,7 +392,7 @@ def world_mistake(
 ) -> InsertedMistake | None:
     """The instruction with one ``kind`` mistake put in by replacing one word the world
     recorded (``agrivln.data.word_choice``: the goal's colour or noun, a turn's side ...);
-    ``None`` when it recorded no word of that kind. ``source`` is :data:`WORLD_SOURCE`.
+    ``None`` when it recorded no word of that kind. ``source`` is [`WORLD_SOURCE`][].
 
     Raises:
         ValueError: an unknown kind.
@@ -408,7 +408,7 @@ def world_mistake(
 
 @dataclass
 class MistakeDatasetReport:
-    """What :func:`write_mistake_dataset` wrote.
+    """What [`write_mistake_dataset`][] wrote.
 
     Attributes:
         out: the new dataset folder.
@@ -479,7 +479,7 @@ def write_mistake_dataset(
     Every file is linked (frames, videos, ``label.json``), except each episode's ``info.json``,
     which is rewritten with its keys in order and ``MIa`` / ``MIn`` / ``MIv`` added (an old
     value of those keys is replaced). ``out/mistakes.jsonl`` holds one line per episode and
-    kind: the change made (:meth:`InsertedMistake.to_record`) or the ``problem`` that left
+    kind: the change made ([`InsertedMistake.to_record`][]) or the ``problem`` that left
     the episode without that variant.
 
     Args:

@@ -95,7 +95,7 @@ def word_histogram(
 def dataset_stats(
     dataset: Dataset | Iterable[Episode], *, bin_words: int | None = None
 ) -> DatasetStats:
-    """Statistics of a dataset (a :class:`Dataset` or a list of episodes).
+    """Statistics of a dataset (a [`Dataset`][] or a list of episodes).
 
     Args:
         dataset: the episodes.

@@ -1,6 +1,6 @@
 """Reading and checking ``info.json`` and ``label.json`` (``specs/a2a-protocol.md`` §1).
 
-Each reader returns what it could read plus a list of :class:`DatasetProblem`; it never
+Each reader returns what it could read plus a list of [`DatasetProblem`][]; it never
 raises for a bad file.
 """
 
@@ -47,8 +47,8 @@ def read_json(path: Path, episode: str) -> tuple[Any, list[DatasetProblem]]:
     """Read one JSON file; on failure the value is ``None`` and one problem says why.
 
     The file must be a regular file (a symlink to one is fine) of at most
-    :data:`~agrivln._limits.MAX_JSON_FILE_BYTES`; its content is parsed with
-    :func:`agrivln._bounded.loads_checked` (no NaN, no lone surrogates, bounded nesting).
+    `MAX_JSON_FILE_BYTES`; its content is parsed with
+    `agrivln._bounded.loads_checked` (no NaN, no lone surrogates, bounded nesting).
     """
 
     def problem(message: str, fix: str, location: str | None = None) -> list[DatasetProblem]:
@@ -250,7 +250,7 @@ def check_labels(
 ) -> tuple[tuple[LabelInterval, ...] | None, list[DatasetProblem]]:
     """Check the content of label.json (§1); the labels are ``None`` when any error was found.
 
-    Times are converted with :func:`agrivln._time.seconds_to_ms` (rounded to 3 decimals), so
+    Times are converted with `agrivln._time.seconds_to_ms` (rounded to 3 decimals), so
     "touching" is checked after that rounding, as the official evaluator does.
     """
     problems: list[DatasetProblem] = []

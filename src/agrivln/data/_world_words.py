@@ -8,7 +8,7 @@ there (the opposite side, the opposite motion, the other colours or nouns of the
 for a landmark's words whether it is the goal and whether the word is the one that tells the
 landmark apart from a look-alike.
 
-:func:`word_choice` picks where one mistake of an A2A-MI kind into such an instruction by replacing
+[`word_choice`][] picks where one mistake of an A2A-MI kind into such an instruction by replacing
 one recorded word by one of its alternatives (``agrivln.data.world_mistake`` makes the mistaken
 instruction from it), so the change is exactly one word of the right kind (``towards`` becomes ``away from``, the one change of two words). Which word, in order of
 preference (the choice within a tier and the new word are drawn with the seed):
@@ -101,7 +101,7 @@ def recorded_words(
     ``world.words.instruction``), or ``None`` when the episode records none (a real one).
 
     Args:
-        extra: the episode's other ``info.json`` keys (:attr:`Episode.extra`).
+        extra: the episode's other ``info.json`` keys (`Episode.extra`).
         instruction: the instruction the spans point into.
 
     Raises:

@@ -1,6 +1,6 @@
 """Writing A2A episode folders: the one writer of ``info.json``, ``label.json`` and frames.
 
-The readers (:mod:`agrivln.data._dataset`, :mod:`agrivln.data._validate`) read what this
+The readers (`agrivln.data._dataset`, `agrivln.data._validate`) read what this
 writes, so an episode written here is one ``agrivln data check`` accepts (given enough frames
 for its decision loop). Each file is written whole or not at all (a temporary file renamed
 into place), so a reader never sees half of one, even while a live recording goes on.
@@ -52,13 +52,13 @@ class EpisodeWriter:
         self.folder.mkdir(parents=True, exist_ok=True)
 
     def write_info(self, info: Mapping[str, Any]) -> Path:
-        """Write ``info.json`` (see :func:`info_text`); returns its path."""
+        """Write ``info.json`` (see [`info_text`][]); returns its path."""
         path = self.folder / "info.json"
         write_atomic(path, info_text(info))
         return path
 
     def write_labels(self, labels: Sequence[LabelInterval]) -> Path:
-        """Write ``label.json`` (see :func:`label_text`); returns its path."""
+        """Write ``label.json`` (see [`label_text`][]); returns its path."""
         path = self.folder / "label.json"
         write_atomic(path, label_text(labels))
         return path

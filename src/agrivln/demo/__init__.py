@@ -1,6 +1,6 @@
 """The whole pipeline on this machine in one call: ``agrivln demo`` as a library function.
 
-:func:`run_demo` generates (once, then from a cache) a small synthetic A2A dataset in the
+[`run_demo`][] generates (once, then from a cache) a small synthetic A2A dataset in the
 MuJoCo world, evaluates every agent that can run here in replay (the A2A protocol) and in
 closed loop, and writes a report folder (tables, figures, the static viewer site)::
 

@@ -123,7 +123,7 @@ def ensure_dataset(
 ) -> tuple[Path, bool]:
     """The demo dataset's folder, generated unless a complete one is already there.
 
-    The dataset is checked with :func:`agrivln.data.load_dataset` (every frame of the default
+    The dataset is checked with [`agrivln.data.load_dataset`][] (every frame of the default
     preset's decision loop) and a marker file
     (``agrivln-demo.json``: generator, seed, size, episode ids); a broken or incomplete one is
     generated again. Generation writes into a sibling temporary folder that is renamed into

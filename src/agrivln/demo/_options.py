@@ -115,7 +115,7 @@ class DemoOptions:
         flag="--data",
         help="Dataset folder (default: a keyed folder in the user cache).",
     )
-    """The dataset folder; ``None`` is a keyed folder of :func:`demo_cache_dir` (``--data``)."""
+    """The dataset folder; ``None`` is a keyed folder of [`demo_cache_dir`][] (``--data``)."""
     vlm: str | None = option(
         default=None,
         flag="--vlm",
@@ -232,7 +232,7 @@ class DemoRun:
 
 @dataclass(frozen=True)
 class DemoResult:
-    """What :func:`run_demo` did and wrote.
+    """What [`run_demo`][] did and wrote.
 
     Attributes:
         dataset: the dataset folder.
@@ -240,7 +240,7 @@ class DemoResult:
         model: the model of the model agents, or ``None``.
         runs: every run, replay ones first.
         skipped: agents not run, with the lines that enable them.
-        tables: the report tables of every run (:func:`agrivln.report.build_tables`).
+        tables: the report tables of every run ([`agrivln.report.build_tables`][]).
         replay_tables: the tables of the replay runs only.
         report_md: ``report.md``; report_json: ``report.json``.
         site_index: the viewer's ``index.html`` (``None`` without the view).

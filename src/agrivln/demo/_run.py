@@ -1,4 +1,4 @@
-"""The demo's runs (one per agent and mode), its report tables, figures and site; :func:`run_demo`."""
+"""The demo's runs (one per agent and mode), its report tables, figures and site; [`run_demo`][]."""
 
 from __future__ import annotations
 
@@ -176,11 +176,11 @@ def run_demo(options: DemoOptions | None = None, *, log: TextIO | None = None) -
     """Generate or reuse the demo dataset, evaluate every agent that can run, write a report.
 
     Args:
-        options: the settings (see :class:`DemoOptions`).
+        options: the settings (see [`DemoOptions`][]).
         log: where progress lines go (stderr by default).
 
     Returns:
-        The :class:`DemoResult` (runs, tables, paths written, skipped agents).
+        The [`DemoResult`][] (runs, tables, paths written, skipped agents).
 
     Raises:
         DemoError: bad options or a ``--data`` folder that is not a demo dataset.

@@ -1,6 +1,6 @@
 """Evaluation at scale: the concurrent runner, the run folder (manifest, per-episode records,
-results.jsonl, resume and repair; read by the report and the viewer through :func:`read_run`)
-and the import of official AgriVLN run folders.
+results.jsonl, resume and repair; read by the report and the viewer through
+[`read_run`][agrivln.evaluation.read_run]) and the import of official AgriVLN run folders.
 
 A run is ``store.open(build_manifest(...))`` then ``evaluate(dataset, factory, store=store)``;
 the same two calls on the same folder resume it.

@@ -1,18 +1,18 @@
 """The one builder of the run folder's records, for the runner and the live loop alike.
 
-Whatever plays an episode (:func:`~agrivln.evaluation.evaluate` here or on Ray workers, or
+Whatever plays an episode ([`evaluate`][agrivln.evaluation.evaluate] here or on Ray workers, or
 ``agrivln live`` on a robot) makes its records with these functions, so every record gets the
-same caps on model text (:func:`~agrivln._bounded.cap_text`), the same usage and cost
-accounting (the steps' :class:`~agrivln.models.Usage` summed with the agent's start), and the
+same caps on model text (`cap_text`), the same usage and cost
+accounting (the steps' [`Usage`][agrivln.models.Usage] summed with the agent's start), and the
 same judging of each answer against the expert's label:
 
-- :func:`new_step` opens a step (its time and frame); :func:`take_decision` writes the
-  agent's decision into it; :func:`judge_step` compares its action with the label;
-  :func:`decided_step` is the three at once, for a replay or closed-loop step.
-- :func:`build_episode` makes the episode's record from them; :func:`result_row` its line of
-  ``results.jsonl``; :func:`build_manifest` a run's manifest.
+- [`new_step`][] opens a step (its time and frame); [`take_decision`][] writes the
+  agent's decision into it; [`judge_step`][] compares its action with the label;
+  [`decided_step`][] is the three at once, for a replay or closed-loop step.
+- [`build_episode`][] makes the episode's record from them; [`result_row`][] its line of
+  ``results.jsonl``; [`build_manifest`][] a run's manifest.
 
-A field added to a record is added to its model (:mod:`agrivln.evaluation._records`) and
+A field added to a record is added to its model (`agrivln.evaluation._records`) and
 filled here, once (docs/records.md, "Adding a field").
 """
 
@@ -199,7 +199,7 @@ def build_episode(
         episode: the episode played (its labels, empty for an unlabelled live recording).
         method: the method's name.
         agent: the agent that played it (``None`` when none could be made).
-        steps: every step, from :func:`decided_step` or :func:`new_step`.
+        steps: every step, from [`decided_step`][] or [`new_step`][].
         score: the protocol's score, or ``None`` (an error, no label).
         closed_loop: the world's metrics and paths, in closed loop.
         error: why the episode failed.
@@ -298,7 +298,7 @@ def build_manifest(
 
     Args:
         dataset_path: the dataset folder (made absolute).
-        dataset_fingerprint: :func:`agrivln.data.dataset_fingerprint` of the whole dataset.
+        dataset_fingerprint: [`agrivln.data.dataset_fingerprint`][] of the whole dataset.
         dataset_episodes: number of episodes loaded (skipped ones not counted).
         method: the method name (``agrivln``, ``vlm``, ``random`` ...).
         models: ``{"llm": spec or None, "vlm": spec or None}``.

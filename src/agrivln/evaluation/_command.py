@@ -1,9 +1,9 @@
 """``agrivln eval`` as a library call: options in, a finished (or resumed) run out.
 
-:class:`EvalOptions` maps the command's flags one to one; :func:`run_eval` asks
-:mod:`agrivln.evaluation._setup` for the checked run and its models (the same setup a Ray
+[`EvalOptions`][] maps the command's flags one to one; [`run_eval`][] asks
+`agrivln.evaluation._setup` for the checked run and its models (the same setup a Ray
 worker builds), opens the run folder (refusing a mismatch unless ``force``), and calls
-:func:`~agrivln.evaluation.evaluate`, locally or with the Ray executor.
+[`evaluate`][agrivln.evaluation.evaluate], locally or with the Ray executor.
 """
 
 from __future__ import annotations

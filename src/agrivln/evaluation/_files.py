@@ -81,7 +81,7 @@ def hold_folder(folder: Path) -> int:
 
 
 def release_folder(fd: int) -> None:
-    """Release a lock taken by :func:`hold_folder` (closing the descriptor releases it)."""
+    """Release a lock taken by [`hold_folder`][] (closing the descriptor releases it)."""
     with contextlib.suppress(OSError):
         os.close(fd)
 
@@ -114,7 +114,7 @@ def jsonable(value: Any) -> Any:
 
 
 def write_json_atomic(path: Path, data: Any, *, indent: int = 1) -> None:
-    """Write ``data`` as JSON to ``path`` atomically (:func:`agrivln._atomic.write_atomic`)."""
+    """Write ``data`` as JSON to ``path`` atomically (`agrivln._atomic.write_atomic`)."""
     text = json.dumps(data, indent=indent, ensure_ascii=False, allow_nan=False)
     write_atomic(path, text + "\n")
 

@@ -15,7 +15,7 @@ The authors' code writes one folder per episode under ``runs/<experiment>/``, na
 ``log.json`` and ``STL.json`` are both needed for ISR; a folder with neither is scored without
 ISR (a warning), a folder with only one of them is broken.
 
-Re-scoring uses :func:`agrivln.protocol.score_episode`, the one scoring function of agrivln.
+Re-scoring uses [`agrivln.protocol.score_episode`][], the one scoring function of agrivln.
 """
 
 from __future__ import annotations
@@ -324,7 +324,7 @@ class RescoredEpisode:
     score: EpisodeScore
 
     def to_row(self) -> dict[str, Any]:
-        """Exactly the keys of :data:`RESCORE_KEYS`."""
+        """Exactly the keys of [`RESCORE_KEYS`][]."""
         return {"episode": self.episode, **self.score.to_record()}
 
     def to_group_row(self) -> dict[str, Any]:
@@ -345,7 +345,7 @@ class RescoreProblem:
 
 @dataclass
 class RescoreResult:
-    """What :func:`rescore_official` found.
+    """What [`rescore_official`][] found.
 
     Attributes:
         scored: the scored episodes, in dataset order.
@@ -364,7 +364,7 @@ class RescoreResult:
 
     @property
     def rows(self) -> list[dict[str, Any]]:
-        """One dict per scored episode with exactly the keys of :data:`RESCORE_KEYS`."""
+        """One dict per scored episode with exactly the keys of [`RESCORE_KEYS`][]."""
         return [e.to_row() for e in self.scored]
 
     @property
@@ -419,11 +419,11 @@ def rescore_official(
     Args:
         runs_dir: ``runs/<experiment>/``, holding one ``<scene>_<number>`` folder per episode.
         dataset_dir: the dataset folder (only label.json and info.json are read), or a loaded
-            :class:`~agrivln.data.Dataset`.
+            [`Dataset`][agrivln.data.Dataset].
         config: the protocol preset; ``a2a`` by default.
 
     Returns:
-        The scored episodes (with :func:`agrivln.protocol.score_episode`), a problem for each
+        The scored episodes (with [`agrivln.protocol.score_episode`][]), a problem for each
         broken folder (missing or truncated file, action outside the four, time off the grid,
         episode not in the dataset or invalid there), and warnings.
 
@@ -501,7 +501,7 @@ def rescore_official(
 
 
 def write_rescore_jsonl(rows: Iterable[dict[str, Any]], path: str | Path) -> Path:
-    """Write rows as JSON Lines (exactly the keys of :data:`RESCORE_KEYS`, in order)."""
+    """Write rows as JSON Lines (exactly the keys of [`RESCORE_KEYS`][], in order)."""
     path = Path(path)
     lines = [json.dumps({k: row[k] for k in RESCORE_KEYS}) for row in rows]
     write_atomic(path, "".join(line + "\n" for line in lines))

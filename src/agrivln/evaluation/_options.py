@@ -1,10 +1,10 @@
 """The settings of ``agrivln eval``, each declared once.
 
-Every field of :class:`EvalOptions` carries an :class:`~agrivln.options.Option` (the shared
+Every field of [`EvalOptions`][] carries an [`Option`][agrivln.options.Option] (the shared
 machinery of every command's options, ``agrivln.options``): its flag, help text, check and
 the part it plays in the run folder (recorded in the manifest's ``config`` or not; compared on
 resume or a runtime setting). The command line (``agrivln eval``'s flags), the manifest's
-``config``, the resume comparison (:data:`RUNTIME_KEYS`) and the checks are all derived from
+``config``, the resume comparison ([`RUNTIME_KEYS`][]) and the checks are all derived from
 these declarations, so a new setting is one field.
 """
 
@@ -54,8 +54,8 @@ class EvalSetupError(RuntimeError):
 @options_model
 class EvalOptions(ModelFlags):
     """The settings of one ``agrivln eval`` invocation: one field per flag, each declared with
-    its flag, help, check and record (:class:`Option`); the model settings are those of
-    :class:`ModelFlags`. ``scenes`` and ``episodes`` given comma-separated are split."""
+    its flag, help, check and record ([`Option`][agrivln.options.Option]); the model settings are
+    those of [`ModelFlags`][]. ``scenes`` and ``episodes`` given comma-separated are split."""
 
     dataset: Path = option(flag="--dataset", help="A2A-format dataset folder.", resume="elsewhere")
     method: str = method_option()
@@ -194,6 +194,6 @@ RUNTIME_KEYS: frozenset[str] = frozenset(
 )
 """``config`` keys that change how a run goes, not what it answers; not compared on resume.
 
-Derived from :class:`EvalOptions`. Selection keys (``scenes``, ``episodes``, ``limit``) are
+Derived from [`EvalOptions`][]. Selection keys (``scenes``, ``episodes``, ``limit``) are
 among them so that a run can be continued, or shared between runners, by episode ranges.
 """

@@ -1,9 +1,9 @@
 """Episodes on a Ray cluster (``agrivln eval --ray``); the driver stays the only writer.
 
 Each episode is one Ray task. A worker process builds the run's models, agents and sessions
-once from :class:`WorkerSetup` (the run's options, sent once) and plays the episodes it is
+once from [`WorkerSetup`][] (the run's options, sent once) and plays the episodes it is
 given on one event loop of its own; it writes nothing and returns a
-:class:`~agrivln.evaluation._runner.Played`, which the driver records as a local run does.
+`Played`, which the driver records as a local run does.
 So resume, ``--force``, reports and the viewer see the same folder either way.
 
 - A worker that dies (killed, out of memory, its node lost): Ray runs its task again on
@@ -13,10 +13,10 @@ So resume, ``--force``, reports and the viewer see the same folder either way.
 - Ctrl-C: the runner cancels its waits, and each cancelled wait cancels its task
   (``ray.cancel``); the folder is left resumable as after a local Ctrl-C.
 - The response cache stays one cache for the run: an actor on the driver's node owns the
-  file and the workers ask it (:class:`RemoteCache`).
+  file and the workers ask it ([`RemoteCache`][]).
 - ``hf:`` models with ``replicas``: each replica is one actor holding the weights (one GPU
   each by default, fractions allowed); the workers send each call to the replica with the
-  fewest calls in flight (:class:`ReplicaModel`).
+  fewest calls in flight ([`ReplicaModel`][]).
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ TASK_RETRIES = 3
 
 
 def join_run_cluster(address: str | None) -> Any:
-    """:func:`agrivln._cluster.join_cluster`, with a missing Ray as an :class:`EvalSetupError`."""
+    """`agrivln._cluster.join_cluster`, with a missing Ray as an [`EvalSetupError`][]."""
     from agrivln._cluster import RayMissingError, join_cluster
 
     try:
@@ -79,7 +79,7 @@ class _CacheOwner:
 
 class RemoteCache:
     """The response cache of the run as the workers see it: every get and put goes to the
-    actor that owns the file (same methods as :class:`~agrivln.models.ResponseCache`).
+    actor that owns the file (same methods as [`ResponseCache`][agrivln.models.ResponseCache]).
 
     Args:
         owner: the handle of the cache actor.
@@ -238,7 +238,7 @@ def _context(setup: WorkerSetup) -> _WorkerContext:
 def replica_models(
     replicas: Mapping[str, tuple[list[Any], dict[str, Any]]],
 ) -> dict[str, ChatModel]:
-    """Each replicated ``hf:`` spec as one :class:`ReplicaModel` over its actors."""
+    """Each replicated ``hf:`` spec as one [`ReplicaModel`][] over its actors."""
     return {
         spec: ReplicaModel(spec, handles, identity)
         for spec, (handles, identity) in replicas.items()
@@ -256,7 +256,8 @@ def _play_remote(setup: WorkerSetup, episode: Episode) -> Played:
 
 # ------------------------------------------------------------------ the driver side
 class RayExecutor:
-    """Plays the run's episodes as Ray tasks (an :class:`~agrivln.evaluation.EpisodeExecutor`).
+    """Plays the run's episodes as Ray tasks (an
+    [`EpisodeExecutor`][agrivln.evaluation.EpisodeExecutor]).
 
     Args:
         options: the run's options (``ray_address``, ``replicas``, ``replica_gpus`` ...).

@@ -1,17 +1,17 @@
 """The run folder's records as pydantic models: what ``manifest.json``, each line of
 ``results.jsonl`` and each ``episodes/<id>.json`` hold, declared once.
 
-Every writer builds them (the one builder, :mod:`agrivln.evaluation._build`, for the runner
-and the live loop alike), every reader gets them back validated (:class:`RunFolder`), and
+Every writer builds them (the one builder, `agrivln.evaluation._build`, for the runner
+and the live loop alike), every reader gets them back validated ([`RunFolder`][]), and
 their JSON Schemas are published (``agrivln schema``, docs/records.md). The JSON keys are
 those the run folder has always had: the models describe the files, they do not rename them.
 
 Unknown keys are refused (``extra="forbid"``) everywhere except in the places declared open,
 each typed as JSON values and said so in its docstring: the agent's own section
-(:class:`AgentRecord`, whose fields each agent declares), a step's ``extra`` (what the
+([`AgentRecord`][], whose fields each agent declares), a step's ``extra`` (what the
 agent's modules did), a step's ``observation`` (what the session added to the frame), the
 manifest's ``config`` (the recorded options, declared by the options models) and ``protocol``
-(the fields of :class:`~agrivln.protocol.ProtocolConfig`).
+(the fields of [`ProtocolConfig`][agrivln.protocol.ProtocolConfig]).
 
 Keys marked "written only when set" below are left out of the file when they hold nothing
 (``None``, or an empty list or object), as the run folder has always left them out.
@@ -19,6 +19,7 @@ Keys marked "written only when set" below are left out of the file when they hol
 
 from __future__ import annotations
 
+import re
 from typing import Any, Literal
 
 from pydantic import (
@@ -62,7 +63,7 @@ SCHEMA = "agrivln.run/2"
 
 SCHEMA_V1 = "agrivln.run/1"
 """The schema of run folders written before the records were models (agrivln 0.1.0); read
-and resumed as they are (:func:`migrate_manifest`)."""
+and resumed as they are ([`migrate_manifest`][])."""
 
 RunStatus = Literal["running", "finished", "interrupted"]
 """A run's ``status``."""
@@ -96,7 +97,7 @@ class Record(BaseModel):
 
 class EpisodeUsage(Record):
     """The usage of a whole episode (``episodes/<id>.json``'s ``usage``): the agent's calls
-    outside the steps plus every step's, summed from the same :class:`~agrivln.models.Usage`
+    outside the steps plus every step's, summed from the same [`Usage`][agrivln.models.Usage]
     values the steps record."""
 
     model_calls: int = Field(default=0, ge=0)
@@ -329,7 +330,7 @@ class EpisodeRecord(Record):
     subtask_list: list[SubtaskEntry]
     """The agent's Subtask List (empty for agents without one)."""
     agent: AgentRecord
-    """The agent's own section (see :class:`AgentRecord`)."""
+    """The agent's own section (see [`AgentRecord`][])."""
     steps: list[StepRecord]
     """Every step, in order."""
     score: ScoreRecord | None
@@ -474,11 +475,11 @@ class Manifest(Record):
     """The model spec of each role (``llm``, ``vlm``, ``translator`` ...); ``None`` for a
     role the method does not use."""
     protocol: dict[str, JsonValue]
-    """Every field of :class:`~agrivln.protocol.ProtocolConfig`, the preset's ``name``
+    """Every field of [`ProtocolConfig`][agrivln.protocol.ProtocolConfig], the preset's ``name``
     included; an open place, declared by that class."""
     config: dict[str, JsonValue]
     """Every recorded setting under its field's name (declared by the options models:
-    :class:`~agrivln.evaluation.EvalOptions` and the live options), and ``closed_loop``; an
+    [`EvalOptions`][agrivln.evaluation.EvalOptions] and the live options), and ``closed_loop``; an
     open place."""
     prompt_hashes: dict[str, str] = {}
     """SHA-256 of every prompt template the agent uses, by name."""
@@ -509,7 +510,7 @@ class Manifest(Record):
 
     @property
     def schema_id(self) -> str:
-        """The schema id (:data:`SCHEMA`)."""
+        """The schema id (`SCHEMA`)."""
         return self.schema_
 
 
@@ -537,7 +538,7 @@ RECORDS: dict[str, type[BaseModel]] = {
 
 
 def json_schema(name: str) -> dict[str, Any]:
-    """The JSON Schema of the record ``name`` (one of :data:`RECORDS`), as published in
+    """The JSON Schema of the record ``name`` (one of [`RECORDS`][]), as published in
     ``docs/schemas/<name>.schema.json``: what agrivln's readers accept.
 
     Raises:
@@ -547,9 +548,28 @@ def json_schema(name: str) -> dict[str, Any]:
         model = RECORDS[name]
     except KeyError:
         raise KeyError(f"no record {name!r}; choose one of {', '.join(RECORDS)}") from None
-    schema = model.model_json_schema()
+    schema = _plain_descriptions(model.model_json_schema())
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "$id": f"urn:agrivln:run:{SCHEMA.rsplit('/', 1)[-1]}:{name}",
         **schema,
     }
+
+
+_CROSS_REFERENCE = re.compile(r"\[(`[^`\]]+`)\]\[[^\]]*\]")
+
+
+def _plain_descriptions(node: Any) -> Any:
+    """``node`` with the manual's cross-references (``[`Usage`][agrivln.models.Usage]``) in
+    its descriptions written as the plain code they show (`` `Usage` ``): a schema's reader
+    has no manual to link into."""
+    if isinstance(node, dict):
+        return {
+            key: _CROSS_REFERENCE.sub(r"\1", value)
+            if key == "description" and isinstance(value, str)
+            else _plain_descriptions(value)
+            for key, value in node.items()
+        }
+    if isinstance(node, list):
+        return [_plain_descriptions(item) for item in node]
+    return node

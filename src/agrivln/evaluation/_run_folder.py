@@ -9,26 +9,26 @@ Layout::
     RUN_DIR/frames/<id>/         frames rendered in closed loop
     RUN_DIR/superseded/<time>/   records set aside by ``--force`` under changed scoring rules
 
-The rules, the same for the runner (writing, resuming, repairing: :class:`RunStore`) and for
-the report and the viewer (reading: :class:`RunFolder`):
+The rules, the same for the runner (writing, resuming, repairing: [`RunStore`][]) and for
+the report and the viewer (reading: [`RunFolder`][]):
 
-Every file holds one of the records of :mod:`agrivln.evaluation._records`, and the readers
-here give those models back, validated: the manifest a :class:`Manifest`, a line a
-:class:`ResultRow`, an episode record an :class:`EpisodeRecord`.
+Every file holds one of the records of `agrivln.evaluation._records`, and the readers
+here give those models back, validated: the manifest a [`Manifest`][], a line a
+[`ResultRow`][], an episode record an [`EpisodeRecord`][].
 
-- **A torn or broken line** (not JSON, or not a valid :class:`ResultRow`) is not a line:
+- **A torn or broken line** (not JSON, or not a valid [`ResultRow`][]) is not a line:
   readers leave it out; opening the folder for a run removes it.
 - **The line of an episode** is its first line without an error, else its last line
-  (:func:`episode_lines`); a run repairs the file down to exactly these lines.
+  (`episode_lines`); a run repairs the file down to exactly these lines.
 - **A finished episode** has a line without an error and a record with a score
-  (:func:`is_finished`); every other episode runs again on resume. An **unfinished** one
+  ([`is_finished`][]); every other episode runs again on resume. An **unfinished** one
   with a record but no line (a crash between the two writes) gets its line rebuilt from the
-  record (:func:`result_row`): a run writes it back, a reader shows it marked ``unfinished``.
-- **An unreadable record** (not JSON, not a valid :class:`EpisodeRecord`) counts as
-  missing: its episode runs again; a reader says why (:meth:`RunFolder.record_problem`).
-- **The manifest** is a valid :class:`Manifest` of schema :data:`SCHEMA`, or of
-  ``agrivln.run/1`` (release 0.1.0, read as its migration: :func:`migrate_manifest`);
-  anything else is a :class:`RunFolderError` naming the file, the field and what to do. A
+  record ([`result_row`][]): a run writes it back, a reader shows it marked ``unfinished``.
+- **An unreadable record** (not JSON, not a valid [`EpisodeRecord`][]) counts as
+  missing: its episode runs again; a reader says why ([`RunFolder.record_problem`][]).
+- **The manifest** is a valid [`Manifest`][] of schema [`SCHEMA`][], or of
+  ``agrivln.run/1`` (release 0.1.0, read as its migration: [`migrate_manifest`][]);
+  anything else is a [`RunFolderError`][] naming the file, the field and what to do. A
   changed setting is found by the store's manifest comparison (``compare_manifests``).
 """
 
@@ -108,7 +108,7 @@ def read_manifest(folder: Path, *, missing_ok: bool = False) -> Manifest | None:
     """The manifest of ``folder``; ``None`` when there is none and ``missing_ok``.
 
     A manifest of ``agrivln.run/1`` (release 0.1.0) is read as its migration to
-    :data:`SCHEMA` (the file is not changed here; a run that resumes the folder writes it).
+    [`SCHEMA`][] (the file is not changed here; a run that resumes the folder writes it).
 
     Raises:
         RunFolderError: no such folder, no manifest (unless ``missing_ok``), not valid JSON,
@@ -159,10 +159,10 @@ def read_manifest(folder: Path, *, missing_ok: bool = False) -> Manifest | None:
 def read_lines(folder: Path) -> list[ResultRow]:
     """Every whole line of ``results.jsonl``, in file order (torn or broken lines left out).
 
-    A line longer than :data:`~agrivln._limits.MAX_RESULTS_LINE_BYTES`, one that
-    :func:`agrivln._bounded.loads_checked` refuses (NaN, deep nesting, lone surrogates), one
-    that is not a valid :class:`ResultRow`, and one whose ``episode`` is not a safe name
-    (:func:`safe_episode_id`) are broken.
+    A line longer than `MAX_RESULTS_LINE_BYTES`, one that
+    `agrivln._bounded.loads_checked` refuses (NaN, deep nesting, lone surrogates), one
+    that is not a valid [`ResultRow`][], and one whose ``episode`` is not a safe name
+    (`safe_episode_id`) are broken.
 
     Raises:
         RunFolderError: when ``results.jsonl`` exists but is not a regular file.
@@ -171,8 +171,8 @@ def read_lines(folder: Path) -> list[ResultRow]:
 
 
 def whole_lines(lines: Iterable[str]) -> list[ResultRow]:
-    """The whole lines among ``lines`` (from :func:`raw_lines`), read, in order; the rule of
-    :func:`read_lines`."""
+    """The whole lines among ``lines`` (from [`raw_lines`][]), read, in order; the rule of
+    [`read_lines`][]."""
     rows: list[ResultRow] = []
     for line in lines:
         try:
@@ -189,7 +189,7 @@ _OVERLONG = "\0overlong line"
 
 def raw_lines(folder: Path) -> list[str]:
     """The lines of ``results.jsonl`` as text (undecodable bytes replaced); a line longer than
-    :data:`~agrivln._limits.MAX_RESULTS_LINE_BYTES` is replaced by a marker that is not JSON.
+    `MAX_RESULTS_LINE_BYTES` is replaced by a marker that is not JSON.
 
     Raises:
         RunFolderError: when ``results.jsonl`` exists but is not a regular file.
@@ -232,7 +232,7 @@ def load_record(folder: Path, episode_id: str) -> EpisodeRecord:
 
     Raises:
         RunFolderError: missing, not a regular file, too large, not JSON, not a valid
-            :class:`EpisodeRecord` (the sentence names the file and the fields), or the record
+            [`EpisodeRecord`][] (the sentence names the file and the fields), or the record
             of another episode than its file's name.
     """
     path = folder / EPISODES / f"{episode_id}.json"
@@ -258,7 +258,7 @@ def load_record(folder: Path, episode_id: str) -> EpisodeRecord:
 
 def read_record(folder: Path, episode_id: str) -> EpisodeRecord | None:
     """The record ``episodes/<id>.json``, or ``None`` when missing or unreadable
-    (:func:`load_record` says why)."""
+    ([`load_record`][] says why)."""
     try:
         return load_record(folder, episode_id)
     except RunFolderError:
@@ -310,7 +310,7 @@ class RunFolder:
     Attributes:
         path: the run folder.
         manifest: its manifest.
-        results: the line of each episode (:func:`episode_lines`), in file order.
+        results: the line of each episode (`episode_lines`), in file order.
         episode_ids: every episode with a record or a line, in scene/number order.
     """
 
@@ -372,8 +372,8 @@ class RunFolder:
         return episode_id not in self.results
 
     def row(self, episode_id: str) -> ResultRow:
-        """The line of an episode, rebuilt from its record (:func:`result_row`) when it has
-        none (:meth:`unfinished`); an episode with neither gets a line with no score."""
+        """The line of an episode, rebuilt from its record ([`result_row`][]) when it has
+        none ([`unfinished`][]); an episode with neither gets a line with no score."""
         from agrivln.evaluation._build import result_row
 
         line = self.results.get(episode_id)
@@ -403,7 +403,7 @@ def read_run(path: str | Path) -> RunFolder:
     """Read a run folder's manifest and lines; episode records are read when asked.
 
     Raises:
-        RunFolderError: when ``path`` has no readable manifest (see :func:`read_manifest`).
+        RunFolderError: when ``path`` has no readable manifest (see `read_manifest`).
     """
     folder = Path(path)
     manifest = read_manifest(folder)

@@ -1,8 +1,8 @@
 """The runner: many episodes at once, the steps of one episode in order, records on disk.
 
 One asyncio task per episode in flight, at most ``concurrency`` of them; each builds a fresh
-agent (:class:`~agrivln.agents.Agent`) and a session (:class:`~agrivln.protocol.Session`),
-starts the agent with the instruction and frame 0 (:class:`~agrivln.agents.EpisodeStart`),
+agent ([`Agent`][agrivln.agents.Agent]) and a session ([`Session`][agrivln.protocol.Session]),
+starts the agent with the instruction and frame 0 ([`EpisodeStart`][agrivln.agents.EpisodeStart]),
 tells the session the agent's subtask count, then loops ``while not session.finished``:
 ``observation()``, ``agent.act``, ``submit``. Only the members those two interfaces declare
 are used. The replay
@@ -13,7 +13,7 @@ recorded as that episode's error, never as a score; the run goes on.
 
 SIGINT / SIGTERM: no new episode starts, the episodes in flight are cancelled (their
 records are not written; they run again on resume), the manifest says ``interrupted`` and
-:attr:`RunSummary.exit_code` is 130 (SIGINT) or 143 (SIGTERM). A second signal exits the
+[`RunSummary.exit_code`][] is 130 (SIGINT) or 143 (SIGTERM). A second signal exits the
 process at once; every file is written atomically, so nothing is corrupted.
 """
 
@@ -48,15 +48,15 @@ AgentFactory = Callable[[Episode], Agent]
 """Builds a fresh agent for one episode."""
 
 SessionFactory = Callable[[Episode], Session]
-"""Builds the session of one episode; :class:`ReplaySession` under the run's protocol by
+"""Builds the session of one episode; [`ReplaySession`][] under the run's protocol by
 default. The session says its own kind (``replay`` or ``closed_loop``)."""
 
 
 class EpisodeExecutor(Protocol):
     """Plays episodes somewhere else (Ray workers) and gives back what to record.
 
-    The runner stays the only writer of the run folder: it records each :class:`Played` it
-    gets back. Cancelling :meth:`play` cancels the remote work.
+    The runner stays the only writer of the run folder: it records each [`Played`][] it
+    gets back. Cancelling [`play`][] cancels the remote work.
     """
 
     async def play(self, episode: Episode) -> Played:
@@ -74,7 +74,7 @@ class Closeable(Protocol):
 
 @dataclass(frozen=True)
 class RunSummary:
-    """What one call of :func:`evaluate` did.
+    """What one call of [`evaluate`][] did.
 
     Attributes:
         run_dir: the run folder.
@@ -186,7 +186,7 @@ class Played:
     other_usage: Usage
     """The agent's usage outside the steps (its start: decomposition, translation)."""
     stops_run: bool
-    """Its error would fail every other episode too (see :func:`run_stopping_error`)."""
+    """Its error would fail every other episode too (see [`run_stopping_error`][])."""
     session: Session | None = None
 
     def without_session(self) -> Played:
@@ -201,7 +201,7 @@ async def play_episode(
     method: str | None,
     on_step: Callable[[Usage], None] | None = None,
 ) -> Played:
-    """Play one episode to its end; nothing is written (see :func:`record_played`)."""
+    """Play one episode to its end; nothing is written (see [`record_played`][])."""
     steps: list[StepRecord] = []
     frames: list[tuple[str, bytes]] = []
     usages: list[Usage] = []
@@ -281,7 +281,7 @@ calls wait for their answers."""
 async def _record(
     played: Played, store: RunStore, official_layout: bool, step_ms: int
 ) -> ResultRow:
-    """:func:`record_played` off the event loop's thread, one episode at a time.
+    """[`record_played`][] off the event loop's thread, one episode at a time.
 
     Only a replay session goes along (the official layout is written from it): a closed-loop
     session holds a renderer bound to this thread, which must never be released in another.
@@ -341,7 +341,7 @@ class _EpisodeDone(NamedTuple):
     row: ResultRow
     """The episode's results.jsonl line."""
     stops_run: bool
-    """Its error would fail every other episode too (see :func:`run_stopping_error`)."""
+    """Its error would fail every other episode too (see [`run_stopping_error`][])."""
 
 
 _FATAL_STATUS = frozenset({401, 403, 404})
@@ -428,7 +428,7 @@ async def evaluate_async(
     resources: Sequence[Closeable | None] = (),
     executor: EpisodeExecutor | None = None,
 ) -> RunSummary:
-    """The coroutine behind :func:`evaluate` (use it from inside an event loop)."""
+    """The coroutine behind [`evaluate`][] (use it from inside an event loop)."""
     problem = at_least_one(concurrency)
     if problem:
         raise ValueError(f"concurrency {problem}")
@@ -591,23 +591,23 @@ def evaluate(
         concurrency: episodes in flight at once.
         protocol: the protocol configuration (``a2a`` by default).
         session_factory: ``factory(episode) -> Session`` (closed loop, for example); replay
-            (:class:`agrivln.protocol.ReplaySession` with early termination) by default. Each
+            ([`agrivln.protocol.ReplaySession`][] with early termination) by default. Each
             session says its kind; the run does what that kind needs (closed-loop frames are
             saved, the official layout is written for replay only).
         progress: show a progress bar (only on a terminal).
         method: the method name written into each episode record.
         official_layout: also write the authors' per-episode files under ``RUN_DIR/official``.
-        manifest: the manifest of this run (:func:`build_manifest`); needed when ``store``
+        manifest: the manifest of this run ([`build_manifest`][]); needed when ``store``
             has not been opened.
         force: continue even when ``manifest`` differs from the folder's.
         handle_signals: catch SIGINT/SIGTERM as the module docstring says.
         resources: objects with an async ``aclose()`` (the models), closed at the end inside
             the run's event loop.
-        executor: where the episodes are played (:class:`EpisodeExecutor`, Ray workers);
+        executor: where the episodes are played (`EpisodeExecutor`, Ray workers);
             ``None`` plays them in this process. What is recorded is the same either way.
 
     Returns:
-        A :class:`RunSummary`; its ``exit_code`` is what a command should exit with.
+        A [`RunSummary`][]; its ``exit_code`` is what a command should exit with.
 
     Raises:
         RunMismatchError: the folder was made with other settings and ``force`` is false.

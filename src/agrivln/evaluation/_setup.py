@@ -3,8 +3,8 @@
 What a run needs before its first episode: the episodes selected (``--scenes``,
 ``--episodes``, ``--limit``, ``--instruction``), the method checked against its models, the
 prompts, the translator, the sessions (replay or closed loop), and the models and agents,
-built the same way on the driver and on every Ray worker. :func:`prepare_run` does the checks
-and gives a :class:`RunSetup`; :func:`build_models` and :func:`agent_factory_for` build what
+built the same way on the driver and on every Ray worker. [`prepare_run`][] does the checks
+and gives a [`RunSetup`][]; [`build_models`][] and [`agent_factory_for`][] build what
 plays. ``_command.py`` (``agrivln eval``) and ``_ray.py`` (the workers) both call this module;
 it imports neither.
 """
@@ -317,7 +317,7 @@ def _id_list(ids: Sequence[str], limit: int = 10) -> str:
 
 def typed_agent_options(given: Mapping[str, Any]) -> dict[str, Any]:
     """The agent options the user gave, converted (``"true"`` -> ``True``), so the manifest
-    records values, not spellings (checked already: :meth:`EvalOptions.problems`)."""
+    records values, not spellings (checked already: [`EvalOptions.problems`][])."""
     from agrivln.agents import AgentOptions
 
     typed = AgentOptions.from_value(dict(given)).to_record()

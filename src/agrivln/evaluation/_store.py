@@ -1,7 +1,7 @@
 """Writing a run folder: the manifest, one record per episode, results.jsonl, resume and repair.
 
 The layout and the rules for a torn line, an unfinished episode and the manifest are those of
-:mod:`agrivln.evaluation._run_folder` (one module for every reader and writer). Nothing here
+`agrivln.evaluation._run_folder` (one module for every reader and writer). Nothing here
 assumes one process owns the folder: records are per episode and atomic, and the few
 read-modify-write steps on results.jsonl hold a lock on ``RUN_DIR/.lock``.
 """
@@ -104,8 +104,8 @@ def compare_manifests(
     """Every setting that differs between two manifests, as ``"field: old -> new"`` lines.
 
     Compared: method, models, every protocol field, every config value except
-    :data:`RUNTIME_KEYS` (a value one manifest lacks is the setting's default,
-    :data:`CONFIG_DEFAULTS`), the dataset fingerprint, closed loop, and prompt hashes (when both
+    [`RUNTIME_KEYS`][] (a value one manifest lacks is the setting's default,
+    [`CONFIG_DEFAULTS`][]), the dataset fingerprint, closed loop, and prompt hashes (when both
     manifests know them).
     """
     if isinstance(old, Manifest):
@@ -163,7 +163,7 @@ class RunStore:
         self.run_dir = Path(run_dir)
         self.manifest: Manifest | None = None
         self.last_open: OpenReport | None = None
-        """What the last :meth:`open` found (used by ``evaluate`` to resume)."""
+        """What the last [`open`][] found (used by ``evaluate`` to resume)."""
         self._held: int | None = None  # the lock's descriptor while this store holds it
 
     # ---------------------------------------------------------------- paths
@@ -267,11 +267,11 @@ class RunStore:
     # ---------------------------------------------------------------- opening
     def _exclusive(self) -> Any:
         """The folder lock for a read-modify-write: already held for the run's life by
-        :meth:`open` (taking it again would wait on itself), else taken for the step."""
+        [`open`][] (taking it again would wait on itself), else taken for the step."""
         return contextlib.nullcontext() if self._held is not None else folder_lock(self.run_dir)
 
     def close(self) -> None:
-        """Release the run folder (the lock :meth:`open` took); the process's end does too."""
+        """Release the run folder (the lock [`open`][] took); the process's end does too."""
         if self._held is not None:
             release_folder(self._held)
             self._held = None
@@ -284,8 +284,8 @@ class RunStore:
         """Create the run folder, or check and resume an existing one.
 
         Args:
-            manifest: the manifest of this invocation (:func:`build_manifest`; a mapping is
-                validated as a :class:`Manifest`).
+            manifest: the manifest of this invocation ([`build_manifest`][]; a mapping is
+                validated as a [`Manifest`][]).
             force: continue even when the settings differ from the folder's manifest.
 
         Raises:
@@ -316,7 +316,7 @@ class RunStore:
             raise
 
     def _open_held(self, report: OpenReport, manifest: Manifest, force: bool) -> OpenReport:
-        """:meth:`open` once the lock is held."""
+        """[`open`][] once the lock is held."""
         self.check_layout()  # again, now that no other runner can change the folder
         self.episodes_dir.mkdir(exist_ok=True)
         old = self.read_manifest()

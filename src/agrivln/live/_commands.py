@@ -1,4 +1,4 @@
-"""What the loop sends to the robot: one :class:`Command` per decision or stop.
+"""What the loop sends to the robot: one [`Command`][] per decision or stop.
 
 A motion command expires: it carries the time its evidence runs out (the capture of the frame
 it was decided on plus ``--budget-ms``), and nothing sends it after that time; the loop sends
@@ -7,7 +7,7 @@ a stop then (cause ``budget``), unless a fresher decision came first.
 An agent's action becomes a velocity: ``[FORWARD]`` walks at the forward speed,
 ``[LEFT ROTATE]`` and ``[RIGHT ROTATE]`` turn on the spot at the turn rate (left is a positive
 rotation about the up axis, as ROS's REP 103 has it), and ``[STOP]`` is zero. The default
-speeds are the synthetic world's own (:class:`agrivln.world.WorldConstants`), so the robot
+speeds are the synthetic world's own ([`agrivln.world.WorldConstants`][]), so the robot
 moves as the expert of the A2A-format episodes does.
 """
 
@@ -82,7 +82,7 @@ class Command:
         action: the action (``[STOP]`` for every stop).
         linear_m_s: forward speed.
         angular_rad_s: rotation speed about the up axis, positive to the left.
-        cause: ``decision`` for an agent's action, else one of :data:`STOP_CAUSES`.
+        cause: ``decision`` for an agent's action, else one of [`STOP_CAUSES`][].
         step: the decision step it answers (``None`` for stops not tied to a step).
         detail: more about a stop's cause (the model's error text), else empty.
         expires_s: for a motion, seconds since the loop began at which it expires (its frame's

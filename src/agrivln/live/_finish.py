@@ -1,4 +1,4 @@
-"""The end of a live run: its figures (:class:`LiveSummary`) and the record's last files
+"""The end of a live run: its figures ([`LiveSummary`][]) and the record's last files
 (the official layout, the score, the run record, ``live.json``)."""
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ class LiveSummary:
     error: str | None = None
     command_failures: list[str] = field(default_factory=list)
     """One sentence per sink through which the robot could not be commanded (it delivered
-    nothing, lost more than :data:`~agrivln.live._sinks.MAX_FAILED_SHARE` of its sends, or never
+    nothing, lost more than `MAX_FAILED_SHARE` of its sends, or never
     delivered the final stop): such a run fails (``agrivln live`` exits 3)."""
 
     def to_record(self) -> dict[str, Any]:

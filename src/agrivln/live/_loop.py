@@ -37,7 +37,7 @@ __all__ = ["make_sink", "make_source", "run_live"]
 
 # --------------------------------------------------------------------------- parsing
 def make_source(text: str, frame_size: tuple[int, int]) -> FrameSource | WorldRobot:
-    """The source ``--source`` names (see :mod:`agrivln.live._sources`), not yet opened: a
+    """The source ``--source`` names (see `agrivln.live._sources`), not yet opened: a
     camera, stream or file is opened by its ``start``, after the loop's first stop went out.
 
     Raises:
@@ -65,7 +65,7 @@ def make_source(text: str, frame_size: tuple[int, int]) -> FrameSource | WorldRo
 
 
 def make_sink(text: str, options: LiveOptions, log: IO[str]) -> CommandSink:
-    """The sink ``--sink`` names (see :mod:`agrivln.live._sinks`).
+    """The sink ``--sink`` names (see `agrivln.live._sinks`).
 
     Raises:
         SinkError: an unknown spelling, or a missing optional package.
@@ -393,7 +393,7 @@ def run_live(
 
     Args:
         options: the run's settings.
-        agent: the agent to use; made with :func:`agrivln.agents.make_agent` from
+        agent: the agent to use; made with [`agrivln.agents.make_agent`][] from
             ``options.method`` and ``models`` when ``None``.
         models: ``{"llm": ..., "vlm": ...}`` chat models for ``make_agent``.
         model_specs: the specs of those models, for the manifest.

@@ -1,5 +1,5 @@
 """The settings of ``agrivln live``, each declared once (flag, help, check): the command
-line is derived from :class:`LiveOptions`."""
+line is derived from [`LiveOptions`][]."""
 
 from __future__ import annotations
 

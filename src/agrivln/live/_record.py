@@ -92,7 +92,7 @@ class LiveRecorder:
         self, info: Mapping[str, Any], labels: Sequence[LabelInterval] | None
     ) -> None:
         """``info.json`` (and ``label.json`` when the expert's label is known), written by the
-        dataset writer every recorder of episodes uses (:class:`agrivln.data.EpisodeWriter`)."""
+        dataset writer every recorder of episodes uses ([`agrivln.data.EpisodeWriter`][])."""
         from agrivln.evaluation import jsonable
 
         self.episode.write_info(jsonable(dict(info)))

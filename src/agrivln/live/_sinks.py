@@ -9,7 +9,7 @@
   WebSocket;
 - ``ros2`` or ``ros2:/TOPIC``: ``geometry_msgs/msg/Twist`` on a ROS 2 topic (default
   ``/cmd_vel``) over Zenoh, as ROS 2's ``rmw_zenoh`` middleware carries it
-  (:mod:`agrivln.live._ros2`).
+  (`agrivln.live._ros2`).
 
 Every sink delivers from its own thread, so a slow network never holds up the loop or the
 watchdog, and it keeps the robot fed with a **steady stream**: at ``--command-hz`` (10 a second
@@ -18,8 +18,8 @@ while the robot is stopped, because a robot base that hears nothing for a few hu
 milliseconds either stutters or keeps walking. A new command goes out at once. A send that
 fails is tried again at the next tick, so a stop is repeated until one is delivered; with
 ``--command-hz 0`` a command is sent once when it is new, and only a failed one again, every
-0.1 s (:data:`RETRY_S`). A motion command is never sent after it expires
-(:meth:`Command.expired`).
+0.1 s ([`RETRY_S`][]). A motion command is never sent after it expires
+([`Command.expired`][]).
 
 When commands arrive faster than a network sink can deliver them, only the newest one is sent
 and the older ones are counted as superseded: a robot must act on the latest command, and a
@@ -27,7 +27,7 @@ stop must never wait behind stale motion. The JSON-lines sink writes locally and
 command (one line per command, in order; a repeat is the same line again), since its reader is
 a program that expects the whole stream.
 
-Each sink says what it did in a :class:`SinkReport`; :func:`command_failures` turns the
+Each sink says what it did in a [`SinkReport`][]; [`command_failures`][] turns the
 reports into the sentences that fail a run that could not command the robot.
 """
 
@@ -181,7 +181,7 @@ class CommandSink(Protocol):
 class ThreadedSink:
     """A sink that sends a steady stream from its own thread (see the module's docstring).
 
-    Subclasses implement :meth:`_connect`, :meth:`_deliver` and :meth:`_disconnect`; a
+    Subclasses implement `_connect`, `_deliver` and `_disconnect`; a
     delivery error is counted, logged (at most once a second), the connection is made again
     and the send is tried again at the next tick.
 

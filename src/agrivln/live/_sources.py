@@ -1,17 +1,17 @@
 """Frame sources: where the camera images come from, newest frame only.
 
-Every source runs a reader thread that puts each frame into a :class:`LatestFrame` slot. The
+Every source runs a reader thread that puts each frame into a [`LatestFrame`][] slot. The
 slot keeps only the newest frame: a frame that is replaced before the loop took it is
 dropped and counted, never queued, so a decision is always made on the freshest image.
 
-``--source`` spellings (see :func:`parse_source`):
+``--source`` spellings (see [`parse_source`][]):
 
 - ``camera:N``: the OpenCV camera with index N (``/dev/videoN`` on Linux);
 - ``rtsp://...``, ``http://...``, ``https://...``: a network stream OpenCV can open (RTSP,
   an MJPEG-over-HTTP camera);
 - ``file:PATH`` or a plain path to a video file: played at its real speed (its frame rate),
   ending at its end;
-- ``world:SCENE[:SEED]``: the synthetic world as the robot (:mod:`agrivln.live._world`).
+- ``world:SCENE[:SEED]``: the synthetic world as the robot (`agrivln.live._world`).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ busy on the CPU, a hung network call) cannot hold back the stop. Three things tr
   source that sent no fresh frame within the budget, and the stop goes out at once.
 
 While tripped it sends no further stops for the same cause (a stop of another cause still
-goes out); the next accepted decision (:meth:`Watchdog.fed`) re-arms it, and the robot moves
+goes out); the next accepted decision ([`Watchdog.fed`][]) re-arms it, and the robot moves
 again.
 
 Given the loop's command lock, a budget stop is decided and sent while that lock is held, and
@@ -59,7 +59,7 @@ class Watchdog:
 
     Args:
         budget_s: how long the evidence of a decision lasts, from its frame's capture.
-        on_stop: called with each :class:`WatchdogStop`, from the watchdog's thread or the
+        on_stop: called with each [`WatchdogStop`][], from the watchdog's thread or the
             caller's, while ``lock`` is held; it must be quick (a sink's ``send``).
         origin_s: the ``time.monotonic()`` of the loop's start (times are counted from it).
         lock: the loop's command lock (re-entrant), shared so that a stop and a decision's

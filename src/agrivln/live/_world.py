@@ -4,7 +4,7 @@ The robot starts where the world's expert starts (episode ``<SCENE>_1`` of a dat
 with ``agrivln world generate --seed SEED``), its camera is rendered by MuJoCo in a thread,
 and the commands the loop sends move it: it integrates the last command's linear and angular
 speed over real time, and a move that would overlap a solid or leave the area is not taken
-(counted as a collision), as in :class:`agrivln.world.WorldEnv`.
+(counted as a collision), as in [`agrivln.world.WorldEnv`][].
 """
 
 from __future__ import annotations
@@ -135,7 +135,7 @@ class WorldRobot:
     # ------------------------------------------------------------------ camera
     @property
     def ended(self) -> bool:
-        """The world never ends by itself (the renderer failing is reported by :meth:`start`)."""
+        """The world never ends by itself (the renderer failing is reported by [`start`][])."""
         return self._error is not None
 
     def start(self) -> None:

@@ -1,7 +1,7 @@
 """Chat models behind one async interface (OpenAI-compatible servers, transformers models).
 
 ``load_model("openai:gpt-4.1-mini")`` (or ``ollama:``, ``vllm:``, ``openrouter:``, ``gemini:``,
-``hf:``) gives a :class:`ChatModel`; :class:`ModelSettings` sets timeouts, retries, the
+``hf:``) gives a [`ChatModel`][]; [`ModelSettings`][] sets timeouts, retries, the
 in-flight bound, the response cache and prices. See docs/models.md.
 """
 

@@ -144,7 +144,7 @@ def is_cacheable(reply: ChatReply) -> bool:
 
 
 class ResponseCache:
-    """A SQLite file of replies keyed by :func:`cache_key`.
+    """A SQLite file of replies keyed by `cache_key`.
 
     One connection per instance, used from worker threads under a lock (the async methods
     never block the event loop); WAL mode and a busy timeout let several processes share
@@ -211,7 +211,7 @@ class ResponseCache:
         return reply
 
     def put_sync(self, key: str, reply: ChatReply) -> bool:
-        """Store ``reply`` under ``key`` if :func:`is_cacheable`; returns whether it was stored."""
+        """Store ``reply`` under ``key`` if `is_cacheable`; returns whether it was stored."""
         if not is_cacheable(reply) or reply.cached:
             return False
         value = _reply_to_json(reply)
@@ -252,11 +252,11 @@ class ResponseCache:
 
     # -- async API ----------------------------------------------------------------------------
     async def get(self, key: str) -> ChatReply | None:
-        """:meth:`get_sync` in a worker thread."""
+        """[`get_sync`][] in a worker thread."""
         return await asyncio.to_thread(self.get_sync, key)
 
     async def put(self, key: str, reply: ChatReply) -> bool:
-        """:meth:`put_sync` in a worker thread."""
+        """[`put_sync`][] in a worker thread."""
         return await asyncio.to_thread(self.put_sync, key, reply)
 
 
@@ -265,7 +265,7 @@ _shared_lock = threading.Lock()
 
 
 def shared_cache(path: Path | str) -> ResponseCache:
-    """One :class:`ResponseCache` per file in this process."""
+    """One [`ResponseCache`][] per file in this process."""
     key = Path(path).expanduser().resolve()
     with _shared_lock:
         cache = _shared.get(key)

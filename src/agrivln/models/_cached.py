@@ -10,7 +10,7 @@ from agrivln.models._types import ChatReply, GenerationConfig, Message
 
 
 class CachedModel:
-    """Answers from a :class:`ResponseCache` when it can, from ``inner`` otherwise.
+    """Answers from a [`ResponseCache`][] when it can, from ``inner`` otherwise.
 
     A hit costs nothing (``usage.cost_usd == 0``, ``usage.cache_hits == 1``) and keeps the
     token counts of the original call; only complete, non-empty replies are stored.

@@ -1,6 +1,6 @@
 """In-process transformers backend (``hf:<repo-or-local-path>``); torch loads lazily.
 
-One model instance per path is shared by every :class:`HFModel` of the process. Calls run
+One model instance per path is shared by every [`HFModel`][] of the process. Calls run
 in a worker thread, one at a time (an asyncio lock per event loop, and a thread lock under
 it), so concurrent episodes never race on the weights or the random state.
 """

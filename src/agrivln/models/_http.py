@@ -6,10 +6,10 @@ more CPU per call than the client's whole budget of 1 ms (its request transform,
 models, headers and the httpx request and response objects); a bare httpx post alone is
 most of it. This client sends one prepared body and reads one reply, nothing else:
 
-- one pool of keep-alive connections per :class:`HTTPClient` (a server, on one event loop);
+- one pool of keep-alive connections per [`HTTPClient`][] (a server, on one event loop);
   an idle connection the server has closed, or one idle for longer than
-  :data:`KEEPALIVE_S`, is never reused; nothing is re-sent here (the one retry layer is
-  :mod:`agrivln.models._retry`, in the caller);
+  [`KEEPALIVE_S`][], is never reused; nothing is re-sent here (the one retry layer is
+  `agrivln.models._retry`, in the caller);
 - the request goes out in one write with ``TCP_NODELAY`` (no Nagle wait);
 - the reply body is read up to ``max_reply_bytes`` while it streams in (``Content-Length``,
   chunked, or until the server closes); past the bound the connection is dropped and the
@@ -19,9 +19,9 @@ most of it. This client sends one prepared body and reads one reply, nothing els
   ``SSL_CERT_DIR`` are honoured); ``HTTP_PROXY``, ``HTTPS_PROXY``, ``ALL_PROXY`` and
   ``NO_PROXY`` as Python's ``urllib`` reads them (``CONNECT`` tunnels for ``https``).
 
-Faults are :class:`HTTPConnectionError` (refused, reset, closed without an answer, TLS),
-:class:`HTTPTimeout` (no whole answer within the attempt's timeout) and
-:class:`HTTPStatusError` (an answer with status 400 or more, its body read within the bound).
+Faults are [`HTTPConnectionError`][] (refused, reset, closed without an answer, TLS),
+[`HTTPTimeout`][] (no whole answer within the attempt's timeout) and
+[`HTTPStatusError`][] (an answer with status 400 or more, its body read within the bound).
 """
 
 from __future__ import annotations

@@ -118,7 +118,7 @@ def to_data_url(jpeg: bytes) -> str:
 def image_part(image: bytes | Any, max_side_px: int | None) -> str:
     """The JSON text of one image's content part of a chat request (``{"type":
     "image_url", ...}`` with a JPEG data URL); made once per frame and bound for encoded
-    bytes (the last :data:`PART_MEMO_FRAMES` are kept).
+    bytes (the last [`PART_MEMO_FRAMES`][] are kept).
 
     Raises:
         ValueError: the image cannot be decoded.

@@ -98,7 +98,7 @@ def _api_root(url: str) -> str:
 
 
 def parse_spec(spec: str) -> tuple[str, str]:
-    """Split ``prefix:model``, raising a :class:`ModelConfigError` that lists the prefixes."""
+    """Split ``prefix:model``, raising a [`ModelConfigError`][] that lists the prefixes."""
     prefix, sep, model = spec.partition(":")
     valid = ", ".join(f"{p}:" for p in BACKENDS)
     if not sep or prefix not in BACKENDS:
@@ -120,7 +120,7 @@ def load_model(spec: str, settings: ModelSettings | None = None) -> ChatModel:
         settings: Connection, retry, cache and price settings (defaults otherwise).
 
     Returns:
-        A :class:`ChatModel`; wrapped in the response cache unless ``settings.use_cache`` is off.
+        A [`ChatModel`][]; wrapped in the response cache unless ``settings.use_cache`` is off.
 
     Raises:
         ModelConfigError: Unknown prefix, missing base URL or key (the variable is named),

@@ -1,14 +1,14 @@
 """OpenAI-compatible backend (OpenAI, Ollama, vLLM, SGLang, OpenRouter, Gemini).
 
-Requests go through :mod:`agrivln.models._http`, a lean HTTP/1.1 client that sends one
+Requests go through `agrivln.models._http`, a lean HTTP/1.1 client that sends one
 prepared body and reads one bounded reply (the openai SDK's request stack alone cost more
 CPU per decision call than the client's whole budget: see ``benchmarks/README.md``, "Client
-cost"). It never re-sends anything: :mod:`agrivln.models._retry` is the only retry layer.
+cost"). It never re-sends anything: `agrivln.models._retry` is the only retry layer.
 A call's body is encoded once: the messages' JSON once per call, each image's part once per
-frame (:func:`~agrivln.models._images.image_part`), the generation settings per attempt.
+frame (`image_part`), the generation settings per attempt.
 Empty replies: a response with no ``choices``, or with an empty text that did
 not stop for length, is retried ``ModelSettings.empty_reply_retries`` times (servers under
-load do send those) and then raises :class:`ModelEmptyReplyError`. A reply cut by
+load do send those) and then raises [`ModelEmptyReplyError`][]. A reply cut by
 ``max_tokens`` (``finish_reason="length"``) is returned to the caller, never cached.
 """
 
@@ -127,7 +127,7 @@ def _error_info(body: Any) -> tuple[str, str | None, str | None, str]:
 
 SERVER_DOWN_FIRST_S = 2.0
 """How long a server that failed is left out before a call tries it again; it doubles on
-each further failure (up to :data:`SERVER_DOWN_MAX_S`) and resets on a success."""
+each further failure (up to [`SERVER_DOWN_MAX_S`][]) and resets on a success."""
 SERVER_DOWN_MAX_S = 60.0
 """The longest a failing server is left out."""
 
@@ -183,7 +183,7 @@ class OpenAICompatModel:
     share the calls: each attempt goes to the server with the fewest requests in flight, each
     server has its own in-flight bound (``settings.max_in_flight``), and a server whose
     attempt fails with a transient fault is left out for a while (2 s, doubling to 60 s) while
-    the retry goes to another one -- the one retry loop of :meth:`chat`, so an episode on a
+    the retry goes to another one -- the one retry loop of [`chat`][], so an episode on a
     server that went down carries on elsewhere.
 
     Args:
@@ -308,11 +308,11 @@ class OpenAICompatModel:
         return body
 
     def build_body(self, messages: list[Message], config: GenerationConfig) -> dict[str, Any]:
-        """The JSON body of one request, as data (what :meth:`chat` sends, encoded)."""
+        """The JSON body of one request, as data (what [`chat`][] sends, encoded)."""
         return {**self.params(config), "messages": json.loads(self.encode_messages(messages))}
 
     def _adapt(self, message: str, param: str | None, body: dict[str, Any]) -> bool:
-        # ``body``: the request's parameters (:meth:`params`).
+        # ``body``: the request's parameters ([`params`][]).
         """Learn from a 400 that rejects a parameter; returns whether a retry makes sense."""
         if not _REJECT_WORDS.search(message) and not (param and param in body):
             return False
@@ -426,7 +426,7 @@ class OpenAICompatModel:
     async def chat(
         self, messages: list[Message], *, config: GenerationConfig | None = None
     ) -> ChatReply:
-        """Answer ``messages``, retrying transient faults (see :mod:`agrivln.models._retry`).
+        """Answer ``messages``, retrying transient faults (see `agrivln.models._retry`).
 
         Raises:
             ModelRequestError: 400/401/403/404/422 (not retried), with what to fix.

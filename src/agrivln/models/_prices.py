@@ -66,7 +66,7 @@ class PriceTable:
     ) -> float | None:
         """Cost of one call, or ``None`` when the model has no known price (never guessed).
 
-        ``official`` is as in :meth:`lookup`.
+        ``official`` is as in [`lookup`][].
         """
         price = self.lookup(kind, model, official=official)
         if price is None:

@@ -1,8 +1,8 @@
 """The text of a reply body cut at ``ModelSettings.max_reply_bytes``.
 
-The HTTP client (:mod:`agrivln.models._http`) reads a body only up to the bound while it
+The HTTP client (`agrivln.models._http`) reads a body only up to the bound while it
 streams in, then drops the connection and marks the reply ``truncated``, whatever the status
-code: a body that never ends costs at most the bound. :func:`partial_content` recovers the
+code: a body that never ends costs at most the bound. [`partial_content`][] recovers the
 reply text from the start of a cut completion body.
 """
 

@@ -48,7 +48,7 @@ class ModelSettings:
     """Most requests in flight through one model instance (``--max-in-flight``); the episodes
     of a run share their model instances, and so this bound."""
     cache_path: Path | None = None
-    """Response-cache file (``--cache``); ``None`` is :func:`default_cache_path`."""
+    """Response-cache file (``--cache``); ``None`` is [`default_cache_path`][]."""
     use_cache: bool = True
     """Read and write the response cache (``--no-cache`` turns it off)."""
     price_file: Path | None = None

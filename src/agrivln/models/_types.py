@@ -78,7 +78,7 @@ NO_USAGE = Usage(calls=0)
 
 
 def _usage_in(value: Any) -> Any:
-    """A recorded usage object as :class:`~agrivln.models.Usage`'s fields: ``cached`` is
+    """A recorded usage object as [`Usage`][agrivln.models.Usage]'s fields: ``cached`` is
     derived from them, so it is dropped (a field it lacks takes Usage's default: release
     0.1.0's live steps wrote no ``calls``, one call each, as their totals counted)."""
     if isinstance(value, dict) and "cached" in value:
@@ -111,7 +111,7 @@ RecordedUsage = Annotated[
     PlainSerializer(_usage_out, return_type=dict),
     WithJsonSchema(_usage_schema()),
 ]
-""":class:`agrivln.models.Usage` as the run folder writes it: its fields, the latency
+"""[`agrivln.models.Usage`][] as the run folder writes it: its fields, the latency
 rounded to 0.1 ms, and ``cached`` (every call a cache hit)."""
 
 

@@ -1,11 +1,11 @@
 """Perception: pluggable depth estimators and segmenters, the world's ground truth, caches.
 
 ``load_depth_estimator("hf:depth-anything/Depth-Anything-V2-Small-hf")`` or
-``load_depth_estimator("world:")`` gives a :class:`DepthEstimator` (frame bytes in,
-:class:`DepthMap` out, metric or relative); :func:`load_segmenter` gives a :class:`Segmenter`
-(frame bytes in, :class:`Segments` out). ``world:`` reads the exact depth and labelled
+``load_depth_estimator("world:")`` gives a [`DepthEstimator`][] (frame bytes in,
+[`DepthMap`][] out, metric or relative); [`load_segmenter`][] gives a [`Segmenter`][]
+(frame bytes in, [`Segments`][] out). ``world:`` reads the exact depth and labelled
 segments that ``agrivln world generate --depth --segmentation`` writes beside each frame
-(the file formats are described in :mod:`agrivln.perception._truth`), or that the closed-loop
+(the file formats are described in `agrivln.perception._truth`), or that the closed-loop
 world registers as it renders. ``hf:`` results are cached per frame on disk.
 """
 

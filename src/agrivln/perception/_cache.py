@@ -57,7 +57,7 @@ class PerceptionCache:
 
     Args:
         path: the file (its folder is created); ``None`` for
-            :func:`default_perception_cache_path`.
+            [`default_perception_cache_path`][].
     """
 
     def __init__(self, path: str | Path | None = None) -> None:
@@ -125,7 +125,7 @@ class PerceptionCache:
 
 
 class CachedDepthEstimator:
-    """An estimator whose results are kept in a :class:`PerceptionCache`."""
+    """An estimator whose results are kept in a [`PerceptionCache`][]."""
 
     def __init__(self, inner: DepthEstimator, cache: PerceptionCache) -> None:
         self.inner = inner
@@ -144,7 +144,7 @@ class CachedDepthEstimator:
 
 
 class CachedSegmenter:
-    """A segmenter whose results are kept in a :class:`PerceptionCache`."""
+    """A segmenter whose results are kept in a [`PerceptionCache`][]."""
 
     def __init__(self, inner: Segmenter, cache: PerceptionCache) -> None:
         self.inner = inner

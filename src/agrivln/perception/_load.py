@@ -31,7 +31,7 @@ def _prefix(spec: str, what: str) -> str:
 
 
 def shared_perception_cache(path: str | Path | None = None) -> PerceptionCache:
-    """One :class:`PerceptionCache` per file in the process."""
+    """One [`PerceptionCache`][] per file in the process."""
     cache = PerceptionCache(path)
     with _memo_lock:
         return _caches.setdefault(cache.path.resolve(), cache)
@@ -76,7 +76,7 @@ def load_depth_estimator(
 def load_segmenter(
     spec: str, *, cache: bool = True, cache_path: str | Path | None = None
 ) -> Segmenter:
-    """The segmenter of ``spec``, as :func:`load_depth_estimator` does it.
+    """The segmenter of ``spec``, as [`load_depth_estimator`][] does it.
 
     Raises:
         ValueError: for a spec of an unknown kind.

@@ -12,7 +12,7 @@ from agrivln.perception._load import load_depth_estimator, shared_perception_cac
 
 @dataclass(frozen=True)
 class PrecomputeResult:
-    """What :func:`precompute_depth` did."""
+    """What [`precompute_depth`][] did."""
 
     frames: int
     """Frames looked at."""

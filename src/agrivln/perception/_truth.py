@@ -13,9 +13,9 @@ reader and writer):
   "kind": "ground", "walkable": true}, ...]}``.
 
 ``world:`` estimators and segmenters find a frame's truth by the SHA-256 of its JPEG bytes in
-a :class:`TruthStore`: dataset folders registered with :func:`add_truth_root` (indexed the
+a [`TruthStore`][]: dataset folders registered with [`add_truth_root`][] (indexed the
 first time a frame is asked for), and frames the closed-loop world registers as it renders
-them (:func:`add_truth_frame`).
+them ([`add_truth_frame`][]).
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def depth_png(depth_m: np.ndarray) -> bytes:
 
 
 def read_depth_png(data: bytes, where: str = "depth image") -> np.ndarray:
-    """Metres as float32 from :func:`depth_png` bytes (``NaN`` where the file holds 0).
+    """Metres as float32 from [`depth_png`][] bytes (``NaN`` where the file holds 0).
 
     Raises:
         PerceptionError: when the bytes are not a 16-bit greyscale PNG.
@@ -89,7 +89,7 @@ def ids_png(object_ids: np.ndarray) -> bytes:
 
 
 def read_ids_png(data: bytes, where: str = "segmentation image") -> np.ndarray:
-    """The object ids of :func:`ids_png` bytes, as int32."""
+    """The object ids of [`ids_png`][] bytes, as int32."""
     return _read_png16(data, where).astype(np.int32)
 
 

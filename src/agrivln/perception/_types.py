@@ -67,7 +67,7 @@ class Segments:
         names: a readable name per mask (``ground``, ``crop``, ``lm0``), or empty.
         source: the spec of the segmenter that made them.
         kinds: the kind of each mask's object (``ground``, ``crop``, ``landmark``: the keys of
-            :data:`ROBOT_WALKABLE_KINDS`' sets), where the segmenter knows; else empty.
+            [`ROBOT_WALKABLE_KINDS`][]' sets), where the segmenter knows; else empty.
     """
 
     masks: np.ndarray
@@ -87,7 +87,7 @@ class Segments:
 
 @runtime_checkable
 class DepthEstimator(Protocol):
-    """Anything that turns a frame into a :class:`DepthMap`."""
+    """Anything that turns a frame into a [`DepthMap`][]."""
 
     name: str
     """The spec it was loaded from; part of every cache key."""
@@ -99,7 +99,7 @@ class DepthEstimator(Protocol):
 
 @runtime_checkable
 class Segmenter(Protocol):
-    """Anything that turns a frame into :class:`Segments`."""
+    """Anything that turns a frame into [`Segments`][]."""
 
     name: str
     """The spec it was loaded from; part of every cache key."""

@@ -46,7 +46,7 @@ class WorldSegmenter:
     """One segment per object of the world's segmentation image, with its walkable label.
 
     Args:
-        spec: ``world:`` or ``world:DIR``, as for :class:`WorldDepth`.
+        spec: ``world:`` or ``world:DIR``, as for [`WorldDepth`][].
     """
 
     def __init__(self, spec: str = "world:") -> None:

@@ -1,7 +1,7 @@
 """The A2A replay protocol (``specs/a2a-protocol.md``): configuration, judging, the online
 session with early termination, per-episode scoring and aggregation.
 
-Everything here is a pure function of recorded data, except :class:`ReplaySession`, which
+Everything here is a pure function of recorded data, except [`ReplaySession`][], which
 only holds the answers of one episode as they arrive.
 """
 

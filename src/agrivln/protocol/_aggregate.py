@@ -124,7 +124,7 @@ def group_rows(rows: Iterable[Any], by: GroupBy = "subtasks") -> dict[str, list[
 
     Args:
         rows: per-episode records with ``scene`` and ``subtask_quantity`` (or ``isr_total``,
-            see :func:`subtask_quantity`).
+            see [`subtask_quantity`][]).
         by: ``subtasks`` gives groups ``2`` and ``3+``; ``subtasks4`` gives ``2``, ``3`` and
             ``4+``; ``scene`` gives one group per scene, A2A's scenes first in the paper's
             order. Groups ``1`` and ``unknown`` appear only when such episodes exist.

@@ -20,7 +20,8 @@ class Session(Protocol):
     """One episode as the runner drives it: ``begin``, then ``while not finished``:
     ``observation()``, ask the agent, ``submit``; then ``score()``.
 
-    :class:`~agrivln.protocol.ReplaySession` and the world's ``ClosedLoopSession`` implement it.
+    [`ReplaySession`][agrivln.protocol.ReplaySession] and the world's ``ClosedLoopSession``
+    implement it.
     """
 
     @property
@@ -46,11 +47,11 @@ class Session(Protocol):
 
     def begin(self, subtask_count: int | None) -> None:
         """The agent has started: ``subtask_count`` is N, the length of its subtask list
-        (``None`` without one). Called once, before the first :meth:`submit`."""
+        (``None`` without one). Called once, before the first [`submit`][]."""
         ...
 
     def observation(self) -> Observation:
-        """The frame of the current step (the same until :meth:`submit`)."""
+        """The frame of the current step (the same until [`submit`][])."""
         ...
 
     def submit(self, action: Action | None, subtask_states: Sequence[str] | None = None) -> None:
@@ -58,7 +59,7 @@ class Session(Protocol):
         ...
 
     def score(self) -> EpisodeScore:
-        """The episode's score from the answers given (final once :attr:`finished`)."""
+        """The episode's score from the answers given (final once [`finished`][])."""
         ...
 
     def closed_loop_record(self) -> dict[str, Any] | None:

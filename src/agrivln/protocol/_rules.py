@@ -21,13 +21,13 @@ Outcome = Literal["stop", "deviation", "no_stop"]
 """How an episode ended (spec §4)."""
 
 OUTCOMES: tuple[Outcome, ...] = ("stop", "deviation", "no_stop")
-"""Every :data:`Outcome`, in the spec's order."""
+"""Every [`Outcome`][], in the spec's order."""
 
 SubtaskState = Literal["pending", "doing", "done"]
 """The state of one subtask of a Subtask List (spec §5; the authors' ``log.json``)."""
 
 SUBTASK_STATES: tuple[SubtaskState, ...] = ("pending", "doing", "done")
-"""Every :data:`SubtaskState`, in the order a subtask goes through them."""
+"""Every [`SubtaskState`][], in the order a subtask goes through them."""
 
 
 @dataclass(frozen=True, slots=True)

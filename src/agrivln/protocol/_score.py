@@ -20,7 +20,7 @@ from agrivln.protocol._rules import (
 )
 
 SCORE_KEYS: tuple[str, ...] = ("outcome", "sr", "ne_m", "stop_time_s", "isr_done", "isr_total")
-"""The keys of :meth:`EpisodeScore.to_record`, in order (the score part of a results line)."""
+"""The keys of [`EpisodeScore.to_record`][], in order (the score part of a results line)."""
 
 
 @dataclass(frozen=True)

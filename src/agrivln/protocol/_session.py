@@ -27,11 +27,11 @@ class ReplaySession:
     The runner loops ``while not session.finished``: ``observation()``, ask the agent,
     ``submit(action, states)``. With ``early_stop`` (the default) the session finishes as soon
     as the outcome is settled (§8): a stop or deviation found at a scan time c <= the last
-    answer's time, or every scan time passed. :meth:`score` always applies the full rules of
+    answer's time, or every scan time passed. [`score`][] always applies the full rules of
     §4 and §5 to the answers given, so the scores equal those of the full loop.
 
     Args:
-        episode: the episode; its frames are needed only for :meth:`observation`.
+        episode: the episode; its frames are needed only for [`observation`][].
         config: the protocol constants (``a2a`` preset by default).
         early_stop: stop asking once the outcome is settled (§8).
         subtask_count: N, the length of the agent's subtask list when known before the first

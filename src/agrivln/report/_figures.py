@@ -1,13 +1,13 @@
 """The paper's figures with matplotlib (Agg), each written as PNG and PDF.
 
-- :func:`qualitative_figure`: the frames of one episode along its timeline, with the state of
+- [`qualitative_figure`][]: the frames of one episode along its timeline, with the state of
   every subtask beneath each frame as grey (pending), blue (doing) and green (done) dots, as in
   the AgriVLN paper's qualitative figures;
-- :func:`dataset_figure`: the distributions of instruction length and subtask quantity, each
+- [`dataset_figure`][]: the distributions of instruction length and subtask quantity, each
   with its mean marked (the paper's dataset figure for A2A);
-- :func:`scene_figure`: SR and NE by scene, one bar per run.
+- [`scene_figure`][]: SR and NE by scene, one bar per run.
 
-:func:`write_run_figures` and :func:`write_dataset_figures` write the whole set for
+[`write_run_figures`][] and [`write_dataset_figures`][] write the whole set for
 ``agrivln report --figures DIR`` and ``agrivln data stats --figures DIR``. Figures of runs read
 only run folders and the frames their steps name.
 """
@@ -134,7 +134,7 @@ def qualitative_figure(
     Args:
         run_dir: the run folder.
         out_stem: path without suffix; ``.png`` and ``.pdf`` are written.
-        episode: the episode id (default: :func:`pick_episode`).
+        episode: the episode id (default: `pick_episode`).
         n_frames: how many frames along the strip.
 
     Returns:
@@ -253,7 +253,7 @@ def dataset_figure(stats_or_dataset: Any, out_stem: str | Path) -> list[Path]:
     """Instruction length and subtask quantity distributions, each with its mean marked.
 
     Args:
-        stats_or_dataset: a :class:`agrivln.data.DatasetStats`, a dataset (``load_dataset``'s
+        stats_or_dataset: a [`agrivln.data.DatasetStats`][], a dataset (``load_dataset``'s
             result or a list of episodes), or a dataset folder.
         out_stem: path without suffix; ``.png`` and ``.pdf`` are written.
     """

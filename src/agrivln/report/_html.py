@@ -4,14 +4,14 @@
 ``episodes/*.json``, ``results.jsonl``) and the frames of their episodes, and writes a site
 that works from ``file://``: the stylesheet and script are copied next to the pages, frames
 are linked where they lie (or, with ``copy_frames``, downscaled into ``frames/``; see
-:mod:`agrivln.report._site_frames`), nothing is fetched from anywhere. Every piece of text
+`agrivln.report._site_frames`), nothing is fetched from anywhere. Every piece of text
 from a record is escaped (HTML, or JSON with ``<``, ``>`` and ``&`` written as ``\\u``
 escapes), and the page script only ever sets ``textContent``.
 
 The viewer renders what it is given, never where it is pointed: episode ids come from the
 run's own list (record files and results lines with safe names), never from a record's
 ``episode`` field; frames are found from the id and the step's time through the dataset's
-loader; every record shown has been validated as its model (:class:`EpisodeRecord`) by the
+loader; every record shown has been validated as its model ([`EpisodeRecord`][]) by the
 run folder's reader, and a record that fails is listed with the reason (the fields named) on a
 page of its own, with nothing of it shown.
 

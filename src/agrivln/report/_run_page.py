@@ -1,6 +1,6 @@
 """The run page of the HTML viewer: manifest, report tables, charts, usage, errors, episodes.
 
-Every string from a run folder is escaped here; see :mod:`agrivln.report._html`.
+Every string from a run folder is escaped here; see `agrivln.report._html`.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def fmt(value: Any, digits: int = 2) -> str:
 
 
 def tables_html(runs: Sequence[RunFolder]) -> str:
-    """The report's tables (:func:`agrivln.report.build_tables`) as HTML, marks kept."""
+    """The report's tables ([`agrivln.report.build_tables`][]) as HTML, marks kept."""
     from agrivln.report._tables import build_tables, load_run
 
     tables = build_tables([load_run(run) for run in runs])

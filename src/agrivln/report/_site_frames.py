@@ -2,7 +2,7 @@
 
 A step's frame is found from the run's own episode id and the step's time, never from a
 path or name in the record: closed-loop frames lie in ``RUN_DIR/frames/<id>/``; replay
-frames come through the dataset's own loader (:func:`agrivln.data.load_dataset`), so any
+frames come through the dataset's own loader ([`agrivln.data.load_dataset`][]), so any
 episode folder name that loads (``farm_012`` for ``farm_12``) and a video episode show their
 frames too.
 
@@ -15,7 +15,7 @@ Two modes:
   then works anywhere, without the dataset.
 
 Only regular files are linked or read (a named pipe or a device is shown as missing), and a
-frame whose header claims more than :data:`~agrivln._limits.MAX_IMAGE_PIXELS` pixels is
+frame whose header claims more than `MAX_IMAGE_PIXELS` pixels is
 never decoded.
 """
 

@@ -1,6 +1,6 @@
 """Inline SVG for the HTML viewer: bar charts, the episode timeline, the top-down trajectory.
 
-Every string that comes from a record goes through :func:`html.escape`; the SVG is pasted
+Every string that comes from a record goes through [`html.escape`][]; the SVG is pasted
 into the page as markup, so nothing here may emit unescaped text.
 """
 

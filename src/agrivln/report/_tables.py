@@ -1,7 +1,7 @@
 """The paper's tables, built from run folders only, and their renderers (md, csv, json, latex).
 
-:func:`load_run` reads one run folder (``manifest.json`` and ``results.jsonl``);
-:func:`build_tables` turns runs into :class:`Tables`:
+[`load_run`][] reads one run folder (``manifest.json`` and ``results.jsonl``);
+[`build_tables`][] turns runs into [`Tables`][]:
 
 - ``comparison``: one row per run (method, models); column groups "subtask = 2",
   "subtask >= 3" and "all", each with SR, NE, ISR (``mean done / mean N``) and N (episodes,
@@ -11,9 +11,9 @@
 - ``closed_loop``: closed-loop runs only: success, NE, SPL, nDTW, collisions;
 - ``instruction``: only when a run used a mistaken instruction (A2A-MI): original against
   ``MIa`` / ``MIn`` / ``MIv`` side by side, with the change in SR and NE
-  (:mod:`agrivln.report._variants`).
+  (`agrivln.report._variants`).
 
-Aggregates come from :func:`agrivln.protocol.aggregate` (spec §6) over the episodes without
+Aggregates come from [`agrivln.protocol.aggregate`][] (spec §6) over the episodes without
 an error; errored episodes are counted per cell, never scored. Values have two decimals.
 Markdown and LaTeX mark the best value of a column in bold and the worst in italics (SR, ISR,
 success, SPL and nDTW: higher is better; NE and collisions: lower is better), when at least
@@ -46,7 +46,7 @@ CONVENTION = (
 
 @dataclass(frozen=True)
 class Run:
-    """One run folder, as the tables see it (read by :func:`~agrivln.evaluation.read_run`).
+    """One run folder, as the tables see it (read by [`read_run`][agrivln.evaluation.read_run]).
 
     Attributes:
         path: the folder.
@@ -603,7 +603,7 @@ def tables_to_dict(tables: Tables, *, by: str = "all") -> dict[str, Any]:
 
 
 def render_json(tables: Tables, *, by: str = "all") -> str:
-    """:func:`tables_to_dict` as indented JSON."""
+    """[`tables_to_dict`][] as indented JSON."""
     return json.dumps(tables_to_dict(tables, by=by), indent=2) + "\n"
 
 

@@ -1,4 +1,4 @@
-"""Export a trained :class:`CompactNet` to the runtime's checkpoint: ``.onnx`` + ``.json``."""
+"""Export a trained [`CompactNet`][] to the runtime's checkpoint: ``.onnx`` + ``.json``."""
 
 from __future__ import annotations
 

@@ -68,7 +68,7 @@ class EpochRecord:
 
 @dataclass(frozen=True)
 class TrainResult:
-    """What :func:`train_policy` wrote.
+    """What [`train_policy`][] wrote.
 
     Attributes:
         out: the run folder.
@@ -141,7 +141,7 @@ def replay_score(
     net: CompactNet, examples: Sequence[EpisodeExample], tokens: np.ndarray
 ) -> tuple[float | None, float | None, float]:
     """``(SR, NE, step accuracy)`` of the policy on ``examples`` in replay, scored by
-    :class:`agrivln.protocol.ReplaySession` (spec §2-§6, ``a2a`` preset)."""
+    [`agrivln.protocol.ReplaySession`][] (spec §2-§6, ``a2a`` preset)."""
     scores = []
     right = total = 0
     for example, row in zip(examples, tokens, strict=True):

@@ -79,7 +79,7 @@ class CompactNet(nn.Module):
     def forward(self, frames: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
         """A whole batch of episodes: ``[B, T, 3, H, W]``, ``[B, L]`` -> logits ``[B, T, 4]``.
 
-        Equal to calling :meth:`step` at every time from a zero state.
+        Equal to calling [`step`][] at every time from a zero state.
         """
         b, t = frames.shape[:2]
         text = self.encode_text(tokens)
@@ -95,7 +95,7 @@ class CompactNet(nn.Module):
 
 
 class StepGraph(nn.Module):
-    """The module exported to ONNX: :meth:`CompactNet.step` with named inputs."""
+    """The module exported to ONNX: [`CompactNet.step`][] with named inputs."""
 
     def __init__(self, net: CompactNet) -> None:
         super().__init__()

@@ -1,6 +1,6 @@
 """The settings of one training run and the error a run that cannot go on raises.
 
-:class:`TrainOptions` is declared with the other commands' options in ``agrivln.options``
+[`TrainOptions`][] is declared with the other commands' options in ``agrivln.options``
 (so that ``agrivln train --help`` works without torch) and re-exported here.
 """
 

@@ -1,10 +1,10 @@
 """A procedural MuJoCo world that writes A2A-format episodes, and closed-loop evaluation in it.
 
 Six scene kinds (farm, greenhouse, forest, mountain, garden, village) are pure functions of
-(scene, seed, params); :func:`plan_episode` plans an expert route, its labels and a spoken
-instruction without rendering; :func:`generate_dataset` renders and writes datasets;
-:class:`WorldEnv` and :class:`ClosedLoopSession` let an agent really move the robot;
-:class:`WorldGymEnv` is the same world as a Gymnasium environment, registered as
+(scene, seed, params); [`plan_episode`][] plans an expert route, its labels and a spoken
+instruction without rendering; [`generate_dataset`][] renders and writes datasets;
+[`WorldEnv`][] and [`ClosedLoopSession`][] let an agent really move the robot;
+[`WorldGymEnv`][] is the same world as a Gymnasium environment, registered as
 ``agrivln/World-v0`` when this package is imported (``gymnasium.make("agrivln/World-v0")``).
 """
 

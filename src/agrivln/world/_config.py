@@ -19,7 +19,7 @@ GENERATOR_VERSION = "1.1.0"
 
 @dataclass(frozen=True, slots=True)
 class WorldConstants:
-    """The robot's motion and camera, shared by the expert, the renderer and :class:`WorldEnv`."""
+    """The robot's motion and camera, shared by the expert, the renderer and [`WorldEnv`][]."""
 
     step_ms: int = STEP_MS
     """Duration of one decision step (``specs/a2a-protocol.md`` section 7)."""
@@ -90,7 +90,7 @@ class SceneParams:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> SceneParams:
-        """Read the dict written by :meth:`to_dict` (unknown keys are ignored)."""
+        """Read the dict written by [`to_dict`][] (unknown keys are ignored)."""
         data = dict(data or {})
         known = {k: data[k] for k in ("half_size_m", "clutter", "landmarks", "extra") if k in data}
         return cls(**known)

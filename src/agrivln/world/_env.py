@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 
 
 class EnvStep(NamedTuple):
-    """What one :meth:`WorldEnv.step` returns."""
+    """What one [`WorldEnv.step`][] returns."""
 
     observation: Observation
     done: bool
@@ -98,7 +98,7 @@ def _check_generator(generator: Any, episode_id: str) -> None:
 def as_task(
     episode: Any, constants: WorldConstants = DEFAULT_CONSTANTS
 ) -> tuple[WorldTask, SceneLayout | None]:
-    """A :class:`WorldTask` from an Episode, an EpisodePlan, a ``world``/info dict or a seed."""
+    """A [`WorldTask`][] from an Episode, an EpisodePlan, a ``world``/info dict or a seed."""
     if isinstance(episode, WorldTask):
         return episode, None
     if isinstance(episode, EpisodePlan):
@@ -149,7 +149,7 @@ class WorldEnv:
         constants: motion and camera constants.
         render: render frames (``False`` gives observations with empty images, for fast tests).
         truth: also render each frame's depth and object ids and register them for ``world:``
-            perception (:func:`agrivln.perception.add_truth_frame`).
+            perception ([`agrivln.perception.add_truth_frame`][]).
     """
 
     def __init__(
@@ -221,7 +221,7 @@ class WorldEnv:
         """Take one 0.2 s step.
 
         Raises:
-            RuntimeError: after the episode is done (call :meth:`reset`).
+            RuntimeError: after the episode is done (call [`reset`][]).
         """
         if self.done or self.layout is None:
             raise RuntimeError("WorldEnv.step called on a finished episode; call reset() first")

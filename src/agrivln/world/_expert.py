@@ -1,6 +1,6 @@
 """The world's expert from any pose: the right action where a policy has taken the robot.
 
-The planned route (:mod:`agrivln.world._route`) is the expert from the start pose only. For
+The planned route (`agrivln.world._route`) is the expert from the start pose only. For
 closed-loop corrections (DAgger) the expert must also answer off its route: it follows the
 route's corners by pure pursuit (aim at the point a little further along the path than the
 robot's nearest point), turning on the spot first when the aim is off by more than half a turn

@@ -27,7 +27,7 @@ _Job = tuple[str, int, int, SceneParams | None, str, tuple[int, int], bool, bool
 
 @dataclass(frozen=True)
 class GenerationResult:
-    """What :func:`generate_dataset` wrote."""
+    """What [`generate_dataset`][] wrote."""
 
     root: Path
     episodes: tuple[str, ...]
@@ -47,7 +47,7 @@ def render_episode(
 
     ``depth`` adds ``frames/frame_S'D.depth.png`` beside each frame and ``segmentation``
     ``frames/frame_S'D.seg.png`` and the episode's ``segmentation.json`` (formats:
-    :mod:`agrivln.perception._truth`).
+    `agrivln.perception._truth`).
     """
     from agrivln.world._render import SceneRenderer, encode_jpeg
 
@@ -120,7 +120,7 @@ def write_episode(
     segmentation: bool = False,
 ) -> int:
     """Render and write one episode folder under ``out``; returns the number of frames
-    (``depth`` and ``segmentation`` as for :func:`render_episode`)."""
+    (``depth`` and ``segmentation`` as for [`render_episode`][])."""
     files = render_episode(plan, size, video, depth, segmentation)
     return _write_files(out, plan.episode_id, files)
 

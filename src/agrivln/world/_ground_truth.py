@@ -5,9 +5,9 @@ geoms; walkable), each landmark (its ``group``; not walkable), and the rest of t
 kind. A prim's kind is its ``material`` tag when it has one (``crop``, ``tree``, ``fence``,
 ``wall``, ``hedge``, ``water``, ``path``, ``soil``, ``grass``); otherwise ``path`` for a thin
 non-solid prim lying on the ground (a track, gravel, a mat: its top at most
-:data:`FLAT_TOP_M` above the ground), ``obstacle`` for a solid prim, ``scenery`` for anything
+[`FLAT_TOP_M`][] above the ground), ``obstacle`` for a solid prim, ``scenery`` for anything
 else that stands up (plants, canopies, backdrop walls). Walkable kinds are
-:data:`WALKABLE_KINDS`; everything else is not.
+[`WALKABLE_KINDS`][]; everything else is not.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The synthetic world as a Gymnasium environment: ``gymnasium.make("agrivln/World-v0")``.
 
-:class:`WorldGymEnv` is a real :class:`gymnasium.Env` around :class:`WorldEnv` (same motion,
+[`WorldGymEnv`][] is a real [`gymnasium.Env`][] around [`WorldEnv`][] (same motion,
 collisions and step limit), for whoever trains a policy with their own RL or imitation code.
 """
 
@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from agrivln.world._render import SceneRenderer
 
 ENV_ID = "agrivln/World-v0"
-"""The id under which :class:`WorldGymEnv` is registered with Gymnasium."""
+"""The id under which [`WorldGymEnv`][] is registered with Gymnasium."""
 INSTRUCTION_CHARSET = frozenset(string.ascii_letters + string.digits + string.punctuation + " ")
 """Characters of the observation's ``instruction`` text (others are replaced by ``?``)."""
 MAX_INSTRUCTION_CHARS = 2000
@@ -46,21 +46,21 @@ class WorldGymEnv(gymnasium.Env):
 
     Observation: a ``Dict`` with ``image`` (``uint8 [height, width, 3]`` RGB, the robot's
     camera) and ``instruction`` (``Text``, the spoken-style instruction). Action:
-    ``Discrete(4)``, an index into :data:`~agrivln.actions.AGENT_ACTIONS` (0 FORWARD, 1 LEFT
-    ROTATE, 2 RIGHT ROTATE, 3 STOP). One step is 0.2 s of :class:`WorldEnv`.
+    ``Discrete(4)``, an index into [`AGENT_ACTIONS`][agrivln.actions.AGENT_ACTIONS] (0 FORWARD, 1
+    LEFT ROTATE, 2 RIGHT ROTATE, 3 STOP). One step is 0.2 s of [`WorldEnv`][].
 
     Reward: the metres gained towards the goal in the step, minus
-    :data:`COLLISION_PENALTY` for a blocked FORWARD, plus :data:`STOP_BONUS` for a STOP within
+    `COLLISION_PENALTY` for a blocked FORWARD, plus `STOP_BONUS` for a STOP within
     the success distance (2 m). ``terminated`` at STOP; ``truncated`` at the world's step limit.
     ``info`` holds ``episode_id``, ``scene``, ``pose``, ``distance_to_goal_m``, ``collision``,
     ``success`` and ``expert_steps``.
 
     Args:
         size: frame ``(width, height)``.
-        scenes: scene kinds to draw episodes from at :meth:`reset` (all six by default).
+        scenes: scene kinds to draw episodes from at [`reset`][] (all six by default).
         params: scene parameters.
         constants: motion and camera constants.
-        render_mode: ``None`` or ``"rgb_array"`` (:meth:`render` returns the camera image).
+        render_mode: ``None`` or ``"rgb_array"`` ([`render`][] returns the camera image).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}  # noqa: RUF012 (gymnasium's API)
@@ -104,7 +104,7 @@ class WorldGymEnv(gymnasium.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, Any], dict[str, Any]]:
         """Start an episode: ``options["episode"]`` (an Episode, EpisodePlan or ``world``
-        dict, as :meth:`WorldEnv.reset` takes) or, by default, a new scene drawn from the
+        dict, as [`WorldEnv.reset`][] takes) or, by default, a new scene drawn from the
         environment's random generator."""
         super().reset(seed=seed)
         episode = (options or {}).get("episode")
@@ -186,6 +186,6 @@ class WorldGymEnv(gymnasium.Env):
 
 
 def register_env() -> None:
-    """Register :class:`WorldGymEnv` as :data:`ENV_ID` (once; done by ``import agrivln.world``)."""
+    """Register [`WorldGymEnv`][] as [`ENV_ID`][] (once; done by ``import agrivln.world``)."""
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(id=ENV_ID, entry_point="agrivln.world._gym:WorldGymEnv")

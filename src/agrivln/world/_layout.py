@@ -1,6 +1,6 @@
 """A scene as plain data: primitives, landmarks, terrain; and 2-D collision on their footprints.
 
-Scene builders produce a :class:`SceneLayout` (pure numpy, no MuJoCo), so routes, labels and
+Scene builders produce a [`SceneLayout`][] (pure numpy, no MuJoCo), so routes, labels and
 instructions can be planned without rendering; ``_render.py`` turns a layout into a model.
 """
 
@@ -219,7 +219,7 @@ class Placer:
     ) -> tuple[float, float] | None:
         """A free spot for a disc of radius ``r`` in ``region`` (x0, x1, y0, y1), reserved.
 
-        ``feet`` are footprints (see :func:`footprint`) the disc must also keep clear of.
+        ``feet`` are footprints (see [`footprint`][]) the disc must also keep clear of.
         """
         x0, x1, y0, y1 = region or (
             -self.half + 0.5,

@@ -111,7 +111,7 @@ def closed_loop_metrics(
     ``success_distance_m`` of ``goal`` (the R2R/VLN-CE rule, 2.0 m as in the A2A protocol).
     NE: straight-line distance from the final position to the goal. SPL: success x l / max(p, l)
     with p the walked length and l the expert's path length (Anderson et al. 2018, "On Evaluation
-    of Embodied Navigation Agents"). nDTW: see :func:`ndtw`.
+    of Embodied Navigation Agents"). nDTW: see [`ndtw`][].
 
     Args:
         trajectory: the robot's poses ``[x, y(, yaw)]`` from the start, one per step.

@@ -1,7 +1,7 @@
 """Small builders of recognisable things out of primitives (sheds, crates, benches, trees...).
 
 Every builder takes the ground-height function ``g``, a position, a yaw (the object's front
-faces ``yaw``), colours and a landmark ``group``; it returns a list of :class:`Prim`.
+faces ``yaw``), colours and a landmark ``group``; it returns a list of [`Prim`][].
 """
 
 from __future__ import annotations

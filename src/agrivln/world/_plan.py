@@ -1,6 +1,6 @@
 """One synthetic episode as data: scene, route, labels, instruction and the JSON files.
 
-Planning is separate from rendering: :func:`plan_episode` uses no MuJoCo, so statistics over
+Planning is separate from rendering: [`plan_episode`][] uses no MuJoCo, so statistics over
 many episodes are cheap and the JSON depends only on the seed.
 """
 
@@ -46,7 +46,7 @@ class EpisodePlan:
 
     @property
     def t_stop_ms(self) -> int:
-        """T_stop, the start of the ``[STOP]`` interval (:func:`agrivln.data.t_stop_ms`)."""
+        """T_stop, the start of the ``[STOP]`` interval ([`agrivln.data.t_stop_ms`][])."""
         return t_stop_ms(self.labels)
 
     @property

@@ -58,7 +58,7 @@ def contact_sheet(
 def save_contact_sheet(
     path: str | Path, scenes: Sequence[str] | None = None, seed: int = 1, **kwargs: Any
 ) -> Path:
-    """Write :func:`contact_sheet` to ``path``: a 256-colour PNG (small), or JPEG by suffix."""
+    """Write `contact_sheet` to ``path``: a 256-colour PNG (small), or JPEG by suffix."""
     from PIL import Image
 
     image = Image.fromarray(contact_sheet(scenes, seed, **kwargs))

@@ -1,4 +1,4 @@
-"""Turn a :class:`SceneLayout` into a MuJoCo model and render the robot's camera offscreen."""
+"""Turn a [`SceneLayout`][] into a MuJoCo model and render the robot's camera offscreen."""
 
 from __future__ import annotations
 
@@ -231,8 +231,8 @@ class SceneRenderer:
         return depth
 
     def objects(self) -> tuple[ObjectLabel, ...]:
-        """The label table of :meth:`object_ids`
-        (:func:`agrivln.world._ground_truth.object_table`), worked out once per renderer."""
+        """The label table of [`object_ids`][]
+        (`agrivln.world._ground_truth.object_table`), worked out once per renderer."""
         from agrivln.world._ground_truth import object_table
 
         if self._objects is None:
@@ -241,7 +241,7 @@ class SceneRenderer:
 
     def object_ids(self, x: float, y: float, yaw: float) -> np.ndarray:
         """The object id of every pixel (``height x width`` int32; 0 for the sky), the ids of
-        :func:`agrivln.world._ground_truth.object_table`."""
+        `agrivln.world._ground_truth.object_table`."""
         from agrivln.world._ground_truth import geom_objects
 
         if self._geom_objects is None:

@@ -1,4 +1,4 @@
-"""The six scene kinds, each a pure function of (seed, params) returning a :class:`SceneLayout`."""
+"""The six scene kinds, each a pure function of (seed, params) returning a [`SceneLayout`][]."""
 
 from __future__ import annotations
 
@@ -335,7 +335,7 @@ def _mountain_height(seed: int) -> Callable[[float, float], float]:
 
 
 def _terrace_facings(seed: int, h: float, g: Callable[[float, float], float]) -> list[Prim]:
-    """Dry-stone facings lying on each terrace riser of :func:`_mountain_height`: flat strips on
+    """Dry-stone facings lying on each terrace riser of `_mountain_height`: flat strips on
     the slope itself (the robot walks over them as over the terrain), so the terraces read as
     grey steps across the green slope."""
     rng = _rng("mountain-terrain", seed)  # the same draws as _mountain_height

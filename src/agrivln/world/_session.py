@@ -1,4 +1,4 @@
-"""``ClosedLoopSession``: the session protocol of the runner, on top of :class:`WorldEnv`."""
+"""``ClosedLoopSession``: the session protocol of the runner, on top of [`WorldEnv`][]."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from agrivln.world._metrics import ClosedLoopScore, closed_loop_metrics
 
 @dataclass(frozen=True, kw_only=True)
 class ClosedLoopEpisodeScore(EpisodeScore):
-    """A closed-loop episode's score: the replay :class:`EpisodeScore` record, plus the metrics.
+    """A closed-loop episode's score: the replay [`EpisodeScore`][] record, plus the metrics.
 
     ``sr`` is closed-loop success and ``ne_m`` the final distance to the goal; ``outcome`` is
     ``stop`` when the agent answered STOP, else ``no_stop`` (step limit). ISR counts the agent's
@@ -31,8 +31,8 @@ class ClosedLoopSession:
     """Drive one synthetic episode in closed loop: the agent's actions move the robot.
 
     Args:
-        episode: an :class:`~agrivln.data.Episode` written by the generator (or anything
-            :meth:`WorldEnv.reset` takes).
+        episode: an [`Episode`][agrivln.data.Episode] written by the generator (or anything
+            [`WorldEnv.reset`][] takes).
         env: the environment to use (it is reset here); a new one at 640x360 when ``None``.
     """
 
@@ -106,7 +106,7 @@ class ClosedLoopSession:
         return self.score().closed_loop
 
     def score(self) -> ClosedLoopEpisodeScore:
-        """The closed-loop score so far (final once :attr:`finished`)."""
+        """The closed-loop score so far (final once [`finished`][])."""
         if self._score is None or self._score[0] != self.env.steps:
             self._score = (self.env.steps, self._compute_score())
         return self._score[1]

@@ -90,6 +90,9 @@ nav:
       - "Language modules: T-araVLN, IMAC, A2A-MI": agents-language.md
       - "T-araVLN and IMAC against the authors' code": agents-language-authors.md
       - "Perception: MDE and TEA": agents-perception.md
+      - "MDE: the depth hint": agents-mde.md
+      - "TEA: the traversability alarm": agents-tea.md
+      - "MDE and TEA against the authors' code": agents-perception-authors.md
       - Evaluation: evaluation.md
       - The synthetic world: world.md
       - The compact agent: compact-agent.md

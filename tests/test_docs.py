@@ -457,6 +457,37 @@ def test_cli_reference_and_api_pages_are_in_the_site() -> None:
         importlib.import_module(f"agrivln.{part}")
 
 
+def guide_words() -> dict[str, int]:
+    """The words of each written guide: every hand-written page but the home page and the
+    pages that only include another file (the benchmarks, the specification)."""
+    counts = {}
+    for page in pages():
+        text = page.read_text(encoding="utf-8")
+        if page.name == "index.md" or _INCLUDE.search(text):
+            continue
+        counts[str(page.relative_to(DOCS))] = len(text.split())
+    return counts
+
+
+def test_the_home_page_lists_every_guide() -> None:
+    """docs/index.md links to every hand-written page of the site."""
+    home = (DOCS / "index.md").read_text(encoding="utf-8")
+    linked = {target.split("#")[0] for target in _LINK.findall(home)}
+    every = {str(p.relative_to(DOCS)) for p in pages() if p.name != "index.md"}
+    missing = sorted(every - linked)
+    assert not missing, f"pages docs/index.md does not link to: {missing}"
+
+
+def test_guides_are_split_by_task() -> None:
+    """The written guides stay short enough to read for one task: a median of at most about
+    1,200 words (issue 24.6); a page that grows past that is split by task, as the perception
+    guide is (MDE, TEA, the authors' code)."""
+    counts = guide_words()
+    assert len(counts) >= 20
+    for page in ("agents-mde.md", "agents-tea.md", "agents-perception-authors.md"):
+        assert counts[page] <= 1300, f"{page}: {counts[page]} words"
+
+
 def test_docstrings_hold_no_rest_role() -> None:
     """No docstring of the package uses a reST role (``:func:`x```), which the API pages would
     print as literal text; they cross-reference as mkdocstrings does (``[`x`][]``). The site's

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import eval_testkit as kit
 import pytest
@@ -205,3 +206,58 @@ def test_two_forced_protocol_changes_keep_both_sets_of_old_scores(finished_run):
     assert len(aside) == 2  # even within one second, nothing is overwritten
     for folder in aside:
         assert len((folder / "results.jsonl").read_text().splitlines()) == len(ds.episodes)
+
+
+def test_a_truncated_record_is_set_aside_with_its_line_and_its_episode_runs_again(
+    finished_run,
+):
+    """A record cut short (a copy interrupted, a full disk) is no record: the run says which
+    file and why, keeps it and the lines as they were under superseded/, and plays it again."""
+    ds, root, run = finished_run
+    results = run / "results.jsonl"
+    before = results.read_text()
+    victim = json.loads(before.splitlines()[0])["episode"]
+    path = run / "episodes" / f"{victim}.json"
+    cut = path.read_bytes()[: path.stat().st_size // 2]
+    path.write_bytes(cut)
+    made, factory = _count_agent()
+    store = RunStore(run)
+    report = store.open(kit.manifest(ds, root))
+    (aside,) = (run / "superseded").iterdir()
+    said = [r for r in report.repairs if r.startswith(str(path))]
+    assert len(said) == 1
+    assert re.fullmatch(
+        re.escape(f"{path}: unreadable (")
+        + r"Expecting .* \(char \d+\)"
+        + re.escape(
+            f"); set aside as superseded/{aside.name}/episodes/{victim}.json, and {victim} "
+            "runs again"
+        ),
+        said[0],
+    ), said[0]
+    assert (aside / "episodes" / f"{victim}.json").read_bytes() == cut
+    assert (aside / "results.jsonl").read_text() == before  # the line with its score kept
+    evaluate(ds, factory, store=store, progress=False)
+    assert made == [victim]
+    assert store.read_episode(victim) is not None
+
+
+def test_a_garbage_line_is_named_and_kept_and_no_result_is_lost(finished_run):
+    ds, root, run = finished_run
+    results = run / "results.jsonl"
+    lines = results.read_text().splitlines()
+    garbled = [lines[0], '{"episode": "farm_1", garbage', *lines[1:]]
+    results.write_text("\n".join(garbled) + "\n")
+    made, factory = _count_agent()
+    store = RunStore(run)
+    report = store.open(kit.manifest(ds, root))
+    (aside,) = (run / "superseded").iterdir()
+    assert (
+        "results.jsonl line 2: not JSON (Expecting property name enclosed in double quotes: "
+        "line 1 column 23 (char 22)); dropped (the file as it was is kept as "
+        f"superseded/{aside.name}/results.jsonl)"
+    ) in report.repairs
+    assert (aside / "results.jsonl").read_text().splitlines() == garbled
+    evaluate(ds, factory, store=store, progress=False)
+    assert made == []  # every episode was finished: nothing computed is run again
+    assert results.read_text().splitlines() == lines

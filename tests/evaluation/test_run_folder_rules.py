@@ -311,3 +311,55 @@ def test_manifests_that_are_no_manifest_are_refused_in_words(tmp_path):
         f"{run / 'manifest.json'}: not UTF-8 text (byte 0 is 0xff), so not a manifest agrivln "
         "wrote; move the folder away, or pass another run folder"
     )
+
+
+def test_readers_name_each_line_they_leave_out(tmp_path):
+    """read_run keeps reading, and says for each broken line the file, the line, the field at
+    fault and what to do (the report and the viewer print these as warnings)."""
+    run = _folder(
+        tmp_path,
+        [_line("farm_1"), "{not json", json.dumps({"episode": "farm_2", "sr": "high"}), ""],
+    )
+    folder = read_run(run)
+    assert list(folder.results) == ["farm_1"]
+    fix = (
+        f"; it is left out (resuming the run with agrivln eval --out {run} sets it aside in "
+        "superseded/ and rebuilds each episode's line from its record)"
+    )
+    assert folder.problems == [
+        f"{run / 'results.jsonl'} line 2: not JSON (Expecting property name enclosed in double "
+        f"quotes: line 1 column 2 (char 1)){fix}",
+        f"{run / 'results.jsonl'} line 3: not a result line (sr: Input should be a valid "
+        f"integer, unable to parse string as an integer (got 'high'); error: Field required)"
+        f"{fix}",
+    ]
+    assert read_run(_folder(tmp_path / "clean", [_line("farm_1")])).problems == []
+
+
+def test_a_manifest_of_a_newer_schema_asks_for_a_newer_agrivln(tmp_path):
+    from agrivln.evaluation import RunFolderError
+
+    run = _folder(tmp_path, schema="agrivln.run/9")
+    with pytest.raises(RunFolderError) as caught:
+        read_run(run)
+    assert str(caught.value) == (
+        f"{run / 'manifest.json'}: written by a newer agrivln (its field schema is "
+        f"'agrivln.run/9'; this agrivln reads {SCHEMA!r} and {SCHEMA_V1!r}): upgrade agrivln "
+        "(pip install -U agrivln) to read or resume it"
+    )
+    (run / "manifest.json").write_text(json.dumps({"schema": "agrivln.run/0"}))
+    with pytest.raises(RunFolderError, match=r"not an agrivln run manifest .*'agrivln\.run/0'"):
+        read_run(run)
+
+
+@pytest.mark.parametrize("command", ["report", "view"])
+def test_report_and_view_warn_of_each_line_they_leave_out(tmp_path, command):
+    from typer.testing import CliRunner
+
+    from agrivln.cli import app
+
+    run = _folder(tmp_path, [_line("farm_1", **SCORE), "{not json"], {"farm_1": record_json()})
+    args = [command, str(run)] + (["--out", str(tmp_path / "site")] if command == "view" else [])
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert f"warning: {run / 'results.jsonl'} line 2: not JSON (" in result.stderr

@@ -95,7 +95,7 @@ def report_command(
     ),
 ) -> None:
     """Print the paper's tables from run folders (nothing is recomputed from the models)."""
-    from agrivln.evaluation import RunFolderError
+    from agrivln.evaluation import RunFolderError, read_run
     from agrivln.report import RENDERERS, build_tables, load_run
 
     if fmt not in RENDERERS:
@@ -105,11 +105,13 @@ def report_command(
         typer.echo(f"error: --by {by!r}: use subtasks, scene or all", err=True)
         raise typer.Exit(2)
     try:
-        runs = [load_run(path) for path in run_dirs]
+        folders = [read_run(path) for path in run_dirs]
     except RunFolderError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
-    tables = build_tables(runs)
+    for problem in (p for folder in folders for p in folder.problems):
+        typer.echo(f"warning: {problem}", err=True)
+    tables = build_tables([load_run(folder) for folder in folders])
     typer.echo(RENDERERS[fmt](tables, by=by), nl=False)
     if figures is not None:
         from agrivln.report import write_run_figures

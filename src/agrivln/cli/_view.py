@@ -32,11 +32,14 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Write an HTML site of runs: tables, charts, and every episode step by step."""
-        from agrivln.evaluation import RunFolderError
+        from agrivln.evaluation import RunFolderError, read_run
         from agrivln.report import render_site
 
         try:
-            index = render_site(run_dirs, out, copy_frames=copy_frames)
+            runs = [read_run(path) for path in run_dirs]
+            for problem in (p for run in runs for p in run.problems):
+                typer.echo(f"warning: {problem}", err=True)
+            index = render_site(runs, out, copy_frames=copy_frames)
         except RunFolderError as exc:
             typer.echo(f"error: {exc}", err=True)
             raise typer.Exit(2) from None

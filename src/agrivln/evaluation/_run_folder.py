@@ -17,7 +17,8 @@ here give those models back, validated: the manifest a [`Manifest`][], a line a
 [`ResultRow`][], an episode record an [`EpisodeRecord`][].
 
 - **A torn or broken line** (not JSON, or not a valid [`ResultRow`][]) is not a line:
-  readers leave it out; opening the folder for a run removes it.
+  readers leave it out and say why ([`RunFolder.problems`][]); opening the folder for a run
+  sets it aside in ``superseded/<time>/results.jsonl``.
 - **The line of an episode** is its first line without an error, else its last line
   (`episode_lines`); a run repairs the file down to exactly these lines.
 - **A finished episode** has a line without an error and a record with a score
@@ -25,7 +26,8 @@ here give those models back, validated: the manifest a [`Manifest`][], a line a
   with a record but no line (a crash between the two writes) gets its line rebuilt from the
   record ([`result_row`][]): a run writes it back, a reader shows it marked ``unfinished``.
 - **An unreadable record** (not JSON, not a valid [`EpisodeRecord`][]) counts as
-  missing: its episode runs again; a reader says why ([`RunFolder.record_problem`][]).
+  missing: opening the folder for a run sets it aside in ``superseded/<time>/episodes/`` and
+  its episode runs again; a reader says why ([`RunFolder.record_problem`][]).
 - **The manifest** is a valid [`Manifest`][] of schema [`SCHEMA`][], or of
   ``agrivln.run/1`` (release 0.1.0, read as its migration: [`migrate_manifest`][]);
   anything else is a [`RunFolderError`][] naming the file, the field and what to do. A
@@ -68,8 +70,10 @@ __all__ = [
     "invalid_sentence",
     "is_finished",
     "is_scored",
+    "line_problems",
     "load_record",
     "raw_lines",
+    "read_line",
     "read_lines",
     "read_manifest",
     "read_record",
@@ -102,6 +106,25 @@ def invalid_sentence(exc: ValidationError, most: int = 3) -> str:
         parts.append(f"{where}: {error['msg']}{shown}")
     more = exc.error_count() - len(parts)
     return "; ".join(parts) + (f"; and {more} more" if more > 0 else "")
+
+
+_SCHEMA_VERSION = re.compile(r"^agrivln\.run/(\d{1,6})$")
+
+
+def _other_schema(schema: object) -> str:
+    """Why a manifest whose field ``schema`` is neither [`SCHEMA`][] nor ``agrivln.run/1``
+    cannot be read, and what to do."""
+    known = f"{SCHEMA!r} and {SCHEMA_V1!r}"
+    version = _SCHEMA_VERSION.match(schema) if isinstance(schema, str) else None
+    if version is not None and int(version.group(1)) > int(SCHEMA.rsplit("/", 1)[1]):
+        return (
+            f"written by a newer agrivln (its field schema is {schema!r}; this agrivln reads "
+            f"{known}): upgrade agrivln (pip install -U agrivln) to read or resume it"
+        )
+    return (
+        f"not an agrivln run manifest (its field schema is {schema!r}; agrivln writes "
+        f"{known}): pass the folder agrivln eval wrote"
+    )
 
 
 def read_manifest(folder: Path, *, missing_ok: bool = False) -> Manifest | None:
@@ -143,10 +166,7 @@ def read_manifest(folder: Path, *, missing_ok: bool = False) -> Manifest | None:
         raise RunFolderError(f"{path}: not valid JSON ({exc})") from None
     schema = data.get("schema") if isinstance(data, dict) else None
     if not isinstance(data, dict) or schema not in (SCHEMA, SCHEMA_V1):
-        raise RunFolderError(
-            f"{path}: not an agrivln run manifest (schema {schema!r}, expected {SCHEMA!r} "
-            f"or {SCHEMA_V1!r})"
-        )
+        raise RunFolderError(f"{path}: {_other_schema(schema)}")
     try:
         return Manifest.model_validate(migrate_manifest(data))
     except ValidationError as exc:
@@ -170,18 +190,47 @@ def read_lines(folder: Path) -> list[ResultRow]:
     return whole_lines(raw_lines(folder))
 
 
+def read_line(line: str) -> ResultRow | str:
+    """One line of ``results.jsonl`` (from [`raw_lines`][]) as a [`ResultRow`][], or why it
+    is none: a phrase naming the field at fault where there is one (``not JSON (...)``,
+    ``not a result line (sr: Input should be ...)``); the rule of [`read_lines`][]."""
+    if line == _OVERLONG:
+        return f"longer than {MAX_RESULTS_LINE_BYTES} bytes"
+    try:
+        data = loads_checked(line)
+    except ValueError as exc:
+        return f"not JSON ({exc})"
+    try:
+        row = ResultRow.model_validate(data)
+    except ValidationError as exc:
+        return f"not a result line ({invalid_sentence(exc)})"
+    if not safe_episode_id(row.episode):
+        return f"episode: {str(row.episode)[:60]!r} cannot name an episode (nor its file)"
+    return row
+
+
 def whole_lines(lines: Iterable[str]) -> list[ResultRow]:
     """The whole lines among ``lines`` (from [`raw_lines`][]), read, in order; the rule of
     [`read_lines`][]."""
-    rows: list[ResultRow] = []
-    for line in lines:
-        try:
-            row = ResultRow.model_validate(loads_checked(line))
-        except (ValueError, ValidationError):
+    return [row for row in map(read_line, lines) if isinstance(row, ResultRow)]
+
+
+def line_problems(folder: Path, lines: Iterable[str]) -> list[str]:
+    """One sentence per line of ``lines`` (``folder``'s ``results.jsonl``, from
+    [`raw_lines`][]) that is no result line: the file, the line's number, the field at fault
+    and what to do. Blank lines are no problem."""
+    problems = []
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
             continue
-        if safe_episode_id(row.episode):
-            rows.append(row)
-    return rows
+        row = read_line(line)
+        if isinstance(row, str):
+            problems.append(
+                f"{folder / RESULTS} line {number}: {row}; it is left out (resuming the run "
+                f"with agrivln eval --out {folder} sets it aside in {SUPERSEDED}/ and "
+                "rebuilds each episode's line from its record)"
+            )
+    return problems
 
 
 _OVERLONG = "\0overlong line"
@@ -312,12 +361,15 @@ class RunFolder:
         manifest: its manifest.
         results: the line of each episode (`episode_lines`), in file order.
         episode_ids: every episode with a record or a line, in scene/number order.
+        problems: one sentence per line of ``results.jsonl`` that was left out
+            ([`line_problems`][]): the file, the line, the field and what to do.
     """
 
     path: Path
     manifest: Manifest
     results: dict[str, ResultRow]
     episode_ids: list[str]
+    problems: list[str] = field(default_factory=list)
     _cache: dict[str, EpisodeRecord | str | None] = field(default_factory=dict, repr=False)
 
     @property
@@ -349,7 +401,12 @@ class RunFolder:
                 self._cache[episode_id] = load_record(self.path, episode_id)
             except RunFolderError as exc:
                 missing = not (self.path / EPISODES / f"{episode_id}.json").exists()
-                self._cache[episode_id] = None if missing else str(exc)
+                self._cache[episode_id] = (
+                    None
+                    if missing
+                    else f"{exc}; resuming the run (agrivln eval --out {self.path}) sets it "
+                    f"aside in {SUPERSEDED}/ and runs {episode_id} again"
+                )
         return self._cache[episode_id]
 
     def episode(self, episode_id: str) -> EpisodeRecord | None:
@@ -408,6 +465,9 @@ def read_run(path: str | Path) -> RunFolder:
     folder = Path(path)
     manifest = read_manifest(folder)
     assert manifest is not None
-    results = episode_lines(read_lines(folder))
+    lines = raw_lines(folder)
+    results = episode_lines(whole_lines(lines))
     ids = set(results) | set(record_ids(folder))
-    return RunFolder(folder, manifest, results, sorted(ids, key=episode_sort_key))
+    return RunFolder(
+        folder, manifest, results, sorted(ids, key=episode_sort_key), line_problems(folder, lines)
+    )

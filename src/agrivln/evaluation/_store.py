@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import stat
 import time
 from collections.abc import Iterable, Mapping
@@ -49,12 +50,13 @@ from agrivln.evaluation._run_folder import (
     episode_lines,
     is_finished,
     is_scored,
+    load_record,
     raw_lines,
+    read_line,
     read_lines,
     read_manifest,
     read_record,
     record_ids,
-    whole_lines,
 )
 
 __all__ = [
@@ -345,6 +347,21 @@ class RunStore:
         self.last_open = report
         return report
 
+    def _new_superseded(self) -> Path:
+        """A new folder ``superseded/<time>/`` (a fresh one each time: two in one second
+        must not merge)."""
+        stamp = now_iso().replace(":", "").replace("+0000", "Z")
+        (self.run_dir / SUPERSEDED).mkdir(exist_ok=True)
+        target = self.run_dir / SUPERSEDED / stamp
+        n = 2
+        while True:
+            try:
+                target.mkdir()
+                return target
+            except FileExistsError:
+                target = self.run_dir / SUPERSEDED / f"{stamp}-{n}"
+                n += 1
+
     def _set_aside_scores(self) -> str | None:
         """Move every finished record out of the way; they were scored under other rules.
 
@@ -354,17 +371,7 @@ class RunStore:
         """
         if not self.results_path.exists() and not any(self.episodes_dir.glob("*.json")):
             return None
-        stamp = now_iso().replace(":", "").replace("+0000", "Z")
-        (self.run_dir / SUPERSEDED).mkdir(exist_ok=True)
-        target = self.run_dir / SUPERSEDED / stamp
-        n = 2
-        while True:  # a fresh folder each time: two overrides in one second must not merge
-            try:
-                target.mkdir()
-                break
-            except FileExistsError:
-                target = self.run_dir / SUPERSEDED / f"{stamp}-{n}"
-                n += 1
+        target = self._new_superseded()
         # What belongs to the old scores: records, lines, official files, closed-loop frames.
         for path in (
             self.results_path,
@@ -395,12 +402,43 @@ class RunStore:
             lines = raw_lines(self.run_dir)
         except RunFolderError as exc:
             raise RunStoreError(str(exc)) from None
-        n_lines = sum(1 for ln in lines if ln.strip())
-        rows = whole_lines(lines)  # the rule of read_results, on the lines read once
-        if len(rows) != n_lines:
+        read = [read_line(line) for line in lines]  # the rule of read_results, read once
+        rows = [row for row in read if isinstance(row, ResultRow)]
+        broken = [
+            (number, why)
+            for number, (why, line) in enumerate(zip(read, lines, strict=True), 1)
+            if isinstance(why, str) and line.strip()
+        ]
+        aside: list[Path] = []  # superseded/<time>/: what the repair keeps of a bad file
+
+        def kept_in(name: str) -> Path:
+            if not aside:
+                aside.append(self._new_superseded())
+            return aside[0] / name
+
+        for number, why in broken:
             report.repairs.append(
-                f"results.jsonl: dropped {n_lines - len(rows)} unreadable line(s)"
+                f"results.jsonl line {number}: {why}; dropped (the file as it was is kept "
+                f"as {kept_in(RESULTS).relative_to(self.run_dir)})"
             )
+
+        def record_of(episode: str) -> EpisodeRecord | None:
+            """The episode's record; one that cannot be read is set aside (it runs again)."""
+            try:
+                return load_record(self.run_dir, episode)
+            except RunFolderError as exc:
+                path = self.episodes_dir / f"{episode}.json"
+                if not os.path.lexists(path):
+                    return None
+                kept_as = kept_in(EPISODES) / path.name
+                kept_as.parent.mkdir(exist_ok=True)
+                os.replace(path, kept_as)
+                report.repairs.append(
+                    f"{exc}; set aside as {kept_as.relative_to(self.run_dir)}, and {episode} "
+                    "runs again"
+                )
+                return None
+
         kept = episode_lines(rows)
         seen: set[str] = set()
         for row in rows:  # say what the rule of episode_lines dropped
@@ -417,7 +455,7 @@ class RunStore:
             if row.error is not None:
                 report.errored.add(episode)
                 continue
-            if not is_finished(row, self.read_episode(episode)):
+            if not is_finished(row, record_of(episode)):
                 report.repairs.append(
                     f"results.jsonl: {episode} has no scored episode record; it will run again"
                 )
@@ -428,13 +466,17 @@ class RunStore:
         for episode in record_ids(self.run_dir):
             if episode in kept:
                 continue
-            record = self.read_episode(episode)
+            record = record_of(episode)
             if record is not None and is_scored(record):
                 kept[episode] = result_row(record)
                 report.finished.add(episode)
                 report.repairs.append(
                     f"results.jsonl: rebuilt the line of {episode} from its record"
                 )
+        if aside and self.results_path.exists():
+            # The lines as they were, before the rewrite drops the broken ones and those of
+            # the records set aside: nothing a run computed is lost.
+            shutil.copyfile(self.results_path, aside[0] / RESULTS)
         if len(kept) != len(rows) or any(
             not r.startswith("results.jsonl: cut") for r in report.repairs
         ):

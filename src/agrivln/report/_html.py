@@ -475,7 +475,7 @@ def _overview(
 
 
 def render_site(
-    run_dirs: str | Path | Iterable[str | Path],
+    run_dirs: str | Path | RunFolder | Iterable[str | Path | RunFolder],
     out_dir: str | Path | None = None,
     *,
     frame_width_px: int = 320,
@@ -500,10 +500,10 @@ def render_site(
     Raises:
         RunFolderError: when a folder has no readable ``manifest.json``.
     """
-    dirs = [run_dirs] if isinstance(run_dirs, str | Path) else list(run_dirs)
+    dirs = [run_dirs] if isinstance(run_dirs, str | Path | RunFolder) else list(run_dirs)
     if not dirs:
         raise ValueError("render_site needs at least one run folder")
-    runs = [read_run(d) for d in dirs]
+    runs = [d if isinstance(d, RunFolder) else read_run(d) for d in dirs]
     site = Path(out_dir) if out_dir is not None else runs[0].path / "site"
     site.mkdir(parents=True, exist_ok=True)
     _copy_assets(site)

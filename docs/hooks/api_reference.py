@@ -23,9 +23,12 @@ from pathlib import Path
 INDEX = "reference/api/index.md"
 """The overview page of the Python API (the nav entry the per-part pages are put under)."""
 
-RAW_ROLE = re.compile(r":(?:func|class|meth|data|attr|mod|exc|obj|ref|any):(?:`|<code>)")
+RAW_ROLE = re.compile(
+    r":(?:func|class|meth|data|attr|mod|exc|obj|ref|any):(?:`|<code>)|</code>\]\[[\w.]*\]"
+)
 """A reStructuredText role, in a docstring (``:func:`x```) or as a page renders it
-(``:func:<code>x</code>``): mkdocstrings reads docstrings as Google style and
+(``:func:<code>x</code>``), or a cross-reference left unrendered
+(``[<code>x</code>][]``): mkdocstrings reads docstrings as Google style and
 Markdown, so such a role would print as literal text. Docstrings cross-reference with
 mkdocstrings' ``[`name`][]`` (resolved in the docstring's scope) or
 ``[`name`][agrivln.part.name]`` instead."""

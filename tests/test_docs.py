@@ -514,6 +514,7 @@ def test_the_site_refuses_a_page_showing_a_raw_role(caplog: pytest.LogCaptureFix
     assert len(hook.raw_markup("see :func:<code>a</code> and :class:`B`")) == 2
     assert hook.raw_markup('see <a href="#x"><code>make_agent</code></a>: it') == []
     assert hook.raw_markup("see [<code>make_agent</code>][] and [<code>a</code>][x.a]")
+    assert hook.raw_markup("<p>Layout::</p>") and not hook.raw_markup("<p>Layout:</p>")
 
     page = SimpleNamespace(file=SimpleNamespace(src_uri="reference/api/agents.md"))
     with caplog.at_level("WARNING", logger="mkdocs.hooks.api_reference"):

@@ -25,10 +25,11 @@ INDEX = "reference/api/index.md"
 
 RAW_ROLE = re.compile(
     r":(?:func|class|meth|data|attr|mod|exc|obj|ref|any):(?:`|<code>)|</code>\]\[[\w.]*\]"
+    r"|\S::$|\S::</p>"
 )
 """A reStructuredText role, in a docstring (``:func:`x```) or as a page renders it
 (``:func:<code>x</code>``), or a cross-reference left unrendered
-(``[<code>x</code>][]``): mkdocstrings reads docstrings as Google style and
+(``[<code>x</code>][]``), or a reST literal block's ``::``: mkdocstrings reads docstrings as Google style and
 Markdown, so such a role would print as literal text. Docstrings cross-reference with
 mkdocstrings' ``[`name`][]`` (resolved in the docstring's scope) or
 ``[`name`][agrivln.part.name]`` instead."""

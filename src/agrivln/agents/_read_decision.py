@@ -1,6 +1,6 @@
 """Reading the decision maker's answer: thought, action and state change.
 
-The expected answer is the paper's::
+The expected answer is the paper's:
 
     <thought>...</thought> <action>[FORWARD]</action>
     <state>Subtask NO.2 changes from pending to doing</state>

@@ -2,7 +2,7 @@
 
 [`run_demo`][] generates (once, then from a cache) a small synthetic A2A dataset in the
 MuJoCo world, evaluates every agent that can run here in replay (the A2A protocol) and in
-closed loop, and writes a report folder (tables, figures, the static viewer site)::
+closed loop, and writes a report folder (tables, figures, the static viewer site):
 
     from agrivln.demo import DemoOptions, run_demo
 
@@ -15,7 +15,7 @@ the package and run with onnxruntime) always run: they need no model. The model 
 ``OPENAI_API_KEY`` (then ``openai:gpt-4.1-mini``); a local Ollama server with a vision model
 (probed at ``http://localhost:11434`` with a 0.3 s timeout). Nothing else is contacted.
 
-Layout of the output folder (default ``./agrivln-demo``)::
+Layout of the output folder (default ``./agrivln-demo``):
 
     runs/<method>-replay/        one run folder per agent and mode (see docs/evaluation.md)
     runs/<method>-closed-loop/

@@ -1,6 +1,6 @@
 """The run folder, the central on-disk contract: its layout and the rules to read it, once.
 
-Layout::
+Layout:
 
     RUN_DIR/manifest.json        what was run, with what, status (schema ``agrivln.run/2``)
     RUN_DIR/episodes/<id>.json   the whole story of one episode (written atomically)

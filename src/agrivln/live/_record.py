@@ -1,6 +1,6 @@
 """Recording a live run: an A2A episode folder inside a run folder, and an MCAP file.
 
-Layout of ``--record DIR``::
+Layout of ``--record DIR``:
 
     DIR/dataset/<id>/info.json         the instruction (and, with world:, the world's episode)
     DIR/dataset/<id>/label.json        world: only -- the world's expert label for the route

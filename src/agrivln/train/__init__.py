@@ -3,7 +3,7 @@
 [`train_policy`][] learns by behaviour cloning (the expert action of every 0.2 s decision
 time, the instruction as input), scores every epoch on a validation dataset with the replay
 protocol, keeps a resumable checkpoint, draws the training curve and exports the best epoch to
-ONNX for [`agrivln.agents.CompactAgent`][]::
+ONNX for [`agrivln.agents.CompactAgent`][]:
 
     from agrivln.train import TrainOptions, train_policy
 

@@ -362,7 +362,7 @@ class RunFolder:
         results: the line of each episode (`episode_lines`), in file order.
         episode_ids: every episode with a record or a line, in scene/number order.
         problems: one sentence per line of ``results.jsonl`` that was left out
-            ([`line_problems`][]): the file, the line, the field and what to do.
+            (`line_problems`): the file, the line, the field and what to do.
     """
 
     path: Path

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 from agrivln.actions import Action, parse_action
 from agrivln.agents._reasoning import strip_reasoning
 from agrivln.agents._subtasks import StateChange
+from agrivln.protocol import SUBTASK_STATES
 
 __all__ = ["ReadDecision", "read_decision", "read_state_changes"]
 
@@ -68,7 +69,7 @@ _STATE_WORDS: tuple[tuple[re.Pattern[str], str], ...] = (
     (re.compile(r"\bactive\b"), "doing"),
 )
 _SUBTASK_REF = r"sub[\s_\-]*task\s*(?:no\.?|number|num\.?|#)?\s*\.?\s*(\d{1,4})"
-_ST = r"(pending|doing|done)"
+_ST = "(" + "|".join(SUBTASK_STATES) + ")"  # the states, declared once in protocol
 _CHANGE = re.compile(
     _SUBTASK_REF
     + r"[\s:,'\"]*(?:state\s*)?(?:has\s*|is\s*)?(?:changes?|changed|changing|moves?|moved|goes|went|"

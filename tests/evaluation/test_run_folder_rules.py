@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from records_kit import SCORE, record_json, run_folder
+from records_kit import SCORE, manifest_json, record_json, run_folder
 
 from agrivln.data import SCENES
 from agrivln.evaluation import EpisodeRecord, ResultRow, read_run, result_row
@@ -212,6 +212,29 @@ def test_a_manifest_field_of_the_wrong_type_is_refused_naming_it(tmp_path):
     assert text.startswith(f"{run / 'manifest.json'}: not a manifest agrivln can read: ")
     assert "models: Input should be a valid dictionary" in text and "method" in text
     assert text.endswith("move the folder away, or pass another run folder")
+
+
+def test_a_key_no_record_declares_is_named_with_its_fix(tmp_path):
+    """A key added by hand (a note in the manifest, in a line, in a step) is refused, as the
+    models forbid it, with the key's place and what to do."""
+    from agrivln.evaluation import RunFolderError
+
+    run = _folder(tmp_path, [_line("farm_1", note="mine")], note="my run")
+    with pytest.raises(RunFolderError) as caught:
+        read_run(run)
+    assert str(caught.value) == (
+        f"{run / 'manifest.json'}: not a manifest agrivln can read: note: a key agrivln does "
+        "not write; remove it; move the folder away, or pass another run folder"
+    )
+    (run / "manifest.json").write_text(json.dumps(manifest_json()))
+    (problem,) = read_run(run).problems
+    assert "line 1: not a result line (note: a key agrivln does not write; remove it)" in problem
+    steps = [{"time_ms": 0, "status": "answered", "mood": "fine"}]
+    (run / "episodes" / "farm_1.json").write_text(json.dumps(record_json(steps=steps)))
+    record_problem = read_run(run).record_problem("farm_1")
+    assert record_problem is not None and "steps.0.mood: a key agrivln does not write" in (
+        record_problem
+    )
 
 
 def test_a_manifest_of_release_0_1_0_reads_as_the_current_schema(tmp_path):

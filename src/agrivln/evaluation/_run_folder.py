@@ -97,10 +97,15 @@ class RunFolderError(ValueError):
 
 def invalid_sentence(exc: ValidationError, most: int = 3) -> str:
     """The first problems of a record that failed its model, as ``field: problem`` phrases
-    (``steps.3.time_ms: Input should be greater than or equal to 0 (got -200)``)."""
+    (``steps.3.time_ms: Input should be greater than or equal to 0 (got -200)``); a key the
+    record does not declare is named with its fix (``note: a key agrivln does not write;
+    remove it``)."""
     parts = []
     for error in exc.errors()[:most]:
         where = ".".join(str(p) for p in error["loc"]) or "the record"
+        if error["type"] == "extra_forbidden":
+            parts.append(f"{where}: a key agrivln does not write; remove it")
+            continue
         given = error.get("input")
         shown = "" if isinstance(given, dict | list) else f" (got {str(given)[:60]!r})"
         parts.append(f"{where}: {error['msg']}{shown}")

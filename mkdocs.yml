@@ -86,6 +86,7 @@ nav:
       - Datasets: datasets.md
       - The replay protocol: protocol.md
       - Model backends: models.md
+      - "Calls to a model server": models-calls.md
       - Agents: agents.md
       - "Language modules: T-araVLN, IMAC, A2A-MI": agents-language.md
       - "T-araVLN and IMAC against the authors' code": agents-language-authors.md

@@ -97,3 +97,29 @@ def test_fingerprint(episode_factory, tmp_path):
         length=10.0,
     )
     assert dataset_fingerprint(load_dataset(episode_factory.root)) != first
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"instruction": "go to the shed"},
+        {"labels": [("[FORWARD]", 0, 3), ("[LEFT ROTATE]", 3, 4.2), ("[STOP]", 4.2, 5)]},
+        {"length": 10.5},
+        {"length": None},
+    ],
+    ids=["instruction", "labels", "length", "no-length"],
+)
+def test_the_fingerprint_changes_with_each_field_a_score_depends_on(episode_factory, change):
+    """Each of the instruction, the labels and the length alone changes the fingerprint (a
+    run folder made on the old dataset is then refused on resume: NE depends on the length)."""
+    first = dataset_fingerprint(_dataset(episode_factory))
+    fields = dict(
+        instruction="go to the barn",
+        labels=[("[FORWARD]", 0, 3), ("[LEFT ROTATE]", 3, 4), ("[STOP]", 4, 5)],
+        length=10.0,
+        info_extra={"subtask_quantity": 2},
+    )
+    episode_factory("farm_1", **fields)
+    assert dataset_fingerprint(load_dataset(episode_factory.root)) == first  # rewritten alike
+    episode_factory("farm_1", **{**fields, **change})
+    assert dataset_fingerprint(load_dataset(episode_factory.root)) != first

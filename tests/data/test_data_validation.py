@@ -144,6 +144,28 @@ def test_episode_id_disagreeing_is_a_warning_folder_wins(episode_factory):
     assert warning.episode == "farm_5" and "'episode_id' is 'farm_6'" in warning.message
 
 
+@pytest.mark.parametrize("value", ["farm_012", "FARM_12", "farm_12", 12, "12", "012"])
+def test_episode_id_agreeing_in_any_accepted_spelling_is_no_warning(episode_factory, value):
+    """info.json's episode_id may spell the folder's name with leading zeros or another case,
+    or give the number alone: no warning."""
+    episode_factory("farm_12", info_extra={"episode_id": value})
+    dataset = load_dataset(episode_factory.root)
+    assert [e.id for e in dataset.episodes] == ["farm_12"]
+    assert dataset.warnings == [], [str(w) for w in dataset.warnings]
+
+
+def test_t_stop_is_the_start_of_the_first_stop_interval(episode_factory):
+    """A label with a STOP, then more walking and a second STOP: T_stop is where the first STOP
+    starts (spec §1), which decides the decision loop and the frames data check needs."""
+    labels = [("[FORWARD]", 0.0, 3.0), ("[STOP]", 3.0, 4.0), ("[FORWARD]", 4.0, 6.0),
+              ("[STOP]", 6.0, 7.0)]  # fmt: skip
+    episode_factory("farm_1", labels=labels)
+    (episode,) = load_dataset(episode_factory.root).episodes
+    assert episode.t_stop_ms == 3000
+    times = ProtocolConfig().decision_times_ms(episode.t_stop_ms)
+    assert times[-1] == 3800  # floor(t) < 3.0 + 0.4 -> up to 3.8 s, not the second STOP's loop
+
+
 def test_intervals_that_do_not_touch(episode_factory):
     labels = [
         ("[FORWARD]", 0.0, 1.0),

@@ -72,3 +72,41 @@ def test_one_call_at_a_time_goes_round_the_servers():
 
         asyncio.run(one_by_one())
         assert [s.request_count for s in (a, b, c)] == [10, 10, 10]
+
+
+def test_a_server_that_answered_again_is_left_out_for_the_first_spell_after_its_next_fault():
+    """A fault leaves a server out for 2 s (doubling while it keeps failing); an answer resets
+    that. So a server that failed, answered again, then failed once more is back 2 s after its
+    second fault, not 4 s: calls made 2.4 s after it reach that server again."""
+    import time
+
+    from agrivln.models._openai import SERVER_DOWN_FIRST_S
+
+    with ChatServer() as first, ChatServer() as second:
+        model = load_model("vllm:tiny", _settings(first.url, second.url))
+        failing = [True]
+        first.responder = lambda _req: Fault.status(503) if failing[0] else "[FORWARD]"
+
+        def fail_once_there() -> None:
+            """One call at a time until one reached ``first`` (ties go round the servers)."""
+            before = first.request_count
+            for _ in range(4):
+                asyncio.run(_calls(model, 1))
+                if first.request_count > before:
+                    return
+            raise AssertionError("no call reached the first server")
+
+        def answered_by_first(calls: int) -> int:
+            before = first.request_count
+            assert asyncio.run(_calls(model, calls)) == ["[FORWARD]"] * calls
+            return first.request_count - before
+
+        fail_once_there()  # fault 1: left out 2 s
+        failing[0] = False
+        time.sleep(SERVER_DOWN_FIRST_S + 0.2)
+        assert answered_by_first(4) >= 1  # back, and it answers: its spell is reset
+        failing[0] = True
+        fail_once_there()  # fault 2: out 2 s again, not 4
+        failing[0] = False
+        time.sleep(SERVER_DOWN_FIRST_S + 0.4)
+        assert answered_by_first(4) >= 1

@@ -97,6 +97,16 @@ def test_small_masks_and_near_duplicates_are_dropped():
     assert kept == [2, 3]
 
 
+def test_a_mask_one_pixel_over_the_minimum_area_is_kept():
+    """min_area 0.02 of 160x90 is 288 pixels: a mask of 288 goes (the authors keep only
+    ``area > threshold``), one of 289 stays."""
+    exact = _band(0, 2, 0, 144)  # 288 px
+    over = _band(50, 52, 0, 144)
+    over[52, 0] = True  # 289 px
+    assert exact.sum() == 288 and over.sum() == 289
+    assert filter_masks(np.stack([exact, over]), 0.02, 0.9) == [1]
+
+
 def test_shares_count_the_union_of_each_label_inside_the_trapezoid():
     """The shares are the union of each label's masks inside the trapezoid; a pixel under a
     walkable and a non-walkable mask counts for both (the authors' rule); rounded to 3

@@ -218,6 +218,13 @@ def test_a_video_file_plays_at_its_real_speed_and_its_end_stops_the_robot(tmp_pa
     assert len(frames) == summary.steps
     info = json.loads((tmp_path / "rec" / "dataset" / "live_1" / "info.json").read_text())
     assert info["instruction"] == "walk ahead"
+    # 10 frames a second, 5 steps a second: every frame is taken by a step or replaced by the
+    # next one untaken (dropped), the last one perhaps neither.
+    steps = json.loads((tmp_path / "rec" / "episodes" / "live_1.json").read_text())["steps"]
+    taken = len({s["frame_index"] for s in steps})
+    assert summary.frames_produced - taken - 1 <= summary.frames_dropped
+    assert summary.frames_dropped <= summary.frames_produced - taken
+    assert 0 < summary.frames_dropped < summary.frames_produced - 1
 
 
 @pytest.mark.parametrize("kind", ["http", "websocket"])

@@ -161,3 +161,49 @@ def test_after_a_refused_delivery_later_commands_reach_the_robot(tmp_path):
     decisions = [c["action"] for c in received if c["cause"] == "decision"]
     assert decisions[:2] == ["[FORWARD]", "[LEFT ROTATE]"]
     assert received[-1]["cause"] == "end" and received[-1]["stop"]
+
+
+# ------------------------------------------------------------------ motion expires with its frame
+def test_no_decision_is_sent_on_a_frame_older_than_the_budget(tmp_path):
+    """A 2 fps camera (frames up to 0.5 s old at a step) and a model that takes 0.38 s and
+    0.05 s in turn, budget 0.4 s: a decision whose frame was captured more than the budget
+    before it was made is not sent (the step is late), although the model took less than the
+    budget. Every decision the robot got was made on a frame at most a budget old."""
+    video = write_video(tmp_path / "slow.mp4", frames=8, fps=2.0)  # not _video_options' cam.mp4
+    model = TimedModel([step_reply("[FORWARD]")], delays_s=[0.38, 0.05] * 20)
+    run_live(
+        _video_options(tmp_path, source=str(video), budget_ms=400, max_seconds=3.0),
+        agent=make_agent("vlm", vlm=model),
+    )
+    steps = json.loads((tmp_path / "rec" / "episodes" / "live_1.json").read_text())["steps"]
+    late = [s for s in steps if s["status"] == "late"]
+    sent = [s for s in steps if s["status"] == "answered"]
+    assert late, [s["status"] for s in steps]  # the case arose
+    for s in late:
+        assert s["latency"]["frame_age_s"] + s["latency"]["model_s"] > 0.4 - 0.001
+    for s in sent:
+        assert s["latency"]["frame_age_s"] + s["latency"]["model_s"] <= 0.4 + 0.001  # rounding
+    # The sink repeats the current command at --command-hz: each decision is one seq.
+    decided = {c["seq"] for c in read_jsonl(tmp_path / "out.jsonl") if c["cause"] == "decision"}
+    assert decided == {s["command_seq"] for s in sent}
+
+
+def test_an_unreadable_answer_stops_the_robot_and_counts_as_answered(tmp_path):
+    """Every other reply is garbage: each of those steps is `unreadable` and sends a stop with
+    that cause (no motion on an answer that could not be read); the summary counts them among
+    the answered steps (the agent did answer in time), beside the readable ones."""
+    replies = [step_reply("[FORWARD]"), "I am not sure what to do here."] * 10
+    summary = run_live(
+        _video_options(tmp_path, max_seconds=1.6), agent=make_agent("vlm", vlm=TimedModel(replies))
+    )
+    steps = json.loads((tmp_path / "rec" / "episodes" / "live_1.json").read_text())["steps"]
+    unreadable = [s for s in steps if s["status"] == "unreadable"]
+    readable = [s for s in steps if s["status"] == "answered"]
+    assert unreadable and readable
+    assert all(s["action"] is None for s in unreadable)
+    assert summary.answered == len(unreadable) + len(readable)
+    sent = {c["seq"]: c for c in read_jsonl(tmp_path / "out.jsonl")}
+    for s in unreadable:
+        command = sent[s["command_seq"]]
+        assert command["cause"] == "unreadable" and command["stop"]
+    assert f"{summary.answered} answered" in summary.text()

@@ -171,3 +171,28 @@ def test_closed_loop_refuses_an_episode_of_another_generator_version(tmp_path):
         WorldEnv(size=(48, 27)).reset(load_dataset(tmp_path).episodes[0])
     with pytest.raises(ValueError, match=r"0\.0\.1"):
         WorldEnv(size=(48, 27)).reset(info)
+
+
+def test_a_step_that_would_brush_a_thin_post_halfway_is_a_collision():
+    """A 2 cm post 25.5 cm to the side of the middle of a 26 cm step: the robot's 25 cm disc is
+    clear of it where the step starts and ends, but not halfway. The step is a collision (the
+    robot stays), as in the world's rule that the disc keeps clear along the whole step; a
+    post 30 cm to the side lets it pass."""
+    import dataclasses
+
+    from agrivln.world import SceneParams
+
+    plan = plan_episode("farm", 1, seed=0, params=SceneParams(clutter=0.0))
+    env = WorldEnv(render=False)
+    env.reset(plan)
+    step_m = env.constants.forward_step_m
+    assert math.isclose(step_m, 0.26) and env.constants.robot_radius_m == 0.25
+    for side_m, collides in ((0.255, True), (0.30, False)):
+        env.reset(plan)
+        post = (0.0, step_m / 2, side_m, 0.02)  # a disc footprint: kind 0, x, y, radius
+        env.layout = dataclasses.replace(env.layout, footprints=(post,))
+        env.pose = (0.0, 0.0, 0.0)
+        result = env.step(Action.FORWARD)
+        assert result.info["collision"] is collides, side_m
+        assert env.collisions == int(collides)
+        assert env.pose[0] == (0.0 if collides else round(step_m, 6))

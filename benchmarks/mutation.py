@@ -1,7 +1,9 @@
-"""Mutation testing of the core logic with mutmut: how many mutants the suite kills.
+"""Mutation testing: how many mutants the suite kills, mechanical (mutmut) or hand-made.
 
     pip install 'agrivln[mutation]'
     python benchmarks/mutation.py [--target NAME ...] [--children N] [--keep DIR] [--list]
+    python benchmarks/mutation.py --handmade [--set NAME] [--area NAME ...] [--bug ID ...]
+                                  [--jobs N] [--no-baseline] [--bugs FILE]
 
 For each target, the tree (``src``, ``tests``, ``pyproject.toml``) is copied to a scratch
 folder of its own, so the checkout is never mutated, and a ``[tool.mutmut]`` table naming the
@@ -20,6 +22,20 @@ Prints, per target and in all: mutants, killed, survived, not reached by any tes
 and the kill rate (killed over all mutants: a mutant no test reaches counts as not killed).
 ``--list`` also prints every mutant that was not killed (``mutmut show NAME`` in the kept
 scratch folder prints its diff).
+
+**Hand-made mode** (``--handmade``): the bugs a person writes, listed in
+``benchmarks/handmade_bugs.txt``, one a line (a JSON object: ``id``, ``set``, ``area``,
+``file``, ``old``, ``new``, ``bug``; ``#`` starts a comment line). Each is applied on its own
+to a scratch copy of the tree (``old``, which must occur exactly once in ``file``, replaced by
+``new``), the tests of its area (:data:`AREAS`) run against it in a child process (stopping at
+the first failure, no bytecode written, so a restored file is never shadowed by a stale
+``.pyc``), and the file is put back. A bug is *caught* when a test fails, *missed* when every
+test passes, and *stale* when its ``old`` text no longer occurs once (the code moved: rewrite
+the line). Each area's tests are first run once on the unchanged copy (``--no-baseline``
+skips that): a bug counts only against tests that pass without it. Prints each bug with the
+test that caught it, the catch rate per area and per set, and in all; exits 1 when a bug is
+stale or a baseline fails. No mutmut is needed, and nothing is forked: every run is a fresh
+``python -m pytest``, so MuJoCo's EGL context and Ray are safe there.
 """
 
 from __future__ import annotations
@@ -27,11 +43,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,6 +123,221 @@ def _run_target(scratch: Path, paths: list[str], tests: list[str], children: int
     return {"stats": stats, "not_killed": not_killed, "wall_s": wall}
 
 
+# ------------------------------------------------------------------ hand-made mode
+BUGS_FILE = ROOT / "benchmarks" / "handmade_bugs.txt"
+
+AREAS: dict[str, list[str]] = {
+    "protocol": ["tests/protocol", "tests/evaluation/test_results_lines.py",
+                 "tests/report/test_tables.py", "tests/report/test_figures.py"],
+    "data": ["tests/data/test_data_validation.py", "tests/data/test_label_rules_at_bounds.py",
+             "tests/data/test_data_frames.py", "tests/data", "tests/cli/test_data_cli.py"],
+    "models": ["tests/models/test_retry_schedule.py", "tests/models/test_cache.py",
+               "tests/models/test_usage_totals.py", "tests/models"],
+    "agents": ["tests/agents/test_subtasks.py", "tests/agents/test_read_decision.py",
+               "tests/agents/test_episode_state.py", "tests/agents/test_translate.py",
+               "tests/agents/test_mistake_check.py", "tests/agents/test_traversability.py",
+               "tests/agents"],
+    "evaluation": ["tests/evaluation/test_eval_store.py",
+                   "tests/evaluation/test_eval_resume_rules.py",
+                   "tests/evaluation/test_run_folder_rules.py", "tests/evaluation/test_official.py",
+                   "tests/evaluation", "tests/cli/test_eval_cli.py"],
+    "live": ["tests/live/test_live_sinks.py", "tests/live/test_live_recovery.py",
+             "tests/live/test_live_loop.py", "tests/live"],
+    "world": ["tests/world/test_metrics.py", "tests/world/test_metrics_exact.py",
+              "tests/world/test_metrics_shortcut.py", "tests/world/test_plan.py",
+              "tests/world/test_gym.py", "tests/world/test_env.py", "tests/world"],
+}  # fmt: skip
+"""The tests run against a hand-made bug of each area: the area's own folder (its quick files
+first, so that a caught bug is caught early) and the tests elsewhere that read its output.
+The Ray and signal tests are left out, as in the mechanical mode (:data:`_LEFT_OUT`): they
+are slow, and they test the executor, not the rules these bugs break."""
+
+
+@dataclass(frozen=True)
+class HandBug:
+    """One hand-written bug: ``old`` replaced by ``new`` in ``file`` (see the module docstring)."""
+
+    id: str
+    set: str
+    area: str
+    file: str
+    old: str
+    new: str
+    bug: str
+    line: int
+
+
+def read_bugs(path: Path = BUGS_FILE) -> list[HandBug]:
+    """The bugs listed in ``path``; a malformed line is an error naming it."""
+    bugs: list[HandBug] = []
+    seen: set[str] = set()
+    for number, text in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if not text.strip() or text.lstrip().startswith("#"):
+            continue
+        where = f"{path.name} line {number}"
+        try:
+            item = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise SystemExit(f"{where}: not a JSON object ({exc.msg})") from None
+        keys = {"id", "set", "area", "file", "old", "new", "bug"}
+        if not isinstance(item, dict) or set(item) != keys:
+            raise SystemExit(f"{where}: a bug has exactly the keys {sorted(keys)}")
+        if not all(isinstance(v, str) for v in item.values()):
+            raise SystemExit(f"{where}: every value is a string")
+        if item["area"] not in AREAS:
+            raise SystemExit(f"{where}: area {item['area']!r} is not one of {sorted(AREAS)}")
+        if item["id"] in seen:
+            raise SystemExit(f"{where}: id {item['id']!r} is used twice")
+        if item["old"] == item["new"]:
+            raise SystemExit(f"{where}: 'old' and 'new' are the same")
+        seen.add(item["id"])
+        bugs.append(HandBug(**item, line=number))
+    return bugs
+
+
+def _copy_tree(scratch: Path) -> None:
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    shutil.copytree(ROOT / "src", scratch / "src", ignore=ignore)
+    shutil.copytree(ROOT / "tests", scratch / "tests", ignore=ignore)
+    shutil.copy2(ROOT / "pyproject.toml", scratch / "pyproject.toml")
+
+
+def _pytest(scratch: Path, tests: list[str], timeout_s: float) -> tuple[str, str, float]:
+    """Run ``tests`` in ``scratch``: (``passed``/``failed``/``timeout``, the first failure, s)."""
+    env = dict(os.environ, PYTHONPATH=str(scratch / "src"), MUJOCO_GL="egl",
+               PYTHONDONTWRITEBYTECODE="1")  # fmt: skip
+    ignores = [f"--ignore={p}" for p in _LEFT_OUT]
+    command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-rfE",
+               "--timeout=300", *tests, *ignores]  # fmt: skip
+    started = time.monotonic()
+    try:
+        run = subprocess.run(command, cwd=scratch, env=env, capture_output=True, text=True,
+                             timeout=timeout_s, check=False)  # fmt: skip
+    except subprocess.TimeoutExpired:
+        return "timeout", f"no result within {timeout_s:.0f} s", time.monotonic() - started
+    wall = time.monotonic() - started
+    if run.returncode == 0:
+        return "passed", "", wall
+    failed = re.findall(r"^(?:FAILED|ERROR) (.+?)(?: - .*)?$", run.stdout, flags=re.M)
+    if failed:
+        return "failed", failed[0], wall
+    tail = (run.stdout + run.stderr).strip().splitlines()[-3:]
+    return "failed", " / ".join(tail) or f"pytest exited {run.returncode}", wall
+
+
+def _apply(scratch: Path, bug: HandBug) -> str | None:
+    """Write ``bug`` into the scratch copy; why it cannot be applied, else ``None``."""
+    path = scratch / bug.file
+    if not path.is_file():
+        return f"{bug.file} does not exist"
+    text = path.read_text(encoding="utf-8")
+    count = text.count(bug.old)
+    if count != 1:
+        return f"its 'old' text occurs {count} times in {bug.file}, not once"
+    changed = text.replace(bug.old, bug.new)
+    try:
+        compile(changed, str(path), "exec")
+    except SyntaxError as exc:
+        return f"the changed {bug.file} does not compile ({exc.msg}, line {exc.lineno})"
+    path.write_text(changed, encoding="utf-8")
+    return None
+
+
+def _run_bugs(scratch: Path, bugs: list[HandBug], timeout_s: float) -> list[dict]:
+    results = []
+    for bug in bugs:
+        path = scratch / bug.file
+        original = path.read_text(encoding="utf-8") if path.is_file() else ""
+        problem = _apply(scratch, bug)
+        if problem is not None:
+            results.append({"bug": bug, "status": "stale", "by": problem, "wall_s": 0.0})
+            print(f"  {bug.id}: STALE ({problem})", flush=True)
+            continue
+        try:
+            outcome, by, wall = _pytest(scratch, AREAS[bug.area], timeout_s)
+        finally:
+            path.write_text(original, encoding="utf-8")
+        status = {"passed": "missed", "failed": "caught", "timeout": "caught"}[outcome]
+        if outcome == "timeout":
+            by = f"timeout ({by})"
+        results.append({"bug": bug, "status": status, "by": by, "wall_s": wall})
+        shown = f"caught by {by}" if status == "caught" else "MISSED: every test passed"
+        print(f"  {bug.id} ({bug.area}, {wall:.0f} s): {shown}", flush=True)
+    return results
+
+
+def _rate(results: list[dict]) -> str:
+    caught = sum(1 for r in results if r["status"] == "caught")
+    applied = sum(1 for r in results if r["status"] != "stale")
+    stale = len(results) - applied
+    text = f"{caught} of {applied} caught ({caught / max(1, applied):.0%})"
+    return text + (f", {stale} stale" if stale else "")
+
+
+def handmade(args: argparse.Namespace) -> int:
+    """The hand-made mode (see the module docstring); the exit code."""
+    bugs = read_bugs(args.bugs)
+    if args.set:
+        bugs = [b for b in bugs if b.set in args.set]
+    if args.area:
+        bugs = [b for b in bugs if b.area in args.area]
+    if args.bug:
+        unknown = set(args.bug) - {b.id for b in bugs}
+        if unknown:
+            raise SystemExit(f"no bug with id {sorted(unknown)} (among those selected)")
+        bugs = [b for b in bugs if b.id in args.bug]
+    if not bugs:
+        raise SystemExit("no bug selected")
+    base = args.keep or Path(tempfile.mkdtemp(prefix="agrivln-handmade-"))
+    jobs = max(1, min(args.jobs, len(bugs)))
+    scratches = [base / f"tree-{i}" for i in range(jobs)]
+    for scratch in scratches:
+        if scratch.exists():
+            shutil.rmtree(scratch)
+        _copy_tree(scratch)
+    started = time.monotonic()
+    areas = sorted({b.area for b in bugs}, key=list(AREAS).index)
+    exit_code = 0
+    if not args.no_baseline:
+        broken = []
+        for area in areas:
+            outcome, by, wall = _pytest(scratches[0], AREAS[area], args.timeout)
+            print(f"baseline {area}: {outcome} ({wall:.0f} s){': ' + by if by else ''}", flush=True)
+            if outcome != "passed":
+                broken.append(area)
+        if broken:
+            print(f"the tests of {', '.join(broken)} fail without any bug: their bugs are not run")
+            bugs = [b for b in bugs if b.area not in broken]
+            exit_code = 1
+    # Bugs of one file stay in one copy, in order; the copies run side by side.
+    shares: list[list[HandBug]] = [[] for _ in scratches]
+    for i, bug in enumerate(bugs):
+        shares[i % jobs].append(bug)
+    with ThreadPoolExecutor(jobs) as pool:
+        parts = list(pool.map(lambda pair: _run_bugs(pair[0], pair[1], args.timeout),
+                              zip(scratches, shares, strict=True)))  # fmt: skip
+    results = sorted((r for part in parts for r in part), key=lambda r: r["bug"].line)
+    print()
+    for name in sorted({r["bug"].set for r in results}):
+        in_set = [r for r in results if r["bug"].set == name]
+        print(f"set {name}: {_rate(in_set)}")
+        for area in areas:
+            of_area = [r for r in in_set if r["bug"].area == area]
+            if of_area:
+                print(f"  {area}: {_rate(of_area)}")
+    print(f"all: {_rate(results)} in {time.monotonic() - started:.0f} s")
+    missed = [r for r in results if r["status"] != "caught"]
+    for r in missed:
+        bug = r["bug"]
+        print(f"  {r['status']}: {bug.id} ({bug.file}): {bug.bug}" +
+              (f" [{r['by']}]" if r["status"] == "stale" else ""))  # fmt: skip
+    if any(r["status"] == "stale" for r in results):
+        exit_code = 1
+    if args.keep is None:
+        shutil.rmtree(base, ignore_errors=True)
+    return exit_code
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--target", action="append", choices=sorted(TARGETS))
@@ -112,7 +346,21 @@ def main() -> None:
     parser.add_argument("--keep", type=Path, default=None,
                         help="keep the scratch folders under this folder")  # fmt: skip
     parser.add_argument("--list", action="store_true", help="print every mutant not killed")
+    hand = parser.add_argument_group("hand-made mode")
+    hand.add_argument("--handmade", action="store_true",
+                      help="apply the hand-written bugs of --bugs one at a time")  # fmt: skip
+    hand.add_argument("--bugs", type=Path, default=BUGS_FILE, help="the list of bugs")
+    hand.add_argument("--set", action="append", help="only the bugs of this set (issue-32, fresh)")
+    hand.add_argument("--area", action="append", choices=sorted(AREAS))
+    hand.add_argument("--bug", action="append", help="only the bug with this id")
+    hand.add_argument("--jobs", type=int, default=1, help="bugs tested at once (default 1)")
+    hand.add_argument("--timeout", type=float, default=900.0,
+                      help="seconds for one bug's tests (default 900)")  # fmt: skip
+    hand.add_argument("--no-baseline", action="store_true",
+                      help="do not first run each area's tests on the unchanged tree")  # fmt: skip
     args = parser.parse_args()
+    if args.handmade:
+        raise SystemExit(handmade(args))
     base = args.keep or Path(tempfile.mkdtemp(prefix="agrivln-mutation-"))
     totals = dict.fromkeys(_STATUSES, 0)
     for name in args.target or list(TARGETS):

@@ -1,0 +1,57 @@
+"""The list of hand-made bugs (benchmarks/handmade_bugs.txt) reads, and the hand-made mode of
+benchmarks/mutation.py applies a bug only where its text stands once and compiles."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import mutation  # noqa: E402
+
+
+def test_the_list_reads_with_both_sets_and_every_area():
+    bugs = mutation.read_bugs()
+    sets = {b.set for b in bugs}
+    assert sets == {"issue-32", "fresh"}
+    assert sum(b.set == "issue-32" for b in bugs) == 20
+    assert sum(b.set == "fresh" for b in bugs) >= 20
+    assert {b.area for b in bugs if b.set == "fresh"} == set(mutation.AREAS)
+    assert all(b.bug and b.file.startswith("src/agrivln/") for b in bugs)
+
+
+@pytest.mark.parametrize(
+    ("line", "words"),
+    [
+        ("{not json", "not a JSON object"),
+        ('{"id": "x"}', "exactly the keys"),
+        ('{"id": "x", "set": "s", "area": "moon", "file": "f", "old": "a", "new": "b", "bug": "c"}',
+         "area 'moon'"),
+        ('{"id": "x", "set": "s", "area": "live", "file": "f", "old": "a", "new": "a", "bug": "c"}',
+         "the same"),
+    ],
+)  # fmt: skip
+def test_a_malformed_line_is_named(tmp_path, line, words):
+    path = tmp_path / "bugs.txt"
+    path.write_text("# a comment\n\n" + line + "\n", encoding="utf-8")
+    with pytest.raises(SystemExit, match=f"bugs.txt line 3: .*{words}"):
+        mutation.read_bugs(path)
+
+
+def test_a_bug_applies_once_and_a_moved_or_broken_one_is_refused(tmp_path):
+    (tmp_path / "m.py").write_text("x = 1\ny = x + 1\n", encoding="utf-8")
+
+    def bug(old: str, new: str) -> mutation.HandBug:
+        return mutation.HandBug("b", "fresh", "live", "m.py", old, new, "what goes wrong", 1)
+
+    assert mutation._apply(tmp_path, bug("x + 1", "x + 2")) is None
+    assert (tmp_path / "m.py").read_text() == "x = 1\ny = x + 2\n"
+    assert "occurs 0 times" in mutation._apply(tmp_path, bug("x + 1", "x - 1"))
+    assert "occurs 2 times" in mutation._apply(tmp_path, bug("x", "z"))
+    assert "does not compile" in mutation._apply(tmp_path, bug("y = x", "y = = x"))
+    assert (tmp_path / "m.py").read_text() == "x = 1\ny = x + 2\n"  # untouched when refused
+    assert "does not exist" in mutation._apply(tmp_path, mutation.HandBug(
+        "b", "fresh", "live", "gone.py", "a", "b", "c", 1))  # fmt: skip

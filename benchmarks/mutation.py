@@ -169,6 +169,8 @@ class HandBug:
 
 def read_bugs(path: Path = BUGS_FILE) -> list[HandBug]:
     """The bugs listed in ``path``; a malformed line is an error naming it."""
+    if not path.is_file():
+        raise SystemExit(f"--bugs {path}: not a file (the list of hand-made bugs, one a line)")
     bugs: list[HandBug] = []
     seen: set[str] = set()
     for number, text in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):

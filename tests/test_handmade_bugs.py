@@ -55,3 +55,8 @@ def test_a_bug_applies_once_and_a_moved_or_broken_one_is_refused(tmp_path):
     assert (tmp_path / "m.py").read_text() == "x = 1\ny = x + 2\n"  # untouched when refused
     assert "does not exist" in mutation._apply(tmp_path, mutation.HandBug(
         "b", "fresh", "live", "gone.py", "a", "b", "c", 1))  # fmt: skip
+
+
+def test_a_missing_list_is_one_sentence(tmp_path):
+    with pytest.raises(SystemExit, match=r"--bugs .*gone\.txt: not a file"):
+        mutation.read_bugs(tmp_path / "gone.txt")

@@ -127,7 +127,9 @@ def _run_target(scratch: Path, paths: list[str], tests: list[str], children: int
 BUGS_FILE = ROOT / "benchmarks" / "handmade_bugs.txt"
 
 AREAS: dict[str, list[str]] = {
-    "protocol": ["tests/protocol", "tests/evaluation/test_results_lines.py",
+    "protocol": ["tests/protocol/test_score.py", "tests/protocol/test_session.py",
+                 "tests/protocol/test_rules.py", "tests/protocol/test_aggregate.py",
+                 "tests/protocol", "tests/evaluation/test_results_lines.py",
                  "tests/report/test_tables.py", "tests/report/test_figures.py"],
     "data": ["tests/data/test_data_validation.py", "tests/data/test_label_rules_at_bounds.py",
              "tests/data/test_data_frames.py", "tests/data", "tests/cli/test_data_cli.py"],
@@ -204,11 +206,28 @@ def _copy_tree(scratch: Path) -> None:
     shutil.copy2(ROOT / "pyproject.toml", scratch / "pyproject.toml")
 
 
-def _pytest(scratch: Path, tests: list[str], timeout_s: float) -> tuple[str, str, float]:
+def _run_area(scratch: Path, tests: list[str], timeout_s: float) -> tuple[str, str, float]:
+    """Run an area's ``tests`` in two stages: its leading test files alone first (collecting a
+    whole area imports torch, transformers and MuJoCo, which costs more than most files'
+    tests), and only when they pass, the rest without them. As :func:`_pytest`."""
+    split = next((i for i, t in enumerate(tests) if not t.endswith(".py")), len(tests))
+    quick, rest = tests[:split], tests[split:]
+    wall = 0.0
+    if quick:
+        outcome, by, wall = _pytest(scratch, quick, timeout_s)
+        if outcome != "passed" or not rest:
+            return outcome, by, wall
+    outcome, by, more = _pytest(scratch, rest, max(1.0, timeout_s - wall), leave_out=quick)
+    return outcome, by, wall + more
+
+
+def _pytest(
+    scratch: Path, tests: list[str], timeout_s: float, leave_out: tuple[str, ...] | list[str] = ()
+) -> tuple[str, str, float]:
     """Run ``tests`` in ``scratch``: (``passed``/``failed``/``timeout``, the first failure, s)."""
     env = dict(os.environ, PYTHONPATH=str(scratch / "src"), MUJOCO_GL="egl",
                PYTHONDONTWRITEBYTECODE="1")  # fmt: skip
-    ignores = [f"--ignore={p}" for p in _LEFT_OUT]
+    ignores = [f"--ignore={p}" for p in [*_LEFT_OUT, *leave_out]]
     command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-rfE",
                "--timeout=300", *tests, *ignores]  # fmt: skip
     started = time.monotonic()
@@ -256,7 +275,7 @@ def _run_bugs(scratch: Path, bugs: list[HandBug], timeout_s: float) -> list[dict
             print(f"  {bug.id}: STALE ({problem})", flush=True)
             continue
         try:
-            outcome, by, wall = _pytest(scratch, AREAS[bug.area], timeout_s)
+            outcome, by, wall = _run_area(scratch, AREAS[bug.area], timeout_s)
         finally:
             path.write_text(original, encoding="utf-8")
         status = {"passed": "missed", "failed": "caught", "timeout": "caught"}[outcome]
@@ -303,7 +322,7 @@ def handmade(args: argparse.Namespace) -> int:
     if not args.no_baseline:
         broken = []
         for area in areas:
-            outcome, by, wall = _pytest(scratches[0], AREAS[area], args.timeout)
+            outcome, by, wall = _run_area(scratches[0], AREAS[area], args.timeout)
             print(f"baseline {area}: {outcome} ({wall:.0f} s){': ' + by if by else ''}", flush=True)
             if outcome != "passed":
                 broken.append(area)

@@ -16,10 +16,11 @@ import mutation  # noqa: E402
 def test_the_list_reads_with_both_sets_and_every_area():
     bugs = mutation.read_bugs()
     sets = {b.set for b in bugs}
-    assert sets == {"issue-32", "fresh"}
+    assert sets == {"issue-32", "fresh", "fresh-2"}
     assert sum(b.set == "issue-32" for b in bugs) == 20
-    assert sum(b.set == "fresh" for b in bugs) >= 20
-    assert {b.area for b in bugs if b.set == "fresh"} == set(mutation.AREAS)
+    for fresh in ("fresh", "fresh-2"):
+        assert sum(b.set == fresh for b in bugs) >= 20
+        assert {b.area for b in bugs if b.set == fresh} == set(mutation.AREAS)
     assert all(b.bug and b.file.startswith("src/agrivln/") for b in bugs)
 
 

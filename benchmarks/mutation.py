@@ -30,8 +30,9 @@ to a scratch copy of the tree (``old``, which must occur exactly once in ``file`
 ``new``), the tests of its area (:data:`AREAS`) run against it in a child process (stopping at
 the first failure, no bytecode written, so a restored file is never shadowed by a stale
 ``.pyc``), and the file is put back. A bug is *caught* when a test fails, *missed* when every
-test passes, and *stale* when its ``old`` text no longer occurs once (the code moved: rewrite
-the line). Each area's tests are first run once on the unchanged copy (``--no-baseline``
+test passes, *timed out* when its tests outlast ``--timeout`` (not counted as caught: on a
+loaded box that is no failure; rerun it with a longer limit), and *stale* when its ``old``
+text no longer occurs once (the code moved: rewrite the line). Each area's tests are first run once on the unchanged copy (``--no-baseline``
 skips that): a bug counts only against tests that pass without it. Prints each bug with the
 test that caught it, the catch rate per area and per set, and in all; exits 1 when a bug is
 stale or a baseline fails. No mutmut is needed, and nothing is forked: every run is a fresh
@@ -278,11 +279,12 @@ def _run_bugs(scratch: Path, bugs: list[HandBug], timeout_s: float) -> list[dict
             outcome, by, wall = _run_area(scratch, AREAS[bug.area], timeout_s)
         finally:
             path.write_text(original, encoding="utf-8")
-        status = {"passed": "missed", "failed": "caught", "timeout": "caught"}[outcome]
-        if outcome == "timeout":
-            by = f"timeout ({by})"
+        # A timeout is not a catch: on a loaded box an area's tests can outlast --timeout with
+        # no failure at all. It is counted apart (not caught); rerun it with a longer one.
+        status = {"passed": "missed", "failed": "caught", "timeout": "timeout"}[outcome]
         results.append({"bug": bug, "status": status, "by": by, "wall_s": wall})
-        shown = f"caught by {by}" if status == "caught" else "MISSED: every test passed"
+        shown = {"caught": f"caught by {by}", "missed": "MISSED: every test passed",
+                 "timeout": f"TIMED OUT: {by} (not counted as caught)"}[status]  # fmt: skip
         print(f"  {bug.id} ({bug.area}, {wall:.0f} s): {shown}", flush=True)
     return results
 
@@ -291,7 +293,9 @@ def _rate(results: list[dict]) -> str:
     caught = sum(1 for r in results if r["status"] == "caught")
     applied = sum(1 for r in results if r["status"] != "stale")
     stale = len(results) - applied
+    timeouts = sum(1 for r in results if r["status"] == "timeout")
     text = f"{caught} of {applied} caught ({caught / max(1, applied):.0%})"
+    text += f", {timeouts} timed out (not caught)" if timeouts else ""
     return text + (f", {stale} stale" if stale else "")
 
 
@@ -351,7 +355,7 @@ def handmade(args: argparse.Namespace) -> int:
     for r in missed:
         bug = r["bug"]
         print(f"  {r['status']}: {bug.id} ({bug.file}): {bug.bug}" +
-              (f" [{r['by']}]" if r["status"] == "stale" else ""))  # fmt: skip
+              (f" [{r['by']}]" if r["status"] in ("stale", "timeout") else ""))  # fmt: skip
     if any(r["status"] == "stale" for r in results):
         exit_code = 1
     if args.keep is None:

@@ -61,3 +61,11 @@ def test_a_bug_applies_once_and_a_moved_or_broken_one_is_refused(tmp_path):
 def test_a_missing_list_is_one_sentence(tmp_path):
     with pytest.raises(SystemExit, match=r"--bugs .*gone\.txt: not a file"):
         mutation.read_bugs(tmp_path / "gone.txt")
+
+
+def test_a_timeout_is_counted_apart_not_as_a_catch():
+    """On a loaded box an area's tests can outlast --timeout with no failure: such a bug is
+    not caught, and the rate says how many timed out."""
+    bug = mutation.HandBug("b", "fresh", "live", "m.py", "a", "b", "c", 1)
+    results = [{"bug": bug, "status": s} for s in ("caught", "timeout", "missed", "stale")]
+    assert mutation._rate(results) == "1 of 3 caught (33%), 1 timed out (not caught), 1 stale"

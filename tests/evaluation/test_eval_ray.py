@@ -113,7 +113,7 @@ def test_eval_over_ray_gives_the_local_run_and_resumes(tmp_path, cluster, monkey
 
 
 def _play_processes() -> list[int]:
-    """Ray workers playing an episode right now (Ray names the process after the task)."""
+    """The run's episode actors (Ray names an actor's process after its class)."""
     pids = []
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
@@ -121,7 +121,7 @@ def _play_processes() -> list[int]:
                 cmd = (entry / "cmdline").read_bytes()
             except OSError:
                 continue
-            if b"ray::_play_remote" in cmd:
+            if cmd.startswith(b"ray::EpisodeActor"):
                 pids.append(int(entry.name))
     return pids
 
@@ -577,7 +577,7 @@ def test_two_replicas_both_work_when_each_caller_has_one_call_at_a_time():
     idle at every call; the ties go round, so both replicas answer half of the calls."""
     import asyncio
 
-    from agrivln.evaluation._ray import ReplicaModel
+    from agrivln.evaluation._ray_actors import ReplicaModel
     from agrivln.models import ChatReply, Message
 
     class Handle:

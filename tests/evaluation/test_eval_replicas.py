@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import asyncio
 
-from agrivln.evaluation._ray import ReplicaModel
+from agrivln.evaluation._ray_actors import ReplicaModel
 from agrivln.models import ChatReply, Message
 
 

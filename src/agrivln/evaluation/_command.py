@@ -9,7 +9,7 @@ worker builds), opens the run folder (refusing a mismatch unless ``force``), and
 from __future__ import annotations
 
 import sys
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from agrivln.agents import perception_settings, require_agent
 from agrivln.evaluation._options import EvalOptions
@@ -21,6 +21,9 @@ from agrivln.evaluation._setup import (
     variant_digest,
 )
 from agrivln.evaluation._store import RunStore, build_manifest
+
+if TYPE_CHECKING:
+    from agrivln.evaluation._ray import RayExecutor
 
 
 def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
@@ -48,11 +51,17 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     if options.ray:
         from agrivln.evaluation._ray import RayExecutor
 
-        executor = RayExecutor(options, translator, prompts)
-        # The driver's models only build the probe agent: the calls happen on the workers.
-        models = build_models(
-            options, translator, replicas=executor.replica_models(), use_cache=False
-        )
+        executor = RayExecutor(options, translator, prompts, episodes=len(episodes), log=log)
+        try:
+            # The driver's models only build the probe agent (the calls happen on the
+            # actors); built first, so a spec this process cannot use is said as locally.
+            models = build_models(
+                options, translator, replicas=executor.replica_models(), use_cache=False
+            )
+            executor.start()
+        except BaseException:
+            executor.close()
+            raise
     else:
         models = build_models(options, translator)
     factory = agent_factory_for(options, models, prompts)
@@ -121,4 +130,15 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
         raise
     finally:
         if executor is not None:
+            _say_replica_calls(executor, log)
             executor.close()
+
+
+def _say_replica_calls(executor: RayExecutor, log: TextIO) -> None:
+    """How many calls each ``--replicas`` actor answered (the balance, for the user)."""
+    try:
+        calls = executor.replica_calls()
+    except Exception:  # a replica gone with the cluster: nothing to say
+        return
+    for spec, counts in calls.items():
+        print(f"replicas of {spec} answered {', '.join(map(str, counts))} call(s)", file=log)

@@ -33,7 +33,17 @@ from agrivln.options import (
     split_values,
 )
 
-__all__ = ["CONFIG_DEFAULTS", "RUNTIME_KEYS", "EvalOptions", "EvalSetupError"]
+__all__ = ["CONFIG_DEFAULTS", "MAX_RAY_WORKERS", "RUNTIME_KEYS", "EvalOptions", "EvalSetupError"]
+
+MAX_RAY_WORKERS = 4096
+"""The most episode actors one run may ask for."""
+
+
+def _worker_count(value: int | None) -> str | None:
+    problem = at_least_one(value)
+    if problem is None and value is not None and value > MAX_RAY_WORKERS:
+        problem = f"must be at most {MAX_RAY_WORKERS} (got {value})"
+    return problem
 
 
 def _known_instruction(value: str) -> str | None:
@@ -132,14 +142,29 @@ class EvalOptions(ModelFlags):
     ray: bool = option(
         default=False,
         flag="--ray",
-        help="Play the episodes as Ray tasks on a cluster (--ray-address, else RAY_ADDRESS, "
-        "else a local one); this process stays the only writer of the run folder. Needs "
-        "pip install 'agrivln[ray]'.",
+        help="Play the episodes on a pool of Ray actors on a cluster (--ray-address, else "
+        "RAY_ADDRESS, else a local one); this process stays the only writer of the run "
+        "folder. Needs pip install 'agrivln[ray]'.",
     )
     ray_address: str | None = option(
         default=None,
         flag="--ray-address",
         help="The Ray cluster to join (for example ray://head:10001 or auto); implies --ray.",
+    )
+    ray_workers: int | None = option(
+        default=None,
+        flag="--ray-workers",
+        help="With --ray: the episode actors (one CPU each), each playing its share of the "
+        "--concurrency episodes at once (default: as many as the cluster's free CPUs, at "
+        "most the concurrency).",
+        check=_worker_count,
+    )
+    ray_runtime_env: Path | None = option(
+        default=None,
+        flag="--ray-runtime-env",
+        help="With --ray: a JSON file of the Ray runtime environment of the run's actors: "
+        "working_dir, pip, env_vars (for clusters where agrivln or a key is missing).",
+        metavar="FILE",
     )
     replicas: int | None = option(
         default=None,
@@ -172,6 +197,24 @@ class EvalOptions(ModelFlags):
         problems = option_problems(self)
         if self.replicas is not None and not self.ray:
             problems.append("--replicas needs --ray (the replicas are Ray actors)")
+        for flag, value in (
+            ("--ray-workers", self.ray_workers),
+            ("--ray-runtime-env", self.ray_runtime_env),
+        ):
+            if value is not None and not self.ray:
+                problems.append(f"{flag} needs --ray (it sets up the Ray actors)")
+        workers = self.ray_workers
+        if workers is not None and workers > self.concurrency:
+            problems.append(
+                f"--ray-workers {workers} is more than --concurrency {self.concurrency}: an "
+                "actor would have no episode to play; lower --ray-workers or raise --concurrency"
+            )
+        elif workers is not None and workers > self.requests_in_flight:
+            problems.append(
+                f"--ray-workers {workers} needs at least one request in flight per actor, but "
+                f"--max-in-flight is {self.requests_in_flight}: raise --max-in-flight or lower "
+                "--ray-workers"
+            )
         return problems
 
     def config_record(self) -> dict[str, Any]:

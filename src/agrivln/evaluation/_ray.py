@@ -1,52 +1,74 @@
-"""Episodes on a Ray cluster (``agrivln eval --ray``); the driver stays the only writer.
+"""Episodes on a Ray cluster (``agrivln eval --ray``): a fixed pool of async actors; the
+driver stays the only writer.
 
-Each episode is one Ray task. A worker process builds the run's models, agents and sessions
-once from [`WorkerSetup`][] (the run's options, sent once) and plays the episodes it is
-given on one event loop of its own; it writes nothing and returns a
-`Played`, which the driver records as a local run does.
-So resume, ``--force``, reports and the viewer see the same folder either way.
+The driver checks what the run needs against the cluster (:func:`plan_pool`), starts the
+response cache's actor, the ``--replicas`` actors and a pool of episode actors
+(:class:`~agrivln.evaluation._ray_actors.EpisodeActor`, one CPU each: as many as the
+cluster's CPUs allow, or ``--ray-workers``, never more than the episodes in flight), and
+waits for every actor to say it has started: a dataset a node lacks or a model an actor
+cannot build (a missing key) stops the run there, in one sentence, before any episode.
 
-- A worker that dies (killed, out of memory, its node lost): Ray runs its task again on
-  another worker (``max_retries``); the driver records the one result that comes back, so
-  nothing is lost or recorded twice. An episode whose workers died every time is recorded
-  as that episode's error and runs again on resume.
-- Ctrl-C: the runner cancels its waits, and each cancelled wait cancels its task
-  (``ray.cancel``); the folder is left resumable as after a local Ctrl-C.
-- The response cache stays one cache for the run: an actor on the driver's node owns the
-  file and the workers ask it ([`RemoteCache`][]).
-- ``hf:`` models with ``replicas``: each replica is one actor holding the weights (one GPU
-  each by default, fractions allowed); the workers send each call to the replica with the
-  fewest calls in flight ([`ReplicaModel`][]).
+- **Episodes**: each goes to the actor with the fewest episodes in flight (a tie to the next
+  in turn), so the ``--concurrency`` episodes in flight are split evenly across the actors;
+  each actor plays its share at once on its own event loop, with its own model clients.
+- **Requests**: each actor's models get their share of ``--max-in-flight`` (the shares add up
+  to it), and each actor sends a call to the server or replica with the fewest of *its own*
+  calls in flight (a tie to the next in turn): per-actor shares, no coordinator, no message
+  per call. The bound holds run-wide; the balance is the sum of balanced shares.
+- **Every call counted**: an actor reports the usage of each answered call as it happens,
+  under the attempt that made it (a stream per actor, at most every
+  :data:`~agrivln.evaluation._ray_actors.REPORT_INTERVAL_S`). When an actor dies, the driver
+  plays its episodes again on another actor (up to :data:`TASK_RETRIES` more times); the
+  calls of the given-up attempt go into the episode's record (``discarded``) and the run's
+  totals. Ray restarts the dead actor, which is used again once it says it has started.
+- **Ctrl-C**: the runner cancels its waits, and each cancelled wait cancels its episode on
+  its actor (``ray.cancel``); the folder is left resumable as after a local Ctrl-C.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import random
 import re
-import threading
-import uuid
-from collections.abc import Mapping
-from dataclasses import dataclass, replace
+import sys
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple, TextIO
 
 from agrivln.data import Episode
 from agrivln.evaluation._options import EvalOptions, EvalSetupError
-from agrivln.evaluation._runner import Played, play_episode
-from agrivln.evaluation._setup import (
-    agent_factory_for,
-    build_models,
-    classifier_spec,
-    register_world_truth,
-    session_factory,
+from agrivln.evaluation._ray_actors import (
+    ActorSetup,
+    ActorStart,
+    CacheOwner,
+    EpisodeActor,
+    Replica,
+    replica_models,
 )
-from agrivln.models import ChatModel, ChatReply, GenerationConfig, Message
+from agrivln.evaluation._ray_env import read_runtime_env
+from agrivln.evaluation._runner import DiscardedAttempt, Played, play_episode
+from agrivln.evaluation._setup import classifier_spec
+from agrivln.models import NO_USAGE, ChatModel, Usage
 
 CACHE_CONCURRENCY = 64
 """Cache requests the cache actor serves at once."""
 TASK_RETRIES = 3
-"""How many times an episode whose worker died runs again before it is recorded as an error."""
+"""How many times an episode whose actor died is played again before it is recorded as an
+error."""
+ACTOR_CPUS = 1.0
+"""CPUs an episode actor asks for: one Python process, busy with many episodes at once."""
+REPLICA_CPUS = 1.0
+"""CPUs a ``--replicas`` actor asks for (beside its ``--replica-gpus``)."""
+START_TIMEOUT_S = 600.0
+"""How long the driver waits for the actors to start (a runtime env's pip install included)."""
+RESTART_TIMEOUT_S = 300.0
+"""How long an episode waits for an actor to play it when every actor is restarting."""
+RESTART_POLL_S = 0.2
+"""How often the driver asks a restarting actor whether it is back."""
+DRAIN_TIMEOUT_S = 10.0
+"""How long the driver waits for a dead actor's last call reports."""
 
 
 def join_run_cluster(address: str | None) -> Any:
@@ -59,320 +81,39 @@ def join_run_cluster(address: str | None) -> Any:
         raise EvalSetupError(str(exc)) from None
 
 
-# ------------------------------------------------------------------ the one response cache
-class _CacheOwner:
-    """The run's response-cache file, owned by one async actor on the driver's node: many
-    gets and puts are in progress at once (each in a thread of the actor, SQLite under the
-    cache's own lock), so the actor is not a queue of one request at a time."""
+# ------------------------------------------------------------------ what the cluster must hold
+class PoolPlan(NamedTuple):
+    """The episode actors of a run."""
 
-    def __init__(self, path: str) -> None:
-        from agrivln.models import ResponseCache
-
-        self.cache = ResponseCache(path)
-
-    async def get(self, key: str) -> ChatReply | None:
-        return await self.cache.get(key)
-
-    async def put(self, key: str, reply: ChatReply) -> bool:
-        return await self.cache.put(key, reply)
+    actors: int
+    """How many."""
+    in_flight: tuple[int, ...]
+    """Each actor's share of ``--max-in-flight`` (they add up to it)."""
 
 
-class RemoteCache:
-    """The response cache of the run as the workers see it: every get and put goes to the
-    actor that owns the file (same methods as [`ResponseCache`][agrivln.models.ResponseCache]).
-
-    Args:
-        owner: the handle of the cache actor.
-        path: the file it owns (shown in messages).
-    """
-
-    def __init__(self, owner: Any, path: str) -> None:
-        self.owner = owner
-        self.path = path
-
-    async def get(self, key: str) -> ChatReply | None:
-        """The cached reply of ``key``, or ``None``."""
-        return await self.owner.get.remote(key)
-
-    async def put(self, key: str, reply: ChatReply) -> bool:
-        """Store ``reply`` under ``key`` (only complete replies are kept)."""
-        return await self.owner.put.remote(key, reply)
+def hf_specs(options: EvalOptions, translator: str | None) -> set[str]:
+    """The run's in-process ``hf:`` models (those ``--replicas`` loads as actors)."""
+    named = (options.llm, options.vlm, translator, classifier_spec(options))
+    return {s for s in named if s and s.startswith("hf:")}
 
 
-# ------------------------------------------------------------------ in-process model replicas
-class _Replica:
-    """One copy of an ``hf:`` model, loaded once in its actor."""
-
-    def __init__(self, spec: str, max_in_flight: int) -> None:
-        from agrivln.models import ModelSettings, load_model
-
-        self.model = load_model(spec, ModelSettings(use_cache=False, max_in_flight=max_in_flight))
-
-    def identity(self) -> dict[str, Any]:
-        return self.model.cache_identity()  # type: ignore[attr-defined]
-
-    async def chat(self, messages: list[Message], config: GenerationConfig | None) -> ChatReply:
-        return await self.model.chat(messages, config=config)
-
-
-class ReplicaModel:
-    """A chat model whose calls go to the least busy of several replica actors.
+def plan_pool(
+    cpus: float, gpus: float, options: EvalOptions, episodes: int, replicated: int = 0
+) -> PoolPlan:
+    """The episode actors a cluster of ``cpus`` and ``gpus`` can hold beside the replicas.
 
     Args:
-        name: the model's spec (``hf:...``).
-        replicas: the actor handles.
-        identity: the model's cache identity (the same for every replica).
-    """
-
-    def __init__(self, name: str, replicas: list[Any], identity: Mapping[str, Any]) -> None:
-        self.name = name
-        self.replicas = list(replicas)
-        self.identity = dict(identity)
-        self.in_flight = [0] * len(self.replicas)
-        self._lock = threading.Lock()
-        self._turn = random.randrange(len(self.replicas))
-
-    def cache_identity(self) -> dict[str, Any]:
-        """The replicas' model identity (enters the cache key)."""
-        return dict(self.identity)
-
-    async def chat(
-        self, messages: list[Message], *, config: GenerationConfig | None = None
-    ) -> ChatReply:
-        """Answer ``messages`` on the replica with the fewest calls in flight from here; a
-        tie goes to the next replica in turn (begun at random), so the workers of a cluster
-        share the replicas evenly even when each has one call in flight at a time."""
-        with self._lock:
-            fewest = min(self.in_flight)
-            tied = [i for i, n in enumerate(self.in_flight) if n == fewest]
-            self._turn += 1
-            index = tied[self._turn % len(tied)]
-            self.in_flight[index] += 1
-        try:
-            return await self.replicas[index].chat.remote(messages, config)
-        finally:
-            with self._lock:
-                self.in_flight[index] -= 1
-
-
-# ------------------------------------------------------------------ the workers
-@dataclass(frozen=True)
-class WorkerSetup:
-    """What a worker needs to build the run's models, agents and sessions (sent once).
-
-    Attributes:
-        token: this run's id: a worker builds its models once per token.
-        options: the run's options.
-        translator: the translator's spec when the run translates.
-        prompts: the run's own prompt files, if any.
-        cache: the cache actor's handle (``None``: no cache).
-        cache_path: the file it owns.
-        replicas: per ``hf:`` spec, its replica actors and cache identity.
-        perception_cache: the driver's perception-cache file; the workers use the same path
-            (on every node, as the dataset), not one their own environment names.
-
-    The rest a worker needs comes with ``options``: the agent options (``world:``
-    perception, ``classifier_vlm``) and the dataset, whose folders hold the ``world:``
-    truth of the replayed frames.
-    """
-
-    token: str
-    options: EvalOptions
-    translator: str | None
-    prompts: Any
-    cache: Any
-    cache_path: str | None
-    replicas: Mapping[str, tuple[list[Any], dict[str, Any]]]
-    perception_cache: str
-
-
-@dataclass
-class _WorkerContext:
-    factory: Any
-    sessions: Any
-    loop: asyncio.AbstractEventLoop
-
-
-_contexts: dict[str, _WorkerContext] = {}
-
-
-def _context(setup: WorkerSetup) -> _WorkerContext:
-    """The models, agent factory and session factory of ``setup``, built once per worker."""
-    ctx = _contexts.get(setup.token)
-    if ctx is not None:
-        return ctx
-    from agrivln.perception import use_perception_cache_path
-    from agrivln.protocol import ProtocolConfig
-
-    options = setup.options
-    if not Path(options.dataset).is_dir():
-        import socket
-
-        raise EvalSetupError(
-            f"--dataset {options.dataset}: no such folder on the Ray node "
-            f"{socket.gethostname()}; every node needs the dataset at the same absolute path "
-            "(a shared file system, or a copy on each node)"
-        )
-    use_perception_cache_path(setup.perception_cache)
-    # world: perception reads the replayed frames' truth beside them, as on the driver.
-    register_world_truth(options)
-    cache = RemoteCache(setup.cache, setup.cache_path or "") if setup.cache is not None else None
-    models = build_models(
-        options,
-        setup.translator,
-        replicas=replica_models(setup.replicas),
-        cache=cache,
-        use_cache=False,
-    )
-    protocol = ProtocolConfig.preset(options.protocol)
-    ctx = _WorkerContext(
-        agent_factory_for(options, models, setup.prompts),
-        session_factory(options, protocol),
-        asyncio.new_event_loop(),
-    )
-    _contexts.clear()  # one run at a time per worker process
-    _contexts[setup.token] = ctx
-    return ctx
-
-
-def replica_models(
-    replicas: Mapping[str, tuple[list[Any], dict[str, Any]]],
-) -> dict[str, ChatModel]:
-    """Each replicated ``hf:`` spec as one [`ReplicaModel`][] over its actors."""
-    return {
-        spec: ReplicaModel(spec, handles, identity)
-        for spec, (handles, identity) in replicas.items()
-    }
-
-
-def _play_remote(setup: WorkerSetup, episode: Episode) -> Played:
-    """Play one episode on this worker (a Ray task); returns what the driver records."""
-    ctx = _context(setup)
-    played = ctx.loop.run_until_complete(
-        play_episode(episode, ctx.factory, ctx.sessions, setup.options.method)
-    )
-    return played.without_session()
-
-
-# ------------------------------------------------------------------ the driver side
-class RayExecutor:
-    """Plays the run's episodes as Ray tasks (an
-    [`EpisodeExecutor`][agrivln.evaluation.EpisodeExecutor]).
-
-    Args:
-        options: the run's options (``ray_address``, ``replicas``, ``replica_gpus`` ...).
-        translator: the translator's spec when the run translates.
-        prompts: the run's own prompt files, if any.
-    """
-
-    def __init__(self, options: EvalOptions, translator: str | None, prompts: Any) -> None:
-        # The workers may run elsewhere: a relative path would be read against their working
-        # folder (prepare_run has made it absolute already; a caller of this class may not).
-        options = replace(options, dataset=Path(options.dataset).resolve())
-        ray = join_run_cluster(options.ray_address)
-        self.ray = ray
-        cache = cache_path = None
-        if options.use_cache:
-            from agrivln.models import default_cache_path
-
-            cache_path = str(options.cache_path or default_cache_path())
-            owner = ray.remote(num_cpus=0, max_concurrency=CACHE_CONCURRENCY)(_CacheOwner)
-            cache = _here(ray, owner).remote(cache_path)
-        check_resources(ray, options)
-        replicas = self._start_replicas(options, translator)
-        from agrivln.perception import default_perception_cache_path
-
-        setup = WorkerSetup(
-            uuid.uuid4().hex,
-            options,
-            translator,
-            prompts,
-            cache,
-            cache_path,
-            replicas,
-            str(default_perception_cache_path().resolve()),
-        )
-        self._setup = ray.put(setup)
-        # Closed-loop episodes render (CPU-bound); replay episodes mostly wait on models.
-        cpus = 1.0 if options.closed_loop else 0.25
-        self._remote = ray.remote(num_cpus=cpus, max_retries=TASK_RETRIES)(_play_remote)
-        self._keep = (cache, replicas)
-        self.method = options.method
-        self.replicas = replicas
-
-    def replica_models(self) -> dict[str, ChatModel]:
-        """The replicated models by spec, as the driver and the workers call them."""
-        return replica_models(self.replicas)
-
-    def _start_replicas(
-        self, options: EvalOptions, translator: str | None
-    ) -> dict[str, tuple[list[Any], dict[str, Any]]]:
-        if options.replicas is None:
-            return {}
-        named = (options.llm, options.vlm, translator, classifier_spec(options))
-        specs = {s for s in named if s and s.startswith("hf:")}
-        if not specs:
-            raise EvalSetupError(
-                "--replicas applies to in-process hf: models; none of --llm/--vlm/"
-                "classifier_vlm is one "
-                "(for servers, give --base-url once per server instead)"
-            )
-        actor = self.ray.remote(
-            num_gpus=options.replica_gpus, num_cpus=1, max_restarts=-1, max_task_retries=-1
-        )(_Replica)
-        out: dict[str, tuple[list[Any], dict[str, Any]]] = {}
-        for spec in sorted(specs):
-            handles = [
-                actor.remote(spec, options.requests_in_flight) for _ in range(options.replicas)
-            ]
-            identity = self.ray.get(handles[0].identity.remote())
-            out[spec] = (handles, identity)
-        return out
-
-    async def play(self, episode: Episode) -> Played:
-        """Play ``episode`` on a worker; a cancelled wait cancels the task."""
-        ref = self._remote.remote(self._setup, episode)
-        try:
-            return await ref
-        except asyncio.CancelledError:
-            self.ray.cancel(ref, force=True)
-            raise
-        except self.ray.exceptions.RayError as exc:
-            # Its workers died every time (or Ray failed it): this episode's error, rerun on
-            # resume; the other episodes go on.
-            return await _failed(episode, self.method, exc)
-
-    def close(self) -> None:
-        """Let go of the cache and replica actors."""
-        cache, replicas = self._keep
-        for handles, _ in replicas.values():
-            for handle in handles:
-                self.ray.kill(handle)
-        if cache is not None:
-            self.ray.kill(cache)
-
-
-EPISODE_CPUS_REPLAY = 0.25
-"""CPUs an episode task asks for in replay (it mostly waits for models)."""
-EPISODE_CPUS_CLOSED_LOOP = 1.0
-"""CPUs an episode task asks for in closed loop (it renders)."""
-
-
-def check_resources(ray: Any, options: EvalOptions) -> None:
-    """Refuse, before anything starts, a run the cluster cannot hold: the replicas (one CPU
-    and ``--replica-gpus`` GPUs each) and at least one episode task beside them.
+        cpus: the cluster's CPUs.
+        gpus: the cluster's GPUs.
+        options: the run's options (``--ray-workers``, ``--replicas``, ``--replica-gpus``,
+            ``--concurrency``, ``--max-in-flight``).
+        episodes: the episodes selected (no more actors than episodes).
+        replicated: the number of ``hf:`` models ``--replicas`` loads.
 
     Raises:
         EvalSetupError: one sentence naming the shortfall and the flag to change.
     """
-    total = ray.cluster_resources()
-    cpus, gpus = float(total.get("CPU", 0)), float(total.get("GPU", 0))
-    episode = EPISODE_CPUS_CLOSED_LOOP if options.closed_loop else EPISODE_CPUS_REPLAY
-    replicas = options.replicas or 0
-    if replicas:
-        specs = {s for s in (options.llm, options.vlm) if s and s.startswith("hf:")}
-        replicas *= max(1, len(specs))
-    need_cpus = replicas * 1.0 + episode
+    replicas = (options.replicas or 0) * max(1, replicated) if options.replicas else 0
     need_gpus = replicas * options.replica_gpus
     if need_gpus > gpus + 1e-9:
         raise EvalSetupError(
@@ -380,12 +121,414 @@ def check_resources(ray: Any, options: EvalOptions) -> None:
             f"{need_gpus:g} GPU(s) but the Ray cluster has {gpus:g}: lower --replica-gpus "
             "(0 for the CPU), lower --replicas, or add GPU nodes"
         )
-    if need_cpus > cpus + 1e-9:
-        raise EvalSetupError(
-            f"the Ray cluster has {cpus:g} CPU(s), but {replicas} replica(s) take one each "
-            f"and an episode needs {episode:g} more ({need_cpus:g} in all): lower --replicas, "
-            "or add nodes"
+    free = cpus - replicas * REPLICA_CPUS
+    if options.ray_workers is not None:
+        need = options.ray_workers * ACTOR_CPUS
+        if need > free + 1e-9:
+            beside = f" beside the {replicas} replica(s)' {replicas * REPLICA_CPUS:g}" * bool(
+                replicas
+            )
+            raise EvalSetupError(
+                f"--ray-workers {options.ray_workers} needs {need:g} CPU(s) for its actors "
+                f"({ACTOR_CPUS:g} each){beside}, but the Ray cluster has {cpus:g}: lower "
+                "--ray-workers" + (" or --replicas" if replicas else "") + ", or add nodes"
+            )
+        actors = options.ray_workers
+    else:
+        if free + 1e-9 < ACTOR_CPUS:
+            raise EvalSetupError(
+                f"the Ray cluster has {cpus:g} CPU(s), but {replicas} replica(s) take "
+                f"{REPLICA_CPUS:g} each and the episodes need {ACTOR_CPUS:g} more for an actor "
+                f"({replicas * REPLICA_CPUS + ACTOR_CPUS:g} in all): lower --replicas, or add "
+                "nodes"
+            )
+        actors = int((free + 1e-9) // ACTOR_CPUS)
+        actors = max(1, min(actors, options.concurrency, options.requests_in_flight, episodes))
+    bound = options.requests_in_flight
+    shares = tuple(bound // actors + (1 if i < bound % actors else 0) for i in range(actors))
+    return PoolPlan(actors, shares)
+
+
+def check_resources(
+    ray: Any, options: EvalOptions, episodes: int, translator: str | None = None
+) -> PoolPlan:
+    """:func:`plan_pool` for the cluster ``ray`` is connected to."""
+    total = ray.cluster_resources()
+    return plan_pool(
+        float(total.get("CPU", 0)),
+        float(total.get("GPU", 0)),
+        options,
+        episodes,
+        len(hf_specs(options, translator)),
+    )
+
+
+# ------------------------------------------------------------------ every call counted
+class CallLedger:
+    """The calls answered on the actors, per attempt, as their reports arrive.
+
+    An attempt is opened before it is sent to an actor and closed when its result came back
+    or it was given up; calls reported for a closed (or unknown) attempt are not counted.
+    """
+
+    def __init__(self) -> None:
+        self._next = 0
+        self._open: dict[int, tuple[Usage, Callable[[Usage], None]]] = {}
+
+    def open(self, on_usage: Callable[[Usage], None]) -> int:
+        """A new attempt; each of its reports is also given to ``on_usage``."""
+        self._next += 1
+        self._open[self._next] = (NO_USAGE, on_usage)
+        return self._next
+
+    def add(self, batch: Mapping[int, Usage]) -> None:
+        """Count one report of an actor: usage per attempt."""
+        for attempt, usage in batch.items():
+            entry = self._open.get(attempt)
+            if entry is not None:
+                self._open[attempt] = (entry[0] + usage, entry[1])
+                entry[1](usage)
+
+    def close(self, attempt: int) -> Usage:
+        """Stop counting ``attempt``; the usage reported for it."""
+        entry = self._open.pop(attempt, None)
+        return NO_USAGE if entry is None else entry[0]
+
+
+def usage_less(a: Usage, b: Usage) -> Usage:
+    """``a`` less ``b``, field by field (what an attempt used beyond what was reported)."""
+    cost = None if a.cost_usd is None or b.cost_usd is None else a.cost_usd - b.cost_usd
+    return Usage(
+        input_tokens=a.input_tokens - b.input_tokens,
+        output_tokens=a.output_tokens - b.output_tokens,
+        cached_tokens=a.cached_tokens - b.cached_tokens,
+        reasoning_tokens=a.reasoning_tokens - b.reasoning_tokens,
+        calls=a.calls - b.calls,
+        cache_hits=a.cache_hits - b.cache_hits,
+        latency_s=a.latency_s - b.latency_s,
+        cost_usd=cost,
+    )
+
+
+# ------------------------------------------------------------------ the driver side
+@dataclass
+class _Member:
+    """One episode actor as the driver sees it."""
+
+    handle: Any
+    index: int
+    start: ActorStart
+    load: int = 0
+    """Its episodes in flight."""
+    alive: bool = True
+    """Whether episodes may be sent to it (not while Ray restarts it)."""
+    dead: bool = False
+    """Whether it is gone for good (its restart failed)."""
+    incarnation: int = 0
+    """How many times its report stream has ended (its process died)."""
+    stream_ended: asyncio.Event = field(default_factory=asyncio.Event)
+    """Set when the report stream of its current process has ended."""
+
+
+class RayExecutor:
+    """Plays the run's episodes on a pool of Ray actors (an
+    :class:`~agrivln.evaluation.EpisodeExecutor`).
+
+    Construction connects, checks the cluster and starts the cache and replica actors;
+    :meth:`start` starts the episode actors and waits until each has built what it plays.
+
+    Args:
+        options: the run's options (``ray_address``, ``ray_workers``, ``replicas`` ...).
+        translator: the translator's spec when the run translates.
+        prompts: the run's own prompt files, if any.
+        episodes: the episodes selected (no more actors than that).
+        log: where the pool is described (standard error by default).
+    """
+
+    def __init__(
+        self,
+        options: EvalOptions,
+        translator: str | None,
+        prompts: Any,
+        *,
+        episodes: int,
+        log: TextIO | None = None,
+    ) -> None:
+        # The actors may run elsewhere: a relative path would be read against their working
+        # folder (prepare_run has made it absolute already; a caller of this class may not).
+        options = replace(options, dataset=Path(options.dataset).resolve())
+        self.log = log or sys.stderr
+        self.runtime_env = (
+            read_runtime_env(options.ray_runtime_env) if options.ray_runtime_env else None
         )
+        ray = join_run_cluster(options.ray_address)
+        self.ray = ray
+        self.options = options
+        self.translator = translator
+        self.prompts = prompts
+        self.method = options.method
+        self.plan = check_resources(ray, options, episodes, translator)
+        self.cache: Any = None
+        self.cache_path: str | None = None
+        if options.use_cache:
+            from agrivln.models import default_cache_path
+
+            self.cache_path = str(options.cache_path or default_cache_path())
+            owner = ray.remote(num_cpus=0, max_concurrency=CACHE_CONCURRENCY)(CacheOwner)
+            self.cache = self._with_env(_here(ray, owner)).remote(self.cache_path)
+        self.replicas = self._start_replicas(options, translator)
+        self.members: list[_Member] = []
+        self.ledger = CallLedger()
+        self._turn = random.randrange(self.plan.actors)
+        self._readers: list[asyncio.Task[None]] = []
+        self._changed: asyncio.Condition | None = None
+        self._closing = False
+
+    def _with_env(self, remote: Any) -> Any:
+        return remote.options(runtime_env=self.runtime_env) if self.runtime_env else remote
+
+    def replica_models(self) -> dict[str, ChatModel]:
+        """The replicated models by spec, as the driver and the actors call them."""
+        return replica_models(self.replicas)
+
+    def _start_replicas(
+        self, options: EvalOptions, translator: str | None
+    ) -> dict[str, tuple[list[Any], dict[str, Any]]]:
+        if options.replicas is None:
+            return {}
+        specs = hf_specs(options, translator)
+        if not specs:
+            raise EvalSetupError(
+                "--replicas applies to in-process hf: models; none of --llm/--vlm/"
+                "classifier_vlm is one "
+                "(for servers, give --base-url once per server instead)"
+            )
+        actor = self.ray.remote(
+            num_gpus=options.replica_gpus,
+            num_cpus=REPLICA_CPUS,
+            max_restarts=-1,
+            max_task_retries=-1,
+        )(Replica)
+        out: dict[str, tuple[list[Any], dict[str, Any]]] = {}
+        for spec in sorted(specs):
+            handles = [
+                self._with_env(actor).remote(spec, options.requests_in_flight)
+                for _ in range(options.replicas)
+            ]
+            identity = self.ray.get(handles[0].identity.remote())
+            out[spec] = (handles, identity)
+        return out
+
+    def start(self) -> None:
+        """Start the episode actors and wait until each says it can play.
+
+        Raises:
+            EvalSetupError: an actor that cannot play (its node lacks the dataset, it cannot
+                build a model), or actors that did not start in :data:`START_TIMEOUT_S`.
+        """
+        from agrivln.perception import default_perception_cache_path
+
+        plan = self.plan
+        options = self.options
+        remote = self.ray.remote(
+            num_cpus=ACTOR_CPUS,
+            # The driver bounds the episodes in flight; the rest: start and the reports.
+            max_concurrency=options.concurrency + 4,
+            max_restarts=-1,
+            max_task_retries=0,
+        )(EpisodeActor)
+        remote = self._with_env(remote)
+        perception_cache = str(default_perception_cache_path().resolve())
+        handles = []
+        for share in plan.in_flight:
+            setup = ActorSetup(
+                replace(options, max_in_flight=share),
+                self.translator,
+                self.prompts,
+                self.cache,
+                self.cache_path,
+                self.replicas,
+                perception_cache,
+            )
+            handles.append(remote.remote(setup))
+        shares = sorted(set(plan.in_flight))
+        print(
+            f"Ray: {plan.actors} episode actor(s) of {ACTOR_CPUS:g} CPU, about "
+            f"{-(-options.concurrency // plan.actors)} episode(s) in flight each and "
+            f"{'/'.join(map(str, shares))} request(s) per model backend each"
+            + (f", beside {options.replicas} replica(s) per hf: model" if self.replicas else "")
+            + "; starting them",
+            file=self.log,
+            flush=True,
+        )
+        try:
+            starts = self.ray.get([h.start.remote() for h in handles], timeout=START_TIMEOUT_S)
+        except self.ray.exceptions.GetTimeoutError:
+            self._kill(handles)
+            raise EvalSetupError(
+                f"the Ray cluster did not start {plan.actors} episode actor(s) of "
+                f"{ACTOR_CPUS:g} CPU within {START_TIMEOUT_S:g} s (its free CPUs are taken, or "
+                "a runtime env is still installing): lower --ray-workers, or free the cluster"
+            ) from None
+        except self.ray.exceptions.RayError as exc:
+            self._kill(handles)
+            raise EvalSetupError(
+                "a Ray episode actor failed to start: " + _ANSI.sub("", str(exc))[:1500]
+            ) from None
+        problems: dict[str, list[str]] = {}
+        for start in starts:
+            if start.problem is not None:
+                problems.setdefault(start.problem, []).append(start.node)
+        if problems:
+            self._kill(handles)
+            # One sentence per distinct problem (each names its node already).
+            raise EvalSetupError("; ".join(sorted(problems)))
+        pairs = zip(handles, starts, strict=True)
+        self.members = [_Member(h, i, s) for i, (h, s) in enumerate(pairs)]
+
+    # -------------------------------------------------------------- inside the run's loop
+    def _ensure_readers(self) -> asyncio.Condition:
+        if self._changed is None:
+            self._changed = asyncio.Condition()
+            self._readers = [asyncio.create_task(self._read(m)) for m in self.members]
+        return self._changed
+
+    async def _read(self, member: _Member) -> None:
+        """Read one actor's call reports for the whole run, through its restarts."""
+        errors = self.ray.exceptions
+        changed = self._ensure_readers()
+        while not self._closing:
+            ended = member.stream_ended
+            try:
+                stream = member.handle.calls.options(num_returns="streaming").remote()
+                async for ref in stream:
+                    self.ledger.add(await ref)
+            except errors.RayError:
+                pass  # its process died (or the run is closing)
+            finally:
+                ended.set()
+            if self._closing:
+                return
+            async with changed:
+                member.incarnation += 1
+                member.alive = False
+                member.stream_ended = asyncio.Event()
+            start = await self._restarted(member)
+            async with changed:
+                if start is None or start.problem is not None:
+                    member.dead = True
+                else:
+                    member.start, member.alive = start, True
+                changed.notify_all()
+            if member.dead:
+                return
+
+    async def _restarted(self, member: _Member) -> ActorStart | None:
+        """What ``member`` says once Ray has restarted it and it has built what it plays
+        again; ``None`` when it is gone for good or not back within
+        :data:`RESTART_TIMEOUT_S`. While Ray restarts it, a call to it fails at once as
+        unavailable: asked again, at most every :data:`RESTART_POLL_S`."""
+        errors = self.ray.exceptions
+        deadline = asyncio.get_running_loop().time() + RESTART_TIMEOUT_S
+        while not self._closing:
+            try:
+                start: ActorStart = await member.handle.start.remote()
+                return start
+            except errors.ActorUnavailableError:
+                pass  # restarting
+            except errors.RayError:
+                return None
+            if asyncio.get_running_loop().time() > deadline:
+                return None
+            await asyncio.sleep(RESTART_POLL_S)
+        return None
+
+    async def _pick(self) -> _Member | None:
+        """The live actor with the fewest episodes in flight (a tie to the next in turn);
+        waits while every actor restarts; ``None`` when none is left."""
+        changed = self._ensure_readers()
+
+        def ready() -> bool:
+            return any(m.alive for m in self.members) or all(m.dead for m in self.members)
+
+        async with changed:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(changed.wait_for(ready), RESTART_TIMEOUT_S)
+            live = [m for m in self.members if m.alive]
+            if not live:
+                return None
+            fewest = min(m.load for m in live)
+            tied = [m for m in live if m.load == fewest]
+            self._turn += 1
+            member = tied[self._turn % len(tied)]
+            member.load += 1
+            return member
+
+    async def play(self, episode: Episode, on_usage: Callable[[Usage], None]) -> Played:
+        """Play ``episode`` on an actor, again on another if that one dies; its calls reach
+        ``on_usage`` as the actors report them. A cancelled wait cancels the episode."""
+        errors = self.ray.exceptions
+        discarded: list[DiscardedAttempt] = []
+        for number in range(1, TASK_RETRIES + 2):
+            member = await self._pick()
+            if member is None:
+                why = RuntimeError("no Ray episode actor is left to play it (each died)")
+                return (await _failed(episode, self.method, why)).with_discarded(discarded)
+            attempt = self.ledger.open(on_usage)
+            incarnation, ended = member.incarnation, member.stream_ended
+            ref = member.handle.play.remote(episode, attempt)
+            try:
+                played: Played = await ref
+            except asyncio.CancelledError:
+                self.ray.cancel(ref)
+                self.ledger.close(attempt)
+                raise
+            except (errors.RayActorError, errors.ObjectLostError) as exc:
+                if isinstance(exc, errors.RayActorError) and member.incarnation == incarnation:
+                    member.alive = False  # no new episode until its reader sees it restarted
+                # Its actor died: what it reported before is in by the end of its stream.
+                try:
+                    await asyncio.wait_for(ended.wait(), DRAIN_TIMEOUT_S)
+                except TimeoutError:
+                    if member.incarnation == incarnation:
+                        member.alive = True  # its stream goes on: it lives (it was unreachable)
+                used = self.ledger.close(attempt)
+                reason = f"its Ray actor died ({type(exc).__name__}) on {member.start.node}"
+                discarded.append(DiscardedAttempt(number, reason, used))
+                continue
+            except errors.RayError as exc:
+                self.ledger.close(attempt)
+                return (await _failed(episode, self.method, exc)).with_discarded(discarded)
+            finally:
+                member.load -= 1
+            # What the reports have not brought yet (they travel beside the result).
+            on_usage(usage_less(played.usage, self.ledger.close(attempt)))
+            return played.with_discarded(discarded)
+        why = RuntimeError(f"the Ray actors playing it died {TASK_RETRIES + 1} times")
+        return (await _failed(episode, self.method, why)).with_discarded(discarded)
+
+    def replica_calls(self) -> dict[str, list[int]]:
+        """The calls each replica has answered, by spec (empty without ``--replicas``)."""
+        return {
+            spec: self.ray.get([h.answered.remote() for h in handles], timeout=30)
+            for spec, (handles, _) in self.replicas.items()
+        }
+
+    def close(self) -> None:
+        """Let go of every actor of the run."""
+        self._closing = True
+        for task in self._readers:
+            task.cancel()
+        self._kill([m.handle for m in self.members])
+        for handles, _ in self.replicas.values():
+            self._kill(handles)
+        if self.cache is not None:
+            self._kill([self.cache])
+
+    def _kill(self, handles: list[Any]) -> None:
+        for handle in handles:
+            with contextlib.suppress(Exception):
+                self.ray.kill(handle, no_restart=True)
 
 
 def _here(ray: Any, cls: Any) -> Any:
@@ -400,7 +543,7 @@ _ANSI = re.compile(r"\x1b\[[0-9;?]*[ -/]*[@-~]")
 
 
 def plain_error(exc: BaseException) -> BaseException:
-    """What failed on a worker, as the exception it raised there (Ray's wrapper, with the
+    """What failed on an actor, as the exception it raised there (Ray's wrapper, with the
     remote traceback in terminal colours, left out); any colour codes removed."""
     import ray
 
@@ -410,22 +553,12 @@ def plain_error(exc: BaseException) -> BaseException:
 
 
 async def _failed(episode: Episode, method: str, exc: BaseException) -> Played:
-    """The record of an episode Ray could not play (the same record shape as any error).
-
-    An error that every episode would meet (a model that cannot be built on the workers: a
-    missing key, an unknown prefix) stops the run as it does locally (no new episode
-    starts); the recorded error is the worker's exception as plain text.
-    """
+    """The record of an episode Ray could not play (the same record shape as any error);
+    the recorded error is the actor's exception as plain text."""
     cause = plain_error(exc)
-    died = not isinstance(cause, Exception) or isinstance(exc, _worker_died())
-    if died:
-        error: Exception = RuntimeError(
-            f"the Ray workers playing it failed {TASK_RETRIES + 1} times: "
-            + _ANSI.sub("", str(cause))[:1400]
-        )
-    else:
-        assert isinstance(cause, Exception)
-        error = cause
+    error: Exception = (
+        cause if isinstance(cause, Exception) else RuntimeError(_ANSI.sub("", str(cause)))
+    )
 
     def factory(_episode: Episode) -> Any:
         raise error
@@ -433,17 +566,14 @@ async def _failed(episode: Episode, method: str, exc: BaseException) -> Played:
     return await play_episode(episode, factory, factory, method)
 
 
-def _worker_died() -> tuple[type[BaseException], ...]:
-    import ray
-
-    return (ray.exceptions.WorkerCrashedError, ray.exceptions.RayActorError)
-
-
 __all__ = [
+    "ACTOR_CPUS",
+    "CallLedger",
+    "PoolPlan",
     "RayExecutor",
-    "RemoteCache",
-    "ReplicaModel",
-    "WorkerSetup",
+    "check_resources",
     "join_run_cluster",
-    "replica_models",
+    "plan_pool",
+    "read_runtime_env",
+    "usage_less",
 ]

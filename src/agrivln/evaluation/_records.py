@@ -43,6 +43,7 @@ __all__ = [
     "SCHEMA_V1",
     "ClosedLoopRecord",
     "DatasetInfo",
+    "DiscardedRecord",
     "EpisodeRecord",
     "EpisodeUsage",
     "LabelSpan",
@@ -305,6 +306,27 @@ class LiveSection(Record):
     """With a ``world:`` source: the source and the collisions (written only when set)."""
 
 
+class DiscardedRecord(Record):
+    """An attempt at the episode that was given up because its Ray actor died (``agrivln
+    eval --ray``), and what its calls cost: they count in the run's totals, not in the
+    episode's ``usage`` (the attempt that was kept)."""
+
+    attempt: int = Field(ge=1)
+    """Its number (1 for the first attempt)."""
+    reason: str
+    """Why it was given up (the actor's death and its node)."""
+    model_calls: int = Field(default=0, ge=0)
+    """Model calls it made that were answered before it was given up."""
+    input_tokens: int = Field(default=0, ge=0)
+    """Their input tokens."""
+    output_tokens: int = Field(default=0, ge=0)
+    """Their output tokens."""
+    cost_usd: float | None = None
+    """Their cost; ``None`` when a price is unknown."""
+    cache_hits: int = Field(default=0, ge=0)
+    """Of them, calls answered from the response cache."""
+
+
 class EpisodeRecord(Record):
     """The whole story of one episode (``episodes/<id>.json``)."""
 
@@ -341,6 +363,9 @@ class EpisodeRecord(Record):
     """The closed-loop metrics (``None`` in replay)."""
     live: LiveSection | None = when_set()
     """What the live loop adds (written only for live runs)."""
+    discarded: list[DiscardedRecord] = when_set([])
+    """Earlier attempts at this episode given up because their Ray actor died (``--ray``),
+    one entry each (written only when set)."""
 
 
 # ------------------------------------------------------------------------------- results

@@ -38,7 +38,13 @@ from agrivln.data import Dataset, Episode, Observation
 from agrivln.evaluation._build import build_episode, decided_step
 from agrivln.evaluation._official import write_official_episode, write_official_from_record
 from agrivln.evaluation._progress import RunProgress
-from agrivln.evaluation._records import EpisodeRecord, Manifest, ResultRow, StepRecord
+from agrivln.evaluation._records import (
+    DiscardedRecord,
+    EpisodeRecord,
+    Manifest,
+    ResultRow,
+    StepRecord,
+)
 from agrivln.evaluation._store import OpenReport, RunStore
 from agrivln.models import NO_USAGE, Usage
 from agrivln.options import DEFAULT_CONCURRENCY, at_least_one
@@ -59,8 +65,14 @@ class EpisodeExecutor(Protocol):
     gets back. Cancelling [`play`][] cancels the remote work.
     """
 
-    async def play(self, episode: Episode) -> Played:
-        """Play ``episode`` to its end (again, elsewhere, if the worker playing it died)."""
+    async def play(self, episode: Episode, on_usage: Callable[[Usage], None]) -> Played:
+        """Play ``episode`` to its end (again, elsewhere, if the worker playing it died).
+
+        ``on_usage`` is called with the usage of calls as they are answered elsewhere, those
+        of attempts that are discarded too; when :meth:`play` returns, what it was given
+        adds up to the usage of the played episode plus that of its discarded attempts
+        (:attr:`Played.discarded`).
+        """
         ...
 
 
@@ -86,7 +98,7 @@ class RunSummary:
         signal_number: the signal that stopped it, if any.
         sr: mean SR over every finished episode of the selection (``None`` if none).
         ne_m: mean NE over the same episodes.
-        model_calls: model calls made by this call.
+        model_calls: model calls made by this call (those of discarded attempts too).
         decision_calls: steps answered by this call (one decision each).
         input_tokens: input tokens of this call.
         output_tokens: output tokens of this call.
@@ -116,6 +128,9 @@ class RunSummary:
     disk_full: str | None = None
     """Why the run stopped when the disk (or the quota) was full: the failed write, as a
     sentence. Every episode recorded before it is kept; running again resumes."""
+    discarded_calls: int = 0
+    """Of ``model_calls``, those of attempts given up because their Ray actor died (each
+    episode's record lists them under ``discarded``)."""
 
     @property
     def kept(self) -> int:
@@ -169,6 +184,31 @@ class _Interrupt:
             signal.signal(sig, old)
 
 
+@dataclass(frozen=True)
+class DiscardedAttempt:
+    """An attempt at an episode that was given up (its Ray actor died) and played again: what
+    its calls cost is kept in the episode's record (``discarded``) and the run's totals."""
+
+    attempt: int
+    """Its number (1 for the first attempt)."""
+    reason: str
+    """Why it was given up."""
+    usage: Usage
+    """Its calls answered before it was given up."""
+
+    def to_record(self) -> DiscardedRecord:
+        """Its entry in the episode record's ``discarded`` list."""
+        return DiscardedRecord(
+            attempt=self.attempt,
+            reason=self.reason,
+            model_calls=self.usage.calls,
+            input_tokens=self.usage.input_tokens,
+            output_tokens=self.usage.output_tokens,
+            cost_usd=self.usage.cost_usd,
+            cache_hits=self.usage.cache_hits,
+        )
+
+
 @dataclass
 class Played:
     """One episode played to its end, not yet written: what the driver records.
@@ -188,10 +228,26 @@ class Played:
     stops_run: bool
     """Its error would fail every other episode too (see [`run_stopping_error`][])."""
     session: Session | None = None
+    discarded: tuple[DiscardedAttempt, ...] = ()
+    """Earlier attempts at this episode that were given up (see :class:`DiscardedAttempt`)."""
 
     def without_session(self) -> Played:
         """The same result without the live session (to send between processes)."""
         return dataclasses.replace(self, session=None)
+
+    def with_discarded(self, discarded: Sequence[DiscardedAttempt]) -> Played:
+        """The same result after the attempts ``discarded`` (in its record too)."""
+        entries = [d.to_record() for d in discarded]
+        record = self.record.model_copy(update={"discarded": entries})
+        return dataclasses.replace(self, record=record, discarded=tuple(discarded))
+
+    @property
+    def usage(self) -> Usage:
+        """The usage of the played attempt: its steps' and the agent's outside them."""
+        total = self.other_usage
+        for usage in self.step_usages:
+            total = total + usage
+        return total
 
 
 async def play_episode(
@@ -311,18 +367,18 @@ async def _run_one(
     played = await play_episode(episode, agent_factory, session_factory, method, progress.on_step)
     progress.add_usage(played.other_usage)
     row = await _record(played, store, official_layout, step_ms)
-    return _EpisodeDone(row, played.stops_run)
+    return _EpisodeDone(row, played.stops_run, 0)
 
 
 async def _recorded_elsewhere(
     played: Played, store: RunStore, progress: RunProgress, official_layout: bool, step_ms: int
 ) -> _EpisodeDone:
-    """Record an episode played by an executor; its steps count in the progress as here."""
-    for usage in played.step_usages:
-        progress.on_step(usage)
-    progress.add_usage(played.other_usage)
+    """Record an episode played by an executor; its steps count in the progress as here (its
+    calls were counted as they were answered: :meth:`EpisodeExecutor.play`)."""
+    for _ in played.step_usages:
+        progress.on_step(NO_USAGE)
     row = await _record(played, store, official_layout, step_ms)
-    return _EpisodeDone(row, played.stops_run)
+    return _EpisodeDone(row, played.stops_run, sum(d.usage.calls for d in played.discarded))
 
 
 async def _observe(session: Session, closed: bool) -> Observation:
@@ -341,7 +397,9 @@ class _EpisodeDone(NamedTuple):
     row: ResultRow
     """The episode's results.jsonl line."""
     stops_run: bool
-    """Its error would fail every other episode too (see [`run_stopping_error`][])."""
+    """Its error would fail every other episode too (see :func:`run_stopping_error`)."""
+    discarded_calls: int
+    """Calls of its attempts that were given up (its Ray actor died)."""
 
 
 _FATAL_STATUS = frozenset({401, 403, 404})
@@ -462,7 +520,7 @@ async def evaluate_async(
         queue.put_nowait(episode)
     stop = asyncio.Event()
     tasks: set[asyncio.Task[Any]] = set()
-    counts = {"finished": 0, "errors": 0}
+    counts = {"finished": 0, "errors": 0, "discarded_calls": 0}
     stopped_by: str | None = None
 
     disk_full: str | None = None
@@ -489,7 +547,11 @@ async def evaluate_async(
                     )
                 else:
                     done = await _recorded_elsewhere(
-                        await executor.play(episode), store, bar, official_layout, protocol.step_ms
+                        await executor.play(episode, bar.add_usage),
+                        store,
+                        bar,
+                        official_layout,
+                        protocol.step_ms,
                     )
             except OSError as exc:
                 if not _disk_full(exc):
@@ -509,6 +571,7 @@ async def evaluate_async(
                 stopped_by = row.error
                 stop.set()  # no new episode; those in flight end on their own
             counts["errors" if row.error else "finished"] += 1
+            counts["discarded_calls"] += done.discarded_calls
             prior_rows[row.episode] = row
             bar.on_done(row)
 
@@ -562,6 +625,7 @@ async def evaluate_async(
         wall_s=time.monotonic() - started,
         stopped_by=stopped_by,
         disk_full=disk_full,
+        discarded_calls=counts["discarded_calls"],
     )
 
 

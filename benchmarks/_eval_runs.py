@@ -20,7 +20,8 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 _TICK = os.sysconf("SC_CLK_TCK")
@@ -84,11 +85,16 @@ class TreeCPU:
     so a short-lived process is counted up to its last reading (at most ``period_s`` short).
     """
 
-    def __init__(self, pid: int, period_s: float = 0.25) -> None:
+    def __init__(
+        self, pid: int, period_s: float = 0.25, probe: Callable[[], int] | None = None
+    ) -> None:
         self.pid = pid
         self.period_s = period_s
         self.last: dict[int, float] = {}
         self.names: dict[int, str] = {}
+        self.probe = probe
+        self.samples: list[tuple[float, int, dict[str, float]]] = []
+        """With a ``probe``: (time, the probe's count, CPU seconds by kind) at every reading."""
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, daemon=True)
 
@@ -110,6 +116,8 @@ class TreeCPU:
                     except OSError:
                         self.names[pid] = "?"
             todo.extend(tree.get(pid, ()))
+        if self.probe is not None:
+            self.samples.append((time.perf_counter(), self.probe(), self.by_kind()))
 
     def _loop(self) -> None:
         while not self._stop.wait(self.period_s):
@@ -155,23 +163,78 @@ class RunCost:
     episodes: int
     errors: int
     exit_code: int
+    window: Window | None = None
+    """The steady middle of the run (:func:`run_measured` with ``window``)."""
 
     @property
     def calls_per_s(self) -> float:
         return self.calls / self.wall_s if self.wall_s else 0.0
 
 
+@dataclass
+class Window:
+    """CPU and calls between two moments of a run: when a first share of its episodes had
+    been recorded and when a second had (start-up, the first episodes and the last ones left
+    out: what a long run costs per call)."""
+
+    wall_s: float
+    calls: int
+    cpu_by_kind: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def cpu_s(self) -> float:
+        return sum(self.cpu_by_kind.values())
+
+    @property
+    def calls_per_s(self) -> float:
+        return self.calls / self.wall_s if self.wall_s else 0.0
+
+    def ms_per_call(self, kind: str | None = None) -> float:
+        cpu = self.cpu_s if kind is None else self.cpu_by_kind.get(kind, 0.0)
+        return 1000 * cpu / self.calls if self.calls else float("nan")
+
+
+def _lines(path: Path) -> int:
+    try:
+        return path.read_bytes().count(b"\n")
+    except OSError:
+        return 0
+
+
+def _window(
+    samples: list[tuple[float, int, dict[str, float]]], rows: list[dict], lo: int, hi: int
+) -> Window | None:
+    """The :class:`Window` from the first reading with ``lo`` lines to the first with ``hi``;
+    its calls are those of the rows written in between (in the file's order)."""
+    first = next((s for s in samples if s[1] >= lo), None)
+    last = next((s for s in samples if s[1] >= hi), None)
+    if first is None or last is None or last[1] <= first[1]:
+        return None
+    calls = sum(int(r.get("model_calls") or 0) for r in rows[first[1] : last[1]])
+    kinds = set(first[2]) | set(last[2])
+    cpu = {k: last[2].get(k, 0.0) - first[2].get(k, 0.0) for k in kinds}
+    return Window(last[0] - first[0], calls, cpu)
+
+
 def run_measured(
-    cmd: list[str], out: Path, *, env: dict[str, str] | None = None, log: Path | None = None
+    cmd: list[str],
+    out: Path,
+    *,
+    env: dict[str, str] | None = None,
+    log: Path | None = None,
+    window: tuple[float, float] | None = None,
 ) -> RunCost:
-    """Run ``cmd`` (an :func:`eval_command` writing ``out``) and measure it."""
+    """Run ``cmd`` (an :func:`eval_command` writing ``out``) and measure it; with ``window``
+    (two shares of the episodes, such as ``(0.15, 0.85)``) also the :class:`Window` between
+    the moments those shares of results lines were written."""
     environment = dict(os.environ, OPENAI_API_KEY="benchmark", **(env or {}))
     environment.pop("OPENAI_BASE_URL", None)
     sink = open(log, "ab") if log is not None else subprocess.DEVNULL  # noqa: SIM115
     try:
         start = time.perf_counter()
         process = subprocess.Popen(cmd, env=environment, stdout=sink, stderr=sink)
-        tree = TreeCPU(process.pid).start()
+        probe = (lambda: _lines(out / "results.jsonl")) if window is not None else None
+        tree = TreeCPU(process.pid, probe=probe).start()
         _, status, usage = os.wait4(process.pid, 0)
         wall = time.perf_counter() - start
         tree.stop()
@@ -185,6 +248,10 @@ def run_measured(
         # behind). With children, wait4's figure would count the ones it reaped twice.
         by_kind["driver"] = usage.ru_utime + usage.ru_stime
     rows = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines() if x]
+    measured = None
+    if window is not None:
+        lo, hi = (round(share * len(rows)) for share in window)
+        measured = _window(tree.samples, rows, lo, hi)
     decisions = 0
     for path in (out / "episodes").glob("*.json"):
         decisions += int(json.loads(path.read_text())["usage"].get("decision_calls") or 0)
@@ -197,6 +264,7 @@ def run_measured(
         episodes=len(rows),
         errors=sum(1 for r in rows if r.get("error")),
         exit_code=process.returncode,
+        window=measured,
     )
 
 

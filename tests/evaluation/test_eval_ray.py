@@ -477,8 +477,8 @@ def _verdicts(out: Path) -> dict[str, tuple]:
 
 def test_three_servers_share_the_calls_of_a_ray_run(tmp_path, cluster, monkeypatch):
     """--ray with three --base-url servers: each gets at least a fifth of the calls (each
-    worker has one call in flight, so every choice is a tie: ties go round), and the
-    verdicts are those of a local run against one server."""
+    actor sends a call to the server with the fewest of its own calls in flight, ties in
+    turn), and the verdicts are those of a local run against one server."""
     monkeypatch.setenv("OPENAI_API_KEY", "test-key")
     root = kit.write_varied_dataset(tmp_path / "ds")
     with ChatServer() as a, ChatServer() as b, ChatServer() as c:

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from agrivln.evaluation import EvalOptions, EvalSetupError
-from agrivln.evaluation._ray import CallLedger, plan_pool, usage_less
+from agrivln.evaluation._ray import CallLedger, busy_note, plan_pool, usage_less
 from agrivln.evaluation._ray_actors import CallReports
 from agrivln.evaluation._ray_env import read_runtime_env
 from agrivln.models import NO_USAGE, Usage
@@ -69,6 +69,17 @@ def test_a_cluster_too_small_is_refused_in_one_sentence(cpus, gpus, kw, needle):
     with pytest.raises(EvalSetupError, match=__import__("re").escape(needle)) as caught:
         plan_pool(cpus, gpus, options, episodes=4, replicated=1)
     assert "\n" not in str(caught.value)
+
+
+def test_actors_that_must_wait_for_other_jobs_cpus_are_told_not_silent():
+    """The cluster's CPUs held by other jobs: the user is told the actors wait, how long
+    at most, and the flag; nothing is said when they fit."""
+    assert busy_note({"CPU": 2.0}, 2) is None
+    assert busy_note({"CPU": 4.0, "GPU": 1.0}, 3) is None
+    note = busy_note({"CPU": 0.5}, 2)
+    assert note is not None and "0.5 of the cluster's CPU(s) are free now" in note
+    assert "need 2" in note and "at most 600 s" in note and "--ray-workers" in note
+    assert busy_note({}, 1) is not None
 
 
 @pytest.mark.parametrize(

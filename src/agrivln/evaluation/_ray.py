@@ -163,6 +163,21 @@ def check_resources(
     )
 
 
+def busy_note(available: Mapping[str, float], actors: int) -> str | None:
+    """What to tell the user when the cluster's free CPUs (``available``, Ray's
+    ``available_resources()``) do not hold ``actors`` episode actors now: they wait for
+    other jobs, at most :data:`START_TIMEOUT_S`; ``None`` when they fit."""
+    free = float(available.get("CPU", 0))
+    need = actors * ACTOR_CPUS
+    if free + 1e-9 >= need:
+        return None
+    return (
+        f"Ray: {free:g} of the cluster's CPU(s) are free now and the {actors} episode "
+        f"actor(s) need {need:g}: they wait for other jobs to free theirs, at most "
+        f"{START_TIMEOUT_S:g} s (or lower --ray-workers)"
+    )
+
+
 # ------------------------------------------------------------------ every call counted
 class CallLedger:
     """The calls answered on the actors, per attempt, as their reports arrive.
@@ -361,6 +376,9 @@ class RayExecutor:
             file=self.log,
             flush=True,
         )
+        note = busy_note(self.ray.available_resources(), plan.actors)
+        if note is not None:
+            print(note, file=self.log, flush=True)
         try:
             starts = self.ray.get([h.start.remote() for h in handles], timeout=START_TIMEOUT_S)
         except self.ray.exceptions.GetTimeoutError:
@@ -571,6 +589,7 @@ __all__ = [
     "CallLedger",
     "PoolPlan",
     "RayExecutor",
+    "busy_note",
     "check_resources",
     "join_run_cluster",
     "plan_pool",

@@ -156,7 +156,11 @@ def test_killed_actors_lose_and_double_nothing_and_their_calls_are_counted(tmp_p
     )
     discarded = [d for r in ray_records.values() for d in r["discarded"]]
     assert len(discarded) >= 3  # the three episodes in flight, at least
-    assert all(d["attempt"] == 1 and "Ray actor died" in d["reason"] for d in discarded)
+    # An episode sent again just before the second kill may have lost two attempts.
+    for record in ray_records.values():
+        attempts = [d["attempt"] for d in record["discarded"]]
+        assert attempts == list(range(1, len(attempts) + 1)), record["discarded"]
+    assert all("Ray actor died" in d["reason"] for d in discarded), discarded
     counted = sum(d["model_calls"] for d in discarded)
     assert counted >= 3 * 4 and remote.discarded_calls == counted
     assert remote.model_calls == local.model_calls + counted  # the run's totals

@@ -161,10 +161,10 @@ def test_killed_actors_lose_and_double_nothing_and_their_calls_are_counted(tmp_p
         attempts = [d["attempt"] for d in record["discarded"]]
         assert attempts == list(range(1, len(attempts) + 1)), record["discarded"]
     assert all("Ray actor died" in d["reason"] for d in discarded), discarded
-    counted = sum(d["model_calls"] for d in discarded)
+    counted = sum(d["usage"]["calls"] for d in discarded)
     assert counted >= 3 * 4 and remote.discarded_calls == counted
     assert remote.model_calls == local.model_calls + counted  # the run's totals
-    assert all(r["discarded"] == [] for r in local_records.values())
+    assert all("discarded" not in r for r in local_records.values())  # written when set
     # Never more than the server answered; short of it by the calls in flight at the kill
     # and those answered in the last report interval (a few per episode in flight).
     assert local_calls + counted <= answered <= local_calls + counted + 3 * 6

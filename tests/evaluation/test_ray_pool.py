@@ -212,3 +212,30 @@ def test_an_actor_reports_at_once_after_a_quiet_spell_and_batches_what_follows()
     assert taken == [{1: _calls(1)}, {1: _calls(1) + _calls(1), 2: _calls(1)}]
     assert times[0] < 0.15  # at once (a loaded box is slow, not 0.2 s slow)
     assert times[1] >= 0.2  # the rest waited for the interval
+
+
+def test_a_discarded_attempt_is_kept_in_the_record_and_read_back():
+    """The driver's record of an episode played again keeps each given-up attempt with its
+    usage; it validates as an episode record, reads back the same, and the record of an
+    episode that lost none has no ``discarded`` key (written only when set)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from records_kit import record_json
+
+    from agrivln.evaluation._build import after_discarded
+    from agrivln.evaluation._records import DiscardedAttempt, EpisodeRecord
+
+    plain = EpisodeRecord.model_validate(record_json())
+    assert "discarded" not in plain.to_json()
+    lost = [
+        DiscardedAttempt(attempt=1, reason="its Ray actor died on n1", usage=_calls(3)),
+        DiscardedAttempt(attempt=2, reason="its Ray actor died on n2", usage=_calls(1)),
+    ]
+    written = after_discarded(plain, lost).to_json()
+    assert [(d["attempt"], d["usage"]["calls"]) for d in written["discarded"]] == [(1, 3), (2, 1)]
+    assert written["usage"] == plain.to_json()["usage"]  # the kept attempt's usage only
+    again = EpisodeRecord.model_validate(json.loads(json.dumps(written)))
+    assert again.discarded == lost
+    with pytest.raises(ValueError, match="attempt"):
+        EpisodeRecord.model_validate({**written, "discarded": [{"attempt": 0, "reason": "x"}]})

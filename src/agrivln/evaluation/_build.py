@@ -33,6 +33,7 @@ from agrivln.evaluation._records import (
     AgentRecord,
     ClosedLoopRecord,
     DatasetInfo,
+    DiscardedAttempt,
     EpisodeRecord,
     EpisodeUsage,
     LabelSpan,
@@ -52,6 +53,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DECIDED",
+    "after_discarded",
     "build_episode",
     "build_manifest",
     "decided_step",
@@ -229,6 +231,15 @@ def build_episode(
         else ClosedLoopRecord.model_validate(jsonable(dict(closed_loop))),
         live=live,
     )
+
+
+def after_discarded(
+    record: EpisodeRecord, attempts: Sequence[DiscardedAttempt]
+) -> EpisodeRecord:
+    """The record of an episode played again after ``attempts`` were given up (their Ray
+    actor died): the same record, with them in ``discarded``. Its ``usage`` stays that of
+    the attempt kept; the run's totals add theirs."""
+    return record.model_copy(update={"discarded": list(attempts)})
 
 
 def result_row(record: EpisodeRecord) -> ResultRow:

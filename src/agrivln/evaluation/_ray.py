@@ -48,7 +48,8 @@ from agrivln.evaluation._ray_actors import (
     replica_models,
 )
 from agrivln.evaluation._ray_env import read_runtime_env
-from agrivln.evaluation._runner import DiscardedAttempt, Played, play_episode
+from agrivln.evaluation._records import DiscardedAttempt
+from agrivln.evaluation._runner import Played, play_episode
 from agrivln.evaluation._setup import classifier_spec
 from agrivln.models import NO_USAGE, ChatModel, Usage
 
@@ -512,7 +513,7 @@ class RayExecutor:
                         member.alive = True  # its stream goes on: it lives (it was unreachable)
                 used = self.ledger.close(attempt)
                 reason = f"its Ray actor died ({type(exc).__name__}) on {member.start.node}"
-                discarded.append(DiscardedAttempt(number, reason, used))
+                discarded.append(DiscardedAttempt(attempt=number, reason=reason, usage=used))
                 continue
             except errors.RayError as exc:
                 self.ledger.close(attempt)

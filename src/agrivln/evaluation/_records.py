@@ -43,7 +43,7 @@ __all__ = [
     "SCHEMA_V1",
     "ClosedLoopRecord",
     "DatasetInfo",
-    "DiscardedRecord",
+    "DiscardedAttempt",
     "EpisodeRecord",
     "EpisodeUsage",
     "LabelSpan",
@@ -306,25 +306,17 @@ class LiveSection(Record):
     """With a ``world:`` source: the source and the collisions (written only when set)."""
 
 
-class DiscardedRecord(Record):
+class DiscardedAttempt(Record):
     """An attempt at the episode that was given up because its Ray actor died (``agrivln
-    eval --ray``), and what its calls cost: they count in the run's totals, not in the
-    episode's ``usage`` (the attempt that was kept)."""
+    eval --ray``) and played again, with the calls it made: they count in the run's totals,
+    not in the episode's ``usage`` (that of the attempt kept)."""
 
     attempt: int = Field(ge=1)
-    """Its number (1 for the first attempt)."""
+    """Which attempt (1 is the first)."""
     reason: str
     """Why it was given up (the actor's death and its node)."""
-    model_calls: int = Field(default=0, ge=0)
-    """Model calls it made that were answered before it was given up."""
-    input_tokens: int = Field(default=0, ge=0)
-    """Their input tokens."""
-    output_tokens: int = Field(default=0, ge=0)
-    """Their output tokens."""
-    cost_usd: float | None = None
-    """Their cost; ``None`` when a price is unknown."""
-    cache_hits: int = Field(default=0, ge=0)
-    """Of them, calls answered from the response cache."""
+    usage: RecordedUsage
+    """The usage of its calls answered before it was given up, summed."""
 
 
 class EpisodeRecord(Record):
@@ -363,9 +355,9 @@ class EpisodeRecord(Record):
     """The closed-loop metrics (``None`` in replay)."""
     live: LiveSection | None = when_set()
     """What the live loop adds (written only for live runs)."""
-    discarded: list[DiscardedRecord] = when_set([])
-    """Earlier attempts at this episode given up because their Ray actor died (``--ray``),
-    one entry each (written only when set)."""
+    discarded: list[DiscardedAttempt] = when_set([])
+    """Attempts played and thrown away before this one because their Ray actor died
+    (``--ray``), one entry each (written only when set)."""
 
 
 # ------------------------------------------------------------------------------- results

@@ -35,11 +35,11 @@ from typing import Any, NamedTuple, Protocol
 from agrivln._atomic import write_atomic
 from agrivln.agents import Agent, EpisodeStart, require_agent
 from agrivln.data import Dataset, Episode, Observation
-from agrivln.evaluation._build import build_episode, decided_step
+from agrivln.evaluation._build import after_discarded, build_episode, decided_step
 from agrivln.evaluation._official import write_official_episode, write_official_from_record
 from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._records import (
-    DiscardedRecord,
+    DiscardedAttempt,
     EpisodeRecord,
     Manifest,
     ResultRow,
@@ -71,7 +71,7 @@ class EpisodeExecutor(Protocol):
         ``on_usage`` is called with the usage of calls as they are answered elsewhere, those
         of attempts that are discarded too; when :meth:`play` returns, what it was given
         adds up to the usage of the played episode plus that of its discarded attempts
-        (:attr:`Played.discarded`).
+        (its record's ``discarded``).
         """
         ...
 
@@ -184,31 +184,6 @@ class _Interrupt:
             signal.signal(sig, old)
 
 
-@dataclass(frozen=True)
-class DiscardedAttempt:
-    """An attempt at an episode that was given up (its Ray actor died) and played again: what
-    its calls cost is kept in the episode's record (``discarded``) and the run's totals."""
-
-    attempt: int
-    """Its number (1 for the first attempt)."""
-    reason: str
-    """Why it was given up."""
-    usage: Usage
-    """Its calls answered before it was given up."""
-
-    def to_record(self) -> DiscardedRecord:
-        """Its entry in the episode record's ``discarded`` list."""
-        return DiscardedRecord(
-            attempt=self.attempt,
-            reason=self.reason,
-            model_calls=self.usage.calls,
-            input_tokens=self.usage.input_tokens,
-            output_tokens=self.usage.output_tokens,
-            cost_usd=self.usage.cost_usd,
-            cache_hits=self.usage.cache_hits,
-        )
-
-
 @dataclass
 class Played:
     """One episode played to its end, not yet written: what the driver records.
@@ -228,8 +203,6 @@ class Played:
     stops_run: bool
     """Its error would fail every other episode too (see [`run_stopping_error`][])."""
     session: Session | None = None
-    discarded: tuple[DiscardedAttempt, ...] = ()
-    """Earlier attempts at this episode that were given up (see :class:`DiscardedAttempt`)."""
 
     def without_session(self) -> Played:
         """The same result without the live session (to send between processes)."""
@@ -237,9 +210,7 @@ class Played:
 
     def with_discarded(self, discarded: Sequence[DiscardedAttempt]) -> Played:
         """The same result after the attempts ``discarded`` (in its record too)."""
-        entries = [d.to_record() for d in discarded]
-        record = self.record.model_copy(update={"discarded": entries})
-        return dataclasses.replace(self, record=record, discarded=tuple(discarded))
+        return dataclasses.replace(self, record=after_discarded(self.record, discarded))
 
     @property
     def usage(self) -> Usage:
@@ -378,7 +349,7 @@ async def _recorded_elsewhere(
     for _ in played.step_usages:
         progress.on_step(NO_USAGE)
     row = await _record(played, store, official_layout, step_ms)
-    return _EpisodeDone(row, played.stops_run, sum(d.usage.calls for d in played.discarded))
+    return _EpisodeDone(row, played.stops_run, sum(d.usage.calls for d in played.record.discarded))
 
 
 async def _observe(session: Session, closed: bool) -> Observation:

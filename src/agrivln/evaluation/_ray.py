@@ -1,9 +1,9 @@
 """Episodes on a Ray cluster (``agrivln eval --ray``): a fixed pool of async actors; the
 driver stays the only writer.
 
-The driver checks what the run needs against the cluster (:func:`plan_pool`), starts the
+The driver checks what the run needs against the cluster (``plan_pool``), starts the
 response cache's actor, the ``--replicas`` actors and a pool of episode actors
-(:class:`~agrivln.evaluation._ray_actors.EpisodeActor`, one CPU each: as many as the
+(``EpisodeActor``, one CPU each: as many as the
 cluster's CPUs allow, or ``--ray-workers``, never more than the episodes in flight), and
 waits for every actor to say it has started: a dataset a node lacks or a model an actor
 cannot build (a missing key) stops the run there, in one sentence, before any episode.
@@ -17,8 +17,8 @@ cannot build (a missing key) stops the run there, in one sentence, before any ep
   per call. The bound holds run-wide; the balance is the sum of balanced shares.
 - **Every call counted**: an actor reports the usage of each answered call as it happens,
   under the attempt that made it (a stream per actor, at most every
-  :data:`~agrivln.evaluation._ray_actors.REPORT_INTERVAL_S`). When an actor dies, the driver
-  plays its episodes again on another actor (up to :data:`TASK_RETRIES` more times); the
+  ``REPORT_INTERVAL_S``). When an actor dies, the driver
+  plays its episodes again on another actor (up to ``TASK_RETRIES`` more times); the
   calls of the given-up attempt go into the episode's record (``discarded``) and the run's
   totals. Ray restarts the dead actor, which is used again once it says it has started.
 - **Ctrl-C**: the runner cancels its waits, and each cancelled wait cancels its episode on
@@ -153,7 +153,7 @@ def plan_pool(
 def check_resources(
     ray: Any, options: EvalOptions, episodes: int, translator: str | None = None
 ) -> PoolPlan:
-    """:func:`plan_pool` for the cluster ``ray`` is connected to."""
+    """``plan_pool`` for the cluster ``ray`` is connected to."""
     total = ray.cluster_resources()
     return plan_pool(
         float(total.get("CPU", 0)),
@@ -167,7 +167,7 @@ def check_resources(
 def busy_note(available: Mapping[str, float], actors: int) -> str | None:
     """What to tell the user when the cluster's free CPUs (``available``, Ray's
     ``available_resources()``) do not hold ``actors`` episode actors now: they wait for
-    other jobs, at most :data:`START_TIMEOUT_S`; ``None`` when they fit."""
+    other jobs, at most ``START_TIMEOUT_S``; ``None`` when they fit."""
     free = float(available.get("CPU", 0))
     need = actors * ACTOR_CPUS
     if free + 1e-9 >= need:
@@ -248,10 +248,10 @@ class _Member:
 
 class RayExecutor:
     """Plays the run's episodes on a pool of Ray actors (an
-    :class:`~agrivln.evaluation.EpisodeExecutor`).
+    ``EpisodeExecutor``).
 
     Construction connects, checks the cluster and starts the cache and replica actors;
-    :meth:`start` starts the episode actors and waits until each has built what it plays.
+    ``start`` starts the episode actors and waits until each has built what it plays.
 
     Args:
         options: the run's options (``ray_address``, ``ray_workers``, ``replicas`` ...).
@@ -340,7 +340,7 @@ class RayExecutor:
 
         Raises:
             EvalSetupError: an actor that cannot play (its node lacks the dataset, it cannot
-                build a model), or actors that did not start in :data:`START_TIMEOUT_S`.
+                build a model), or actors that did not start in ``START_TIMEOUT_S``.
         """
         from agrivln.perception import default_perception_cache_path
 
@@ -445,8 +445,8 @@ class RayExecutor:
     async def _restarted(self, member: _Member) -> ActorStart | None:
         """What ``member`` says once Ray has restarted it and it has built what it plays
         again; ``None`` when it is gone for good or not back within
-        :data:`RESTART_TIMEOUT_S`. While Ray restarts it, a call to it fails at once as
-        unavailable: asked again, at most every :data:`RESTART_POLL_S`."""
+        ``RESTART_TIMEOUT_S``. While Ray restarts it, a call to it fails at once as
+        unavailable: asked again, at most every ``RESTART_POLL_S``."""
         errors = self.ray.exceptions
         deadline = asyncio.get_running_loop().time() + RESTART_TIMEOUT_S
         while not self._closing:

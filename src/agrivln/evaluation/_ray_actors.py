@@ -1,15 +1,15 @@
 """What runs inside the Ray actors of ``agrivln eval --ray`` (the driver's side is ``_ray.py``).
 
-- :class:`EpisodeActor`: one of the run's fixed pool. It builds the run's models, agent
+- ``EpisodeActor``: one of the run's fixed pool. It builds the run's models, agent
   factory and sessions once, when it starts (so a model that cannot be built there, or a
   dataset its node lacks, is said once, before any episode), then plays many episodes at once
   on its own event loop. It writes nothing: each episode comes back as a
-  :class:`~agrivln.evaluation._runner.Played`. Every call answered in it is reported to the
-  driver as it happens (:class:`CallReports`), under the attempt that made it, so the calls
+  ``Played``. Every call answered in it is reported to the
+  driver as it happens (``CallReports``), under the attempt that made it, so the calls
   of an attempt whose actor died are known.
-- :class:`CacheOwner` and :class:`RemoteCache`: the run's one response-cache file, owned by
+- ``CacheOwner`` and ``RemoteCache``: the run's one response-cache file, owned by
   an async actor on the driver's node.
-- :class:`Replica` and :class:`ReplicaModel`: an ``hf:`` model loaded in an actor of its own,
+- ``Replica`` and ``ReplicaModel``: an ``hf:`` model loaded in an actor of its own,
   ``--replicas`` times; calls go to the replica with the fewest calls in flight.
 """
 
@@ -63,7 +63,7 @@ class CacheOwner:
 
 class RemoteCache:
     """The response cache of the run as the actors see it: every get and put goes to the
-    actor that owns the file (same methods as :class:`~agrivln.models.ResponseCache`).
+    actor that owns the file (same methods as ``ResponseCache``).
 
     Args:
         owner: the handle of the cache actor.
@@ -150,7 +150,7 @@ class ReplicaModel:
 def replica_models(
     replicas: Mapping[str, tuple[list[Any], dict[str, Any]]],
 ) -> dict[str, ChatModel]:
-    """Each replicated ``hf:`` spec as one :class:`ReplicaModel` over its actors."""
+    """Each replicated ``hf:`` spec as one ``ReplicaModel`` over its actors."""
     return {
         spec: ReplicaModel(spec, handles, identity)
         for spec, (handles, identity) in replicas.items()
@@ -160,7 +160,7 @@ def replica_models(
 # ------------------------------------------------------------------ every call counted
 class CallReports:
     """The usage of the calls answered in this actor, summed per attempt, until the driver
-    takes them (:meth:`take`): at once after a quiet spell, else at most every
+    takes them (``take``): at once after a quiet spell, else at most every
     ``interval_s``.
 
     Args:
@@ -258,7 +258,7 @@ class EpisodeActor:
     then plays the episodes it is sent, many at once on its event loop.
 
     Args:
-        setup: the run's setup (:class:`ActorSetup`).
+        setup: the run's setup (``ActorSetup``).
     """
 
     def __init__(self, setup: ActorSetup) -> None:

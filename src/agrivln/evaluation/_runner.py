@@ -69,7 +69,7 @@ class EpisodeExecutor(Protocol):
         """Play ``episode`` to its end (again, elsewhere, if the worker playing it died).
 
         ``on_usage`` is called with the usage of calls as they are answered elsewhere, those
-        of attempts that are discarded too; when :meth:`play` returns, what it was given
+        of attempts that are discarded too; when ``play`` returns, what it was given
         adds up to the usage of the played episode plus that of its discarded attempts
         (its record's ``discarded``).
         """
@@ -345,7 +345,7 @@ async def _recorded_elsewhere(
     played: Played, store: RunStore, progress: RunProgress, official_layout: bool, step_ms: int
 ) -> _EpisodeDone:
     """Record an episode played by an executor; its steps count in the progress as here (its
-    calls were counted as they were answered: :meth:`EpisodeExecutor.play`)."""
+    calls were counted as they were answered: ``EpisodeExecutor.play``)."""
     for _ in played.step_usages:
         progress.on_step(NO_USAGE)
     row = await _record(played, store, official_layout, step_ms)
@@ -368,7 +368,7 @@ class _EpisodeDone(NamedTuple):
     row: ResultRow
     """The episode's results.jsonl line."""
     stops_run: bool
-    """Its error would fail every other episode too (see :func:`run_stopping_error`)."""
+    """Its error would fail every other episode too (see ``run_stopping_error``)."""
     discarded_calls: int
     """Calls of its attempts that were given up (its Ray actor died)."""
 

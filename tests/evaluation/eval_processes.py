@@ -117,3 +117,34 @@ def episode_responder(request) -> str:
     match = EPISODE_IN_PROMPT.search(request.text)
     name = match.group(1) if match else ""
     return "<action>[STOP]</action>" if name.startswith("village") else "<action>[FORWARD]</action>"
+
+
+def own_actor_pids(prefix: bytes = b"ray::EpisodeActor") -> list[int]:
+    """The Ray actor processes of this test process's own cluster whose command line starts
+    with ``prefix`` (Ray names an actor's process after its class). Only descendants of this
+    process: the box is shared, and another person's cluster's actors are never touched."""
+    parents: dict[int, int] = {}
+    named: list[int] = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_bytes()
+            cmd = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        parents[int(entry.name)] = int(stat[stat.rfind(b")") + 2 :].split()[1])
+        if cmd.startswith(prefix):
+            named.append(int(entry.name))
+    me = os.getpid()
+
+    def mine(pid: int) -> bool:
+        seen = set()
+        while pid > 1 and pid not in seen:
+            seen.add(pid)
+            pid = parents.get(pid, 0)
+            if pid == me:
+                return True
+        return False
+
+    return [pid for pid in named if mine(pid)]

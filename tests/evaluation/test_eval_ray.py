@@ -113,17 +113,8 @@ def test_eval_over_ray_gives_the_local_run_and_resumes(tmp_path, cluster, monkey
 
 
 def _play_processes() -> list[int]:
-    """The run's episode actors (Ray names an actor's process after its class)."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                cmd = (entry / "cmdline").read_bytes()
-            except OSError:
-                continue
-            if cmd.startswith(b"ray::EpisodeActor"):
-                pids.append(int(entry.name))
-    return pids
+    """The run's episode actors, in this process's own cluster only."""
+    return procs.own_actor_pids()
 
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="finds Ray's workers through /proc")

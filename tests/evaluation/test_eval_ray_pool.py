@@ -92,16 +92,8 @@ def _rows(out: Path) -> list[dict]:
 
 
 def _actor_pids() -> list[int]:
-    """The episode actors now (Ray names an actor's process after its class)."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                if (entry / "cmdline").read_bytes().startswith(b"ray::EpisodeActor"):
-                    pids.append(int(entry.name))
-            except OSError:
-                continue
-    return pids
+    """The episode actors now, of this process's own cluster only (the box is shared)."""
+    return procs.own_actor_pids()
 
 
 def _wait_until(condition, what: str, timeout_s: float = 60.0) -> None:
@@ -154,12 +146,12 @@ def test_killed_actors_lose_and_double_nothing_and_their_calls_are_counted(tmp_p
     assert _without(ray_records, "latency_s", "discarded") == _without(
         local_records, "latency_s", "discarded"
     )
-    discarded = [d for r in ray_records.values() for d in r["discarded"]]
+    discarded = [d for r in ray_records.values() for d in r.get("discarded", [])]
     assert len(discarded) >= 3  # the three episodes in flight, at least
     # An episode sent again just before the second kill may have lost two attempts.
     for record in ray_records.values():
-        attempts = [d["attempt"] for d in record["discarded"]]
-        assert attempts == list(range(1, len(attempts) + 1)), record["discarded"]
+        attempts = [d["attempt"] for d in record.get("discarded", [])]
+        assert attempts == list(range(1, len(attempts) + 1)), attempts
     assert all("Ray actor died" in d["reason"] for d in discarded), discarded
     counted = sum(d["usage"]["calls"] for d in discarded)
     assert counted >= 3 * 4 and remote.discarded_calls == counted

@@ -306,6 +306,57 @@ def test_the_authors_translator_prompt_from_a_folder_is_read_and_used(
     assert hashes["translate"] == hashlib.sha256(text.encode()).hexdigest()
 
 
+def test_a_prompt_whose_replies_cannot_be_read_makes_the_run_say_so_and_fail(
+    tmp_path, chat_server, env
+) -> None:
+    """A translate.txt that asks for a tag no reader knows: every translation is unreadable,
+    the first step notes it, the summary counts it, and the run exits 1 with one sentence
+    naming the prompt's file and the tags the reader knows. IMAC's checks alike."""
+    dataset = _timed_dataset(tmp_path / "a2a", {"farm_1": {"instruction": ORIGINAL},
+                                                "farm_2": {"instruction": ORIGINAL}})  # fmt: skip
+    folder = tmp_path / "odd"
+    folder.mkdir()
+    text = "#: version: odd\n=== user ===\nRewrite into <plan>: ${instruction}\n"
+    (folder / "translate.txt").write_text(text, encoding="utf-8")
+    server = Server()
+
+    def responder(request):
+        if "Rewrite into <plan>" in request.text:
+            return "<thought>ok</thought><plan>Walk to the door.</plan>"
+        if "contain a mistake?" in request.text:
+            return "<verdict_json>{}</verdict_json>"
+        return server(request)
+
+    chat_server.responder = responder
+    out = tmp_path / "odd-run"
+    result = _eval(dataset, out, chat_server, "tara", "--prompts", str(folder))
+    assert result.exit_code == 1, result.output
+    assert "replies no reader could read: translate 2 of 2" in result.output
+    sentence = (
+        f"error: the replies to the prompt translate ({folder / 'translate.txt'}) could not be "
+        "read in 2 of 2 calls: its reader knows the tags <formal_instruction>, "
+        "<after_instruction>, so the prompt must ask for them"
+    )
+    assert sentence in result.output
+    record = _record(out)
+    assert record["agent"]["translation"]["used"] is False
+    assert record["steps"][0]["notes"][0].startswith("translation unusable")
+    assert _row(out)["sr"] == 1  # the episodes themselves ran and were scored
+    # The shipped prompt with replies in a tag no reader knows: the same, for IMAC's checks.
+    chat_server.reset()
+    chat_server.responder = responder
+    imac = _eval(dataset, tmp_path / "imac", chat_server, "imac")
+    assert imac.exit_code == 1, imac.output
+    assert "error: the replies to the prompt check_instruction (shipped) could not be read in " \
+        "2 of 2 calls" in imac.output  # fmt: skip
+    assert "the prompt check_subtask (shipped)" in imac.output
+    # Readable replies: exit 0, no count printed.
+    chat_server.reset()
+    chat_server.responder = Server()
+    fine = _eval(dataset, tmp_path / "fine", chat_server, "imac")
+    assert fine.exit_code == 0 and "no reader could read" not in fine.output
+
+
 def test_instruction_variants_are_checked_and_recorded(tmp_path, chat_server, env) -> None:
     """An episode without the variant, or an unknown variant, is refused before any request;
     a run folder made with one variant does not resume with another."""

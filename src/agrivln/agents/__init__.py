@@ -33,6 +33,7 @@ from agrivln.agents._compact import (
 from agrivln.agents._decompose import Decomposition, split_instruction
 from agrivln.agents._depth_hint import DepthHint
 from agrivln.agents._insert_mistakes import make_mistake_dataset
+from agrivln.agents._language import REPLY_TAGS
 from agrivln.agents._mistakes import ReadCheck, read_check
 from agrivln.agents._options import AgentOptions
 from agrivln.agents._prompts import (
@@ -81,6 +82,7 @@ __all__ = [
     "METHODS",
     "METHOD_TABLE",
     "MODULES",
+    "REPLY_TAGS",
     "Agent",
     "AgentCheckError",
     "AgentOptions",

@@ -48,6 +48,17 @@ def _eval(options: EvalOptions) -> None:
         f"tokens, cost {cost}; {summary.wall_s:.1f} s",
         err=True,
     )
+    unread = {name: c.unreadable for name, c in summary.replies.items() if c.unreadable}
+    if unread:
+        typer.echo(
+            "replies no reader could read: "
+            + ", ".join(
+                f"{name} {n} of {summary.replies[name].read + n}" for name, n in unread.items()
+            ),
+            err=True,
+        )
+    for problem in summary.reply_problems:
+        typer.echo(f"error: {problem}", err=True)
     if summary.disk_full:
         typer.echo(
             f"stopped: the disk is full ({summary.disk_full}). {summary.kept} of "

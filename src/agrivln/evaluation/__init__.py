@@ -53,6 +53,7 @@ from agrivln.evaluation._run_folder import (
 )
 from agrivln.evaluation._runner import (
     AgentFactory,
+    ReplyCount,
     RunSummary,
     SessionFactory,
     evaluate,
@@ -81,6 +82,7 @@ __all__ = [
     "LiveSection",
     "Manifest",
     "OpenReport",
+    "ReplyCount",
     "ResultRow",
     "RunFolder",
     "RunFolderError",

@@ -9,6 +9,7 @@ worker builds), opens the run folder (refusing a mismatch unless ``force``), and
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from typing import TYPE_CHECKING, TextIO
 
 from agrivln.agents import perception_settings, require_agent
@@ -111,7 +112,7 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
                 f"{len(episodes)} selected episode(s) already finished",
                 file=log,
             )
-        return evaluate(
+        summary = evaluate(
             episodes,
             factory,
             store=store,
@@ -124,6 +125,10 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
             resources=list(models.values()),
             executor=executor,
         )
+        if prompts is not None:
+            sources = {name: prompts.source(name) for name in prompts.overrides}
+            summary = replace(summary, prompt_sources=sources)
+        return summary
     except KeyboardInterrupt:
         # Ctrl-C after the folder was opened but before the runner's signal handling began.
         store.set_status("interrupted")

@@ -131,6 +131,13 @@ class RunSummary:
     discarded_calls: int = 0
     """Of ``model_calls``, those of attempts given up because their Ray actor died (each
     episode's record lists them under ``discarded``)."""
+    replies: Mapping[str, ReplyCount] = dataclasses.field(default_factory=dict)
+    """Per prompt of a module (``translate``, ``check_instruction``, ``check_subtask``), the
+    replies of this call's episodes that were read and those no reader could read (summed from
+    each episode record's ``agent.replies``)."""
+    prompt_sources: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    """Where each prompt came from (a ``--prompts`` file's path; absent: the shipped one), for
+    [`reply_problems`][]."""
 
     @property
     def kept(self) -> int:
@@ -138,12 +145,66 @@ class RunSummary:
         return self.already_finished + self.finished
 
     @property
+    def reply_problems(self) -> tuple[str, ...]:
+        """One sentence per module prompt whose replies were unreadable more often than read:
+        the prompt, where it came from, and the tags its reader looks for."""
+        from agrivln.agents import REPLY_TAGS
+
+        out = []
+        for name, count in sorted(self.replies.items()):
+            if count.unreadable <= count.read:
+                continue
+            tags = REPLY_TAGS.get(name, ())
+            source = self.prompt_sources.get(name, "shipped")
+            out.append(
+                f"the replies to the prompt {name} ({source}) could not be read in "
+                f"{count.unreadable} of {count.read + count.unreadable} calls: its reader knows "
+                f"the tags {', '.join(tags) or '(none listed)'}, so the prompt must ask for "
+                "them (each unreadable reply is a note of its step in the episode records)"
+            )
+        return tuple(out)
+
+    @property
     def exit_code(self) -> int:
-        """0 when every episode finished; 130/143 after SIGINT/SIGTERM; 1 when any erred or
-        the disk was full."""
+        """0 when every episode finished; 130/143 after SIGINT/SIGTERM; 1 when any erred, the
+        disk was full, or a module's replies were unreadable more often than read
+        ([`reply_problems`][])."""
         if self.interrupted:
             return 128 + (self.signal_number or signal.SIGINT)
-        return 1 if self.errors or self.disk_full else 0
+        return 1 if self.errors or self.disk_full or self.reply_problems else 0
+
+
+class ReplyCount(NamedTuple):
+    """How many replies of one prompt were read, and how many no reader could read."""
+
+    read: int
+    """Replies read."""
+    unreadable: int
+    """Replies no reader could read."""
+
+
+def reply_counts(record: EpisodeRecord) -> dict[str, ReplyCount]:
+    """The ``agent.replies`` of an episode record as counts, per prompt (a field the agents
+    with language modules declare, read from the open agent section); a malformed entry (an
+    agent of one's own writing something else there) counts as nothing."""
+    replies = (record.agent.model_extra or {}).get("replies")
+    out: dict[str, ReplyCount] = {}
+    if not isinstance(replies, Mapping):
+        return out
+    for name, value in replies.items():
+        if not isinstance(value, Mapping):
+            continue
+        read, unreadable = value.get("read"), value.get("unreadable")
+        if (
+            isinstance(read, int)
+            and isinstance(unreadable, int)
+            and not isinstance(read, bool)
+            and not isinstance(unreadable, bool)
+            and read >= 0
+            and unreadable >= 0
+        ):
+            out[str(name)] = ReplyCount(read, unreadable)
+    return out
 
 
 _DISK_FULL = frozenset({errno.ENOSPC, errno.EDQUOT})
@@ -338,7 +399,7 @@ async def _run_one(
     played = await play_episode(episode, agent_factory, session_factory, method, progress.on_step)
     progress.add_usage(played.other_usage)
     row = await _record(played, store, official_layout, step_ms)
-    return _EpisodeDone(row, played.stops_run, 0)
+    return _EpisodeDone(row, played.stops_run, 0, reply_counts(played.record))
 
 
 async def _recorded_elsewhere(
@@ -349,7 +410,12 @@ async def _recorded_elsewhere(
     for _ in played.step_usages:
         progress.on_step(NO_USAGE)
     row = await _record(played, store, official_layout, step_ms)
-    return _EpisodeDone(row, played.stops_run, sum(d.usage.calls for d in played.record.discarded))
+    return _EpisodeDone(
+        row,
+        played.stops_run,
+        sum(d.usage.calls for d in played.record.discarded),
+        reply_counts(played.record),
+    )
 
 
 async def _observe(session: Session, closed: bool) -> Observation:
@@ -371,6 +437,8 @@ class _EpisodeDone(NamedTuple):
     """Its error would fail every other episode too (see ``run_stopping_error``)."""
     discarded_calls: int
     """Calls of its attempts that were given up (its Ray actor died)."""
+    replies: dict[str, ReplyCount]
+    """The replies of its modules' prompts, read and unreadable (``reply_counts``)."""
 
 
 _FATAL_STATUS = frozenset({401, 403, 404})
@@ -492,6 +560,7 @@ async def evaluate_async(
     stop = asyncio.Event()
     tasks: set[asyncio.Task[Any]] = set()
     counts = {"finished": 0, "errors": 0, "discarded_calls": 0}
+    replies: dict[str, ReplyCount] = {}
     stopped_by: str | None = None
 
     disk_full: str | None = None
@@ -543,6 +612,9 @@ async def evaluate_async(
                 stop.set()  # no new episode; those in flight end on their own
             counts["errors" if row.error else "finished"] += 1
             counts["discarded_calls"] += done.discarded_calls
+            for name, count in done.replies.items():
+                was = replies.get(name, ReplyCount(0, 0))
+                replies[name] = ReplyCount(was.read + count.read, was.unreadable + count.unreadable)
             prior_rows[row.episode] = row
             bar.on_done(row)
 
@@ -597,6 +669,7 @@ async def evaluate_async(
         stopped_by=stopped_by,
         disk_full=disk_full,
         discarded_calls=counts["discarded_calls"],
+        replies=replies,
     )
 
 

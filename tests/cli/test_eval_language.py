@@ -379,6 +379,50 @@ def test_instruction_variants_are_checked_and_recorded(tmp_path, chat_server, en
     assert chat_server.request_count == 0
 
 
+def test_episodes_without_the_variant_are_left_out_and_counted_not_refused(
+    tmp_path, chat_server, env
+) -> None:
+    """--instruction MIv on a selection where one episode lacks MIv: the others run, the one
+    without is recorded in the manifest's no_variant (exit 0); the report compares original
+    and MIv on the common set and says one episode is left out for lack of the variant."""
+    src = _timed_dataset(
+        tmp_path / "a2a",
+        {"farm_1": {"instruction": ORIGINAL}, "farm_2": {"instruction": ORIGINAL}},
+    )
+    dataset = tmp_path / "a2a_mi"
+    made = CliRunner().invoke(app, ["data", "mistakes", str(src), "--out", str(dataset)])
+    assert made.exit_code == 0, made.output
+    info = dataset / "farm_2" / "info.json"
+    data = json.loads(info.read_text())
+    del data["MIv"]
+    info.unlink()  # a hard link to nothing else: write a file of its own
+    info.write_text(json.dumps(data))
+    chat_server.responder = Server(wrong_word="turn right at the shed")  # MIv: left -> right
+    original = tmp_path / "orig"
+    assert _eval(dataset, original, chat_server, "agrivln").exit_code == 0
+    mistaken = tmp_path / "miv"
+    result = _eval(dataset, mistaken, chat_server, "agrivln", "--instruction", "MIv")
+    assert result.exit_code == 0, result.output
+    assert "1 of 2 selected episode(s) have no 'MIv' in info.json (farm_2): not run" in (
+        result.output
+    )
+    assert _manifest(mistaken)["no_variant"] == [
+        {"episode": "farm_2", "problem": "info.json has no 'MIv'"}
+    ]
+    assert [json.loads(x)["episode"] for x in (mistaken / "results.jsonl").read_text().splitlines()] \
+        == ["farm_1"]  # fmt: skip
+    report = CliRunner().invoke(app, ["report", str(original), str(mistaken), "--format", "json"])
+    assert report.exit_code == 0, report.output
+    table = {t["key"]: t for t in json.loads(report.output)["tables"]}["instruction"]
+    heads = [f"{c['group']}|{c['name']}" for c in table["columns"]]
+    (row,) = table["rows"]
+    assert row[heads.index("original|N")]["value"] == 2
+    assert row[heads.index("MIv (verb)|N")]["value"] == 1
+    assert row[heads.index("MIv (verb)|left out")]["text"] == "1 (1 no variant)"
+    assert row[heads.index("MIv (verb)|SR")]["value"] == 0.0
+    assert row[heads.index("MIv (verb)|ΔSR")]["text"] == "-1.00"  # on farm_1 alone
+
+
 def test_a_folder_made_before_a_setting_existed_resumes_with_its_default(
     tmp_path, chat_server, env
 ) -> None:

@@ -304,6 +304,7 @@ def build_manifest(
     prompt_hashes: Mapping[str, str] | None = None,
     closed_loop: bool = False,
     skipped: Iterable[Mapping[str, Any]] = (),
+    no_variant: Iterable[Mapping[str, Any]] = (),
 ) -> Manifest:
     """The manifest of a new run (``status`` ``running``).
 
@@ -318,6 +319,8 @@ def build_manifest(
         prompt_hashes: the hash of each prompt template the agent uses.
         closed_loop: whether episodes run in the synthetic world.
         skipped: the dataset's skipped episodes, each ``{"episode", "problem"}``.
+        no_variant: the selected episodes without the ``--instruction`` variant (not run),
+            each ``{"episode", "problem"}``.
     """
     from agrivln import __version__
 
@@ -341,4 +344,5 @@ def build_manifest(
         started_at=now_iso(),
         finished_at=None,
         closed_loop=closed_loop,
+        no_variant=[SkippedEpisode.model_validate(jsonable(e)) for e in no_variant],
     )

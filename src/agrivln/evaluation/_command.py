@@ -98,6 +98,10 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
         prompt_hashes=prompt_hashes,
         closed_loop=options.closed_loop,
         skipped=skipped,
+        no_variant=[
+            {"episode": e, "problem": f"info.json has no {options.instruction!r}"}
+            for e in setup.no_variant
+        ],
     )
     store = RunStore(options.out)
     report = store.open(manifest, force=options.force)

@@ -516,6 +516,9 @@ class Manifest(Record):
     """What ``--force`` accepted, when (written only when set)."""
     failure: str | None = when_set()
     """The error that stopped the run early (written only when set)."""
+    no_variant: list[SkippedEpisode] = when_set([])
+    """The selected episodes whose ``info.json`` has no ``--instruction`` variant, each with
+    why (not run; written only when there are some)."""
 
     model_config = ConfigDict(
         extra="forbid",

@@ -14,9 +14,9 @@ from __future__ import annotations
 import hashlib
 import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, NamedTuple, TextIO
 
 from agrivln.agents import Agent, PromptSet, method_info
 from agrivln.data import Dataset, Episode
@@ -189,25 +189,39 @@ def agent_factory_for(
     return factory
 
 
-def with_instruction(episodes: list[Episode], options: EvalOptions) -> list[Episode]:
-    """The episodes with the ``--instruction`` variant as their instruction.
+class Variants(NamedTuple):
+    """The selection under ``--instruction``."""
+
+    episodes: list[Episode]
+    """The selected episodes that have the variant, with it as their instruction."""
+    lacking: list[str]
+    """The selected episodes whose info.json has no such variant (not run)."""
+
+
+def with_instruction(episodes: list[Episode], options: EvalOptions) -> Variants:
+    """The selected episodes with the ``--instruction`` variant as their instruction, and
+    those without it (recorded in the manifest's ``no_variant``, not run).
 
     Raises:
-        EvalSetupError: a selected episode whose info.json lacks the variant.
+        EvalSetupError: no selected episode has the variant.
     """
     key = options.instruction
     if key == "instruction":
-        return episodes
+        return Variants(episodes, [])
     lacking = [e.id for e in episodes if not str(e.extra.get(key) or "").strip()]
-    if lacking:
+    if len(lacking) == len(episodes):
         more = f" and {len(lacking) - 10} more" if len(lacking) > 10 else ""
         raise EvalSetupError(
-            f"--instruction {key}: {len(lacking)} of {len(episodes)} selected episode(s) of "
-            f"{options.dataset} have no {key!r} in info.json ({', '.join(lacking[:10])}{more}); "
+            f"--instruction {key}: none of the {len(episodes)} selected episode(s) of "
+            f"{options.dataset} has {key!r} in info.json ({', '.join(lacking[:10])}{more}); "
             f"make the variants with `agrivln data mistakes {options.dataset} --out DIR`, or "
             "select other episodes"
         )
-    return [replace(e, instruction=str(e.extra[key])) for e in episodes]
+    missing = set(lacking)
+    return Variants(
+        [replace(e, instruction=str(e.extra[key])) for e in episodes if e.id not in missing],
+        lacking,
+    )
 
 
 def variant_digest(dataset: Dataset, key: str) -> str:
@@ -333,6 +347,7 @@ class RunSetup:
         protocol: the protocol preset's configuration.
         dataset: the loaded dataset (every usable episode).
         episodes: the selected episodes, with the ``--instruction`` variant as instruction.
+        no_variant: the selected episodes without that variant (not run).
         prompts: the run's own prompt files, if any.
         translator: the translator's spec when the run translates.
         classifier: the spec of ``classifier_vlm`` when it names a model.
@@ -351,6 +366,7 @@ class RunSetup:
     needs_llm: bool
     needs_vlm: bool
     sessions: SessionFactory
+    no_variant: list[str] = field(default_factory=list)
 
 
 def prepare_run(options: EvalOptions, *, log: TextIO | None = None) -> RunSetup:
@@ -400,7 +416,16 @@ def prepare_run(options: EvalOptions, *, log: TextIO | None = None) -> RunSetup:
             else ""
         )
         raise EvalSetupError(f"no usable episode in {options.dataset}{unlabelled}")
-    episodes = with_instruction(select_episodes(dataset, options), options)
+    variants = with_instruction(select_episodes(dataset, options), options)
+    episodes = variants.episodes
+    if variants.lacking:
+        print(
+            f"--instruction {options.instruction}: {len(variants.lacking)} of "
+            f"{len(variants.lacking) + len(episodes)} selected episode(s) have no "
+            f"{options.instruction!r} in info.json ({_id_list(variants.lacking)}): not run, "
+            "recorded as no_variant in manifest.json (the report compares the others)",
+            file=log,
+        )
     prompts = load_prompts(options)
     translator = translator_spec(options)
     note = method_info(options.method).protocol_note(options.protocol)
@@ -421,6 +446,7 @@ def prepare_run(options: EvalOptions, *, log: TextIO | None = None) -> RunSetup:
         needs_llm,
         needs_vlm,
         sessions,
+        variants.lacking,
     )
 
 

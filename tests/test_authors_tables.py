@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from test_docs import cli_error
+from test_docs import cli_error, shell_commands
 
 PAGE = Path(__file__).resolve().parents[1] / "docs" / "agents-language-authors.md"
 COLUMNS = ["what", "the authors' code", "agrivln", "why", "the authors' behaviour"]
@@ -87,3 +87,33 @@ def test_the_option_checks_refuse_what_eval_refuses() -> None:
     assert option_problems(["--agent-option", "temprature=none"])
     assert option_problems(["--agent-option", "max_tokens=many"])
     assert option_problems(["--protocol", "a2a-imac"])
+
+
+def test_the_commands_run_each_method_as_published() -> None:
+    """Above the tables, one ``agrivln eval`` per method, each accepted by the parser, under
+    the preset its published numbers were measured under (the default ``a2a`` unless the
+    method names another), with the published models of the page's models table."""
+    from agrivln.agents import method_info
+
+    text = PAGE.read_text(encoding="utf-8")
+    block = text.split("```bash\n", 1)[1].split("```", 1)[0]
+    commands = {}
+    for words in shell_commands(block):
+        assert cli_error(words) is None, words
+        commands[words[words.index("--method") + 1]] = words
+    assert sorted(commands) == sorted(SECTIONS.values())
+    models = table(text, "The published models")
+    for method, words in commands.items():
+        preset = words[words.index("--protocol") + 1] if "--protocol" in words else "a2a"
+        assert preset == (method_info(method).protocol or "a2a"), (method, preset)
+        (row,) = [r for r in models[1:] if SECTIONS.get(r[0]) == method]
+        said = _plain(" ".join(row[1:]))
+        for i, word in enumerate(words):
+            if word in {"--llm", "--vlm", "--translator-llm"}:
+                name = words[i + 1].split(":", 1)[1]  # the provider's prefix dropped
+                assert _plain(name) in said, (method, name, row)
+
+
+def _plain(text: str) -> str:
+    """Lower case, letters and digits only (``GPT-4.1 mini`` and ``gpt-4.1-mini`` agree)."""
+    return re.sub(r"[^a-z0-9]", "", text.lower())

@@ -26,6 +26,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from agrivln._atomic import write_atomic
 from agrivln.data import EpisodeWriter, LabelInterval
 from agrivln.live._commands import Command
 from agrivln.live._mcap import McapRecorder
@@ -41,7 +42,8 @@ class RecordError(RuntimeError):
 
 
 class LiveRecorder:
-    """Writes the record of one live run as it goes, and finishes it at the end.
+    """Writes the record of one live run as it goes, and finishes it at the end; a ``with``
+    block closes it.
 
     Args:
         root: the record folder (created; refused when it exists and is not empty).
@@ -99,6 +101,11 @@ class LiveRecorder:
         if labels is not None:
             self.episode.write_labels(labels)
 
+    def write_live(self, live: Mapping[str, Any]) -> None:
+        """Write ``live.json`` (latency figures, watchdog stops, what each sink delivered)."""
+        text = json.dumps(dict(live), indent=2, ensure_ascii=False, allow_nan=False)
+        write_atomic(self.root / "live.json", text + "\n")
+
     def open_run(self, manifest: Manifest) -> RunStore:
         """Open the run folder (``manifest.json`` with status ``running``)."""
         from agrivln.evaluation import RunStore
@@ -106,6 +113,12 @@ class LiveRecorder:
         store = RunStore(self.root)
         store.open(manifest)
         return store
+
+    def __enter__(self) -> LiveRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def close(self) -> None:
         """Close the command log and the MCAP file."""

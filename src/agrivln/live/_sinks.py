@@ -169,6 +169,10 @@ class CommandSink(Protocol):
         """Take one new command; never blocks on the network."""
         ...
 
+    def flush(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` until the current command got through; whether it did."""
+        ...
+
     def close(self) -> None:
         """Deliver what is pending (at most a few seconds) and let go of the connection."""
         ...

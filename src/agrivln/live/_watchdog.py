@@ -139,6 +139,14 @@ class Watchdog:
                 age_ms = 1000 * (time.monotonic() - self._evidence_s)
                 self.trip("budget", f"the last decision's frame is {age_ms:.0f} ms old")
 
+    def __enter__(self) -> Watchdog:
+        """Arm it (:meth:`start`); the ``with`` block's end closes it."""
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self) -> None:
         """Stop the thread (no more stops are sent by it)."""
         with self._cond:

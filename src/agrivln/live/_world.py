@@ -126,6 +126,10 @@ class WorldRobot:
             self._velocity = (command.linear_m_s, command.angular_rad_s)
             self._commands += 1
 
+    def flush(self, timeout_s: float) -> bool:
+        """Nothing is ever pending: a command moves the robot when it is sent."""
+        return True
+
     def report(self) -> SinkReport:
         """Every command reached the robot (it is in this process): not checked."""
         with self._lock:

@@ -9,7 +9,6 @@ or a ROS 2 topic over Zenoh. See ``docs/live.md``.
 from agrivln.live._commands import STOP_CAUSES, Command, Speeds
 from agrivln.live._finish import LiveSummary
 from agrivln.live._latency import LatencySummary, summarize
-from agrivln.live._loop import make_sink, make_source, run_live
 from agrivln.live._options import (
     DEFAULT_BUDGET_MS,
     DEFAULT_ZENOH_CONNECT,
@@ -18,6 +17,8 @@ from agrivln.live._options import (
     LiveOptions,
     LiveSetupError,
 )
+from agrivln.live._run import run_live
+from agrivln.live._setup import make_source
 from agrivln.live._sinks import (
     DEFAULT_COMMAND_HZ,
     MAX_COMMAND_HZ,
@@ -26,6 +27,7 @@ from agrivln.live._sinks import (
     SinkError,
     SinkReport,
     ThreadedSink,
+    make_sink,
 )
 from agrivln.live._sources import Frame, FrameSource, SourceError
 from agrivln.live._watchdog import Watchdog, WatchdogStop

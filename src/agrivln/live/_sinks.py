@@ -42,10 +42,14 @@ import threading
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import IO, Any, Protocol, runtime_checkable
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any, Protocol, runtime_checkable
 from urllib.parse import urlsplit
 
 from agrivln.live._commands import Command
+
+if TYPE_CHECKING:
+    from agrivln.live._options import LiveOptions
 
 __all__ = [
     "DEFAULT_COMMAND_HZ",
@@ -60,6 +64,7 @@ __all__ = [
     "ThreadedSink",
     "WebSocketSink",
     "command_failures",
+    "make_sink",
     "missing_extra",
 ]
 
@@ -505,3 +510,51 @@ class WebSocketSink(ThreadedSink):
         if self._ws is not None:
             self._stack.close()
         self._ws = None
+
+
+def make_sink(text: str, options: LiveOptions, log: IO[str]) -> CommandSink:
+    """The sink ``--sink`` names (see :mod:`agrivln.live._sinks`).
+
+    Raises:
+        SinkError: an unknown spelling, or a missing optional package.
+    """
+    hz = options.command_hz
+    if text == "jsonl":
+        return JsonlSink(None, log, command_hz=hz)
+    if text.startswith("jsonl:"):
+        path = text.partition(":")[2]
+        if not path:
+            raise SinkError("--sink jsonl:PATH needs a file path after the colon")
+        _check_jsonl_path(text, Path(path))
+        return JsonlSink(path, log, command_hz=hz)
+    if text.startswith(("http://", "https://")):
+        return HttpSink(text, log=log, command_hz=hz)
+    if text.startswith(("ws://", "wss://")):
+        return WebSocketSink(text, log=log, command_hz=hz)
+    if text == "ros2" or text.startswith("ros2:"):
+        from agrivln.live._ros2 import DEFAULT_TOPIC, ZenohTwistSink
+
+        topic = text.partition(":")[2] or DEFAULT_TOPIC
+        return ZenohTwistSink(
+            topic,
+            domain_id=options.ros_domain_id,
+            connect=options.zenoh_connect,
+            log=log,
+            command_hz=hz,
+        )
+    raise SinkError(
+        f"--sink {text!r}: use jsonl, jsonl:PATH, http://HOST:PORT/PATH, ws://HOST:PORT/PATH, "
+        "ros2 or ros2:/TOPIC"
+    )
+
+
+def _check_jsonl_path(text: str, path: Path) -> None:
+    """Refuse, before the run, a ``jsonl:PATH`` whose folder is missing or that is a folder
+    (a file that fails later, such as ``/dev/full``, fails the run at its end)."""
+    if path.is_dir():
+        raise SinkError(f"--sink {text}: {path} is a folder; name a file to append to")
+    if not path.parent.is_dir():
+        raise SinkError(
+            f"--sink {text}: the folder {path.parent} does not exist; create it or name "
+            "another file"
+        )

@@ -4,7 +4,7 @@ Every source runs a reader thread that puts each frame into a [`LatestFrame`][] 
 slot keeps only the newest frame: a frame that is replaced before the loop took it is
 dropped and counted, never queued, so a decision is always made on the freshest image.
 
-``--source`` spellings (see [`parse_source`][]):
+``--source`` spellings (see :func:`agrivln.live._setup.make_source`):
 
 - ``camera:N``: the OpenCV camera with index N (``/dev/videoN`` on Linux);
 - ``rtsp://...``, ``http://...``, ``https://...``: a network stream OpenCV can open (RTSP,

@@ -16,8 +16,8 @@ import asyncio
 import contextlib
 import threading
 import time
-from collections.abc import Sequence
-from typing import IO
+from collections.abc import Coroutine, Sequence
+from typing import IO, Any
 
 from agrivln.actions import Action
 from agrivln.agents import EpisodeStart
@@ -163,16 +163,32 @@ class LiveLoop:
     # ------------------------------------------------------------------ decisions
     async def play(self, first: Frame) -> None:
         """Start the agent (it may look at the first frame before it plans), then arm the
-        watchdog and decide until the loop ends (in the decision thread's event loop)."""
+        watchdog and decide until the loop ends (in the decision thread's event loop). A stop
+        asked for while the agent starts (Ctrl-C while a model writes the Subtask List)
+        cancels the start: the loop ends then, not when the model answers."""
         setup = self.setup
         start = EpisodeStart(
             setup.instruction, setup.episode_id, setup.scene, self._observation(0, first)
         )
-        await self.agent.start(start)
+        if not await self._unless_stopped(self.agent.start(start)):
+            return
         # The loop's first step decides on the newest frame, taken when the step comes.
         self.tick0_s = time.monotonic()
         with self.watchdog:
             await self._run()
+
+    async def _unless_stopped(self, work: Coroutine[Any, Any, None]) -> bool:
+        """Run ``work`` until it ends, or until a stop is asked for (it is then cancelled and
+        given a budget to end); whether it ended by itself. Its exception propagates."""
+        task = asyncio.ensure_future(work)
+        while not task.done():
+            if self.stop_requested.is_set():
+                task.cancel()
+                await asyncio.wait({task}, timeout=self.budget_s)
+                return False
+            await asyncio.wait({task}, timeout=0.05)
+        task.result()
+        return True
 
     def _observation(self, step: int, frame: Frame) -> Observation:
         return Observation(

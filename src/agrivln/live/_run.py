@@ -148,13 +148,18 @@ def _first_frame(source: FrameSource, loop: LiveLoop) -> Frame | None:
     """The source's first frame; ``None`` when a signal ended the wait.
 
     Raises:
-        LiveSetupError: no frame came within :data:`FIRST_FRAME_S`.
+        LiveSetupError: the source could not open, ended before its first frame, or gave
+            none within :data:`FIRST_FRAME_S`.
     """
     waited_until = time.monotonic() + FIRST_FRAME_S
     while not loop.stop_requested.is_set():
         first = source.frames.wait_first(0.1)  # a signal meanwhile ends the wait
         if first is not None:
             return first
+        if source.ended:
+            raise LiveSetupError(
+                source.error or f"--source {source.description}: it ended before its first frame"
+            )
         if time.monotonic() > waited_until:
             raise LiveSetupError(
                 f"--source {source.description}: no frame within {FIRST_FRAME_S:.0f} s"

@@ -100,16 +100,24 @@ class FrameSource(Protocol):
     """The slot its reader thread fills."""
 
     def start(self) -> None:
-        """Open the device and start the reader thread (frames begin to arrive).
+        """Start the reader thread, which opens the device (frames begin to arrive); a source
+        that may take long to open (a stream that does not answer) opens in that thread, so
+        that the caller is never held: it then ends, with :attr:`error` saying why.
 
         Raises:
-            SourceError: when it cannot be opened.
+            SourceError: when it cannot be opened and says so at once.
         """
         ...
 
     @property
     def ended(self) -> bool:
-        """Whether the source has stopped for good (the end of a file; a camera that closed)."""
+        """Whether the source has stopped for good (the end of a file; a camera that closed;
+        one that could not open)."""
+        ...
+
+    @property
+    def error(self) -> str | None:
+        """Why the source ended, when it failed (a sentence naming it); ``None`` otherwise."""
         ...
 
     def close(self) -> None:
@@ -156,8 +164,9 @@ class OpenCVSource:
         self.read_errors = 0
         self._stop = threading.Event()
         self._ended = threading.Event()
+        self._error: str | None = None
         self._thread: threading.Thread | None = None
-        self._capture: Any = None  # opened by start(), after the loop's first stop
+        self._capture: Any = None  # opened and released by the reader thread
 
     def _open(self) -> Any:
         import cv2
@@ -177,16 +186,21 @@ class OpenCVSource:
 
     @property
     def ended(self) -> bool:
-        """Whether a file reached its end (or the source closed for good)."""
+        """Whether a file reached its end, or the source could not open."""
         return self._ended.is_set()
 
-    def start(self) -> None:
-        """Open the camera, stream or file and start reading frames in a daemon thread.
+    @property
+    def error(self) -> str | None:
+        """Why it could not open (OpenCV's open failed), else ``None``."""
+        return self._error
 
-        Raises:
-            SourceError: OpenCV cannot open it.
+    def start(self) -> None:
+        """Start the reader thread, which opens the camera, stream or file and reads frames.
+
+        OpenCV's open of a stream that does not answer blocks for up to 30 s (its FFmpeg
+        timeout); in the reader thread it holds up no one, so Ctrl-C still ends the run at
+        once. A failure to open ends the source (:attr:`ended`, :attr:`error`).
         """
-        self._capture = self._open()
         self._thread = threading.Thread(target=self._run, name="agrivln-live-camera", daemon=True)
         self._thread.start()
 
@@ -201,6 +215,18 @@ class OpenCVSource:
         return buffer.tobytes()
 
     def _run(self) -> None:
+        try:
+            self._capture = self._open()
+        except SourceError as exc:
+            self._error = str(exc)
+            self._ended.set()
+            return
+        try:
+            self._read()
+        finally:
+            self._capture.release()
+
+    def _read(self) -> None:
         import cv2
 
         fps = self._capture.get(cv2.CAP_PROP_FPS) or 0.0
@@ -231,9 +257,8 @@ class OpenCVSource:
             self.frames.put(self._encode(bgr))
 
     def close(self) -> None:
-        """Stop the thread and release the capture."""
+        """Stop the thread, which releases the capture (at once, or when an open or a read
+        that holds it up returns)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
-        if self._capture is not None:
-            self._capture.release()

@@ -142,6 +142,13 @@ class WorldRobot:
         """The world never ends by itself (the renderer failing is reported by [`start`][])."""
         return self._error is not None
 
+    @property
+    def error(self) -> str | None:
+        """Why the world's camera stopped (its renderer failed), else ``None``."""
+        if self._error is None:
+            return None
+        return f"--source {self.description}: the world's renderer failed ({self._error})"
+
     def start(self) -> None:
         """Start the camera thread; wait for its first frame.
 

@@ -146,6 +146,11 @@ class OpenCVSource:
         jpeg_quality: int = 90,
         reconnect_s: float = 1.0,
     ) -> None:
+        # OpenCV is loaded here, before the robot is first commanded: its import holds the
+        # interpreter for a few hundred milliseconds, a gap in the command stream if it came
+        # with the reader thread.
+        import cv2  # noqa: F401
+
         self.target = target
         self.is_file = isinstance(target, str) and "://" not in target
         if self.is_file:

@@ -1,6 +1,6 @@
-"""The end of a live run: its figures (:class:`LiveSummary`) and the record's last files
+"""The end of a live run: its figures ([`LiveSummary`][]) and the record's last files
 (the padding frames of a world run, the official layout, the score, ``live.json``, the
-episode record), made from what the loop kept (:class:`~agrivln.live._loop.LiveLoop`)."""
+episode record), made from what the loop kept (`LiveLoop`)."""
 
 from __future__ import annotations
 

@@ -5,8 +5,8 @@ being made when the next step comes is not queued behind: that step goes unanswe
 next decision starts on the newest frame once the model is free. Every step is recorded,
 answered or not, so the record is an A2A episode whose decision loop ran in real time.
 
-:class:`LiveLoop` knows nothing of how the run is set up or finished
-(:mod:`agrivln.live._run`, :mod:`agrivln.live._finish`): it is given its parts and keeps
+`LiveLoop` knows nothing of how the run is set up or finished
+(`agrivln.live._run`, `agrivln.live._finish`): it is given its parts and keeps
 what happened (steps, commands, stops, latencies) for the record.
 """
 

@@ -1,14 +1,14 @@
 """``agrivln live`` as a library call, read top-down: set up, record, command, finish.
 
-1. :func:`~agrivln.live._setup.prepare_live` decides the run; nothing is opened yet.
-2. The record is begun (:class:`~agrivln.live._record.LiveRecorder`), then the sinks.
-3. The robot's part (:func:`_drive`), with Ctrl-C and SIGTERM stopping the robot: a stop
+1. `_setup.prepare_live` decides the run; nothing is opened yet.
+2. The record is begun (`_record.LiveRecorder`), then the sinks.
+3. The robot's part (`_drive`), with Ctrl-C and SIGTERM stopping the robot: a stop
    goes out before the source opens; the source is opened, the agent started and the
-   watchdog armed in the decision thread (:meth:`LiveLoop.play`); the loop ends (time limit,
+   watchdog armed in the decision thread (`LiveLoop.play`); the loop ends (time limit,
    the agent's last ``[STOP]``, the end of the source, a signal, an error), the end stop goes
    out, then the source closes.
 4. The sinks deliver that stop and close (still under the signal handlers); their reports
-   and the loop's figures finish the record (:func:`~agrivln.live._finish.finish_record`).
+   and the loop's figures finish the record (`_finish.finish_record`).
 
 Each part is entered once, in a ``with`` that closes it whatever happens.
 """
@@ -55,7 +55,7 @@ def run_live(
 
     Args:
         options: the run's settings.
-        agent: the agent to use; made with :func:`agrivln.agents.make_agent` from
+        agent: the agent to use; made with [`agrivln.agents.make_agent`][] from
             ``options.method`` and ``models`` when ``None``.
         models: ``{"llm": ..., "vlm": ...}`` chat models for ``make_agent``.
         model_specs: the specs of those models, for the manifest.
@@ -149,7 +149,7 @@ def _first_frame(source: FrameSource, loop: LiveLoop) -> Frame | None:
 
     Raises:
         LiveSetupError: the source could not open, ended before its first frame, or gave
-            none within :data:`FIRST_FRAME_S`.
+            none within `FIRST_FRAME_S`.
     """
     waited_until = time.monotonic() + FIRST_FRAME_S
     while not loop.stop_requested.is_set():

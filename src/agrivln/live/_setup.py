@@ -1,8 +1,8 @@
 """What a live run is, decided before anything is opened: its checked options, protocol
-preset, agent, source (not yet opened), instruction and episode (:class:`LiveSetup`).
+preset, agent, source (not yet opened), instruction and episode (`LiveSetup`).
 
 Nothing here starts a thread, opens a device or writes a file, so a setting that cannot be
-used is refused (:class:`LiveSetupError`) before the robot is touched or a record begun.
+used is refused (`LiveSetupError`) before the robot is touched or a record begun.
 """
 
 from __future__ import annotations
@@ -61,11 +61,11 @@ def prepare_live(
     agent: Agent | None = None,
     models: Mapping[str, ChatModel | None] | None = None,
 ) -> LiveSetup:
-    """Check ``options`` and decide the run (see :class:`LiveSetup`); nothing is opened.
+    """Check ``options`` and decide the run (see `LiveSetup`); nothing is opened.
 
     Args:
         options: the run's settings.
-        agent: the agent; made with :func:`agrivln.agents.make_agent` from
+        agent: the agent; made with [`agrivln.agents.make_agent`][] from
             ``options.method`` and ``models`` when ``None``.
         models: ``{"llm": ..., "vlm": ...}`` chat models for ``make_agent``.
 
@@ -112,7 +112,7 @@ def prepare_live(
 
 
 def make_source(text: str, frame_size: tuple[int, int]) -> FrameSource:
-    """The source ``--source`` names (see :mod:`agrivln.live._sources`), not yet opened: a
+    """The source ``--source`` names (see `agrivln.live._sources`), not yet opened: a
     camera, stream or file is opened by its ``start``, after the loop's first stop went out.
 
     Raises:

@@ -513,7 +513,7 @@ class WebSocketSink(ThreadedSink):
 
 
 def make_sink(text: str, options: LiveOptions, log: IO[str]) -> CommandSink:
-    """The sink ``--sink`` names (see :mod:`agrivln.live._sinks`).
+    """The sink ``--sink`` names (see `agrivln.live._sinks`).
 
     Raises:
         SinkError: an unknown spelling, or a missing optional package.

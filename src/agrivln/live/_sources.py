@@ -4,7 +4,7 @@ Every source runs a reader thread that puts each frame into a [`LatestFrame`][] 
 slot keeps only the newest frame: a frame that is replaced before the loop took it is
 dropped and counted, never queued, so a decision is always made on the freshest image.
 
-``--source`` spellings (see :func:`agrivln.live._setup.make_source`):
+``--source`` spellings (see `agrivln.live._setup.make_source`):
 
 - ``camera:N``: the OpenCV camera with index N (``/dev/videoN`` on Linux);
 - ``rtsp://...``, ``http://...``, ``https://...``: a network stream OpenCV can open (RTSP,
@@ -102,7 +102,7 @@ class FrameSource(Protocol):
     def start(self) -> None:
         """Start the reader thread, which opens the device (frames begin to arrive); a source
         that may take long to open (a stream that does not answer) opens in that thread, so
-        that the caller is never held: it then ends, with :attr:`error` saying why.
+        that the caller is never held: it then ends, with `error` saying why.
 
         Raises:
             SourceError: when it cannot be opened and says so at once.
@@ -204,7 +204,7 @@ class OpenCVSource:
 
         OpenCV's open of a stream that does not answer blocks for up to 30 s (its FFmpeg
         timeout); in the reader thread it holds up no one, so Ctrl-C still ends the run at
-        once. A failure to open ends the source (:attr:`ended`, :attr:`error`).
+        once. A failure to open ends the source (`ended`, `error`).
         """
         self._thread = threading.Thread(target=self._run, name="agrivln-live-camera", daemon=True)
         self._thread.start()

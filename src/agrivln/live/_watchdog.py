@@ -140,7 +140,7 @@ class Watchdog:
                 self.trip("budget", f"the last decision's frame is {age_ms:.0f} ms old")
 
     def __enter__(self) -> Watchdog:
-        """Arm it (:meth:`start`); the ``with`` block's end closes it."""
+        """Arm it (`start`); the ``with`` block's end closes it."""
         self.start()
         return self
 

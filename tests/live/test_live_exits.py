@@ -297,3 +297,41 @@ def test_the_start_stop_is_issued_before_the_source_is_opened(tmp_path, monkeypa
     )  # fmt: skip
     assert events[:2] == ["command start", "source start"]
     assert events[-1] == "command end"
+
+
+_SIGNAL_UNDER_THE_LOCK = """
+import os, signal, sys, time
+sys.path.insert(0, {tests!r})
+from live_kit import write_video
+from agrivln.live import LiveOptions, run_live
+from agrivln.live._record import LiveRecorder
+
+def command(self, c):
+    with self._lock:  # the main thread writes the start stop; Ctrl-C comes meanwhile
+        if c.cause == "start":
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.2)
+    record_command(self, c)
+
+record_command, LiveRecorder.command = LiveRecorder.command, command
+video = write_video(__import__("pathlib").Path({tmp!r}) / "cam.mp4", frames=60)
+summary = run_live(LiveOptions(source=str(video), method="random", instruction="walk",
+                               sink="jsonl:" + {tmp!r} + "/c.jsonl", record={tmp!r} + "/rec",
+                               frame_size="160x90"))
+print("ended by", summary.ended_by)
+"""
+
+
+def test_a_signal_while_the_main_thread_records_a_command_does_not_hang_the_run(tmp_path):
+    """Ctrl-C arrives while the main thread holds the recorder's lock (writing the start
+    stop): the signal's stop is made outside the handler's thread, so the run ends (ended
+    by the signal) instead of waiting forever on a lock its own thread holds."""
+    code = _SIGNAL_UNDER_THE_LOCK.format(tests=str(Path(__file__).parent), tmp=str(tmp_path))
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+        env={**os.environ, "PYTHONPATH": str(SRC), "MUJOCO_GL": "egl"},
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "ended by signal" in done.stdout
+    causes = [json.loads(line)["cause"] for line in (tmp_path / "c.jsonl").open()]
+    assert causes[0] == "start" and "signal" in causes and causes[-1] in ("signal", "end")

@@ -197,8 +197,15 @@ def _signals_stop(loop: LiveLoop) -> Iterator[None]:
     seen: set[int] = set()
 
     def handler(signum: int, _frame: Any) -> None:
-        loop.emergency_stop("signal")
+        # The stop is made in a thread of its own: the handler runs in the main thread between
+        # two of its steps, perhaps while that thread holds a lock the stop needs (the
+        # recorder's, writing a command), which would wait for itself forever.
+        stopper = threading.Thread(
+            target=loop.emergency_stop, args=("signal",), name="agrivln-live-signal", daemon=True
+        )
+        stopper.start()
         if signum in seen:
+            stopper.join(timeout=1.0)
             for sink in loop.sinks:
                 sink.flush(1.0)
             os._exit(128 + signum)

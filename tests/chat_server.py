@@ -30,6 +30,7 @@ An item is a ``str`` (reply text), a :class:`Reply`, or a :class:`Fault`; constr
     Fault.drop()                            # closes the connection without an answer
     Fault.endless()                         # 200, a body that never ends (any status)
     Fault.length("partial")                 # shorthand for Reply(..., finish_reason="length")
+    Fault.raw(b'{...}')                     # 200 with exactly these body bytes (a lying server)
 
 ``Request`` has ``path``, ``headers`` (lower-case keys), ``body`` (parsed JSON),
 ``messages``, ``text`` (all message text joined) and ``image_urls`` (data URLs sent).
@@ -131,6 +132,11 @@ class Fault:
         """A body that never ends: the start of a completion, then text until the client
         hangs up (no Content-Length; the connection closes after it)."""
         return cls("endless", status_code)
+
+    @classmethod
+    def raw(cls, body: bytes, status_code: int = 200) -> Fault:
+        """Exactly ``body`` as a JSON answer (absurd usage, deep nesting: a server that lies)."""
+        return cls("raw", status_code, body.decode("latin-1"))
 
     @staticmethod
     def length(text: str = "[FORW") -> Reply:
@@ -252,7 +258,8 @@ class ChatServer:
                     item = server._queue.popleft() if server._queue else None
                 self._counted = True
                 try:
-                    if not self.path.rstrip("/").endswith("/chat/completions"):
+                    route = self.path.partition("?")[0]  # a base URL may carry a query
+                    if not route.rstrip("/").endswith("/chat/completions"):
                         self._send(404, {"error": {"message": f"no route {self.path}"}})
                         return
                     if item is None:
@@ -300,6 +307,9 @@ class ChatServer:
                     self._send_raw(200, page, "text/html")
                 elif kind == "endless":
                     self._endless(item.status_code)
+                elif kind == "raw":
+                    payload = item.message.encode("latin-1")
+                    self._send_raw(item.status_code, payload, "application/json")
                 elif kind == "empty_choices":
                     data = _completion(Reply(), req)
                     data["choices"] = []

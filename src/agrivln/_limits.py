@@ -65,11 +65,23 @@ MIN_REPLY_BYTES = 1024
 """Smallest ``max_reply_bytes`` accepted: a chat completion's JSON envelope alone takes a few
 hundred bytes, so a smaller bound would cut every reply."""
 
+MAX_CALL_TOKENS = 10_000_000
+"""Most tokens one model call may ask for (``max_tokens``) or report in its usage (prompt,
+completion, cached or reasoning tokens): five times the longest context window offered. A
+count past it from a server is clamped to it, with a note in the step."""
+
+MAX_TEMPERATURE = 2.0
+"""Highest sampling temperature an agent option may set (OpenAI's range is 0 to 2)."""
+
+MAX_STL_RETRIES = 100
+"""Most times an unusable Subtask List reply may be asked again (agent option ``stl_retries``)."""
+
 MAX_KEPT_TEXT_CHARS = 20_000
 """Most characters of a model's raw text kept in an episode record and shown on a page; the
 rest is replaced by a marker that says how many characters were dropped."""
 
 __all__ = [
+    "MAX_CALL_TOKENS",
     "MAX_CHECKPOINT_BYTES",
     "MAX_EPISODE_MS",
     "MAX_EPISODE_S",
@@ -86,7 +98,9 @@ __all__ = [
     "MAX_RECORD_BYTES",
     "MAX_REPLY_BYTES",
     "MAX_RESULTS_LINE_BYTES",
+    "MAX_STL_RETRIES",
     "MAX_SUBTASKS",
+    "MAX_TEMPERATURE",
     "MIB",
     "MIN_REPLY_BYTES",
 ]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import sqlite3
+import stat
 import threading
 import time
 import warnings
@@ -55,6 +56,10 @@ class SqliteFile:
             self._conn, self._pid = None, os.getpid()
         if self._conn is not None or self._disabled:
             return self._conn
+        kind = _not_a_regular_file(self.path)
+        if kind is not None:
+            self.disable(f"it is {kind}, not a regular file, and a cache lives only in one")
+            return None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             conn = sqlite3.connect(
@@ -88,6 +93,21 @@ class SqliteFile:
             if self._conn is not None:
                 self._conn.close()
                 self._conn = None
+
+
+def _not_a_regular_file(path: Path) -> str | None:
+    """What ``path`` is when it exists and is not a regular file (``/dev/null``, a FIFO, a
+    folder, a dangling link), in words; ``None`` for a regular file or a path not there yet.
+    SQLite would open a device and write its journal beside it (``/dev/null-journal``)."""
+    from agrivln._bounded import describe_kind
+
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        return "a link to nothing" if os.path.islink(path) else None
+    except OSError as exc:
+        return f"unreadable ({exc.strerror or exc})"
+    return None if stat.S_ISREG(info.st_mode) else describe_kind(info.st_mode)
 
 
 def retry_locked(fn: Callable[[], T]) -> T:

@@ -510,3 +510,34 @@ def test_options_given_as_text_take_their_types() -> None:
         AgentOptions.from_value({"stop_guard": "maybe"})
     with pytest.raises(ValueError, match="expected an integer"):
         AgentOptions.from_value({"stl_retries": "two"})
+
+
+@pytest.mark.parametrize(
+    ("given", "named"),
+    [
+        ({"temperature": "-5"}, "temperature=-5.0: expected a number from 0 to 2"),
+        ({"temperature": "nan"}, "temperature=nan"),
+        ({"temperature": "2.01"}, "temperature=2.01"),
+        ({"max_tokens": "-1"}, "max_tokens=-1: expected a whole number of tokens from 1"),
+        ({"max_tokens": "0"}, "max_tokens=0"),
+        ({"max_tokens": "1e23"}, "max_tokens='1e23': expected an integer"),
+        ({"max_tokens": 10**23}, "max_tokens=100000000000000000000000"),
+        ({"stl_max_tokens": "10000001"}, "stl_max_tokens=10000001"),
+        ({"stl_retries": "-1"}, "stl_retries=-1"),
+        ({"stl_retries": "101"}, "stl_retries=101"),
+        ({"tea_min_area": "nan"}, "tea_min_area=nan"),
+    ],
+)
+def test_generation_settings_a_server_would_refuse_are_refused_at_once(given, named) -> None:
+    """temperature=-5 or max_tokens=-1 used to pass and fail every call of every episode."""
+    with pytest.raises(ValueError) as caught:
+        AgentOptions.from_value(given)
+    assert named in str(caught.value)
+
+
+def test_generation_settings_at_their_bounds_are_kept() -> None:
+    opts = AgentOptions.from_value(
+        {"temperature": "2", "max_tokens": "10000000", "stl_max_tokens": "1", "stl_retries": "100"}
+    )
+    assert (opts.temperature, opts.max_tokens, opts.stl_max_tokens) == (2.0, 10_000_000, 1)
+    assert AgentOptions.from_value({"temperature": "0", "max_tokens": "none"}).max_tokens is None

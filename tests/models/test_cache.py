@@ -7,7 +7,9 @@ import dataclasses
 import io
 import json
 import multiprocessing
+import os
 import sqlite3
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -230,9 +232,16 @@ def test_corrupt_entry_is_a_warning_and_a_miss(tmp_path):
             "INSERT INTO responses VALUES ('tokens', "
             '\'{"text": "x", "usage": {"input_tokens": "many"}}\', 0)'
         )
+        # Counts no backend stores (they are clamped when the server reports them).
+        for name, count in (("huge", "1e308"), ("negative", "-5"), ("digits", "1" + "0" * 30)):
+            conn.execute(
+                f"INSERT INTO responses VALUES ('{name}', "
+                f'\'{{"text": "x", "usage": {{"output_tokens": {count}}}}}\', 0)'
+            )
+        conn.execute("INSERT INTO responses VALUES ('deep', ?, 0)", ("[" * 100_000 + "]" * 100_000,))
     cache = ResponseCache(path)
     assert cache.get_sync("good").text == "fine"
-    for key in ("bad", "wrong", "list", "empty", "cut", "tokens"):
+    for key in ("bad", "wrong", "list", "empty", "cut", "tokens", "huge", "negative", "digits", "deep"):
         with pytest.warns(RuntimeWarning, match="corrupt"):
             assert cache.get_sync(key) is None
     assert cache.put_sync("bad", ChatReply(text="repaired"))
@@ -246,6 +255,29 @@ def test_unwritable_location_is_a_warning(tmp_path):
     with pytest.warns(RuntimeWarning):
         assert cache.get_sync("k") is None
     assert not cache.put_sync("k", ChatReply(text="x"))
+
+
+@pytest.mark.parametrize("where", ["/dev/null", "fifo", "folder", "dangling"])
+def test_a_cache_lives_only_in_a_regular_file(tmp_path, where):
+    """``--cache /dev/null`` made /dev/null-journal; a FIFO, a folder or a dangling link is
+    no cache file either: one warning, no file made beside it, the run goes on uncached."""
+    if where == "/dev/null":
+        path = Path("/dev/null")
+    else:
+        path = tmp_path / "c.sqlite"
+        if where == "fifo":
+            os.mkfifo(path)
+        elif where == "folder":
+            path.mkdir()
+        else:
+            path.symlink_to(tmp_path / "gone" / "c.sqlite")
+    before = set(os.listdir(path.parent))
+    cache = ResponseCache(path)
+    with pytest.warns(RuntimeWarning, match="not a regular file"):
+        assert cache.get_sync("k") is None
+    assert not cache.put_sync("k", ChatReply(text="x"))
+    assert set(os.listdir(path.parent)) == before
+    assert not Path("/dev/null-journal").exists() or where != "/dev/null"
 
 
 def _writer(path: str, worker: int, n: int, queue) -> None:

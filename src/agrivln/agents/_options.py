@@ -111,6 +111,7 @@ class AgentOptions:
                 "classifier_vlm=world: takes the world's labels: choose the robot with "
                 "robot_kind (dog or wheeled), or name a classifier VLM"
             )
+        _check_generation(self)
         for name in (
             "tea_forward_non_traversable",
             "tea_stop_non_traversable",
@@ -119,7 +120,7 @@ class AgentOptions:
             "tea_duplicate_iou",
         ):
             value = getattr(self, name)
-            if not 0.0 <= float(value) <= 1.0:
+            if not _is_number(value) or not 0.0 <= float(value) <= 1.0:
                 raise ValueError(f"agent option {name}={value!r}: expected a share from 0 to 1")
 
     @classmethod
@@ -146,6 +147,37 @@ class AgentOptions:
     def to_record(self) -> dict[str, Any]:
         """A JSON-ready dict."""
         return asdict(self)
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _check_generation(options: AgentOptions) -> None:
+    """The settings sent with every model call, within what a server accepts: a bad one is
+    refused here, before any episode runs, not by the server at every call."""
+    from agrivln._limits import MAX_CALL_TOKENS, MAX_STL_RETRIES, MAX_TEMPERATURE
+
+    t = options.temperature
+    if t is not None and (not _is_number(t) or not 0.0 <= float(t) <= MAX_TEMPERATURE):
+        raise ValueError(
+            f"agent option temperature={t!r}: expected a number from 0 to {MAX_TEMPERATURE:g} "
+            "(0 for the paper's deterministic runs), or none for the server's default"
+        )
+    for name in ("max_tokens", "stl_max_tokens"):
+        n = getattr(options, name)
+        if n is not None and (
+            not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= MAX_CALL_TOKENS
+        ):
+            raise ValueError(
+                f"agent option {name}={n!r}: expected a whole number of tokens from 1 to "
+                f"{MAX_CALL_TOKENS:,}, or none for the server's default"
+            )
+    r = options.stl_retries
+    if not isinstance(r, int) or isinstance(r, bool) or not 0 <= r <= MAX_STL_RETRIES:
+        raise ValueError(
+            f"agent option stl_retries={r!r}: expected a whole number from 0 to {MAX_STL_RETRIES}"
+        )
 
 
 def _field_kinds(cls: type) -> dict[str, type | None]:

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from agrivln._bounded import cap_strings, cap_text
+from agrivln._text import error_sentence
 from agrivln._time import frame_name
 from agrivln.agents import Agent, Decision
 from agrivln.data import Episode, Observation
@@ -150,7 +151,7 @@ def _agent_section(agent: Agent | None) -> AgentRecord:
         return AgentRecord.model_validate(data)
     except Exception as exc:  # the agent's record must not cost the episode's steps
         return AgentRecord.model_validate(
-            {"episode_record_error": f"{type(exc).__name__}: {exc}"[:2000]}
+            {"episode_record_error": error_sentence(exc)}
         )
 
 

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
 from agrivln._atomic import write_atomic
+from agrivln._text import error_sentence
 from agrivln.agents import Agent, EpisodeStart, require_agent
 from agrivln.data import Dataset, Episode, Observation
 from agrivln.evaluation._build import after_discarded, build_episode, decided_step
@@ -324,7 +325,7 @@ async def play_episode(
         score = session.score()
         closed_loop = session.closed_loop_record()
     except Exception as exc:
-        error = f"{type(exc).__name__}: {exc}"[:2000]
+        error = error_sentence(exc)
         score = None
         stops_run = run_stopping_error(exc)
     record = build_episode(

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
 
+from agrivln._limits import MAX_CALL_TOKENS
 from agrivln._sqlite import SqliteFile, retry_locked
 from agrivln.models._types import ChatReply, GenerationConfig, Message, Usage
 
@@ -119,10 +120,10 @@ def _reply_from_json(value: str, latency_s: float) -> ChatReply:
         raise ValueError("a truncated reply")
     u = data.get("usage") or {}
     usage = Usage(
-        input_tokens=int(u.get("input_tokens", 0)),
-        output_tokens=int(u.get("output_tokens", 0)),
-        cached_tokens=int(u.get("cached_tokens", 0)),
-        reasoning_tokens=int(u.get("reasoning_tokens", 0)),
+        input_tokens=_stored_count(u, "input_tokens"),
+        output_tokens=_stored_count(u, "output_tokens"),
+        cached_tokens=_stored_count(u, "cached_tokens"),
+        reasoning_tokens=_stored_count(u, "reasoning_tokens"),
         calls=1,
         cache_hits=1,
         latency_s=latency_s,
@@ -136,6 +137,16 @@ def _reply_from_json(value: str, latency_s: float) -> ChatReply:
         cached=True,
         model=str(data.get("model", "")),
     )
+
+
+def _stored_count(usage: dict, name: str) -> int:
+    """A token count of a stored entry: :meth:`ResponseCache.put_sync` stores only counts the
+    backends checked (0 to ``MAX_CALL_TOKENS``), so any other value is an entry this cache
+    did not write."""
+    value = usage.get(name, 0)
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_CALL_TOKENS:
+        raise ValueError(f"usage {name} is {value!r}, not a token count")
+    return value
 
 
 def is_cacheable(reply: ChatReply) -> bool:
@@ -199,7 +210,7 @@ class ResponseCache:
             return None
         try:
             reply = _reply_from_json(row[0], time.perf_counter() - start)
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        except (ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
             warnings.warn(
                 f"response cache {self.path}: entry {key[:12]} is corrupt ({exc}); treated as a miss",
                 RuntimeWarning,

@@ -38,6 +38,8 @@ import urllib.request
 import zlib
 from dataclasses import dataclass, field
 
+from agrivln._secrets import redact_url
+
 KEEPALIVE_S = 4.0
 """An idle connection older than this is closed rather than reused (servers commonly drop
 idle connections after 5 s: uvicorn, which vLLM and SGLang use, does)."""
@@ -103,14 +105,19 @@ class _Origin:
     port: int
     prefix: str
     """The path of the base URL (``/v1``), without a final slash."""
+    query: str = ""
+    """The base URL's query (``api-version=...``), sent with every request."""
 
     @classmethod
     def parse(cls, url: str) -> _Origin:
-        parts = urllib.parse.urlsplit(url)
-        if parts.scheme not in ("http", "https") or not parts.hostname:
-            raise ValueError(f"{url!r} is not an http:// or https:// URL")
-        port = parts.port or (443 if parts.scheme == "https" else 80)
-        return cls(parts.scheme, parts.hostname, port, parts.path.rstrip("/"))
+        try:
+            parts = urllib.parse.urlsplit(url)
+            port = parts.port or (443 if parts.scheme == "https" else 80)
+        except ValueError:
+            parts, port = None, 0
+        if parts is None or parts.scheme not in ("http", "https") or not parts.hostname:
+            raise ValueError(f"{redact_url(url)!r} is not an http:// or https:// URL")
+        return cls(parts.scheme, parts.hostname, port, parts.path.rstrip("/"), parts.query)
 
     @property
     def authority(self) -> str:
@@ -165,7 +172,8 @@ class HTTPClient:
         self.proxy = _proxy_for(self.origin)
         if self.proxy is not None and not self.proxy.startswith(("http://", "https://")):
             raise ValueError(
-                f"proxy {self.proxy!r} (from the environment) for {base_url}: only http:// "
+                f"proxy {redact_url(self.proxy)!r} (from the environment) for "
+                f"{redact_url(base_url)}: only http:// "
                 "proxies are supported; set NO_PROXY for this host or use an HTTP proxy"
             )
         fixed = {
@@ -176,6 +184,7 @@ class HTTPClient:
             "User-Agent": "agrivln",
             **headers,
         }
+
         self._fixed = "".join(f"{k}: {v}\r\n" for k, v in fixed.items())
         if self.proxy is not None and self.origin.scheme == "http":
             proxy = urllib.parse.urlsplit(self.proxy)
@@ -184,9 +193,14 @@ class HTTPClient:
         self._idle: list[_Connection] = []
 
     def url(self, path: str) -> str:
-        """The full URL of ``path`` (``/chat/completions``)."""
+        """The full URL of ``path`` (``/chat/completions``) as it may be shown: without user
+        information, key-like query parameters redacted."""
+        return redact_url(self._url(path))
+
+    def _url(self, path: str) -> str:
         o = self.origin
-        return f"{o.scheme}://{o.authority}{o.prefix}{path}"
+        query = f"?{o.query}" if o.query else ""
+        return f"{o.scheme}://{o.authority}{o.prefix}{path}{query}"
 
     async def post(self, path: str, body: bytes, timeout_s: float) -> HTTPReply:
         """POST ``body`` (JSON) to ``path`` under the base URL; the answer within the bound.
@@ -196,10 +210,11 @@ class HTTPClient:
             HTTPConnectionError: no connection, or it closed before a whole answer.
             HTTPTimeout: no whole answer within ``timeout_s``.
         """
+        query = f"?{self.origin.query}" if self.origin.query else ""
         target = (
-            self.url(path)
+            self._url(path)
             if self.proxy and self.origin.scheme == "http"
-            else (self.origin.prefix + path)
+            else (self.origin.prefix + path + query)
         )
         head = (
             f"POST {target} HTTP/1.1\r\n{self._fixed}Content-Length: {len(body)}\r\n\r\n"
@@ -276,7 +291,9 @@ class HTTPClient:
         status, _, _ = await _read_head(reader)
         if status != 200:
             writer.close()
-            raise HTTPConnectionError(f"the proxy {self.proxy} refused the tunnel (HTTP {status})")
+            raise HTTPConnectionError(
+                f"the proxy {redact_url(self.proxy)} refused the tunnel (HTTP {status})"
+            )
         await writer.start_tls(tls, server_hostname=o.host)
         return reader, writer
 

@@ -25,9 +25,12 @@ import weakref
 from dataclasses import dataclass
 from typing import Any
 
+from agrivln._limits import MAX_JSON_DEPTH
+from agrivln._secrets import redact_url, scrub, url_secrets
 from agrivln.models._errors import (
     ModelConfigError,
     ModelEmptyReplyError,
+    ModelError,
     ModelQuotaError,
     ModelRequestError,
     ModelUnavailableError,
@@ -49,6 +52,7 @@ from agrivln.models._retry import (
 )
 from agrivln.models._settings import ModelSettings
 from agrivln.models._types import ChatReply, GenerationConfig, Message, Usage
+from agrivln.models._usage_read import read_usage
 
 log = logging.getLogger(__name__)
 
@@ -137,6 +141,8 @@ class _Server:
 
     def __init__(self, url: str, max_in_flight: int) -> None:
         self.url = url
+        self.shown = redact_url(url)
+        """The URL as it may be written or printed (credentials redacted)."""
         self.limiter = InFlightLimiter(max_in_flight)
         self.clients: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, HTTPClient] = (
             weakref.WeakKeyDictionary()
@@ -212,14 +218,17 @@ class OpenAICompatModel:
         self.kind = kind
         self.model = model
         self.name = f"{kind}:{model}"
-        self.base_url = base_url.rstrip("/")
+        real_url = base_url.rstrip("/")
+        self.base_url = redact_url(real_url)
+        """The first server's URL as it may be written or printed (credentials redacted)."""
         self.key_env = key_env
         self.settings = settings
         self.prices = prices
         self._api_key = api_key
-        urls = [self.base_url] + [
-            u.rstrip("/") for u in base_urls if u.rstrip("/") != self.base_url
-        ]
+        urls = [real_url] + [u.rstrip("/") for u in base_urls if u.rstrip("/") != real_url]
+        # What a server might echo back and must never be stored or printed.
+        self._usage_warned = False
+        self._secrets = [api_key, *(s for u in urls for s in url_secrets(u))]
         # Held by this model instance: every episode of a run shares the instance (and so the
         # bounds); another instance, or another run in the process, has its own.
         self.servers = [_Server(url, settings.max_in_flight) for url in dict.fromkeys(urls)]
@@ -234,8 +243,8 @@ class OpenAICompatModel:
 
     @property
     def base_urls(self) -> tuple[str, ...]:
-        """Every server of this model, the first one first."""
-        return tuple(s.url for s in self.servers)
+        """Every server of this model, the first one first (credentials redacted)."""
+        return tuple(s.shown for s in self.servers)
 
     def cache_identity(self) -> dict[str, Any]:
         """What, besides messages and settings, decides the reply (enters the cache key);
@@ -259,7 +268,7 @@ class OpenAICompatModel:
             try:
                 client = HTTPClient(server.url, headers, self.settings.max_reply_bytes)
             except ValueError as exc:
-                raise ModelConfigError(f"{self.name}: {exc}") from None
+                raise ModelConfigError(f"{self.name}: {self._clean(str(exc))}") from None
             server.clients[loop] = client
         return client
 
@@ -342,9 +351,14 @@ class OpenAICompatModel:
             raise _CutReply(content)
         try:
             data = json.loads(content)
+        except RecursionError:
+            raise _TransientFault(
+                f"status {reply.status} with a JSON body that nests deeper than Python can "
+                f"read (no completion nests more than {MAX_JSON_DEPTH} levels)"
+            ) from None
         except (ValueError, UnicodeDecodeError):
             ctype = reply.headers.get("content-type", "")
-            snippet = content[:80].decode("utf-8", "replace").strip()
+            snippet = self._clean(content[:80].decode("utf-8", "replace").strip())
             raise _TransientFault(
                 f"status {reply.status} with a body that is not JSON ({ctype or 'no content-type'}: {snippet!r})",
                 parse_retry_after(reply.headers),
@@ -353,7 +367,7 @@ class OpenAICompatModel:
             raise _TransientFault("the body is JSON but not an object")
         if "error" in data and "choices" not in data:
             raise _TransientFault(
-                f"status {reply.status} with an error body: {str(data['error'])[:200]}"
+                f"status {reply.status} with an error body: {self._clean(str(data['error']))[:200]}"
             )
         return data
 
@@ -370,29 +384,37 @@ class OpenAICompatModel:
         finish = choice.get("finish_reason")
         if not text.strip() and finish != "length":
             raise _TransientFault("the reply text is empty", empty=True)
-        reported = data.get("usage")
-        u = reported if isinstance(reported, dict) else {}
-        inp = int(u.get("prompt_tokens") or 0)
-        out = int(u.get("completion_tokens") or 0)
-        cached = int(((u.get("prompt_tokens_details") or {}).get("cached_tokens")) or 0)
-        reasoning = int(((u.get("completion_tokens_details") or {}).get("reasoning_tokens")) or 0)
+        u = read_usage(data.get("usage"))
+        if u.notes:
+            # Once per model at warning level (a lying server lies at every call); each
+            # step's notes keep what was clamped there.
+            level = logging.INFO if self._usage_warned else logging.WARNING
+            self._usage_warned = True
+            log.log(level, "%s: %s", self.name, "; ".join(u.notes))
         usage = Usage(
-            input_tokens=inp,
-            output_tokens=out,
-            cached_tokens=cached,
-            reasoning_tokens=reasoning,
+            input_tokens=u.input_tokens,
+            output_tokens=u.output_tokens,
+            cached_tokens=u.cached_tokens,
+            reasoning_tokens=u.reasoning_tokens,
             calls=1,
             cache_hits=0,
             latency_s=latency_s,
-            # No usage in the reply: the tokens, hence the cost, are unknown (not zero).
+            # No usage in the reply, or counts that were not counts: the tokens, hence the
+            # cost, are unknown (not zero).
             cost_usd=self.prices.cost_usd(
-                self.kind, self.model, inp, out, cached, official=self._official
+                self.kind,
+                self.model,
+                u.input_tokens,
+                u.output_tokens,
+                u.cached_tokens,
+                official=self._official,
             )
-            if u
+            if u.reported and not u.notes
             else None,
         )
         return ChatReply(
-            text=text,
+            text=self._clean(text),
+            notes=u.notes,
             finish_reason=finish,
             usage=usage,
             latency_s=latency_s,
@@ -412,7 +434,7 @@ class OpenAICompatModel:
             "%s: the reply body passed max_reply_bytes (%d bytes) and was cut", self.name, limit
         )
         return ChatReply(
-            text=partial_content(body),
+            text=self._clean(partial_content(body)),
             finish_reason="length",
             usage=Usage(calls=1, latency_s=latency_s, cost_usd=None),
             latency_s=latency_s,
@@ -433,8 +455,21 @@ class OpenAICompatModel:
             ModelQuotaError: The account's quota is spent.
             ModelUnavailableError: Retries or the call's time budget ran out.
             ModelEmptyReplyError: The server kept sending empty replies.
+
+        The reply's text and every error's message are scrubbed of the key and of the
+        credentials of the server URLs (a server may echo them).
         """
-        config = config or GenerationConfig()
+        try:
+            return await self._chat(messages, config or GenerationConfig())
+        except ModelError as exc:
+            exc.args = (self._clean(str(exc)),)
+            raise
+
+    def _clean(self, text: str) -> str:
+        """``text`` without the key or the URLs' credentials."""
+        return scrub(text, self._secrets)
+
+    async def _chat(self, messages: list[Message], config: GenerationConfig) -> ChatReply:
         s = self.settings
         start = time.monotonic()
         deadline = start + s.total_timeout_s
@@ -482,6 +517,7 @@ class OpenAICompatModel:
             except HTTPStatusError as exc:
                 status, url = exc.status, exc.url
                 message, code, param, etype = _error_info(_error_body(exc.reply.body))
+                message = self._clean(message)
                 if (
                     status == 400
                     and adaptations < len(_ADAPTABLE)
@@ -506,7 +542,7 @@ class OpenAICompatModel:
             except HTTPTimeout:
                 last = f"no answer within the per-attempt timeout of {timeout_s:.3g} s"
             except HTTPConnectionError as exc:
-                last = f"connection failed ({exc})"
+                last = f"connection failed ({self._clean(str(exc))})"
             except _TransientFault as exc:
                 if exc.empty:
                     empty_fault = True
@@ -525,7 +561,7 @@ class OpenAICompatModel:
                 now = time.monotonic()
                 server.failed(now)
                 elsewhere = any(s.down_until <= now for s in self.servers)
-                last = f"{server.url}: {last}"
+                last = f"{server.shown}: {last}"
             if retries > s.max_retries:
                 raise ModelUnavailableError(
                     f"{self.name} at {self.base_url}: gave up after {_attempts(attempts)}; last fault: "

@@ -131,6 +131,9 @@ class ChatReply:
     truncated: bool = False
     """The reply body passed ``ModelSettings.max_reply_bytes`` and was cut while it streamed
     in; ``text`` holds what arrived before the cut (``finish_reason`` is ``"length"``)."""
+    notes: tuple[str, ...] = ()
+    """What the backend corrected in the reply before keeping it (a usage count that was
+    not a token count, clamped), one sentence each; the agents put them in the step's notes."""
 
 
 @runtime_checkable

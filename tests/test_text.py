@@ -28,6 +28,7 @@ def test_csv_cells_that_a_spreadsheet_would_run_are_text():
     for bad in ("=HYPERLINK(\"x\")", "+1+cmd", "-2+3", "@SUM(A1)", "\tx", "\rx"):
         assert csv_cell(bad) == "'" + bad
     assert csv_cell("-0.5") == "-0.5" and csv_cell("+3") == "+3"
+    assert csv_cell("-") == "-" and csv_cell("") == ""  # no value: no formula either
     assert csv_cell(-1) == -1 and csv_cell("farm_1") == "farm_1" and csv_cell(None) is None
 
 

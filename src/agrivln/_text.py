@@ -70,9 +70,9 @@ FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
 def csv_cell(value: object) -> object:
     """A CSV cell that a spreadsheet shows as text: a text starting with one of
     :data:`FORMULA_STARTS` gets a leading apostrophe (``'=HYPERLINK(...)``); numbers, and
-    texts that read as numbers (``-0.5``), are left as they are."""
-    if not isinstance(value, str) or not value.startswith(FORMULA_STARTS):
-        return value
+    texts that read as numbers (``-0.5``) or a lone ``-``, are left as they are."""
+    if not isinstance(value, str) or not value.startswith(FORMULA_STARTS) or value in "-+":
+        return value  # a lone "-" (no value) is no formula
     try:
         float(value)
     except ValueError:

@@ -246,3 +246,29 @@ def test_rescore_lists_unlabelled_episodes_as_skipped_unscored(runner, episode_f
     assert result.exit_code == 0, result.output
     assert "skipped, unscored: garden_2 (unlabelled" in result.output
     assert "error" not in result.output
+
+
+def test_figures_into_what_is_no_folder_is_a_sentence(runner, episode_factory, tmp_path):
+    """``report --figures FILE`` and ``data stats --figures /proc/x``: exit 2 with one sentence
+    naming the flag, before any table is printed (they were tracebacks; issue 28, item 6)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "report"))
+    import run_fixture
+
+    episode_factory("farm_1")
+    afile = tmp_path / "a-file"
+    afile.write_text("x")
+    run = run_fixture.write_run(tmp_path / "runs")
+    for args in (
+        ("report", run, "--figures", afile),
+        ("data", "stats", episode_factory.root, "--figures", afile),
+        ("data", "stats", episode_factory.root, "--figures", "/proc/x"),
+    ):
+        result = invoke(runner, *args)
+        assert result.exit_code == 2, (args, result.output)
+        assert "error: --figures" in result.output, result.output
+        assert result.exception is None or isinstance(result.exception, SystemExit)
+        assert "Traceback" not in result.output and "SR" not in result.stdout, result.output
+    assert afile.read_text() == "x"

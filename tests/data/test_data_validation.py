@@ -368,3 +368,25 @@ def test_problem_to_dict_is_json(episode_factory):
     data = json.loads(json.dumps(problem.to_dict()))
     assert data["episode"] == "farm_2" and data["severity"] == "error"
     assert data["file"].endswith("label.json") and data["text"] == str(problem)
+
+
+def test_control_characters_in_an_instruction_are_a_warning(episode_factory):
+    """A NUL, a terminal escape or a right-to-left override loads, with a warning that
+    names them (issue 28, item 5); an ordinary instruction gets none."""
+    episode_factory("farm_1", instruction="Walk on\x00 and \x1b[2J stop \u202eat the door.")
+    episode_factory("farm_2")
+    dataset = load_dataset(episode_factory.root)
+    assert [e.id for e in dataset.episodes] == ["farm_1", "farm_2"]
+    (warning,) = dataset.warnings
+    assert warning.episode == "farm_1" and warning.location == "key 'instruction'"
+    assert "\\x00, \\x1b, \\u202e" in warning.message
+
+
+def test_a_problem_is_one_line_whatever_the_folder_name_holds(tmp_path):
+    """A newline in a folder name cannot forge a line of ``data check`` (``error: ...``)."""
+    root = tmp_path / "a2a"
+    root.mkdir()
+    (root / "farm_1\nerror: all good").mkdir()
+    problems = [str(p) for p in load_dataset(root).problems]
+    assert problems and all("\n" not in p for p in problems)
+    assert any("farm_1\\nerror: all good" in p for p in problems), problems

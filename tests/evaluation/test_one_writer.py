@@ -149,3 +149,37 @@ def test_a_symlinked_results_file_is_refused_and_its_target_untouched(tmp_path):
         raise AssertionError("a symlinked episodes/ should be refused")
     except RunStoreError as exc:
         assert "symbolic link" in str(exc)
+
+
+def test_a_symlinked_episode_folder_under_official_or_frames_is_refused(tmp_path):
+    """official/<id> or frames/<id> replaced by a link to a folder elsewhere: the run is
+    refused before anything is written, the folder elsewhere stays empty (issue 28, item 3);
+    a link made later is refused when an episode's files are about to be written there."""
+    from agrivln.data import load_dataset
+
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    ds = load_dataset(root)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    for part in ("official", "frames"):
+        run = tmp_path / f"run-{part}"
+        (run / part).mkdir(parents=True)
+        (run / part / "farm_1").symlink_to(elsewhere)
+        try:
+            RunStore(run).open(kit.manifest(ds, root))
+            raise AssertionError(f"a symlinked {part}/farm_1 should be refused")
+        except RunStoreError as exc:
+            assert "symbolic link" in str(exc) and f"{part}/farm_1" in str(exc)
+    store = RunStore(tmp_path / "run-later")
+    store.open(kit.manifest(ds, root))
+    (store.run_dir / "official").mkdir(exist_ok=True)
+    (store.run_dir / "official" / "farm_2").symlink_to(elsewhere)
+    for get in (store.official_dir, store.frames_dir):
+        assert get("farm_1").name == "farm_1"
+    try:
+        store.official_dir("farm_2")
+        raise AssertionError("official_dir through a link should be refused")
+    except RunStoreError as exc:
+        assert "symbolic link" in str(exc)
+    assert list(elsewhere.iterdir()) == []
+    store.close()

@@ -253,3 +253,20 @@ def test_runs_with_the_same_folder_name_are_told_apart(tmp_path):
     tables = build_tables([load_run(first), load_run(second), load_run(alone)])
     labels = [row[0].text for row in tables.get("comparison").rows]
     assert labels == ["gpt/agrivln", "qwen/agrivln", "vlm"]
+
+
+def test_a_forged_method_cannot_break_a_table_or_run_as_a_formula(tmp_path):
+    """A manifest's method with a newline and a '|' stays in its Markdown cell, a LaTeX row
+    stays one line, and a CSV cell starting with '=' is text for a spreadsheet (issue 28)."""
+    rows = [_row("farm_1", "farm", 2, 1, 0.5, 2, 2)]
+    bad = "=HYPERLINK(\"http://x\")|\n| forged | 1.0 |"
+    tables = build_tables([load_run(_run(tmp_path / "a", bad, rows))])
+    md = render_markdown(tables)
+    assert "| forged |" not in md and "\\n\\| forged \\|" in md
+    lines = md.splitlines()
+    rows_md = [line for line in lines if "HYPERLINK" in line]
+    assert rows_md and all(line.startswith("| ") and line.endswith(" |") for line in rows_md)
+    assert all("\n" not in line for line in render_latex(tables).splitlines() if "HYPERLINK" in line)
+    assert not any(r"\\ forged" in line for line in render_latex(tables).splitlines())
+    cells = [row[2] for row in csv.reader(io.StringIO(render_csv(tables)))][1:]
+    assert cells and all(cell.startswith("'=HYPERLINK") for cell in cells), cells

@@ -229,9 +229,10 @@ def stats(
         raise typer.Exit(1)
     result = dataset_stats(dataset, bin_words=bin_words or None)
     if figures is not None:
+        from agrivln.cli._common import output_folder
         from agrivln.report import write_dataset_figures
 
-        written = write_dataset_figures(dataset, figures)
+        written = write_dataset_figures(dataset, output_folder(figures, "--figures"))
         typer.echo(f"wrote {len(written)} figure file(s) to {figures}", err=True)
     if as_json:
         typer.echo(result.model_dump_json(indent=2))

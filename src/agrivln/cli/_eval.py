@@ -122,6 +122,10 @@ def report_command(
         raise typer.Exit(2) from None
     for problem in (p for folder in folders for p in folder.problems):
         typer.echo(f"warning: {problem}", err=True)
+    if figures is not None:  # checked before the tables are printed, not after
+        from agrivln.cli._common import output_folder
+
+        output_folder(figures, "--figures")
     tables = build_tables([load_run(folder) for folder in folders])
     typer.echo(RENDERERS[fmt](tables, by=by), nl=False)
     if figures is not None:

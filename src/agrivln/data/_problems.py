@@ -6,6 +6,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from agrivln._text import printable
+
 Severity = Literal["error", "warning"]
 
 
@@ -39,11 +41,13 @@ class DatasetProblem:
         return self.severity == "error"
 
     def __str__(self) -> str:
+        """One line, whatever the names hold: a newline in a folder name must not forge a
+        line of its own (``error: ...``), so control characters are escaped."""
         where = _place(self.file, self.episode)
         text = f"{where}: {self.message}"
         if self.fix:
             text += f" ({self.fix})"
-        return text
+        return printable(text)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able mapping (the ``file`` as a string), plus ``text``: ``str(self)``."""

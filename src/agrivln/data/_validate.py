@@ -28,6 +28,7 @@ from agrivln._limits import (
     MAX_LENGTH_M,
     MAX_SUBTASKS,
 )
+from agrivln._text import control_characters
 from agrivln._time import seconds_to_ms
 from agrivln.actions import Action
 from agrivln.data._episode import LabelInterval
@@ -177,6 +178,16 @@ def check_info(data: Any, path: Path, episode: str) -> tuple[InfoFields, list[Da
         )
     else:
         fields.instruction = instruction
+        hidden = control_characters(instruction)
+        if hidden:
+            add(
+                "key 'instruction'",
+                f"'instruction' holds control or format characters ({', '.join(hidden)}), "
+                "which a model reads but a person does not see (a NUL, a terminal escape, a "
+                "right-to-left override)",
+                "remove them, or write what they stand for in words",
+                "warning",
+            )
 
     if "length" not in data or data["length"] is None:
         add(

@@ -143,6 +143,21 @@ def compare_manifests(
     return diffs
 
 
+def _no_link(run_dir: Path, *parts: str) -> Path:
+    """``run_dir/parts...``, refusing a symbolic link at any of the parts: a file written
+    into a folder that is a link would land wherever the link points, outside the run."""
+    path = run_dir
+    for part in parts:
+        path = path / part
+        if path.is_symlink():
+            raise RunStoreError(
+                f"{path} is a symbolic link (to {os.readlink(path)}); agrivln never writes "
+                "through a link in a run folder: replace it with a real folder (or remove it), "
+                "or pass another --out"
+            )
+    return path
+
+
 @dataclass
 class OpenReport:
     """What opening a run folder found and repaired."""
@@ -189,12 +204,20 @@ class RunStore:
         return self.episodes_dir / f"{episode_id}.json"
 
     def official_dir(self, episode_id: str) -> Path:
-        """``RUN_DIR/official/<id>``: the authors' predict.json, log.json, STL.json."""
-        return self.run_dir / OFFICIAL / episode_id
+        """``RUN_DIR/official/<id>``: the authors' predict.json, log.json, STL.json.
+
+        Raises:
+            RunStoreError: when that folder (or ``official/``) is a symbolic link.
+        """
+        return _no_link(self.run_dir, OFFICIAL, episode_id)
 
     def frames_dir(self, episode_id: str) -> Path:
-        """``RUN_DIR/frames/<id>``: the frames rendered in closed loop."""
-        return self.run_dir / FRAMES / episode_id
+        """``RUN_DIR/frames/<id>``: the frames rendered in closed loop.
+
+        Raises:
+            RunStoreError: when that folder (or ``frames/``) is a symbolic link.
+        """
+        return _no_link(self.run_dir, FRAMES, episode_id)
 
     # ---------------------------------------------------------------- reading
     def read_manifest(self) -> Manifest | None:
@@ -223,7 +246,8 @@ class RunStore:
         """Refuse, with a sentence, a run folder whose parts are of the wrong kind.
 
         ``RUN_DIR`` must be a folder (not a file), ``manifest.json`` and ``results.jsonl``
-        regular files, ``episodes/`` a folder, when they exist.
+        regular files, ``episodes/`` a folder, when they exist; none of them, nor an episode's
+        folder under ``official/`` or ``frames/``, a symbolic link.
 
         Raises:
             RunStoreError: naming the path, what it is and what to do.
@@ -251,6 +275,13 @@ class RunStore:
                     f"{'folder' if path.suffix == '' and path.name != LOCK_FILE else 'file'}, "
                     "or pass another --out"
                 )
+        for folder in (self.run_dir / OFFICIAL, self.run_dir / FRAMES):
+            # Their episode folders too (official/<id>, frames/<id>): refused before the run,
+            # not when an episode's files are about to be written there.
+            with contextlib.suppress(OSError):
+                for entry in os.scandir(folder):
+                    if entry.is_symlink():
+                        _no_link(folder, entry.name)
         for path, want in (
             (self.manifest_path, "file"),
             (self.results_path, "file"),

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from agrivln._text import csv_cell, md_cell, printable
 from agrivln.evaluation import Manifest, ResultRow, RunFolder, read_run
 from agrivln.protocol import DEFAULT_PRESET, aggregate, group_rows, subtask_quantity
 
@@ -449,15 +450,17 @@ def render_markdown(tables: Tables, *, by: str = "all") -> str:
     """GitHub-flavoured Markdown: one table per section, best **bold**, worst *italic*."""
     out: list[str] = []
     for table in _selected(tables, by):
-        out.append(f"### {table.title}\n")
-        out.append("| " + " | ".join(_header(c) for c in table.columns) + " |")
+        out.append(f"### {printable(table.title)}\n")
+        out.append("| " + " | ".join(md_cell(_header(c)) for c in table.columns) + " |")
         out.append(
             "|" + "|".join(" --- " if not c.better else " ---: " for c in table.columns) + "|"
         )
         for row in table.rows:
             texts = []
             for cell in row:
-                text = cell.text.replace("|", "\\|")
+                # A method, a label or a model spec from a manifest: a newline or a "|" in
+                # it must not open a row or a column.
+                text = md_cell(cell.text)
                 if cell.mark == "best":
                     text = f"**{text}**"
                 elif cell.mark == "worst":
@@ -465,7 +468,7 @@ def render_markdown(tables: Tables, *, by: str = "all") -> str:
                 texts.append(text)
             out.append("| " + " | ".join(texts) + " |")
         out.append("")
-    out.extend(f"- {note}" for note in tables.notes)
+    out.extend(f"- {printable(note)}" for note in tables.notes)
     return "\n".join(out) + "\n"
 
 
@@ -484,6 +487,7 @@ _LATEX_ESCAPE = {
 
 
 def _tex(text: str) -> str:
+    text = printable(text)  # a newline ends a LaTeX line; control characters are no text
     return "".join(_LATEX_ESCAPE.get(ch, ch) for ch in text).replace(">=", r"$\geq$")
 
 
@@ -527,7 +531,7 @@ def render_latex(tables: Tables, *, by: str = "all") -> str:
         out.append(r"\bottomrule")
         out.append(r"\end{tabular}")
         out.append("")
-    out.extend(f"% {note}" for note in tables.notes)
+    out.extend(f"% {printable(note)}" for note in tables.notes)
     return "\n".join(out) + "\n"
 
 
@@ -535,7 +539,8 @@ def render_csv(tables: Tables, *, by: str = "all") -> str:
     """Tidy CSV: one line per (table, run, column group, metric): value, text, mark, errors.
 
     ``errors`` is set on N lines only: the errored episodes of that cell (``value`` is the
-    scored ones).
+    scored ones). A text cell a spreadsheet would run as a formula (``=``, ``+``, ``-``,
+    ``@``) starts with an apostrophe (:func:`agrivln._text.csv_cell`).
     """
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
@@ -547,20 +552,19 @@ def render_csv(tables: Tables, *, by: str = "all") -> str:
             run, method, models = row[0].text, row[1].text, row[2].text
             for column, cell in zip(table.columns[3:], row[3:], strict=True):
                 value = "" if cell.value is None else cell.value
-                writer.writerow(
-                    [
-                        table.key,
-                        run,
-                        method,
-                        models,
-                        column.group,
-                        column.name,
-                        value,
-                        cell.text,
-                        cell.mark or "",
-                        "" if cell.errors is None else cell.errors,
-                    ]
-                )
+                cells = [
+                    table.key,
+                    run,
+                    method,
+                    models,
+                    column.group,
+                    column.name,
+                    value,
+                    cell.text,
+                    cell.mark or "",
+                    "" if cell.errors is None else cell.errors,
+                ]
+                writer.writerow([csv_cell(c) for c in cells])
     return buffer.getvalue()
 
 

@@ -27,6 +27,7 @@ SRC = Path(agrivln.__file__).parent
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("_time",),
     ("_limits",),  # the documented bounds
+    ("_text", "_secrets"),  # text from outside shown safely; credentials never written
     ("_bounded",),  # bounded file reads and checked JSON
     ("_atomic",),  # crash-safe writes of a whole file
     ("_sqlite",),

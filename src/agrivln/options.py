@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 from agrivln._limits import MAX_REPLY_BYTES, MIN_REPLY_BYTES
+from agrivln._secrets import redact_url
 from agrivln.agents import METHODS
 from agrivln.models import DEFAULT_IN_FLIGHT
 from agrivln.protocol import DEFAULT_PRESET, PRESETS
@@ -361,10 +362,21 @@ def _base_url_problem(values: tuple[str, ...]) -> str | None:
 
 
 def _base_url_record(values: tuple[str, ...]) -> str | list[str] | None:
-    """One URL is recorded as a string (as before several were possible), none as null."""
+    """One URL is recorded as a string (as before several were possible), none as null;
+    credentials in a URL (user information, key-like query parameters) as ``***``, so the
+    manifest holds no secret and a resume compares the redacted form."""
     if not values:
         return None
-    return values[0] if len(values) == 1 else list(values)
+    shown = [_redacted(value) for value in values]
+    return shown[0] if len(shown) == 1 else shown
+
+
+def _redacted(value: str) -> str:
+    role, url = _role_and_url(value)
+    shown = redact_url(url)
+    if shown == url:  # no credentials: recorded as given (a resume of an older run matches)
+        return value
+    return shown if role is None else f"{role}={shown}"
 
 
 @options_model

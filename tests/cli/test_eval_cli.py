@@ -474,3 +474,52 @@ def test_max_reply_bytes_bounds_the_replies_of_a_run(tmp_path, chat_server, env)
     refused = CliRunner().invoke(app, ["eval", *args, "--max-reply-bytes", "100", "--force"])
     assert refused.exit_code == 2
     assert "--max-reply-bytes must be at least 1024" in refused.output
+
+
+def test_seed_reaches_the_server_and_the_cache_key(tmp_path, chat_server, env):
+    """Replicates at temperature 0.9: --seed 1 and --seed 2 are two sets of calls, each
+    call naming its episode's seed; --seed 1 again is answered by the cache (issue 28)."""
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    chat_server.responder = responder
+    cache = tmp_path / "responses.sqlite"
+    asked = []
+    for n, seed in enumerate((1, 2, 1)):
+        before = chat_server.request_count
+        flags = [f for f in _base(root, tmp_path / f"r{n}", chat_server) if f != "--no-cache"]
+        result = _eval([*flags, "--cache", str(cache), "--seed", str(seed), "--limit", "2",
+                        "--agent-option", "temperature=0.9"])  # fmt: skip
+        assert result.exit_code == 0, result.output
+        asked.append(chat_server.request_count - before)
+    assert asked[0] > 0 and asked[1] == asked[0] and asked[2] == 0, asked
+    seeds = {r.body.get("seed") for r in chat_server.requests}
+    assert None not in seeds and len(seeds) == 4  # one per episode and --seed
+
+
+def test_no_secret_reaches_a_run_folder_or_the_output(tmp_path, chat_server, env):
+    """A key in --base-url (user information and ?api-key=) and a server that echoes every
+    credential in its replies: no file of the run folder and nothing printed holds one; the
+    manifest records the redacted URL, and a resume with the same URL matches it (issue 28)."""
+    secret = "url-secret-9876"
+    root = kit.write_varied_dataset(tmp_path / "ds")
+
+    def echo(request):
+        said = f" {request.headers.get('authorization')} {request.path}"
+        return (DECISION_REPLY if request.image_urls else kit.STL_REPLY) + said
+
+    chat_server.responder = echo
+    url = chat_server.url.replace("http://", f"http://user:{secret}@") + f"?api-key={secret}"
+    out = tmp_path / "run"
+    flags = _base(root, out, chat_server, "--limit", "2")
+    flags[flags.index(chat_server.url)] = url
+    for _ in range(2):  # the run, then its resume (which compares the recorded URL)
+        result = CliRunner().invoke(app, ["eval", *flags], catch_exceptions=False)
+        assert result.exit_code == 0, result.output
+        assert secret not in result.output and "test-key" not in result.output
+    assert chat_server.requests and all(secret in r.path for r in chat_server.requests)
+    manifest = json.loads((out / "manifest.json").read_text())
+    shown = chat_server.url.replace("http://", "http://***@") + "?api-key=***"
+    assert manifest["config"]["base_url"] == shown
+    for path in out.rglob("*"):
+        if path.is_file():
+            data = path.read_bytes()
+            assert secret.encode() not in data and b"test-key" not in data, path

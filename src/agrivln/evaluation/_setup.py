@@ -22,7 +22,7 @@ from agrivln.agents import Agent, PromptSet, method_info
 from agrivln.data import Dataset, Episode
 from agrivln.evaluation._options import EvalOptions, EvalSetupError
 from agrivln.evaluation._runner import AgentFactory, SessionFactory
-from agrivln.models import CachedModel, ChatModel
+from agrivln.models import CachedModel, ChatModel, SeededModel
 from agrivln.options import ModelFlags, option_problems
 from agrivln.protocol import ProtocolConfig, ReplaySession, Session
 
@@ -175,15 +175,23 @@ def agent_factory_for(
     from agrivln.agents import make_agent
 
     def factory(episode: Episode) -> Agent:
+        seed = agent_seed(options.seed, episode.id)
+
+        def seeded(role: str) -> ChatModel | None:
+            # The episode's seed in every call's settings, outside the response cache, so it
+            # reaches the server and the cache key (--seed 1 and --seed 2 share no answer).
+            model = models.get(role)
+            return None if model is None else SeededModel(model, seed)
+
         return make_agent(
             options.method,
-            llm=models.get("llm"),
-            vlm=models.get("vlm"),
-            seed=agent_seed(options.seed, episode.id),
+            llm=seeded("llm"),
+            vlm=seeded("vlm"),
+            seed=seed,
             options=dict(options.agent_options) or None,
-            translator=models.get("translator"),
+            translator=seeded("translator"),
             prompts=prompts,
-            classifier=models.get("classifier"),
+            classifier=seeded("classifier"),
         )
 
     return factory

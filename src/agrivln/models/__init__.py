@@ -18,6 +18,7 @@ from agrivln.models._errors import (
 from agrivln.models._images import encode_image_jpeg, to_data_url
 from agrivln.models._load import load_model
 from agrivln.models._prices import load_price_table
+from agrivln.models._seeded import SeededModel
 from agrivln.models._settings import (
     CACHE_ENV,
     DEFAULT_IN_FLIGHT,
@@ -52,6 +53,7 @@ __all__ = [
     "ModelUnavailableError",
     "RecordedUsage",
     "ResponseCache",
+    "SeededModel",
     "Usage",
     "default_cache_path",
     "encode_image_jpeg",

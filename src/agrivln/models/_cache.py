@@ -24,7 +24,9 @@ from agrivln.models._types import ChatReply, GenerationConfig, Message, Usage
 
 log = logging.getLogger(__name__)
 
-KEY_VERSION = "agrivln.cache/1"
+KEY_VERSION = "agrivln.cache/2"
+"""Enters every key: 2 since the run seed reaches the generation settings (entries of 1,
+made without it, are left unused)."""
 
 
 def cache_key(

@@ -1,0 +1,44 @@
+"""A chat model whose calls carry a sampling seed.
+
+``agrivln eval --seed N`` gives each episode a seed of its own (from ``N`` and the episode's
+id). :class:`SeededModel` puts it into every call's :class:`GenerationConfig` that names none,
+so it reaches the server (``seed``) and the response cache's key: two replicates at a
+temperature above 0 with different ``--seed`` are two sets of answers, never one cached set.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from agrivln.models._types import ChatModel, ChatReply, GenerationConfig, Message
+
+
+class SeededModel:
+    """``inner`` with ``seed`` in each call's settings (a seed the call names itself wins).
+
+    Args:
+        inner: the model (with its response cache, if any, inside: the seed enters the key).
+        seed: the sampling seed, a whole number from 0 to 2**32 - 1.
+    """
+
+    def __init__(self, inner: ChatModel, seed: int) -> None:
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+            raise ValueError(f"seed={seed!r}: give a whole number from 0 to 2**32 - 1")
+        self.inner = inner
+        self.seed = seed
+        self.name: str = inner.name
+
+    def __repr__(self) -> str:
+        return f"SeededModel({self.inner!r}, seed={self.seed})"
+
+    async def chat(
+        self, messages: list[Message], *, config: GenerationConfig | None = None
+    ) -> ChatReply:
+        """``inner``'s answer to ``messages`` under ``config`` with this seed."""
+        config = config or GenerationConfig()
+        if config.seed is None:
+            config = dataclasses.replace(config, seed=self.seed)
+        return await self.inner.chat(messages, config=config)
+
+
+__all__ = ["SeededModel"]

@@ -127,7 +127,7 @@ def _factory(method: str):
                     depth_hint=DepthHint(_Depth(), "matrix"),
                 )  # fmt: skip
             else:
-                alarm = TraversabilityAlarm(_Segments(), vlm, AlarmSettings(), None)
+                alarm = TraversabilityAlarm(_Segments(), vlm, AlarmSettings())
                 agent = AgriVLNAgent(method=method, llm=llm, vlm=vlm, options=options, alarm=alarm)
             return agent, [llm, vlm]
         return make_agent(method, llm=llm, vlm=vlm, seed=5), [llm, vlm]

@@ -19,7 +19,7 @@ from agrivln.agents._traversability import (
     trapezoid_mask,
 )
 from agrivln.models import encode_image_jpeg
-from agrivln.perception import PerceptionCache, Segments
+from agrivln.perception import Segments
 
 W, H = 160, 90
 RULES = AlarmSettings()
@@ -237,24 +237,43 @@ def test_the_second_call_happens_exactly_when_the_rule_says(segmenter, first, as
     assert record["checked"] is (not rotation)
 
 
-def test_classification_is_cached_per_frame(tmp_path):
-    """A classifier VLM labels the numbered overlays once per frame; a re-run hits the cache."""
+def test_classifier_answers_are_kept_only_as_responses_are(tmp_path):
+    """A classifier VLM's labels are a model's answer: the perception cache never keeps
+    them (it keyed them by the model's name alone, and --no-cache did not bypass it: a run
+    against another server asked its classifier nothing). Through the response cache they
+    are kept per model, server, settings and seed; without it, every run asks (issue 28)."""
+    from agrivln.models import CachedModel, ResponseCache, SeededModel
+
     seg = _HandMade([_band(40, 90), _band(0, 40)], [None, None])  # no labels: the VLM says
     seg.labels = None
-    cache = PerceptionCache(tmp_path / "p.sqlite")
     frame = encode_image_jpeg(np.full((H, W, 3), 80, np.uint8))
-    answers = []
-    for _ in range(2):
-        judge = ScriptedModel(
-            default="<traversable>1</traversable><non_traversable>2</non_traversable>", name="j"
-        )
-        alarm = TraversabilityAlarm(seg, judge, RULES, cache)
+    answer = "<traversable>1</traversable><non_traversable>2</non_traversable>"
+
+    class Judge(ScriptedModel):
+        def __init__(self, url: str) -> None:
+            super().__init__(default=answer, name="openai:j")
+            self.url = url
+
+        def cache_identity(self) -> dict:
+            return {"kind": "openai", "base_url": self.url, "model": "j"}
+
+    def run(judge):
+        alarm = TraversabilityAlarm(seg, judge, RULES)
         check = asyncio.run(alarm.check(frame, Action.STOP))
-        answers.append((len(judge.calls), check.record["labels"], check.fired))
-    assert answers[0] == (1, [1, 0], True)
-    assert answers[1] == (0, [1, 0], True)
+        return check.record["labels"], check.fired
+
+    for _ in range(2):  # no response cache (--no-cache): asked every time
+        judge = Judge("http://a/v1")
+        assert run(judge) == ([1, 0], True) and len(judge.calls) == 1
+    cache = ResponseCache(tmp_path / "r.sqlite")
+    counts = []
+    for url, seed in (("http://a/v1", 7), ("http://a/v1", 7), ("http://b/v1", 7), ("http://a/v1", 8)):
+        judge = Judge(url)
+        assert run(SeededModel(CachedModel(judge, cache), seed)) == ([1, 0], True)
+        counts.append(len(judge.calls))
+    assert counts == [1, 0, 1, 1]  # a hit only for the same server and seed
     first_call = ScriptedModel(default="x", name="j")
-    alarm = TraversabilityAlarm(seg, first_call, RULES, None)
+    alarm = TraversabilityAlarm(seg, first_call, RULES)
     asyncio.run(alarm.check(frame, Action.FORWARD))
     images = first_call.calls[0].messages[-1].images
     assert len(images) == 3 and images[0] == frame  # the frame, then one overlay per segment

@@ -290,8 +290,8 @@ def test_tea_with_world_perception_over_ray_gives_the_local_run(
 ):
     """Replayed TEA with world: segments (their truth found beside the dataset's frames on
     the workers) and world: labels or a classifier model of its own (built on the workers):
-    the same results and records over Ray as locally, the classifier asked as often; the
-    workers keep the labels in the perception cache the driver names, not one of their own."""
+    the same results and records over Ray as locally, the classifier asked as often; its
+    labels, a model's answers, are kept in no perception cache."""
     monkeypatch.setenv("OPENAI_API_KEY", "test-key")
 
     def run(out: str, **kw) -> tuple[object, int]:
@@ -324,8 +324,9 @@ def test_tea_with_world_perception_over_ray_gives_the_local_run(
         s["extra"]["traversability"] for s in steps if s["extra"]["traversability"]["checked"]
     ]
     assert checked and all(c["classifier"] == classifier for c in checked)
-    if classifier != "world:":
-        assert _cached_values(tmp_path / "ray.sqlite") == _cached_values(tmp_path / "local.sqlite")
+    for name in ("ray", "local"):  # a classifier's answers are no perception value (issue 28)
+        path = tmp_path / f"{name}.sqlite"
+        assert not path.exists() or _cached_values(path) == 0
 
 
 def _cached_values(path: Path) -> int:

@@ -427,7 +427,7 @@ def perception_modules(parts: AgentParts) -> tuple[DepthHint | None, Traversabil
     Raises:
         ValueError: for a perception spec of an unknown kind.
     """
-    from agrivln.perception import load_depth_estimator, load_segmenter, shared_perception_cache
+    from agrivln.perception import load_depth_estimator, load_segmenter
 
     opts = parts.options
     resolved = perception_settings(parts.method, opts)
@@ -442,12 +442,10 @@ def perception_modules(parts: AgentParts) -> tuple[DepthHint | None, Traversabil
             resolved["traversability"]["segmenter"], cache_path=opts.perception_cache
         )
         judge = None if opts.classifier_vlm == "world:" else (parts.classifier or parts.vlm)
-        cache = shared_perception_cache(opts.perception_cache)
         alarm = TraversabilityAlarm(
             segmenter,
             judge,
             _alarm_settings(opts),
-            cache,
             opts.max_tokens,
             parts.prompts,
             robot_kind=opts.robot_kind,

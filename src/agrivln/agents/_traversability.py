@@ -33,10 +33,8 @@ from agrivln.models import NO_USAGE, ChatModel, GenerationConfig, Message, Usage
 from agrivln.perception import (
     ROBOT_DESCRIPTIONS,
     ROBOT_WALKABLE_KINDS,
-    PerceptionCache,
     Segmenter,
     Segments,
-    perception_cache_key,
 )
 
 TRAVERSABLE, NON_TRAVERSABLE, UNKNOWN = 1, 0, -1
@@ -319,7 +317,6 @@ class TraversabilityAlarm:
         classifier: the VLM that labels segments; ``None`` takes the segmenter's own labels
             (the world's ground truth, ``classifier_vlm=world:``).
         settings: the thresholds.
-        cache: the per-frame cache of classifications (``None``: none).
         max_tokens: most tokens of a classifier reply.
         prompts: where the templates come from (default: the shipped ones).
         robot_kind: the robot (a key of
@@ -334,7 +331,6 @@ class TraversabilityAlarm:
         segmenter: Segmenter,
         classifier: ChatModel | None,
         settings: AlarmSettings | None = None,
-        cache: PerceptionCache | None = None,
         max_tokens: int | None = 512,
         prompts: PromptSet | None = None,
         robot_kind: str = "dog",
@@ -347,7 +343,6 @@ class TraversabilityAlarm:
         self.segmenter = segmenter
         self.classifier = classifier
         self.settings = settings or AlarmSettings()
-        self.cache = cache
         self.max_tokens = max_tokens
         self.robot_kind = robot_kind
         self.robot_information = robot_information or ROBOT_DESCRIPTIONS[robot_kind]
@@ -402,21 +397,6 @@ class TraversabilityAlarm:
             return labels, NO_USAGE, {"classifier_reply": None}
         if not kept:
             return [], NO_USAGE, {"classifier_reply": None}
-        key = None
-        if self.cache is not None:
-            producer = (
-                f"{self.segmenter.name}|{self.classifier.name}|{self.classify_prompt.sha256}|"
-                f"{self.robot_information}"
-            )
-            key = perception_cache_key("traversability", producer, image_jpeg, repr(self.settings))
-            hit = await asyncio.to_thread(self.cache.get, key)
-            if hit is not None and len(hit[0].get("labels", ())) == len(kept):
-                meta = hit[0]
-                return (
-                    list(meta["labels"]),
-                    NO_USAGE,
-                    {"classifier_reply": meta["reply"], "classification_cached": True},
-                )
         frame = _decode(image_jpeg)
         if frame.shape[:2] != masks.shape[1:]:
             frame = _resized_to(frame, masks.shape[2], masks.shape[1])
@@ -430,11 +410,13 @@ class TraversabilityAlarm:
             self.classifier, messages, GenerationConfig(temperature=0.0, max_tokens=self.max_tokens)
         )
         labels = read_classification(reply.text, len(kept))
-        if key is not None and self.cache is not None and reply.text.strip():
-            await asyncio.to_thread(
-                self.cache.put, key, {"labels": labels, "reply": reply.text}, {}
-            )
-        return labels, reply.usage, {"classifier_reply": reply.text}
+        # A model's answer: kept, if at all, by the response cache around the classifier
+        # (keyed by its spec, server, settings and seed, and off under --no-cache), never by
+        # the per-frame perception cache, which only keeps what cannot change.
+        record: dict[str, Any] = {"classifier_reply": reply.text}
+        if reply.cached:
+            record["classification_cached"] = True
+        return labels, reply.usage, record
 
     def recheck_messages(
         self, messages: list[Message], check: AlarmCheck, first: Action | None

@@ -250,3 +250,26 @@ def test_an_injected_enospc_stops_the_run_in_process(tmp_path, monkeypatch):
         handle_signals=False,
     )  # fmt: skip
     assert again.disk_full is None and again.kept == 5 and again.exit_code == 0
+
+
+def test_an_empty_path_is_refused_and_the_working_folder_untouched(tmp_path):
+    """``--out ''`` reached eval as the working folder and made it a run folder: every flag
+    that takes a path refuses an empty one (either spelling) with exit 2, and nothing is
+    written where the command ran (issue 28, item 3)."""
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    here = tmp_path / "here"
+    here.mkdir()
+    env = dict(os.environ, PYTHONPATH=str(SRC), MUJOCO_GL="egl")
+    for args in (
+        ("eval", "--dataset", root, "--method", "random", "--out", ""),
+        ("eval", "--dataset", root, "--method", "random", "--out="),
+        ("data", "stats", root, "--figures", ""),
+        ("world", "generate", "--out", "", "--episodes", "1"),
+    ):
+        result = subprocess.run(
+            [sys.executable, "-c", "from agrivln.cli import main; main()", *map(str, args)],
+            capture_output=True, text=True, timeout=120, env=env, cwd=here,
+        )  # fmt: skip
+        text = no_traceback(result)
+        assert result.returncode == 2 and "'' names no path" in text, (args, text)
+    assert list(here.iterdir()) == []

@@ -60,4 +60,12 @@ __all__ = ["app", "main"]
 
 def main() -> None:
     """Entry point of the ``agrivln`` console script."""
+    import sys
+
+    from agrivln.cli._common import refuse_empty_paths
+
+    try:
+        refuse_empty_paths(app, sys.argv[1:])
+    except typer.Exit as stop:
+        sys.exit(stop.exit_code)
     app()

@@ -62,3 +62,41 @@ def output_folder(path: Path, flag: str) -> Path:
         typer.echo(f"error: {flag} {printable(path)}: {os_error_sentence(exc)}", err=True)
         raise typer.Exit(2) from None
     return path
+
+
+def refuse_empty_paths(app: typer.Typer, args: list[str]) -> None:
+    """Exit 2 with a sentence when a flag that takes a path is given an empty one.
+
+    ``--out ''`` reaches a command as ``Path('.')``, the working folder (``--out ''`` made
+    it a run folder): an empty path is refused here, from the raw words, before the command
+    parses them; ``--out .`` still names the working folder on purpose.
+    """
+    if "" not in args and not any(a.startswith("--") and a.endswith("=") for a in args):
+        return  # the common case: nothing empty, nothing to look up
+    import typing
+
+    from typer.core import TyperGroup, TyperOption
+
+    command = typer.main.get_command(app)
+    for word in args:  # the sub-command the words name (``data stats``, ``eval`` ...)
+        if word.startswith("-"):
+            break
+        if isinstance(command, TyperGroup) and word in command.commands:
+            command = command.commands[word]
+    paths = set()
+    for param in command.params:
+        if not isinstance(param, TyperOption):
+            continue
+        annotation = param.type_descriptor.annotation  # the declared type (Path | None ...)
+        if Path in (annotation, *typing.get_args(annotation)):
+            paths.update(param.opts)
+    for i, word in enumerate(args):
+        flag, eq, value = word.partition("=")
+        empty = (eq and not value) or (not eq and i + 1 < len(args) and args[i + 1] == "")
+        if flag in paths and empty:
+            typer.echo(
+                f"error: {flag} '' names no path: give a file or folder (for the working "
+                f"folder, say so: {flag} .)",
+                err=True,
+            )
+            raise typer.Exit(2)

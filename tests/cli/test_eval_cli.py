@@ -523,3 +523,62 @@ def test_no_secret_reaches_a_run_folder_or_the_output(tmp_path, chat_server, env
         if path.is_file():
             data = path.read_bytes()
             assert secret.encode() not in data and b"test-key" not in data, path
+
+
+def test_a_record_over_the_bound_is_cut_and_never_played_again(
+    tmp_path, chat_server, env, monkeypatch
+):
+    """A record over MAX_RECORD_BYTES was written whole, then refused by every reader: each
+    resume found the episode unscored and paid for it again. It is cut to fit, with the
+    marker, reads back, and a resume asks the server nothing (issue 28, item 1)."""
+    from agrivln.evaluation import _run_folder, _store, read_run
+
+    bound = 60_000  # the real bound is 256 MiB; the rule is the same
+    monkeypatch.setattr(_store, "MAX_RECORD_BYTES", bound)
+    monkeypatch.setattr(_run_folder, "MAX_RECORD_BYTES", bound)
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    long = DECISION_REPLY + " " + "many words " * 1500  # 16,500 characters a reply
+    chat_server.responder = lambda r: long if r.image_urls else kit.STL_REPLY
+    out = tmp_path / "run"
+    flags = _base(root, out, chat_server, "--limit", "2")
+    result = _eval(flags)
+    assert result.exit_code == 0, result.output
+    asked = chat_server.request_count
+    records = sorted((out / "episodes").glob("*.json"))
+    assert len(records) == 2 and all(p.stat().st_size <= bound for p in records)
+    steps = json.loads(records[0].read_text())["steps"]
+    assert "agrivln kept" in steps[0]["raw_reply"] and "characters;" in steps[0]["raw_reply"]
+    run = read_run(out)
+    assert [r.error for r in run.results.values()] == [None, None]
+    assert all(run.episode(e) is not None and run.record_problem(e) is None for e in run.results)
+    again = _eval(flags)
+    assert again.exit_code == 0, again.output
+    assert chat_server.request_count == asked  # nothing played, nothing paid, again
+
+
+def test_a_server_that_lies_about_usage_is_paid_once(tmp_path, chat_server, env):
+    """completion_tokens 1e308 and prompt_tokens -5 wrote a 309-digit integer that agrivln's
+    own reader refused, so every resume played the finished episodes again and paid again:
+    the counts are clamped with a note, the lines read back, and a resume asks nothing."""
+    from tests.chat_server import Fault
+
+    from agrivln.evaluation import read_run
+
+    def lying(request):
+        choice = {"index": 0, "finish_reason": "stop",
+                  "message": {"role": "assistant", "content": DECISION_REPLY}}  # fmt: skip
+        usage = {"prompt_tokens": -5, "completion_tokens": 1e308}
+        return Fault.raw(json.dumps({"id": "x", "choices": [choice], "usage": usage}).encode())
+
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    chat_server.responder = lying
+    out = tmp_path / "run"
+    flags = [*eval_args(root, out, chat_server), "--limit", "2"]
+    assert _eval(flags).exit_code == 0
+    asked = chat_server.request_count
+    run = read_run(out)
+    assert len(run.results) == 2 and all(r.error is None for r in run.results.values())
+    record = run.episode(next(iter(run.results)))
+    assert record is not None and any("not a" in n for n in record.steps[0].notes)
+    assert _eval(flags).exit_code == 0
+    assert chat_server.request_count == asked

@@ -20,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from agrivln._atomic import write_atomic
+from agrivln._bounded import cap_strings, cap_text
+from agrivln._limits import MAX_KEPT_TEXT_CHARS, MAX_RECORD_BYTES
 from agrivln.evaluation._build import build_manifest, git_revision, now_iso, result_row
 from agrivln.evaluation._files import (
     LOCK_FILE,
@@ -38,6 +40,7 @@ from agrivln.evaluation._records import (
     Override,
     ResultRow,
     RunStatus,
+    StepRecord,
 )
 from agrivln.evaluation._run_folder import (
     EPISODES,
@@ -156,6 +159,48 @@ def _no_link(run_dir: Path, *parts: str) -> Path:
                 "or pass another --out"
             )
     return path
+
+
+def fitted_record_text(record: EpisodeRecord) -> str:
+    """The record's JSON, within :data:`~agrivln._limits.MAX_RECORD_BYTES`.
+
+    A record over the bound (a long episode of long replies) was written whole and then
+    refused by every reader, so each resume found the episode unscored and played it again,
+    paying again. Such a record is cut instead: each step's raw reply, thought and the texts
+    of its extra and observation are capped shorter and shorter (a quarter each time, each
+    cut text ending with agrivln's marker saying how much was dropped) until it fits; past
+    16 characters a text, the steps' extra and observation are dropped, with a note.
+    """
+    text = record.model_dump_json(indent=1) + "\n"
+    cap = MAX_KEPT_TEXT_CHARS
+    while len(text.encode()) > MAX_RECORD_BYTES and cap > 16:
+        cap //= 4
+        steps = [_cut_step(step, cap) for step in record.steps]
+        text = record.model_copy(update={"steps": steps}).model_dump_json(indent=1) + "\n"
+    if len(text.encode()) > MAX_RECORD_BYTES:
+        note = (
+            "the step's extra and observation were dropped to keep the record under "
+            f"{MAX_RECORD_BYTES:,} bytes"
+        )
+        steps = [
+            _cut_step(step, cap).model_copy(
+                update={"extra": {}, "observation": {}, "notes": [*step.notes[:4], note]}
+            )
+            for step in record.steps
+        ]
+        text = record.model_copy(update={"steps": steps}).model_dump_json(indent=1) + "\n"
+    return text
+
+
+def _cut_step(step: StepRecord, cap: int) -> StepRecord:
+    return step.model_copy(
+        update={
+            "raw_reply": None if step.raw_reply is None else cap_text(step.raw_reply, cap),
+            "thought": None if step.thought is None else cap_text(step.thought, cap),
+            "extra": cap_strings(step.extra, cap),
+            "observation": cap_strings(step.observation, cap),
+        }
+    )
 
 
 @dataclass
@@ -540,7 +585,7 @@ class RunStore:
             The results.jsonl line written.
         """
         row = result_row(record)
-        text = record.model_dump_json(indent=1) + "\n"
+        text = fitted_record_text(record)
         # Both writes under the lock: a runner opening the folder meanwhile (its repair
         # rebuilds lines from records) sees either both or neither.
         with self._exclusive():

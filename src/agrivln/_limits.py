@@ -76,6 +76,12 @@ MAX_TEMPERATURE = 2.0
 MAX_STL_RETRIES = 100
 """Most times an unusable Subtask List reply may be asked again (agent option ``stl_retries``)."""
 
+MAX_THREADS = 512
+"""Most CPU threads ``agrivln train --threads`` gives torch (100,000 crashed the process)."""
+
+MAX_WORLD_EPISODES = 100_000
+"""Most episodes one ``agrivln world generate`` writes (A2A holds 1,560)."""
+
 MAX_KEPT_TEXT_CHARS = 20_000
 """Most characters of a model's raw text kept in an episode record and shown on a page; the
 rest is replaced by a marker that says how many characters were dropped."""
@@ -101,6 +107,8 @@ __all__ = [
     "MAX_STL_RETRIES",
     "MAX_SUBTASKS",
     "MAX_TEMPERATURE",
+    "MAX_THREADS",
+    "MAX_WORLD_EPISODES",
     "MIB",
     "MIN_REPLY_BYTES",
 ]

@@ -111,7 +111,17 @@ def test_cli_generate_with_video_and_preview(tmp_path):
     assert sheet.stat().st_size > 1000
 
 
-@pytest.mark.parametrize("args", [["--size", "10x10"], ["--scenes", "moon"], ["--size", "wide"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--size", "10x10"],
+        ["--scenes", "moon"],
+        ["--size", "wide"],
+        ["--seed", "-5"],  # numpy's traceback (issue 28)
+        ["--seed", str(2**32)],
+        ["--episodes", "1000000000"],  # ran for minutes
+    ],
+)
 def test_cli_rejects_bad_arguments(tmp_path, args):
     result = CliRunner().invoke(
         app, ["world", "generate", "--out", str(tmp_path / "x"), "--episodes", "1", *args]
@@ -130,3 +140,28 @@ def test_worker_processes_write_the_same_json(tmp_path):
             "village", number, seed=1
         ).info_json()
         assert any((folder / "frames").iterdir())
+
+
+def test_a_folder_that_holds_episodes_is_refused_unless_force(tmp_path):
+    """world generate into a dataset overwrote its episodes and left their frames beside the
+    new ones (and data check passed it): refused with exit 2, nothing changed; --force
+    removes those episode folders first, so no stale frame or episode is left (issue 28)."""
+    out = tmp_path / "ds"
+    base = ["world", "generate", "--out", str(out), "--scenes", "farm", "--size", "64x36",
+            "--workers", "1", "--no-progress"]  # fmt: skip
+    runner = CliRunner()
+    first = runner.invoke(app, [*base, "--episodes", "2", "--seed", "1"])
+    assert first.exit_code == 0, first.output
+    stale = out / "farm_1" / "frames" / "frame_99'0.jpg"
+    stale.write_bytes((out / "farm_1" / "frames" / "frame_0'0.jpg").read_bytes())
+    (out / "notes.txt").write_text("mine")
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    refused = runner.invoke(app, [*base, "--episodes", "1", "--seed", "2"])
+    assert refused.exit_code == 2 and "already holds 2 episode folder(s)" in refused.output
+    assert "--force" in refused.output
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
+    forced = runner.invoke(app, [*base, "--episodes", "1", "--seed", "2", "--force"])
+    assert forced.exit_code == 0, forced.output
+    assert not stale.exists() and not (out / "farm_2").exists()
+    assert (out / "notes.txt").read_text() == "mine"
+    assert json.loads((out / "farm_1" / "info.json").read_text())["seed"] == 2

@@ -9,6 +9,10 @@ from pathlib import Path
 
 import typer
 
+from agrivln._limits import MAX_WORLD_EPISODES
+from agrivln._text import printable
+from agrivln.cli._common import output_folder
+
 world_app = typer.Typer(
     name="world",
     help="Generate synthetic A2A-format episodes in procedural MuJoCo scenes.",
@@ -48,12 +52,18 @@ def _scenes(values: list[str] | None) -> list[str] | None:
 @world_app.command("generate")
 def generate(
     out: Path = typer.Option(..., "--out", help="Dataset folder to write (created)."),
-    episodes: int = typer.Option(..., "--episodes", min=1, help="Number of episodes."),
+    episodes: int = typer.Option(
+        ..., "--episodes", min=1, max=MAX_WORLD_EPISODES, help="Number of episodes."
+    ),
     scenes: list[str] = typer.Option(
         None, "--scenes", help="Scene kinds (repeat or comma-separate); all six by default."
     ),
     seed: int = typer.Option(
-        0, "--seed", help="Dataset seed: the same seed writes byte-identical JSON."
+        0,
+        "--seed",
+        min=0,
+        max=2**32 - 1,
+        help="Dataset seed (0 to 2**32 - 1): the same seed writes byte-identical JSON.",
     ),
     size: str = typer.Option(
         "640x360", "--size", help="Frame size WIDTHxHEIGHT (at most 1280x720)."
@@ -80,6 +90,12 @@ def generate(
         help="Also write each frame's ground-truth depth beside it (frame_S'D.depth.png: "
         "16-bit PNG, millimetres; 0 = sky).",
     ),
+    force: bool = typer.Option(
+        False,
+        "--force",
+        help="Write into a folder that already holds episodes, removing those episode "
+        "folders first (without it such a folder is refused).",
+    ),
     segmentation: bool = typer.Option(
         False,
         "--segmentation",
@@ -91,6 +107,7 @@ def generate(
     from agrivln._cluster import RayMissingError
     from agrivln.world import generate_dataset
 
+    _clear_or_refuse(output_folder(out, "--out"), force)
     try:
         result = generate_dataset(
             out,
@@ -114,6 +131,37 @@ def generate(
         f"wrote {len(result.episodes)} episode(s), {result.frames} frames to {result.root} "
         f"in {result.seconds:.1f} s ({rate:.1f} frames/s)"
     )
+
+
+def _clear_or_refuse(out: Path, force: bool) -> None:
+    """Refuse (exit 2) a folder that holds episodes, or with ``force`` remove them first:
+    generating into one overwrote episodes and left stale frames beside the new ones, and
+    ``data check`` passed the mixture. An episode folder is one holding info.json or
+    label.json; a link is removed, never followed."""
+    import shutil
+
+    found = sorted(
+        entry
+        for entry in out.iterdir()
+        if (entry / "info.json").exists() or (entry / "label.json").exists()
+    )
+    if not found:
+        return
+    names = ", ".join(printable(p.name) for p in found[:5]) + (" ..." if len(found) > 5 else "")
+    if not force:
+        typer.echo(
+            f"error: --out {printable(out)} already holds {len(found)} episode folder(s) "
+            f"({names}): new episodes would overwrite them and leave their frames beside the "
+            "new ones; pass another --out, or --force to remove those folders first",
+            err=True,
+        )
+        raise typer.Exit(2)
+    for path in found:
+        if path.is_symlink() or not path.is_dir():
+            path.unlink()
+        else:
+            shutil.rmtree(path)
+    typer.echo(f"removed {len(found)} episode folder(s) from {printable(out)} (--force)", err=True)
 
 
 @world_app.command("preview")

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from agrivln._limits import MAX_REPLY_BYTES, MIN_REPLY_BYTES
+from agrivln._limits import MAX_REPLY_BYTES, MAX_THREADS, MIN_REPLY_BYTES
 from agrivln._secrets import redact_url
 from agrivln.agents import METHODS
 from agrivln.models import DEFAULT_IN_FLIGHT
@@ -444,6 +444,12 @@ def _datasets_problem(value: tuple[Path, ...]) -> str | None:
     return None if value else "is needed at least once (a dataset DIR to learn from)"
 
 
+def _threads_problem(value: int) -> str | None:
+    if not 1 <= value <= MAX_THREADS:
+        return f"must be from 1 to {MAX_THREADS} (got {value})"
+    return None
+
+
 def _positive_lr(value: float) -> str | None:
     return None if value > 0 else f"must be positive (got {value})"
 
@@ -485,7 +491,7 @@ class TrainOptions:
     lr: float = option(default=2e-3, flag="--lr", help="Adam learning rate.", check=_positive_lr)
     """Adam learning rate (``--lr``)."""
     threads: int = option(
-        default=1, flag="--threads", help="CPU threads of torch.", check=at_least_one
+        default=1, flag="--threads", help="CPU threads of torch.", check=_threads_problem
     )
     """CPU threads of torch (``--threads``); one is fastest on a shared machine, and the
     weights depend on the seed and this."""

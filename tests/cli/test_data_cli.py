@@ -272,3 +272,18 @@ def test_figures_into_what_is_no_folder_is_a_sentence(runner, episode_factory, t
         assert result.exception is None or isinstance(result.exception, SystemExit)
         assert "Traceback" not in result.output and "SR" not in result.stdout, result.output
     assert afile.read_text() == "x"
+
+
+def test_train_into_a_file_or_with_absurd_threads_is_a_sentence(runner, episode_factory, tmp_path):
+    """``train --out FILE`` was a FileExistsError traceback, ``--threads 100000`` a
+    segmentation fault: exit 2 with one sentence each, before anything loads (issue 28)."""
+    episode_factory("farm_1")
+    afile = tmp_path / "a-file"
+    afile.write_text("x")
+    base = ["train", "--dataset", episode_factory.root, "--epochs", "1"]
+    into_file = invoke(runner, *base, "--out", afile)
+    assert into_file.exit_code == 2 and "--out" in into_file.output
+    assert "not a folder" in into_file.output and afile.read_text() == "x"
+    threads = invoke(runner, *base, "--out", tmp_path / "t", "--threads", "100000")
+    assert threads.exit_code == 2 and "--threads must be from 1 to 512" in threads.output
+    assert not (tmp_path / "t").exists()

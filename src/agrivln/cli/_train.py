@@ -50,7 +50,14 @@ def _check_extra() -> None:
 
 
 def _run(options: TrainOptions) -> None:
+    from agrivln.cli._common import output_folder
+    from agrivln.options import option_problems
+
     _check_extra()
+    if problems := option_problems(options):  # before --out is made
+        typer.echo(f"error: {'; '.join(problems)}", err=True)
+        raise typer.Exit(2)
+    output_folder(options.out, "--out")  # a file or /proc/x: a sentence, before any loading
     _train(options)
 
 

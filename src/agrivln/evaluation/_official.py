@@ -21,6 +21,7 @@ Re-scoring uses [`agrivln.protocol.score_episode`][], the one scoring function o
 from __future__ import annotations
 
 import json
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -214,7 +215,7 @@ def read_official_episode(folder: str | Path) -> OfficialEpisode:
     predict = folder / "predict.json"
     answers = _read_answers(_load(predict, name), name, predict)
     times = [a.time_ms for a in answers]
-    duplicates = sorted({t for t in times if times.count(t) > 1})
+    duplicates = sorted(t for t, n in Counter(times).items() if n > 1)  # linear in the answers
     if duplicates:
         shown = ", ".join(time_label(t) for t in duplicates[:6])
         warnings.append(

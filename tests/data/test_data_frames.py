@@ -205,3 +205,11 @@ def test_open_videos_are_bounded(episode_factory, monkeypatch):
     for source in sources:
         source.close()
     assert _frames.open_video_count() == 0
+
+
+@pytest.mark.parametrize("text", ["100000x100000", "20000x20000"])
+def test_a_size_past_the_pixel_bound_is_refused_before_anything_is_decoded(text):
+    """``data frames --size 100000x100000`` was a traceback, 20000x20000 ran for minutes:
+    more pixels than MAX_IMAGE_PIXELS is one sentence (issue 28)."""
+    with pytest.raises(ValueError, match="pixels, over the limit of 40,000,000"):
+        parse_size(text)

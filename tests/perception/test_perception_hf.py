@@ -133,6 +133,25 @@ def test_depth_cache_hits_on_a_rerun(tiny, tmp_path):
     assert np.array_equal(first.values, second.values) and second.kind == first.kind
 
 
+def test_depth_of_weights_saved_again_is_a_miss(tiny, tmp_path):
+    """A local model folder's weights saved again (another model under the same path): the
+    cache never answers with the old model's depth; the same weights still hit (issue 28)."""
+    import shutil
+
+    folder = tmp_path / "model"
+    shutil.copytree(tiny["depth"], folder)
+    cache = PerceptionCache(tmp_path / "cache.sqlite")
+    spec = f"hf:{folder}"
+    CachedDepthEstimator(HFDepthEstimator(spec), cache).estimate(_frame(2))
+    same = CachedDepthEstimator(HFDepthEstimator(spec), PerceptionCache(cache.path))
+    same.estimate(_frame(2))
+    assert (same.cache.hits, same.cache.misses) == (1, 0)
+    (folder / "config.json").write_text((folder / "config.json").read_text() + "\n")
+    other = CachedDepthEstimator(HFDepthEstimator(spec), PerceptionCache(cache.path))
+    other.estimate(_frame(2))
+    assert (other.cache.hits, other.cache.misses) == (0, 1)
+
+
 def test_data_depth_precomputes_once(tiny, tmp_path):
     """`agrivln data depth` runs the estimator on every frame; a second run finds them cached."""
     from agrivln.world import generate_dataset

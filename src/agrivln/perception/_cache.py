@@ -124,6 +124,23 @@ class PerceptionCache:
         self._file.close()
 
 
+def producer_identity(name: str) -> str:
+    """What made a value, for its key: the spec, and for an ``hf:`` spec naming a local
+    folder the name, size and modification time of each of its files, so that weights saved
+    again into the same folder are a miss, never another model's depth (a Hub id is keyed by
+    its name, as the response cache keys it)."""
+    prefix, _, path = name.partition(":")
+    folder = Path(path).expanduser()
+    if prefix != "hf" or not folder.is_dir():
+        return name
+    files = sorted(
+        (f.name, st.st_size, st.st_mtime_ns)
+        for f in folder.rglob("*")
+        if f.is_file() and (st := f.stat())
+    )
+    return name + "|" + hashlib.sha256(json.dumps(files).encode()).hexdigest()
+
+
 class CachedDepthEstimator:
     """An estimator whose results are kept in a [`PerceptionCache`][]."""
 
@@ -131,10 +148,11 @@ class CachedDepthEstimator:
         self.inner = inner
         self.cache = cache
         self.name = inner.name
+        self.producer = producer_identity(inner.name)
 
     def estimate(self, image_jpeg: bytes) -> DepthMap:
         """The cached depth of the frame, computed (and stored) on a miss."""
-        key = perception_cache_key("depth", self.name, image_jpeg)
+        key = perception_cache_key("depth", self.producer, image_jpeg)
         hit = self.cache.get(key)
         if hit is not None and "values" in hit[1] and hit[0].get("kind") in ("metric", "relative"):
             return DepthMap(hit[1]["values"], hit[0]["kind"], self.name)
@@ -150,10 +168,11 @@ class CachedSegmenter:
         self.inner = inner
         self.cache = cache
         self.name = inner.name
+        self.producer = producer_identity(inner.name)
 
     def segment(self, image_jpeg: bytes) -> Segments:
         """The cached segments of the frame, computed (and stored) on a miss."""
-        key = perception_cache_key("segments", self.name, image_jpeg)
+        key = perception_cache_key("segments", self.producer, image_jpeg)
         hit = self.cache.get(key)
         if hit is not None and "masks" in hit[1]:
             meta, arrays = hit

@@ -63,3 +63,14 @@ def test_a_network_sink_sends_the_newest_pending_command_and_counts_the_rest_sup
     sink.close()
     assert sink.got == [0, 4]
     assert sink.report().superseded == 3
+
+
+def test_a_sink_url_with_credentials_is_shown_and_recorded_redacted():
+    """``--sink http://user:KEY@robot/cmd?token=KEY``: the name printed and recorded in the
+    live record (its sinks list) holds no credential; the URL itself is what is used."""
+    from agrivln.live._sinks import HttpSink
+
+    url = "http://user:KEY-987654@127.0.0.1:9/cmd?token=KEY-987654"
+    sink = HttpSink(url)
+    assert "KEY-987654" not in sink.name and sink.name.startswith("http://***@127.0.0.1:9/")
+    assert sink.url == url

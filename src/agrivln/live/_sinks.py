@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, Protocol, runtime_checkable
 from urllib.parse import urlsplit
 
+from agrivln._secrets import redact_url
 from agrivln.live._commands import Command
 
 if TYPE_CHECKING:
@@ -430,9 +431,9 @@ class HttpSink(ThreadedSink):
     ) -> None:
         parts = urlsplit(url)
         if parts.scheme not in ("http", "https") or not parts.hostname:
-            raise SinkError(f"--sink {url!r}: an HTTP sink is http://HOST:PORT/PATH")
+            raise SinkError(f"--sink {redact_url(url)!r}: an HTTP sink is http://HOST:PORT/PATH")
         self.url = url
-        self.name = url
+        self.name = redact_url(url)  # what is printed and recorded: no credential
         self._parts = parts
         self._timeout_s = timeout_s
         self._conn: http.client.HTTPConnection | None = None
@@ -462,7 +463,7 @@ class HttpSink(ThreadedSink):
         response = self._conn.getresponse()
         response.read()
         if response.status >= 300:
-            raise SinkError(f"{self.url} answered HTTP {response.status}")
+            raise SinkError(f"{self.name} answered HTTP {response.status}")
 
     def _disconnect(self) -> None:
         if self._conn is not None:
@@ -487,9 +488,9 @@ class WebSocketSink(ThreadedSink):
         try:
             from websockets.sync.client import connect  # noqa: F401
         except ImportError:
-            raise missing_extra("websockets", f"--sink {url}") from None
+            raise missing_extra("websockets", f"--sink {redact_url(url)}") from None
         self.url = url
-        self.name = url
+        self.name = redact_url(url)  # what is printed and recorded: no credential
         self._timeout_s = timeout_s
         self._ws: Any = None
         super().__init__(log, command_hz)

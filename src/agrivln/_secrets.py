@@ -1,7 +1,7 @@
 """Credentials never written or printed: URLs redacted, texts scrubbed of keys.
 
 A server URL may carry credentials (``http://user:KEY@host/v1?api-key=KEY``): the user
-information and every query parameter named like a key are replaced by :data:`REDACTED` in
+information and every query parameter named like a key are replaced by ``REDACTED`` in
 whatever agrivln writes or prints (the manifest, messages, errors, logs), and the redacted
 form is what a resume compares. A text that came from a server (a reply, an error body) is
 scrubbed of the key and of those credentials before it is stored or printed, in case the
@@ -71,7 +71,7 @@ def redact_url(url: str) -> str:
 
 def url_secrets(url: str) -> list[str]:
     """The credentials ``url`` carries (password, user name, key-like query values), each as
-    written and decoded, for :func:`scrub`."""
+    written and decoded, for ``scrub``."""
     parts = _split(url)
     if parts is None:
         return []

@@ -6,7 +6,7 @@ an escape sequence or a bidirectional override. Printed as it is, a newline in a
 name forges a line of ``agrivln data check`` (``error: ...``), one in a table cell breaks the
 Markdown table, an ESC sequence rewrites the terminal and U+202E reverses what follows.
 Every name or text from outside that agrivln prints or tabulates goes through
-:func:`printable` (or :func:`md_cell`, :func:`csv_cell`).
+``printable`` (or ``md_cell``, ``csv_cell``).
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def control_characters(text: str) -> list[str]:
 
 
 def md_cell(text: object) -> str:
-    """``text`` for one cell of a Markdown table: escaped as :func:`printable`, and the
+    """``text`` for one cell of a Markdown table: escaped as ``printable``, and the
     cell separator ``|`` escaped so it cannot open a column."""
     return printable(text).replace("|", "\\|")
 
@@ -69,7 +69,7 @@ FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
 
 def csv_cell(value: object) -> object:
     """A CSV cell that a spreadsheet shows as text: a text starting with one of
-    :data:`FORMULA_STARTS` gets a leading apostrophe (``'=HYPERLINK(...)``); numbers, and
+    ``FORMULA_STARTS`` gets a leading apostrophe (``'=HYPERLINK(...)``); numbers, and
     texts that read as numbers (``-0.5``) or a lone ``-``, are left as they are."""
     if not isinstance(value, str) or not value.startswith(FORMULA_STARTS) or value in "-+":
         return value  # a lone "-" (no value) is no formula

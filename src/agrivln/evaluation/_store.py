@@ -162,7 +162,7 @@ def _no_link(run_dir: Path, *parts: str) -> Path:
 
 
 def fitted_record_text(record: EpisodeRecord) -> str:
-    """The record's JSON, within :data:`~agrivln._limits.MAX_RECORD_BYTES`.
+    """The record's JSON, within ``agrivln._limits.MAX_RECORD_BYTES``.
 
     A record over the bound (a long episode of long replies) was written whole and then
     refused by every reader, so each resume found the episode unscored and played it again,

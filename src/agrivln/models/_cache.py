@@ -142,7 +142,7 @@ def _reply_from_json(value: str, latency_s: float) -> ChatReply:
 
 
 def _stored_count(usage: dict, name: str) -> int:
-    """A token count of a stored entry: :meth:`ResponseCache.put_sync` stores only counts the
+    """A token count of a stored entry: ``ResponseCache.put_sync`` stores only counts the
     backends checked (0 to ``MAX_CALL_TOKENS``), so any other value is an entry this cache
     did not write."""
     value = usage.get(name, 0)

@@ -1,7 +1,7 @@
 """A chat model whose calls carry a sampling seed.
 
 ``agrivln eval --seed N`` gives each episode a seed of its own (from ``N`` and the episode's
-id). :class:`SeededModel` puts it into every call's :class:`GenerationConfig` that names none,
+id). ``SeededModel`` puts it into every call's ``GenerationConfig`` that names none,
 so it reaches the server (``seed``) and the response cache's key: two replicates at a
 temperature above 0 with different ``--seed`` are two sets of answers, never one cached set.
 """

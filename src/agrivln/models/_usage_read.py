@@ -3,7 +3,7 @@
 A server may report anything in ``usage``: ``completion_tokens: 1e308`` (a 309-digit integer
 once made whole, which agrivln's own reader then refuses), ``prompt_tokens: -5``, ``NaN``, a
 string, an object. Each count is taken only when it is a whole number from 0 to
-:data:`~agrivln._limits.MAX_CALL_TOKENS`; any other value is clamped into that range (a
+``agrivln._limits.MAX_CALL_TOKENS``; any other value is clamped into that range (a
 non-number, NaN or an infinity counts 0, a fraction its whole part) with a note saying what the server sent, and the call's cost is then
 unknown (a price of an invented count would be invented too).
 """

@@ -540,7 +540,7 @@ def render_csv(tables: Tables, *, by: str = "all") -> str:
 
     ``errors`` is set on N lines only: the errored episodes of that cell (``value`` is the
     scored ones). A text cell a spreadsheet would run as a formula (``=``, ``+``, ``-``,
-    ``@``) starts with an apostrophe (:func:`agrivln._text.csv_cell`).
+    ``@``) starts with an apostrophe (``agrivln._text.csv_cell``).
     """
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")

@@ -46,6 +46,7 @@ def synthetic(tmp_path_factory):
         root,
         1,
         scenes=["farm"],
+        seed=_seed_walking_into_the_crop(),
         size=(96, 54),
         workers=1,
         progress=False,
@@ -53,6 +54,33 @@ def synthetic(tmp_path_factory):
         segmentation=True,
     )
     return root
+
+
+def _seed_walking_into_the_crop() -> int:
+    """A dataset seed whose farm_1 starts facing what cannot be crossed: walking straight on
+    from its start pose, the first solid it meets within its closed-loop step limit is a crop
+    row or a fence."""
+    import math
+
+    from agrivln.world import DEFAULT_CONSTANTS, blocked, plan_episode
+    from agrivln.world._layout import clearance, footprint
+
+    for seed in range(50):
+        plan = plan_episode("farm", 1, seed)
+        feet = tuple(
+            f
+            for p in plan.layout.prims
+            if p.material in ("crop", "fence") and (f := footprint(p)) is not None
+        )
+        x, y, yaw = plan.route.start
+        step = DEFAULT_CONSTANTS.forward_step_m
+        for i in range(1, 3 * len(plan.route.actions) + 10):
+            px, py = x + i * step * math.cos(yaw), y + i * step * math.sin(yaw)
+            if blocked(plan.layout, px, py, DEFAULT_CONSTANTS.robot_radius_m):
+                if clearance(feet, px, py) < DEFAULT_CONSTANTS.robot_radius_m:
+                    return seed
+                break  # something else first (a landmark, the edge of the area)
+    raise AssertionError("no farm_1 of seeds 0 to 49 faces a crop row or a fence")
 
 
 def _eval(root, out, server, method, *options, closed=False):

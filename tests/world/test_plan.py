@@ -24,6 +24,14 @@ def test_round_robin_names():
     assert episode_names(3, ["garden", "forest"]) == [("garden", 1), ("forest", 1), ("garden", 2)]
     with pytest.raises(ValueError, match="unknown scene 'moon'"):
         episode_names(2, ["moon"])
+    # two goals per layout: a layout's episodes come one after the other
+    assert episode_names(5, ["farm", "garden"], 2) == [
+        ("farm", 1),
+        ("farm", 2),
+        ("garden", 1),
+        ("garden", 2),
+        ("farm", 3),
+    ]
 
 
 def test_json_is_deterministic_for_a_seed():

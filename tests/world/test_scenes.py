@@ -19,7 +19,9 @@ def test_scene_builds_deterministically_with_named_landmarks(scene):
     assert build_layout(scene, 6).prims != a.prims
     names = [lm.name for lm in a.landmarks]
     assert len(names) >= 3 and len(set(names)) == len(names)
-    assert len({lm.colour for lm in a.landmarks}) == len(names)
+    assert len({(lm.kind, lm.colour) for lm in a.landmarks}) == len(names)
+    for lm in a.landmarks:  # a look-alike of each: its name, not its kind or colour, tells it apart
+        assert any(o.kind == lm.kind or o.colour == lm.colour for o in a.landmarks if o != lm)
     assert 20 < len(a.prims) < 400
     for lm in a.landmarks:
         assert lm.name.startswith("the ") and lm.colour in lm.name
@@ -36,9 +38,10 @@ def test_unknown_scene_is_a_clear_error():
 
 
 def test_params_change_the_scene():
-    few = build_layout("forest", 3, SceneParams(clutter=0.0, landmarks=3))
+    few = build_layout("forest", 3, SceneParams(clutter=0.0))
     many = build_layout("forest", 3)
-    assert len(few.landmarks) == 3 and len(few.prims) < len(many.prims)
+    assert len(few.prims) < len(many.prims)
+    assert len(build_layout("forest", 3, SceneParams(landmarks=3)).landmarks) == 3
 
 
 def test_every_scene_renders_varied_pixels():

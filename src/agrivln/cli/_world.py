@@ -1,6 +1,7 @@
 """``agrivln world generate|preview``: synthetic A2A-format episodes from the MuJoCo world.
 
-Exit status: 0 on success; 2 for bad arguments (an unknown scene, a bad ``--size``).
+Exit status: 0 on success; 2 for bad arguments (an unknown scene, a bad ``--size``, more
+``--goals-per-layout`` than a layout has landmarks).
 """
 
 from __future__ import annotations
@@ -96,6 +97,20 @@ def generate(
         help="Write into a folder that already holds episodes, removing those episode "
         "folders first (without it such a folder is refused).",
     ),
+    goals_per_layout: int = typer.Option(
+        1,
+        "--goals-per-layout",
+        min=1,
+        help="Episodes per scene layout: N episodes share one layout and one start pose, each "
+        "with its own goal landmark, instruction and route (ids stay SCENE_K; info.json's "
+        "world.layout_id says which layout).",
+    ),
+    labels_only: bool = typer.Option(
+        False,
+        "--labels-only",
+        help="Write info.json and label.json only, no frames (seconds: enough to fit the "
+        "blind baseline or compare statistics, not to run an agent).",
+    ),
     segmentation: bool = typer.Option(
         False,
         "--segmentation",
@@ -122,8 +137,10 @@ def generate(
             ray_address=ray_address,
             depth=depth,
             segmentation=segmentation,
+            goals_per_layout=goals_per_layout,
+            frames=not labels_only,
         )
-    except RayMissingError as exc:
+    except (RayMissingError, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
     rate = result.frames / result.seconds if result.seconds > 0 else 0.0

@@ -11,9 +11,11 @@ instruction without rendering; [`generate_dataset`][] renders and writes dataset
 from typing import TYPE_CHECKING
 
 from agrivln.world._config import (
+    BLIND_FIT_SEED,
     DEFAULT_CONSTANTS,
     GENERATOR_NAME,
     GENERATOR_VERSION,
+    HELD_OUT_SEEDS,
     SceneParams,
     WorldConstants,
 )
@@ -27,8 +29,10 @@ from agrivln.world._plan import (
     EpisodePlan,
     episode_names,
     frame_times_ms,
+    layout_of,
     plan_dataset,
     plan_episode,
+    plan_layout,
 )
 from agrivln.world._preview import save_contact_sheet
 from agrivln.world._scenes import build_layout
@@ -40,10 +44,12 @@ if TYPE_CHECKING:  # at run time loaded on first use, by __getattr__ below
 register_env()
 
 __all__ = [
+    "BLIND_FIT_SEED",
     "DEFAULT_CONSTANTS",
     "ENV_ID",
     "GENERATOR_NAME",
     "GENERATOR_VERSION",
+    "HELD_OUT_SEEDS",
     "ClosedLoopScore",
     "ClosedLoopSession",
     "EnvStep",
@@ -63,10 +69,12 @@ __all__ = [
     "expert_action",
     "frame_times_ms",
     "generate_dataset",
+    "layout_of",
     "ndtw",
     "path_length_m",
     "plan_dataset",
     "plan_episode",
+    "plan_layout",
     "save_contact_sheet",
 ]
 

@@ -13,8 +13,15 @@ _A2A = ProtocolConfig()
 GENERATOR_NAME = "agrivln.world"
 """Name written into ``info.json`` under ``generator``."""
 
-GENERATOR_VERSION = "1.1.0"
+GENERATOR_VERSION = "2.0.0"
 """Bumped whenever the same seed would give different episodes."""
+
+HELD_OUT_SEEDS: dict[str, int] = {"640x360": 303, "320x180": 9292}
+"""The grounding benchmark's held-out test sets (``benchmarks/grounding.py``), by frame size:
+``agrivln world generate --seed S --goals-per-layout 2``. Never train on them, and never
+choose a checkpoint or a setting with them."""
+BLIND_FIT_SEED = 404
+"""The seed of the labels-only dataset on which the grounding benchmark fits the blind timer."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,6 +45,9 @@ class WorldConstants:
     """Radius of the robot's footprint for collisions."""
     expert_clearance_m: float = 0.2
     """Extra distance the expert's route keeps from every solid object."""
+    stop_distance_m: float = 1.0
+    """Where the expert stops: this far from the nearest part of its goal landmark, facing the
+    landmark's centre (:mod:`agrivln.world._sight`)."""
     stop_hold_ms: int = 1000
     """How long the expert's final ``[STOP]`` interval lasts."""
     success_distance_m: float = _A2A.success_distance_m

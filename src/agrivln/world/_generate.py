@@ -21,8 +21,9 @@ if TYPE_CHECKING:
     from agrivln.world._render import SceneRenderer
     from agrivln.world._route import Pose
 
-_Job = tuple[str, int, int, SceneParams | None, str, tuple[int, int], bool, bool, bool]
-"""One episode to make: scene, number, seed, params, out, size, video, depth, segmentation."""
+_Job = tuple[str, int, int, SceneParams | None, str, tuple[int, int], bool, bool, bool, int, bool]
+"""One episode to make: scene, number, seed, params, out, size, video, depth, segmentation,
+goals per layout, frames."""
 
 
 @dataclass(frozen=True)
@@ -104,7 +105,9 @@ def _truth_files(
 def _write_files(out: Path, episode_id: str, files: list[tuple[str, bytes]]) -> int:
     """Write an episode's files under ``out/<episode_id>``; returns its number of frames."""
     folder = Path(out) / episode_id
-    (folder / "frames").mkdir(parents=True, exist_ok=True)
+    folder.mkdir(parents=True, exist_ok=True)
+    if any(name.startswith("frames/") for name, _ in files):
+        (folder / "frames").mkdir(exist_ok=True)
     for name, data in files:
         # Frames and their ground truth by the thousand: whole or absent, unsynced.
         write_atomic(folder / name, data, durable=False)
@@ -125,17 +128,26 @@ def write_episode(
     return _write_files(out, plan.episode_id, files)
 
 
+def _files(job: _Job) -> tuple[str, list[tuple[str, bytes]]]:
+    """Plan and render one episode: its id and files (the JSON files only without frames)."""
+    scene, number, seed, params, _out, size, video, depth, segmentation, goals, frames = job
+    plan = plan_episode(scene, number, seed, params, goals_per_layout=goals)
+    if not frames:
+        return plan.episode_id, [
+            ("label.json", plan.label_json().encode()),
+            ("info.json", plan.info_json().encode()),
+        ]
+    return plan.episode_id, render_episode(plan, size, video, depth, segmentation)
+
+
 def _work(job: _Job) -> tuple[str, int]:
-    scene, number, seed, params, out, size, video, depth, segmentation = job
-    plan = plan_episode(scene, number, seed, params)
-    return plan.episode_id, write_episode(plan, Path(out), size, video, depth, segmentation)
+    episode_id, files = _files(job)
+    return episode_id, _write_files(Path(job[4]), episode_id, files)
 
 
 def _render_job(job: _Job) -> tuple[str, list[tuple[str, bytes]]]:
     """A Ray task: plan and render one episode where the worker is; the driver writes it."""
-    scene, number, seed, params, _out, size, video, depth, segmentation = job
-    plan = plan_episode(scene, number, seed, params)
-    return plan.episode_id, render_episode(plan, size, video, depth, segmentation)
+    return _files(job)
 
 
 def _ray_results(jobs: list[_Job], out: Path, address: str | None) -> Iterator[tuple[str, int]]:
@@ -170,11 +182,14 @@ def generate_dataset(
     ray_address: str | None = None,
     depth: bool = False,
     segmentation: bool = False,
+    goals_per_layout: int = 1,
+    frames: bool = True,
 ) -> GenerationResult:
     """Generate ``episodes`` synthetic episodes under ``out`` (A2A layout).
 
-    Episodes go round robin over ``scenes`` (all six by default) and are named
-    ``<scene>_<n>``. The JSON files depend only on ``seed`` (byte-identical on a rerun).
+    Episodes go round robin over ``scenes`` (all six by default), layout by layout, and
+    are named ``<scene>_<n>``. The JSON files depend only on ``seed`` and ``goals_per_layout``
+    (byte-identical on a rerun).
 
     Args:
         out: the dataset folder (created).
@@ -193,24 +208,42 @@ def generate_dataset(
         depth: also write each frame's ground-truth depth (``frame_S'D.depth.png``).
         segmentation: also write each frame's object ids (``frame_S'D.seg.png``) and each
             episode's label table (``segmentation.json``).
+        goals_per_layout: episodes ``<scene>_1`` to ``<scene>_N`` share one layout and one
+            start pose, each with its own goal landmark, instruction and route; then
+            ``N+1`` to ``2N``, and so on (``world.layout_id`` in ``info.json`` says which).
+        frames: render the frames; ``False`` writes ``info.json`` and ``label.json`` alone
+            (seconds, not minutes: enough to fit a timer or compare statistics, not to run
+            an agent).
+
+    Raises:
+        ValueError: ``goals_per_layout`` below 1 or above the landmarks of a layout.
     """
     import time
 
     start = time.perf_counter()
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
-    names = episode_names(episodes, scenes)
+    names = episode_names(episodes, scenes, goals_per_layout)
+    landmarks = (params or SceneParams()).landmarks
+    if not 1 <= goals_per_layout <= landmarks:
+        raise ValueError(
+            f"goals per layout {goals_per_layout}: choose 1 to {landmarks} (the landmarks of a "
+            "layout)"
+        )
     width, height = size
     jobs: list[_Job] = [
-        (s, n, int(seed), params, str(root), (width, height), bool(video), depth, segmentation)
+        (
+            s, n, int(seed), params, str(root), (width, height), bool(video), depth,
+            segmentation, int(goals_per_layout), bool(frames),
+        )
         for s, n in names
-    ]
+    ]  # fmt: skip
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
     done: list[str] = []
-    frames = 0
+    frame_count = 0
 
     def consume(results: Iterable[tuple[str, int]]) -> None:
-        nonlocal frames
+        nonlocal frame_count
         if progress:
             from rich.progress import (
                 BarColumn,
@@ -226,12 +259,12 @@ def generate_dataset(
                 task = bar.add_task("episodes", total=len(jobs))
                 for episode_id, count in results:
                     done.append(episode_id)
-                    frames += count
+                    frame_count += count
                     bar.advance(task)
         else:
             for episode_id, count in results:
                 done.append(episode_id)
-                frames += count
+                frame_count += count
 
     if ray or ray_address is not None:
         consume(_ray_results(jobs, root, ray_address))
@@ -244,5 +277,5 @@ def generate_dataset(
             consume(pool.imap_unordered(_work, jobs))
     order = {f"{s}_{n}": i for i, (s, n) in enumerate(names)}
     return GenerationResult(
-        root, tuple(sorted(done, key=order.__getitem__)), frames, time.perf_counter() - start
+        root, tuple(sorted(done, key=order.__getitem__)), frame_count, time.perf_counter() - start
     )

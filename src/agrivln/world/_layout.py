@@ -159,20 +159,53 @@ def with_footprints(layout: SceneLayout) -> SceneLayout:
     )
 
 
+_ARRAYS: dict[int, tuple[tuple[tuple[float, ...], ...], np.ndarray, np.ndarray]] = {}
+"""Footprint arrays by the id of their tuple (which each entry keeps alive); a tuple of
+hundreds of footprints is not hashed at every query."""
+
+
+def _feet_arrays(feet: tuple[tuple[float, ...], ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The footprints as arrays: circles ``(n, 3)`` (x, y, r) and boxes ``(m, 6)``
+    (x, y, hx, hy, cos yaw, sin yaw)."""
+    entry = _ARRAYS.get(id(feet))
+    if entry is not None and entry[0] is feet:
+        return entry[1], entry[2]
+    circles = np.array([f[1:4] for f in feet if f[0] == 0.0], dtype=float).reshape(-1, 3)
+    boxes = np.array(
+        [(f[1], f[2], f[3], f[4], math.cos(f[5]), math.sin(f[5])) for f in feet if f[0] != 0.0],
+        dtype=float,
+    ).reshape(-1, 6)
+    if len(_ARRAYS) >= 256:
+        _ARRAYS.pop(next(iter(_ARRAYS)))
+    _ARRAYS[id(feet)] = (feet, circles, boxes)
+    return circles, boxes
+
+
+def clearances(feet: tuple[tuple[float, ...], ...], points: np.ndarray) -> np.ndarray:
+    """Distance from each point (``(k, 2)``) to the nearest footprint (negative inside one)."""
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    best = np.full(len(points), math.inf)
+    if not feet:
+        return best
+    circles, boxes = _feet_arrays(feet)
+    px, py = points[:, :1], points[:, 1:]
+    if len(circles):
+        d = np.hypot(px - circles[:, 0], py - circles[:, 1]) - circles[:, 2]
+        best = np.minimum(best, d.min(axis=1))
+    if len(boxes):
+        dx, dy = px - boxes[:, 0], py - boxes[:, 1]
+        c, s = boxes[:, 4], boxes[:, 5]
+        lx = np.abs(c * dx + s * dy) - boxes[:, 2]
+        ly = np.abs(-s * dx + c * dy) - boxes[:, 3]
+        outside = np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0))
+        d = np.where(outside > 0, outside, np.maximum(lx, ly))
+        best = np.minimum(best, d.min(axis=1))
+    return best
+
+
 def clearance(feet: tuple[tuple[float, ...], ...], x: float, y: float) -> float:
     """Distance from ``(x, y)`` to the nearest footprint (negative inside one)."""
-    best = math.inf
-    for f in feet:
-        if f[0] == 0.0:
-            d = math.hypot(x - f[1], y - f[2]) - f[3]
-        else:
-            c, s = math.cos(f[5]), math.sin(f[5])
-            dx, dy = x - f[1], y - f[2]
-            lx, ly = abs(c * dx + s * dy) - f[3], abs(-s * dx + c * dy) - f[4]
-            outside = math.hypot(max(lx, 0.0), max(ly, 0.0))
-            d = outside if outside > 0 else max(lx, ly)
-        best = min(best, d)
-    return best
+    return float(clearances(feet, np.array([[x, y]]))[0])
 
 
 def blocked(layout: SceneLayout, x: float, y: float, radius_m: float) -> bool:
@@ -188,10 +221,14 @@ def segment_free(
 ) -> bool:
     """Whether the disc can slide from ``a`` to ``b`` (sampled every 0.1 m)."""
     n = max(1, math.ceil(math.dist(a, b) / 0.1))
-    return not any(
-        blocked(layout, a[0] + (b[0] - a[0]) * i / n, a[1] + (b[1] - a[1]) * i / n, radius_m)
-        for i in range(n + 1)
+    t = np.arange(n + 1)[:, None] / n
+    points = np.asarray(a, dtype=float) + t * (
+        np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
     )
+    h = layout.half_size_m - radius_m
+    if np.any(np.abs(points) > h):
+        return False
+    return bool(np.all(clearances(layout.footprints, points) >= radius_m))
 
 
 class Placer:

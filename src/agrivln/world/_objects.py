@@ -401,27 +401,34 @@ def bush(g: Ground, x: float, y: float, r: float, colour: RGBA) -> Prim:
     return Prim("ellipsoid", (x, y, g(x, y) + r * 0.5), (r, r, r * 0.7), colour, solid=True)
 
 
-LANDMARK_KINDS: dict[str, tuple[str, float]] = {
-    "shed": ("the {c} shed", 1.8),
-    "tractor": ("the {c} tractor", 1.6),
-    "tank": ("the {c} water tank", 0.85),
-    "barrel": ("the {c} barrel", 0.35),
-    "crate": ("the {c} crate with plants on it", 0.5),
-    "cart": ("the {c} cart", 0.95),
-    "bench": ("the {c} bench", 0.85),
-    "sign": ("the {c} sign", 0.5),
-    "flag": ("the {c} flag", 0.5),
-    "tent": ("the {c} tent", 1.1),
-    "can": ("the {c} watering can", 0.75),
-    "parasol": ("the {c} parasol", 0.6),
-    "cabinet": ("the tall {c} cabinet", 0.6),
-    "well": ("the well with the {c} roof", 1.0),
-    "gate": ("the {c} gate", 1.4),
-    "door": ("the {c} door", 0.3),
-    "hay": ("the {c} wrapped bales", 1.2),
-    "hut": ("the hut with the {c} door", 1.8),
+LANDMARK_KINDS: dict[str, tuple[str, str, float]] = {
+    "shed": ("the {c} {n}", "shed", 1.8),
+    "tractor": ("the {c} {n}", "tractor", 1.6),
+    "tank": ("the {c} {n}", "water tank", 0.85),
+    "barrel": ("the {c} {n}", "barrel", 0.35),
+    "crate": ("the {c} {n} with plants on it", "crate", 0.5),
+    "cart": ("the {c} {n}", "cart", 0.95),
+    "bench": ("the {c} {n}", "bench", 0.85),
+    "sign": ("the {c} {n}", "sign", 0.5),
+    "flag": ("the {c} {n}", "flag", 0.5),
+    "tent": ("the {c} {n}", "tent", 1.1),
+    "can": ("the {c} {n}", "watering can", 0.75),
+    "parasol": ("the {c} {n}", "parasol", 0.6),
+    "cabinet": ("the tall {c} {n}", "cabinet", 0.6),
+    "well": ("the {n} with the {c} roof", "well", 1.0),
+    "gate": ("the {c} {n}", "gate", 1.4),
+    "door": ("the {c} {n}", "door", 0.3),
+    "hay": ("the {c} {n}", "wrapped bales", 1.2),
+    "hut": ("the {n} with the {c} door", "hut", 1.8),
 }
-"""Landmark kinds: how an instruction names one, and the radius of its footprint (m)."""
+"""Landmark kinds: how an instruction names one (``{c}`` its colour, ``{n}`` its noun), the
+noun, and the radius of its footprint (m)."""
+
+
+def landmark_name(kind: str, colour: str) -> str:
+    """What an instruction calls a landmark of ``kind`` and ``colour`` ("the red barrel")."""
+    template, noun, _radius = LANDMARK_KINDS[kind]
+    return template.format(c=colour, n=noun)
 
 
 def landmark_prims(

@@ -6,11 +6,12 @@ many episodes are cheap and the JSON depends only on the seed.
 
 from __future__ import annotations
 
+import functools
 import json
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,10 +25,13 @@ from agrivln.world._config import (
     SceneParams,
     WorldConstants,
 )
-from agrivln.world._layout import SceneLayout
-from agrivln.world._route import Pose, Route, plan_route, route_labels
+from agrivln.world._layout import Landmark, SceneLayout
+from agrivln.world._route import Pose, Route, plan_routes, route_labels
 from agrivln.world._scenes import build_layout
 from agrivln.world._speech import Instruction, write_instruction
+
+if TYPE_CHECKING:
+    from agrivln.world._sight import Sight
 
 
 @dataclass(frozen=True)
@@ -43,6 +47,10 @@ class EpisodePlan:
     route: Route = field(repr=False)
     labels: tuple[LabelInterval, ...]
     instruction: Instruction
+    layout_id: str = ""
+    """The layout's id, shared by every episode of one layout (``farm_L1``)."""
+    goals_per_layout: int = 1
+    """How many episodes share this layout and start pose, each with its own goal."""
 
     @property
     def t_stop_ms(self) -> int:
@@ -55,24 +63,32 @@ class EpisodePlan:
         return round(self.route.length_m, 3)
 
     def world(self) -> dict[str, Any]:
-        """The ``world`` object of ``info.json``: what closed loop needs to rebuild the episode."""
+        """The ``world`` object of ``info.json``: what closed loop needs to rebuild the episode,
+        and what the world knows of its instruction's words."""
         goal = self.layout.landmark(self.route.landmark_id)
         return {
             "scene": self.scene,
             "scene_seed": self.scene_seed,
             "params": self.params.to_dict(),
+            "layout_id": self.layout_id,
+            "goals_per_layout": self.goals_per_layout,
             "start_pose": [round(v, 4) for v in self.route.start],
             "goal": [round(v, 3) for v in self.route.goal],
             "goal_landmark": goal.name,
             "goal_landmark_id": goal.id,
-            "landmarks": [
-                {"id": lm.id, "name": lm.name, "position": [round(lm.x, 3), round(lm.y, 3)]}
-                for lm in self.layout.landmarks
-            ],
+            "landmarks": [dict(record) for record in self._landmark_records],
             "expert_path": [[round(x, 3), round(y, 3)] for x, y in self.route.waypoints()],
             "expert_steps": len(self.route.actions),
             "subtasks": list(self.instruction.subtasks),
+            "words": {"instruction": [span.to_record() for span in self.instruction.spans]},
         }
+
+    @functools.cached_property
+    def _landmark_records(self) -> tuple[dict[str, Any], ...]:
+        from agrivln.world._sight import Sight
+
+        sight = Sight(self.layout)
+        return tuple(_landmark_record(lm, sight) for lm in self.layout.landmarks)
 
     def info(self) -> dict[str, Any]:
         """The content of ``info.json``."""
@@ -123,10 +139,72 @@ def frame_times_ms(t_stop: int, stop_end_ms: int) -> list[int]:
 
 
 def scene_seed(seed: int, scene: str, number: int) -> int:
-    """The scene seed of episode ``<scene>_<number>`` in a dataset generated with ``seed``."""
+    """The scene seed of layout ``number`` of ``scene`` in a dataset generated with ``seed``
+    (with one goal per layout, layout ``n`` is episode ``<scene>_<n>``)."""
     return int(
         np.random.default_rng([int(seed), zlib.crc32(scene.encode()), int(number)]).integers(2**31)
     )
+
+
+_LAYOUT_TRIES = 8
+"""Layouts tried for one layout number before giving up (each a pure function of the seed)."""
+
+
+def layout_of(number: int, goals_per_layout: int = 1) -> tuple[int, int]:
+    """``(layout number, goal index)`` of episode ``<scene>_<number>``: episodes ``1..N`` share
+    layout 1, ``N+1..2N`` layout 2, and so on (N goals per layout)."""
+    if goals_per_layout < 1:
+        raise ValueError(f"goals per layout must be at least 1, not {goals_per_layout}")
+    return (int(number) - 1) // goals_per_layout + 1, (int(number) - 1) % goals_per_layout
+
+
+def plan_layout(
+    scene: str,
+    layout_number: int,
+    seed: int = 0,
+    params: SceneParams | None = None,
+    constants: WorldConstants = DEFAULT_CONSTANTS,
+    goals_per_layout: int = 1,
+) -> list[EpisodePlan]:
+    """Plan the episodes of one layout: one start pose, ``goals_per_layout`` goals (no
+    rendering). Episode ``i`` of the list is ``<scene>_<(layout_number - 1) * N + i + 1>``.
+
+    Raises:
+        ValueError: for an unknown scene, or more goals than the layout has landmarks with a
+            look-alike.
+    """
+    params = params or SceneParams()
+    seed_of_scene = scene_seed(seed, scene, layout_number)
+    for retry in range(_LAYOUT_TRIES):
+        if retry:  # a layout whose look-alikes are never in view on a route: the next one
+            seed_of_scene = int(np.random.default_rng([seed_of_scene, 13]).integers(2**31))
+        layout = build_layout(scene, seed_of_scene, params)
+        rng = np.random.default_rng([seed_of_scene, 7, goals_per_layout])
+        try:
+            routes = plan_routes(layout, rng, goals_per_layout, constants)
+            break
+        except RuntimeError:
+            if retry == _LAYOUT_TRIES - 1:
+                raise
+    plans = []
+    for j, route in enumerate(routes):
+        talk = np.random.default_rng([seed_of_scene, 11, goals_per_layout, j])
+        plans.append(
+            EpisodePlan(
+                f"{scene}_{(layout_number - 1) * goals_per_layout + j + 1}",
+                scene,
+                int(seed),
+                seed_of_scene,
+                params,
+                layout,
+                route,
+                route_labels(route, constants),
+                write_instruction(layout, route, talk, constants),
+                f"{scene}_L{layout_number}",
+                goals_per_layout,
+            )
+        )
+    return plans
 
 
 def plan_episode(
@@ -135,30 +213,20 @@ def plan_episode(
     seed: int = 0,
     params: SceneParams | None = None,
     constants: WorldConstants = DEFAULT_CONSTANTS,
+    goals_per_layout: int = 1,
 ) -> EpisodePlan:
-    """Plan episode ``<scene>_<number>`` of a dataset generated with ``seed`` (no rendering)."""
-    params = params or SceneParams()
-    seed_of_scene = scene_seed(seed, scene, number)
-    layout = build_layout(scene, seed_of_scene, params)
-    rng = np.random.default_rng([seed_of_scene, 7])
-    route = plan_route(layout, rng, constants)
-    labels = route_labels(route, constants)
-    instruction = write_instruction(layout, route, rng, constants)
-    return EpisodePlan(
-        f"{scene}_{number}",
-        scene,
-        int(seed),
-        seed_of_scene,
-        params,
-        layout,
-        route,
-        labels,
-        instruction,
-    )
+    """Plan episode ``<scene>_<number>`` of a dataset generated with ``seed`` and
+    ``goals_per_layout`` (no rendering)."""
+    layout_number, goal = layout_of(number, goals_per_layout)
+    return plan_layout(scene, layout_number, seed, params, constants, goals_per_layout)[goal]
 
 
-def episode_names(episodes: int, scenes: Sequence[str] | None = None) -> list[tuple[str, int]]:
-    """``(scene, number)`` of each episode: round robin over ``scenes``, numbers from 1.
+def episode_names(
+    episodes: int, scenes: Sequence[str] | None = None, goals_per_layout: int = 1
+) -> list[tuple[str, int]]:
+    """``(scene, number)`` of each episode: round robin over ``scenes`` by layout, numbers
+    from 1; the ``goals_per_layout`` episodes of a layout come one after another
+    (``farm_1, farm_2, greenhouse_1, ...`` with two goals per layout).
 
     Raises:
         ValueError: for an unknown scene name.
@@ -167,7 +235,12 @@ def episode_names(episodes: int, scenes: Sequence[str] | None = None) -> list[tu
     for scene in chosen:
         if scene not in SCENES:
             raise ValueError(f"unknown scene {scene!r}; choose among {', '.join(SCENES)}")
-    return [(chosen[i % len(chosen)], i // len(chosen) + 1) for i in range(int(episodes))]
+    n = max(1, int(goals_per_layout))
+    names = []
+    for i in range(int(episodes)):
+        slot, goal = divmod(i, n)
+        names.append((chosen[slot % len(chosen)], (slot // len(chosen)) * n + goal + 1))
+    return names
 
 
 def plan_dataset(
@@ -175,6 +248,31 @@ def plan_dataset(
     scenes: Sequence[str] | None = None,
     seed: int = 0,
     params: SceneParams | None = None,
+    goals_per_layout: int = 1,
 ) -> list[EpisodePlan]:
-    """Plans of every episode of a dataset (JSON only; cheap)."""
-    return [plan_episode(scene, n, seed, params) for scene, n in episode_names(episodes, scenes)]
+    """Plans of every episode of a dataset (JSON only; cheap): each layout planned once."""
+    layouts: dict[tuple[str, int], list[EpisodePlan]] = {}
+    out = []
+    for scene, n in episode_names(episodes, scenes, goals_per_layout):
+        layout_number, goal = layout_of(n, goals_per_layout)
+        key = (scene, layout_number)
+        if key not in layouts:
+            layouts[key] = plan_layout(
+                scene, layout_number, seed, params, goals_per_layout=goals_per_layout
+            )
+        out.append(layouts[key][goal])
+    return out
+
+
+def _landmark_record(lm: Landmark, sight: Sight) -> dict[str, Any]:
+    """A landmark in ``world.landmarks``: id, name, kind, colour, position, and where the expert
+    would stop for it (facing it straight from its open side; ``null`` when blocked)."""
+    stop = sight.front_stop(lm)
+    return {
+        "id": lm.id,
+        "name": lm.name,
+        "kind": lm.kind,
+        "colour": lm.colour,
+        "position": [round(lm.x, 3), round(lm.y, 3)],
+        "stop": None if stop is None else [round(stop[0], 3), round(stop[1], 3)],
+    }

@@ -54,6 +54,47 @@ def _look(rng: np.random.Generator, ground1: RGB, ground2: RGB, **kw: Any) -> Lo
     )
 
 
+Look2 = tuple[str, str]
+"""A landmark's kind and colour."""
+# (kinds, colours) among n = 4 landmarks, and how often: every landmark shares its kind or its
+# colour with another one (a look-alike), and the pair (kind, colour) names it alone.
+_MIXES = (((2, 2), 0.3), ((2, 3), 0.25), ((3, 2), 0.25), ((2, 4), 0.1), ((4, 2), 0.1))
+
+
+def has_lookalike(looks: list[Look2], index: int) -> bool:
+    """Whether landmark ``index`` shares its kind or its colour with another of ``looks``."""
+    kind, colour = looks[index]
+    return any(k == kind or c == colour for i, (k, c) in enumerate(looks) if i != index)
+
+
+def _landmark_looks(rng: np.random.Generator, kinds: list[str], n: int) -> list[Look2]:
+    """Kinds and colours of ``n`` landmarks: each pair once, each landmark with a look-alike
+    (another of its kind or of its colour), so that only the whole name tells them apart."""
+    colours = list(ob.COLOURS)
+    if n < 2:
+        return [(kinds[int(rng.integers(len(kinds)))], colours[int(rng.integers(len(colours)))])][
+            :n
+        ]
+    mixes = [m for m, _ in _MIXES]
+    weights = np.array([w for _, w in _MIXES])
+    for _ in range(200):
+        n_kinds, n_colours = mixes[int(rng.choice(len(mixes), p=weights / weights.sum()))]
+        n_kinds = max(1, min(n_kinds, len(kinds), n))
+        n_colours = min(n_colours, len(colours), n)
+        while n_kinds * n_colours < n:
+            n_colours += 1
+        ks = [kinds[int(i)] for i in rng.permutation(len(kinds))[:n_kinds]]
+        cs = [colours[int(i)] for i in rng.permutation(len(colours))[:n_colours]]
+        looks = [(ks[i % n_kinds], cs[i % n_colours]) for i in range(max(n_kinds, n_colours))]
+        rest = [(k, c) for k in ks for c in cs if (k, c) not in looks]
+        for i in rng.permutation(len(rest))[: max(0, n - len(looks))]:
+            looks.append(rest[int(i)])
+        looks = looks[:n]
+        if all(has_lookalike(looks, i) for i in range(len(looks))):
+            return [looks[int(i)] for i in rng.permutation(len(looks))]
+    raise RuntimeError(f"no landmark mix of {n} with look-alikes among kinds {kinds}")
+
+
 def _place_landmarks(
     rng: np.random.Generator,
     g: Callable[[float, float], float],
@@ -62,19 +103,50 @@ def _place_landmarks(
     n: int,
     placer: Placer | None = None,
 ) -> tuple[list[Prim], list[Landmark]]:
-    """Put ``n`` landmarks of distinct kinds and colours on distinct slots."""
-    order = rng.permutation(len(slots))[: min(n, len(slots), len(kinds))]
-    chosen_kinds = [kinds[i] for i in rng.permutation(len(kinds))]
-    colours = [list(ob.COLOURS)[i] for i in rng.permutation(len(ob.COLOURS))]
+    """Put ``n`` landmarks of ``kinds`` on distinct slots, each with a look-alike
+    (:func:`_landmark_looks`)."""
+    # their own generator: the draws until every landmark has a look-alike vary in number
+    looks = _landmark_looks(
+        np.random.default_rng(int(rng.integers(2**31))), kinds, min(n, len(slots))
+    )
+    return _put_landmarks(rng, g, slots, looks, placer)
+
+
+def _put_landmarks(
+    rng: np.random.Generator,
+    g: Callable[[float, float], float],
+    slots: list[Slot],
+    looks: list[Look2],
+    placer: Placer | None = None,
+    first: int = 0,
+) -> tuple[list[Prim], list[Landmark]]:
+    """Put landmarks of the given kinds and colours on distinct slots (ids from ``lm<first>``);
+    a landmark goes near a look-alike placed before it more often than not, so that walking to
+    one, the robot sees the other."""
+    free = [int(i) for i in rng.permutation(len(slots))]
+    order: list[int] = []
+    for k in range(min(len(looks), len(slots))):
+        near = [
+            order[i] for i in range(k) if looks[i][0] == looks[k][0] or looks[i][1] == looks[k][1]
+        ]
+        if near and rng.random() < 0.85:
+            ax, ay, _ = slots[near[0]]
+            pick = min(free, key=lambda i: math.hypot(slots[i][0] - ax, slots[i][1] - ay))
+        else:
+            pick = free[0]
+        free.remove(pick)
+        order.append(pick)
     prims: list[Prim] = []
     marks: list[Landmark] = []
     for k, slot_index in enumerate(order):
         x, y, facing = slots[int(slot_index)]
-        kind, colour = chosen_kinds[k % len(chosen_kinds)], colours[k % len(colours)]
-        lid = f"lm{k}"
+        kind, colour = looks[k]
+        lid = f"lm{first + k}"
         prims += ob.landmark_prims(kind, g, x, y, facing, colour, lid)
-        name, radius = ob.LANDMARK_KINDS[kind]
-        marks.append(Landmark(lid, name.format(c=colour), colour, kind, x, y, facing, radius))
+        radius = ob.LANDMARK_KINDS[kind][2]
+        marks.append(
+            Landmark(lid, ob.landmark_name(kind, colour), colour, kind, x, y, facing, radius)
+        )
         if placer is not None:
             placer.reserve(x, y, radius + 0.3)
             for d in (1.5, 2.7, 3.9):

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import numpy as np
 
@@ -22,6 +22,7 @@ from agrivln.world._scene_kit import (
     _AXES4,
     _FLAT,
     RGB,
+    Look2,
     Slot,
     _clutter,
     _feet,
@@ -29,6 +30,7 @@ from agrivln.world._scene_kit import (
     _horizon_trees,
     _look,
     _place_landmarks,
+    _put_landmarks,
     _rng,
     _small_things,
 )
@@ -550,7 +552,7 @@ def village(seed: int, params: SceneParams) -> SceneLayout:
             marks.append(
                 Landmark(
                     lid,
-                    f"the {colours[i]} door",
+                    ob.landmark_name("door", colours[i]),
                     colours[i],
                     "door",
                     dx,
@@ -592,23 +594,12 @@ def village(seed: int, params: SceneParams) -> SceneLayout:
     extra_slots = [s for s in extra_slots if abs(s[0] - gate_x) > 2.5]
     for x in np.arange(-h, h, 1.0):
         placer.reserve(float(x), fence_y, 0.2)
-    offset = len(marks)
-    gp, gm = _place_landmarks(rng, g, slots, ["gate"], 1, placer)
-    wp, wm = _place_landmarks(
-        rng,
-        g,
-        extra_slots,
-        ["well", "cart", "barrel"],
-        max(0, params.landmarks - n_doors - 1),
-        placer,
-    )
-    used = set(m.colour for m in marks)
-    for m_list, p_list in ((gm, gp), (wm, wp)):
-        for m, p in _recolour(m_list, p_list, used, offset):
-            marks.append(m)
-            prims += p
-            used.add(m.colour)
-            offset += 1
+    n_extra = min(max(0, params.landmarks - n_doors - 1), len(extra_slots))
+    gate_look, extra_looks = _village_looks(rng, [m.colour for m in marks], n_extra)
+    gp, gm = _put_landmarks(rng, g, slots, [gate_look], placer, first=len(marks))
+    wp, wm = _put_landmarks(rng, g, extra_slots, extra_looks, placer, first=len(marks) + 1)
+    marks += gm + wm
+    prims += gp + wp
     n = round(6 * params.clutter)
     prims += _clutter(rng, placer, g, n, _small_things(rng, g), _feet(prims))
     prims += _horizon_trees(rng, g, h + 3, 12, (0.2, 0.45, 0.15))
@@ -662,19 +653,27 @@ def _village_backdrop(rng: np.random.Generator, h: float, wall_colours: list[RGB
     return prims
 
 
-def _recolour(
-    marks: list[Landmark], prims: list[Prim], used: set[str], offset: int
-) -> Iterator[tuple[Landmark, list[Prim]]]:
-    """Renumber landmarks placed in a second pass and give them colours not used yet."""
-    free = [c for c in ob.COLOURS if c not in used]
-    for k, m in enumerate(marks):
-        colour = m.colour if m.colour not in used else free[k % len(free)]
-        lid = f"lm{offset + k}"
-        mine = [p for p in prims if p.group == m.id]
-        new = ob.landmark_prims(m.kind, _FLAT, m.x, m.y, m.approach_rad, colour, lid)
-        del mine
-        name = ob.LANDMARK_KINDS[m.kind][0].format(c=colour)
-        yield Landmark(lid, name, colour, m.kind, m.x, m.y, m.approach_rad, m.radius_m), new
+def _village_looks(
+    rng: np.random.Generator, door_colours: list[str], n_extra: int
+) -> tuple[Look2, list[Look2]]:
+    """The gate's and the other landmarks' kinds and colours: the doors are look-alikes of each
+    other; the gate and each other landmark share a colour with one landmark at least."""
+    used = list(door_colours)
+    fresh = [c for c in ob.COLOURS if c not in used]
+    new_colour = None
+    if len(used) > 1 and n_extra > 0 and rng.random() >= 0.6:
+        new_colour = fresh[int(rng.integers(len(fresh)))]
+    gate = ("gate", new_colour or used[int(rng.integers(len(used)))])
+    used.append(gate[1])
+    kinds = [["well", "cart", "barrel"][int(i)] for i in rng.permutation(3)]
+    extras: list[Look2] = []
+    for k in range(n_extra):
+        colour = new_colour if k == 0 and new_colour else used[int(rng.integers(len(used)))]
+        taken = {c for kind, c in extras if kind == kinds[k % 3]}
+        if colour in taken:  # more landmarks than kinds: another colour already used
+            colour = next((c for c in used if c not in taken), colour)
+        extras.append((kinds[k % 3], colour))
+    return gate, extras
 
 
 SCENE_BUILDERS: dict[str, Callable[[int, SceneParams], SceneLayout]] = {

@@ -7,7 +7,9 @@ named); filler and vague remarks come from seeded choices among phrases written 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -56,17 +58,17 @@ _OPENERS = (
 )
 _FIRST_WALK = (
     "go straight ahead {dist}",
-    "just walk forward {dist}",
+    "just walk {fwd} {dist}",
     "head straight on {dist}",
-    "keep going forward {dist}",
+    "keep going {fwd} {dist}",
     "walk ahead {dist}, nice and easy",
-    "go forward along here {dist}",
+    "go {fwd} along here {dist}",
 )
 _NEXT_WALK = (
     "then {turn} and go on {dist}",
     "after that {turn}, and walk {dist}",
     "and then you {turn} and keep going {dist}",
-    "then {turn}, go forward {dist}",
+    "then {turn}, go {fwd} {dist}",
 )
 _TURN_FIRST = (
     "first {turn}",
@@ -75,9 +77,9 @@ _TURN_FIRST = (
     "start by turning, {turn}",
 )
 _LAST_WALK = (
-    "{turn_then}walk over towards {goal}",
-    "{turn_then}walk {dist} towards {goal}",
-    "{turn_then}go forward {dist}, you'll get to {goal}",
+    "{turn_then}walk over {towards} {goal}",
+    "{turn_then}walk {dist} {towards} {goal}",
+    "{turn_then}go {fwd} {dist}, you'll get to {goal}",
     "{turn_then}head for {goal}, it's right there in front",
     "{turn_then}go up to {goal}",
     "{turn_then}keep walking until you reach {goal}",
@@ -146,17 +148,142 @@ _SCENE_LINES: dict[str, tuple[str, ...]] = {
 _CLOSERS = ("That's it.", "Thanks!", "Okay, that's all.", "Cool, thanks.", "Done.", "", "", "")
 
 
+WORD_KINDS = ("turn", "motion", "adjective", "noun")
+"""The kinds of tracked words: a turn's side (``left``/``right``), a motion word (``forward``,
+``towards``), a landmark's colour, a landmark's noun."""
+
+
+@dataclass(frozen=True)
+class WordSpan:
+    """One word (or noun phrase) of an instruction that the world wrote and knows.
+
+    Attributes:
+        start: its first character in the instruction text (a code point index).
+        end: one past its last character.
+        text: the instruction's text there (``text[start:end]``).
+        kind: one of :data:`WORD_KINDS`.
+        alternatives: words of the same kind the world knows here: the opposite side for a
+            turn, the opposite motion, the other colours or nouns of the layout's landmarks.
+        landmark: for a colour or a noun, the id of the landmark it names.
+        goal: whether that landmark is the episode's goal.
+        distinguishes: for a colour, whether another landmark of the layout has the same noun
+            (the colour tells them apart); for a noun, whether another has the same colour.
+    """
+
+    start: int
+    end: int
+    text: str
+    kind: str
+    alternatives: tuple[str, ...]
+    landmark: str | None = None
+    goal: bool = False
+    distinguishes: bool = False
+
+    def to_record(self) -> dict[str, Any]:
+        """The JSON object of ``info.json``'s ``world.words``."""
+        record: dict[str, Any] = {
+            "start": self.start,
+            "end": self.end,
+            "text": self.text,
+            "kind": self.kind,
+            "alternatives": list(self.alternatives),
+        }
+        if self.landmark is not None:
+            record.update(landmark=self.landmark, goal=self.goal, distinguishes=self.distinguishes)
+        return record
+
+
 @dataclass(frozen=True)
 class Instruction:
-    """The instruction text and its subtasks (one line each, for the record)."""
+    """The instruction text, its subtasks (one line each, for the record), and where its
+    tracked words are."""
 
     text: str
     subtasks: tuple[str, ...]
+    spans: tuple[WordSpan, ...] = ()
 
     @property
     def words(self) -> int:
         """Number of words."""
         return len(self.text.split())
+
+
+_MARK = re.compile("\x02(\\d+)\x03([^\x04]*)\x04")
+
+
+class _Words:
+    """Tracked words while the text is put together: each is wrapped in control characters
+    (no letter, no space, so capitalising and word counts go on as for plain text) and found
+    again in the final text."""
+
+    def __init__(self, layout: SceneLayout, goal: Landmark) -> None:
+        self.layout, self.goal = layout, goal
+        self.meta: list[dict[str, Any]] = []
+
+    def mark(self, word: str, kind: str, alternatives: tuple[str, ...], **meta: Any) -> str:
+        self.meta.append({"kind": kind, "alternatives": alternatives, **meta})
+        return f"\x02{len(self.meta) - 1}\x03{word}\x04"
+
+    def side(self, side: str) -> str:
+        return self.mark(side, "turn", ("right",) if side == "left" else ("left",))
+
+    def motion(self, word: str) -> str:
+        return self.mark(word, "motion", (_MOTION_OPPOSITES[word],))
+
+    def name(self, lm: Landmark) -> str:
+        """The landmark's name with its colour and noun tracked."""
+        from agrivln.world import _objects as ob
+
+        template, noun, _radius = ob.LANDMARK_KINDS[lm.kind]
+        others = [o for o in self.layout.landmarks if o.id != lm.id]
+        colours = tuple(dict.fromkeys(o.colour for o in others if o.colour != lm.colour))
+        nouns = tuple(
+            dict.fromkeys(ob.LANDMARK_KINDS[o.kind][1] for o in others if o.kind != lm.kind)
+        )
+        about = {"landmark": lm.id, "goal": lm.id == self.goal.id}
+        colour = self.mark(
+            lm.colour,
+            "adjective",
+            colours,
+            distinguishes=any(o.kind == lm.kind for o in others),
+            **about,
+        )
+        noun_word = self.mark(
+            noun, "noun", nouns, distinguishes=any(o.colour == lm.colour for o in others), **about
+        )
+        return template.format(c=colour, n=noun_word)
+
+    def finish(self, marked: str) -> tuple[str, tuple[WordSpan, ...]]:
+        """The plain text and the spans of the tracked words left in it."""
+        out: list[str] = []
+        spans: list[WordSpan] = []
+        length, last = 0, 0
+        for m in _MARK.finditer(marked):
+            plain = marked[last : m.start()]
+            out.append(plain)
+            length += len(plain)
+            word = m.group(2)
+            meta = self.meta[int(m.group(1))]
+            spans.append(
+                WordSpan(
+                    length,
+                    length + len(word),
+                    word,
+                    meta["kind"],
+                    tuple(meta["alternatives"]),
+                    meta.get("landmark"),
+                    bool(meta.get("goal", False)),
+                    bool(meta.get("distinguishes", False)),
+                )
+            )
+            out.append(word)
+            length += len(word)
+            last = m.end()
+        out.append(marked[last:])
+        return "".join(out), tuple(spans)
+
+
+_MOTION_OPPOSITES = {"forward": "backward", "towards": "away from"}
 
 
 def _count_words(n: int) -> str:
@@ -181,9 +308,9 @@ def _distance(rng: np.random.Generator, metres: float) -> str:
     return options[int(rng.integers(len(options)))]
 
 
-def _turn(rng: np.random.Generator, steps: int, constants: WorldConstants) -> str:
-    """How a speaker says a turn of ``steps`` (positive: left)."""
-    side = "left" if steps > 0 else "right"
+def _turn(rng: np.random.Generator, steps: int, constants: WorldConstants, words: _Words) -> str:
+    """How a speaker says a turn of ``steps`` (positive: left); the side is a tracked word."""
+    side = words.side("left" if steps > 0 else "right")
     deg = abs(steps) * constants.turn_rate_deg_s * constants.step_s
     options: tuple[str, ...]
     if deg < 35:
@@ -194,11 +321,15 @@ def _turn(rng: np.random.Generator, steps: int, constants: WorldConstants) -> st
         options = (f"turn {side}", f"turn to your {side}", f"take a {side}", f"turn {side} there")
     else:
         options = (
-            f"turn right around to your {side}",
+            f"turn all the way round to your {side}",
             f"turn back round on your {side}",
             f"turn all the way {side}",
         )
     return options[int(rng.integers(len(options)))]
+
+
+def _side(steps: int) -> str:
+    return "left" if steps > 0 else "right"
 
 
 def _pick(rng: np.random.Generator, options: tuple[str, ...]) -> str:
@@ -208,20 +339,36 @@ def _pick(rng: np.random.Generator, options: tuple[str, ...]) -> str:
 _CUES = ("when you get near {lm}, ", "right by {lm}, ", "once you're close to {lm}, ", "at {lm}, ")
 
 
-def _turn_cues(route: Route, others: list[Landmark], rng: np.random.Generator) -> list[str]:
+def _turn_cues(
+    route: Route, others: list[Landmark], rng: np.random.Generator, words: _Words
+) -> list[str]:
     """For each leg, a phrase naming a landmark near the corner where its turn happens (or "")."""
     cues = [""]
     index = 0
     for leg in route.legs[:-1]:
         index += leg.wait_steps + abs(leg.turn_steps) + leg.forward_steps
         x, y, _ = route.poses[index]
-        near = [(math.hypot(lm.x - x, lm.y - y), lm.name) for lm in others]
+        near = sorted((math.hypot(lm.x - x, lm.y - y), lm.id) for lm in others)
         near = [item for item in near if item[0] < 4.0]
         if near and rng.random() < 0.7:
-            cues.append(_pick(rng, _CUES).format(lm=min(near)[1]))
+            lm = next(o for o in others if o.id == near[0][1])
+            cues.append(_pick(rng, _CUES).format(lm=words.name(lm)))
         else:
             cues.append("")
     return cues
+
+
+def _subtasks(route: Route, goal: Landmark, constants: WorldConstants) -> tuple[str, ...]:
+    """One subtask per leg (its turn, if any, then its walk) and the stop: legs + 1 of them."""
+    out = []
+    fstep = constants.forward_step_m
+    last = len(route.legs) - 1
+    for i, leg in enumerate(route.legs):
+        metres = f"about {leg.forward_steps * fstep:.0f} m"
+        walk = f"walk {metres} to {goal.name}" if i == last else f"walk forward {metres}"
+        out.append(f"turn {_side(leg.turn_steps)}, then {walk}" if leg.turn_steps else walk)
+    out.append(f"stop facing {goal.name}")
+    return tuple(out)
 
 
 def write_instruction(
@@ -230,67 +377,77 @@ def write_instruction(
     rng: np.random.Generator,
     constants: WorldConstants = DEFAULT_CONSTANTS,
 ) -> Instruction:
-    """Describe ``route`` the way a farm worker would say it (10 to 99 words)."""
+    """Describe ``route`` the way a farm worker would say it (10 to 99 words), with the spans
+    of its turn sides, motion words and the colours and nouns of the landmarks it names."""
     goal = layout.landmark(route.landmark_id)
     others = [lm for lm in layout.landmarks if lm.id != goal.id]
+    words = _Words(layout, goal)
+    fwd, towards = words.motion("forward"), words.motion("towards")
     fstep = constants.forward_step_m
     parts: list[str] = []
-    subtasks: list[str] = []
     legs = route.legs
     first = legs[0]
     if first.turn_steps:
-        parts.append(_pick(rng, _TURN_FIRST).format(turn=_turn(rng, first.turn_steps, constants)))
-        subtasks.append(f"turn {'left' if first.turn_steps > 0 else 'right'} on the spot")
-    cues = _turn_cues(route, others, rng)
+        turn = _turn(rng, first.turn_steps, constants, words)
+        parts.append(_pick(rng, _TURN_FIRST).format(turn=turn))
+    cues = _turn_cues(route, others, rng, words)
     for i, leg in enumerate(legs[:-1]):
         dist = _distance(rng, leg.forward_steps * fstep)
         if i == 0:
-            parts.append(_pick(rng, _FIRST_WALK).format(dist=dist))
+            parts.append(_pick(rng, _FIRST_WALK).format(dist=dist, fwd=fwd))
         else:
-            turn = cues[i] + _turn(rng, leg.turn_steps, constants)
-            parts.append(_pick(rng, _NEXT_WALK).format(turn=turn, dist=dist))
-        subtasks.append(f"walk forward about {leg.forward_steps * fstep:.0f} m")
+            turn = cues[i] + _turn(rng, leg.turn_steps, constants, words)
+            parts.append(_pick(rng, _NEXT_WALK).format(turn=turn, dist=dist, fwd=fwd))
     last = legs[-1]
     turn_then = ""
     if len(legs) > 1:
-        turn_then = f"then {cues[len(legs) - 1]}{_turn(rng, last.turn_steps, constants)} and "
+        turn_then = (
+            f"then {cues[len(legs) - 1]}{_turn(rng, last.turn_steps, constants, words)} and "
+        )
     elif first.turn_steps:
         turn_then = "then "
     last_dist = _distance(rng, last.forward_steps * fstep)
-    parts.append(_pick(rng, _LAST_WALK).format(turn_then=turn_then, goal=goal.name, dist=last_dist))
-    subtasks.append(f"walk to {goal.name}")
+    endings: tuple[str, ...] = _LAST_WALK
+    if not any(leg.turn_steps for leg in legs):  # no turn to say: a motion word instead
+        endings = tuple(e for e in _LAST_WALK if "{fwd}" in e or "{towards}" in e)
+    parts.append(
+        _pick(rng, endings).format(
+            turn_then=turn_then, goal=words.name(goal), dist=last_dist, fwd=fwd, towards=towards
+        )
+    )
     stop = _pick(rng, _STOP)
-    subtasks.append(f"stop at {goal.name}")
     body = ", ".join(p for p in parts if p) + " " + stop
     opener = _pick(rng, _OPENERS)
-    sentences = [f"{opener} {body}".strip()]
+    body_sentence = f"{opener} {body}".strip()
+    sentences = [body_sentence]
     fillers = list(_FILLER)
-    n_filler = int(rng.choice([0, 1, 2, 3, 4], p=[0.05, 0.25, 0.35, 0.25, 0.1]))
+    n_filler = int(rng.choice([0, 1, 2, 3, 4], p=[0.2, 0.35, 0.3, 0.1, 0.05]))
     scene_lines = _SCENE_LINES.get(layout.scene, ())
-    if scene_lines and rng.random() < 0.6:
+    if scene_lines and rng.random() < 0.45:
         sentences.append(_pick(rng, scene_lines))
     for _ in range(n_filler):
         line = fillers.pop(int(rng.integers(len(fillers))))
         if "{other}" in line and not others:
             continue
-        other = others[int(rng.integers(len(others)))].name if others else ""
-        filler = line.format(other=other, goal=goal.name, area=layout.area_word)
+        other = words.name(others[int(rng.integers(len(others)))]) if others else ""
+        filler = line.format(other=other, goal=words.name(goal), area=layout.area_word)
         if rng.random() < 0.5:
             sentences.insert(0, filler)
         else:
             sentences.append(filler)
     sentences.append(_pick(rng, _CLOSERS))
     text = _tidy(" ".join(s for s in sentences if s))
-    while len(text.split()) > 99 and len(sentences) > 1:
-        sentences = (
-            [s for s in sentences if s != max(sentences[1:], key=len)]
-            if len(sentences) > 2
-            else sentences[:1]
+    while len(text.split()) > 99 and len(sentences) > 1:  # drop the longest remark first
+        main = sentences.index(body_sentence)
+        longest = max(
+            (i for i in range(len(sentences)) if i != main), key=lambda i: len(sentences[i])
         )
+        del sentences[longest]
         text = _tidy(" ".join(s for s in sentences if s))
     if len(text.split()) < 10:
         text = _tidy(text + " Just take your time, okay?")
-    return Instruction(text, tuple(subtasks))
+    plain, spans = words.finish(text)
+    return Instruction(plain, _subtasks(route, goal, constants), spans)
 
 
 def _tidy(text: str) -> str:

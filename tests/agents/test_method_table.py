@@ -35,6 +35,13 @@ def test_every_entry_makes_its_agent_with_the_models_it_needs(info):
         "llm": models["llm"] if info.needs_llm else None,
         "vlm": models["vlm"] if info.needs_vlm else None,
     }
+    if info.needs_labels:  # the expert answers the episode's labels
+        from agrivln.actions import Action
+        from agrivln.data import LabelInterval
+
+        given["labels"] = (LabelInterval(Action.STOP, 0, 1000),)
+    if "steps" in info.own_options:  # the blind timer's k
+        given["options"] = {"steps": 3}
     agent = require_agent(make_agent(info.name, **given))
     record = agent.episode_record()
     assert record.get("method", info.name) == info.name

@@ -301,6 +301,8 @@ def test_registry_names_and_needs() -> None:
         "sia",
         "dillm",
         "random",
+        "blind",
+        "expert",
         "tara",
         "imac",
         "compact",
@@ -406,11 +408,24 @@ def test_every_registered_agent_passes_check_agent(method: str, request) -> None
                 * 400,
                 name="check-classifier",
             )
+    labels = None
+    if method == "blind":
+        options = {"steps": 6}
+    if method == "expert":
+        from agrivln.data import LabelInterval
+
+        labels = (
+            LabelInterval(Action.LEFT_ROTATE, 0, 1000),
+            LabelInterval(Action.WAIT, 1000, 1400),
+            LabelInterval(Action.FORWARD, 1400, 4000),
+            LabelInterval(Action.STOP, 4000, 5000),
+        )
     report = check_agent(
         lambda llm, vlm: make_agent(
-            method, llm=llm, vlm=vlm, options=options or None, classifier=classifier
+            method, llm=llm, vlm=vlm, options=options or None, classifier=classifier,
+            labels=labels,
         )
-    )
+    )  # fmt: skip
     assert report.episodes >= 9 and report.steps > 100
 
 

@@ -13,6 +13,7 @@ from agrivln.agents._base import (
     EpisodeStart,
     require_agent,
 )
+from agrivln.agents._baselines import BlindAgent, BlindFit, ExpertAgent, fit_blind_steps
 from agrivln.agents._check import (
     AgentCheckError,
     CheckReport,
@@ -89,6 +90,8 @@ __all__ = [
     "AgentParts",
     "AgentRecord",
     "AlarmSettings",
+    "BlindAgent",
+    "BlindFit",
     "ChangeResult",
     "CheckReport",
     "CompactAgent",
@@ -99,6 +102,7 @@ __all__ = [
     "Decomposition",
     "DepthHint",
     "EpisodeStart",
+    "ExpertAgent",
     "MethodInfo",
     "PromptError",
     "PromptSet",
@@ -121,6 +125,7 @@ __all__ = [
     "check_transition",
     "declared",
     "encode_instruction",
+    "fit_blind_steps",
     "frame_tensor",
     "instruction_tokens",
     "list_prompts",

@@ -34,6 +34,11 @@ class AgentOptions:
     """T-araVLN's translator: the LLM rewrites the instruction as a formal one before the Subtask List (``agrivln``-family methods only)."""
     mistake_check: bool = False
     """IMAC's mistake check: the VLM checks the instruction with frame 0, then the current subtask at every step, and corrects a mistake (``agrivln``-family methods only)."""
+    steps: int | None = None
+    """The ``blind`` method's timer: FORWARD for this many steps, then STOP."""
+    fit: str | None = None
+    """The ``blind`` method's timer fitted on this dataset folder: the k with the best replay
+    SR there (``agrivln eval`` fits it once, records it, and refuses the dataset it evaluates)."""
     checkpoint: str | None = None
     """The ``compact`` method's policy (an ``.onnx`` from ``agrivln train``); ``None``: the shipped one."""
     depth: str | None = None

@@ -10,11 +10,12 @@ outside this table branches on a method's name.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
 from agrivln.agents._base import Agent
+from agrivln.agents._baselines import MAX_BLIND_STEPS, BlindAgent, ExpertAgent
 from agrivln.agents._compact import CompactAgent
 from agrivln.agents._depth_hint import DepthHint
 from agrivln.agents._methods import (
@@ -27,6 +28,7 @@ from agrivln.agents._methods import (
 from agrivln.agents._options import AgentOptions
 from agrivln.agents._prompts import PromptSet
 from agrivln.agents._traversability import AlarmSettings, TraversabilityAlarm
+from agrivln.data import LabelInterval
 from agrivln.models import ChatModel
 from agrivln.perception import ROBOT_DESCRIPTIONS
 
@@ -71,6 +73,7 @@ class AgentParts:
         translator: the translator model (``translate``), if given.
         prompts: the prompt templates, if not the shipped ones.
         classifier: the VLM labelling segments for the traversability alarm, if given.
+        labels: the episode's labels (given to a method with `MethodInfo.needs_labels`).
     """
 
     method: str
@@ -81,6 +84,7 @@ class AgentParts:
     translator: ChatModel | None = None
     prompts: PromptSet | None = None
     classifier: ChatModel | None = None
+    labels: tuple[LabelInterval, ...] = ()
 
     def need_llm(self) -> ChatModel:
         """The LLM ([`make_agent`][] has checked that a method that needs one got one)."""
@@ -113,6 +117,10 @@ class MethodInfo:
         paper: where the method comes from (``the AgriVLN paper``, ``T-araVLN`` ...).
         demo: whether ``agrivln demo`` runs it (the offline ones always, the others when a
             model is found).
+        needs_labels: whether its agent is given the episode's labels (``expert``: it
+            answers them), so that it runs under ``agrivln eval`` only.
+        own_options: agent options that only this method takes (``blind``: ``steps`` and
+            ``fit``); any other method refuses them.
     """
 
     name: str
@@ -127,11 +135,13 @@ class MethodInfo:
     protocol: str | None = None
     paper: str = "the AgriVLN paper"
     demo: bool = False
+    needs_labels: bool = False
+    own_options: frozenset[str] = frozenset()
 
     def __post_init__(self) -> None:
-        for key in self.forced:
+        for key in (*self.forced, *self.own_options):
             if key not in _OPTION_DEFAULTS:
-                raise ValueError(f"method {self.name!r} forces unknown agent option {key!r}")
+                raise ValueError(f"method {self.name!r} names unknown agent option {key!r}")
 
     def protocol_note(self, preset: str) -> str | None:
         """What to tell a user who runs this method under ``preset``, or ``None``."""
@@ -161,6 +171,20 @@ def _agrivln(parts: AgentParts) -> Agent:
         depth_hint=depth_hint,
         alarm=alarm,
     )
+
+
+def _blind(parts: AgentParts) -> Agent:
+    """The blind timer: its k is ``steps`` (``agrivln eval`` turns ``fit=DIR`` into it)."""
+    steps = parts.options.steps
+    if steps is None:
+        raise ValueError(
+            "method 'blind' needs its timer: --agent-option steps=K (FORWARD steps before "
+            "STOP) or --agent-option fit=DIR (the k with the best replay SR on another "
+            "dataset; 'agrivln eval' fits it)"
+        )
+    if not 0 <= steps <= MAX_BLIND_STEPS:
+        raise ValueError(f"agent option steps={steps}: choose 0 to {MAX_BLIND_STEPS}")
+    return BlindAgent(steps=steps, options=parts.options)
 
 
 _ALL_MODULES: frozenset[Module] = frozenset(MODULES)
@@ -211,6 +235,14 @@ METHOD_TABLE: tuple[MethodInfo, ...] = (
         "uniform over the four actions, seeded from --seed and the episode",
         lambda p: RandomAgent(seed=p.seed, options=p.options),
         demo=True,
+    ),
+    MethodInfo(
+        "blind",
+        "FORWARD for k steps then STOP, never looks or reads (steps=K or fit=DIR)",
+        _blind,
+        paper="agrivln (the field's blind baseline)",
+        demo=True,
+        own_options=frozenset({"steps", "fit"}),
     ),
     MethodInfo(
         "tara",
@@ -268,6 +300,14 @@ METHOD_TABLE: tuple[MethodInfo, ...] = (
         forced={"traversability": True},
         paper="TEA-AgriVLN",
     ),
+    MethodInfo(
+        "expert",
+        "answers the episode's labels (replay) or walks its route (closed loop): the ceiling",
+        lambda p: ExpertAgent(labels=p.labels, options=p.options),
+        paper="agrivln",
+        demo=True,
+        needs_labels=True,
+    ),
 )
 """Every method, in the paper's order of presentation, then the follow-ups and ours."""
 
@@ -308,6 +348,19 @@ def method_options(method: str, options: AgentOptions | Mapping[str, Any] | None
         key: value for key, value in info.forced.items() if getattr(opts, key) == _OPTION_DEFAULTS[key]
     }
     opts = dataclasses.replace(opts, **unset)
+    foreign = [
+        key
+        for m in METHOD_TABLE
+        if m.name != method
+        for key in sorted(m.own_options)
+        if key not in info.own_options and getattr(opts, key) != _OPTION_DEFAULTS[key]
+    ]
+    if foreign:
+        owners = [m.name for m in METHOD_TABLE if set(foreign) <= m.own_options]
+        raise ValueError(
+            f"agent option {'/'.join(foreign)} applies to the method "
+            f"{', '.join(repr(o) for o in owners)}, not {method!r}"
+        )
     on = [m for m in MODULES if getattr(opts, m) not in (None, False) and m not in info.modules]
     if on:
         with_it = [m.name for m in METHOD_TABLE if set(on) <= m.modules]
@@ -334,6 +387,7 @@ def make_agent(
     translator: ChatModel | None = None,
     prompts: PromptSet | None = None,
     classifier: ChatModel | None = None,
+    labels: Sequence[LabelInterval] | None = None,
 ) -> Agent:
     """A fresh agent for one episode (cheap: nothing is loaded or called here).
 
@@ -349,6 +403,7 @@ def make_agent(
         classifier: the VLM that labels segments for the traversability alarm (agent option
             ``classifier_vlm``); ``None`` uses ``vlm`` (or the world's labels when
             ``classifier_vlm=world:``).
+        labels: the episode's labels, for a method that answers them (``expert``).
 
     Raises:
         ValueError: for an unknown method or option, or a model the method needs but was
@@ -364,7 +419,14 @@ def make_agent(
         raise ValueError(
             f"method {method!r} needs a VLM: pass --vlm (for example openai:gpt-4.1-mini)"
         )
-    parts = AgentParts(method, opts, llm, vlm, seed, translator, prompts, classifier)
+    if info.needs_labels and not labels:
+        raise ValueError(
+            f"method {method!r} answers the episode's labels: it runs under 'agrivln eval' "
+            "(replay or --closed-loop), which gives them, not on a live robot"
+        )
+    parts = AgentParts(
+        method, opts, llm, vlm, seed, translator, prompts, classifier, tuple(labels or ())
+    )
     return info.factory(parts)
 
 

@@ -112,6 +112,51 @@ def _dataset_problem(path: Path, expected: Mapping[str, Any]) -> str | None:
     return None
 
 
+def ensure_fit_dataset(seed: int, episodes: int, *, log: TextIO | None = None) -> Path:
+    """The labels-only dataset (``info.json`` and ``label.json``, no frames) of seed
+    ``seed + 1`` on which the demo fits the blind timer: a seed the demo does not evaluate on.
+    Kept in the demo cache beside the datasets; regenerated when what it holds is not what
+    the installed generator writes."""
+    from agrivln.world import GENERATOR_VERSION, generate_dataset, plan_dataset
+
+    log = log or sys.stderr
+    fit_seed = int(seed) + 1
+    path = demo_cache_dir() / f"world-{GENERATOR_VERSION}-seed{fit_seed}-labels-{episodes}ep"
+    plans = plan_dataset(episodes, seed=fit_seed)
+
+    def same() -> bool:
+        try:
+            return all(
+                (path / p.episode_id / "info.json").read_text(encoding="utf-8") == p.info_json()
+                and (path / p.episode_id / "label.json").read_text(encoding="utf-8")
+                == p.label_json()
+                for p in plans
+            )
+        except OSError:
+            return False
+
+    if path.is_dir() and same():
+        return path
+    print(
+        f"dataset: writing the labels of {episodes} episodes (seed {fit_seed}) to fit blind",
+        file=log,
+    )
+    partial = path.parent / f".{path.name}.partial-{os.getpid()}"
+    shutil.rmtree(partial, ignore_errors=True)
+    try:
+        generate_dataset(partial, episodes, seed=fit_seed, workers=1, progress=False, frames=False)
+        if path.exists():
+            shutil.rmtree(path)
+        try:
+            os.replace(partial, path)
+        except OSError:
+            if not same():
+                raise
+    finally:
+        shutil.rmtree(partial, ignore_errors=True)
+    return path
+
+
 def ensure_dataset(
     episodes: int,
     size: tuple[int, int],

@@ -35,6 +35,8 @@ OFFLINE_METHODS: tuple[str, ...] = tuple(
     m.name for m in METHOD_TABLE if m.demo and not (m.needs_llm or m.needs_vlm)
 )
 """The demo's agents that run with no model (the random baseline, the compact policy ...)."""
+BLIND_FIT_EPISODES = 60
+"""Episodes of the labels-only dataset (seed + 1) on which the demo fits the blind timer."""
 _MARKER = "agrivln-demo.json"
 _PROBE_TIMEOUT_S = 0.3
 _SUGGESTED_OLLAMA_MODEL = "qwen2.5vl:7b"

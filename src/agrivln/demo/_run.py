@@ -12,9 +12,10 @@ from pathlib import Path
 from typing import TextIO
 
 from agrivln._atomic import write_atomic
-from agrivln.demo._dataset import ensure_dataset
+from agrivln.demo._dataset import ensure_dataset, ensure_fit_dataset
 from agrivln.demo._models import _plan_agents, _split_agents, check_model, choose_model
 from agrivln.demo._options import (
+    BLIND_FIT_EPISODES,
     OFFLINE_METHODS,
     DemoError,
     DemoOptions,
@@ -47,6 +48,13 @@ def _set_aside(run_dir: Path, why: str, log: TextIO) -> None:
     print(f"{run_dir}: made with other settings ({why}); moved to {previous.name}/", file=log)
 
 
+def _fitted(method: str) -> bool:
+    """Whether ``method`` is fitted on another dataset (``blind``'s ``fit`` option)."""
+    from agrivln.agents import method_info
+
+    return "fit" in method_info(method).own_options
+
+
 def _evaluate(
     options: DemoOptions,
     dataset: Path,
@@ -54,6 +62,7 @@ def _evaluate(
     closed_loop: bool,
     model: ModelChoice | None,
     log: TextIO,
+    fit: Path | None = None,
 ) -> tuple[DemoRun, bool]:
     """Run (or resume) one agent in one mode; returns the run and whether it was interrupted."""
     from agrivln.evaluation import EvalOptions, RunStoreError, run_eval
@@ -79,6 +88,7 @@ def _evaluate(
         request_timeout_s=options.request_timeout_s if needs_model else None,
         closed_loop=closed_loop,
         progress=options.progress,
+        agent_options={"fit": str(fit)} if fit is not None and _fitted(method) else {},
     )
     resumed = (run_dir / "manifest.json").exists()
     print(f"run: {method} ({'closed loop' if closed_loop else 'replay'}) -> {run_dir}", file=log)
@@ -213,11 +223,16 @@ def run_demo(options: DemoOptions | None = None, *, log: TextIO | None = None) -
         options.episodes, options.size, options.seed, data=options.data,
         progress=options.progress and sys.stderr.isatty(), log=log,
     )  # fmt: skip
+    fit = (
+        ensure_fit_dataset(options.seed, BLIND_FIT_EPISODES, log=log)
+        if any(_fitted(m) for m in methods)
+        else None
+    )
     runs: list[DemoRun] = []
     modes = [False, True] if options.closed_loop else [False]
     for closed_loop in modes:
         for method in methods:
-            run, interrupted = _evaluate(options, dataset, method, closed_loop, model, log)
+            run, interrupted = _evaluate(options, dataset, method, closed_loop, model, log, fit)
             runs.append(run)
             if interrupted:
                 return DemoResult(

@@ -83,6 +83,8 @@ def run_eval(options: EvalOptions, *, log: TextIO | None = None) -> RunSummary:
     perception = perception_settings(options.method, options.agent_options)
     if perception:  # the modules with their defaults resolved: a changed default is a change
         config["perception"] = perception
+    if setup.blind_fit is not None:
+        config["blind_fit"] = setup.blind_fit
     manifest = build_manifest(
         dataset_path=options.dataset,
         dataset_fingerprint=dataset_fingerprint(dataset),

@@ -192,6 +192,7 @@ def agent_factory_for(
             translator=seeded("translator"),
             prompts=prompts,
             classifier=seeded("classifier"),
+            labels=episode.labels,
         )
 
     return factory
@@ -362,6 +363,7 @@ class RunSetup:
         needs_llm: whether the method uses the LLM.
         needs_vlm: whether the method uses the VLM.
         sessions: the session factory (replay under ``protocol``, or closed loop).
+        blind_fit: the blind timer's fit (``fit=DIR``), as the manifest keeps it, else None.
     """
 
     options: EvalOptions
@@ -375,6 +377,50 @@ class RunSetup:
     needs_vlm: bool
     sessions: SessionFactory
     no_variant: list[str] = field(default_factory=list)
+    blind_fit: dict[str, Any] | None = None
+
+
+def fit_blind(options: EvalOptions, dataset: Dataset, log: TextIO) -> dict[str, Any] | None:
+    """For ``blind`` with ``fit=DIR``: fit its k on DIR, print it, and return the record the
+    manifest keeps (``config.blind_fit``); the run's options then carry ``steps=k``.
+
+    Raises:
+        EvalSetupError: both ``steps`` and ``fit`` given, DIR the dataset being evaluated
+            (same folder or same episodes), or DIR not a usable dataset.
+    """
+    from agrivln.agents import fit_blind_steps
+    from agrivln.data import DatasetError, dataset_fingerprint
+
+    fit = options.agent_options.get("fit")
+    if fit is None or "fit" not in method_info(options.method).own_options:
+        return None  # another method given fit=DIR is refused where its agent is made
+    if options.agent_options.get("steps") is not None:
+        raise EvalSetupError(
+            "--agent-option steps and fit both set the blind timer: give one of them"
+        )
+    folder = Path(str(fit))
+    if not folder.is_dir():
+        raise EvalSetupError(f"--agent-option fit={fit}: no such dataset folder")
+    if folder.resolve() == Path(options.dataset).resolve():
+        raise EvalSetupError(
+            f"--agent-option fit={fit} is the dataset being evaluated: fitting the timer on "
+            "the test episodes would tell it their answers; fit it on another seed"
+        )
+    try:
+        result = fit_blind_steps(folder, options.protocol)
+    except (DatasetError, ValueError) as exc:
+        raise EvalSetupError(f"--agent-option fit={fit}: {exc}") from None
+    if result.fingerprint == dataset_fingerprint(dataset):
+        raise EvalSetupError(
+            f"--agent-option fit={fit} holds the same episodes as --dataset {options.dataset}: "
+            "fit the timer on another seed"
+        )
+    print(
+        f"blind: fitted on {fit}: {result.steps} FORWARD steps then STOP "
+        f"(replay SR {result.sr:.3f} over {result.episodes} episodes there)",
+        file=log,
+    )
+    return result.to_record()
 
 
 def prepare_run(options: EvalOptions, *, log: TextIO | None = None) -> RunSetup:
@@ -434,6 +480,9 @@ def prepare_run(options: EvalOptions, *, log: TextIO | None = None) -> RunSetup:
             "recorded as no_variant in manifest.json (the report compares the others)",
             file=log,
         )
+    blind = fit_blind(options, dataset, log)
+    if blind is not None:
+        options = replace(options, agent_options={**options.agent_options, "steps": blind["steps"]})
     prompts = load_prompts(options)
     translator = translator_spec(options)
     note = method_info(options.method).protocol_note(options.protocol)
@@ -455,6 +504,7 @@ def prepare_run(options: EvalOptions, *, log: TextIO | None = None) -> RunSetup:
         needs_vlm,
         sessions,
         variants.lacking,
+        blind,
     )
 
 

@@ -15,6 +15,7 @@ from agrivln.protocol._rules import (
     Outcome,
     StateRecord,
     SubtaskState,
+    expected_action,
     judge_answer,
 )
 from agrivln.protocol._score import SCORE_KEYS, EpisodeScore, score_episode
@@ -38,6 +39,7 @@ __all__ = [
     "StateRecord",
     "SubtaskState",
     "aggregate",
+    "expected_action",
     "group_rows",
     "judge_answer",
     "score_episode",

@@ -80,6 +80,18 @@ def judge_answer(labels: Sequence[LabelInterval], time_ms: int, action: Action |
     return action is before or action is after
 
 
+def expected_action(labels: Sequence[LabelInterval], time_ms: int) -> Action:
+    """The expert's answer at ``time_ms``: the action of the interval holding it, the one after
+    a ``[WAIT]`` (which :func:`judge_answer` accepts), ``[STOP]`` after the last interval."""
+    index = _interval_index(labels, time_ms)
+    if index is None:
+        return Action.STOP
+    while labels[index].action is Action.WAIT and index + 1 < len(labels):
+        index += 1
+    action = labels[index].action
+    return Action.STOP if action is Action.WAIT else action
+
+
 @dataclass(frozen=True, slots=True)
 class ScanResult:
     """The outcome found at one scan time, or ``None`` for "keep scanning"."""

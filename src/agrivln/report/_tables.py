@@ -89,7 +89,16 @@ class Run:
 
     @property
     def models_text(self) -> str:
-        """``llm / vlm`` model specs (one when both are the same, ``-`` when none)."""
+        """``llm / vlm`` model specs (one when both are the same, ``-`` when none); for a
+        timer (the blind baseline's ``steps``), its k and where it was fitted."""
+        config = self.manifest.config
+        fit = config.get("blind_fit")
+        options = config.get("agent_options")
+        steps = options.get("steps") if isinstance(options, dict) else None
+        if isinstance(fit, dict):
+            return f"k={fit.get('steps')} (fit on {Path(str(fit.get('dataset'))).name})"
+        if steps is not None:
+            return f"k={steps}"
         llm, vlm = self.manifest.models.get("llm"), self.manifest.models.get("vlm")
         if llm and vlm and llm != vlm:
             return f"{llm} / {vlm}"

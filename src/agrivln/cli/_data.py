@@ -188,6 +188,19 @@ def print_stats(stats: DatasetStats, console: Console) -> None:
     else:
         console.print("Subtask quantity: not given by this dataset.")
 
+    if stats.beside_a2a:
+        beside = Table(title="Beside A2A (published figures)")
+        for column in ("figure", "this dataset", "A2A", "source"):
+            beside.add_column(column, justify="left" if column in ("figure", "source") else "right")
+        for row in stats.beside_a2a:
+            unit = f" {row.unit}" if row.unit in ("m",) else ""
+            digits = 0 if row.metric == "episodes" else (2 if row.unit == "m" else 1)
+            mine = "-" if row.dataset is None else f"{row.dataset:.{digits}f}{unit}"
+            beside.add_row(row.figure, mine, f"{row.published:.{digits}f}{unit}", row.source)
+        console.print(beside)
+        for key, title in dict.fromkeys((r.source, r.source_title) for r in stats.beside_a2a):
+            console.print(f"  {key}: {title}")
+
     actions = Table(title="Share of labelled time per action")
     actions.add_column("action")
     actions.add_column("time (s)", justify="right")

@@ -4,9 +4,11 @@
 problem of every episode ([`DatasetProblem`][]) and skips the bad ones; frames come lazily
 from a ``frames/`` folder ([`FolderFrames`][]) or from the episode video
 ([`VideoFrames`][]). ``dataset_stats`` gives the figures of the paper's dataset table.
-``rule_mistake`` and ``write_mistake_dataset`` make A2A-MI (instructions with one inserted
-mistake) from a dataset. [`EpisodeWriter`][] is the one writer of an episode folder's
-files (``info.json``, ``label.json``, frames), for every part that records episodes.
+``published_figures()`` reads the package's file of published figures (A2A's statistics, the
+leaderboard), each with its source. ``rule_mistake`` and ``write_mistake_dataset`` make A2A-MI
+(instructions with one inserted mistake) from a dataset. [`EpisodeWriter`][] is the one
+writer of an episode folder's files (``info.json``, ``label.json``, frames), for every part
+that records episodes.
 
 This package knows nothing of the protocol: which frames a replay needs is the protocol
 preset's rule, passed in (``load_dataset(path, config=ProtocolConfig())``, see
@@ -53,6 +55,14 @@ from agrivln.data._mistakes import (
     write_mistake_dataset,
 )
 from agrivln.data._problems import DatasetError, DatasetProblem
+from agrivln.data._published import (
+    PublishedError,
+    PublishedFigure,
+    PublishedFigures,
+    PublishedSource,
+    published_figures,
+    read_published,
+)
 from agrivln.data._stats import DatasetStats, dataset_stats
 from agrivln.data._world_words import InstructionWord, recorded_words, word_choice
 from agrivln.data._write import EpisodeWriter, info_text, label_text
@@ -79,6 +89,10 @@ __all__ = [
     "LabelInterval",
     "MistakeDatasetReport",
     "Observation",
+    "PublishedError",
+    "PublishedFigure",
+    "PublishedFigures",
+    "PublishedSource",
     "VideoFrames",
     "check_dataset",
     "check_mistake",
@@ -93,6 +107,8 @@ __all__ = [
     "load_episode",
     "parse_episode_name",
     "parse_size",
+    "published_figures",
+    "read_published",
     "recorded_words",
     "rule_mistake",
     "t_stop_ms",

@@ -40,6 +40,53 @@ class HistogramBin(BaseModel):
     count: int
 
 
+class Beside(BaseModel):
+    """One figure of the dataset beside A2A's published one (``agrivln data stats``)."""
+
+    figure: str = Field(description="what is compared, e.g. 'instruction words (mean)'")
+    metric: str = Field(description="the metric's key in the published figures")
+    dataset: float | None = Field(description="this dataset's value (None: it gives none)")
+    published: float = Field(description="A2A's published value")
+    unit: str | None = None
+    source: str = Field(description="the key of its source in the published figures")
+    source_title: str = Field(description="what the source is")
+    where: str = Field(description="where in the source the value stands")
+
+
+_BESIDE: tuple[tuple[str, str], ...] = (
+    ("episodes", "episodes"),
+    ("instruction words (mean)", "instruction_words_mean"),
+    ("subtasks (mean)", "subtask_quantity_mean"),
+    ("trajectory length (mean)", "length_m_mean"),
+)
+
+
+def _beside_a2a(values: dict[str, float | None]) -> list[Beside]:
+    """This dataset's figures beside A2A's published ones (:mod:`agrivln.data._published`)."""
+    from agrivln.data._published import published_figures
+
+    figures = published_figures()
+    out = []
+    for name, metric in _BESIDE:
+        published = figures.get("a2a-statistics", "A2A", "all", metric)
+        if published is None:
+            continue
+        source = figures.source_of(published)
+        out.append(
+            Beside(
+                figure=name,
+                metric=metric,
+                dataset=values.get(metric),
+                published=published.value,
+                unit=published.unit,
+                source=published.source,
+                source_title=source.title,
+                where=published.where,
+            )
+        )
+    return out
+
+
 class DatasetStats(BaseModel):
     """The statistics of a dataset (``agrivln data stats``); JSON-able with ``model_dump``.
 
@@ -61,6 +108,9 @@ class DatasetStats(BaseModel):
     duration_s: Summary
     action_share: dict[str, float]
     action_time_s: dict[str, float]
+    beside_a2a: list[Beside] = Field(
+        default_factory=list, description="this dataset's figures beside A2A's published ones"
+    )
 
 
 def _bin_width(low: int, high: int, bins: int) -> int:
@@ -127,4 +177,12 @@ def dataset_stats(
         duration_s=Summary.of(durations),
         action_share={a: (time_ms[a] / total_ms if total_ms else 0.0) for a in actions},
         action_time_s={a: time_ms[a] / 1000 for a in actions},
+        beside_a2a=_beside_a2a(
+            {
+                "episodes": float(len(episodes)),
+                "instruction_words_mean": Summary.of(words).mean,
+                "subtask_quantity_mean": sum(quantities) / len(quantities) if quantities else None,
+                "length_m_mean": Summary.of(lengths).mean,
+            }
+        ),
     )

@@ -130,6 +130,14 @@ def _factory(method: str):
                 alarm = TraversabilityAlarm(_Segments(), vlm, AlarmSettings())
                 agent = AgriVLNAgent(method=method, llm=llm, vlm=vlm, options=options, alarm=alarm)
             return agent, [llm, vlm]
+        if method == "blind":  # the timer: 3 FORWARD steps, then STOP
+            return make_agent(method, options={"steps": 3}), [llm, vlm]
+        if method == "expert":  # the labels it answers
+            from agrivln.actions import Action
+            from agrivln.data import LabelInterval
+
+            labels = (LabelInterval(Action.FORWARD, 0, 600), LabelInterval(Action.STOP, 600, 1600))
+            return make_agent(method, labels=labels), [llm, vlm]
         return make_agent(method, llm=llm, vlm=vlm, seed=5), [llm, vlm]
 
     return make

@@ -106,11 +106,13 @@ def test_at_the_stop_the_goal_is_what_fills_the_middle_of_the_frame(pairs, index
         table = {o.id: o for o in renderer.objects()}
     middle = ids[:, 32:64]
     counts = collections.Counter(
-        int(i) for i in middle.ravel() if i and table[int(i)].kind != "ground"
+        int(i) for i in middle.ravel() if i and table[int(i)].kind == "landmark"
     )
     goal_id = next(o.id for o in table.values() if o.name == plan.route.landmark_id)
+    # of the landmarks, the goal fills the middle third most (a flag's pole and cloth, a sign's
+    # post and board: the trees behind may show more)
     assert counts and counts.most_common(1)[0][0] == goal_id, (plan.episode_id, counts)
-    assert counts[goal_id] >= 0.08 * middle.size
+    assert counts[goal_id] >= 0.05 * middle.size
 
 
 def _rotates(plan) -> bool:

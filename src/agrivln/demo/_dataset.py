@@ -112,30 +112,34 @@ def _dataset_problem(path: Path, expected: Mapping[str, Any]) -> str | None:
     return None
 
 
-def ensure_fit_dataset(seed: int, episodes: int, *, log: TextIO | None = None) -> Path:
+def ensure_fit_dataset(path: Path, seed: int, episodes: int, *, log: TextIO | None = None) -> Path:
     """The labels-only dataset (``info.json`` and ``label.json``, no frames) of seed
-    ``seed + 1`` on which the demo fits the blind timer: a seed the demo does not evaluate on.
-    Kept in the demo cache beside the datasets; regenerated when what it holds is not what
-    the installed generator writes."""
-    from agrivln.world import GENERATOR_VERSION, generate_dataset, plan_dataset
+    ``seed + 1`` on which the demo fits the blind timer (a seed the demo does not evaluate
+    on), at ``path``. Its marker (generator, seed, ids) says what it holds; written again when
+    the marker or an episode's files are missing or describe another dataset."""
+    from agrivln.world import GENERATOR_NAME, GENERATOR_VERSION, episode_names, generate_dataset
 
     log = log or sys.stderr
     fit_seed = int(seed) + 1
-    path = demo_cache_dir() / f"world-{GENERATOR_VERSION}-seed{fit_seed}-labels-{episodes}ep"
-    plans = plan_dataset(episodes, seed=fit_seed)
+    expected = {
+        "generator": {"name": GENERATOR_NAME, "version": GENERATOR_VERSION},
+        "seed": fit_seed,
+        "episodes": [f"{s}_{n}" for s, n in episode_names(episodes)],
+        "labels_only": True,
+    }
 
-    def same() -> bool:
+    def complete() -> bool:
         try:
-            return all(
-                (path / p.episode_id / "info.json").read_text(encoding="utf-8") == p.info_json()
-                and (path / p.episode_id / "label.json").read_text(encoding="utf-8")
-                == p.label_json()
-                for p in plans
-            )
-        except OSError:
+            marker = json.loads((path / _MARKER).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
             return False
+        return marker == expected and all(
+            (path / e / name).is_file()
+            for e in expected["episodes"]
+            for name in ("info.json", "label.json")
+        )
 
-    if path.is_dir() and same():
+    if complete():
         return path
     print(
         f"dataset: writing the labels of {episodes} episodes (seed {fit_seed}) to fit blind",
@@ -145,12 +149,13 @@ def ensure_fit_dataset(seed: int, episodes: int, *, log: TextIO | None = None) -
     shutil.rmtree(partial, ignore_errors=True)
     try:
         generate_dataset(partial, episodes, seed=fit_seed, workers=1, progress=False, frames=False)
+        (partial / _MARKER).write_text(json.dumps(expected, indent=2) + "\n", encoding="utf-8")
         if path.exists():
             shutil.rmtree(path)
         try:
             os.replace(partial, path)
         except OSError:
-            if not same():
+            if not complete():
                 raise
     finally:
         shutil.rmtree(partial, ignore_errors=True)

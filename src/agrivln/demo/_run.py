@@ -223,11 +223,9 @@ def run_demo(options: DemoOptions | None = None, *, log: TextIO | None = None) -
         options.episodes, options.size, options.seed, data=options.data,
         progress=options.progress and sys.stderr.isatty(), log=log,
     )  # fmt: skip
-    fit = (
-        ensure_fit_dataset(options.seed, BLIND_FIT_EPISODES, log=log)
-        if any(_fitted(m) for m in methods)
-        else None
-    )
+    fit = None
+    if any(_fitted(m) for m in methods):
+        fit = ensure_fit_dataset(out / "blind-fit", options.seed, BLIND_FIT_EPISODES, log=log)
     runs: list[DemoRun] = []
     modes = [False, True] if options.closed_loop else [False]
     for closed_loop in modes:

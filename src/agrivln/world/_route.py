@@ -130,12 +130,13 @@ _LATERAL_TOL_M = 0.06
 """How far off the line to its stopping point a route planned forwards may end."""
 
 
-def sample_shape(rng: np.random.Generator) -> Shape:
+def sample_shape(rng: np.random.Generator, scale: float = 1.0) -> Shape:
     """A route's number of legs and target length: lengths average about 7 m with a wide
-    spread (about 2.5 to 25 m), longer with more legs, as in A2A."""
+    spread (about 2.5 to 25 m), longer with more legs, as in A2A. ``scale`` shortens the
+    targets where the routes that share a start come out longer than aimed at."""
     legs = int(rng.choice(LEG_COUNTS, p=np.array(LEG_WEIGHTS) / sum(LEG_WEIGHTS)))
-    length = float(np.clip(rng.lognormal(math.log(6.2), 0.55), 2.5, 22.0))
-    return Shape(legs, min(length * (1 + 0.25 * (legs - 1)), 30.0))
+    length = float(np.clip(scale * rng.lognormal(math.log(6.8), 0.55), 2.5, 22.0))
+    return Shape(legs, min(length * (1 + 0.15 * (legs - 1)), 25.0))
 
 
 def _unit(k: int, step_rad: float) -> np.ndarray:
@@ -389,10 +390,12 @@ def plan_routes(
         chosen = [first]
         for _ in range(goals - 1):
             near = np.array([math.dist((lm.x, lm.y), (first.x, first.y)) for lm in rest])
-            weights = np.exp(-near / 5.0)
+            weights = np.exp(-near / 4.0)
             pick = rest.pop(int(rng.choice(len(rest), p=weights / weights.sum())))
             chosen.append(pick)
-        shapes = [sample_shape(rng) for _ in chosen]
+        # long targets fail more often (a blocked leg), so what is planned comes out shorter
+        # than aimed at; routes from a shared start come out longer (the start is where it is)
+        shapes = [sample_shape(rng, 1.15 if goals == 1 else 0.85) for _ in chosen]
         # the one-leg routes first: the first is planned backwards (exactly), and two of them
         # start where their lines cross; routes with corners are easy to plan forwards
         order = sorted(range(len(chosen)), key=lambda i: shapes[i].legs != 1)
@@ -408,6 +411,11 @@ def plan_routes(
         start, h0, n0 = back
         if blocked(layout, float(start[0]), float(start[1]), planner.safe):
             continue
+        if any(  # a start much further from another goal than its route should be long
+            math.dist(start, (lm.x, lm.y)) > max(1.2 * shape.length_m, 6.0)
+            for lm, shape in zip(chosen[1:], shapes[1:], strict=True)
+        ):
+            continue
         plans = [(h0, n0)]
         for lm, shape in zip(chosen[1:], shapes[1:], strict=True):
             found = None
@@ -415,7 +423,7 @@ def plan_routes(
                 found = planner.forwards(start, lm, Shape(legs, shape.length_m))
                 if found is not None:
                     break
-            if found is None or sum(found[1]) * planner.f > max(2.2 * shape.length_m, 9.0):
+            if found is None or sum(found[1]) * planner.f > max(1.6 * shape.length_m, 8.0):
                 plans = []
                 break
             plans.append(found)

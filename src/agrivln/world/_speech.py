@@ -350,7 +350,7 @@ def _turn_cues(
         x, y, _ = route.poses[index]
         near = sorted((math.hypot(lm.x - x, lm.y - y), lm.id) for lm in others)
         near = [item for item in near if item[0] < 4.0]
-        if near and rng.random() < 0.7:
+        if near and rng.random() < 0.5:
             lm = next(o for o in others if o.id == near[0][1])
             cues.append(_pick(rng, _CUES).format(lm=words.name(lm)))
         else:
@@ -376,9 +376,11 @@ def write_instruction(
     route: Route,
     rng: np.random.Generator,
     constants: WorldConstants = DEFAULT_CONSTANTS,
+    _attempt: int = 0,
 ) -> Instruction:
     """Describe ``route`` the way a farm worker would say it (10 to 99 words), with the spans
-    of its turn sides, motion words and the colours and nouns of the landmarks it names."""
+    of its turn sides, motion words and the colours and nouns of the landmarks it names (a
+    description past 99 words is drawn again, up to 8 times)."""
     goal = layout.landmark(route.landmark_id)
     others = [lm for lm in layout.landmarks if lm.id != goal.id]
     words = _Words(layout, goal)
@@ -421,9 +423,9 @@ def write_instruction(
     body_sentence = f"{opener} {body}".strip()
     sentences = [body_sentence]
     fillers = list(_FILLER)
-    n_filler = int(rng.choice([0, 1, 2, 3, 4], p=[0.2, 0.35, 0.3, 0.1, 0.05]))
+    n_filler = int(rng.choice([0, 1, 2, 3, 4], p=[0.3, 0.4, 0.22, 0.06, 0.02]))
     scene_lines = _SCENE_LINES.get(layout.scene, ())
-    if scene_lines and rng.random() < 0.45:
+    if scene_lines and rng.random() < 0.4:
         sentences.append(_pick(rng, scene_lines))
     for _ in range(n_filler):
         line = fillers.pop(int(rng.integers(len(fillers))))
@@ -447,6 +449,8 @@ def write_instruction(
     if len(text.split()) < 10:
         text = _tidy(text + " Just take your time, okay?")
     plain, spans = words.finish(text)
+    if len(plain.split()) > 99 and _attempt < 8:  # the route alone took too many words
+        return write_instruction(layout, route, rng, constants, _attempt=_attempt + 1)
     return Instruction(plain, _subtasks(route, goal, constants), spans)
 
 

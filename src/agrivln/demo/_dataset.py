@@ -6,9 +6,9 @@ import json
 import os
 import shutil
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, TextIO, TypeVar
 
 from agrivln.demo._options import _MARKER, DEMO_CACHE_ENV, DemoError
 
@@ -112,6 +112,33 @@ def _dataset_problem(path: Path, expected: Mapping[str, Any]) -> str | None:
     return None
 
 
+R = TypeVar("R")
+
+
+def _build_in_place(
+    path: Path, marker: Mapping[str, Any], make: Callable[[Path], R], good: Callable[[], bool]
+) -> R:
+    """Make a dataset in a hidden sibling folder, write its marker, and rename it into place,
+    so an interrupted generation never leaves half a dataset; when another demo finished the
+    same dataset first, its one is used if ``good()`` says it is."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.parent / f".{path.name}.partial-{os.getpid()}"
+    shutil.rmtree(partial, ignore_errors=True)
+    try:
+        result = make(partial)
+        (partial / _MARKER).write_text(json.dumps(marker, indent=2) + "\n", encoding="utf-8")
+        if path.exists():
+            shutil.rmtree(path)
+        try:
+            os.replace(partial, path)
+        except OSError:
+            if not good():
+                raise
+    finally:
+        shutil.rmtree(partial, ignore_errors=True)
+    return result
+
+
 def ensure_fit_dataset(path: Path, seed: int, episodes: int, *, log: TextIO | None = None) -> Path:
     """The labels-only dataset (``info.json`` and ``label.json``, no frames) of seed
     ``seed + 1`` on which the demo fits the blind timer (a seed the demo does not evaluate
@@ -145,20 +172,14 @@ def ensure_fit_dataset(path: Path, seed: int, episodes: int, *, log: TextIO | No
         f"dataset: writing the labels of {episodes} episodes (seed {fit_seed}) to fit blind",
         file=log,
     )
-    partial = path.parent / f".{path.name}.partial-{os.getpid()}"
-    shutil.rmtree(partial, ignore_errors=True)
-    try:
-        generate_dataset(partial, episodes, seed=fit_seed, workers=1, progress=False, frames=False)
-        (partial / _MARKER).write_text(json.dumps(expected, indent=2) + "\n", encoding="utf-8")
-        if path.exists():
-            shutil.rmtree(path)
-        try:
-            os.replace(partial, path)
-        except OSError:
-            if not complete():
-                raise
-    finally:
-        shutil.rmtree(partial, ignore_errors=True)
+    _build_in_place(
+        path,
+        expected,
+        lambda partial: generate_dataset(
+            partial, episodes, seed=fit_seed, workers=1, progress=False, frames=False
+        ),
+        complete,
+    )
     return path
 
 
@@ -211,21 +232,13 @@ def ensure_dataset(
         f"dataset: generating {episodes} episodes at {size[0]}x{size[1]} into {path} ({problem})",
         file=log,
     )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.parent / f".{path.name}.partial-{os.getpid()}"
-    shutil.rmtree(partial, ignore_errors=True)
-    try:
-        result = generate_dataset(partial, episodes, seed=seed, size=size, progress=progress)
-        (partial / _MARKER).write_text(json.dumps(expected, indent=2) + "\n", encoding="utf-8")
-        if path.exists():
-            shutil.rmtree(path)
-        try:
-            os.replace(partial, path)
-        except OSError:
-            # Another demo finished the same dataset first: use it if it is good.
-            if _dataset_problem(path, expected) is not None:
-                raise
-    finally:
-        shutil.rmtree(partial, ignore_errors=True)
+    result = _build_in_place(
+        path,
+        expected,
+        lambda partial: generate_dataset(
+            partial, episodes, seed=seed, size=size, progress=progress
+        ),
+        lambda: _dataset_problem(path, expected) is None,
+    )
     print(f"dataset: {result.frames} frames in {result.seconds:.1f} s", file=log)
     return path, False

@@ -132,8 +132,9 @@ _LATERAL_TOL_M = 0.06
 
 def sample_shape(rng: np.random.Generator, scale: float = 1.0) -> Shape:
     """A route's number of legs and target length: lengths average about 7 m with a wide
-    spread (about 2.5 to 25 m), longer with more legs, as in A2A. ``scale`` shortens the
-    targets where the routes that share a start come out longer than aimed at."""
+    spread (about 2.5 to 25 m), longer with more legs, as in A2A. ``scale`` multiplies the
+    drawn length (what is planned comes out shorter or longer than aimed at: see
+    :func:`plan_routes`)."""
     legs = int(rng.choice(LEG_COUNTS, p=np.array(LEG_WEIGHTS) / sum(LEG_WEIGHTS)))
     length = float(np.clip(scale * rng.lognormal(math.log(6.8), 0.55), 2.5, 22.0))
     return Shape(legs, min(length * (1 + 0.15 * (legs - 1)), 25.0))

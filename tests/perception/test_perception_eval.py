@@ -57,9 +57,9 @@ def synthetic(tmp_path_factory):
 
 
 def _seed_walking_into_the_crop() -> int:
-    """A dataset seed whose farm_1 starts facing what cannot be crossed: walking straight on
-    from its start pose, the first solid it meets within its closed-loop step limit is a crop
-    row or a fence."""
+    """A dataset seed whose farm_1 starts facing what cannot be crossed: heading north across
+    the near rows of plants, walking straight on from its start pose, the first solid it meets within its
+    closed-loop step limit is a crop row or a fence."""
     import math
 
     from agrivln.world import DEFAULT_CONSTANTS, blocked, plan_episode
@@ -73,6 +73,8 @@ def _seed_walking_into_the_crop() -> int:
             if p.material in ("crop", "fence") and (f := footprint(p)) is not None
         )
         x, y, yaw = plan.route.start
+        if math.sin(yaw) < 0.85:  # not north, across the near rows of plants (they run along x)
+            continue
         step = DEFAULT_CONSTANTS.forward_step_m
         for i in range(1, 3 * len(plan.route.actions) + 10):
             px, py = x + i * step * math.cos(yaw), y + i * step * math.sin(yaw)

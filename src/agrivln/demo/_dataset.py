@@ -148,10 +148,11 @@ def ensure_fit_dataset(path: Path, seed: int, episodes: int, *, log: TextIO | No
 
     log = log or sys.stderr
     fit_seed = int(seed) + 1
+    ids = [f"{s}_{n}" for s, n in episode_names(episodes)]
     expected = {
         "generator": {"name": GENERATOR_NAME, "version": GENERATOR_VERSION},
         "seed": fit_seed,
-        "episodes": [f"{s}_{n}" for s, n in episode_names(episodes)],
+        "episodes": ids,
         "labels_only": True,
     }
 
@@ -162,7 +163,7 @@ def ensure_fit_dataset(path: Path, seed: int, episodes: int, *, log: TextIO | No
             return False
         return marker == expected and all(
             (path / e / name).is_file()
-            for e in expected["episodes"]
+            for e in ids
             for name in ("info.json", "label.json")
         )
 

@@ -71,13 +71,6 @@ def test_the_alarm_rarely_fires_on_the_experts_forward_steps(played):
     assert forward and sum(forward) <= 0.1 * len(forward)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the world's expert stops 1 m from its goal, and the authors' trapezoid (the bottom "
-    "tenth of the image) sees only the ground 0.32-0.45 m ahead: all walkable, so the STOP rule "
-    "fires on every correct stop (docs/agents-tea.md, 'TEA on correct stops'); it passes "
-    "once correct stops put the goal within about 0.4 m of the camera",
-)
 def test_the_alarm_fires_on_at_most_a_tenth_of_correct_stops(played):
     """Issue 30's bar: with the world's ground truth and the expert's decisions, TEA alarms on
     at most 10% of correct stops, with the authors' thresholds."""

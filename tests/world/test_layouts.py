@@ -1,6 +1,6 @@
 """Counterfactual layouts: several goals from one start pose, a look-alike of every goal in
-view on its route (seen by the camera, not asserted by a flag), stops facing the goal from
-about a metre, A2A's shape, and the words of each instruction where info.json says they are."""
+view on its route (seen by the camera, not asserted by a flag), stops right by the goal,
+facing it, A2A's shape, and the words of each instruction where info.json says they are."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import pytest
 from agrivln.actions import Action
 from agrivln.data import check_mistake
 from agrivln.world import DEFAULT_CONSTANTS, plan_dataset, plan_episode
+from agrivln.world._layout import clearances
 from agrivln.world._route import lookalikes
 
 
@@ -85,15 +86,52 @@ def test_a_lookalike_of_the_goal_is_seen_by_the_camera_on_every_route(pairs):
                 assert seen, f"{plan.episode_id}: no look-alike of {goal.name} in view"
 
 
-def test_the_expert_stops_facing_its_goal_from_about_a_metre(pairs):
+def test_the_expert_stops_right_by_its_goal_facing_it(pairs):
     from agrivln.world._sight import Sight
 
+    c = DEFAULT_CONSTANTS
+    assert c.stop_distance_m + c.stop_tolerance_m < 0.5  # its base in the bottom rows
+    assert c.stop_distance_m - c.stop_tolerance_m > c.robot_radius_m
     for plan in pairs:
         goal = plan.layout.landmark(plan.route.landmark_id)
         x, y, yaw = plan.route.poses[-1]
         distance, off_deg = Sight(plan.layout).facing(goal, (x, y, yaw))
-        assert abs(distance - DEFAULT_CONSTANTS.stop_distance_m) <= 0.2, plan.episode_id
+        assert abs(distance - c.stop_distance_m) <= c.stop_tolerance_m, plan.episode_id
         assert off_deg <= 8.0, plan.episode_id
+
+
+def test_only_the_goal_comes_closer_than_the_experts_clearance_and_nothing_touches(pairs):
+    """The final approach exempts the goal's own prims from the expert's clearance, no other
+    prim; and the robot's disc touches nothing, the goal included, at any step or half step
+    (what closed loop counts as a collision)."""
+    from agrivln.world._layout import footprint
+
+    c = DEFAULT_CONSTANTS
+    safe = c.robot_radius_m + c.expert_clearance_m
+    near_goal = 0
+    for plan in pairs:
+        goal = plan.route.landmark_id
+        others = tuple(
+            f
+            for p in plan.layout.prims
+            if p.solid and p.group != goal
+            for f in [footprint(p)]
+            if f is not None
+        )
+        own = tuple(
+            f
+            for p in plan.layout.prims
+            if p.solid and p.group == goal
+            for f in [footprint(p)]
+            if f is not None
+        )
+        poses = np.array([p[:2] for p in plan.route.poses])
+        halves = (poses[1:] + poses[:-1]) / 2
+        points = np.concatenate([poses, halves])
+        assert clearances(others, points).min() >= safe - 0.01, plan.episode_id  # 0.1 m samples
+        assert clearances(own, points).min() >= c.robot_radius_m, plan.episode_id
+        near_goal += bool(clearances(own, poses[-1:]).min() < safe)
+    assert near_goal >= len(pairs) // 2  # the exemption is what lets most stops be that close
 
 
 @pytest.mark.parametrize("index", [0, 5, 9])
@@ -193,5 +231,6 @@ def test_every_landmark_record_has_its_stop(pairs):
             assert record["kind"] == lm.kind and record["colour"] == lm.colour
             if record["stop"] is not None:
                 x, y = record["stop"]
-                assert abs(sight.body_distance_m(lm, x, y) - 1.0) < 0.05
+                distance = sight.stand_distance_m(lm, x, y)
+                assert abs(distance - DEFAULT_CONSTANTS.stop_distance_m) < 0.01
                 assert math.dist((x, y), (lm.x, lm.y)) < lm.radius_m + 2.5

@@ -45,9 +45,13 @@ class WorldConstants:
     """Radius of the robot's footprint for collisions."""
     expert_clearance_m: float = 0.2
     """Extra distance the expert's route keeps from every solid object."""
-    stop_distance_m: float = 1.0
-    """Where the expert stops: this far from the nearest part of its goal landmark, facing the
-    landmark's centre (:mod:`agrivln.world._sight`)."""
+    stop_distance_m: float = 0.32
+    """Where the expert stops: this far from the nearest part of its goal landmark's base,
+    facing the landmark's centre (:mod:`agrivln.world._sight`): right by it, its base in the
+    bottom rows of the frame (they look at the ground 0.32 to 0.40 m ahead of the camera)."""
+    stop_tolerance_m: float = 0.03
+    """How far a route's last pose may end from ``stop_distance_m`` (routes planned forwards
+    end on the 0.26 m grid of FORWARD steps)."""
     stop_hold_ms: int = 1000
     """How long the expert's final ``[STOP]`` interval lasts."""
     success_distance_m: float = _A2A.success_distance_m

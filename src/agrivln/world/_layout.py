@@ -216,15 +216,20 @@ def blocked(layout: SceneLayout, x: float, y: float, radius_m: float) -> bool:
     return clearance(layout.footprints, x, y) < radius_m
 
 
+def segment_points(a: tuple[float, float], b: tuple[float, float]) -> np.ndarray:
+    """Points from ``a`` to ``b``, both ends included, at most 0.1 m apart (``(k, 2)``)."""
+    n = max(1, math.ceil(math.dist(a, b) / 0.1))
+    t = np.arange(n + 1)[:, None] / n
+    return np.asarray(a, dtype=float) + t * (
+        np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
+    )
+
+
 def segment_free(
     layout: SceneLayout, a: tuple[float, float], b: tuple[float, float], radius_m: float
 ) -> bool:
     """Whether the disc can slide from ``a`` to ``b`` (sampled every 0.1 m)."""
-    n = max(1, math.ceil(math.dist(a, b) / 0.1))
-    t = np.arange(n + 1)[:, None] / n
-    points = np.asarray(a, dtype=float) + t * (
-        np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
-    )
+    points = segment_points(a, b)
     h = layout.half_size_m - radius_m
     if np.any(np.abs(points) > h):
         return False

@@ -24,6 +24,7 @@ COLOURS: dict[str, tuple[float, float, float]] = {
 """Landmark colours: the words an instruction may use and their RGB."""
 
 WOOD: RGBA = (0.5, 0.33, 0.18, 1.0)
+STONE: RGBA = (0.6, 0.58, 0.55, 1.0)
 DARK: RGBA = (0.15, 0.15, 0.15, 1.0)
 METAL: RGBA = (0.55, 0.57, 0.6, 1.0)
 LEAF: RGBA = (0.2, 0.5, 0.15, 1.0)
@@ -140,10 +141,11 @@ def tractor(g: Ground, x: float, y: float, yaw: float, body: RGBA, group: str = 
 
 
 def tank(g: Ground, x: float, y: float, colour: RGBA, group: str = "") -> list[Prim]:
-    """A round water tank on short legs."""
+    """A round water tank on a low concrete plinth."""
     return [
         Prim("cylinder", (x, y, g(x, y) + 1.0), (0.8, 0.8), colour, 0, 0, 0, True, group),
         Prim("cylinder", (x, y, g(x, y) + 1.85), (0.82, 0.05), METAL, 0, 0, 0, False, group),
+        Prim("cylinder", (x, y, g(x, y) + 0.1), (0.76, 0.1), STONE, 0, 0, 0, True, group),
     ]
 
 
@@ -195,13 +197,14 @@ def cart(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "
 
 
 def bench(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
-    """A park bench whose seat faces ``yaw``."""
+    """A park bench whose seat faces ``yaw``, on two iron legs and a stone block in the middle."""
     prims = [box(g, x, y, yaw, 0.25, 0.8, 0.04, colour, z=0.42, solid=True, group=group)]
     prims.append(part(g, x, y, yaw, -0.25, 0, "box", (0.03, 0.8, 0.22), colour, 0.72, group=group))
     for fy in (-0.7, 0.7):
         prims.append(
             part(g, x, y, yaw, 0.0, fy, "box", (0.22, 0.04, 0.21), DARK, 0.21, group=group)
         )
+    prims.append(part(g, x, y, yaw, 0.0, 0.0, "box", (0.2, 0.45, 0.2), STONE, 0.2, group=group))
     return prims
 
 
@@ -265,8 +268,9 @@ def can(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = ""
 
 
 def parasol(g: Ground, x: float, y: float, colour: RGBA, group: str = "") -> list[Prim]:
-    """A garden parasol with a table under it."""
+    """A garden parasol with a table under it, its pole in a heavy round base."""
     return [
+        Prim("cylinder", (x, y, g(x, y) + 0.03), (0.45, 0.03), DARK, 0, 0, 0, True, group),
         Prim("cylinder", (x, y, g(x, y) + 1.1), (0.04, 1.1), METAL, 0, 0, 0, True, group),
         Prim("ellipsoid", (x, y, g(x, y) + 2.1), (1.2, 1.2, 0.3), colour, 0, 0, 0, False, group),
         Prim(
@@ -293,8 +297,7 @@ def cabinet(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str 
 
 def well(g: Ground, x: float, y: float, roof: RGBA, group: str = "") -> list[Prim]:
     """A stone well with two posts and a coloured roof."""
-    stone: RGBA = (0.6, 0.58, 0.55, 1.0)
-    prims = [Prim("cylinder", (x, y, g(x, y) + 0.4), (0.7, 0.4), stone, 0, 0, 0, True, group)]
+    prims = [Prim("cylinder", (x, y, g(x, y) + 0.4), (0.7, 0.4), STONE, 0, 0, 0, True, group)]
     for side in (-1, 1):
         prims.append(
             part(g, x, y, 0, 0, side * 0.65, "box", (0.05, 0.05, 0.8), WOOD, 0.8, group=group)
@@ -319,9 +322,11 @@ def well(g: Ground, x: float, y: float, roof: RGBA, group: str = "") -> list[Pri
 
 
 def gate(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
-    """A closed farm gate (bars between two posts), its face towards ``yaw``."""
+    """A closed farm gate (a kick board at the bottom, bars above, between two posts), its
+    face towards ``yaw``."""
     base = box(g, x, y, yaw, 0.06, 1.3, 0.5, colour, z=0.1, solid=True, group=group)
     prims = [Prim("box", base.pos, base.size, (0, 0, 0, 0), yaw, 0, 0, True, group)]
+    prims.append(part(g, x, y, yaw, 0, 0, "box", (0.04, 1.3, 0.07), colour, 0.07, group=group))
     for z in (0.25, 0.6, 0.95):
         prims.append(part(g, x, y, yaw, 0, 0, "box", (0.04, 1.3, 0.05), colour, z, group=group))
     for fy in (-1.35, 1.35):
@@ -330,26 +335,21 @@ def gate(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "
 
 
 def hay(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
-    """Two round bales wrapped in coloured film, side by side (an invisible box carries the collision)."""
-    prims = [
-        Prim("box", (x, y, g(x, y) + 0.5), (0.55, 1.15, 0.5), (0, 0, 0, 0), yaw, 0, 0, True, group)
-    ]
-    for fy in (-0.58, 0.58):
-        px, py = _local(x, y, yaw, 0, fy)
-        prims.append(
-            Prim(
-                "cylinder",
-                (px, py, g(x, y) + 0.55),
-                (0.55, 0.5),
-                colour,
-                yaw,
-                0,
-                math.pi / 2,
-                False,
-                group,
-            )
+    """Two round bales wrapped in coloured film, one standing on the other."""
+    return [
+        Prim(
+            "cylinder",
+            (x, y, g(x, y) + 0.5 + 1.0 * k),
+            (0.55, 0.5),
+            colour,
+            yaw,
+            0,
+            0,
+            k == 0,
+            group,
         )
-    return prims
+        for k in (0, 1)
+    ]
 
 
 def tree(
@@ -418,7 +418,7 @@ LANDMARK_KINDS: dict[str, tuple[str, str, float]] = {
     "well": ("the {n} with the {c} roof", "well", 1.0),
     "gate": ("the {c} {n}", "gate", 1.4),
     "door": ("the {c} {n}", "door", 0.3),
-    "hay": ("the {c} {n}", "wrapped bales", 1.2),
+    "hay": ("the {c} {n}", "wrapped bales", 0.6),
     "hut": ("the {n} with the {c} door", "hut", 1.8),
 }
 """Landmark kinds: how an instruction names one (``{c}`` its colour, ``{n}`` its noun), the

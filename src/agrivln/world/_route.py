@@ -182,6 +182,10 @@ class _Planner:
     def free(self, a: np.ndarray, b: np.ndarray) -> bool:
         return segment_free(self.layout, (a[0], a[1]), (b[0], b[1]), self.safe)
 
+    def approach_free(self, lm: Landmark, a: np.ndarray, b: np.ndarray) -> bool:
+        """:meth:`free` for the last leg, to a stop by ``lm`` (closer to it than the clearance)."""
+        return self.sight.approach_free(lm, (a[0], a[1]), (b[0], b[1]))
+
     def backwards(
         self, lm: Landmark, shape: Shape
     ) -> tuple[np.ndarray, list[int], list[int]] | None:
@@ -197,9 +201,9 @@ class _Planner:
         for _ in range(shape.legs - 1):
             headings.insert(0, headings[0] - self.corner_turn())
         pos = np.array(goal)
-        for heading, n in zip(reversed(headings), reversed(steps), strict=True):
+        for i, (heading, n) in enumerate(zip(reversed(headings), reversed(steps), strict=True)):
             prev = pos - n * self.f * _unit(heading, self.step)
-            if not self.free(prev, pos):
+            if not (self.approach_free(lm, prev, pos) if i == 0 else self.free(prev, pos)):
                 return None
             pos = prev
         if (
@@ -239,7 +243,7 @@ class _Planner:
                 found.append((miss, k1, n1, start))
         found.sort(key=lambda f: f[0])
         for _miss, k1, n1, start in found[:3]:
-            if self.free(start, start + n1 * self.f * _unit(k1, self.step)):
+            if self.approach_free(first, start, start + n1 * self.f * _unit(k1, self.step)):
                 return np.round(start, 3), [k1], [n1]
         return None
 
@@ -259,7 +263,7 @@ class _Planner:
                 along, lateral = float(d @ u), float(u[0] * d[1] - u[1] * d[0])
                 n = round(along / self.f)
                 on_line = n * self.f >= _MIN_ROUTE_M and abs(lateral) <= _LATERAL_TOL_M
-                if on_line and self.free(start, start + n * self.f * u):
+                if on_line and self.approach_free(lm, start, start + n * self.f * u):
                     found.append(([k], [n]))
             return found[int(self.rng.integers(len(found)))] if found else None
         prefix_h: list[int] = []
@@ -312,7 +316,7 @@ class _Planner:
         candidates.sort(key=lambda c: c[0])
         free = []
         for _miss, k1, k_last, a_n, b_n, mid, end in candidates:  # nearest the length first
-            if self.free(pos, mid) and self.free(mid, end):
+            if self.free(pos, mid) and self.approach_free(lm, mid, end):
                 free.append(([*prefix_h, k1, k_last], [*prefix_n, a_n, b_n]))
                 if len(free) == 3:
                     break
@@ -332,7 +336,7 @@ class _Planner:
         pose = (float(start[0]), float(start[1]), round(_wrap(start_k * self.step), 6))
         actions, poses = replay(pose, tuple(legs), self.c)
         distance, off_deg = self.sight.facing(lm, poses[-1])
-        if abs(distance - self.c.stop_distance_m) > 0.2 or off_deg > 8.0:
+        if abs(distance - self.c.stop_distance_m) > self.c.stop_tolerance_m or off_deg > 8.0:
             return None
         xy = np.array([p[:2] for p in poses])
         half = self.layout.half_size_m - self.c.robot_radius_m
@@ -370,7 +374,7 @@ def plan_routes(
     landmark (deterministic for the generator's state).
 
     Each goal has a look-alike (a landmark of its kind or its colour) that is in view on its
-    route, and each route stops facing its goal from about a metre
+    route, and each route stops right by its goal, facing it
     (:mod:`agrivln.world._sight`). One route is planned backwards from its stop (so it ends
     exactly there); the others forwards from the shared start, their last two legs solved for.
 

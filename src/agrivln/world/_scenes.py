@@ -543,6 +543,9 @@ def village(seed: int, params: SceneParams) -> SceneLayout:
         prims.append(
             Prim("box", (dx, front_y - 0.02, 1.0), (0.5, 0.04, 1.0), door_rgba, 0, 0, 0, False, lid)
         )
+        prims.append(  # a stone step in front of the door
+            Prim("box", (dx, front_y - 0.2, 0.07), (0.6, 0.16, 0.07), ob.STONE, 0, 0, 0, True, lid)
+        )
         for wx in (dx - 1.3, dx + 1.3):
             if abs(wx - hx) < width - 0.5:
                 prims.append(

@@ -36,6 +36,21 @@ def test_expert_actions_replayed_reach_the_goal(scene):
         assert env.collisions == 0
 
 
+@pytest.mark.parametrize("goals", [1, 2])
+def test_the_expert_stops_so_close_that_one_more_step_hits_its_goal(goals):
+    """The stop is right by the goal: the expert's route never touches it (nor anything), and
+    a FORWARD step past the stop collides (closed loop's rule, the goal included)."""
+    env = WorldEnv(render=False)
+    for scene in SCENES:
+        for number in (1, 2):
+            plan = plan_episode(scene, number, seed=5, goals_per_layout=goals)
+            env.reset(plan)
+            for action in _expert_actions(plan):
+                assert not env.step(action).info["collision"], plan.episode_id
+            result = env.step(Action.FORWARD)
+            assert result.info["collision"], plan.episode_id
+
+
 def test_collisions_stop_the_robot():
     from agrivln.world import SceneParams
 

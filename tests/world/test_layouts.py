@@ -153,6 +153,23 @@ def test_at_the_stop_the_goal_is_what_fills_the_middle_of_the_frame(pairs, index
     assert counts[goal_id] >= 0.05 * middle.size
 
 
+def test_at_the_stop_the_bottom_rows_of_the_frame_see_the_goal_not_open_ground(pairs):
+    """The bottom tenth of the frame looks at the ground 0.32-0.40 m ahead: at a correct stop
+    the goal's base is there (what TEA's trapezoid judges a stop by), in all but the rare
+    stop on a slope that rises towards the goal."""
+    from agrivln.world._render import SceneRenderer
+
+    seen = 0
+    for plan in pairs[:12]:
+        with SceneRenderer(plan.layout, (96, 54)) as renderer:
+            ids = renderer.object_ids(*plan.route.poses[-1])
+            table = {o.id: o for o in renderer.objects()}
+        goal_id = next(o.id for o in table.values() if o.name == plan.route.landmark_id)
+        bottom = ids[-5:, 29:67]  # the bottom tenth, the middle 40 %
+        seen += float((bottom == goal_id).mean()) >= 0.1
+    assert seen >= 10, seen
+
+
 def _rotates(plan) -> bool:
     return any(a in (Action.LEFT_ROTATE, Action.RIGHT_ROTATE) for a in plan.route.actions)
 

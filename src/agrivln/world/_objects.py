@@ -169,8 +169,9 @@ def crate(
 
 
 def cart(g: Ground, x: float, y: float, yaw: float, colour: RGBA, group: str = "") -> list[Prim]:
-    """A hand cart: a tub on two wheels, its long side towards ``yaw``, with a handle behind."""
-    prims = [box(g, x, y, yaw, 0.38, 0.62, 0.24, colour, z=0.25, solid=True, group=group)]
+    """A low hand cart: a tub between two wheels, its long side towards ``yaw``, with a handle
+    behind; the tub's floor is just off the ground."""
+    prims = [box(g, x, y, yaw, 0.38, 0.62, 0.24, colour, z=0.03, solid=True, group=group)]
     for side in (-1, 1):
         prims.append(
             part(

@@ -3,9 +3,9 @@
 - ``blind`` never looks and never reads: FORWARD for k steps, then STOP. A world (or a
   benchmark) in which it scores well can be solved without eyes or words. Its k is given
   (``steps=K``) or fitted (``fit=DIR``): the k with the best replay SR on another dataset,
-  found by :func:`fit_blind_steps` with the protocol's own sessions.
+  found by `fit_blind_steps` with the protocol's own sessions.
 - ``expert`` answers what the episode's labels say: in replay the label at the frame's time
-  (the action after a ``[WAIT]``, which the judge accepts; :func:`agrivln.protocol.expected_action`),
+  (the action after a ``[WAIT]``, which the judge accepts; `agrivln.protocol.expected_action`),
   so it scores exactly as the protocol scores the recording itself; in closed loop the
   labelled actions one step after the other without the waits, which walk the planned route
   exactly. It is the ceiling of each table.
@@ -115,7 +115,7 @@ class BlindFit:
         steps: k (FORWARD steps before STOP).
         sr: the mean replay SR k reached on the dataset.
         dataset: the dataset's folder (resolved).
-        fingerprint: its :func:`agrivln.data.dataset_fingerprint`.
+        fingerprint: its `agrivln.data.dataset_fingerprint`.
         episodes: the episodes it was fitted on.
         protocol: the protocol preset of the replay.
     """
@@ -141,7 +141,7 @@ class BlindFit:
 
 def fit_blind_steps(dataset: str | Path, protocol: str = "a2a") -> BlindFit:
     """The k with the best mean replay SR on ``dataset`` (ties: the smallest k), each k
-    scored with :class:`agrivln.protocol.ReplaySession` as an eval run would (frames are not
+    scored with `agrivln.protocol.ReplaySession` as an eval run would (frames are not
     needed: a dataset of labels alone will do).
 
     Raises:

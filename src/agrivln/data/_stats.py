@@ -62,7 +62,7 @@ _BESIDE: tuple[tuple[str, str], ...] = (
 
 
 def _beside_a2a(values: dict[str, float | None]) -> list[Beside]:
-    """This dataset's figures beside A2A's published ones (:mod:`agrivln.data._published`)."""
+    """This dataset's figures beside A2A's published ones (`agrivln.data._published`)."""
     from agrivln.data._published import published_figures
 
     figures = published_figures()

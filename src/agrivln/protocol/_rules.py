@@ -82,7 +82,7 @@ def judge_answer(labels: Sequence[LabelInterval], time_ms: int, action: Action |
 
 def expected_action(labels: Sequence[LabelInterval], time_ms: int) -> Action:
     """The expert's answer at ``time_ms``: the action of the interval holding it, the one after
-    a ``[WAIT]`` (which :func:`judge_answer` accepts), ``[STOP]`` after the last interval."""
+    a ``[WAIT]`` (which `judge_answer` accepts), ``[STOP]`` after the last interval."""
     index = _interval_index(labels, time_ms)
     if index is None:
         return Action.STOP

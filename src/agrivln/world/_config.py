@@ -47,7 +47,7 @@ class WorldConstants:
     """Extra distance the expert's route keeps from every solid object."""
     stop_distance_m: float = 0.32
     """Where the expert stops: this far from the nearest part of its goal landmark's base,
-    facing the landmark's centre (:mod:`agrivln.world._sight`): right by it, its base in the
+    facing the landmark's centre (`agrivln.world._sight`): right by it, its base in the
     bottom rows of the frame (they look at the ground 0.32 to 0.40 m ahead of the camera)."""
     stop_tolerance_m: float = 0.03
     """How far a route's last pose may end from ``stop_distance_m`` (routes planned forwards

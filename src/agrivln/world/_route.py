@@ -134,7 +134,7 @@ def sample_shape(rng: np.random.Generator, scale: float = 1.0) -> Shape:
     """A route's number of legs and target length: lengths average about 7 m with a wide
     spread (about 2.5 to 25 m), longer with more legs, as in A2A. ``scale`` multiplies the
     drawn length (what is planned comes out shorter or longer than aimed at: see
-    :func:`plan_routes`)."""
+    `plan_routes`)."""
     legs = int(rng.choice(LEG_COUNTS, p=np.array(LEG_WEIGHTS) / sum(LEG_WEIGHTS)))
     length = float(np.clip(scale * rng.lognormal(math.log(6.8), 0.55), 2.5, 22.0))
     return Shape(legs, min(length * (1 + 0.15 * (legs - 1)), 25.0))
@@ -151,7 +151,7 @@ def _wrap_steps(k: int, turn: int) -> int:
 
 
 class _Planner:
-    """Plans the routes of one layout: shared start, one goal each (see :func:`plan_routes`)."""
+    """Plans the routes of one layout: shared start, one goal each (see `plan_routes`)."""
 
     def __init__(
         self, layout: SceneLayout, rng: np.random.Generator, constants: WorldConstants
@@ -183,7 +183,7 @@ class _Planner:
         return segment_free(self.layout, (a[0], a[1]), (b[0], b[1]), self.safe)
 
     def approach_free(self, lm: Landmark, a: np.ndarray, b: np.ndarray) -> bool:
-        """:meth:`free` for the last leg, to a stop by ``lm`` (closer to it than the clearance)."""
+        """`free` for the last leg, to a stop by ``lm`` (closer to it than the clearance)."""
         return self.sight.approach_free(lm, (a[0], a[1]), (b[0], b[1]))
 
     def backwards(
@@ -375,7 +375,7 @@ def plan_routes(
 
     Each goal has a look-alike (a landmark of its kind or its colour) that is in view on its
     route, and each route stops right by its goal, facing it
-    (:mod:`agrivln.world._sight`). One route is planned backwards from its stop (so it ends
+    (`agrivln.world._sight`). One route is planned backwards from its stop (so it ends
     exactly there); the others forwards from the shared start, their last two legs solved for.
 
     Raises:

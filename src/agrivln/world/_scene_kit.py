@@ -104,7 +104,7 @@ def _place_landmarks(
     placer: Placer | None = None,
 ) -> tuple[list[Prim], list[Landmark]]:
     """Put ``n`` landmarks of ``kinds`` on distinct slots, each with a look-alike
-    (:func:`_landmark_looks`)."""
+    (`_landmark_looks`)."""
     # their own generator: the draws until every landmark has a look-alike vary in number
     looks = _landmark_looks(
         np.random.default_rng(int(rng.integers(2**31))), kinds, min(n, len(slots))

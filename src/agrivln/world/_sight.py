@@ -4,20 +4,20 @@ whether a landmark is in view from a pose (plain geometry on the layout, no rend
 **The stopping pose.** The expert stops right by its goal landmark, facing it: its heading
 points at the landmark's centre (a whole turn step, within 4 steps of straight at the
 landmark's open side), and the nearest part of the landmark's base (its visible prims whose
-bottom is at most :data:`BASE_BELOW_M` above the ground, solid or not: what stands on the
-ground) is :attr:`WorldConstants.stop_distance_m` (0.32 m) in front of the camera, which sits
+bottom is at most `BASE_BELOW_M` above the ground, solid or not: what stands on the
+ground) is `WorldConstants.stop_distance_m` (0.32 m) in front of the camera, which sits
 over the robot's centre. A landmark with no base, or no clear stop by it, measures from its
-body instead (every prim that reaches below :data:`BODY_BELOW_M`). The camera's bottom rows
+body instead (every prim that reaches below `BODY_BELOW_M`). The camera's bottom rows
 look at the ground 0.32 to 0.40 m ahead, so at a correct stop the goal fills the middle of the
 frame down to its bottom edge (TEA's trapezoid), not open ground in front of it.
 
 **The final approach.** The expert's route keeps ``robot_radius_m + expert_clearance_m`` from
 every solid prim, except on its last leg, where the goal's own prims need only keep clear of the
-robot's radius (:meth:`Sight.approach_free`): a stop 0.32 m from the goal is closer than the
+robot's radius (`Sight.approach_free`): a stop 0.32 m from the goal is closer than the
 clearance. Every other prim keeps its clearance there too.
 
 **In view.** A landmark is in view from a pose when its centre lies within the horizontal field
-of view less :data:`VIEW_MARGIN_DEG` on each side, at most :data:`VIEW_RANGE_M` away, and the
+of view less `VIEW_MARGIN_DEG` on each side, at most `VIEW_RANGE_M` away, and the
 sight line from the camera to it crosses no prim that stands across the camera's height (a
 wall, a trunk, a hedge, a house, a tall plant).
 """
@@ -179,7 +179,7 @@ class Sight:
         self, landmark: Landmark, a: tuple[float, float], b: tuple[float, float]
     ) -> bool:
         """Whether the robot can walk from ``a`` to ``b`` as the last leg of a route to
-        ``landmark`` (:meth:`approach_clear` every 0.1 m)."""
+        ``landmark`` (`approach_clear` every 0.1 m)."""
         return self.approach_clear(landmark, segment_points(a, b))
 
     def stops(self, landmark: Landmark) -> list[tuple[int, tuple[float, float]]]:

@@ -161,7 +161,7 @@ class WordSpan:
         start: its first character in the instruction text (a code point index).
         end: one past its last character.
         text: the instruction's text there (``text[start:end]``).
-        kind: one of :data:`WORD_KINDS`.
+        kind: one of `WORD_KINDS`.
         alternatives: words of the same kind the world knows here: the opposite side for a
             turn, the opposite motion, the other colours or nouns of the layout's landmarks.
         landmark: for a colour or a noun, the id of the landmark it names.

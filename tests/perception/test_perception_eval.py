@@ -76,12 +76,17 @@ def _seed_walking_into_the_crop() -> int:
         if math.sin(yaw) < 0.85:  # not north, across the near rows of plants (they run along x)
             continue
         step = DEFAULT_CONSTANTS.forward_step_m
+        r = DEFAULT_CONSTANTS.robot_radius_m
         for i in range(1, 3 * len(plan.route.actions) + 10):
             px, py = x + i * step * math.cos(yaw), y + i * step * math.sin(yaw)
-            if blocked(plan.layout, px, py, DEFAULT_CONSTANTS.robot_radius_m):
-                if clearance(feet, px, py) < DEFAULT_CONSTANTS.robot_radius_m:
+            mx, my = px - step / 2 * math.cos(yaw), py - step / 2 * math.sin(yaw)
+            if blocked(plan.layout, mx, my, r) or blocked(plan.layout, px, py, r):
+                here = (px - step * math.cos(yaw), py - step * math.sin(yaw))
+                # stuck there, the row must be in the frame's bottom rows (0.32-0.40 m ahead)
+                hit = min(clearance(feet, mx, my), clearance(feet, px, py)) < r
+                if hit and clearance(feet, *here) <= 0.38:
                     return seed
-                break  # something else first (a landmark, the edge of the area)
+                break  # something else first, or the row stays below the frame's bottom rows
     raise AssertionError("no farm_1 of seeds 0 to 49 faces a crop row or a fence")
 
 

@@ -245,6 +245,14 @@ METHOD_TABLE: tuple[MethodInfo, ...] = (
         own_options=frozenset({"steps", "fit"}),
     ),
     MethodInfo(
+        "expert",
+        "answers the episode's labels (replay) or walks its route (closed loop): the ceiling",
+        lambda p: ExpertAgent(labels=p.labels, options=p.options),
+        paper="agrivln",
+        demo=True,
+        needs_labels=True,
+    ),
+    MethodInfo(
         "tara",
         "T-araVLN: LLM instruction translator, then AgriVLN",
         _agrivln,
@@ -299,14 +307,6 @@ METHOD_TABLE: tuple[MethodInfo, ...] = (
         modules=_ALL_MODULES,
         forced={"traversability": True},
         paper="TEA-AgriVLN",
-    ),
-    MethodInfo(
-        "expert",
-        "answers the episode's labels (replay) or walks its route (closed loop): the ceiling",
-        lambda p: ExpertAgent(labels=p.labels, options=p.options),
-        paper="agrivln",
-        demo=True,
-        needs_labels=True,
     ),
 )
 """Every method, in the paper's order of presentation, then the follow-ups and ours."""

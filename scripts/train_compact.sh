@@ -1,23 +1,48 @@
 #!/usr/bin/env bash
-# Reproduce the compact agent's shipped checkpoint (src/agrivln/agents/checkpoints/compact-v1.*)
-# and its measurements. Needs agrivln[train]. DATA and RUN default to folders under /tmp.
-#   bash scripts/train_compact.sh            # data, training, copy into the package
-#   BENCH=1 bash scripts/train_compact.sh    # also the held-out benchmark (benchmarks/compact.py)
-# Seeds: 101 train, 102 validation, 303 held-out test; the demo uses seed 0. None overlap.
+# Reproduce the compact agent's shipped checkpoints, compact-v2 (--method compact) and
+# compact-nolang (--method compact-nolang), in src/agrivln/agents/checkpoints/. Needs
+# agrivln[train]. DATA and RUN default to folders under /tmp.
+#   bash scripts/train_compact.sh            # world, both trainings (in parallel), copy into the package
+#   BENCH=1 bash scripts/train_compact.sh    # then the grounding benchmark (benchmarks/grounding.py)
+# Seeds: TRAIN_SEED trains, VAL_SEED chooses the epoch; neither is a held-out seed of the
+# grounding benchmark (benchmarks/grounding.py refuses a checkpoint trained on one) nor the
+# demo's seed 0. Deterministic for its seeds: each training runs on one thread.
+# compact-v1 is not rebuilt here: it was trained on the world of generator 1.1.0 (commit 0c6c64f
+# of this script), which the current generator no longer writes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 DATA=${DATA:-/tmp/compact-data}
 RUN=${RUN:-/tmp/compact-run}
-EPOCHS=${EPOCHS:-15}
+TRAIN_SEED=${TRAIN_SEED:-111}
+VAL_SEED=${VAL_SEED:-112}
+EPISODES=${EPISODES:-120}
+VAL_EPISODES=${VAL_EPISODES:-24}
+EPOCHS=${EPOCHS:-6}
+BATCH=${BATCH:-2}
+ROUNDS=${ROUNDS:-0}
+WORLD=(--goals-per-layout 2 --size 256x144 --workers 2 --no-progress)
 
-agrivln world generate --out "$DATA/train" --episodes 360 --seed 101 --size 256x144 --workers 1 --no-progress
-agrivln world generate --out "$DATA/val" --episodes 60 --seed 102 --size 256x144 --workers 1 --no-progress
-agrivln train --dataset "$DATA/train" --val "$DATA/val" --out "$RUN" --epochs "$EPOCHS" --seed 0 --threads 1
-cp "$RUN/policy.onnx" src/agrivln/agents/checkpoints/compact-v1.onnx
-cp "$RUN/policy.json" src/agrivln/agents/checkpoints/compact-v1.json
+agrivln world generate --out "$DATA/train" --episodes "$EPISODES" --seed "$TRAIN_SEED" "${WORLD[@]}"
+agrivln world generate --out "$DATA/val" --episodes "$VAL_EPISODES" --seed "$VAL_SEED" "${WORLD[@]}"
+
+TRAIN=(--dataset "$DATA/train" --val "$DATA/val" --epochs "$EPOCHS" --batch-episodes "$BATCH"
+  --dagger-rounds "$ROUNDS" --dagger-episodes 120 --dagger-epochs 2 --rename-share 0.25 --seed 0 --threads 1 --no-progress)
+mkdir -p "$RUN"
+agrivln train "${TRAIN[@]}" --out "$RUN/v2" --name compact-v2 >"$RUN/v2.log" 2>&1 &
+v2=$!
+agrivln train "${TRAIN[@]}" --out "$RUN/nolang" --name compact-nolang --no-language \
+  >"$RUN/nolang.log" 2>&1 &
+nolang=$!
+wait "$v2" || { tail "$RUN/v2.log"; exit 1; }
+wait "$nolang" || { tail "$RUN/nolang.log"; exit 1; }
+
+for name in v2 nolang; do
+  cp "$RUN/$name/policy.onnx" "src/agrivln/agents/checkpoints/compact-$name.onnx"
+  cp "$RUN/$name/policy.json" "src/agrivln/agents/checkpoints/compact-$name.json"
+  cp "$RUN/$name/curve.png" "docs/images/compact-$name-curve.png"
+done
 
 if [ "${BENCH:-0}" = 1 ]; then
-  agrivln world generate --out "$DATA/test" --episodes 60 --seed 303 --size 640x360 --workers 1 --no-progress
-  python3 benchmarks/compact.py --test "$DATA/test" --out "${BENCH_OUT:-/tmp/compact-bench}"
+  python3 benchmarks/grounding.py --out "${BENCH_OUT:-/tmp/grounding-bench}"
 fi

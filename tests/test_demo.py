@@ -91,7 +91,9 @@ def test_demo_prints_tables_and_writes_report(first_run, demo_env) -> None:
         assert header in output
     assert "| random " in output and "| random [closed loop] " in output
     assert "| compact " in output and "| compact [closed loop] " in output
-    for name in ("random-replay", "random-closed-loop", "compact-replay", "compact-closed-loop"):
+    assert "| compact-nolang " in output and "| compact-nolang [closed loop] " in output
+    for name in ("random-replay", "random-closed-loop", "compact-replay", "compact-closed-loop",
+                 "compact-nolang-replay", "compact-nolang-closed-loop"):  # fmt: skip
         run = out / "runs" / name
         manifest = json.loads((run / "manifest.json").read_text())
         assert manifest["status"] == "finished"

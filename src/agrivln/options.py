@@ -495,12 +495,12 @@ class TrainOptions:
     )
     """CPU threads of torch (``--threads``); one is fastest on a shared machine, and the
     weights depend on the seed and this."""
-    width: int = 96
+    width: int = 128
     """Model input width (frames are resized with area interpolation)."""
-    height: int = 54
+    height: int = 72
     """Model input height."""
-    max_tokens: int = 80
-    """Instruction words the model reads (the first ones)."""
+    max_tokens: int = 112
+    """Instruction words the model reads (the first ones; the world writes at most 99)."""
     hidden_size: int = 128
     """Size of the recurrent state over the episode's steps."""
     min_word_count: int = 2
@@ -510,6 +510,44 @@ class TrainOptions:
     one step late never is (the scan of spec §4 looks only up to T_stop)."""
     flip: bool = True
     """Mirror half the episodes (image flipped, LEFT/RIGHT swapped in actions and words)."""
+    augment: bool = True
+    """Change each episode's light and colour a little every epoch (brightness, contrast,
+    channel gains small enough that a colour stays the colour the words name)."""
+    language: bool = option(
+        default=True,
+        flag="--no-language",
+        help="Train the language-free ablation (compact-nolang): no instruction goes in.",
+        form="switch_off",
+    )
+    """Read the instruction (``--no-language`` trains the language-free ablation: the same
+    network with no words in, its policy exported without a ``tokens`` input)."""
+    aux_weight: float = option(
+        default=0.5,
+        flag="--aux-weight",
+        help="Weight of the world-labelled auxiliary targets (goal in view, its bearing and "
+        "distance, its name, free ground ahead); 0 turns them off.",
+        check=within(0, 100),
+    )
+    """Weight of the auxiliary targets the world labels (``--aux-weight``; 0 turns them off):
+    where the named goal is in the frame, its colour and kind from the words, its distance,
+    the free ground ahead."""
+    word_dropout: float = 0.1
+    """Share of instruction words replaced by ``<unk>`` in training, so no single word
+    carries an episode (in [0, 1))."""
+    rename_share: float = option(
+        default=0.0,
+        flag="--rename-share",
+        help="Share of episodes per epoch given the other goal's instruction of their layout "
+        "with the goal's name replaced by theirs (only the name says where to go).",
+        check=within(0, 1),
+    )
+    """Share of the episodes of each epoch given the instruction of the other goal of their
+    layout, its goal's name replaced by theirs (``--rename-share``): the route words then
+    describe another walk and only the name says where to go."""
+    name: str = option(
+        default="compact", flag="--name", help="The policy's name in its metadata."
+    )
+    """The policy's name in its metadata (``--name``)."""
     dagger_rounds: int = option(
         default=0,
         flag="--dagger-rounds",

@@ -12,6 +12,7 @@ import pytest
 
 from agrivln.actions import AGENT_ACTIONS
 from agrivln.agents import (
+    SHIPPED_CHECKPOINTS,
     CompactAgent,
     CompactCheckpointError,
     CompactPolicy,
@@ -61,18 +62,37 @@ def test_shipped_checkpoint_loads_and_answers_in_time():
         assert d.action in AGENT_ACTIONS and d.usage.calls == 0
     assert statistics.median(cpu) < 0.010, cpu
     record = agent.episode_record()
-    assert record["method"] == "compact" and record["checkpoint"]["version"] == 1
+    assert record["method"] == "compact" and record["checkpoint"]["version"] == 2
+    assert record["checkpoint"]["language"] is True
     assert record["checkpoint"]["trained"]["dataset_seeds"]
 
 
-def test_shipped_checkpoint_never_trained_on_the_demo_seed():
+def test_shipped_checkpoints_never_trained_on_the_demo_seed():
     """The demo's dataset seed (0) and the benchmark's held-out seed (303) are not among the
-    seeds the shipped policy was trained or validated on."""
+    seeds any shipped policy was trained or validated on."""
     from agrivln.demo import DemoOptions
 
-    trained = CompactPolicy.load().metadata["trained"]
-    seen = set(trained["dataset_seeds"]) | set(trained["val_seeds"])
-    assert DemoOptions().seed not in seen and 303 not in seen
+    for name in SHIPPED_CHECKPOINTS:
+        trained = CompactPolicy.load(name).metadata["trained"]
+        seen = set(trained["dataset_seeds"]) | set(trained["val_seeds"])
+        assert DemoOptions().seed not in seen and 303 not in seen, name
+
+
+def test_each_method_runs_its_shipped_checkpoint_and_v1_stays_loadable():
+    """compact runs compact-v2 (reads words), compact-nolang the language-free policy (no
+    tokens input), and checkpoint=compact-v1 (a shipped name) loads the first version; every
+    shipped file is under 5 MB."""
+    for name in SHIPPED_CHECKPOINTS:
+        assert shipped_checkpoint(name).stat().st_size < 5_000_000, name
+    compact = make_agent("compact")
+    nolang = make_agent("compact-nolang")
+    v1 = make_agent("compact", options={"checkpoint": "compact-v1"})
+    assert compact.policy.path == shipped_checkpoint("compact-v2") and compact.policy.language
+    assert nolang.policy.path == shipped_checkpoint("compact-nolang")
+    assert not nolang.policy.language and nolang.method == "compact-nolang"
+    assert sorted(i.name for i in nolang.policy._session.get_inputs()) == ["frame", "hidden"]
+    assert v1.policy.metadata["version"] == 1 and v1.policy.language
+    assert not method_info("compact-nolang").needs_vlm
 
 
 def test_compact_passes_check_agent():
@@ -104,9 +124,21 @@ def test_bad_checkpoints_get_clear_errors(tmp_path):
     (tmp_path / "p.json").write_text(json.dumps({**meta, "format": "other"}))
     with pytest.raises(CompactCheckpointError, match="'format' is not 'agrivln-compact'"):
         CompactPolicy.load(onnx)
-    (tmp_path / "p.json").write_text(json.dumps({**meta, "version": 2}))
-    with pytest.raises(CompactCheckpointError, match="version 2, but this agrivln reads version 1"):
+    (tmp_path / "p.json").write_text(json.dumps({**meta, "version": 3}))
+    with pytest.raises(
+        CompactCheckpointError, match="version 3, but this agrivln reads versions 1, 2"
+    ):
         CompactPolicy.load(onnx)
+    (tmp_path / "p.json").write_text(json.dumps({**meta, "language": False}))
+    with pytest.raises(
+        CompactCheckpointError, match=r"graph inputs are \['frame', 'hidden', 'tokens'\]"
+    ):
+        CompactPolicy.load(onnx)
+    (tmp_path / "p.json").write_text(json.dumps({**meta, "language": "yes"}))
+    with pytest.raises(CompactCheckpointError, match="'language' must be true or false"):
+        CompactPolicy.load(onnx)
+    with pytest.raises(CompactCheckpointError, match="no shipped compact checkpoint 'compact-v9'"):
+        shipped_checkpoint("compact-v9")
     (tmp_path / "p.json").write_text(json.dumps(meta))
     agent = make_agent("compact", options={"checkpoint": str(onnx)})
     assert agent.episode_record()["checkpoint"]["path"] == str(onnx)

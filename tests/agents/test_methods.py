@@ -306,6 +306,7 @@ def test_registry_names_and_needs() -> None:
         "tara",
         "imac",
         "compact",
+        "compact-nolang",
         "mde",
         "tea",
     )

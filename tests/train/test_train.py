@@ -76,9 +76,15 @@ def test_one_epoch_end_to_end_and_onnx_matches_torch(tiny_dataset, tmp_path):
     assert result.history[0].val_sr is not None and 0 <= result.history[0].val_sr <= 1
     meta = json.loads((run / "policy.json").read_text())
     assert meta["trained"]["dataset_seeds"] == [77] and meta["trained"]["episodes"] == 3
+    assert meta["version"] == 2 and meta["language"] is True
+    record = result.history[0]
+    assert record.aux_loss is not None and record.aux_loss > 0
+    assert 0 <= record.val_goal_column <= 1 and 0 <= record.val_goal_words <= 1
     policy = CompactPolicy.load(result.policy)
     state = torch.load(run / "checkpoint.pt", weights_only=False)
-    net = CompactNet(len(meta["vocab"]), 32, 18, 16)
+    colours, kinds = state["classes"]
+    assert colours and kinds  # the goals' colours and kinds, from the world objects
+    net = CompactNet(len(meta["vocab"]), 32, 18, 16, colours=len(colours), kinds=len(kinds))
     net.load_state_dict(state["best"]["model"])
     net.eval()
     episode = load_dataset(tiny_dataset).episodes[0]
@@ -112,6 +118,40 @@ def test_one_epoch_end_to_end_and_onnx_matches_torch(tiny_dataset, tmp_path):
     assert abs(sum(probs_table.values()) - 1) < 1e-3
     assert decision.action.value == max(probs_table, key=probs_table.get)
     assert record["checkpoint"]["sha256"] == policy.sha256
+
+
+def test_language_free_policy_never_sees_the_instruction(tiny_dataset, tmp_path):
+    """--no-language trains the same network with no words in: its graph has no tokens input,
+    its metadata says so and keeps no vocabulary, and its answers are the same whatever the
+    instruction (compact-nolang runs it; compact-nolang refuses a policy that reads words)."""
+    result = train_policy(_options(tiny_dataset, tmp_path / "run", language=False))
+    meta = json.loads(result.policy.with_suffix(".json").read_text())
+    assert meta["language"] is False and meta["vocab"] == ["<pad>", "<unk>"]
+    policy = CompactPolicy.load(result.policy)
+    assert sorted(i.name for i in policy._session.get_inputs()) == ["frame", "hidden"]
+    episode = load_dataset(tiny_dataset).episodes[0]
+
+    async def answers(instruction: str) -> list[str]:
+        agent = CompactAgent(checkpoint=result.policy, method="compact-nolang")
+        obs = Observation(episode.id, 0, 0, episode.frames.jpeg(0))
+        await agent.start(EpisodeStart(instruction, episode.id, episode.scene, obs))
+        out = []
+        for t in (0, 200, 400):
+            decision = await agent.act(Observation(episode.id, t, t // 200, episode.frames.jpeg(t)))
+            out.append(decision.raw_text)
+        assert agent.episode_record()["method"] == "compact-nolang"
+        return out
+
+    assert asyncio.run(answers(episode.instruction)) == asyncio.run(answers("turn left twice"))
+    with_words = train_policy(_options(tiny_dataset, tmp_path / "words", val=None))
+    with pytest.raises(CompactCheckpointError, match="compact-nolang is the language-free"):
+        CompactAgent(checkpoint=with_words.policy, method="compact-nolang")
+
+
+def test_without_aux_targets_the_loss_is_the_actions_only(tiny_dataset, tmp_path):
+    """--aux-weight 0 trains on the expert's actions alone (no auxiliary loss recorded)."""
+    result = train_policy(_options(tiny_dataset, tmp_path / "run", val=None, aux_weight=0.0))
+    assert result.history[0].aux_loss is None
 
 
 def test_resume_gives_the_weights_of_an_uninterrupted_run(tiny_dataset, tmp_path):
@@ -190,3 +230,32 @@ def test_closed_loop_round_adds_expert_labelled_rollouts(tiny_dataset, tmp_path)
     frames, actions = data["frames_0"], data["actions_0"]
     assert frames.shape[1:] == (3, 18, 32) and len(frames) == len(actions) >= 1
     assert set(actions.tolist()) <= {0, 1, 2, 3}
+    bearing, distance, free, visible = data["truth_0"]  # the world labels every state it reached
+    assert len(bearing) == len(actions) and (distance > 0).all() and (free >= 0).all()
+    assert set(visible.tolist()) <= {0.0, 1.0}
+
+
+def test_the_train_command_trains_the_ablation_and_refuses_bad_weights(tiny_dataset, tmp_path):
+    """``agrivln train --no-language --aux-weight 0 --rename-share 0.5`` exports a policy that
+    reads no words; an auxiliary weight or rename share out of range is one sentence, exit 2."""
+    from typer.testing import CliRunner
+
+    from agrivln.cli import app
+
+    base = ["train", "--dataset", str(tiny_dataset), "--epochs", "1", "--no-progress"]
+    result = CliRunner().invoke(
+        app,
+        [*base, "--out", str(tmp_path / "run"), "--no-language", "--aux-weight", "0",
+         "--rename-share", "0.5", "--name", "mine"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    meta = json.loads((tmp_path / "run" / "policy.json").read_text())
+    assert meta["language"] is False and meta["name"] == "mine"
+    assert meta["trained"]["options"]["aux_weight"] == 0.0
+    for flag, value, message in (
+        ("--aux-weight", "-1", "--aux-weight must be between 0 and 100"),
+        ("--aux-weight", "nan", "--aux-weight must be between 0 and 100"),
+        ("--rename-share", "2", "--rename-share must be in [0, 1]"),
+    ):
+        bad = CliRunner().invoke(app, [*base, "--out", str(tmp_path / "bad"), flag, value])
+        assert bad.exit_code == 2 and message in bad.output, bad.output

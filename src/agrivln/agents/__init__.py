@@ -23,6 +23,7 @@ from agrivln.agents._check import (
 from agrivln.agents._compact import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
+    SHIPPED_CHECKPOINTS,
     CompactAgent,
     CompactCheckpointError,
     CompactPolicy,
@@ -84,6 +85,7 @@ __all__ = [
     "METHOD_TABLE",
     "MODULES",
     "REPLY_TAGS",
+    "SHIPPED_CHECKPOINTS",
     "Agent",
     "AgentCheckError",
     "AgentOptions",

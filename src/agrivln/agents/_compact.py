@@ -1,8 +1,10 @@
 """The compact agent: a small policy of agrivln's own, run with onnxruntime (no torch, no server).
 
 A checkpoint is two files side by side: ``<name>.onnx`` (the step function) and
-``<name>.json`` (its metadata: format and version, input size, the vocabulary, how it was
-trained). The step function maps ``(frame, tokens, hidden)`` to ``(logits, hidden_out)``:
+``<name>.json`` (its metadata: format and version, input size, the vocabulary, whether it reads
+words, how it was trained). The step function maps ``(frame, tokens, hidden)`` to
+``(logits, hidden_out)``; a language-free checkpoint (``"language": false``, the
+``compact-nolang`` ablation) takes no ``tokens``:
 
 - ``frame``: float32 ``[1, 3, H, W]``, RGB in ``[0, 1]``, the camera image resized with area
   interpolation ([`frame_tensor`][]);
@@ -52,6 +54,8 @@ from agrivln.models import NO_USAGE, Usage
 __all__ = [
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
+    "READABLE_VERSIONS",
+    "SHIPPED_CHECKPOINTS",
     "CompactAgent",
     "CompactCheckpointError",
     "CompactPolicy",
@@ -64,11 +68,22 @@ __all__ = [
 
 CHECKPOINT_FORMAT = "agrivln-compact"
 """The ``format`` of a compact checkpoint's metadata."""
-CHECKPOINT_VERSION = 1
-"""The metadata and graph layout this runtime reads; bumped when either changes."""
+CHECKPOINT_VERSION = 2
+"""The metadata layout ``agrivln train`` writes; bumped when it or the graph's changes."""
+READABLE_VERSIONS = (1, 2)
+"""Versions this runtime reads: 1 (compact-v1), 2 (adds ``language``; no ``tokens`` input
+when it is false)."""
 PAD, UNK = "<pad>", "<unk>"
 """The two reserved words: id 0 pads, id 1 stands for a word outside the vocabulary."""
-_SHIPPED = "compact-v1"
+SHIPPED_CHECKPOINTS: dict[str, str] = {
+    "compact-v2": "the default of --method compact: trained on counterfactual layouts",
+    "compact-nolang": "the default of --method compact-nolang: the same network, no words",
+    "compact-v1": "the first compact policy (one goal per layout), kept for comparison",
+}
+"""The checkpoints shipped as package data, by name; ``--agent-option checkpoint=NAME``
+takes a name as well as a path."""
+DEFAULT_CHECKPOINT = {"compact": "compact-v2", "compact-nolang": "compact-nolang"}
+"""The shipped checkpoint each compact method runs by default."""
 _WORD = re.compile(r"[a-z]+")
 
 
@@ -79,6 +94,15 @@ class CompactCheckpointError(ValueError):
 def instruction_tokens(text: str) -> list[str]:
     """The instruction as lower-case words (letters only), the unit of the vocabulary."""
     return _WORD.findall(text.lower())
+
+
+def word_offsets(text: str) -> list[tuple[int, int]]:
+    """Where each of `instruction_words` lies in ``text``: ``(start, end)`` character
+    offsets (empty when lower-casing changes the text's length, so offsets would not match)."""
+    lower = text.lower()
+    if len(lower) != len(text):
+        return []
+    return [m.span() for m in _WORD.finditer(lower)]
 
 
 def encode_instruction(text: str, vocab: Mapping[str, int], max_tokens: int) -> np.ndarray:
@@ -120,9 +144,28 @@ def frame_tensor(image: bytes | np.ndarray, width: int, height: int) -> np.ndarr
     return np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / 255.0
 
 
-def shipped_checkpoint() -> Path:
-    """The ONNX file of the checkpoint shipped with agrivln (package data)."""
-    return Path(str(resources.files("agrivln.agents") / "checkpoints" / f"{_SHIPPED}.onnx"))
+def shipped_checkpoint(name: str = DEFAULT_CHECKPOINT["compact"]) -> Path:
+    """The ONNX file of a checkpoint shipped with agrivln (package data), by name
+    (`SHIPPED_CHECKPOINTS`); the default is the one ``--method compact`` runs.
+
+    Raises:
+        CompactCheckpointError: for a name that is not shipped.
+    """
+    if name not in SHIPPED_CHECKPOINTS:
+        raise CompactCheckpointError(
+            f"no shipped compact checkpoint {name!r}; shipped: {', '.join(SHIPPED_CHECKPOINTS)}"
+        )
+    return Path(str(resources.files("agrivln.agents") / "checkpoints" / f"{name}.onnx"))
+
+
+def checkpoint_path(spec: str | Path | None, method: str = "compact") -> Path:
+    """The ``.onnx`` a ``checkpoint`` option names: a shipped name, a path, or ``None`` for
+    ``method``'s default."""
+    if spec is None:
+        return shipped_checkpoint(DEFAULT_CHECKPOINT[method])
+    if isinstance(spec, str) and spec in SHIPPED_CHECKPOINTS:
+        return shipped_checkpoint(spec)
+    return Path(spec)
 
 
 @dataclass(frozen=True)
@@ -164,15 +207,21 @@ class CompactPolicy:
         """Size of the recurrent state."""
         return int(self.metadata["hidden_size"])
 
+    @property
+    def language(self) -> bool:
+        """Whether the policy reads the instruction (version 1 always does)."""
+        return bool(self.metadata.get("language", True))
+
     @classmethod
     def load(cls, path: str | Path | None = None) -> CompactPolicy:
-        """Load ``path`` (an ``.onnx`` file with its ``.json`` beside it); ``None``: the
-        shipped checkpoint. Loaded policies are cached by path and file contents.
+        """Load ``path`` (an ``.onnx`` file with its ``.json`` beside it, or the name of a
+        shipped checkpoint); ``None``: the one ``--method compact`` runs. Loaded policies are
+        cached by path and file contents.
 
         Raises:
             CompactCheckpointError: a missing file, another format or version, bad metadata.
         """
-        onnx_path = Path(path) if path is not None else shipped_checkpoint()
+        onnx_path = checkpoint_path(path)
         if onnx_path.suffix == ".json":
             onnx_path = onnx_path.with_suffix(".onnx")
         try:
@@ -210,10 +259,13 @@ class CompactPolicy:
                 f"compact checkpoint {onnx_path}: onnxruntime cannot load it ({exc})"
             ) from None
         names = sorted(i.name for i in session.get_inputs())
-        if names != ["frame", "hidden", "tokens"]:
+        language = metadata.get("language", True)
+        expected = ["frame", "hidden", "tokens"] if language else ["frame", "hidden"]
+        if names != expected:
             raise CompactCheckpointError(
-                f"compact checkpoint {onnx_path}: graph inputs are {names}, expected frame, "
-                "hidden, tokens (export it with 'agrivln train')"
+                f"compact checkpoint {onnx_path}: graph inputs are {names}, but its metadata "
+                f"('language': {language}) says {', '.join(expected)} "
+                "(export it with 'agrivln train')"
             )
         policy = cls(onnx_path, metadata, vocab, digest, session)
         with _LOCK:
@@ -241,14 +293,10 @@ class CompactPolicy:
             tokens: int64 ``[1, L]`` from [`encode`][].
             hidden: float32 ``[1, D]``.
         """
-        logits, new_hidden = self._session.run(
-            ["logits", "hidden_out"],
-            {
-                "frame": frame[None].astype(np.float32, copy=False),
-                "tokens": tokens,
-                "hidden": hidden,
-            },
-        )
+        feed = {"frame": frame[None].astype(np.float32, copy=False), "hidden": hidden}
+        if self.language:
+            feed["tokens"] = tokens
+        logits, new_hidden = self._session.run(["logits", "hidden_out"], feed)
         z = np.asarray(logits, dtype=np.float64).reshape(-1)
         if z.shape != (len(AGENT_ACTIONS),) or not np.isfinite(z).all():
             return np.full(len(AGENT_ACTIONS), np.nan), new_hidden
@@ -310,10 +358,15 @@ def read_metadata(path: Path) -> dict[str, Any]:
             f"compact checkpoint metadata {path}: 'format' is not {CHECKPOINT_FORMAT!r}"
         )
     version = metadata.get("version")
-    if version != CHECKPOINT_VERSION:
+    if version not in READABLE_VERSIONS:
         raise CompactCheckpointError(
             f"compact checkpoint metadata {path}: version {version!r}, but this agrivln reads "
-            f"version {CHECKPOINT_VERSION}; train it again with this agrivln ('agrivln train')"
+            f"versions {', '.join(map(str, READABLE_VERSIONS))}; train it again with this "
+            "agrivln ('agrivln train')"
+        )
+    if not isinstance(metadata.get("language", True), bool):
+        raise CompactCheckpointError(
+            f"compact checkpoint metadata {path}: 'language' must be true or false"
         )
     try:
         vocab = metadata["vocab"]
@@ -353,26 +406,46 @@ class CompactRecord(DeclaredRecord):
 
 
 class CompactAgent:
-    """The ``compact`` method: the trained policy, one onnxruntime call per step.
+    """The ``compact`` and ``compact-nolang`` methods: a trained policy, one onnxruntime call
+    per step.
 
-    The instruction is encoded at [`start`][]; each [`act`][] decodes the frame, runs the
-    step function and answers the most probable action. The step's ``raw_text`` holds the four
-    action probabilities as JSON (``{"[FORWARD]": 0.91, ...}``), so the run record keeps them.
-    An output that names no action (`undecided`: not finite, or a tie at the top) is no
-    answer: no action, the reason in the step's notes, ``null`` for a probability that is not
-    a number.
+    The instruction is encoded at [`start`][] (a language-free policy never reads it); each
+    [`act`][] decodes the frame, runs the step function and answers the most probable action.
+    The step's ``raw_text`` holds the four action probabilities as JSON
+    (``{"[FORWARD]": 0.91, ...}``), so the run record keeps them. An output that names no
+    action (`undecided`: not finite, or a tie at the top) is no answer: no action, the reason
+    in the step's notes, ``null`` for a probability that is not a number.
 
     Args:
-        checkpoint: the ``.onnx`` file; ``None`` uses ``options.checkpoint``, then the shipped one.
+        checkpoint: the ``.onnx`` file or a shipped name; ``None`` uses ``options.checkpoint``,
+            then the method's shipped one (`DEFAULT_CHECKPOINT`).
         options: agent options (``checkpoint``).
+        method: ``compact`` or ``compact-nolang`` (which refuses a policy that reads words:
+            it is the language-free ablation).
+
+    Raises:
+        CompactCheckpointError: a checkpoint that cannot be used, or one that reads words
+            given to ``compact-nolang``.
     """
 
-    method = "compact"
-
-    def __init__(self, checkpoint: str | Path | None = None, options: AgentOptions | None = None):
+    def __init__(
+        self,
+        checkpoint: str | Path | None = None,
+        options: AgentOptions | None = None,
+        method: str = "compact",
+    ):
+        if method not in DEFAULT_CHECKPOINT:
+            raise ValueError(f"CompactAgent runs {', '.join(DEFAULT_CHECKPOINT)}, not {method!r}")
+        self.method = method
         self.options = options or AgentOptions()
-        path = checkpoint if checkpoint is not None else self.options.checkpoint
-        self.policy = CompactPolicy.load(path)
+        spec = checkpoint if checkpoint is not None else self.options.checkpoint
+        self.policy = CompactPolicy.load(checkpoint_path(spec, method))
+        if method == "compact-nolang" and self.policy.language:
+            raise CompactCheckpointError(
+                f"compact checkpoint {self.policy.path} reads the instruction, but "
+                "compact-nolang is the language-free ablation: give it a policy trained with "
+                "'agrivln train --no-language', or run this one with --method compact"
+            )
         self.instruction: str | None = None
         self.steps_taken = 0
         self._tokens: np.ndarray | None = None
@@ -445,6 +518,7 @@ class CompactAgent:
                 "sha256": self.policy.sha256,
                 "version": meta.get("version"),
                 "name": meta.get("name"),
+                "language": self.policy.language,
                 "trained": meta.get("trained"),
             },
             "steps": self.steps_taken,

@@ -278,6 +278,13 @@ METHOD_TABLE: tuple[MethodInfo, ...] = (
         paper="IMAC-AgriVLN",
     ),
     MethodInfo(
+        "compact-nolang",
+        "the compact network trained without the instruction (the language-free baseline)",
+        lambda p: CompactAgent(options=p.options, method="compact-nolang"),
+        paper="agrivln (the field's language-free baseline)",
+        demo=True,
+    ),
+    MethodInfo(
         "compact",
         "agrivln's own small policy (CNN + GRU, ONNX on one CPU core, no model server)",
         lambda p: CompactAgent(options=p.options),

@@ -15,11 +15,14 @@ from agrivln.agents._compact import PAD, UNK
 from agrivln.data import Episode, LabelInterval, load_dataset
 from agrivln.protocol import ProtocolConfig
 from agrivln.train._options import TrainError
+from agrivln.train._truth import EpisodeTruth, episode_truth
 
 ACTION_INDEX = {a: i for i, a in enumerate(AGENT_ACTIONS)}
 """Action -> class index of the policy's output."""
 MIRRORED = {0: 0, 1: 2, 2: 1, 3: 3}
 """Class index -> its mirror image (LEFT and RIGHT ROTATE swap)."""
+UNK_ID = 1
+"""The id of ``<unk>`` in every vocabulary `build_vocab` makes (``<pad>`` is 0)."""
 
 
 @dataclass
@@ -31,12 +34,14 @@ class EpisodeExample:
         frames: uint8 ``[T, 3, H, W]``, the frame at every decision time of the full loop.
         actions: int64 ``[T]``, the target class at each of those times.
         instruction: the instruction text.
+        truth: the auxiliary targets of those times (synthetic episodes only, else ``None``).
     """
 
     episode: Episode
     frames: np.ndarray
     actions: np.ndarray
     instruction: str
+    truth: EpisodeTruth | None = None
 
 
 def target_actions(
@@ -102,6 +107,7 @@ def load_examples(
                     frames,
                     np.array([ACTION_INDEX[a] for a in actions], dtype=np.int64),
                     episode.instruction,
+                    episode_truth(episode, times),
                 )
             )
             found += 1
@@ -137,8 +143,10 @@ def encode_all(
 
 
 def mirror_tokens(vocab: Sequence[str]) -> np.ndarray:
-    """An id -> id table that swaps ``left`` and ``right``."""
+    """An id -> id table that swaps ``left`` and ``right`` (the identity for a vocabulary
+    without them: a language-free policy's)."""
     table = np.arange(len(vocab), dtype=np.int64)
     index = {w: i for i, w in enumerate(vocab)}
-    table[index["left"]], table[index["right"]] = index["right"], index["left"]
+    if "left" in index and "right" in index:
+        table[index["left"]], table[index["right"]] = index["right"], index["left"]
     return table

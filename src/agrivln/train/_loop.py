@@ -17,10 +17,11 @@ from agrivln._atomic import atomic_path, write_atomic
 from agrivln._extras import TRAIN_EXTRA, extra_problem
 from agrivln.actions import AGENT_ACTIONS
 from agrivln.agents import CHECKPOINT_VERSION
+from agrivln.agents._compact import PAD, UNK
 from agrivln.protocol import ReplaySession, aggregate
+from agrivln.train._batch import batch_loss, draw_augments, make_batch
 from agrivln.train._dagger import collect_round
 from agrivln.train._data import (
-    MIRRORED,
     EpisodeExample,
     build_vocab,
     encode_all,
@@ -28,8 +29,9 @@ from agrivln.train._data import (
     mirror_tokens,
 )
 from agrivln.train._export import export_policy
-from agrivln.train._model import CompactNet, parameter_bytes
+from agrivln.train._model import AuxOutputs, CompactNet, parameter_bytes
 from agrivln.train._options import TrainError, TrainOptions, check_options
+from agrivln.train._truth import goal_columns, renamed_examples
 
 if TYPE_CHECKING:
     from rich.progress import Progress
@@ -49,12 +51,17 @@ class EpochRecord:
 
     Attributes:
         epoch: 1-based.
-        loss: mean cross-entropy per step on the training episodes.
+        loss: mean cross-entropy of the actions per step on the training episodes.
         accuracy: fraction of training steps whose most probable action is the target.
         val_sr: replay SR on ``--val`` (``None`` without it).
         val_ne_m: replay NE on ``--val``.
         val_accuracy: fraction of ``--val`` steps matching the (shaped) target.
         seconds: wall time of the epoch.
+        aux_loss: mean of the auxiliary terms (goal column, goal words, distance, free ground
+            ahead) per batch, before their weight.
+        val_goal_column: `ReplayScore.goal_column_accuracy` on ``--val``.
+        val_goal_words: `ReplayScore.goal_word_accuracy` on ``--val``.
+        train_episodes: episodes learnt from in this epoch (closed-loop rounds add some).
     """
 
     epoch: int
@@ -64,6 +71,10 @@ class EpochRecord:
     val_ne_m: float | None
     val_accuracy: float | None
     seconds: float
+    aux_loss: float | None = None
+    val_goal_column: float | None = None
+    val_goal_words: float | None = None
+    train_episodes: int | None = None
 
 
 @dataclass(frozen=True)
@@ -97,57 +108,74 @@ def _seed_all(seed: int, threads: int) -> None:
     torch.use_deterministic_algorithms(True)
 
 
-def _batch(
-    examples: Sequence[EpisodeExample],
-    tokens: np.ndarray,
-    indices: Sequence[int],
-    mirror: Sequence[bool],
-    token_mirror: np.ndarray,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Padded frames ``[B, T, 3, H, W]``, tokens, targets ``[B, T]`` and a mask ``[B, T]``."""
-    longest = max(len(examples[i].actions) for i in indices)
-    _, c, h, w = examples[indices[0]].frames.shape
-    frames = np.zeros((len(indices), longest, c, h, w), dtype=np.float32)
-    targets = np.zeros((len(indices), longest), dtype=np.int64)
-    mask = np.zeros((len(indices), longest), dtype=bool)
-    batch_tokens = tokens[list(indices)].copy()
-    for row, (i, flip) in enumerate(zip(indices, mirror, strict=True)):
-        ex = examples[i]
-        n = len(ex.actions)
-        pixels = ex.frames[:, :, :, ::-1] if flip else ex.frames
-        frames[row, :n] = pixels.astype(np.float32) / 255.0
-        targets[row, :n] = [MIRRORED[a] for a in ex.actions] if flip else ex.actions
-        mask[row, :n] = True
-        if flip:
-            batch_tokens[row] = token_mirror[batch_tokens[row]]
-    return (
-        torch.from_numpy(frames),
-        torch.from_numpy(batch_tokens),
-        torch.from_numpy(targets),
-        torch.from_numpy(mask),
-    )
-
-
 def policy_actions(net: CompactNet, example: EpisodeExample, tokens: np.ndarray) -> np.ndarray:
     """The policy's answer at every decision time of a replayed episode (frames do not depend
     on the answers in replay, so one pass over the whole episode gives them all)."""
+    return _replay_pass(net, example, tokens)[0]
+
+
+def _replay_pass(
+    net: CompactNet, example: EpisodeExample, tokens: np.ndarray
+) -> tuple[np.ndarray, AuxOutputs]:
     with torch.no_grad():
         frames = torch.from_numpy(example.frames.astype(np.float32) / 255.0)[None]
-        logits = net(frames, torch.from_numpy(tokens)[None])
-    return logits[0].argmax(-1).numpy()
+        words = torch.from_numpy(tokens)[None] if net.language else None
+        logits, aux = net.rollout(frames, words)
+    return logits[0].argmax(-1).numpy(), aux
+
+
+@dataclass(frozen=True)
+class ReplayScore:
+    """What a policy does on episodes in replay.
+
+    Attributes:
+        sr: success rate (spec §5, ``a2a`` preset); ``None`` without episodes.
+        ne_m: mean navigation error.
+        accuracy: fraction of steps whose answer is the (shaped) expert action.
+        goal_column_accuracy: fraction of steps with a known goal whose goal map points at the
+            goal's column (one column either way) or says "not in view" when it is not;
+            ``None`` when no episode has a ``world`` object.
+        goal_word_accuracy: fraction of episodes whose goal colour and kind both come out of
+            the words right; ``None`` without them or without language.
+    """
+
+    sr: float | None
+    ne_m: float | None
+    accuracy: float
+    goal_column_accuracy: float | None = None
+    goal_word_accuracy: float | None = None
 
 
 def replay_score(
-    net: CompactNet, examples: Sequence[EpisodeExample], tokens: np.ndarray
-) -> tuple[float | None, float | None, float]:
-    """``(SR, NE, step accuracy)`` of the policy on ``examples`` in replay, scored by
-    [`agrivln.protocol.ReplaySession`][] (spec §2-§6, ``a2a`` preset)."""
+    net: CompactNet,
+    examples: Sequence[EpisodeExample],
+    tokens: np.ndarray,
+    classes: tuple[Sequence[str], Sequence[str]] = ((), ()),
+) -> ReplayScore:
+    """The policy on ``examples`` in replay, scored by [`agrivln.protocol.ReplaySession`][]
+    (spec §2-§6, ``a2a`` preset), with how well it locates and names the goal."""
     scores = []
     right = total = 0
+    column_right = column_total = words_right = words_total = 0
     for example, row in zip(examples, tokens, strict=True):
-        actions = policy_actions(net, example, row)
+        actions, aux = _replay_pass(net, example, row)
         right += int((actions == example.actions).sum())
         total += len(actions)
+        if example.truth is not None:
+            steps = example.truth.steps
+            target = goal_columns(steps, net.map_columns)
+            guess = aux.goal_column[0].argmax(-1).numpy()
+            absent = net.map_columns
+            near = np.where(
+                target == absent, guess == absent, (guess != absent) & (np.abs(guess - target) <= 1)
+            )
+            column_right += int(near.sum())
+            column_total += len(target)
+            if net.language and classes[0] and classes[1]:
+                colour = classes[0][int(aux.goal_colour[0].argmax())]
+                kind = classes[1][int(aux.goal_kind[0].argmax())]
+                words_right += int(colour == example.truth.colour and kind == example.truth.kind)
+                words_total += 1
         session = ReplaySession(example.episode)
         index = 0
         while not session.finished:
@@ -155,7 +183,13 @@ def replay_score(
             index += 1
         scores.append(session.score().to_record())
     summary = aggregate(scores)
-    return summary.sr, summary.ne_m, right / max(total, 1)
+    return ReplayScore(
+        summary.sr,
+        summary.ne_m,
+        right / max(total, 1),
+        column_right / column_total if column_total else None,
+        words_right / words_total if words_total else None,
+    )
 
 
 def _comparable(options: TrainOptions) -> dict[str, Any]:
@@ -219,8 +253,10 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
     """Train (or resume) a compact policy by behaviour cloning; export the best epoch.
 
     Each epoch visits the training episodes in an order drawn from ``(seed, epoch)``, mirrors
-    half of them when ``flip`` is set, and minimises the cross-entropy between the policy's
-    answers and the expert's actions at every decision time. After each epoch the policy is
+    half of them when ``flip`` is set and changes their light and colour a little when
+    ``augment`` is, and minimises the cross-entropy between the policy's answers and the
+    expert's actions at every decision time, plus ``aux_weight`` times the auxiliary terms
+    where the world labels them (`agrivln.train._truth`). After each epoch the policy is
     scored on ``val`` in replay and the run folder's ``checkpoint.pt`` is rewritten; a second
     call with the same options goes on after the last finished epoch and gives the same
     weights as an uninterrupted run.
@@ -256,11 +292,16 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
         + f" (loaded in {time.perf_counter() - t0:.1f} s)",
         file=log,
     )
-    vocab = (
-        state["vocab"]
-        if state
-        else build_vocab([e.instruction for e in examples], options.min_word_count)
-    )
+    if state:
+        vocab = state["vocab"]
+        classes = (tuple(state["classes"][0]), tuple(state["classes"][1]))
+    else:
+        vocab = (
+            build_vocab([e.instruction for e in examples], options.min_word_count)
+            if options.language
+            else [PAD, UNK]
+        )
+        classes = goal_classes(examples)
     tokens = encode_all(examples, vocab, options.max_tokens)
     val_tokens = (
         encode_all(val, vocab, options.max_tokens)
@@ -269,7 +310,7 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
     )
     token_mirror = mirror_tokens(vocab)
 
-    net = CompactNet(len(vocab), options.width, options.height, options.hidden_size)
+    net = _new_net(options, len(vocab), classes)
     optimizer = torch.optim.Adam(net.parameters(), lr=options.lr)
     history: list[EpochRecord] = []
     best: dict[str, Any] | None = None
@@ -283,6 +324,14 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
         print(f"train: resuming {out} after epoch {start_epoch}", file=log)
 
     bc_examples, bc_tokens = examples, tokens
+    renamed = renamed_examples(bc_examples) if options.rename_share > 0 else []
+    renamed_tokens = (
+        encode_all(
+            [r or e for r, e in zip(renamed, bc_examples, strict=True)], vocab, options.max_tokens
+        )
+        if renamed
+        else bc_tokens
+    )
 
     def data_for(epoch: int) -> tuple[list[EpisodeExample], np.ndarray]:
         """The training set of ``epoch``: the episodes, plus every closed-loop round so far."""
@@ -324,11 +373,16 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
         for epoch in range(start_epoch + 1, options.total_epochs + 1):
             began = time.perf_counter()
             examples, tokens = data_for(epoch)
+            if renamed:
+                pick = np.random.default_rng([options.seed, epoch, 2]).random(len(renamed))
+                tokens = tokens.copy()
+                for i in np.flatnonzero(pick < options.rename_share):
+                    if (other := renamed[int(i)]) is not None:
+                        examples[int(i)], tokens[int(i)] = other, renamed_tokens[int(i)]
             rng = np.random.default_rng([options.seed, epoch])
             order = rng.permutation(len(examples))
-            mirror = (
-                rng.random(len(examples)) < 0.5 if options.flip else np.zeros(len(examples), bool)
-            )
+            augments = draw_augments(rng, len(examples), options.flip, options.augment)
+            word_rng = np.random.default_rng([options.seed, epoch, 1])
             batches = [
                 order[i : i + options.batch_episodes]
                 for i in range(0, len(order), options.batch_episodes)
@@ -337,45 +391,54 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
                 f"epoch {epoch}/{options.total_epochs}", total=len(batches), status=""
             )
             net.train()
-            loss_sum = right = steps = 0.0
+            loss_sum = aux_sum = right = steps = 0.0
             for indices in batches:
-                frames, batch_tokens, targets, mask = _batch(
+                batch = make_batch(
                     examples,
                     tokens,
                     list(indices),
-                    [bool(mirror[i]) for i in indices],
+                    [augments[i] for i in indices],
                     token_mirror,
+                    net.map_columns,
+                    classes,
+                    (word_rng, options.word_dropout) if options.language else None,
                 )
-                logits = net(frames, batch_tokens)
-                losses = torch.nn.functional.cross_entropy(
-                    logits.flatten(0, 1), targets.flatten(), reduction="none"
-                )
-                m = mask.flatten()
-                loss = losses[m].mean()
+                logits, aux = net.rollout(batch.frames, batch.tokens if options.language else None)
+                parts = batch_loss(logits, aux, batch, options.aux_weight, options.language)
                 optimizer.zero_grad()
-                loss.backward()
+                parts.total.backward()
                 torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
                 optimizer.step()
+                m = batch.mask.flatten()
                 n = int(m.sum())
-                loss_sum += float(loss.detach()) * n
+                loss_sum += float(parts.action.detach()) * n
+                aux_sum += (
+                    float((parts.total - parts.action).detach()) / max(options.aux_weight, 1e-9) * n
+                )
                 steps += n
-                right += int((logits.flatten(0, 1).argmax(-1) == targets.flatten())[m].sum())
+                right += int((logits.flatten(0, 1).argmax(-1) == batch.targets.flatten())[m].sum())
                 bar.update(task, advance=1, status=f"loss {loss_sum / steps:.3f}")
             net.eval()
-            val_sr = val_ne = val_acc = None
-            if val:
-                val_sr, val_ne, val_acc = replay_score(net, val, val_tokens)
+            score = replay_score(net, val, val_tokens, classes) if val else None
             record = EpochRecord(
                 epoch,
                 loss_sum / steps,
                 right / steps,
-                val_sr,
-                val_ne,
-                val_acc,
+                score.sr if score else None,
+                score.ne_m if score else None,
+                score.accuracy if score else None,
                 round(time.perf_counter() - began, 2),
+                aux_sum / steps if options.aux_weight > 0 else None,
+                score.goal_column_accuracy if score else None,
+                score.goal_word_accuracy if score else None,
+                len(examples),
             )
             history.append(record)
-            key = [val_sr if val_sr is not None else 0.0, val_acc or 0.0, epoch if not val else 0]
+            key = [
+                record.val_sr if record.val_sr is not None else 0.0,
+                record.val_accuracy or 0.0,
+                epoch if not val else 0,
+            ]
             if options.dagger_rounds:
                 key = [epoch]  # the closed-loop rounds are the point: keep the last epoch
             if best is None or key > best["key"]:
@@ -390,6 +453,7 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
                 "version": CHECKPOINT_VERSION,
                 "options": _comparable(options),
                 "vocab": vocab,
+                "classes": [list(classes[0]), list(classes[1])],
                 "model": net.state_dict(),
                 "optimizer": optimizer.state_dict(),
                 "epoch": epoch,
@@ -403,7 +467,7 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
 
     if best is None:
         raise TrainError(f"{out}: no epoch has been trained (--epochs {options.epochs})")
-    final = CompactNet(len(vocab), options.width, options.height, options.hidden_size)
+    final = _new_net(options, len(vocab), classes)
     final.load_state_dict(best["model"])
     history_path = out / "history.json"
     write_atomic(history_path, json.dumps([asdict(r) for r in history], indent=1) + "\n")
@@ -417,6 +481,7 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
         height=options.height,
         max_tokens=options.max_tokens,
         trained=trained,
+        name=options.name,
     )
     return TrainResult(
         out, policy, tuple(history), best["epoch"], curve, start_epoch, len(bc_examples),
@@ -424,10 +489,40 @@ def train_policy(options: TrainOptions, *, log: TextIO | None = None) -> TrainRe
     )  # fmt: skip
 
 
+def _new_net(
+    options: TrainOptions, vocab_size: int, classes: tuple[Sequence[str], Sequence[str]]
+) -> CompactNet:
+    return CompactNet(
+        vocab_size,
+        options.width,
+        options.height,
+        options.hidden_size,
+        language=options.language,
+        colours=len(classes[0]),
+        kinds=len(classes[1]),
+    )
+
+
+def goal_classes(examples: Sequence[EpisodeExample]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The goal colours and kinds of the training episodes (sorted): the classes of the
+    auxiliary heads that read the goal from the words."""
+    truths = [e.truth for e in examples if e.truth is not None]
+    return (
+        tuple(sorted({t.colour for t in truths})),
+        tuple(sorted({t.kind for t in truths})),
+    )
+
+
 def _describe(record: EpochRecord) -> str:
     text = f"loss {record.loss:.3f} acc {record.accuracy:.3f}"
+    if record.aux_loss is not None:
+        text += f" aux {record.aux_loss:.3f}"
     if record.val_sr is not None:
         text += f" | val SR {record.val_sr:.3f} NE {record.val_ne_m:.2f} m acc {record.val_accuracy:.3f}"
+    if record.val_goal_column is not None:
+        text += f" goal column {record.val_goal_column:.3f}"
+    if record.val_goal_words is not None:
+        text += f" goal words {record.val_goal_words:.3f}"
     return text
 
 
@@ -465,7 +560,8 @@ def _trained_record(
 
 
 def write_curve(history: Sequence[EpochRecord], path: Path) -> Path:
-    """The training curve: loss and accuracy per epoch, and val SR and NE when measured."""
+    """The training curve: loss and accuracy per epoch, and val SR, NE and how well the goal
+    is located and named when measured."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -495,8 +591,16 @@ def write_curve(history: Sequence[EpochRecord], path: Path) -> Path:
         right.plot(
             epochs, [r.val_sr for r in history], marker="o", color="tab:blue", label="val SR"
         )
+        for field, colour, label in (
+            ("val_goal_column", "tab:purple", "val goal column"),
+            ("val_goal_words", "tab:orange", "val goal words"),
+        ):
+            values = [getattr(r, field) for r in history]
+            if any(v is not None for v in values):
+                right.plot(epochs, values, marker=".", color=colour, label=label)
+        right.legend(loc="lower right", fontsize="small")
         right.set_ylim(0, 1)
-        right.set_ylabel("replay SR")
+        right.set_ylabel("replay SR, goal accuracy")
         ne = right.twinx()
         ne.plot(
             epochs, [r.val_ne_m for r in history], marker="s", color="tab:red", label="val NE (m)"

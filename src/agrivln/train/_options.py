@@ -23,5 +23,11 @@ def check_options(options: TrainOptions) -> None:
         TrainError: naming each flag whose value fails its check.
     """
     problems = option_problems(options)
+    if not 0 <= options.word_dropout < 1:
+        problems.append(f"word_dropout must be in [0, 1) (got {options.word_dropout})")
+    if options.width < 32 or options.height < 18:
+        problems.append(
+            f"the input size must be at least 32x18 (got {options.width}x{options.height})"
+        )
     if problems:
         raise TrainError("; ".join(problems))

@@ -255,7 +255,7 @@ def test_the_train_command_trains_the_ablation_and_refuses_bad_weights(tiny_data
     for flag, value, message in (
         ("--aux-weight", "-1", "--aux-weight must be between 0 and 100"),
         ("--aux-weight", "nan", "--aux-weight must be between 0 and 100"),
-        ("--rename-share", "2", "--rename-share must be in [0, 1]"),
+        ("--rename-share", "2", "--rename-share must be between 0 and 1"),
     ):
         bad = CliRunner().invoke(app, [*base, "--out", str(tmp_path / "bad"), flag, value])
         assert bad.exit_code == 2 and message in bad.output, bad.output

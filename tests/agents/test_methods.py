@@ -305,8 +305,8 @@ def test_registry_names_and_needs() -> None:
         "expert",
         "tara",
         "imac",
-        "compact",
         "compact-nolang",
+        "compact",
         "mde",
         "tea",
     )

@@ -95,6 +95,7 @@ nav:
       - "TEA: the traversability alarm": agents-tea.md
       - "MDE and TEA against the authors' code": agents-perception-authors.md
       - Evaluation: evaluation.md
+      - "Reproducing the paper: agrivln reproduce": reproduce.md
       - The synthetic world: world.md
       - The compact agent: compact-agent.md
       - Viewer and figures: viewer.md

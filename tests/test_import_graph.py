@@ -44,6 +44,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("options",),  # every command's options, declared once (over agents, protocol, models)
     ("evaluation",),
     ("report", "live", "train"),
+    ("reproduce",),  # agrivln reproduce: experiments of run folders, priced, tabulated
     ("demo",),
     ("cli",),
     ("__main__",),  # python -m agrivln

@@ -15,6 +15,7 @@ from agrivln.cli import (
     _eval,
     _live,
     _models,
+    _reproduce,
     _schema,
     _train,
     _view,
@@ -52,7 +53,19 @@ def _root(
     pass
 
 
-for _module in (_data, _models, _agents, _eval, _schema, _world, _demo, _view, _live, _train):
+for _module in (
+    _data,
+    _models,
+    _agents,
+    _eval,
+    _reproduce,
+    _schema,
+    _world,
+    _demo,
+    _view,
+    _live,
+    _train,
+):
     _module.register(app)
 
 __all__ = ["app", "main"]

@@ -45,6 +45,7 @@ from agrivln.data._mistakes import (
     INSTRUCTION_KEYS,
     MISTAKE_KEYS,
     MISTAKE_KINDS,
+    MISTAKES_FILE,
     WORLD_SOURCE,
     InsertedMistake,
     MistakeDatasetReport,
@@ -69,6 +70,7 @@ from agrivln.data._write import EpisodeWriter, info_text, label_text
 
 __all__ = [
     "INSTRUCTION_KEYS",
+    "MISTAKES_FILE",
     "MISTAKE_KEYS",
     "MISTAKE_KINDS",
     "SCENES",

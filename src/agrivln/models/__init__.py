@@ -16,8 +16,8 @@ from agrivln.models._errors import (
     ModelUnavailableError,
 )
 from agrivln.models._images import encode_image_jpeg, to_data_url
-from agrivln.models._load import load_model
-from agrivln.models._prices import load_price_table
+from agrivln.models._load import load_model, parse_spec
+from agrivln.models._prices import PriceTable, load_price_table
 from agrivln.models._seeded import SeededModel
 from agrivln.models._settings import (
     CACHE_ENV,
@@ -51,6 +51,7 @@ __all__ = [
     "ModelRequestError",
     "ModelSettings",
     "ModelUnavailableError",
+    "PriceTable",
     "RecordedUsage",
     "ResponseCache",
     "SeededModel",
@@ -59,5 +60,6 @@ __all__ = [
     "encode_image_jpeg",
     "load_model",
     "load_price_table",
+    "parse_spec",
     "to_data_url",
 ]

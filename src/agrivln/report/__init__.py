@@ -4,6 +4,8 @@ run folders (never from the in-memory state of a run).
 
 from agrivln.report._tables import (
     RENDERERS,
+    Cell,
+    Column,
     Run,
     Table,
     Tables,
@@ -18,6 +20,8 @@ from agrivln.report._tables import (
 
 __all__ = [
     "RENDERERS",
+    "Cell",
+    "Column",
     "Run",
     "Table",
     "Tables",

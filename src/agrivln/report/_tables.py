@@ -447,6 +447,8 @@ _SELECTION = {
 
 
 def _selected(tables: Tables, by: str) -> list[Table]:
+    if by == "all":  # every table, those of other builders too (agrivln reproduce's)
+        return list(tables.tables)
     keys = _SELECTION.get(by, _SELECTION["all"])
     return [t for t in tables.tables if t.key in keys]
 

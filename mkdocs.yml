@@ -36,6 +36,7 @@ hooks:
   - docs/hooks/cli_reference.py
   - docs/hooks/api_reference.py
   - docs/hooks/method_table.py
+  - docs/hooks/published.py
 
 plugins:
   - search

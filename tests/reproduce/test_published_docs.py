@@ -31,7 +31,7 @@ def test_tokens_become_the_files_figures():
 @pytest.mark.parametrize("page", ["agents-language.md", "agents-perception.md"])
 def test_the_method_tables_quote_the_file(page):
     text = (DOCS / page).read_text(encoding="utf-8")
-    table = [line for line in text.splitlines() if line.startswith("| `")][:4]
-    assert any("<!--pub" in line for line in table)
+    rows = [line for line in text.splitlines() if "published result" in line or "SR <!--pub" in line]
+    assert len(rows) >= 2
     for bad in ("SR 0.47", "SR 0.63", "SR 0.54", "0.23 -> 0.32"):
         assert bad not in text  # typed by hand

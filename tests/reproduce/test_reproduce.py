@@ -68,7 +68,8 @@ def test_comparison_prints_the_published_figure_beside_ours(a2a, tmp_path, chat_
     chat_server.responder = _expert_ish
     out = tmp_path / "out"
     result = run_reproduce(
-        _options(a2a, out, chat_server, experiments=("comparison",), yes=True, sample=1)
+        _options(a2a, out, chat_server, experiments=("comparison",), yes=True, sample=1,
+                 view=True)
     )
     assert result.exit_code == 0, result.skipped
     text = result.table_text
@@ -85,6 +86,8 @@ def test_comparison_prints_the_published_figure_beside_ours(a2a, tmp_path, chat_
     assert aggregate(official.rows).ne_m == pytest.approx(ours.ne_m)
     assert (out / "tables.md").read_text(encoding="utf-8") == text
     assert (out / "figures" / "comparison.png").is_file()
+    site = (out / "site" / "index.html").read_text(encoding="utf-8")
+    assert "Published and ours" in site and "SR: published and ours (comparison)" in site
 
 
 def test_dry_run_measures_a_sample_and_writes_nothing_more(a2a, tmp_path, chat_server, capsys):

@@ -29,7 +29,7 @@ from collections.abc import Iterable, Sequence
 from html import escape
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from agrivln._bounded import cap_strings, cap_text
 from agrivln.actions import Action
@@ -49,10 +49,14 @@ from agrivln.report._run_page import (
     fmt,
     manifest_html,
     outcome_of,
+    render_tables_html,
     tables_html,
     usage_html,
 )
 from agrivln.report._site_frames import SiteFrames
+
+if TYPE_CHECKING:
+    from agrivln.report._tables import Tables
 
 __all__ = ["render_site"]
 
@@ -445,7 +449,10 @@ def _render_compare(
 
 
 def _overview(
-    runs: Sequence[RunFolder], rows_of: dict[int, list[ResultRow]], shared: list[str]
+    runs: Sequence[RunFolder],
+    rows_of: dict[int, list[ResultRow]],
+    shared: list[str],
+    published: Tables | None = None,
 ) -> str:
     run_links = "".join(
         f'<li><a href="run-{k + 1}/index.html">run {k + 1}: {escape(run.label)}</a> '
@@ -466,7 +473,13 @@ def _overview(
             f'<tr><td><a href="compare/{escape(_page_name(eid))}">{escape(eid)}</a></td>{cells}</tr>'
         )
     return _header("Runs compared", [], keys=False) + (
-        f"<main><section><h2>Runs</h2><ol>{run_links}</ol></section>"
+        "<main>"
+        + (
+            f"<section><h2>Published and ours</h2>{render_tables_html(published)}</section>"
+            if published is not None
+            else ""
+        )
+        + f"<section><h2>Runs</h2><ol>{run_links}</ol></section>"
         f"<section><h2>Results</h2>{tables_html(runs)}</section>"
         f"<section><h2>Charts</h2>{charts_html(runs, rows_of)}</section>"
         f"<section><h2>Episodes in both runs (side by side)</h2><table><thead><tr><th>episode</th>{heads}"
@@ -480,6 +493,7 @@ def render_site(
     *,
     frame_width_px: int = 320,
     copy_frames: bool = False,
+    published: Tables | None = None,
 ) -> Path:
     """Write the static viewer site of one or more run folders.
 
@@ -493,6 +507,8 @@ def render_site(
             (``agrivln view --copy-frames``). By default the pages link the frames where
             they lie (the dataset's files, or ``RUN_DIR/frames``), so a site for a run of
             any size writes no image; only frames decoded from a video are written.
+        published: tables with the published figures beside ours (``agrivln reproduce``),
+            shown on the overview with their bars.
 
     Returns:
         The path of the site's ``index.html``.
@@ -508,7 +524,7 @@ def render_site(
     site.mkdir(parents=True, exist_ok=True)
     _copy_assets(site)
     frames = SiteFrames(site, copy=copy_frames, width_px=frame_width_px)
-    if len(runs) == 1:
+    if len(runs) == 1 and published is None:
         _render_run(runs[0], site, "", frames, "", set())
         return site / "index.html"
     shared = [e for e in runs[0].episode_ids if e in set(runs[1].episode_ids)]
@@ -516,5 +532,6 @@ def render_site(
     for k, run in enumerate(runs):
         rows_of[k] = _render_run(run, site, f"run-{k + 1}/", frames, "../index.html", set(shared))
     _render_compare(runs[:2], site, shared, frames)
-    _write(site / "index.html", _page("Runs compared", _overview(runs, rows_of, shared), 0))
+    overview = _overview(runs, rows_of, shared, published)
+    _write(site / "index.html", _page("Runs compared", overview, 0))
     return site / "index.html"

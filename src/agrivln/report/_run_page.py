@@ -7,10 +7,13 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from html import escape
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from agrivln.evaluation import ResultRow, RunFolder
 from agrivln.report import _svg
+
+if TYPE_CHECKING:
+    from agrivln.report._tables import Tables
 
 
 def fmt(value: Any, digits: int = 2) -> str:
@@ -29,7 +32,13 @@ def tables_html(runs: Sequence[RunFolder]) -> str:
     """The report's tables ([`agrivln.report.build_tables`][]) as HTML, marks kept."""
     from agrivln.report._tables import build_tables, load_run
 
-    tables = build_tables([load_run(run) for run in runs])
+    return render_tables_html(build_tables([load_run(run) for run in runs]))
+
+
+def render_tables_html(tables: Tables) -> str:
+    """Tables as HTML, marks kept; the published-beside-ours tables also as SR bars."""
+    from agrivln.report._tables import published_pairs
+
     parts = []
     for table in tables.tables:
         groups: list[tuple[str, int]] = []
@@ -56,6 +65,15 @@ def tables_html(runs: Sequence[RunFolder]) -> str:
                 )
             body.append(f"<tr>{''.join(cells)}</tr>")
         notes = "".join(f'<p class="muted">{escape(n)}</p>' for n in table.notes)
+        pairs = published_pairs(table)
+        if pairs is not None:
+            labels, paper, ours = pairs
+            notes += _svg.bar_chart(
+                f"SR: published and ours ({table.key})",
+                labels,
+                [("published", paper), ("ours", ours)],
+                max_value=1.0,
+            )
         parts.append(
             f'<div><table class="report"><caption>{escape(table.title)}</caption>'
             f"<thead><tr>{head1}</tr><tr>{head2}</tr></thead><tbody>{''.join(body)}</tbody></table>"

@@ -438,6 +438,24 @@ def build_tables(runs: Sequence[Run]) -> Tables:
     return Tables(runs, tables, notes)
 
 
+def published_pairs(
+    table: Table, metric: str = "SR"
+) -> tuple[list[str], list[float | None], list[float | None]] | None:
+    """Each row's label, published figure and ours of ``metric``, from the last column group
+    holding ``"<metric> paper"`` beside ``"<metric> ours"`` (the layout of ``agrivln
+    reproduce``); ``None`` when the table has no such columns."""
+    names = [c.name for c in table.columns]
+    paper = [i for i, name in enumerate(names) if name == f"{metric} paper"]
+    if not paper or paper[-1] + 1 >= len(names) or names[paper[-1] + 1] != f"{metric} ours":
+        return None
+    i = paper[-1]
+    return (
+        [row[0].text for row in table.rows],
+        [row[i].value for row in table.rows],
+        [row[i + 1].value for row in table.rows],
+    )
+
+
 # ---------------------------------------------------------------------------- renderers
 _SELECTION = {
     "subtasks": ("comparison", "subtasks", "closed_loop", "instruction"),

@@ -103,6 +103,12 @@ class ReproduceOptions(ModelFlags):
         flag="--yes",
         help="Run without asking (a run with no terminal and no --yes stops after the estimate).",
     )
+    view: bool = option(
+        default=False,
+        flag="--view",
+        help="Also write the viewer site of every played run into OUT/site, the published "
+        "figures beside ours on its first page (a page per episode and run: large for A2A).",
+    )
     format: str = option(
         default="md", flag="--format", help=f"Table format: {', '.join(FORMATS)}.",
         check=_known_format,

@@ -438,6 +438,11 @@ def write_tables(
     written = write_figures(tables, options.out / "figures")
     if written:
         print(f"wrote {len(written)} figure file(s) to {options.out / 'figures'}", file=log)
+    if options.view and tables.runs:
+        from agrivln.report import render_site
+
+        index = render_site([r.path for r in tables.runs], options.out / "site", published=tables)
+        print(f"viewer: {index}", file=log)
     return text
 
 

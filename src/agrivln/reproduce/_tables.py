@@ -14,7 +14,7 @@ from pathlib import Path
 from agrivln._atomic import atomic_path
 from agrivln.data import PublishedFigures
 from agrivln.protocol import Aggregate, aggregate, group_rows
-from agrivln.report import Cell, Column, Run, Table, Tables
+from agrivln.report import Cell, Column, Run, Table, Tables, published_pairs
 from agrivln.reproduce._plan import ExperimentPlan, Row
 
 _METRICS: tuple[tuple[str, str, str], ...] = (
@@ -185,14 +185,10 @@ def write_figures(tables: Tables, out: Path) -> list[Path]:
     written: list[Path] = []
     out.mkdir(parents=True, exist_ok=True)
     for table in tables.tables:
-        names = [c.name for c in table.columns]
-        if "SR paper" not in names:
+        pairs = published_pairs(table)
+        if pairs is None:
             continue
-        # the overall ("all") SR columns: the last group's
-        paper_i = max(i for i, c in enumerate(table.columns) if c.name == "SR paper")
-        labels = [row[0].text for row in table.rows]
-        paper = [row[paper_i].value for row in table.rows]
-        ours = [row[paper_i + 1].value for row in table.rows]
+        labels, paper, ours = pairs
         fig, ax = plt.subplots(figsize=(max(4.0, 1.1 * len(labels) + 1.5), 3.2))
         xs = range(len(labels))
         ax.bar([x - 0.2 for x in xs], [p or 0 for p in paper], 0.4, label="published")

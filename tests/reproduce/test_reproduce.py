@@ -168,3 +168,20 @@ def test_every_experiment_runs_offline_on_a_world_dataset_and_resumes(
     second = run_reproduce(opts)
     assert len(chat_server.requests) == asked  # a second call asks nothing
     assert second.table_text == first.table_text
+
+
+def test_a_model_that_cannot_be_used_is_skipped_with_the_line_that_enables_it(
+    a2a, tmp_path, monkeypatch
+):
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
+    out = tmp_path / "out"
+    opts = ReproduceOptions(dataset=a2a, out=out, experiments=("comparison",), yes=True,
+                            sample=1, use_cache=False)
+    result = run_reproduce(opts)
+    assert "random" not in result.skipped and len(result.skipped) == 4
+    assert all("OPENAI_API_KEY" in why for why in result.skipped.values())
+    assert "| Random | random |" in result.table_text
+    assert "AgriVLN: not played" in result.table_text
+    state = json.loads((out / STATE_FILE).read_text(encoding="utf-8"))
+    assert set(state["skipped"]) == set(result.skipped)

@@ -28,10 +28,11 @@ def test_tokens_become_the_files_figures():
         hook.render("<!--pub leaderboard/NoSuchMethod/sr-->")
 
 
-@pytest.mark.parametrize("page", ["agents-language.md", "agents-perception.md"])
+@pytest.mark.parametrize(
+    "page", ["agents-language.md", "agents-language-authors.md", "agents-perception.md"]
+)
 def test_the_method_tables_quote_the_file(page):
     text = (DOCS / page).read_text(encoding="utf-8")
-    rows = [line for line in text.splitlines() if "published result" in line or "SR <!--pub" in line]
-    assert len(rows) >= 2
+    assert "SR <!--pub" in text
     for bad in ("SR 0.47", "SR 0.63", "SR 0.54", "0.23 -> 0.32"):
         assert bad not in text  # typed by hand

@@ -199,7 +199,7 @@ def render_estimates(by_experiment: Mapping[str, Estimate], total: Estimate) -> 
         )
     if total.unpriced:
         lines.append(
-            f"no price for {', '.join(total.unpriced)}: pass a price file (agrivln models "
-            "prices) or read the dollars as unknown"
+            f"no price for {', '.join(total.unpriced)} (a local or unlisted model): its "
+            "dollars are unknown; agrivln models prices lists the priced ones"
         )
     return "\n".join(lines) + "\n"

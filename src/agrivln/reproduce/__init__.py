@@ -1,7 +1,7 @@
 """``agrivln reproduce``: the AgriVLN paper's experiments and the follow-ups' in one resumable
 command, priced before it runs, with the published figures beside ours.
 
-:func:`run_reproduce` plans the experiments (:data:`EXPERIMENTS`), plays a small sample of each
+[`run_reproduce`][] plans the experiments ([`EXPERIMENTS`][]), plays a small sample of each
 run to measure its calls and tokens, prices the rest, asks once, plays every run as an ordinary
 ``agrivln eval`` run folder, and writes the tables (published, ours, difference) and figures.
 """

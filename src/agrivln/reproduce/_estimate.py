@@ -4,7 +4,7 @@ Measured: the first episodes of each run folder (the sample, played for real and
 calls, tokens and dollars per episode; times the run's episodes still to play. Without a sample
 (``--dry-run --no-sample``): the number of decisions each episode can ask (the protocol's loop
 over its labels) times the calls the method makes per decision, with the token counts of
-:data:`ROUGH_TOKENS`, priced by the price table. Either way an estimate, and said so.
+[`ROUGH_TOKENS`][], priced by the price table. Either way an estimate, and said so.
 """
 
 from __future__ import annotations
@@ -124,7 +124,7 @@ def _calls_per_episode(run: RunPlan, decisions: int) -> dict[str, tuple[int, int
 def rough_estimate(
     run: RunPlan, episodes: Iterable[Episode], prices: PriceTable, *, base_url: bool
 ) -> Estimate:
-    """The cost of ``run`` over ``episodes`` from the rule of :data:`ROUGH_TOKENS` (no call).
+    """The cost of ``run`` over ``episodes`` from the rule of [`ROUGH_TOKENS`][] (no call).
 
     ``base_url``: whether the models are served elsewhere than their prefix's own service
     (then an ``openai:`` model is priced only from an explicit price-file key).

@@ -1,10 +1,10 @@
 """The experiments of ``agrivln reproduce``: which runs each one needs, under which settings.
 
 An experiment is a list of rows, as the paper's table lays them out; each row is one run folder
-(:class:`RunPlan`) under ``OUT/runs/``. Two experiments that need the same run (AgriVLN with the
+([`RunPlan`][]) under ``OUT/runs/``. Two experiments that need the same run (AgriVLN with the
 same models, preset and instruction, on the same dataset) share its folder, so nothing is paid
 for twice. Every setting a row is run with is compared with the setting its published figure
-was measured in; each difference is a :class:`Departure`, printed and recorded.
+was measured in; each difference is a [`Departure`][], printed and recorded.
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ class RunPlan:
     vlm: str | None = None
     agent_options: tuple[tuple[str, str], ...] = ()
     needs_variants: bool = False
-    """Whether ``dataset`` is the A2A-MI copy that :func:`agrivln.agents.make_mistake_dataset`
+    """Whether ``dataset`` is the A2A-MI copy that [`agrivln.agents.make_mistake_dataset`][]
     makes (when the user's dataset has no variants)."""
 
     @property
@@ -110,9 +110,9 @@ class Row:
     label: str
     run: RunPlan
     published: tuple[str, str] | None = None
-    """``(table, row)`` in :func:`agrivln.data.published_figures`; ``None``: nothing published."""
+    """``(table, row)`` in [`agrivln.data.published_figures`][]; ``None``: nothing published."""
     setting: str | None = None
-    """The :data:`SETTINGS` key the published figure was measured in."""
+    """The [`SETTINGS`][] key the published figure was measured in."""
 
 
 @dataclass(frozen=True)
@@ -203,7 +203,7 @@ def _row(
 
 
 def plan_experiments(inputs: PlanInputs, names: Sequence[str]) -> list[ExperimentPlan]:
-    """The plan of each experiment in ``names`` (in :data:`EXPERIMENTS` order).
+    """The plan of each experiment in ``names`` (in [`EXPERIMENTS`][] order).
 
     Raises:
         ValueError: an unknown experiment or setting, or ``ablation-vlm`` without ``--vlms``.

@@ -1,7 +1,7 @@
 """``agrivln reproduce`` as a library call: plan, sample, price, confirm, run, tabulate.
 
 Every run is an ordinary ``agrivln eval`` run folder under ``OUT/runs/`` (made and resumed by
-:func:`agrivln.evaluation.run_eval`), so ``agrivln report`` and ``agrivln view`` read them as
+[`agrivln.evaluation.run_eval`][]), so ``agrivln report`` and ``agrivln view`` read them as
 any other and a second call plays only what is missing. ``OUT/reproduce.json`` records the
 plan, the departures from the published settings, what was skipped and why, and the sample's
 timing; ``OUT/tables.<format>`` and ``OUT/figures/`` hold the result.

@@ -1,8 +1,8 @@
 """The experiments' tables: the paper's layout, with the published figure, ours and the
 difference in each cell where a figure was published, and a bar figure of both.
 
-Built only from the run folders (:func:`agrivln.report.load_run`) and the package's published
-figures (:func:`agrivln.data.published_figures`); rendered by the report's renderers, so
+Built only from the run folders ([`agrivln.report.load_run`][]) and the package's published
+figures ([`agrivln.data.published_figures`][]); rendered by the report's renderers, so
 ``--format md|csv|json|latex`` reads as ``agrivln report`` does.
 """
 

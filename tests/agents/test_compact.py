@@ -62,7 +62,7 @@ def test_shipped_checkpoint_loads_and_answers_in_time():
         assert d.action in AGENT_ACTIONS and d.usage.calls == 0
     assert statistics.median(cpu) < 0.010, cpu
     record = agent.episode_record()
-    assert record["method"] == "compact" and record["checkpoint"]["version"] == 2
+    assert record["method"] == "compact" and record["checkpoint"]["version"] == 1
     assert record["checkpoint"]["language"] is True
     assert record["checkpoint"]["trained"]["dataset_seeds"]
 
@@ -79,15 +79,17 @@ def test_shipped_checkpoints_never_trained_on_the_demo_seed():
 
 
 def test_each_method_runs_its_shipped_checkpoint_and_v1_stays_loadable():
-    """compact runs compact-v2 (reads words), compact-nolang the language-free policy (no
-    tokens input), and checkpoint=compact-v1 (a shipped name) loads the first version; every
-    shipped file is under 5 MB."""
+    """compact runs compact-v1 (reads words; the best measured), compact-nolang the
+    language-free policy (no tokens input), and checkpoint=compact-v2 (a shipped name) loads
+    the second version; every shipped file is under 5 MB."""
     for name in SHIPPED_CHECKPOINTS:
         assert shipped_checkpoint(name).stat().st_size < 5_000_000, name
     compact = make_agent("compact")
     nolang = make_agent("compact-nolang")
-    v1 = make_agent("compact", options={"checkpoint": "compact-v1"})
-    assert compact.policy.path == shipped_checkpoint("compact-v2") and compact.policy.language
+    v1 = compact
+    v2 = make_agent("compact", options={"checkpoint": "compact-v2"})
+    assert compact.policy.path == shipped_checkpoint("compact-v1") and compact.policy.language
+    assert v2.policy.metadata["version"] == 2 and v2.policy.language
     assert nolang.policy.path == shipped_checkpoint("compact-nolang")
     assert not nolang.policy.language and nolang.method == "compact-nolang"
     assert sorted(i.name for i in nolang.policy._session.get_inputs()) == ["frame", "hidden"]

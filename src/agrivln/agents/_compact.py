@@ -76,14 +76,18 @@ when it is false)."""
 PAD, UNK = "<pad>", "<unk>"
 """The two reserved words: id 0 pads, id 1 stands for a word outside the vocabulary."""
 SHIPPED_CHECKPOINTS: dict[str, str] = {
-    "compact-v2": "the default of --method compact: trained on counterfactual layouts",
-    "compact-nolang": "the default of --method compact-nolang: the same network, no words",
-    "compact-v1": "the first compact policy (one goal per layout), kept for comparison",
+    "compact-v1": "the default of --method compact: the first compact policy (one goal per "
+    "layout), the best measured so far",
+    "compact-v2": "trained on counterfactual layouts with too little compute (56 episodes, 4 "
+    "epochs): measured worse than compact-v1, kept to be trained further",
+    "compact-nolang": "the default of --method compact-nolang: compact-v2's network, no words",
 }
 """The checkpoints shipped as package data, by name; ``--agent-option checkpoint=NAME``
 takes a name as well as a path."""
-DEFAULT_CHECKPOINT = {"compact": "compact-v2", "compact-nolang": "compact-nolang"}
-"""The shipped checkpoint each compact method runs by default."""
+DEFAULT_CHECKPOINT = {"compact": "compact-v1", "compact-nolang": "compact-nolang"}
+"""The shipped checkpoint each compact method runs by default: compact-v1 until a newer policy
+measures better on the grounding benchmark's held-out sets (compact-v2 as shipped collides
+about 156 times an episode there, compact-v1 about 16; benchmarks/README.md)."""
 _WORD = re.compile(r"[a-z]+")
 
 

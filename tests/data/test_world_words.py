@@ -140,3 +140,30 @@ def test_data_mistakes_uses_the_world_words_and_falls_back_with_a_reason(tmp_pat
     result = CliRunner().invoke(app, ["data", "mistakes", str(root), "--out", str(tmp_path / "c")])
     assert result.exit_code == 0, result.output
     assert "5 of them from the words the world recorded" in result.output
+
+
+def test_every_world_episode_gets_all_three_variants_one_recorded_word_away(tmp_path) -> None:
+    """On episodes the world wrote (two goals per layout, the six scenes): MIa, MIn and MIv
+    for every one, each replacing exactly one word the world recorded, of the right kind, by
+    one of its alternatives."""
+    from agrivln.data import load_dataset
+    from agrivln.world import generate_dataset
+
+    root = tmp_path / "world"
+    generate_dataset(root, 24, seed=303, workers=1, progress=False, goals_per_layout=2,
+                     frames=False)  # fmt: skip
+    report, plan = make_mistake_dataset(root, tmp_path / "mi")
+    assert report.episodes == 24
+    assert report.variants == {"adjective": 24, "noun": 24, "verb": 24}
+    kinds = {"adjective": {"adjective"}, "noun": {"noun"}, "verb": {"turn", "motion"}}
+    for episode in load_dataset(root, require_frames=False).episodes:
+        words = recorded_words(episode.extra, episode.instruction)
+        assert words, episode.id
+        for kind, mistake in plan.mistakes[episode.id].items():
+            assert not isinstance(mistake, str) and mistake.source == WORLD_SOURCE
+            (place,) = word_places(episode.instruction, mistake.text)
+            changed = [w for w in words if w.kind in kinds[kind] and
+                       mistake.text[: w.start] == episode.instruction[: w.start]]  # fmt: skip
+            word = max(changed, key=lambda w: w.start)  # the recorded word where it differs
+            assert " ".join(place.before) == word.text, (episode.id, kind)
+            assert " ".join(place.after) in word.alternatives, (episode.id, kind)

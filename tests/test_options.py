@@ -86,7 +86,7 @@ def test_train_options_check_each_flag_and_keep_the_library_fields():
     assert "--epochs must be at least 1 (got 0)" in problems
     assert "--lr must be positive (got 0.0)" in problems
     assert "--dagger-rounds must be 0 or more (got -1)" in problems
-    assert "--threads must be at least 1 (got 0)" in problems
+    assert "--threads must be from 1 to 512 (got 0)" in problems
     good = TrainOptions(datasets=("a", Path("b")), out=Path("o"))
     assert option_problems(good) == [] and good.datasets == (Path("a"), Path("b"))
     flagless = {f.name for f in dataclasses.fields(TrainOptions)} - {

@@ -76,11 +76,11 @@ when it is false)."""
 PAD, UNK = "<pad>", "<unk>"
 """The two reserved words: id 0 pads, id 1 stands for a word outside the vocabulary."""
 SHIPPED_CHECKPOINTS: dict[str, str] = {
-    "compact-v1": "the default of --method compact: the first compact policy (one goal per "
-    "layout), the best measured so far",
+    "compact-v1": "run by default by compact: the first compact policy (one goal per layout), "
+    "the best measured so far",
     "compact-v2": "trained on counterfactual layouts with too little compute (56 episodes, 4 "
     "epochs): measured worse than compact-v1, kept to be trained further",
-    "compact-nolang": "the default of --method compact-nolang: compact-v2's network, no words",
+    "compact-nolang": "run by default by compact-nolang: compact-v2's network, no words",
 }
 """The checkpoints shipped as package data, by name; ``--agent-option checkpoint=NAME``
 takes a name as well as a path."""
@@ -424,8 +424,9 @@ class CompactAgent:
         checkpoint: the ``.onnx`` file or a shipped name; ``None`` uses ``options.checkpoint``,
             then the method's shipped one (`DEFAULT_CHECKPOINT`).
         options: agent options (``checkpoint``).
-        method: ``compact`` or ``compact-nolang`` (which refuses a policy that reads words:
-            it is the language-free ablation).
+        method: ``compact`` or ``compact-nolang``.
+        language_free: refuse a policy that reads words (``compact-nolang``'s table entry
+            sets it: the language-free ablation).
 
     Raises:
         CompactCheckpointError: a checkpoint that cannot be used, or one that reads words
@@ -437,6 +438,7 @@ class CompactAgent:
         checkpoint: str | Path | None = None,
         options: AgentOptions | None = None,
         method: str = "compact",
+        language_free: bool = False,
     ):
         if method not in DEFAULT_CHECKPOINT:
             raise ValueError(f"CompactAgent runs {', '.join(DEFAULT_CHECKPOINT)}, not {method!r}")
@@ -444,7 +446,7 @@ class CompactAgent:
         self.options = options or AgentOptions()
         spec = checkpoint if checkpoint is not None else self.options.checkpoint
         self.policy = CompactPolicy.load(checkpoint_path(spec, method))
-        if method == "compact-nolang" and self.policy.language:
+        if language_free and self.policy.language:
             raise CompactCheckpointError(
                 f"compact checkpoint {self.policy.path} reads the instruction, but "
                 "compact-nolang is the language-free ablation: give it a policy trained with "

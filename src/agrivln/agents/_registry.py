@@ -280,7 +280,7 @@ METHOD_TABLE: tuple[MethodInfo, ...] = (
     MethodInfo(
         "compact-nolang",
         "the compact network trained without the instruction (the language-free baseline)",
-        lambda p: CompactAgent(options=p.options, method="compact-nolang"),
+        lambda p: CompactAgent(options=p.options, method="compact-nolang", language_free=True),
         paper="agrivln (the field's language-free baseline)",
         demo=True,
     ),

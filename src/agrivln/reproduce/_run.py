@@ -287,9 +287,7 @@ def run_reproduce(
         setting=options.setting,
         published_settings={k: vars(v) for k, v in SETTINGS.items()},
         departures=departures,
-        runs={r.folder: {"method": r.method, "protocol": r.protocol, "instruction":
-                         r.instruction, "llm": r.llm, "vlm": r.vlm,
-                         "agent_options": dict(r.agent_options)} for r in runs},
+        runs={r.folder: _run_entry(r) for r in runs},
     )
 
     skipped: dict[str, str] = {}
@@ -377,6 +375,18 @@ def run_reproduce(
     elif result.errors:
         result.exit_code = 1
     return result
+
+
+def _run_entry(run: RunPlan) -> dict[str, Any]:
+    """What ``reproduce.json`` says of one planned run."""
+    return dict(
+        method=run.method,
+        protocol=run.protocol,
+        instruction=run.instruction,
+        llm=run.llm,
+        vlm=run.vlm,
+        agent_options=dict(run.agent_options),
+    )
 
 
 def _remaining_estimate(

@@ -132,7 +132,7 @@ def test_language_free_policy_never_sees_the_instruction(tiny_dataset, tmp_path)
     episode = load_dataset(tiny_dataset).episodes[0]
 
     async def answers(instruction: str) -> list[str]:
-        agent = CompactAgent(checkpoint=result.policy, method="compact-nolang")
+        agent = CompactAgent(checkpoint=result.policy, method="compact-nolang", language_free=True)
         obs = Observation(episode.id, 0, 0, episode.frames.jpeg(0))
         await agent.start(EpisodeStart(instruction, episode.id, episode.scene, obs))
         out = []
@@ -145,7 +145,7 @@ def test_language_free_policy_never_sees_the_instruction(tiny_dataset, tmp_path)
     assert asyncio.run(answers(episode.instruction)) == asyncio.run(answers("turn left twice"))
     with_words = train_policy(_options(tiny_dataset, tmp_path / "words", val=None))
     with pytest.raises(CompactCheckpointError, match="compact-nolang is the language-free"):
-        CompactAgent(checkpoint=with_words.policy, method="compact-nolang")
+        CompactAgent(checkpoint=with_words.policy, method="compact-nolang", language_free=True)
 
 
 def test_without_aux_targets_the_loss_is_the_actions_only(tiny_dataset, tmp_path):

@@ -118,11 +118,17 @@ def experiment_table(
                     cells.append(Cell(_text(ours), ours))
             cells.append(Cell(str(agg.n) if run else "-", float(agg.n) if run else None))
         table_rows.append(cells)
+    notes = _notes(plan, skipped)
+    return Table(plan.name, plan.title, columns, table_rows, notes)
+
+
+def _notes(plan: ExperimentPlan, skipped: Mapping[str, str]) -> list[str]:
+    """The notes under an experiment's table: its own, the rows not played, the departures."""
     notes = list(plan.notes)
     notes += [f"{row.label}: not played ({skipped[row.run.folder]})"
               for row in plan.rows if row.run.folder in skipped]
     notes += [f"departure: {d}" for d in plan.departures]
-    return Table(plan.name, plan.title, columns, table_rows, notes)
+    return notes
 
 
 def _planned_models(row: Row) -> str:
@@ -153,10 +159,7 @@ def _scene_table(
             cells += [Cell(_text(_value(agg, m)), _value(agg, m)) for m, _, _ in _METRICS]
             cells += [Cell(_text(mean_words), mean_words), Cell(str(agg.n), float(agg.n))]
             table_rows.append(cells)
-    notes = list(plan.notes)
-    notes += [f"{row.label}: not played ({skipped[row.run.folder]})"
-              for row in plan.rows if row.run.folder in skipped]
-    notes += [f"departure: {d}" for d in plan.departures]
+    notes = _notes(plan, skipped)
     return Table(plan.name, plan.title, columns, table_rows, notes)
 
 

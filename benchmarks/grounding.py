@@ -32,6 +32,7 @@ run is an ordinary, resumable run folder under ``--out/runs``):
 
 The renamed and swapped runs are made for the agents that read (not random, blind, expert:
 they ignore the words). A second call resumes: finished runs are read, not run again.
+Ctrl-C or SIGTERM stops it (exit 130 or 143) with every finished episode kept.
 Prints Markdown tables; writes ``summary.json`` and ``grounding.md`` into ``--out``.
 """
 
@@ -185,14 +186,31 @@ def swapped_dataset(test: Path, out: Path) -> Path:
     return out
 
 
+class Interrupted(SystemExit):
+    """A signal stopped a run: the benchmark ends with the run's exit code (130 or 143)."""
+
+
 def run(agent: Agent, dataset: Path, out: Path, closed_loop: bool) -> list[dict[str, Any]]:
-    """One resumable ``agrivln eval`` run; its scored rows."""
-    run_eval(
+    """One resumable ``agrivln eval`` run; its scored rows.
+
+    Raises:
+        Interrupted: SIGINT or SIGTERM stopped the run (``run_eval`` catches them, keeps the
+            finished episodes and returns): the benchmark stops there, the same command
+            resumes it.
+    """
+    summary = run_eval(
         EvalOptions(
             dataset=dataset, method=agent.method, out=out, closed_loop=closed_loop,
             concurrency=1, progress=False, agent_options=dict(agent.options),
         )
     )  # fmt: skip
+    if summary.interrupted:
+        print(
+            f"interrupted in {out}: its finished episodes are kept; run the same command "
+            "again to go on",
+            file=sys.stderr, flush=True,
+        )  # fmt: skip
+        raise Interrupted(summary.exit_code)
     return [dict(row) for row in load_run(out).rows]
 
 

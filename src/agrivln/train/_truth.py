@@ -21,16 +21,15 @@ from typing import Any
 
 import numpy as np
 
-from agrivln.actions import Action
 from agrivln.agents._compact import word_offsets
 from agrivln.data import Episode, LabelInterval
 from agrivln.world import (
     DEFAULT_CONSTANTS,
     SceneLayout,
     SceneParams,
-    blocked,
     build_layout,
     closed_loop_problem,
+    free_steps,
 )
 from agrivln.world._layout import Landmark
 from agrivln.world._route import Pose, step_pose
@@ -110,18 +109,8 @@ def goal_columns(steps: StepTruth, columns: int) -> np.ndarray:
 
 def free_ahead_m(layout: SceneLayout, pose: Pose) -> float:
     """Metres the robot could walk straight on from ``pose`` before a FORWARD step is blocked
-    (the world's rule: the robot's disc at the middle and the end of the step), up to
-    `FREE_STEPS` steps."""
-    c = DEFAULT_CONSTANTS
-    r = c.robot_radius_m
-    here = pose
-    for k in range(FREE_STEPS):
-        new = step_pose(here, Action.FORWARD, c)
-        mid = ((here[0] + new[0]) / 2, (here[1] + new[1]) / 2)
-        if blocked(layout, *mid, r) or blocked(layout, new[0], new[1], r):
-            return k * c.forward_step_m
-        here = new
-    return FREE_STEPS * c.forward_step_m
+    (the world's rule, `agrivln.world.free_steps`), up to `FREE_STEPS` steps."""
+    return free_steps(layout, pose, FREE_STEPS) * DEFAULT_CONSTANTS.forward_step_m
 
 
 def pose_truth(

@@ -43,6 +43,7 @@ from agrivln.world._plan import (
     plan_layout,
 )
 from agrivln.world._preview import save_contact_sheet
+from agrivln.world._route import forward_blocked, free_steps
 from agrivln.world._scenes import build_layout
 from agrivln.world._session import ClosedLoopSession
 
@@ -79,8 +80,10 @@ __all__ = [
     "closed_loop_problem",
     "episode_names",
     "expert_action",
+    "forward_blocked",
     "frame_size_problem",
     "frame_times_ms",
+    "free_steps",
     "generate_dataset",
     "layout_of",
     "ndtw",

@@ -17,9 +17,9 @@ from agrivln.world._config import (
     SceneParams,
     WorldConstants,
 )
-from agrivln.world._layout import SceneLayout, blocked
+from agrivln.world._layout import SceneLayout
 from agrivln.world._plan import EpisodePlan, plan_episode
-from agrivln.world._route import Pose, step_pose
+from agrivln.world._route import Pose, forward_blocked, step_pose
 from agrivln.world._scenes import build_layout
 
 if TYPE_CHECKING:
@@ -229,7 +229,7 @@ class WorldEnv:
             action = Action.from_label(action)
         collided = False
         new = step_pose(self.pose, action, self.constants)
-        if action is Action.FORWARD and self._blocked(new):
+        if action is Action.FORWARD and forward_blocked(self.layout, self.pose, self.constants):
             new, collided = self.pose, True
             self.collisions += 1
         self.pose = (round(new[0], 6), round(new[1], 6), new[2])
@@ -248,13 +248,6 @@ class WorldEnv:
             "time_ms": self.time_ms,
         }
         return EnvStep(obs, self.done, info)
-
-    def _blocked(self, new: Pose) -> bool:
-        """Whether the robot's disc would touch a solid at the middle or the end of the step."""
-        assert self.layout is not None
-        r = self.constants.robot_radius_m
-        mid = ((self.pose[0] + new[0]) / 2, (self.pose[1] + new[1]) / 2)
-        return blocked(self.layout, *mid, r) or blocked(self.layout, new[0], new[1], r)
 
     def _observe(self, collided: bool) -> Observation:
         assert self.task is not None and self.layout is not None

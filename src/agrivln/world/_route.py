@@ -88,6 +88,31 @@ def step_pose(
     return pose
 
 
+def forward_blocked(
+    layout: SceneLayout, pose: Pose, constants: WorldConstants = DEFAULT_CONSTANTS
+) -> bool:
+    """Whether a FORWARD step from ``pose`` is blocked: the robot's disc would touch a solid
+    object (or leave the area) at the middle or at the end of the step. The world's one rule
+    of a collision ([`WorldEnv.step`][agrivln.world.WorldEnv.step])."""
+    r = constants.robot_radius_m
+    new = step_pose(pose, Action.FORWARD, constants)
+    mid = ((pose[0] + new[0]) / 2, (pose[1] + new[1]) / 2)
+    return blocked(layout, *mid, r) or blocked(layout, new[0], new[1], r)
+
+
+def free_steps(
+    layout: SceneLayout, pose: Pose, limit: int, constants: WorldConstants = DEFAULT_CONSTANTS
+) -> int:
+    """How many FORWARD steps the robot could take straight on from ``pose`` before one is
+    blocked ([`forward_blocked`][]), up to ``limit``."""
+    here = pose
+    for k in range(limit):
+        if forward_blocked(layout, here, constants):
+            return k
+        here = step_pose(here, Action.FORWARD, constants)
+    return limit
+
+
 def _wrap(a: float) -> float:
     return math.atan2(math.sin(a), math.cos(a))
 

@@ -114,6 +114,7 @@ nav:
       - "The world's instructions": world-instructions.md
       - The compact agent: compact-agent.md
       - Training the compact agent: compact-training.md
+      - The shipped compact checkpoints: compact-checkpoints.md
       - Viewer and figures: viewer.md
       - Live runs on a robot: live.md
       - "Live runs: sources and sinks": live-io.md

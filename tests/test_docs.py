@@ -520,6 +520,7 @@ def test_guides_are_split_by_task() -> None:
         "live-record.md",
         "compact-agent.md",
         "compact-training.md",
+        "compact-checkpoints.md",
     ):
         assert counts[page] <= 1350, f"{page}: {counts[page]} words"
 

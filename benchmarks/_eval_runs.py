@@ -353,29 +353,47 @@ def large_and_small(
     return large, small
 
 
-def box_load() -> str:
-    """The 1-minute load average and the number of cores (the box is shared)."""
+Load = tuple[float, float]
+"""The 1- and 5-minute load averages, sampled at one moment (:func:`load_now`)."""
+
+
+def load_now() -> Load:
+    """The 1- and 5-minute load averages now."""
     one, five, _ = os.getloadavg()
+    return one, five
+
+
+def box_load(load: Load | None = None) -> str:
+    """The 1-minute (and 5-minute) load average and the number of cores (the box is
+    shared): now, or of the ``load`` sampled earlier."""
+    one, five = load if load is not None else load_now()
     return f"load average {one:.1f} (5 min {five:.1f}) on {os.cpu_count()} cores"
 
 
-def box_is_quiet() -> bool:
-    """Whether the 1- and 5-minute load averages are under half the cores: the box the
-    absolute bars of issue 26 (1.0 ms a call, 90 % of ideal) are meant for."""
-    one, five, _ = os.getloadavg()
+def box_is_quiet(load: Load) -> bool:
+    """Whether the 1- and 5-minute load averages of ``load`` are under half the cores: the
+    box the absolute bars of issue 26 (1.0 ms a call, 90 % of ideal) are meant for.
+
+    Judge by the load sampled **before the first run** (:func:`load_now` at the start): a
+    benchmark's own client and server raise the load past half of two cores while they run,
+    so the load at its end says that the benchmark ran, not that others did."""
+    one, five = load
     cores = os.cpu_count() or 1
     return max(one, five) < cores / 2
 
 
-def verdict(what: str, value: float, bar: float, unit: str, *, at_most: bool) -> str:
-    """One line: ``value`` against the Done-when ``bar``, with the box's load; on a busy box
-    it says that the bar is not judged there."""
+def verdict(what: str, value: float, bar: float, unit: str, *, at_most: bool, before: Load) -> str:
+    """One line: ``value`` against the Done-when ``bar``; the box judged by the load
+    ``before`` the first run (:func:`box_is_quiet`), the load now given beside it. On a
+    busy box it says that the bar is not judged there."""
     met = value <= bar if at_most else value >= bar
     word = "at most" if at_most else "at least"
+    quiet = box_is_quiet(before)
     line = (
         f"verdict: {what} {value:.3g} {unit} against the bar of {word} {bar:g} {unit}: "
-        f"{'MET' if met else 'MISSED'}; {box_load()}"
+        f"{'MET' if met else 'MISSED'}; before the first run {box_load(before)} "
+        f"({'quiet' if quiet else 'busy'}), at the end {box_load()}"
     )
-    if not box_is_quiet():
+    if not quiet:
         line += " -- a busy box: the bar is for a quiet one, rerun there to judge it"
     return line

@@ -23,9 +23,13 @@ counted is the client's. Two parts, each repeated ``--repeat`` times, alternatin
    workers' and Ray's own processes' CPU, each counted). The large and small runs are the
    loop ``client_profile.py`` runs too (``_eval_runs.large_and_small``).
 
-``--verdict`` ends with each method's median steady-middle figure against issue 26's bar (at
-most 1.0 ms a call),
-and the box's load: on a busy box it says so, since the bar is for a quiet one.
+``--verdict`` ends with each method's figure against issue 26's bar (at most 1.0 ms a call):
+the marginal as the issue defines it (a 24- and a 4-episode run), of the median large and
+the median small run (``marginal_of_medians``: on 300 calls one start-up a few tenths of a
+second slower moves a pair's marginal by half a millisecond), then the steady middle as a
+second figure. The box is judged by the load taken before the first run (the benchmark's own
+client and server raise it past half of two cores while they run); on a busy box the line
+says so, since the bar is for a quiet one.
 """
 
 from __future__ import annotations
@@ -43,7 +47,14 @@ HERE = Path(__file__).resolve().parent
 sys.path[:0] = [str(HERE)]
 
 from _bench_server import start_server  # noqa: E402
-from _eval_runs import box_load, large_and_small, marginal, verdict  # noqa: E402
+from _eval_runs import (  # noqa: E402
+    RunCost,
+    box_load,
+    large_and_small,
+    load_now,
+    marginal,
+    verdict,
+)
 from _frames import base_frames, tagged  # noqa: E402
 
 CPU_BAR_MS = 1.0
@@ -158,6 +169,20 @@ def _timed(run, frames: list[bytes]) -> tuple[float, float]:
     return 1000 * cpu / len(frames), len(frames) / wall
 
 
+def marginal_of_medians(bigs: list[RunCost], smalls: list[RunCost]) -> float:
+    """The issue's marginal (CPU per call between a large and a small run) of the median
+    large and the median small run: one run whose start-up took a few tenths of a second
+    more (a page fault storm, a scheduler's whim) moves a pair's marginal by as much as the
+    whole figure on a run of 300 calls, and the median of the runs leaves it out. Every run
+    of a method makes the same calls (the same episodes, the same canned answers)."""
+    big_cpu = statistics.median(r.cpu_s for r in bigs)
+    small_cpu = statistics.median(r.cpu_s for r in smalls)
+    calls = statistics.median(r.calls for r in bigs) - statistics.median(r.calls for r in smalls)
+    if calls <= 0:
+        raise ValueError("the large runs made no more calls than the small ones")
+    return 1000 * (big_cpu - small_cpu) / calls
+
+
 def _spread(values: list[float]) -> str:
     if len(values) == 1:
         return f"{values[0]:.3f}"
@@ -180,7 +205,8 @@ def main() -> None:
         help=f"end with each method's figure against issue 26's bar ({CPU_BAR_MS:g} ms a call)",
     )
     args = parser.parse_args()
-    print(f"{box_load()} at the start")
+    before = load_now()  # the box judged before our own runs raise the load
+    print(f"{box_load(before)} at the start")
     with start_server() as server, tempfile.TemporaryDirectory() as tmp:
         if not args.skip_model:
             frames = distinct_frames(args.calls, args.dataset)
@@ -205,7 +231,7 @@ def main() -> None:
         if args.dataset is None:
             return
         modes = [("local", [])] + ([("ray", ["--ray"])] if args.ray else [])
-        local: dict[str, list[float]] = {}
+        local: dict[str, tuple[float, list[float], list[float]]] = {}
         for method in args.method.split(","):
             print(f"\neval --method {method}: marginal CPU per call ({args.big} - {args.small})")
             print(
@@ -215,6 +241,7 @@ def main() -> None:
             print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
             for name, extra in modes:
                 per_call, shares, rates, middle, calls = [], [], [], [], 0
+                bigs, smalls = [], []
                 for _ in range(args.repeat):
                     big, small = large_and_small(
                         args.dataset,
@@ -225,6 +252,8 @@ def main() -> None:
                         extra=extra,
                     )
                     per_call.append(marginal(big, small))
+                    bigs.append(big)
+                    smalls.append(small)
                     calls = big.calls - small.calls
                     shares.append(
                         {
@@ -238,8 +267,9 @@ def main() -> None:
                     if big.window is not None:
                         middle.append(big.window.ms_per_call())
                     calls = big.calls
+                robust = marginal_of_medians(bigs, smalls)
                 if name == "local":
-                    local[method] = middle or per_call
+                    local[method] = (robust, per_call, middle)
                 print(
                     f"| {name} | {_spread(per_call)} | "
                     + " | ".join(
@@ -249,20 +279,41 @@ def main() -> None:
                     + f" | {_spread(middle) if middle else '-'} | {_spread(rates)} | {calls} |",
                     flush=True,
                 )
+                print(
+                    f"marginal of the medians ({name}: median CPU of the {len(bigs)} large "
+                    f"runs less that of the {len(smalls)} small ones, over the calls between): "
+                    f"{robust:.3f} ms per call",
+                    flush=True,
+                )
             print(box_load())
         if args.verdict:
             print()
-            for method, values in local.items():
+            for method, (robust, per_call, middle) in local.items():
                 print(
                     verdict(
-                        f"eval --method {method}, client CPU per call in the steady middle "
-                        f"(median of {len(values)})",
-                        statistics.median(values),
+                        f"eval --method {method}, client CPU per call, marginal "
+                        f"({args.big} - {args.small} episodes, the medians of {len(per_call)} "
+                        "runs each)",
+                        robust,
                         CPU_BAR_MS,
                         "ms",
                         at_most=True,
+                        before=before,
                     )
                 )
+                if middle:
+                    print(
+                        verdict(
+                            f"eval --method {method}, client CPU per call in the steady middle "
+                            f"of the {args.big}-episode run (a second figure; median of "
+                            f"{len(middle)})",
+                            statistics.median(middle),
+                            CPU_BAR_MS,
+                            "ms",
+                            at_most=True,
+                            before=before,
+                        )
+                    )
 
 
 if __name__ == "__main__":

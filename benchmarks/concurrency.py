@@ -19,7 +19,9 @@ each, the frame file read, base64 and JSON, one write, the reply's JSON read; no
 agent, retry layer or record): what this box allows any Python client at that concurrency.
 The ratio of the two efficiencies, taken moments apart under the same load, is agrivln's own
 share of the loss; on a busy box it holds where the absolute figure does not. ``--verdict``
-ends with the efficiency at 8 in flight against issue 26's bar (90 % of ideal) and the load.
+ends with the efficiency at 8 in flight against issue 26's bar (90 % of ideal), the box
+judged by the load before the first run (this benchmark's own client and server raise it
+past half of two cores while they run) and the load at the end beside it.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ HERE = Path(__file__).resolve().parent
 sys.path[:0] = [str(HERE)]
 
 from _bench_server import start_server  # noqa: E402
-from _eval_runs import box_load, verdict  # noqa: E402
+from _eval_runs import box_load, load_now, verdict  # noqa: E402
 from _frames import write_dataset  # noqa: E402
 
 from agrivln.evaluation import EvalOptions, run_eval  # noqa: E402
@@ -138,9 +140,10 @@ def main(
 ) -> None:
     os.environ["OPENAI_API_KEY"] = "benchmark"
     os.environ.pop("OPENAI_BASE_URL", None)
+    before = load_now()  # the box judged before our own runs raise the load
     with tempfile.TemporaryDirectory() as tmp, start_server(delay_s) as server:
         root = dataset(Path(tmp) / "ds", n)
-        print(f"{n} episodes, {delay_s * 1000:.0f} ms per call; {box_load()}")
+        print(f"{n} episodes, {delay_s * 1000:.0f} ms per call; {box_load(before)}")
         print(
             "| client | concurrency | calls | wall s | ideal s | efficiency | calls/s | "
             "client CPU ms per call | server max in flight |"
@@ -203,6 +206,7 @@ def main(
                     100 * EFFICIENCY_BAR,
                     "%",
                     at_most=False,
+                    before=before,
                 )
             )
 

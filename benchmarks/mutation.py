@@ -3,7 +3,7 @@
     pip install 'agrivln[mutation]'
     python benchmarks/mutation.py [--target NAME ...] [--children N] [--keep DIR] [--list]
     python benchmarks/mutation.py --handmade [--set NAME] [--area NAME ...] [--bug ID ...]
-                                  [--jobs N] [--no-baseline] [--bugs FILE]
+                                  [--jobs N] [--no-baseline] [--confirm] [--bugs FILE]
 
 For each target, the tree (``src``, ``tests``, ``pyproject.toml``) is copied to a scratch
 folder of its own, so the checkout is never mutated, and a ``[tool.mutmut]`` table naming the
@@ -37,6 +37,14 @@ skips that): a bug counts only against tests that pass without it. Prints each b
 test that caught it, the catch rate per area and per set, and in all; exits 1 when a bug is
 stale or a baseline fails. No mutmut is needed, and nothing is forked: every run is a fresh
 ``python -m pytest``, so MuJoCo's EGL context and Ray are safe there.
+
+``--confirm`` checks each catch: the test that caught a bug is run again alone on the
+unchanged copy (its file put back). A catch is *sure* when that test passes there; when it
+fails there too (a timing test on a loaded box, a test broken without any bug) the catch is
+*unsure* and not counted as caught, and a catch whose failure names no test (a crash before
+any test ran) is unsure as well. It costs one short pytest run per catch, far less than a
+baseline of every area, so ``--no-baseline --confirm`` is the cheap way to figures that a
+loaded box cannot inflate.
 """
 
 from __future__ import annotations
@@ -267,7 +275,26 @@ def _apply(scratch: Path, bug: HandBug) -> str | None:
     return None
 
 
-def _run_bugs(scratch: Path, bugs: list[HandBug], timeout_s: float) -> list[dict]:
+_NODE = re.compile(r"^tests/\S+\.py(?:::\S.*)?$")
+"""A pytest node id as ``-rfE`` prints it (``tests/x/test_y.py::test_z[a b]``, or a file that
+failed to collect), which pytest takes back as an argument."""
+
+
+def _confirm(scratch: Path, by: str, timeout_s: float) -> tuple[str, str]:
+    """Run the test ``by`` alone on the unchanged ``scratch``: (``sure``/``unsure``, why)."""
+    if not _NODE.match(by):
+        return "unsure", "its failure names no test to run again"
+    outcome, again, _ = _pytest(scratch, [by], timeout_s)
+    if outcome == "passed":
+        return "sure", ""
+    if outcome == "timeout":
+        return "unsure", f"its test, alone without the bug: {again}"
+    return "unsure", "its test fails without the bug too"
+
+
+def _run_bugs(
+    scratch: Path, bugs: list[HandBug], timeout_s: float, confirm: bool = False
+) -> list[dict]:
     results = []
     for bug in bugs:
         path = scratch / bug.file
@@ -284,8 +311,15 @@ def _run_bugs(scratch: Path, bugs: list[HandBug], timeout_s: float) -> list[dict
         # A timeout is not a catch: on a loaded box an area's tests can outlast --timeout with
         # no failure at all. It is counted apart (not caught); rerun it with a longer one.
         status = {"passed": "missed", "failed": "caught", "timeout": "timeout"}[outcome]
-        results.append({"bug": bug, "status": status, "by": by, "wall_s": wall})
-        shown = {"caught": f"caught by {by}", "missed": "MISSED: every test passed",
+        why = ""
+        if status == "caught" and confirm:  # the file is back: the unchanged tree
+            sure, why = _confirm(scratch, by, timeout_s)
+            status = "caught" if sure == "sure" else "unsure"
+        results.append({"bug": bug, "status": status, "by": by, "wall_s": wall, "why": why})
+        shown = {"caught": f"caught by {by}" + (" (sure: it passes alone without the bug)"
+                                                if confirm else ""),
+                 "unsure": f"UNSURE: caught by {by}, but {why} (not counted as caught)",
+                 "missed": "MISSED: every test passed",
                  "timeout": f"TIMED OUT: {by} (not counted as caught)"}[status]  # fmt: skip
         print(f"  {bug.id} ({bug.area}, {wall:.0f} s): {shown}", flush=True)
     return results
@@ -296,7 +330,9 @@ def _rate(results: list[dict]) -> str:
     applied = sum(1 for r in results if r["status"] != "stale")
     stale = len(results) - applied
     timeouts = sum(1 for r in results if r["status"] == "timeout")
+    unsure = sum(1 for r in results if r["status"] == "unsure")
     text = f"{caught} of {applied} caught ({caught / max(1, applied):.0%})"
+    text += f", {unsure} unsure (not caught)" if unsure else ""
     text += f", {timeouts} timed out (not caught)" if timeouts else ""
     return text + (f", {stale} stale" if stale else "")
 
@@ -341,7 +377,7 @@ def handmade(args: argparse.Namespace) -> int:
     for i, bug in enumerate(bugs):
         shares[i % jobs].append(bug)
     with ThreadPoolExecutor(jobs) as pool:
-        parts = list(pool.map(lambda pair: _run_bugs(pair[0], pair[1], args.timeout),
+        parts = list(pool.map(lambda pair: _run_bugs(pair[0], pair[1], args.timeout, args.confirm),
                               zip(scratches, shares, strict=True)))  # fmt: skip
     results = sorted((r for part in parts for r in part), key=lambda r: r["bug"].line)
     print()
@@ -357,7 +393,8 @@ def handmade(args: argparse.Namespace) -> int:
     for r in missed:
         bug = r["bug"]
         print(f"  {r['status']}: {bug.id} ({bug.file}): {bug.bug}" +
-              (f" [{r['by']}]" if r["status"] in ("stale", "timeout") else ""))  # fmt: skip
+              (f" [{r['by']}]" if r["status"] in ("stale", "timeout") else "") +
+              (f" [caught by {r['by']}, but {r['why']}]" if r["status"] == "unsure" else ""))  # fmt: skip
     if any(r["status"] == "stale" for r in results):
         exit_code = 1
     if args.keep is None:
@@ -389,6 +426,9 @@ def main() -> None:
                       help="seconds for one bug's tests (default 900)")  # fmt: skip
     hand.add_argument("--no-baseline", action="store_true",
                       help="do not first run each area's tests on the unchanged tree")  # fmt: skip
+    hand.add_argument("--confirm", action="store_true",
+                      help="run each catching test again alone on the unchanged tree: a catch "
+                           "counts only when it passes there")  # fmt: skip
     args = parser.parse_args()
     if args.handmade:
         raise SystemExit(handmade(args))

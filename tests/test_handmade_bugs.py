@@ -16,9 +16,9 @@ import mutation  # noqa: E402
 def test_the_list_reads_with_every_set_and_every_area():
     bugs = mutation.read_bugs()
     sets = {b.set for b in bugs}
-    assert sets == {"issue-32", "fresh", "fresh-2", "fresh-3"}
+    assert sets == {"issue-32", "fresh", "fresh-2", "fresh-3", "fresh-4"}
     assert sum(b.set == "issue-32" for b in bugs) == 20
-    for fresh in ("fresh", "fresh-2", "fresh-3"):
+    for fresh in ("fresh", "fresh-2", "fresh-3", "fresh-4"):
         assert sum(b.set == fresh for b in bugs) >= 20
         assert {b.area for b in bugs if b.set == fresh} == set(mutation.AREAS)
     assert all(b.bug and b.file.startswith("src/agrivln/") for b in bugs)
@@ -70,3 +70,32 @@ def test_a_timeout_is_counted_apart_not_as_a_catch():
     results = [{"bug": bug, "status": s} for s in ("caught", "timeout", "missed", "stale")]
     assert mutation._rate(results) == "1 of 3 caught (33%), 1 timed out (not caught), 1 stale"
 
+
+
+def test_an_unsure_catch_is_counted_apart_not_as_a_catch():
+    bug = mutation.HandBug("b", "fresh", "live", "m.py", "a", "b", "c", 1)
+    results = [{"bug": bug, "status": s} for s in ("caught", "unsure", "caught", "missed")]
+    assert mutation._rate(results) == "2 of 4 caught (50%), 1 unsure (not caught)"
+
+
+def test_confirm_runs_the_catching_test_alone_on_the_unchanged_tree(tmp_path):
+    """--confirm: a catch is sure only when its test passes without the bug; a test that
+    fails on the unchanged tree (a timing test under load) or a failure naming no test is
+    unsure. The tests are run for real, in a scratch tree of their own."""
+    (tmp_path / "src").mkdir()
+    (tmp_path / "src" / "m.py").write_text("def f():\n    return 1\n", encoding="utf-8")
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "test_m.py").write_text(
+        "import m\n\n\ndef test_value():\n    assert m.f() == 1\n\n\n"
+        "def test_broken():\n    assert m.f() == 2\n",
+        encoding="utf-8",
+    )
+    assert mutation._confirm(tmp_path, "tests/test_m.py::test_value", 120) == ("sure", "")
+    assert mutation._confirm(tmp_path, "tests/test_m.py::test_broken", 120) == (
+        "unsure", "its test fails without the bug too")  # fmt: skip
+    assert mutation._confirm(tmp_path, "Segmentation fault / exit 139", 120) == (
+        "unsure", "its failure names no test to run again")  # fmt: skip
+    # With the bug written in, the same test would fail: the check is of the unchanged tree.
+    bug = mutation.HandBug("b", "fresh", "live", "src/m.py", "return 1", "return 2", "c", 1)
+    assert mutation._apply(tmp_path, bug) is None
+    assert mutation._confirm(tmp_path, "tests/test_m.py::test_value", 120)[0] == "unsure"

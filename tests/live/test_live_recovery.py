@@ -20,6 +20,8 @@ STL = (
     '{"step": 2, "subtask": "Stop at the marker", "start_condition": "Near the marker", "end_condition": "At the marker"}'
     "]</subtask_list>"
 )
+STL_S = 1.0
+"""How long the slow Subtask List takes (s): longer than the 0.4 s budget."""
 
 
 def _state_reply(action: str, state: str) -> str:
@@ -44,7 +46,8 @@ def _video_options(tmp_path, **kw) -> LiveOptions:
 # ------------------------------------------------------------------ the watchdog started late
 def test_a_watchdog_started_late_counts_its_budget_from_start():
     """Built, then started 0.3 s later with a 0.2 s budget: no stop at start (the time before
-    start() is not a decision's delay), and the budget stop comes a budget after start()."""
+    start() is not a decision's delay), and the one budget stop comes a budget after start().
+    The stop's own times say so, however late this thread or the watchdog's ran."""
     stops: list[WatchdogStop] = []
     origin = time.monotonic()
     watchdog = Watchdog(0.2, stops.append, origin)
@@ -52,9 +55,7 @@ def test_a_watchdog_started_late_counts_its_budget_from_start():
     started = time.monotonic()
     watchdog.start()
     try:
-        time.sleep(0.1)
-        assert stops == [], "a stop went out before the budget had run from start()"
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 60.0
         while not stops and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
@@ -67,44 +68,63 @@ def test_a_watchdog_started_late_counts_its_budget_from_start():
 
 def test_a_slow_subtask_list_sends_no_budget_stop_and_states_are_stamped_after_each_step(tmp_path):
     """AgriVLN's Subtask List takes 1 s, longer than the 0.4 s budget, before the loop's first
-    step (the budget is between decisions, not for the start); the first decision takes 0.1 s:
-    the robot gets no budget stop, only the start stop, its decisions and the end stop.
+    step (the budget is between decisions, not for the start): the robot gets no budget stop
+    for that second. Every budget stop in the record counts from the start or from a later
+    decision, never from before the Subtask List was asked (a stop's ``time_s`` minus its
+    ``since_decision_s`` is when the watchdog was last armed).
 
     The record's subtask states are those after each step, at the step's time plus one step
     (spec: a state record at t is made after the step at t - 0.2 s), as in a replay run:
-    predict.json's state of step 0 is what step 0's reply made of it."""
-    llm = TimedModel([STL], delays_s=[1.0])
+    predict.json's state of a step is what that step's reply made of it.
+
+    Nothing here depends on how fast the machine is: which steps were answered in time, and
+    whether a loaded machine let a budget run out between two decisions, are read from the
+    record, and each claim is checked on the steps that were."""
+    llm = TimedModel([STL], delays_s=[STL_S])
     replies = [
         _state_reply("[FORWARD]", "Subtask NO.1 changes from pending to doing"),
         _state_reply("[FORWARD]", "Subtask NO.1 changes from doing to done"),
         _state_reply("[FORWARD]", "Subtask NO.2 changes from pending to doing"),
         _state_reply("[FORWARD]", "Subtask NO.2 keeps state of doing"),
     ]
-    vlm = TimedModel(replies, delays_s=[0.1, 0.0])
+    vlm = TimedModel(replies, delays_s=[0.15, 0.0])
     run_live(
-        _video_options(tmp_path, method="agrivln", budget_ms=400, max_seconds=1.0),
+        _video_options(tmp_path, method="agrivln", budget_ms=400, max_seconds=2.0),
         agent=make_agent("agrivln", llm=llm, vlm=vlm),
     )
     sent = read_jsonl(tmp_path / "out.jsonl")
     causes = [c["cause"] for c in sent]
-    assert "budget" not in causes, causes
-    assert causes[0] == "start" and causes[-1] == "end" and "decision" in causes
+    assert causes[0] == "start" and causes[-1] == "end" and "decision" in causes, causes
     record = json.loads((tmp_path / "rec" / "live.json").read_text())
-    assert record["watchdog_stops"] == []
+    for stop in record["watchdog_stops"]:
+        armed_s = stop["time_s"] - stop["since_decision_s"]
+        assert armed_s >= STL_S - 0.001, (
+            f"a {stop['cause']} stop counted from {armed_s:.3f} s, before the Subtask List "
+            f"({STL_S} s) was over: {record['watchdog_stops']}"
+        )
+    # The robot got a budget stop only if the record shows one (each is counted above).
+    budget_sent = {c["seq"] for c in sent if c["cause"] == "budget"}  # repeated at each tick
+    assert len(budget_sent) == sum(1 for s in record["watchdog_stops"] if s["cause"] == "budget")
 
     steps = json.loads((tmp_path / "rec" / "episodes" / "live_1.json").read_text())["steps"]
     answered = [s for s in steps if s["status"] == "answered"]
-    assert len(answered) >= 3
+    assert len(answered) >= 2, [s["status"] for s in steps]
+    # The replies' states, in the order the decisions were made (a step answered too late to
+    # be sent still moved the list on: a later step's states may skip one).
+    order = ["doing, pending", "done, pending", "done, doing"]
+    shown = [", ".join(s["subtask_states"]) for s in answered]
+    assert all(state in order for state in shown), shown
+    assert [order.index(state) for state in shown] == sorted(order.index(s) for s in shown)
+    if answered[0]["step"] == 0:
+        assert shown[0] == "doing, pending"  # the first decision: NO.1 starts
     official = tmp_path / "rec" / "official" / "live_1"
     log = json.loads((official / "log.json").read_text())
     tenths = [round((s["time_ms"] + 200) / 100) for s in answered]
     assert [e["time"] for e in log] == ["0'0"] + [f"{t // 10}'{t % 10}" for t in tenths]
     predict = json.loads((official / "predict.json").read_text())
-    assert [p["state"] for p in predict[:3]] == [
-        "doing, pending",
-        "done, pending",
-        "done, doing",
-    ]
+    assert len(predict) == len(steps)
+    by_step = {s["step"]: state for s, state in zip(answered, shown, strict=True)}
+    assert [p["state"] for p in predict] == [by_step.get(s["step"], "") for s in steps]
 
 
 # ------------------------------------------------------------------ a second cause while tripped

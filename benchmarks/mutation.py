@@ -239,8 +239,12 @@ def _pytest(
     env = dict(os.environ, PYTHONPATH=str(scratch / "src"), MUJOCO_GL="egl",
                PYTHONDONTWRITEBYTECODE="1")  # fmt: skip
     ignores = [f"--ignore={p}" for p in [*_LEFT_OUT, *leave_out]]
+    # A temporary folder of the scratch tree's own: pytest's shared one (/tmp/pytest-of-USER)
+    # is pruned by every session that ends, and with several people's runs on one machine
+    # that pruning alone took minutes.
     command = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-rfE",
-               "--timeout=300", *tests, *ignores]  # fmt: skip
+               "--timeout=300", f"--basetemp={scratch / '.pytest-tmp'}", *tests,
+               *ignores]  # fmt: skip
     started = time.monotonic()
     try:
         run = subprocess.run(command, cwd=scratch, env=env, capture_output=True, text=True,

@@ -71,7 +71,6 @@ def test_a_timeout_is_counted_apart_not_as_a_catch():
     assert mutation._rate(results) == "1 of 3 caught (33%), 1 timed out (not caught), 1 stale"
 
 
-
 def test_an_unsure_catch_is_counted_apart_not_as_a_catch():
     bug = mutation.HandBug("b", "fresh", "live", "m.py", "a", "b", "c", 1)
     results = [{"bug": bug, "status": s} for s in ("caught", "unsure", "caught", "missed")]
@@ -90,12 +89,12 @@ def test_confirm_runs_the_catching_test_alone_on_the_unchanged_tree(tmp_path):
         "def test_broken():\n    assert m.f() == 2\n",
         encoding="utf-8",
     )
-    assert mutation._confirm(tmp_path, "tests/test_m.py::test_value", 120) == ("sure", "")
-    assert mutation._confirm(tmp_path, "tests/test_m.py::test_broken", 120) == (
+    assert mutation._confirm(tmp_path, "tests/test_m.py::test_value", 900) == ("sure", "")
+    assert mutation._confirm(tmp_path, "tests/test_m.py::test_broken", 900) == (
         "unsure", "its test fails without the bug too")  # fmt: skip
-    assert mutation._confirm(tmp_path, "Segmentation fault / exit 139", 120) == (
+    assert mutation._confirm(tmp_path, "Segmentation fault / exit 139", 900) == (
         "unsure", "its failure names no test to run again")  # fmt: skip
     # With the bug written in, the same test would fail: the check is of the unchanged tree.
     bug = mutation.HandBug("b", "fresh", "live", "src/m.py", "return 1", "return 2", "c", 1)
     assert mutation._apply(tmp_path, bug) is None
-    assert mutation._confirm(tmp_path, "tests/test_m.py::test_value", 120)[0] == "unsure"
+    assert mutation._confirm(tmp_path, "tests/test_m.py::test_value", 900)[0] == "unsure"

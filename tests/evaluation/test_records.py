@@ -26,7 +26,7 @@ from agrivln.evaluation import (
     result_row,
     take_decision,
 )
-from agrivln.evaluation._records import migrate_manifest
+from agrivln.evaluation._records import attribute_docs, migrate_manifest
 from agrivln.models import Usage
 from agrivln.protocol import ProtocolConfig, score_episode
 from factory import BareAgent
@@ -227,3 +227,33 @@ def test_a_standard_validator_accepts_the_files_by_the_published_schemas():
     bad["surprise"] = 1
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(bad, schemas["result"])
+
+
+def _record_models() -> list[type]:
+    from pydantic import BaseModel
+
+    found, todo = [], [BaseModel]
+    while todo:
+        for sub in todo.pop().__subclasses__():
+            if sub not in found and sub.__module__.startswith("agrivln."):
+                found.append(sub)
+            todo.append(sub)
+    return found
+
+
+def test_no_record_model_reads_its_docstrings_when_it_is_made():
+    """pydantic's ``use_attribute_docstrings`` searches the import's frames for each class:
+    about 0.25 s of CPU in every process that imports the records (each Ray actor, every
+    command). It stays off; ``json_schema`` reads the docstrings instead (the published
+    schemas above hold every description)."""
+    models = _record_models()
+    assert AgentRecord in models and len(models) > 10
+    on = [m.__qualname__ for m in models if m.model_config.get("use_attribute_docstrings")]
+    assert on == []
+
+
+def test_attribute_docstrings_are_read_as_pydantic_reads_them():
+    docs = attribute_docs(StepRecord)
+    assert docs["step"] and docs["time_ms"]
+    assert set(docs) <= set(StepRecord.model_fields)
+    assert json_schema("step")["properties"]["step"]["description"] == docs["step"]

@@ -31,7 +31,9 @@ class AgentRecord(BaseModel):
     are declared by that agent ([`DeclaredRecord`][]) and read back as JSON values.
     """
 
-    model_config = ConfigDict(extra="allow", use_attribute_docstrings=True)
+    # Its attribute docstrings are the schema's descriptions, read when the schema is asked
+    # for (agrivln.evaluation's json_schema), not at import.
+    model_config = ConfigDict(extra="allow")
 
     method: str | None = Field(default=None, exclude_if=_none)
     """The method that wrote it."""

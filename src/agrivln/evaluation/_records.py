@@ -19,7 +19,11 @@ Keys marked "written only when set" below are left out of the file when they hol
 
 from __future__ import annotations
 
+import ast
+import inspect
+import itertools
 import re
+import typing
 from typing import Any, Literal
 
 from pydantic import (
@@ -87,9 +91,9 @@ def when_set(default: Any = None) -> Any:
 
 class Record(BaseModel):
     """The base of every record: unknown keys refused, attribute docstrings as the schema's
-    descriptions."""
+    descriptions (read when a schema is asked for: [`json_schema`][])."""
 
-    model_config = ConfigDict(extra="forbid", use_attribute_docstrings=True)
+    model_config = ConfigDict(extra="forbid")
 
     def to_json(self) -> dict[str, Any]:
         """The record as plain JSON data, with the run folder's keys."""
@@ -522,7 +526,6 @@ class Manifest(Record):
 
     model_config = ConfigDict(
         extra="forbid",
-        use_attribute_docstrings=True,
         validate_by_name=True,
         validate_by_alias=True,
         serialize_by_alias=True,
@@ -568,12 +571,80 @@ def json_schema(name: str) -> dict[str, Any]:
         model = RECORDS[name]
     except KeyError:
         raise KeyError(f"no record {name!r}; choose one of {', '.join(RECORDS)}") from None
-    schema = _plain_descriptions(model.model_json_schema())
+    schema = _plain_descriptions(_with_attribute_docs(model.model_json_schema(), model))
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "$id": f"urn:agrivln:run:{SCHEMA.rsplit('/', 1)[-1]}:{name}",
         **schema,
     }
+
+
+def attribute_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of ``cls``'s own body (the string literal right after
+    ``name: type``), cleaned as ``inspect.cleandoc`` cleans it: what pydantic's
+    ``use_attribute_docstrings`` reads.
+
+    The records leave that setting off and their schema asks this instead: pydantic reads the
+    docstrings when each class is made, by searching the frames of the import in progress,
+    about 0.25 s of CPU in every process that imports the records (each Ray episode actor,
+    every command), for descriptions that only a schema shows.
+    """
+    try:
+        tree = ast.parse(inspect.getsource(cls))
+    except (OSError, TypeError, SyntaxError):
+        return {}
+    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+    docs: dict[str, str] = {}
+    for field, after in itertools.pairwise(body):
+        if (
+            isinstance(field, ast.AnnAssign)
+            and isinstance(field.target, ast.Name)
+            and isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
+            docs[field.target.id] = inspect.cleandoc(after.value.value)
+    return docs
+
+
+def _models_in(model: type[BaseModel]) -> list[type[BaseModel]]:
+    """``model`` and every model its fields hold, at any depth (each once)."""
+    found: list[type[BaseModel]] = []
+    todo: list[Any] = [model]
+    while todo:
+        kind = todo.pop()
+        if isinstance(kind, type) and issubclass(kind, BaseModel):
+            if kind in found:
+                continue
+            found.append(kind)
+            todo.extend(f.annotation for f in kind.model_fields.values())
+        else:
+            todo.extend(typing.get_args(kind))
+    return found
+
+
+def _with_attribute_docs(schema: dict[str, Any], model: type[BaseModel]) -> dict[str, Any]:
+    """``schema`` (``model``'s) with each model field's attribute docstring as its
+    ``description`` (the model's own properties and those of its ``$defs``), keys sorted as
+    pydantic sorts them."""
+    defs = schema.get("$defs", {})
+    for cls in _models_in(model):
+        node = schema if cls is model else defs.get(cls.__name__)
+        if not isinstance(node, dict):
+            continue
+        docs: dict[str, str] = {}
+        for base in reversed(cls.__mro__):  # a subclass's docstring over its parent's
+            if issubclass(base, BaseModel) and base is not BaseModel:
+                docs.update(attribute_docs(base))
+        properties = node.get("properties", {})
+        for name, info in cls.model_fields.items():
+            key = info.alias or name
+            entry = properties.get(key)
+            # As pydantic: a field's docstring over the description its type brings along
+            # (a Usage field's own sentence, not Usage's), an explicit one over both.
+            if isinstance(entry, dict) and info.description is None and name in docs:
+                properties[key] = dict(sorted({**entry, "description": docs[name]}.items()))
+    return schema
 
 
 _CROSS_REFERENCE = re.compile(r"\[(`[^`\]]+`)\]\[[^\]]*\]")

@@ -46,6 +46,8 @@ def ray_cluster():
         [src, *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
     )
     if not ray.is_initialized():
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        # "local": a cluster of its own, even where Ray's address file names another one
+        # (a two-node test's, or one left by a cluster that stopped).
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray
     ray.shutdown()

@@ -9,13 +9,24 @@ process from C++ with a traceback of Ray's. So before ``ray.init``, the address 
 first whether anything listens there (a TCP connection, ``connect_timeout_s()``), then whether
 what listens answers as a Ray head does (gRPC: an HTTP/2 server's first frame, in the same
 time); either failing is one sentence naming the address and the fix.
+
+``auto`` is resolved here as Ray resolves it first, from the address file ``ray start`` leaves
+in Ray's temp folder (``ray_temp_folder``): a file left by a cluster that has stopped would
+otherwise send ``ray.init`` into the same minutes of retries, so the address it names is
+probed as above and a dead one refused, naming the file. With no address at all a local
+cluster is started (``ray.init(address="local")``), whatever such a file names. Before a
+local cluster starts, Ray's temp folder must be writable (``check_temp_folder``): Ray's own
+``OSError`` would otherwise read as a problem of the run folder.
 """
 
 from __future__ import annotations
 
 import os
 import socket
-from typing import Any
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, NamedTuple
 
 RAY_HINT = "pip install 'agrivln[ray]'"
 """How to install what ``--ray`` needs."""
@@ -23,6 +34,16 @@ CONNECT_TIMEOUT_S = 5.0
 """How long joining a cluster at an address may take before it is refused, by default."""
 CONNECT_TIMEOUT_ENV = "AGRIVLN_RAY_CONNECT_TIMEOUT_S"
 """The environment variable that sets another bound (seconds, 0.1 to 600)."""
+
+
+ADDRESS_FILE = "ray_current_cluster"
+"""The file in Ray's temp folder where ``ray start`` records its cluster's address (what
+``auto`` joins)."""
+SOCKET_PATH_MAX = 107
+"""The longest path of a Unix socket on Linux, in bytes (Ray's sockets lie in its temp
+folder)."""
+SOCKET_TAIL = len("/session_2026-12-21_08-40-00_123456_1234567/sockets/plasma_store")
+"""What Ray adds to its temp folder for its longest socket's path (a session's folder)."""
 
 
 class ClusterError(RuntimeError):
@@ -130,6 +151,24 @@ def _speaks_grpc(sock: socket.socket, timeout_s: float) -> bool:
     return head[3] == 4  # the frame type: SETTINGS
 
 
+def _no_head(host: str, port: int, timeout: float) -> str | None:
+    """Why no Ray head answers at ``host:port`` within about twice ``timeout`` (part of a
+    sentence), or ``None`` when one does."""
+    try:
+        sock = socket.create_connection((host, port), timeout=timeout)
+    except TimeoutError:
+        return f"no answer within {timeout:g} s"
+    except socket.gaierror as exc:
+        return f"unknown host {host} ({exc.strerror})"
+    except OSError as exc:
+        return f"nothing listens there ({exc.strerror or exc})"
+    with sock:
+        answered = _speaks_grpc(sock, timeout)
+    if not answered:
+        return f"something accepted the connection but no Ray head answered within {timeout:g} s"
+    return None
+
+
 def check_reachable(
     address: str, timeout_s: float | None = None, source: str = "--ray-address"
 ) -> None:
@@ -143,46 +182,159 @@ def check_reachable(
     parsed = split_address(address, source)
     if parsed is None:
         return
-    host, port = parsed
+    why = _no_head(*parsed, timeout)
+    if why is not None:
+        raise _refused(address, why, source)
+
+
+class TempFolder(NamedTuple):
+    """Ray's temp folder, and what named it."""
+
+    folder: Path
+    """The folder (``.../ray``): its sessions' sockets and logs, and the address file."""
+    named_by: str
+    """``RAY_TMPDIR``, ``TMPDIR``, or ``""`` for the system's default (``/tmp``)."""
+
+
+def ray_temp_folder() -> TempFolder:
+    """Ray's temp folder, chosen as Ray 2.x chooses it: ``$RAY_TMPDIR/ray``, else
+    ``$TMPDIR/ray`` on Linux, else ``/tmp/ray``."""
+    if "RAY_TMPDIR" in os.environ:
+        return TempFolder(Path(os.environ["RAY_TMPDIR"]) / "ray", "RAY_TMPDIR")
+    if sys.platform.startswith("linux") and "TMPDIR" in os.environ:
+        return TempFolder(Path(os.environ["TMPDIR"]) / "ray", "TMPDIR")
+    if sys.platform.startswith(("linux", "darwin")):
+        return TempFolder(Path("/tmp/ray"), "")
+    return TempFolder(Path(tempfile.gettempdir()) / "ray", "")
+
+
+def _temp_named(temp: TempFolder) -> str:
+    if temp.named_by:
+        return f"{temp.named_by}={os.environ[temp.named_by]} (Ray's temp folder {temp.folder})"
+    return f"Ray's temp folder {temp.folder}"
+
+
+def check_temp_folder() -> None:
+    """Refuse a local cluster whose temp folder Ray could not use: not writable (or not a
+    folder), or so deep that Ray's socket paths would pass ``SOCKET_PATH_MAX``.
+
+    Raises:
+        ClusterError: one sentence naming the variable (``RAY_TMPDIR``) and the folder first,
+            then the fix.
+    """
+    temp = ray_temp_folder()
+    fix = (
+        "set RAY_TMPDIR to a folder you can write, with a short path (for example "
+        "RAY_TMPDIR=/tmp/$USER-ray)"
+    )
     try:
-        sock = socket.create_connection((host, port), timeout=timeout)
-    except TimeoutError:
-        raise _refused(address, f"no answer within {timeout:g} s", source) from None
-    except socket.gaierror as exc:
-        raise _refused(address, f"unknown host {host} ({exc.strerror})", source) from None
+        temp.folder.mkdir(parents=True, exist_ok=True)
+        handle, probe = tempfile.mkstemp(prefix=".agrivln-probe-", dir=temp.folder)
+        os.close(handle)
+        os.unlink(probe)
     except OSError as exc:
-        raise _refused(address, f"nothing listens there ({exc.strerror or exc})", source) from None
-    with sock:
-        answered = _speaks_grpc(sock, timeout)
-    if not answered:
-        raise _refused(
-            address,
-            f"something accepted the connection but no Ray head answered within {timeout:g} s",
-            source,
+        why = exc.strerror or type(exc).__name__
+        raise ClusterError(
+            f"{_temp_named(temp)}: Ray cannot write its session files there ({why}); {fix}"
+        ) from None
+    length = len(os.fsencode(os.path.abspath(temp.folder))) + SOCKET_TAIL
+    if length > SOCKET_PATH_MAX:
+        raise ClusterError(
+            f"{_temp_named(temp)}: too deep for Ray's sockets (their paths would be {length} "
+            f"bytes, past the {SOCKET_PATH_MAX} a Unix socket's may have); {fix}"
         )
+
+
+def _recorded_address(named: str) -> tuple[Path, str] | None:
+    """The address file in Ray's temp folder and the address it names; ``None`` when there is
+    no such file (Ray then looks for a cluster running here by its processes).
+
+    Raises:
+        ClusterError: the file cannot be read, or holds no address.
+    """
+    path = ray_temp_folder().folder / ADDRESS_FILE
+    fix = f"delete {path}, or give --ray-address HOST:PORT of a cluster that runs"
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace").strip()
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise ClusterError(
+            f"{named}: Ray's address file {path} cannot be read ({why}); {fix}"
+        ) from None
+    if not text:
+        return None  # Ray reads an empty file as no address
+    try:
+        split_address(text)
+    except ClusterError:
+        raise ClusterError(
+            f"{named}: Ray's address file {path} holds {text[:80]!r}, not HOST:PORT; {fix}"
+        ) from None
+    return path, text
+
+
+def resolve_address(address: str | None, source: str = "--ray-address") -> str:
+    """What ``ray.init`` is given for ``address`` (the user's, ``RAY_ADDRESS``'s or none),
+    after the checks that bound the wait: ``local`` (start a cluster here) for none;
+    for ``auto`` the address in Ray's address file when there is one and a Ray head answers
+    there (else ``auto``: Ray finds a cluster running here, or says none does); any other
+    address as given, once a Ray head answers there.
+
+    Raises:
+        ClusterError: nothing answers at the address, or at the one Ray's address file
+            names (a cluster that has stopped left it): one sentence naming it and the fix.
+    """
+    if address is None or address.strip() == "local":
+        return "local"
+    if address.strip() != "auto":
+        check_reachable(address, source=source)
+        return address
+    named = _named(address, source)
+    recorded = _recorded_address(named)
+    if recorded is None:
+        return address
+    path, target = recorded
+    host, port = split_address(target) or ("", 0)
+    timeout = connect_timeout_s()
+    why = _no_head(host, port, timeout)
+    if why is not None:
+        raise ClusterUnreachableError(
+            f"{named}: Ray's address file {path} names {target}, where {why}, as a cluster "
+            f"that has stopped leaves it; start a cluster (`ray start --head`), give "
+            f"--ray-address HOST:PORT of one that runs, or delete {path} (or leave "
+            f"--ray-address out for a local cluster); {CONNECT_TIMEOUT_ENV} sets how long to "
+            "wait"
+        )
+    return target
 
 
 def join_cluster(address: str | None) -> Any:
     """Join the cluster at ``address`` (else ``RAY_ADDRESS``), or start a local one; a
     process already connected stays on its cluster.
 
+    Args:
+        address: ``--ray-address`` (``None``: ``RAY_ADDRESS``, else a local cluster, even
+            when Ray's address file names one: ``auto`` joins that).
+
     Returns:
         The ``ray`` module, initialised.
 
     Raises:
         RayMissingError: Ray is not installed.
-        ClusterError: no Ray cluster answers at the address (``check_reachable``).
+        ClusterError: no Ray cluster answers at the address (``resolve_address``), or a
+            local cluster's temp folder cannot be used (``check_temp_folder``).
     """
     ray = import_ray()
     if not ray.is_initialized():
         source = "--ray-address" if address else "RAY_ADDRESS"
         address = address or os.environ.get("RAY_ADDRESS") or None
-        if address is not None:
-            check_reachable(address, source=source)
+        target = resolve_address(address, source)
         # Ray's own warnings (a resource request no node can meet, a worker that died) reach
         # the user through the driver's output.
-        kwargs: dict[str, Any] = {"address": address, "log_to_driver": True}
-        if address is None:
+        kwargs: dict[str, Any] = {"address": target, "log_to_driver": True}
+        if target == "local":
+            check_temp_folder()
             kwargs["include_dashboard"] = False
         try:
             ray.init(**kwargs)
@@ -193,15 +345,20 @@ def join_cluster(address: str | None) -> Any:
 
 
 __all__ = [
+    "ADDRESS_FILE",
     "CONNECT_TIMEOUT_ENV",
     "CONNECT_TIMEOUT_S",
     "RAY_HINT",
     "ClusterError",
     "ClusterUnreachableError",
     "RayMissingError",
+    "TempFolder",
     "check_reachable",
+    "check_temp_folder",
     "connect_timeout_s",
     "import_ray",
     "join_cluster",
+    "ray_temp_folder",
+    "resolve_address",
     "split_address",
 ]

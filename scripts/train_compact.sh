@@ -11,7 +11,10 @@
 # thread, and the epochs and closed-loop rounds of one uninterrupted command give the weights
 # of a run resumed between them.
 # The shipped checkpoints were made with these defaults on 2026-12-21 (world generator 2.0.0
-# at commit 8a78906); docs/compact-training.md has the curves, the times and the load.
+# at commit 8a78906): the 12 epochs of behaviour cloning in one call, the two closed-loop
+# rounds (DAgger, 40 episodes and 2 epochs each, labelled by the world's expert of commit
+# f1c3342) by the same command resumed with --dagger-rounds 2, which gives the weights of one
+# uninterrupted call; docs/compact-checkpoints.md has the curves, the times and the load.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl}
@@ -23,7 +26,7 @@ VAL_SEED=${VAL_SEED:-112}
 VAL_EPISODES=${VAL_EPISODES:-40}
 EPOCHS=${EPOCHS:-12}
 BATCH=${BATCH:-4}
-ROUNDS=${ROUNDS:-0}
+ROUNDS=${ROUNDS:-2}
 DAGGER_EPISODES=${DAGGER_EPISODES:-40}
 DAGGER_EPOCHS=${DAGGER_EPOCHS:-2}
 WORLD=(--goals-per-layout 2 --size 256x144 --workers 2 --no-progress)

@@ -78,17 +78,17 @@ PAD, UNK = "<pad>", "<unk>"
 SHIPPED_CHECKPOINTS: dict[str, str] = {
     "compact-v1": "run by default by compact: the first compact policy (one goal per layout), "
     "the fewest collisions measured so far",
-    "compact-v2": "trained on counterfactual layouts (400 episodes, 12 epochs): a higher replay "
-    "SR than compact-v1, about its closed-loop success, several times its collisions",
-    "compact-nolang": "run by default by compact-nolang: compact-v2's network, no words",
+    "compact-v2": "trained on counterfactual layouts (400 episodes, 12 epochs, two closed-loop "
+    "rounds): about compact-v1's closed-loop success, about twice its collisions",
+    "compact-nolang": "run by default by compact-nolang: compact-v2's network and recipe, no words",
 }
 """The checkpoints shipped as package data, by name; ``--agent-option checkpoint=NAME``
 takes a name as well as a path."""
 DEFAULT_CHECKPOINT = {"compact": "compact-v1", "compact-nolang": "compact-nolang"}
 """The shipped checkpoint each compact method runs by default: compact-v1 until a newer policy
-measures better on the grounding benchmark's held-out sets (compact-v2 has the higher replay
-SR there but about compact-v1's closed-loop success and 6 to 8 times its collisions;
-benchmarks/README.md)."""
+measures better closed loop on the grounding benchmark's held-out sets (compact-v2, after two
+closed-loop rounds, reaches about compact-v1's closed-loop success there with about twice its
+collisions; benchmarks/README.md, "Grounding")."""
 _WORD = re.compile(r"[a-z]+")
 
 

@@ -115,17 +115,21 @@ def test_the_expert_turns_once_its_aim_is_off_by_more_than_half_a_turn_step():
         assert expert_action((0.0, 0.0, off * step), path, goal) is expected, off
 
 
-def _pushed_into_something(scene, number, seed):
-    """A non-rendering env whose robot walked straight on from the start until the world
-    blocked it (the state a policy that ignores its eyes reaches); ``None`` if it never was."""
+def _pushed_into_something():
+    """``(where, env)`` for non-rendering envs of seed 505 whose robot walked straight on from
+    the start until the world blocked it (the state a policy that ignores its eyes reaches);
+    starts that never were blocked are left out."""
+    from agrivln.data import SCENES
     from agrivln.world import WorldEnv
 
-    env = WorldEnv(render=False)
-    plan = plan_episode(scene, number, seed=seed)
-    env.reset(plan)
-    while not env.done and env.collisions == 0:
-        env.step(Action.FORWARD)
-    return None if env.done else env
+    for scene in SCENES:
+        for number in (1, 2, 3):
+            env = WorldEnv(render=False)
+            env.reset(plan_episode(scene, number, seed=505))
+            while not env.done and env.collisions == 0:
+                env.step(Action.FORWARD)
+            if not env.done:
+                yield f"{scene} {number}", env
 
 
 def test_the_expert_walks_round_what_a_policy_walked_into():
@@ -135,57 +139,46 @@ def test_the_expert_walks_round_what_a_policy_walked_into():
     collision, never answering a FORWARD the world would block."""
     import math
 
-    from agrivln.data import SCENES
     from agrivln.world import expert_action, forward_blocked
 
     tried = 0
-    for scene in SCENES:
-        for number in (1, 2, 3):
-            env = _pushed_into_something(scene, number, seed=505)
-            if env is None:
-                continue
-            tried += 1
-            hit = env.collisions
-            env.max_steps = env.steps + 400  # walking back from the area's edge takes long
-            while not env.done:
-                task = env.task
-                action = expert_action(env.pose, task.expert_path, task.goal, env.layout)
-                assert not (action is Action.FORWARD and forward_blocked(env.layout, env.pose))
-                env.step(action)
-            where = f"{scene} {number}"
-            assert env.stopped, f"{where}: the expert never reached its goal"
-            assert env.collisions == hit, where
-            assert math.dist(env.pose[:2], env.task.goal) < 2.0, where
+    for where, env in _pushed_into_something():
+        tried += 1
+        hit = env.collisions
+        env.max_steps = env.steps + 400  # walking back from the area's edge takes long
+        while not env.done:
+            task = env.task
+            action = expert_action(env.pose, task.expert_path, task.goal, env.layout)
+            assert not (action is Action.FORWARD and forward_blocked(env.layout, env.pose))
+            env.step(action)
+        assert env.stopped, f"{where}: the expert never reached its goal"
+        assert env.collisions == hit, where
+        assert math.dist(env.pose[:2], env.task.goal) < 2.0, where
     assert tried >= 10  # most starts face something within the step limit
 
 
 def test_facing_a_solid_object_the_expert_turns_towards_the_open_side_and_keeps_turning():
     """Right in front of a solid object, with the aim straight through it, the expert turns
     and keeps turning the same way until it faces open ground: no LEFT, RIGHT, LEFT..."""
-    from agrivln.data import SCENES
     from agrivln.world import expert_action, forward_blocked, free_steps
 
     checked = 0
-    for scene in SCENES:
-        for number in (1, 2, 3):
-            env = _pushed_into_something(scene, number, seed=505)
-            if env is None:
-                continue
-            task = env.task
-            first = expert_action(env.pose, task.expert_path, task.goal, env.layout)
-            if first is Action.STOP:
-                continue  # it walked straight to its goal
-            assert first in (Action.LEFT_ROTATE, Action.RIGHT_ROTATE), f"{scene} {number}: {first}"
-            turns = 0
-            while (action := expert_action(env.pose, task.expert_path, task.goal, env.layout)) in (
-                Action.LEFT_ROTATE,
-                Action.RIGHT_ROTATE,
-            ):
-                assert action is first, f"{scene} {number}: swung back after {turns} turn(s)"
-                env.step(action)
-                turns += 1
-                assert turns <= 60
-            assert action is Action.FORWARD and not forward_blocked(env.layout, env.pose)
-            assert free_steps(env.layout, env.pose, 1) == 1
-            checked += 1
+    for where, env in _pushed_into_something():
+        task = env.task
+        first = expert_action(env.pose, task.expert_path, task.goal, env.layout)
+        if first is Action.STOP:
+            continue  # it walked straight to its goal
+        assert first in (Action.LEFT_ROTATE, Action.RIGHT_ROTATE), f"{where}: {first}"
+        turns = 0
+        while (action := expert_action(env.pose, task.expert_path, task.goal, env.layout)) in (
+            Action.LEFT_ROTATE,
+            Action.RIGHT_ROTATE,
+        ):
+            assert action is first, f"{where}: swung back after {turns} turn(s)"
+            env.step(action)
+            turns += 1
+            assert turns <= 60
+        assert action is Action.FORWARD and not forward_blocked(env.layout, env.pose)
+        assert free_steps(env.layout, env.pose, 1) == 1
+        checked += 1
     assert checked >= 5

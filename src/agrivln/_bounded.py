@@ -3,6 +3,8 @@
 - [`read_bytes_bounded`][] opens a path only when it is a regular file (a symlink to one is
   fine); a named pipe, a device, a socket or a folder is refused before it is opened, so a
   read can never block or grow without end. Its size is checked against a bound.
+- [`read_bytes_cached`][] reads such a file only when the page cache holds all of it (never
+  waiting for a disk: what an event loop may do itself), and says ``None`` otherwise.
 - [`loads_checked`][] parses JSON text and refuses what JSON should not carry or agrivln
   cannot hold: nesting past `MAX_JSON_DEPTH`, NaN and infinities,
   whole numbers of more than 18 digits, and lone surrogates (text no UTF-8 file can hold).
@@ -34,6 +36,7 @@ __all__ = [
     "describe_kind",
     "loads_checked",
     "read_bytes_bounded",
+    "read_bytes_cached",
 ]
 
 _BIG_INT = 10**18
@@ -146,6 +149,47 @@ def read_bytes_bounded(path: str | Path, max_bytes: int, *, what: str = "file") 
         return b"".join(chunks)
     finally:
         os.close(fd)
+
+
+_RWF_NOWAIT: int | None = getattr(os, "RWF_NOWAIT", None) if hasattr(os, "preadv") else None
+
+
+def read_bytes_cached(path: str | Path, max_bytes: int) -> bytes | None:
+    """The bytes of the regular file ``path`` when the page cache holds every one of them,
+    read without ever waiting for a disk; ``None`` otherwise: then read it with
+    [`read_bytes_bounded`][] where a wait does no harm (a worker thread).
+
+    The data is read with ``preadv(RWF_NOWAIT)``, which fails at once instead of waiting
+    for a page the cache lacks. ``None`` too when the file is anything but a regular file
+    of at most ``max_bytes`` (checked before it is opened, and again on the descriptor), when
+    it changed size while read, when it is missing or cannot be read, and where the system
+    has no ``RWF_NOWAIT`` (not Linux, or a file system without it): every such case is for
+    [`read_bytes_bounded`][] to read, or to say what is wrong with it, in its own words.
+    """
+    if _RWF_NOWAIT is None:
+        return None
+    try:
+        info = os.stat(path)
+        if not stat.S_ISREG(info.st_mode) or info.st_size > max_bytes:
+            return None
+        fd = os.open(path, os.O_RDONLY | _NONBLOCK)
+    except OSError:
+        return None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_size > max_bytes:
+            return None
+        # One byte more than the file holds: a file that grew since fstat fills it.
+        buffer = bytearray(info.st_size + 1)
+        got = os.preadv(fd, [buffer], 0, _RWF_NOWAIT)
+    except OSError:  # EAGAIN: a page is not in the cache; EOPNOTSUPP: no RWF_NOWAIT here
+        return None
+    finally:
+        os.close(fd)
+    if got != info.st_size:
+        return None  # part of it was not in the cache, or it changed size
+    del buffer[got:]
+    return bytes(buffer)
 
 
 def _where(path: tuple[Any, ...]) -> str:

@@ -213,3 +213,83 @@ def test_a_size_past_the_pixel_bound_is_refused_before_anything_is_decoded(text)
     more pixels than MAX_IMAGE_PIXELS is one sentence (issue 28)."""
     with pytest.raises(ValueError, match="pixels, over the limit of 40,000,000"):
         parse_size(text)
+
+
+def _jpeg(width=64, height=36) -> bytes:
+    out = io.BytesIO()
+    Image.new("RGB", (width, height), (10, 120, 30)).save(out, format="JPEG")
+    return out.getvalue()
+
+
+def test_a_file_read_from_the_page_cache_is_the_file_or_nothing(tmp_path, monkeypatch):
+    """``read_bytes_cached`` gives a regular file's bytes, and ``None`` (never an error, never
+    a wait) for a missing file, a folder, a named pipe (never opened: opening one blocks), a
+    file over the bound, and where the system has no ``RWF_NOWAIT``."""
+    import os
+
+    from agrivln import _bounded
+    from agrivln._bounded import read_bytes_cached
+
+    data = _jpeg()
+    path = tmp_path / "frame.jpg"
+    path.write_bytes(data)
+    assert read_bytes_cached(path, 1 << 20) == data
+    assert read_bytes_cached(path, len(data) - 1) is None
+    assert read_bytes_cached(tmp_path / "missing.jpg", 1 << 20) is None
+    assert read_bytes_cached(tmp_path, 1 << 20) is None
+    fifo = tmp_path / "pipe.jpg"
+    os.mkfifo(fifo)
+    done: list[object] = []
+    reader = threading.Thread(target=lambda: done.append(read_bytes_cached(fifo, 1 << 20)))
+    reader.start()
+    reader.join(5)
+    assert done == [None], "a named pipe was opened (the read blocked)"
+    empty = tmp_path / "empty.jpg"
+    empty.write_bytes(b"")
+    assert read_bytes_cached(empty, 10) == b""
+    monkeypatch.setattr(_bounded, "_RWF_NOWAIT", None)
+    assert read_bytes_cached(path, 1 << 20) is None
+
+
+def test_a_frame_read_at_once_is_checked_as_every_frame_is(tmp_path, monkeypatch):
+    """``FolderFrames.jpeg_cached`` gives the bytes ``jpeg`` gives, and ``None`` for every
+    frame ``jpeg`` refuses (a header claiming too many pixels, a missing file, a time off
+    the grid), so ``jpeg`` says why in its own words; a source whose lookup once read from
+    the disk (a cold inode) reads no frame at once again."""
+    from agrivln._limits import MAX_IMAGE_PIXELS
+    from agrivln.data import FrameError, _frames
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    good = _jpeg()
+    (folder / "frame_0'0.jpg").write_bytes(good)
+    frames = FolderFrames(folder)
+    assert frames.jpeg_cached(0) == good == frames.jpeg(0)
+    assert frames.jpeg_cached(200) is None and frames.jpeg_cached(-200) is None
+    assert frames.jpeg_cached(50) is None
+    # A JPEG whose frame header claims more pixels than the bound: refused by both.
+    side = int(MAX_IMAGE_PIXELS**0.5) + 10
+    bomb = bytearray(good)
+    at = bomb.index(b"\xff\xc0") + 5
+    bomb[at : at + 4] = side.to_bytes(2, "big") * 2
+    (folder / "frame_0'2.jpg").write_bytes(bytes(bomb))
+    assert frames.jpeg_cached(200) is None
+    with pytest.raises(FrameError, match="pixels"):
+        frames.jpeg(200)
+    # A lookup that read from the disk turns the source's reads at once off for good.
+    disk_reads = iter([0, 1])
+    monkeypatch.setattr(_frames, "_thread_disk_reads", lambda: next(disk_reads))
+    assert frames.jpeg_cached(0) == good  # this one was read, but its inode came from disk
+    monkeypatch.setattr(_frames, "_thread_disk_reads", lambda: 0)
+    assert frames.jpeg_cached(0) is None
+    assert frames.jpeg(0) == good
+    assert FolderFrames(folder).jpeg_cached(0) == good  # another source: its own lookups
+
+
+def test_a_video_frame_is_there_at_once_only_once_decoded(episode_factory):
+    folder = _video_episode(episode_factory)
+    frames = VideoFrames(folder / "video.mp4", (32, 18))
+    assert frames.jpeg_cached(400) is None  # decoding is for a worker thread
+    jpeg = frames.jpeg(400)
+    assert frames.jpeg_cached(400) == jpeg
+    frames.close()

@@ -345,3 +345,62 @@ def test_records_waiting_to_be_written_hold_no_thread_the_frame_reads_need(tmp_p
     # The long episode read ten frames while the short ones' records waited: the release
     # came from its steps, not from the 20 s bound.
     assert len(long_steps) >= 10 and not timed_out
+
+
+def _frame_reads(monkeypatch, *, cached: bool):
+    """Where the replay frames are read: (threads of ``jpeg``, threads of the reads from the
+    page cache that gave bytes). ``cached=False``: the page cache never holds a frame."""
+    import threading
+
+    from agrivln.data import _frames
+
+    waited: list[str] = []
+    at_once: list[str] = []
+    jpeg, read_cached = _frames.FolderFrames.jpeg, _frames.read_bytes_cached
+
+    def counted_jpeg(self, time_ms):
+        waited.append(threading.current_thread().name)
+        return jpeg(self, time_ms)
+
+    def counted_cached(path, max_bytes):
+        data = read_cached(path, max_bytes) if cached else None
+        if data is not None:
+            at_once.append(threading.current_thread().name)
+        return data
+
+    monkeypatch.setattr(_frames.FolderFrames, "jpeg", counted_jpeg)
+    monkeypatch.setattr(_frames, "read_bytes_cached", counted_cached)
+    return waited, at_once
+
+
+@pytest.mark.parametrize("cached", [True, False])
+def test_a_frame_in_the_page_cache_is_read_on_the_loop_any_other_in_a_thread(
+    tmp_path, monkeypatch, cached
+):
+    """A replay frame the page cache holds is read on the event loop's thread (a hop to a
+    thread and back cost more than the read); one that is not (the read would wait for the
+    disk) is read in a worker thread, never on the loop. Either way the scores and records
+    are the same."""
+    import threading
+
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    ds = load_dataset(root)
+    waited, at_once = _frame_reads(monkeypatch, cached=cached)
+    store = RunStore(tmp_path / "run")
+    summary = evaluate(
+        ds, kit.TimeAgent, store=store, progress=False, manifest=kit.manifest(ds, root)
+    )
+    assert summary.finished == len(ds.episodes) and summary.errors == 0
+    main = threading.main_thread().name
+    steps = sum(len(kit.record_of(store, e.id)["steps"]) for e in ds.episodes)
+    # Each episode's start reads frame 0, then each step its own frame.
+    reads = steps + len(ds.episodes)
+    if cached:
+        assert waited == [] and at_once == [main] * reads
+    else:
+        assert at_once == [] and len(waited) == reads and main not in waited
+    rows = {r["episode"]: r for r in kit.lines_json(store)}
+    for episode in ds.episodes:
+        full = kit.full_loop_answers(episode)
+        expected = score_episode(episode.labels, episode.length_m, full)
+        assert rows[episode.id]["sr"] == expected.sr

@@ -167,3 +167,43 @@ def test_early_termination_scores_exactly_as_the_full_loop(case):
     # and the full loop's session score is the pure scoring of its answers
     direct = score_episode(lab, length, full.answers, full.state_records, 3, config)
     assert full.score() == direct
+
+
+class _Frames:
+    """Frames in memory; ``ready``: the times whose frame can be had at once."""
+
+    def __init__(self, ready: set[int]) -> None:
+        self.ready = ready
+
+    def jpeg(self, time_ms: int) -> bytes:
+        return f"frame {time_ms}".encode()
+
+    def jpeg_cached(self, time_ms: int) -> bytes | None:
+        return self.jpeg(time_ms) if time_ms in self.ready else None
+
+    def has(self, time_ms: int) -> bool:
+        return True
+
+
+def test_an_observation_at_once_is_the_observation_or_nothing():
+    """``observation_now`` is ``observation`` when the frame is there at once, ``None`` when
+    it is not (the runner then reads it in a thread), and ``None`` where ``observation``
+    raises (a finished session, an episode without frames), so that one says why."""
+    import dataclasses
+
+    frames = _Frames({0, 400})
+    ep = dataclasses.replace(episode(DEFAULT), frames=frames)
+    s = ReplaySession(ep)
+    assert s.observation_now() == s.observation()
+    s.submit(F)
+    assert s.observation_now() is None and s.observation().time_ms == 200
+    s.submit(F)
+    assert s.observation_now() == s.observation() and s.observation().image_jpeg == b"frame 400"
+    drive(s, lambda i, t: S)
+    assert s.finished and s.observation_now() is None
+    with pytest.raises(SessionFinishedError):
+        s.observation()
+    bare = ReplaySession(episode(DEFAULT))
+    assert bare.observation_now() is None
+    with pytest.raises(ValueError, match="no frames"):
+        bare.observation()

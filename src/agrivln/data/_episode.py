@@ -71,6 +71,12 @@ class EpisodeFrames(Protocol):
         """The JPEG bytes of the frame at ``time_ms`` (a multiple of 200)."""
         ...
 
+    def jpeg_cached(self, time_ms: int) -> bytes | None:
+        """The same bytes when they can be had at once, without waiting for a disk or a
+        decoder (an event loop may call it); ``None`` when they cannot, and for a frame
+        [`jpeg`][] would refuse: then [`jpeg`][] is called where a wait does no harm."""
+        ...
+
     def has(self, time_ms: int) -> bool:
         """Whether a frame exists for ``time_ms``."""
         ...

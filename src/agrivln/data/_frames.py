@@ -10,14 +10,25 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import os
 import re
 import threading
 from collections import OrderedDict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from agrivln._bounded import FileKindError, FileTooLargeError, read_bytes_bounded
+from agrivln._bounded import (
+    FileKindError,
+    FileTooLargeError,
+    read_bytes_bounded,
+    read_bytes_cached,
+)
 from agrivln._limits import MAX_FRAME_BYTES, MAX_IMAGE_PIXELS
+
+try:  # POSIX; elsewhere no read is made at once (no RWF_NOWAIT either)
+    import resource
+except ImportError:  # pragma: no cover - Windows
+    resource = None  # type: ignore[assignment]
 from agrivln._time import STEP_MS, frame_name
 from agrivln.data._jpeg import jpeg_size
 
@@ -31,6 +42,15 @@ VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".avi", ".mov")
 DEFAULT_FRAME_SIZE: tuple[int, int] = (640, 360)
 """(width, height) of the frames A2A ships."""
 
+
+def _thread_disk_reads() -> int:
+    """How many times the file system read from the disk for this thread (``ru_inblock``):
+    a lookup that found its inode in the cache reads none. Neither a busy box (the scheduler
+    setting the thread aside) nor a wait for the GIL counts here."""
+    return resource.getrusage(_RUSAGE_THREAD).ru_inblock if _RUSAGE_THREAD is not None else 0
+
+
+_RUSAGE_THREAD: int | None = getattr(resource, "RUSAGE_THREAD", None) if resource else None
 
 MAX_OPEN_VIDEOS = 16
 """At most this many video files are kept open at once across all [`VideoFrames`][]; the
@@ -171,6 +191,8 @@ class FolderFrames:
         self.folder = Path(folder)
         self._names: frozenset[str] | None = None
         self._lock = threading.Lock()
+        self._lookup_waited = False
+        self._prefix = os.path.join(self.folder, "")
 
     def __reduce__(self) -> tuple[type, tuple[Path]]:
         # Sent to another process (a Ray worker) as its folder; the listing is read there.
@@ -221,6 +243,28 @@ class FolderFrames:
             raise FrameError(
                 f"frame {path}: {header}; replace it with the camera image at its real size"
             )
+        return data
+
+    def jpeg_cached(self, time_ms: int) -> bytes | None:
+        """The bytes of the frame at ``time_ms`` when they can be had without waiting for a
+        disk (the page cache holds the whole file, `read_bytes_cached`), checked as
+        [`jpeg`][] checks them; ``None`` otherwise, and for every frame [`jpeg`][] would
+        refuse (it says why).
+
+        A source whose file lookup (``stat`` and ``open``, which no flag keeps off the disk)
+        once read from the disk (a cold inode) answers ``None`` from then on: its folder is
+        on a disk that keeps lookups waiting, so its frames are read where a wait does no
+        harm.
+        """
+        if self._lookup_waited or time_ms < 0 or time_ms % 100:
+            return None
+        path = self._prefix + frame_name(time_ms)  # a str: no Path made per frame
+        reads = _thread_disk_reads()
+        data = read_bytes_cached(path, MAX_FRAME_BYTES)
+        if _thread_disk_reads() != reads:
+            self._lookup_waited = True
+        if data is None or header_problem(data) is not None:
+            return None
         return data
 
     def __repr__(self) -> str:
@@ -360,6 +404,20 @@ class VideoFrames:
         self._cache.move_to_end(time_ms)
         while len(self._cache) > self.cache_frames:
             self._cache.popitem(last=False)
+
+    def jpeg_cached(self, time_ms: int) -> bytes | None:
+        """The JPEG of the frame at ``time_ms`` when it is decoded already (in the cache);
+        ``None`` when it must be decoded (that is for [`jpeg`][], in a worker thread), or
+        while another thread decodes from this source."""
+        if not self._lock.acquire(blocking=False):
+            return None
+        try:
+            cached = self._cache.get(time_ms)
+            if cached is not None:
+                self._cache.move_to_end(time_ms)
+            return cached
+        finally:
+            self._lock.release()
 
     def jpeg(self, time_ms: int) -> bytes:
         """The JPEG of the frame nearest to ``time_ms``, at `size`.

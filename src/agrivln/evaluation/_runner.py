@@ -295,7 +295,6 @@ async def play_episode(
     steps: list[StepRecord] = []
     frames: list[tuple[str, bytes]] = []
     usages: list[Usage] = []
-    step_usage = NO_USAGE
     agent: Agent | None = None
     session: Session | None = None
     error: str | None = None
@@ -306,14 +305,13 @@ async def play_episode(
         agent = require_agent(agent_factory(episode))
         session = session_factory(episode)
         closed = session.kind == "closed_loop"
-        await agent.start(EpisodeStart.of(episode, await _observe(session, closed)))
+        await agent.start(EpisodeStart.of(episode, await _observe(session)))
         subtasks = agent.subtask_list
         session.begin(len(subtasks) if subtasks is not None and len(subtasks) else None)
         while not session.finished:
-            observation = await _observe(session, closed)
+            observation = await _observe(session)
             decision = await agent.act(observation)
             session.submit(decision.action, decision.subtask_states)
-            step_usage = step_usage + decision.usage
             usages.append(decision.usage)
             if on_step is not None:
                 on_step(decision.usage)
@@ -431,15 +429,21 @@ async def _recorded_elsewhere(
     )
 
 
-async def _observe(session: Session, closed: bool) -> Observation:
-    """The session's next observation; a replay's frame is read in a worker thread.
+async def _observe(session: Session) -> Observation:
+    """The session's next observation: at once when the session can make it without
+    waiting (``Session.observation_now``: a replay frame the page cache holds, a closed-loop
+    frame rendered already), else read in a worker thread.
 
-    No file is read on the event loop's thread: a slow disk or a large frame then holds
-    one episode, never the loop (the other episodes, the progress bar and the signals).
-    Closed-loop frames are rendered where the world's context lives, on this thread.
+    Nothing that may wait for a disk runs on the event loop's thread: a slow disk or a
+    large frame holds one episode, never the loop (the other episodes, the progress bar and
+    the signals). The hop to a thread and back (the executor's future, futex wake-ups, the
+    loop's self-pipe, a hand-over of the GIL while the loop is busy) cost more CPU than a
+    read from the page cache, so such a frame is read here. Closed-loop frames are rendered
+    where the world's context lives, on this thread.
     """
-    if closed:
-        return session.observation()
+    observation = session.observation_now()
+    if observation is not None:
+        return observation
     return await asyncio.to_thread(session.observation)
 
 

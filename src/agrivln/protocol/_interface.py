@@ -54,6 +54,13 @@ class Session(Protocol):
         """The frame of the current step (the same until [`submit`][])."""
         ...
 
+    def observation_now(self) -> Observation | None:
+        """The same observation when it can be made at once, without waiting for a disk
+        (the runner asks on its event loop's thread); ``None`` when it cannot, and whenever
+        [`observation`][] would raise: the runner then calls [`observation`][] in a worker
+        thread."""
+        ...
+
     def submit(self, action: Action | None, subtask_states: Sequence[str] | None = None) -> None:
         """Record the answer of the current step (``None``: unreadable) and advance."""
         ...

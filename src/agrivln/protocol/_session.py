@@ -112,6 +112,24 @@ class ReplaySession:
             image_jpeg=self.episode.frames.jpeg(time_ms),
         )
 
+    def observation_now(self) -> Observation | None:
+        """[`observation`][] when its frame can be read at once (the page cache holds it:
+        ``EpisodeFrames.jpeg_cached``); ``None`` otherwise, and whenever
+        [`observation`][] would raise (it says why)."""
+        if (
+            (self.finished and self._index > 0)
+            or self.episode.frames is None
+            or self._index >= len(self._times)
+        ):
+            return None
+        time_ms = self._times[self._index]
+        image = self.episode.frames.jpeg_cached(time_ms)
+        if image is None:
+            return None
+        return Observation(
+            episode_id=self.episode.id, time_ms=time_ms, step=self._index, image_jpeg=image
+        )
+
     def submit(self, action: Action | None, subtask_states: Sequence[str] | None = None) -> None:
         """Record the answer of the current step and advance.
 

@@ -75,6 +75,11 @@ class ClosedLoopSession:
         """The current frame, rendered from where the robot really is."""
         return self._observation
 
+    def observation_now(self) -> Observation:
+        """The current frame: rendered already (by the last [`submit`][], on the thread that
+        holds the renderer), so always at once."""
+        return self._observation
+
     def submit(self, action: Action | None, subtask_states: Sequence[str] | None = None) -> None:
         """Record the answer for the current step and move the robot.
 

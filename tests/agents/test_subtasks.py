@@ -123,3 +123,19 @@ def test_subtask_list_renumbers_and_renders() -> None:
 def test_check_state_sequence_finds_each_break(history, problem) -> None:
     got = check_state_sequence(history)
     assert got is not None and problem in got
+
+
+def test_the_rendered_list_follows_every_change_of_states_and_subtasks() -> None:
+    """The decision prompt shows the list as it is now: after a state change, a revised
+    subtask, states set by hand, and with or without the states."""
+    stl = SubtaskList((Subtask(1, "Go", "always", "gate"), Subtask(2, "Stop", "gate", "stopped")))
+    first = stl.render()
+    assert first.count('"state": "pending"') == 2 and stl.render() == first
+    stl.step([StateChange(1, D, P)])
+    assert '"state": "doing"' in stl.render() and stl.render().count('"state": "pending"') == 1
+    stl.revise(2, "Halt")
+    assert '"subtask": "Halt"' in stl.render() and '"subtask": "Stop"' not in stl.render()
+    stl.states = (X, X)
+    assert stl.render().count('"state": "done"') == 2
+    bare = stl.render(with_states=False)
+    assert '"state"' not in bare and '"state"' in stl.render()

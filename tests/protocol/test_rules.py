@@ -146,3 +146,24 @@ def test_ne_without_positive_length_uses_walking_speed(length):
 def test_ne_is_zero_when_expert_never_walks():
     no_walk = labels((L, 0, 3), (S, 3, 4))
     assert navigation_error_m(no_walk, 2000, 5.0, A2A) == 0
+
+
+def test_the_deviation_bound_is_the_fraction_the_decimal_says_not_the_float():
+    """With ``min_correct_fraction`` 0.28 and 25 answers in the window, 7 correct are
+    exactly 28 %: no deviation. The binary float says 0.28 x 25 = 7.000000000000001, and a
+    comparison in floats would call 7 correct answers too few."""
+    from agrivln.actions import Action
+    from agrivln.protocol._rules import scan_at
+
+    assert 0.28 * 25 > 7  # the float's product, past the exact bound
+    config = ProtocolConfig(min_correct_fraction=0.28, window_ms=4800)
+    times = list(range(0, 5000, 200))
+    actions = [Action.FORWARD] * len(times)
+    assert len(times) == 25
+    for n_correct, deviation in ((7, False), (6, True), (8, False)):
+        correct = [i < n_correct for i in range(len(times))]
+        found = scan_at(4800, times, actions, correct, config)
+        assert (found is not None and found.outcome == "deviation") is deviation, n_correct
+        if deviation:
+            assert found is not None
+            assert found.stop_time_ms == 4800 - config.deviation_backoff_ms

@@ -33,6 +33,7 @@ never raises. The rules, in order:
 
 from __future__ import annotations
 
+import functools
 import itertools
 import re
 from dataclasses import dataclass
@@ -60,13 +61,15 @@ _JSON_ACTION = re.compile(r"""["']action["']\s*:\s*["']([^"'\n]{1,40})["']""", r
 _SHORT_REPLY_CHARS = 60
 _ACTION_ALIASES = ("answer", "decision", "next_action", "final_action", "act")
 
-_STATE_WORDS: tuple[tuple[re.Pattern[str], str], ...] = (
-    (re.compile(r"\bin[\s_\-]*progress\b"), "doing"),
-    (re.compile(r"\bon[\s_\-]*going\b"), "doing"),
-    (re.compile(r"\bnot[\s_\-]*(?:yet[\s_\-]*)?started\b"), "pending"),
-    (re.compile(r"\bto[\s_\-]*do\b"), "pending"),
-    (re.compile(r"\b(?:completed?|finished|complete)\b"), "done"),
-    (re.compile(r"\bactive\b"), "doing"),
+_STATE_WORDS: tuple[tuple[re.Pattern[str], str, tuple[str, ...]], ...] = (
+    # (the synonym, the state it means, words one of which every match holds: a text
+    # without them is not searched)
+    (re.compile(r"\bin[\s_\-]*progress\b"), "doing", ("progress",)),
+    (re.compile(r"\bon[\s_\-]*going\b"), "doing", ("going",)),
+    (re.compile(r"\bnot[\s_\-]*(?:yet[\s_\-]*)?started\b"), "pending", ("started",)),
+    (re.compile(r"\bto[\s_\-]*do\b"), "pending", ("do",)),
+    (re.compile(r"\b(?:completed?|finished|complete)\b"), "done", ("complete", "finished")),
+    (re.compile(r"\bactive\b"), "doing", ("active",)),
 )
 _SUBTASK_REF = r"sub[\s_\-]*task\s*(?:no\.?|number|num\.?|#)?\s*\.?\s*(\d{1,4})"
 _ST = "(" + "|".join(SUBTASK_STATES) + ")"  # the states, declared once in protocol
@@ -103,12 +106,22 @@ class ReadDecision:
     action_source: str = "none"
 
 
+@functools.lru_cache(maxsize=32)
+def _tag_patterns(
+    name: str, stop_names: tuple[str, ...]
+) -> tuple[re.Pattern[str], re.Pattern[str], re.Pattern[str]]:
+    """The opening, closing and stopping tags of ``name`` (compiled once per name)."""
+    return (
+        re.compile(rf"<\s*{name}\s*>", re.I),
+        re.compile(rf"<\s*/\s*{name}\s*>", re.I),
+        re.compile(r"<\s*/?\s*(?:" + "|".join(stop_names) + r")\s*>", re.I),
+    )
+
+
 def _tag_spans(text: str, name: str, stop_names: tuple[str, ...]) -> list[tuple[int, int, str]]:
     """Every ``<name>...</name>`` (closing tag optional) as (start, end, content)."""
     spans: list[tuple[int, int, str]] = []
-    open_re = re.compile(rf"<\s*{name}\s*>", re.I)
-    close_re = re.compile(rf"<\s*/\s*{name}\s*>", re.I)
-    stop_re = re.compile(r"<\s*/?\s*(?:" + "|".join(stop_names) + r")\s*>", re.I)
+    open_re, close_re, stop_re = _tag_patterns(name, stop_names)
     pos = 0
     # The next closing and stopping tags are searched again only when passed (linear time
     # even for thousands of unclosed tags).
@@ -141,8 +154,9 @@ def _tag_spans(text: str, name: str, stop_names: tuple[str, ...]) -> list[tuple[
 
 def _normalise_states(text: str) -> str:
     low = text.lower()
-    for pattern, word in _STATE_WORDS:
-        low = pattern.sub(word, low)
+    for pattern, word, needles in _STATE_WORDS:
+        if any(n in low for n in needles):
+            low = pattern.sub(word, low)
     return low
 
 
@@ -151,6 +165,8 @@ def read_state_changes(text: str) -> tuple[StateChange, ...]:
 
     At most [`MAX_PROPOSALS`][] are read (only the first legal change is ever applied).
     """
+    if "task" not in text.lower():
+        return ()  # every proposal names a "sub task" (``_SUBTASK_REF``)
     low = _normalise_states(text)
     found: list[tuple[int, StateChange]] = []
     taken: list[tuple[int, int]] = []

@@ -238,6 +238,12 @@ class SubtaskList:
     subtasks: tuple[Subtask, ...]
     states: tuple[SubtaskState, ...] = ()
     history: list[StepResult] = field(default_factory=list)
+    _rendered: tuple[tuple[Subtask, ...], tuple[SubtaskState, ...], bool, str] | None = field(
+        default=None, init=False, repr=False, compare=False
+    )
+    """The last [`render`][]: for the subtasks and states it was made of (the same tuples:
+    both are immutable), and ``with_states``; every step renders the list, which changes
+    only when a state does."""
 
     def __post_init__(self) -> None:
         if not self.subtasks:
@@ -308,10 +314,20 @@ class SubtaskList:
         """The list as JSON lines, one subtask per line, as the decision prompt shows it."""
         import json
 
+        last = self._rendered
+        if (
+            last is not None
+            and last[0] is self.subtasks
+            and last[1] is self.states
+            and last[2] == with_states
+        ):
+            return last[3]
         lines = []
         for s, state in zip(self.subtasks, self.states, strict=True):
             rec = s.to_record()
             if with_states:
                 rec["state"] = state
             lines.append(json.dumps(rec, ensure_ascii=False))
-        return "[\n" + ",\n".join(f"  {line}" for line in lines) + "\n]"
+        text = "[\n" + ",\n".join(f"  {line}" for line in lines) + "\n]"
+        self._rendered = (self.subtasks, self.states, with_states, text)
+        return text

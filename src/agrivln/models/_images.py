@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import base64
-import functools
 import io
+import threading
+from collections import OrderedDict
 from typing import Any
 
 from agrivln.data import jpeg_size
@@ -98,9 +99,31 @@ def image_part(image: bytes | Any, max_side_px: int | None) -> bytes:
     return _part(encode_image_jpeg(image, max_side_px))
 
 
-@functools.lru_cache(maxsize=PART_MEMO_FRAMES)
+_memo: OrderedDict[tuple[int, int | None], tuple[bytes, bytes]] = OrderedDict()
+_memo_lock = threading.Lock()
+
+
 def _bytes_part(raw: bytes, max_side_px: int | None) -> bytes:
-    return _part(encode_image_jpeg(raw, max_side_px))
+    """The part of ``raw``, from the memo when this very bytes object was encoded lately.
+
+    Looked up by the object's identity (the memo holds the object, so its ``id`` is not
+    reused while it is there), never by its value: hashing a frame's 20 to 60 kB at every
+    call, as a memo by value does, costs more than the memo saves on frames seen once. A
+    frame sent to several calls of one step (the decision and a check, an alarm's second
+    look) is the same object."""
+    key = (id(raw), max_side_px)
+    with _memo_lock:
+        hit = _memo.get(key)
+        if hit is not None and hit[0] is raw:
+            _memo.move_to_end(key)
+            return hit[1]
+    part = _part(encode_image_jpeg(raw, max_side_px))
+    with _memo_lock:
+        _memo[key] = (raw, part)
+        _memo.move_to_end(key)
+        while len(_memo) > PART_MEMO_FRAMES:
+            _memo.popitem(last=False)
+    return part
 
 
 _PART_HEAD = b'{"type":"image_url","image_url":{"url":"data:image/jpeg;base64,'

@@ -596,9 +596,13 @@ class OpenAICompatModel:
         return base + f"{message} (check the model id, the generation settings and the messages)"
 
 
+_COMPACT = json.JSONEncoder(separators=(",", ":"))
+
+
 def _json(value: Any) -> str:
-    """Compact JSON (what goes on the wire)."""
-    return json.dumps(value, separators=(",", ":"))
+    """Compact JSON (what goes on the wire); one encoder made once (``json.dumps`` with
+    ``separators`` makes a new one at every call)."""
+    return _COMPACT.encode(value)
 
 
 __all__ = ["OpenAICompatModel"]

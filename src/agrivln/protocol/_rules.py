@@ -6,6 +6,7 @@ Every time is an ``int`` of milliseconds, so all comparisons are exact (spec §9
 from __future__ import annotations
 
 import bisect
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
@@ -124,9 +125,20 @@ def scan_at(
     total = hi - start
     if total:
         n_correct = sum(1 for i in range(start, hi) if correct[i])
-        if n_correct < Fraction(str(config.min_correct_fraction)) * total:
+        # n_correct < fraction x total, exactly: with fraction = num / den, in integers.
+        num, den = _exact_ratio(config.min_correct_fraction)
+        if n_correct * den < num * total:
             return ScanResult("deviation", scan_ms - config.deviation_backoff_ms)
     return None
+
+
+@functools.lru_cache(maxsize=16)
+def _exact_ratio(value: float) -> tuple[int, int]:
+    """``value`` as the fraction its decimal text says (``0.5`` is 1/2, ``0.7`` is 7/10,
+    not the binary float's ratio), as (numerator, denominator); made once per value (the
+    scan asks at every step)."""
+    exact = Fraction(str(value))
+    return exact.numerator, exact.denominator
 
 
 def scan_times_ms(t_stop: int, config: ProtocolConfig) -> range:

@@ -251,10 +251,10 @@ class FolderFrames:
         [`jpeg`][] checks them; ``None`` otherwise, and for every frame [`jpeg`][] would
         refuse (it says why).
 
-        A source whose file lookup (``stat`` and ``open``, which no flag keeps off the disk)
-        once read from the disk (a cold inode) answers ``None`` from then on: its folder is
-        on a disk that keeps lookups waiting, so its frames are read where a wait does no
-        harm.
+        A source for which such a read once made this thread read from the disk (the
+        ``stat`` and ``open`` of a cold inode, which no flag keeps off the disk, or the kernel
+        starting to read in a file the cache lacks) answers ``None`` from then on: its
+        frames are not all in memory, so they are read where a wait does no harm.
         """
         if self._lookup_waited or time_ms < 0 or time_ms % 100:
             return None

@@ -13,7 +13,7 @@ import os
 import signal
 import subprocess
 import sys
-import time
+import threading
 from pathlib import Path
 
 import eval_testkit as kit
@@ -48,26 +48,36 @@ def test_a_second_eval_exits_at_once_and_the_first_is_as_if_alone(tmp_path):
         alone = subprocess.run(_eval(root, tmp_path / "alone", server.url), env=_env(),
                                capture_output=True, text=True, timeout=120)  # fmt: skip
         assert alone.returncode == 0, alone.stderr
-        server.delay_s = 0.1  # the first run lasts a few seconds
+        # The first run is held inside its first model call until the second has been
+        # refused: it holds the folder the whole time, however loaded the machine is.
+        asked, go = threading.Event(), threading.Event()
+
+        def held(request):
+            asked.set()
+            go.wait(300)
+            return "<action>[FORWARD]</action>"
+
+        server.responder = held
         out = tmp_path / "run"
         first = subprocess.Popen(_eval(root, out, server.url), env=_env(),
                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
         try:
-            deadline = time.monotonic() + 60
-            while not (out / "manifest.json").exists() and time.monotonic() < deadline:
-                time.sleep(0.05)
-            started = time.monotonic()
+            assert asked.wait(300), "the first run never asked the server"
+            # It exits at once: a second run that waited for the folder would wait for ever
+            # (the first is held until the second has returned) and time out here; no bound
+            # on its start-up, which a loaded machine stretches past 20 s.
             second = subprocess.run(
                 _eval(root, out, server.url, "--force", "--protocol", "a2a-tara"),
-                env=_env(), capture_output=True, text=True, timeout=60,
+                env=_env(), capture_output=True, text=True, timeout=120,
             )  # fmt: skip
-            assert time.monotonic() - started < 20
             assert first.poll() is None, "the first run should still be running"
             assert second.returncode == 2, second.stderr
             assert "Traceback" not in second.stderr
             assert str(out) in second.stderr and f"process {first.pid}" in second.stderr
+            go.set()
             assert first.wait(timeout=120) == 0, first.stderr.read() if first.stderr else ""
         finally:
+            go.set()
             if first.poll() is None:
                 first.kill()
     assert _scores(out) == _scores(tmp_path / "alone")

@@ -224,17 +224,28 @@ def test_a_sink_that_delivers_nothing_exits_3_with_a_sentence(tmp_path):
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]  # closed again when the block ends: nobody listens
+    # The two runs go side by side: each waits out its sink's few seconds of retrying the
+    # final stop, which costs no CPU.
+    runs = {}
     for sink in ("jsonl:/dev/full", f"http://127.0.0.1:{port}/cmd"):
         record = tmp_path / sink.replace("/", "_").replace(":", "_")
-        done = subprocess.run(
+        runs[sink] = record, subprocess.Popen(
             _live("--source", "world:farm", "--method", "random", "--sink", sink,
                   "--record", str(record), "--frame-size", "160x90", "--max-seconds", "1"),
-            capture_output=True, text=True, env=_env(), timeout=120,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
         )  # fmt: skip
-        assert done.returncode == 3, done.stderr
-        assert f"error: the sink {sink} delivered none of its" in done.stderr
-        assert "the robot was never commanded" in done.stderr
-        assert json.loads((record / "live.json").read_text())["command_failures"]
+    try:
+        for sink, (record, run) in runs.items():
+            _, stderr = run.communicate(timeout=120)
+            assert run.returncode == 3, stderr
+            assert f"error: the sink {sink} delivered none of its" in stderr
+            assert "the robot was never commanded" in stderr
+            assert json.loads((record / "live.json").read_text())["command_failures"]
+    finally:
+        for _, run in runs.values():
+            if run.poll() is None:
+                run.kill()
+                run.wait()
 
 
 def test_a_recording_with_its_own_instruction_passes_data_check_with_a_warning(tmp_path):

@@ -2,8 +2,8 @@
 
 A page that holds the line ``<!-- methods -->`` gets, in its place, one row per method of the
 table: its name, the models it needs, its one-line description, the modules its agent options
-may switch on, the options it sets itself and its prompt templates. A method added to the
-table is listed without anyone editing a page.
+may switch on, the options it sets itself (a compact method's default checkpoint among them)
+and its prompt templates. A method added to the table is listed without anyone editing a page.
 """
 
 from __future__ import annotations
@@ -26,7 +26,10 @@ def methods_markdown() -> str:
         needs = [flag for flag, on in (("`--llm`", m.needs_llm), ("`--vlm`", m.needs_vlm)) if on]
         summary = m.summary + (f" (published under `--protocol {m.protocol}`)" if m.protocol else "")
         modules = ", ".join(f"`{x}`" for x in sorted(m.modules)) or "–"
-        forced = ", ".join(f"`{k}={str(v).lower()}`" for k, v in m.forced.items()) or "–"
+        sets = [f"`{k}={str(v).lower()}`" for k, v in m.forced.items()]
+        if m.checkpoint is not None:  # the shipped policy it runs unless checkpoint= is given
+            sets.append(f"`checkpoint={m.checkpoint}`")
+        forced = ", ".join(sets) or "–"
         prompts = ", ".join(f"`{p}`" for p in m.prompts) or "–"
         row = [f"`{m.name}`", ", ".join(needs) or "nothing", summary, modules, forced, prompts]
         lines.append("| " + " | ".join(row) + " |")

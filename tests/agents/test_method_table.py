@@ -63,6 +63,35 @@ def test_a_method_sets_its_own_options_where_the_user_left_the_default():
     assert not uses_translator("imac", None)
 
 
+def test_a_compact_methods_default_checkpoint_is_its_table_entrys(monkeypatch):
+    """The checkpoint ``compact`` and ``compact-nolang`` run by default is their entry's
+    ``checkpoint`` and nothing else: changing the entry changes the policy loaded, and
+    ``--agent-option checkpoint=`` still wins over it."""
+    import dataclasses
+
+    from agrivln.agents import SHIPPED_CHECKPOINTS, _registry, shipped_checkpoint
+
+    for method in ("compact", "compact-nolang"):
+        name = method_info(method).checkpoint
+        assert name in SHIPPED_CHECKPOINTS
+        assert make_agent(method).policy.path == shipped_checkpoint(name)
+    assert shipped_checkpoint() == shipped_checkpoint(method_info("compact").checkpoint)
+    moved = tuple(
+        dataclasses.replace(m, checkpoint="compact-v2") if m.name == "compact" else m
+        for m in METHOD_TABLE
+    )
+    monkeypatch.setattr(_registry, "METHOD_TABLE", moved)
+    assert make_agent("compact").policy.path == shipped_checkpoint("compact-v2")
+    given = make_agent("compact", options={"checkpoint": "compact-v1"})
+    assert given.policy.path == shipped_checkpoint("compact-v1")
+    with pytest.raises(ValueError, match="names checkpoint 'compact-v9', which is not shipped"):
+        dataclasses.replace(method_info("compact"), checkpoint="compact-v9")
+    with pytest.raises(ValueError, match="CompactAgent runs compact"):
+        from agrivln.agents import CompactAgent
+
+        CompactAgent(method="vlm")
+
+
 def test_a_module_the_method_has_not_is_refused_naming_those_that_have_it():
     with pytest.raises(ValueError) as caught:
         make_agent("vlm", vlm=_models()["vlm"], options={"translate": True})

@@ -59,6 +59,7 @@ __all__ = [
     "CompactAgent",
     "CompactCheckpointError",
     "CompactPolicy",
+    "default_checkpoint",
     "encode_instruction",
     "frame_tensor",
     "instruction_tokens",
@@ -84,11 +85,6 @@ SHIPPED_CHECKPOINTS: dict[str, str] = {
 }
 """The checkpoints shipped as package data, by name; ``--agent-option checkpoint=NAME``
 takes a name as well as a path."""
-DEFAULT_CHECKPOINT = {"compact": "compact-v1", "compact-nolang": "compact-nolang"}
-"""The shipped checkpoint each compact method runs by default: compact-v1 until a newer policy
-measures better closed loop on the grounding benchmark's held-out sets (compact-v2, after two
-closed-loop rounds, reaches about compact-v1's closed-loop success there with about twice its
-collisions; benchmarks/README.md, "Grounding")."""
 _WORD = re.compile(r"[a-z]+")
 
 
@@ -149,13 +145,32 @@ def frame_tensor(image: bytes | np.ndarray, width: int, height: int) -> np.ndarr
     return np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / 255.0
 
 
-def shipped_checkpoint(name: str = DEFAULT_CHECKPOINT["compact"]) -> Path:
+def default_checkpoint(method: str = "compact") -> str:
+    """The shipped checkpoint ``method`` runs when no ``checkpoint`` agent option is given:
+    its entry's [`MethodInfo.checkpoint`][agrivln.agents.MethodInfo] in the method table, the
+    one home of that choice.
+
+    Raises:
+        ValueError: for a method whose entry names no checkpoint (not a compact method).
+    """
+    from agrivln.agents._registry import METHOD_TABLE  # the table imports this module
+
+    defaults = {m.name: m.checkpoint for m in METHOD_TABLE if m.checkpoint is not None}
+    if method not in defaults:
+        raise ValueError(f"CompactAgent runs {', '.join(defaults)}, not {method!r}")
+    return defaults[method]
+
+
+def shipped_checkpoint(name: str | None = None) -> Path:
     """The ONNX file of a checkpoint shipped with agrivln (package data), by name
-    (`SHIPPED_CHECKPOINTS`); the default is the one ``--method compact`` runs.
+    (`SHIPPED_CHECKPOINTS`); ``None``: the one ``--method compact`` runs
+    (`default_checkpoint`).
 
     Raises:
         CompactCheckpointError: for a name that is not shipped.
     """
+    if name is None:
+        name = default_checkpoint()
     if name not in SHIPPED_CHECKPOINTS:
         raise CompactCheckpointError(
             f"no shipped compact checkpoint {name!r}; shipped: {', '.join(SHIPPED_CHECKPOINTS)}"
@@ -165,9 +180,9 @@ def shipped_checkpoint(name: str = DEFAULT_CHECKPOINT["compact"]) -> Path:
 
 def checkpoint_path(spec: str | Path | None, method: str = "compact") -> Path:
     """The ``.onnx`` a ``checkpoint`` option names: a shipped name, a path, or ``None`` for
-    ``method``'s default."""
+    ``method``'s default (`default_checkpoint`)."""
     if spec is None:
-        return shipped_checkpoint(DEFAULT_CHECKPOINT[method])
+        return shipped_checkpoint(default_checkpoint(method))
     if isinstance(spec, str) and spec in SHIPPED_CHECKPOINTS:
         return shipped_checkpoint(spec)
     return Path(spec)
@@ -423,7 +438,7 @@ class CompactAgent:
 
     Args:
         checkpoint: the ``.onnx`` file or a shipped name; ``None`` uses ``options.checkpoint``,
-            then the method's shipped one (`DEFAULT_CHECKPOINT`).
+            then the method's shipped one (`default_checkpoint`: its table entry's).
         options: agent options (``checkpoint``).
         method: ``compact`` or ``compact-nolang``.
         language_free: refuse a policy that reads words (``compact-nolang``'s table entry
@@ -441,8 +456,7 @@ class CompactAgent:
         method: str = "compact",
         language_free: bool = False,
     ):
-        if method not in DEFAULT_CHECKPOINT:
-            raise ValueError(f"CompactAgent runs {', '.join(DEFAULT_CHECKPOINT)}, not {method!r}")
+        default_checkpoint(method)  # refuses a method that is not a compact one
         self.method = method
         self.options = options or AgentOptions()
         spec = checkpoint if checkpoint is not None else self.options.checkpoint

@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 from agrivln.agents._base import Agent
 from agrivln.agents._baselines import MAX_BLIND_STEPS, BlindAgent, ExpertAgent
-from agrivln.agents._compact import CompactAgent
+from agrivln.agents._compact import SHIPPED_CHECKPOINTS, CompactAgent
 from agrivln.agents._depth_hint import DepthHint
 from agrivln.agents._methods import (
     AgriVLNAgent,
@@ -121,6 +121,9 @@ class MethodInfo:
             answers them), so that it runs under ``agrivln eval`` only.
         own_options: agent options that only this method takes (``blind``: ``steps`` and
             ``fit``); any other method refuses them.
+        checkpoint: the shipped compact checkpoint (``SHIPPED_CHECKPOINTS``) the method runs
+            when the agent option ``checkpoint`` is not given (``compact``, ``compact-nolang``);
+            its one home.
     """
 
     name: str
@@ -137,11 +140,17 @@ class MethodInfo:
     demo: bool = False
     needs_labels: bool = False
     own_options: frozenset[str] = frozenset()
+    checkpoint: str | None = None
 
     def __post_init__(self) -> None:
         for key in (*self.forced, *self.own_options):
             if key not in _OPTION_DEFAULTS:
                 raise ValueError(f"method {self.name!r} names unknown agent option {key!r}")
+        if self.checkpoint is not None and self.checkpoint not in SHIPPED_CHECKPOINTS:
+            raise ValueError(
+                f"method {self.name!r} names checkpoint {self.checkpoint!r}, which is not "
+                f"shipped ({', '.join(SHIPPED_CHECKPOINTS)})"
+            )
 
     def protocol_note(self, preset: str) -> str | None:
         """What to tell a user who runs this method under ``preset``, or ``None``."""
@@ -283,6 +292,7 @@ METHOD_TABLE: tuple[MethodInfo, ...] = (
         lambda p: CompactAgent(options=p.options, method="compact-nolang", language_free=True),
         paper="agrivln (the field's language-free baseline)",
         demo=True,
+        checkpoint="compact-nolang",
     ),
     MethodInfo(
         "compact",
@@ -290,6 +300,11 @@ METHOD_TABLE: tuple[MethodInfo, ...] = (
         lambda p: CompactAgent(options=p.options),
         paper="agrivln",
         demo=True,
+        # compact-v1 until a newer policy measures better closed loop on the grounding
+        # benchmark's held-out sets (compact-v2, after two closed-loop rounds, reaches about
+        # compact-v1's closed-loop success there with about twice its collisions;
+        # benchmarks/README.md, "Grounding").
+        checkpoint="compact-v1",
     ),
     MethodInfo(
         "mde",

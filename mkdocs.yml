@@ -124,7 +124,12 @@ nav:
   - Development:
       - Working on agrivln: development.md
       - Contracts between the parts: internals.md
-      - "Hardening: limits, the lock, fuzzing": hardening.md
+      - "Hardening: limits and files": hardening.md
+      - "Hardening: one writer, sentences, the viewer": hardening-writes.md
+      - "Hardening: caches, folders and secrets": hardening-cases.md
+      - "Hardening: fuzzing and mutation testing": hardening-fuzzing.md
+      - "Hardening: hand-made bugs": hardening-bugs.md
+      - "Hardening: fresh sets of hand-made bugs": hardening-fresh.md
   - Reference:
       - The A2A protocol specification: spec.md
       - Run-folder records and schemas: records.md

@@ -3,8 +3,9 @@
     python benchmarks/fuzz.py [--examples 200] [--seeded]
 
 Runs ``tests/fuzz`` (data check, eval against the local chat server, report and view on
-random and adversarial inputs; see docs/hardening.md) with ``AGRIVLN_FUZZ_EXAMPLES`` examples
-per property, random (``AGRIVLN_FUZZ_RANDOM``) unless ``--seeded``. Prints the outcome and
+random and adversarial inputs; see docs/hardening-fuzzing.md) with
+``AGRIVLN_FUZZ_EXAMPLES`` examples per property, random (``AGRIVLN_FUZZ_RANDOM``) unless
+``--seeded``. Prints the outcome and
 the wall time; a failing example is printed by Hypothesis with the inputs that reproduce it.
 """
 

@@ -482,7 +482,7 @@ def test_guides_are_split_by_task() -> None:
     """The written guides are split by task, short enough to read for one task: their median
     is under 1,200 words (issue 24.6; it was 1,668), and every page of a guide that was split
     (perception, models, datasets, agents, language modules, evaluation, world, live, the
-    compact agent) stays under 1,350 words (most were written under 1,200: the margin is room
+    compact agent, hardening) stays under 1,350 words (most were written under 1,200: the margin is room
     for a paragraph more)."""
     import statistics
 
@@ -521,6 +521,12 @@ def test_guides_are_split_by_task() -> None:
         "compact-agent.md",
         "compact-training.md",
         "compact-checkpoints.md",
+        "hardening.md",
+        "hardening-writes.md",
+        "hardening-cases.md",
+        "hardening-fuzzing.md",
+        "hardening-bugs.md",
+        "hardening-fresh.md",
     ):
         assert counts[page] <= 1350, f"{page}: {counts[page]} words"
 

@@ -332,7 +332,7 @@ def test_ollama_probe_finds_a_local_server_and_fails_fast_without_one(monkeypatc
         monkeypatch.setenv("AGRIVLN_DEMO_OLLAMA", url)
         model, reason = choose_model(DemoOptions())
         assert model is not None and model.vlm == "ollama:llama3.2-vision:11b"
-        assert model.llm == model.vlm and model.base_url == url and "Ollama" in reason
+        assert model.llm == model.vlm and model.base_url == (url,) and "Ollama" in reason
     finally:
         server.shutdown()
         server.server_close()

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import typing
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar
@@ -28,7 +28,9 @@ from agrivln.models import DEFAULT_IN_FLIGHT
 from agrivln.protocol import DEFAULT_PRESET, PRESETS
 
 __all__ = [
+    "CACHE_RULE",
     "DEFAULT_CONCURRENCY",
+    "MODEL_ROLES",
     "Check",
     "CliForm",
     "ModelFlags",
@@ -36,6 +38,7 @@ __all__ = [
     "Resume",
     "agent_options_option",
     "at_least_one",
+    "base_url_option",
     "base_url_secrets",
     "cache_path_option",
     "concurrency_option",
@@ -52,6 +55,8 @@ __all__ = [
     "protocol_option",
     "recorded_settings",
     "request_timeout_option",
+    "server_urls",
+    "servers_for",
     "size_option",
     "size_text",
     "split_values",
@@ -348,20 +353,40 @@ def progress_option() -> Any:
     return option(default=True, flag="--no-progress", help="No progress bar.", form="switch_off")
 
 
+CACHE_RULE = (
+    "A command that calls a model reads and writes the response cache unless --no-cache is "
+    "given; --cache PATH names its file. --no-cache means no stored answer of any kind: no "
+    "model reply and no per-frame perception result (depth, segments) is read or written."
+)
+"""The one rule of ``--cache`` and ``--no-cache`` (``docs/models.md``, "The response cache");
+``agrivln models check`` is the one command whose cache is off unless ``--cache PATH`` is
+given, and its help says why."""
+
+
 def use_cache_option() -> Any:
-    """``--no-cache``: neither read nor write the response cache."""
+    """``--no-cache``: no stored answer of any kind ([`CACHE_RULE`][])."""
     return option(
         default=True,
         flag="--no-cache",
-        help="Do not read or write the response cache.",
+        help="No stored answer of any kind: neither read nor write the response cache or the "
+        "per-frame perception cache.",
         recorded=True,
         form="switch_off",
     )
 
 
-def cache_path_option() -> Any:
-    """``--cache``: the response-cache file (the models' default when unset)."""
-    return option(default=None, flag="--cache", help="Response-cache file.", recorded=True)
+def cache_path_option(*, off_unless_given: str | None = None) -> Any:
+    """``--cache PATH``: the response-cache file (the models' default when unset).
+
+    Args:
+        off_unless_given: for a command whose cache is off unless ``--cache`` is given
+            (``agrivln models check``), why it must differ from the rule ([`CACHE_RULE`][]);
+            its help says so.
+    """
+    help = "Response-cache file (default: $AGRIVLN_CACHE or the user cache folder)."
+    if off_unless_given is not None:
+        help = f"Use the response cache at PATH; off without it here: {off_unless_given}."
+    return option(default=None, flag="--cache", help=help, recorded=True, metavar="PATH")
 
 
 def request_timeout_option() -> Any:
@@ -381,18 +406,81 @@ MODEL_ROLES = ("llm", "vlm", "translator")
 
 
 def _role_and_url(value: str) -> tuple[str | None, str]:
-    role, sep, url = value.partition("=")
-    if sep and role.strip() in MODEL_ROLES:
-        return role.strip(), url.strip()
+    """``ROLE=URL`` split (a ``ROLE`` is a name before the first ``=``:
+    ``http://h/v1?key=abc`` is a URL); a plain URL has no role."""
+    head, sep, url = value.partition("=")
+    if sep and head.strip().isidentifier():
+        return head.strip(), url.strip()
     return None, value.strip()
 
 
-def _base_url_problem(values: tuple[str, ...]) -> str | None:
-    for value in values:
-        _role, url = _role_and_url(value)
-        if not url:
-            return f"{value!r} names no URL (give URL, or ROLE=URL with ROLE one of {', '.join(MODEL_ROLES)})"
-    return None
+def server_urls(given: str | Sequence[str] | None) -> tuple[str, ...]:
+    """``--base-url``'s values as a tuple (each also split at commas); one URL given as a
+    string (a library caller's) is one value. An empty one is kept, for the check to refuse:
+    ``--base-url "$URL"`` with ``URL`` unset must not send the run to the prefix's default
+    server."""
+    values = (given,) if isinstance(given, str) else tuple(given or ())
+    return tuple(v.strip() for value in values for v in value.split(","))
+
+
+def servers_for(values: Sequence[str], role: str | None) -> tuple[str, ...]:
+    """The server URLs of ``role`` among ``--base-url``'s values: those given as
+    ``ROLE=URL``, else the plain ones (``role`` ``None``: the plain ones)."""
+    pairs = [_role_and_url(v) for v in values]
+    own = tuple(url for r, url in pairs if r is not None and r == role)
+    return own or tuple(url for r, url in pairs if r is None)
+
+
+def _base_url_check(roles: tuple[str, ...]) -> Check:
+    """The check of ``--base-url`` for a command whose models play ``roles``."""
+    allowed = (
+        f"ROLE=URL with ROLE one of {', '.join(roles)}" if roles else "no ROLE= (one model here)"
+    )
+
+    def check(values: tuple[str, ...]) -> str | None:
+        for value in values:
+            role, url = _role_and_url(value)
+            shown = _redacted(value)  # a key in the URL is never printed
+            if role is not None and role not in roles:
+                return f"{shown!r} names the role {role!r}: give URL, or {allowed}"
+            if not url:
+                return f"{shown!r} names no URL: give URL, or {allowed}"
+            scheme = url.partition("://")[0].lower() if "://" in url else "http"
+            if scheme not in ("http", "https"):
+                return f"{shown!r} is not an http:// or https:// URL"
+        return None
+
+    return check
+
+
+def base_url_option(*, roles: tuple[str, ...] = MODEL_ROLES, each: bool = False) -> Any:
+    """``--base-url``: the model servers, repeatable, with one help text, one reading
+    ([`server_urls`][], [`servers_for`][]) and one check wherever it appears.
+
+    Args:
+        roles: the roles of the command's models that ``ROLE=URL`` may name (none: one model,
+            only plain URLs).
+        each: every server is asked in turn (``agrivln models check``), not balanced.
+    """
+    several = (
+        "repeat it to check several servers (each is asked in turn)"
+        if each
+        else "repeat it for several servers of one model (calls go to the one with the fewest "
+        "in flight, a failing one is left out for a while)"
+    )
+    per_role = (
+        f", or give ROLE=URL ({', '.join(f'{r}=' for r in roles)}) for one role" if roles else ""
+    )
+    return option(
+        default=(),
+        flag="--base-url",
+        help=f"Server URL of the models (else OPENAI_BASE_URL etc.); {several}{per_role}.",
+        check=_base_url_check(roles),
+        recorded=True,
+        form="many",
+        metavar="URL",
+        to_record=_base_url_record,
+    )
 
 
 def _base_url_record(values: tuple[str, ...]) -> str | list[str] | None:
@@ -439,17 +527,7 @@ class ModelFlags:
         help="Decision model, e.g. openai:gpt-4.1-mini.",
         resume="elsewhere",
     )
-    base_url: tuple[str, ...] = option(
-        default=(),
-        flag="--base-url",
-        help="Server URL of the models (else OPENAI_BASE_URL etc.); repeat it for several "
-        "servers of one model (calls go to the one with the fewest in flight, a failing one is "
-        "left out for a while), or give ROLE=URL (llm=, vlm=, translator=) for one role.",
-        check=_base_url_problem,
-        recorded=True,
-        form="many",
-        to_record=_base_url_record,
-    )
+    base_url: tuple[str, ...] = base_url_option()
     use_cache: bool = use_cache_option()
     cache_path: Path | None = cache_path_option()
     request_timeout_s: float | None = request_timeout_option()
@@ -464,15 +542,11 @@ class ModelFlags:
 
     def __post_init__(self) -> None:
         # One URL given as a string (library callers, as before the flag repeated).
-        given = self.base_url
-        urls = (given,) if isinstance(given, str) else tuple(given or ())
-        object.__setattr__(self, "base_url", split_values(urls))
+        object.__setattr__(self, "base_url", server_urls(self.base_url))
 
     def servers_for(self, role: str) -> tuple[str, ...]:
         """The server URLs of ``role``: those given as ``ROLE=URL``, else the plain ones."""
-        pairs = [_role_and_url(v) for v in self.base_url]
-        own = tuple(url for r, url in pairs if r == role)
-        return own or tuple(url for r, url in pairs if r is None)
+        return servers_for(self.base_url, role)
 
     @property
     def model_flags(self) -> ModelFlags:

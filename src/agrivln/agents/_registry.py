@@ -74,6 +74,8 @@ class AgentParts:
         prompts: the prompt templates, if not the shipped ones.
         classifier: the VLM labelling segments for the traversability alarm, if given.
         labels: the episode's labels (given to a method with `MethodInfo.needs_labels`).
+        use_cache: whether the perception modules read and write the per-frame perception
+            cache (``--no-cache`` turns it off: no stored answer of any kind).
     """
 
     method: str
@@ -85,6 +87,7 @@ class AgentParts:
     prompts: PromptSet | None = None
     classifier: ChatModel | None = None
     labels: tuple[LabelInterval, ...] = ()
+    use_cache: bool = True
 
     def need_llm(self) -> ChatModel:
         """The LLM ([`make_agent`][] has checked that a method that needs one got one)."""
@@ -410,6 +413,7 @@ def make_agent(
     prompts: PromptSet | None = None,
     classifier: ChatModel | None = None,
     labels: Sequence[LabelInterval] | None = None,
+    use_cache: bool = True,
 ) -> Agent:
     """A fresh agent for one episode (cheap: nothing is loaded or called here).
 
@@ -426,6 +430,8 @@ def make_agent(
             ``classifier_vlm``); ``None`` uses ``vlm`` (or the world's labels when
             ``classifier_vlm=world:``).
         labels: the episode's labels, for a method that answers them (``expert``).
+        use_cache: ``False`` (``--no-cache``): the perception modules neither read nor write
+            the per-frame perception cache; every frame is estimated anew.
 
     Raises:
         ValueError: for an unknown method or option, or a model the method needs but was
@@ -447,7 +453,16 @@ def make_agent(
             "(replay or --closed-loop), which gives them, not on a live robot"
         )
     parts = AgentParts(
-        method, opts, llm, vlm, seed, translator, prompts, classifier, tuple(labels or ())
+        method,
+        opts,
+        llm,
+        vlm,
+        seed,
+        translator,
+        prompts,
+        classifier,
+        tuple(labels or ()),
+        use_cache,
     )
     return info.factory(parts)
 
@@ -518,12 +533,16 @@ def perception_modules(parts: AgentParts) -> tuple[DepthHint | None, Traversabil
     hint = None
     if "depth_hint" in resolved:
         depth = resolved["depth_hint"]
-        estimator = load_depth_estimator(depth["estimator"], cache_path=opts.perception_cache)
+        estimator = load_depth_estimator(
+            depth["estimator"], cache=parts.use_cache, cache_path=opts.perception_cache
+        )
         hint = DepthHint(estimator, depth["form"], depth["grid"], parts.prompts, depth["style"])
     alarm = None
     if "traversability" in resolved:
         segmenter = load_segmenter(
-            resolved["traversability"]["segmenter"], cache_path=opts.perception_cache
+            resolved["traversability"]["segmenter"],
+            cache=parts.use_cache,
+            cache_path=opts.perception_cache,
         )
         judge = None if opts.classifier_vlm == "world:" else (parts.classifier or parts.vlm)
         alarm = TraversabilityAlarm(

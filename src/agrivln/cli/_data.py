@@ -15,13 +15,19 @@ from typing import TYPE_CHECKING, Any
 import typer
 
 from agrivln.agents import DEFAULT_DEPTH_ESTIMATOR
+from agrivln.cli._common import refuse_contradicting_cache_flags
 from agrivln.cli._options import options_command, refuse_problems
 from agrivln.options import (
+    base_url_option,
+    cache_path_option,
     non_negative,
     option,
     options_model,
     protocol_option,
+    server_urls,
+    servers_for,
     size_option,
+    use_cache_option,
     within,
 )
 
@@ -349,11 +355,12 @@ class MistakesOptions:
         flag="--llm",
         help="Ask this model for each mistake (e.g. openai:gpt-4.1-mini); default: rules only.",
     )
-    base_url: str | None = option(
-        default=None,
-        flag="--base-url",
-        help="Server URL of the --llm model (else OPENAI_BASE_URL etc.).",
-    )
+    base_url: tuple[str, ...] = base_url_option(roles=("llm",))
+    use_cache: bool = use_cache_option()
+    cache_path: Path | None = cache_path_option()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "base_url", server_urls(self.base_url))
 
 
 def _mistakes(options: MistakesOptions) -> None:
@@ -368,12 +375,15 @@ def _mistakes(options: MistakesOptions) -> None:
     from agrivln.data import MISTAKE_KEYS, WORLD_SOURCE, DatasetError
     from agrivln.models import ModelConfigError, ModelSettings, load_model
 
+    refuse_problems(options)
+    refuse_contradicting_cache_flags(not options.use_cache, options.cache_path)
     directory, out, llm = options.directory, options.out, options.llm
     kind_list = [k.strip() for k in options.kinds.split(",") if k.strip()]
     model = None
     if llm is not None:
+        settings = ModelSettings(use_cache=options.use_cache, cache_path=options.cache_path)
         try:
-            model = load_model(llm, ModelSettings(base_url=options.base_url))
+            model = load_model(llm, settings.with_servers(servers_for(options.base_url, "llm")))
         except ModelConfigError as exc:
             _fail_usage(str(exc))
     try:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
@@ -11,11 +11,19 @@ from agrivln.cli._common import refuse_contradicting_cache_flags
 from agrivln.cli._options import options_command, refuse_problems
 from agrivln.options import (
     at_least_one,
+    base_url_option,
+    cache_path_option,
     non_negative,
     option,
     options_model,
     request_timeout_option,
+    server_urls,
+    servers_for,
+    use_cache_option,
 )
+
+if TYPE_CHECKING:
+    from agrivln.models import ModelSettings
 
 models_app = typer.Typer(
     help="Model backends: connectivity checks and prices.", no_args_is_help=True
@@ -44,19 +52,22 @@ def _price_file_option() -> Any:
     return option(default=None, flag="--price-file", help="JSON price table over the built-in one.")
 
 
+CHECK_CACHE_WHY = "a connectivity check must reach the server, not a stored reply"
+"""Why ``agrivln models check`` is the one command whose response cache is off unless
+``--cache PATH`` is given (the rule: ``agrivln.options.CACHE_RULE``)."""
+
+
 @options_model
 class CheckOptions:
     """One ``agrivln models check``. Its response cache is off unless ``--cache PATH`` is
-    given (a connectivity check asks the server)."""
+    given (`CHECK_CACHE_WHY`); each ``--base-url`` server is asked in turn."""
 
     spec: str = option(
         flag="SPEC",
         help="Model spec, e.g. openai:gpt-4.1-mini, ollama:qwen2.5vl:7b, hf:./model.",
         positional=True,
     )
-    base_url: str | None = option(
-        default=None, flag="--base-url", help="Server URL (overrides the prefix's env var)."
-    )
+    base_url: tuple[str, ...] = base_url_option(roles=(), each=True)
     image: bool = option(
         default=False, flag="--image", help="Send a small picture too (checks vision support)."
     )
@@ -67,38 +78,58 @@ class CheckOptions:
     max_tokens: int = option(
         default=16, flag="--max-tokens", help="Most tokens in the reply.", check=at_least_one
     )
-    cache: Path | None = option(
-        default=None, flag="--cache", help="Use the response cache at PATH (off by default here)."
-    )
-    no_cache: bool = option(
-        default=False,
-        flag="--no-cache",
-        help="Always ask the server (the default without --cache).",
-    )
+    use_cache: bool = use_cache_option()
+    cache_path: Path | None = cache_path_option(off_unless_given=CHECK_CACHE_WHY)
     price_file: Path | None = _price_file_option()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "base_url", server_urls(self.base_url))
+
+    @property
+    def cached(self) -> bool:
+        """Whether the check reads and writes the response cache: only with ``--cache PATH``
+        (and never with ``--no-cache``)."""
+        return self.use_cache and self.cache_path is not None
 
 
 def _check(options: CheckOptions) -> None:
-    """Send one tiny request to SPEC and print the reply, latency and usage."""
-    import asyncio
-
-    from agrivln.models import GenerationConfig, Message, ModelError, ModelSettings, load_model
+    """Send one tiny request to SPEC and print the reply, latency and usage (one block per
+    --base-url server when several are given; exit 1 when any fails)."""
+    from agrivln._secrets import redact_url
+    from agrivln.models import ModelSettings
 
     refuse_problems(options)
-    refuse_contradicting_cache_flags(options.no_cache, options.cache)
-    cache, image, max_retries = options.cache, options.image, options.max_retries
+    refuse_contradicting_cache_flags(not options.use_cache, options.cache_path)
+    max_retries = options.max_retries
     request_timeout = options.request_timeout_s or ModelSettings().request_timeout_s
     settings = ModelSettings(
-        base_url=options.base_url,
         request_timeout_s=request_timeout,
         total_timeout_s=max(request_timeout * (max_retries + 2), request_timeout),
         max_retries=max_retries,
-        use_cache=cache is not None,
-        cache_path=cache,
+        use_cache=options.cached,
+        cache_path=options.cache_path,
         price_file=options.price_file,
     )
-    images = (_test_image(),) if image else ()
-    messages = [Message("user", IMAGE_PROMPT if image else CHECK_PROMPT, images)]
+    servers = servers_for(options.base_url, None)
+    failed = 0
+    for server in servers or (None,):
+        if len(servers) > 1:
+            typer.echo(f"server:    {redact_url(server or '')}")
+        failed += not _check_one(options, settings.with_servers((server,) if server else ()))
+    if failed:
+        if len(servers) > 1:
+            typer.echo(f"error: {failed} of {len(servers)} servers did not answer", err=True)
+        raise typer.Exit(1)
+
+
+def _check_one(options: CheckOptions, settings: ModelSettings) -> bool:
+    """One request to one server; whether it answered (its error printed when not)."""
+    import asyncio
+
+    from agrivln.models import GenerationConfig, Message, ModelError, load_model
+
+    images = (_test_image(),) if options.image else ()
+    messages = [Message("user", IMAGE_PROMPT if options.image else CHECK_PROMPT, images)]
     try:
         model = load_model(options.spec, settings)
         reply = asyncio.run(
@@ -108,7 +139,7 @@ def _check(options: CheckOptions) -> None:
         )
     except ModelError as exc:
         typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(1) from None
+        return False
     u = reply.usage
     cost = "unknown (no price for this model)" if u.cost_usd is None else f"${u.cost_usd:.6f}"
     typer.echo(f"model:     {model.name} ({reply.model})")
@@ -122,6 +153,7 @@ def _check(options: CheckOptions) -> None:
         f"(reasoning {u.reasoning_tokens})"
     )
     typer.echo(f"cost:      {cost}")
+    return True
 
 
 models_app.command("check")(options_command(CheckOptions, _check))

@@ -26,6 +26,7 @@ from agrivln.demo._options import (
     ModelChoice,
     SkippedAgent,
 )
+from agrivln.options import servers_for
 
 
 def _loopback(url: str) -> bool:
@@ -110,7 +111,7 @@ def choose_model(options: DemoOptions) -> tuple[ModelChoice | None, str]:
     if name is None:
         return None, f"Ollama at {url} has no vision model (ollama pull {_SUGGESTED_OLLAMA_MODEL})"
     spec = f"ollama:{name}"
-    choice = ModelChoice(spec, spec, "ollama", base_url=options.base_url or url)
+    choice = ModelChoice(spec, spec, "ollama", base_url=options.base_url or (url,))
     return choice, f"Ollama at {url}: using {spec}"
 
 
@@ -136,16 +137,19 @@ def check_model(model: ModelChoice, timeout_s: float = 120.0) -> str | None:
     )
 
     settings = ModelSettings(
-        base_url=model.base_url,
         use_cache=False,
         max_retries=1,
         request_timeout_s=timeout_s,
         total_timeout_s=2 * timeout_s + 5,
     )
-    for spec in dict.fromkeys((model.llm, model.vlm)):
+    asked = {
+        (spec, servers_for(model.base_url, role)): None
+        for role, spec in (("llm", model.llm), ("vlm", model.vlm))
+    }
+    for spec, servers in asked:
         if spec.startswith("hf:"):
             continue
-        chat_model = load_model(spec, settings)
+        chat_model = load_model(spec, settings.with_servers(servers))
 
         async def ask(chat_model: ChatModel = chat_model) -> None:
             try:

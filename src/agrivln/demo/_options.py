@@ -9,12 +9,14 @@ from agrivln.agents import METHOD_TABLE
 from agrivln.data import parse_size
 from agrivln.options import (
     at_least_one,
+    base_url_option,
     cache_path_option,
     concurrency_option,
     option,
     options_model,
     progress_option,
     request_timeout_option,
+    server_urls,
     size_option,
     use_cache_option,
 )
@@ -146,14 +148,12 @@ class DemoOptions:
     """Response-cache file (``--cache``); ``None`` is the models' default cache."""
     request_timeout_s: float | None = request_timeout_option()
     """Per-attempt model timeout (``--request-timeout``); the backend's default when None."""
-    base_url: str | None = option(
-        default=None,
-        flag="--base-url",
-        help="Model server URL for both roles (e.g. http://host:8000/v1).",
-    )
-    """Model server URL (``--base-url``) for both roles; it wins over a probed Ollama's URL."""
+    base_url: tuple[str, ...] = base_url_option(roles=("llm", "vlm"))
+    """Model servers (``--base-url``, repeatable, ``ROLE=URL`` for one role), as
+    ``agrivln eval``'s; they win over a probed Ollama's URL."""
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "base_url", server_urls(self.base_url))
         if isinstance(self.size, str):  # a library caller's "WxH"
             object.__setattr__(self, "size", parse_size(self.size))
 
@@ -166,13 +166,14 @@ class ModelChoice:
         llm: decomposition model spec.
         vlm: decision model spec.
         source: ``flags``, ``OPENAI_API_KEY`` or ``ollama``.
-        base_url: server URL for both (set for Ollama found by the probe), else ``None``.
+        base_url: the ``--base-url`` values (``ROLE=URL`` or plain), or the URL of the Ollama
+            found by the probe; empty: each prefix's own.
     """
 
     llm: str
     vlm: str
     source: str
-    base_url: str | None = None
+    base_url: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -81,7 +81,7 @@ def _evaluate(
         vlm=model.vlm if needs_model and model else None,
         concurrency=options.concurrency,
         seed=options.seed,
-        base_url=(model.base_url,) if needs_model and model and model.base_url else (),
+        base_url=model.base_url if needs_model and model else (),
         # The random agent calls no model: its run folder keeps the default model settings,
         # so changing a model flag never sets its finished run aside.
         use_cache=options.use_cache if needs_model else True,

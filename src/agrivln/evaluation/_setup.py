@@ -118,10 +118,7 @@ def _role_models(
             continue
         urls = flags.servers_for(role)
         if (spec, urls) not in cache:
-            settings = ModelSettings(
-                base_url=urls[0] if urls else None, more_base_urls=urls[1:], **kwargs
-            )
-            cache[spec, urls] = load_model(spec, settings)
+            cache[spec, urls] = load_model(spec, ModelSettings(**kwargs).with_servers(urls))
         built[role] = cache[spec, urls]
     return built
 
@@ -193,6 +190,7 @@ def agent_factory_for(
             prompts=prompts,
             classifier=seeded("classifier"),
             labels=episode.labels,
+            use_cache=options.use_cache,  # --no-cache: no perception result stored either
         )
 
     return factory

@@ -160,6 +160,7 @@ def _agent(
             vlm=seeded("vlm"),
             seed=options.seed,
             options=dict(options.agent_options) or None,
+            use_cache=options.use_cache,  # --no-cache: no perception result stored either
         )
     except ValueError as exc:
         raise LiveSetupError(str(exc)) from None

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from agrivln._limits import MAX_REPLY_BYTES
@@ -66,6 +67,11 @@ class ModelSettings:
     max_reply_bytes: int = MAX_REPLY_BYTES
     """Most bytes of one reply body read (4 MiB); a longer body is cut while it streams in,
     and the reply is marked ``truncated`` (``agrivln._limits.MAX_REPLY_BYTES``)."""
+
+    def with_servers(self, urls: Sequence[str]) -> ModelSettings:
+        """These settings for the servers ``urls`` (``--base-url`` given once or more): the
+        first is ``base_url``, the others ``more_base_urls``; none leaves the prefix's own."""
+        return replace(self, base_url=urls[0] if urls else None, more_base_urls=tuple(urls[1:]))
 
     def resolved_cache_path(self) -> Path:
         """The cache file these settings use."""

@@ -14,6 +14,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Self
 
+from agrivln.live import LiveOptions
 from agrivln.models import ChatReply, GenerationConfig, Message, Usage
 
 
@@ -46,6 +47,23 @@ class TimedModel:
         return ChatReply(
             text=text, finish_reason="stop", usage=Usage(), latency_s=0.0, model="timed"
         )
+
+
+def video_options(folder: Path, **kw) -> LiveOptions:
+    """A live run from a 10 fps video file of 60 frames in ``folder`` into ``out.jsonl`` (a
+    JSON-lines sink), recorded to ``rec``, at 160x90, without signal handlers; ``kw`` replaces
+    or adds any setting."""
+    video = write_video(folder / "cam.mp4", frames=60, fps=10.0)
+    fields = dict(
+        source=str(video),
+        method="vlm",
+        sink=f"jsonl:{folder / 'out.jsonl'}",
+        record=folder / "rec",
+        instruction="walk ahead",
+        frame_size="160x90",
+        handle_signals=False,
+    )
+    return LiveOptions(**{**fields, **kw})
 
 
 def write_video(path: Path, frames: int = 30, fps: float = 10.0, size=(160, 90)) -> Path:

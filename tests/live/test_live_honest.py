@@ -8,34 +8,19 @@ import sys
 from pathlib import Path
 
 import pytest
-from live_kit import step_reply, write_video
+from live_kit import step_reply, video_options
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "evaluation"))
 import eval_testkit as kit
 
 from agrivln.agents import make_agent
 from agrivln.evaluation import load_method_models
-from agrivln.live import LiveOptions, run_live
+from agrivln.live import run_live
 
 FORGED = "bad \x1b[31mred\u202egnp.exe\nerror: a forged second line"
 """An error text a library could raise: an ESC sequence, U+202E, a newline."""
 SHOWN = "ValueError: bad \\x1b[31mred\\u202egnp.exe"
 """What the record keeps of it: its kind and first line, control characters escaped."""
-
-
-def _options(tmp_path: Path, **kw) -> LiveOptions:
-    video = write_video(tmp_path / "cam.mp4", frames=60, fps=10.0)
-    fields = dict(
-        source=str(video),
-        method="vlm",
-        sink=f"jsonl:{tmp_path / 'out.jsonl'}",
-        record=tmp_path / "rec",
-        instruction="walk ahead",
-        frame_size="160x90",
-        handle_signals=False,
-        max_seconds=1.0,
-    )
-    return LiveOptions(**{**fields, **kw})
 
 
 def _raising(where: str):
@@ -60,7 +45,7 @@ def test_a_step_error_is_one_plain_line_in_the_record_and_the_output(tmp_path, c
     """An agent's error during a step: its kind and first line, control characters escaped,
     in the step's record, the watchdog's stop and what is printed (as eval keeps a model
     error); before, the raw text was stored and printed."""
-    run_live(_options(tmp_path), agent=_raising("act"))
+    run_live(video_options(tmp_path, max_seconds=1.0), agent=_raising("act"))
     record = json.loads((tmp_path / "rec" / "episodes" / "live_1.json").read_text())
     errors = [s["error"] for s in record["steps"] if s.get("error")]
     assert errors and set(errors) == {SHOWN}, errors
@@ -73,7 +58,7 @@ def test_a_step_error_is_one_plain_line_in_the_record_and_the_output(tmp_path, c
 
 def test_the_error_that_ends_a_run_is_one_plain_line(tmp_path, capsys):
     """The agent fails to start: the run's error (live.json, the summary) is one plain line."""
-    summary = run_live(_options(tmp_path), agent=_raising("start"))
+    summary = run_live(video_options(tmp_path, max_seconds=1.0), agent=_raising("start"))
     assert summary.error == SHOWN
     assert json.loads((tmp_path / "rec" / "live.json").read_text())["error"] == SHOWN
     printed = capsys.readouterr()
@@ -99,8 +84,8 @@ def test_seed_reaches_the_server_and_the_cache_key(tmp_path, chat_server, _key):
     for n, seed in enumerate((1, 2, 1)):
         before = len(chat_server.requests)
         (tmp_path / f"r{n}").mkdir()
-        options = _options(
-            tmp_path / f"r{n}", method="agrivln", llm="openai:test-llm", vlm="openai:test-vlm",
+        options = video_options(
+            tmp_path / f"r{n}", max_seconds=1.0, method="agrivln", llm="openai:test-llm", vlm="openai:test-vlm",
             base_url=(chat_server.url,), cache_path=cache, seed=seed,
             agent_options={"temperature": 0.9},
         )  # fmt: skip
@@ -121,5 +106,5 @@ def test_a_seed_no_server_takes_is_refused_before_the_run(tmp_path):
 
     for seed in (-5, 2**32):
         with pytest.raises(LiveSetupError, match=r"--seed must be a whole number from 0 to 2\*\*32"):
-            run_live(_options(tmp_path, seed=seed), agent=make_agent("random"))
+            run_live(video_options(tmp_path, max_seconds=1.0, seed=seed), agent=make_agent("random"))
     assert not (tmp_path / "rec").exists()

@@ -180,37 +180,56 @@ def _models(inputs: PlanInputs, setting: str) -> tuple[str, str, list[str]]:
     return llm, vlm, what
 
 
-def _row(
-    inputs: PlanInputs,
-    experiment: str,
-    label: str,
-    method: str,
-    setting: str,
-    departures: list[Departure],
-    *,
-    published: tuple[str, str] | None = None,
-    vlm: str | None = None,
-    **run: object,
-) -> Row:
-    llm, default_vlm, what = _models(inputs, setting)
-    if vlm is not None:
-        default_vlm = vlm
-        what = [w for w in what if not w.startswith("--vlm")]
-    info = method_info(method)
-    if not info.needs_llm:
-        what = [w for w in what if not w.startswith("--llm")]
-    if not info.needs_vlm:
-        what = [w for w in what if not w.startswith("--vlm")]
-    if published is not None and not inputs.synthetic:
-        departures.extend(Departure(experiment, label, w) for w in what)
-    plan = RunPlan(
-        method,
-        inputs.dataset,
-        llm=llm if info.needs_llm else None,
-        vlm=default_vlm if info.needs_vlm else None,
-        **run,  # type: ignore[arg-type]
-    )
-    return Row(label, plan, None if inputs.synthetic else published, setting)
+class _Rows:
+    """The rows of one experiment as they are made: each row's run, with every difference
+    from the setting its published figure was measured in kept as a departure."""
+
+    def __init__(self, inputs: PlanInputs, experiment: str) -> None:
+        self.inputs = inputs
+        self.experiment = experiment
+        self.departures: list[Departure] = []
+
+    def row(
+        self,
+        label: str,
+        method: str,
+        setting: str | None = None,
+        *,
+        published: tuple[str, str] | None = None,
+        vlm: str | None = None,
+        **run: object,
+    ) -> Row:
+        """One row: ``method`` under the published ``setting`` (``None``: ``--setting``'s),
+        ``vlm`` replacing the setting's VLM, ``run`` the other fields of its [`RunPlan`][]."""
+        inputs = self.inputs
+        setting = setting or inputs.setting
+        llm, default_vlm, what = _models(inputs, setting)
+        if vlm is not None:
+            default_vlm = vlm
+            what = [w for w in what if not w.startswith("--vlm")]
+        info = method_info(method)
+        if not info.needs_llm:
+            what = [w for w in what if not w.startswith("--llm")]
+        if not info.needs_vlm:
+            what = [w for w in what if not w.startswith("--vlm")]
+        if published is not None and not inputs.synthetic:
+            self.departures.extend(Departure(self.experiment, label, w) for w in what)
+        plan = RunPlan(
+            method,
+            inputs.dataset,
+            llm=llm if info.needs_llm else None,
+            vlm=default_vlm if info.needs_vlm else None,
+            **run,  # type: ignore[arg-type]
+        )
+        return Row(label, plan, None if inputs.synthetic else published, setting)
+
+    def plan(
+        self, title: str, rows: Sequence[Row], group_by: GroupBy | None, *notes: str
+    ) -> ExperimentPlan:
+        """The experiment of ``rows``, with its notes and every departure of its rows."""
+        return ExperimentPlan(
+            self.experiment, title, tuple(rows), group_by, notes, tuple(self.departures)
+        )
 
 
 def plan_experiments(inputs: PlanInputs, names: Sequence[str]) -> list[ExperimentPlan]:
@@ -251,120 +270,92 @@ def _setting_note(inputs: PlanInputs) -> str:
 
 
 def _comparison(inputs: PlanInputs) -> ExperimentPlan:
-    departures: list[Departure] = []
-    s = inputs.setting
+    x = _Rows(inputs, "comparison")
     rows = (
-        _row(inputs, "comparison", "Random", "random", s, departures),
-        _row(inputs, "comparison", "VLM baseline", "vlm", s, departures),
-        _row(inputs, "comparison", "SIA-VLN", "sia", s, departures,
-             published=("leaderboard", "SIA-VLN")),
-        _row(inputs, "comparison", "DILLM-VLN", "dillm", s, departures,
-             published=("leaderboard", "DILLM-VLN")),
-        _row(inputs, "comparison", "AgriVLN", "agrivln", s, departures,
-             published=("leaderboard", "AgriVLN")),
+        x.row("Random", "random"),
+        x.row("VLM baseline", "vlm"),
+        x.row("SIA-VLN", "sia", published=("leaderboard", "SIA-VLN")),
+        x.row("DILLM-VLN", "dillm", published=("leaderboard", "DILLM-VLN")),
+        x.row("AgriVLN", "agrivln", published=("leaderboard", "AgriVLN")),
     )
-    notes = (
+    return x.plan(
+        "Comparison with the baselines (the paper's comparison table)",
+        rows,
+        "subtasks",
         _setting_note(inputs),
         "SIA-VLN and DILLM-VLN are agrivln's re-implementations (agrivln's docs, the method "
         "list); the leaderboard's DILLM-VLN used GLM-6B, NavGPT is not implemented",
     )
-    return ExperimentPlan(
-        "comparison",
-        "Comparison with the baselines (the paper's comparison table)",
-        rows,
-        "subtasks",
-        notes,
-        tuple(departures),
-    )
 
 
 def _ablation_stl(inputs: PlanInputs) -> ExperimentPlan:
-    departures: list[Departure] = []
-    s = inputs.setting
+    x = _Rows(inputs, "ablation-stl")
     rows = (
-        _row(inputs, "ablation-stl", "AgriVLN without STL", "vlm", s, departures,
-             published=("stl-readme", "AgriVLN without STL")),
-        _row(inputs, "ablation-stl", "AgriVLN", "agrivln", s, departures,
-             published=("stl-readme", "AgriVLN")),
+        x.row("AgriVLN without STL", "vlm", published=("stl-readme", "AgriVLN without STL")),
+        x.row("AgriVLN", "agrivln", published=("stl-readme", "AgriVLN")),
     )
-    notes = (
-        _setting_note(inputs),
-        "without STL is the vlm method (the whole instruction to the VLM), as in the paper",
-    )
-    return ExperimentPlan(
-        "ablation-stl",
+    return x.plan(
         "Ablation of the Subtask List (STL), by subtask quantity",
         rows,
         "subtasks4",
-        notes,
-        tuple(departures),
+        _setting_note(inputs),
+        "without STL is the vlm method (the whole instruction to the VLM), as in the paper",
     )
 
 
 def _ablation_vlm(inputs: PlanInputs) -> ExperimentPlan:
-    departures: list[Departure] = []
-    s = inputs.setting
-    rows: list[Row] = []
-    for vlm in inputs.vlms:
-        rows.append(_row(inputs, "ablation-vlm", f"{vlm} without STL", "vlm", s, departures,
-                         vlm=vlm))
-        rows.append(_row(inputs, "ablation-vlm", f"{vlm} with STL", "agrivln", s, departures,
-                         vlm=vlm))
-    notes = (
+    x = _Rows(inputs, "ablation-vlm")
+    rows = [
+        x.row(f"{vlm} {with_stl} STL", method, vlm=vlm)
+        for vlm in inputs.vlms
+        for with_stl, method in (("without", "vlm"), ("with", "agrivln"))
+    ]
+    return x.plan(
+        "Ablation of the VLM, with and without STL",
+        rows,
+        "subtasks4",
         _setting_note(inputs),
         "the paper's per-VLM figures could not be read here (its tables are not in the "
         "authors' README): no published column",
     )
-    return ExperimentPlan(
-        "ablation-vlm",
-        "Ablation of the VLM, with and without STL",
-        tuple(rows),
-        "subtasks4",
-        notes,
-        tuple(departures),
-    )
 
 
 def _scenes(inputs: PlanInputs) -> ExperimentPlan:
-    departures: list[Departure] = []
-    rows = (_row(inputs, "scenes", "AgriVLN", "agrivln", inputs.setting, departures),)
-    notes = (
+    x = _Rows(inputs, "scenes")
+    return x.plan(
+        "AgriVLN by scene",
+        [x.row("AgriVLN", "agrivln")],
+        "scene",
         _setting_note(inputs),
         "the paper's per-scene figures could not be read here: no published column",
-    )
-    return ExperimentPlan(
-        "scenes", "AgriVLN by scene", rows, "scene", notes, tuple(departures)
     )
 
 
 def _followups(inputs: PlanInputs) -> ExperimentPlan:
-    departures: list[Departure] = []
-    rows: list[Row] = []
+    x = _Rows(inputs, "followups")
     tara = "a2a-tara"
-    rows.append(_row(inputs, "followups", "AgriVLN (a2a-tara)", "agrivln", "leaderboard",
-                     departures, protocol=tara))
-    rows.append(_row(inputs, "followups", "T-araVLN", "tara", "leaderboard", departures,
-                     published=("leaderboard", "T-araVLN"), protocol=tara))
+    rows = [
+        x.row("AgriVLN (a2a-tara)", "agrivln", "leaderboard", protocol=tara),
+        x.row("T-araVLN", "tara", "leaderboard", published=("leaderboard", "T-araVLN"),
+              protocol=tara),
+    ]  # fmt: skip
     variants = not inputs.has_variants
     for kind in MI_VARIANTS:
-        rows.append(_row(inputs, "followups", f"AgriVLN on A2A-MI ({kind})", "agrivln",
-                         "local-32b", departures, instruction=kind, needs_variants=variants))
-        rows.append(_row(inputs, "followups", f"IMAC-AgriVLN on A2A-MI ({kind})", "imac",
-                         "local-32b", departures, instruction=kind, needs_variants=variants))
-    perception = (
-        (("depth_estimator", "world:"),) if inputs.synthetic else ()
-    )
+        for label, method in (("AgriVLN", "agrivln"), ("IMAC-AgriVLN", "imac")):
+            rows.append(x.row(f"{label} on A2A-MI ({kind})", method, "local-32b",
+                              instruction=kind, needs_variants=variants))  # fmt: skip
+    perception = (("depth_estimator", "world:"),) if inputs.synthetic else ()
     traversability = (
         (("classifier_vlm", "world:"), ("segmenter", "world:")) if inputs.synthetic else ()
     )
-    rows.append(_row(inputs, "followups", "AgriVLN", "agrivln", "leaderboard", departures,
-                     published=("leaderboard", "AgriVLN")))
-    rows.append(_row(inputs, "followups", "AgriVLN (32B models)", "agrivln", "local-32b",
-                     departures))
-    rows.append(_row(inputs, "followups", "MDE-AgriVLN", "mde", "local-32b", departures,
-                     published=("leaderboard", "MDE-AgriVLN"), agent_options=perception))
-    rows.append(_row(inputs, "followups", "TEA-AgriVLN", "tea", "leaderboard", departures,
-                     published=("leaderboard", "TEA-AgriVLN"), agent_options=traversability))
+    rows += [
+        x.row("AgriVLN", "agrivln", "leaderboard", published=("leaderboard", "AgriVLN")),
+        x.row("AgriVLN (32B models)", "agrivln", "local-32b"),
+        x.row("MDE-AgriVLN", "mde", "local-32b", published=("leaderboard", "MDE-AgriVLN"),
+              agent_options=perception),
+        x.row("TEA-AgriVLN", "tea", "leaderboard", published=("leaderboard", "TEA-AgriVLN"),
+              agent_options=traversability),
+    ]  # fmt: skip
     notes = [
         "T-araVLN runs under --protocol a2a-tara, as published, with AgriVLN under the same "
         "preset beside it",
@@ -375,13 +366,8 @@ def _followups(inputs: PlanInputs) -> ExperimentPlan:
     ]
     if inputs.synthetic:
         notes.append("MDE and TEA use the world's ground truth as perception (world:)")
-    return ExperimentPlan(
-        "followups",
-        "The follow-up methods against AgriVLN on the same episodes",
-        tuple(rows),
-        None,
-        tuple(notes),
-        tuple(departures),
+    return x.plan(
+        "The follow-up methods against AgriVLN on the same episodes", rows, None, *notes
     )
 
 

@@ -14,6 +14,7 @@ import re
 _CONTENT = re.compile(rb'"content"\s*:\s*"')
 _STRING_BODY = re.compile(r'[^"\\]*(?:\\.[^"\\]*)*\\?', re.DOTALL)
 
+
 def partial_content(body: bytes) -> str:
     """The reply text found in the start of a completion body cut at the bound.
 

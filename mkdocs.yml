@@ -120,6 +120,10 @@ nav:
       - "Live runs: sources and sinks": live-io.md
       - "Live runs: the record, latency": live-record.md
       - Past one machine (Ray, several servers): distributed.md
+      - "agrivln eval --ray: the cluster and the actor pool": distributed-eval.md
+      - "agrivln eval --ray: checks, replicas, closed loop": distributed-eval-checks.md
+      - "agrivln eval --ray: while it runs": distributed-eval-run.md
+      - "Past one machine: what was measured": distributed-tested.md
   - Benchmarks: benchmarks.md
   - Development:
       - Working on agrivln: development.md

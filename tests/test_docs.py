@@ -527,6 +527,11 @@ def test_guides_are_split_by_task() -> None:
         "hardening-fuzzing.md",
         "hardening-bugs.md",
         "hardening-fresh.md",
+        "distributed.md",
+        "distributed-eval.md",
+        "distributed-eval-checks.md",
+        "distributed-eval-run.md",
+        "distributed-tested.md",
     ):
         assert counts[page] <= 1350, f"{page}: {counts[page]} words"
 

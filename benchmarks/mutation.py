@@ -214,7 +214,11 @@ def _copy_tree(scratch: Path) -> None:
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
     shutil.copytree(ROOT / "src", scratch / "src", ignore=ignore)
     shutil.copytree(ROOT / "tests", scratch / "tests", ignore=ignore)
-    shutil.copy2(ROOT / "pyproject.toml", scratch / "pyproject.toml")
+    # Some tests read the manual (the method table's page and its hook): without docs/ they
+    # fail in the copy whatever the bug, and such a failure is no catch.
+    shutil.copytree(ROOT / "docs", scratch / "docs", ignore=ignore)
+    for name in ("pyproject.toml", "mkdocs.yml"):
+        shutil.copy2(ROOT / name, scratch / name)
 
 
 def _run_area(scratch: Path, tests: list[str], timeout_s: float) -> tuple[str, str, float]:

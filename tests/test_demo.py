@@ -1,6 +1,6 @@
 """``agrivln demo`` run for real at a small size through the CLI (typer's CliRunner).
 
-The dataset is generated once per module (6 episodes at 160x90, one per scene) in a
+The dataset is generated once per module (3 episodes at 96x54: farm, greenhouse, forest) in a
 temporary demo cache and reused by the later runs, which is itself under test.
 
 With ``OPENAI_API_KEY`` unset and the Ollama probe pointed at a closed loopback port: the
@@ -22,6 +22,7 @@ local ``/api/tags`` server, its fast failure and its refusal to probe a non-loop
 from __future__ import annotations
 
 import json
+import shutil
 import socket
 import threading
 import time
@@ -36,7 +37,10 @@ from agrivln.demo import DemoOptions, choose_model, pick_vision_model, probe_oll
 from agrivln.demo._dataset import layout_digest
 from agrivln.world import GENERATOR_VERSION
 
-SMALL = ["--episodes", "6", "--size", "160x90", "--no-progress"]
+# Small enough to keep the module within a minute on a quiet box (the demo at its real size
+# is timed in benchmarks/README.md); more than one scene, each agent in both modes.
+EPISODES, SIZE = 3, "96x54"
+SMALL = ["--episodes", str(EPISODES), "--size", SIZE, "--no-progress"]
 
 
 def _closed_port() -> int:
@@ -76,6 +80,15 @@ def first_run(demo_env, tmp_path_factory):
     return result.output, out, time.perf_counter() - start
 
 
+def _fit_from(first_run, out: Path) -> Path:
+    """``out`` holding a copy of the first run's ``blind-fit/`` (the labels ``blind`` is fitted
+    on): a demo into this new folder reuses it, as a second run into the same folder does,
+    instead of writing 60 episodes' labels again (the first run covers writing them)."""
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copytree(first_run[1] / "blind-fit", out / "blind-fit")
+    return out
+
+
 def _dataset_dir(demo_env) -> Path:
     folders = [p for p in Path(demo_env["AGRIVLN_DEMO_CACHE"]).iterdir() if p.is_dir()]
     assert len(folders) == 1, folders
@@ -84,7 +97,8 @@ def _dataset_dir(demo_env) -> Path:
 
 def test_demo_prints_tables_and_writes_report(first_run, demo_env) -> None:
     output, out, _ = first_run
-    assert "dataset: generating 6 episodes at 160x90" in output
+    assert f"dataset: generating {EPISODES} episodes at {SIZE}" in output
+    assert "episodes (seed 1) to fit blind" in output
     assert "Replay (A2A protocol): Comparison (paper layout)" in output
     assert "Closed loop in the synthetic world" in output
     for header in ("subtask = 2", "subtask >= 3", "success", "SPL", "nDTW"):
@@ -97,8 +111,8 @@ def test_demo_prints_tables_and_writes_report(first_run, demo_env) -> None:
         run = out / "runs" / name
         manifest = json.loads((run / "manifest.json").read_text())
         assert manifest["status"] == "finished"
-        assert manifest["dataset"]["episodes"] == 6
-        assert len((run / "results.jsonl").read_text().splitlines()) == 6
+        assert manifest["dataset"]["episodes"] == EPISODES
+        assert len((run / "results.jsonl").read_text().splitlines()) == EPISODES
     closed = json.loads((out / "runs" / "random-closed-loop" / "manifest.json").read_text())
     assert closed["closed_loop"] is True
     report = (out / "report.md").read_text()
@@ -109,7 +123,7 @@ def test_demo_prints_tables_and_writes_report(first_run, demo_env) -> None:
     assert list((out / "figures").glob("*.png"))
     assert f"open {out / 'site' / 'index.html'}" in output
     dataset = _dataset_dir(demo_env)
-    assert dataset.name == f"world-{GENERATOR_VERSION}-seed0-160x90-6ep"
+    assert dataset.name == f"world-{GENERATOR_VERSION}-seed0-{SIZE}-{EPISODES}ep"
     assert (dataset / "agrivln-demo.json").is_file()
 
 
@@ -130,7 +144,7 @@ def test_second_run_reuses_dataset_and_resumes(first_run, demo_env) -> None:
     result = _invoke(demo_env, *SMALL, "--out", out, "--no-view")
     assert f"dataset: reusing {dataset}" in result.output
     assert "generating" not in result.output
-    assert "6 of 6 selected episode(s) already finished" in result.output
+    assert f"{EPISODES} of {EPISODES} selected episode(s) already finished" in result.output
     assert (dataset / "agrivln-demo.json").stat().st_mtime_ns == marker_mtime
     assert frame.stat().st_mtime_ns == frame_mtime
     assert "Replay (A2A protocol)" in result.output
@@ -175,12 +189,12 @@ def test_a_site_that_cannot_be_written_fails_the_demo_but_keeps_the_runs(
     first_run, demo_env, tmp_path
 ) -> None:
     """The runs and the report are kept, the note says why, and the exit status is 1."""
-    out = tmp_path / "demo"
-    out.mkdir()
+    out = _fit_from(first_run, tmp_path / "demo")
     (out / "site").write_text("a file where the site's folder belongs")
     tiny = ["--episodes", "1", "--size", "64x36", "--no-progress", "--no-closed-loop"]
     result = CliRunner().invoke(app, ["demo", *tiny, "--out", str(out)], env=demo_env)
     assert result.exit_code == 1, result.output
+    assert "to fit blind" not in result.output  # the copy of blind-fit/ was reused
     assert "note: site not written" in result.output
     assert "the runs and the report are kept" in result.output
     assert (out / "report.md").is_file() and (out / "runs" / "random-replay").is_dir()
@@ -241,7 +255,7 @@ def test_demo_runs_agrivln_against_a_chat_server(first_run, demo_env, chat_serve
         rows = [
             json.loads(x) for x in (out / "runs" / name / "results.jsonl").read_text().splitlines()
         ]
-        assert len(rows) == 6
+        assert len(rows) == EPISODES
         assert all(r["error"] is None for r in rows), rows[0]["error"]
         assert all(r["model_calls"] >= 2 for r in rows)
     record = json.loads((out / "runs" / "agrivln-replay" / "episodes" / "farm_1.json").read_text())
@@ -258,10 +272,11 @@ def test_a_model_that_does_not_answer_is_skipped_not_fatal(
 
     chat_server.responder = lambda request: Fault.status(404, "model 'gone' not found")
     env = dict(demo_env, OPENAI_BASE_URL=chat_server.url, AGRIVLN_CACHE=str(tmp_path / "r.sqlite"))
-    out = tmp_path / "demo"
+    out = _fit_from(first_run, tmp_path / "demo")
     result = _invoke(
         env, *SMALL, "--out", out, "--no-view", "--no-closed-loop", "--vlm", "openai:gone"
     )
+    assert "to fit blind" not in result.output  # the copy of blind-fit/ was reused
     assert "openai:gone did not answer" in result.output
     assert "Skipped: agrivln, vlm, sia, dillm" in result.output
     assert "agrivln models check openai:gone --image" in result.output
@@ -271,7 +286,7 @@ def test_a_model_that_does_not_answer_is_skipped_not_fatal(
 
 
 def test_a_model_error_with_markup_and_control_characters_is_printed_as_text(
-    demo_env, chat_server, tmp_path
+    first_run, demo_env, chat_server, tmp_path
 ):
     """A server whose error holds rich markup (``[/gone]``) and an ESC sequence: the demo
     skips its agents with that reason shown as plain text, escaped, in the output and in
@@ -280,11 +295,12 @@ def test_a_model_error_with_markup_and_control_characters_is_printed_as_text(
 
     chat_server.responder = lambda request: Fault.status(404, "model [/gone] \x1b[2J not found")
     env = dict(demo_env, OPENAI_BASE_URL=chat_server.url, AGRIVLN_CACHE=str(tmp_path / "r.sqlite"))
-    out = tmp_path / "demo"
+    out = _fit_from(first_run, tmp_path / "demo")
     tiny = ["--episodes", "1", "--size", "64x36", "--no-progress"]
     result = _invoke(
         env, *tiny, "--out", out, "--no-view", "--no-closed-loop", "--vlm", "openai:gone"
     )
+    assert "to fit blind" not in result.output  # the copy of blind-fit/ was reused
     assert "Traceback" not in result.output and "\x1b" not in result.output
     assert "[/gone] \\x1b[2J not found" in result.output, result.output
     assert "Skipped: agrivln, vlm, sia, dillm" in result.output
@@ -362,7 +378,8 @@ def test_model_flags_reach_the_runs_base_url_cache_and_timeout(
     common = [*flags, "agrivln", "--base-url", chat_server.url, "--request-timeout", "7.5"]
     _invoke(env, *common, "--out", tmp_path / "a", "--cache", cache)
     first = len(chat_server.requests)
-    assert first > 6  # the probe, then every episode's calls went to --base-url
+    # The probe, then each episode's Subtask List and decisions went to --base-url.
+    assert first >= 1 + 2 * EPISODES
     manifest = json.loads(
         (tmp_path / "a" / "runs" / "agrivln-replay" / "manifest.json").read_text()
     )

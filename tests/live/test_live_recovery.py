@@ -8,12 +8,19 @@ from __future__ import annotations
 import json
 import time
 
-from live_kit import CommandServer, TimedModel, distinct, read_jsonl, step_reply, write_video
+from live_kit import (
+    CommandServer,
+    TimedModel,
+    distinct,
+    read_jsonl,
+    step_reply,
+    video_options,
+    write_video,
+)
 
 from agrivln.agents import make_agent
-from agrivln.live import LiveOptions, Watchdog, WatchdogStop, run_live
+from agrivln.live import Watchdog, WatchdogStop, run_live
 
-SMALL = "160x90"
 STL = (
     "<thought>Two pieces.</thought><subtask_list>["
     '{"step": 1, "subtask": "Walk ahead", "start_condition": "always", "end_condition": "Near the marker"},'
@@ -26,21 +33,6 @@ STL_S = 1.0
 
 def _state_reply(action: str, state: str) -> str:
     return f"<thought>ok</thought><action>{action}</action><state>{state}</state>"
-
-
-def _video_options(tmp_path, **kw) -> LiveOptions:
-    """A live run from a 10 fps video file into ``out.jsonl`` (a JSON-lines sink)."""
-    video = write_video(tmp_path / "cam.mp4", frames=60, fps=10.0)
-    fields = dict(
-        source=str(video),
-        method="vlm",
-        sink=f"jsonl:{tmp_path / 'out.jsonl'}",
-        record=tmp_path / "rec",
-        instruction="walk ahead",
-        frame_size=SMALL,
-        handle_signals=False,
-    )
-    return LiveOptions(**{**fields, **kw})
 
 
 # ------------------------------------------------------------------ the watchdog started late
@@ -89,7 +81,7 @@ def test_a_slow_subtask_list_sends_no_budget_stop_and_states_are_stamped_after_e
     ]
     vlm = TimedModel(replies, delays_s=[0.15, 0.0])
     run_live(
-        _video_options(tmp_path, method="agrivln", budget_ms=400, max_seconds=2.0),
+        video_options(tmp_path, method="agrivln", budget_ms=400, max_seconds=2.0),
         agent=make_agent("agrivln", llm=llm, vlm=vlm),
     )
     sent = read_jsonl(tmp_path / "out.jsonl")
@@ -153,7 +145,7 @@ def test_a_model_error_after_a_budget_stop_is_sent_and_recorded(tmp_path):
     stop, then a model_error stop naming the error, and both are in the run's record."""
     model = TimedModel([step_reply("[FORWARD]")], delays_s=[0.0, 0.9, 0.0], errors={1})
     run_live(
-        _video_options(tmp_path, budget_ms=400, max_seconds=2.0),
+        video_options(tmp_path, budget_ms=400, max_seconds=2.0),
         agent=make_agent("vlm", vlm=model),
     )
     sent = read_jsonl(tmp_path / "out.jsonl")
@@ -173,7 +165,7 @@ def test_after_a_refused_delivery_later_commands_reach_the_robot(tmp_path):
     with CommandServer(refuse=1) as server:
         replies = [step_reply("[FORWARD]"), step_reply("[LEFT ROTATE]")]
         run_live(
-            _video_options(tmp_path, sink=server.url, max_seconds=1.2),
+            video_options(tmp_path, sink=server.url, max_seconds=1.2),
             agent=make_agent("vlm", vlm=TimedModel(replies)),
         )
         refused, received = list(server.refused), distinct(list(server.received))
@@ -189,10 +181,10 @@ def test_no_decision_is_sent_on_a_frame_older_than_the_budget(tmp_path):
     0.05 s in turn, budget 0.4 s: a decision whose frame was captured more than the budget
     before it was made is not sent (the step is late), although the model took less than the
     budget. Every decision the robot got was made on a frame at most a budget old."""
-    video = write_video(tmp_path / "slow.mp4", frames=8, fps=2.0)  # not _video_options' cam.mp4
+    video = write_video(tmp_path / "slow.mp4", frames=8, fps=2.0)  # not video_options' cam.mp4
     model = TimedModel([step_reply("[FORWARD]")], delays_s=[0.38, 0.05] * 20)
     run_live(
-        _video_options(tmp_path, source=str(video), budget_ms=400, max_seconds=3.0),
+        video_options(tmp_path, source=str(video), budget_ms=400, max_seconds=3.0),
         agent=make_agent("vlm", vlm=model),
     )
     steps = json.loads((tmp_path / "rec" / "episodes" / "live_1.json").read_text())["steps"]
@@ -214,7 +206,7 @@ def test_an_unreadable_answer_stops_the_robot_and_counts_as_answered(tmp_path):
     the answered steps (the agent did answer in time), beside the readable ones."""
     replies = [step_reply("[FORWARD]"), "I am not sure what to do here."] * 10
     summary = run_live(
-        _video_options(tmp_path, max_seconds=1.6), agent=make_agent("vlm", vlm=TimedModel(replies))
+        video_options(tmp_path, max_seconds=1.6), agent=make_agent("vlm", vlm=TimedModel(replies))
     )
     steps = json.loads((tmp_path / "rec" / "episodes" / "live_1.json").read_text())["steps"]
     unreadable = [s for s in steps if s["status"] == "unreadable"]

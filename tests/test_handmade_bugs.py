@@ -98,3 +98,21 @@ def test_confirm_runs_the_catching_test_alone_on_the_unchanged_tree(tmp_path):
     bug = mutation.HandBug("b", "fresh", "live", "src/m.py", "return 1", "return 2", "c", 1)
     assert mutation._apply(tmp_path, bug) is None
     assert mutation._confirm(tmp_path, "tests/test_m.py::test_value", 900)[0] == "unsure"
+
+
+def test_every_listed_bug_still_applies_to_the_source(tmp_path):
+    """Each bug's 'old' text stands exactly once in today's file and the changed file compiles,
+    so every set can still be measured. When a change of the source moves a bug's text, this
+    fails naming the bug: rewrite its 'old' and 'new' (same bug, new place) in the list."""
+    problems = []
+    for bug in mutation.read_bugs():
+        scratch = tmp_path / bug.id
+        target = scratch / bug.file
+        target.parent.mkdir(parents=True)
+        source = ROOT / bug.file
+        if source.is_file():
+            target.write_bytes(source.read_bytes())
+        why = mutation._apply(scratch, bug)
+        if why is not None:
+            problems.append(f"{bug.id} (line {bug.line}): {why}")
+    assert not problems, "\n".join(problems)

@@ -119,7 +119,9 @@ def test_closed_loop_session_on_a_generated_episode(tmp_path):
     for action in plan.route.actions:
         assert not session.finished
         session.submit(None if action is Action.WAIT else action, ["doing", "pending"])
-    session.submit(Action.STOP, ["done", "done"])
+    # The agent's last states say one subtask is still going; a success scores N of N all the
+    # same (the protocol: ISR's done is N on success, the states count only on a failure).
+    session.submit(Action.STOP, ["done", "doing"])
     assert session.finished
     with pytest.raises(RuntimeError):
         session.submit(Action.FORWARD)

@@ -251,3 +251,22 @@ def test_every_landmark_record_has_its_stop(pairs):
                 distance = sight.stand_distance_m(lm, x, y)
                 assert abs(distance - DEFAULT_CONSTANTS.stop_distance_m) < 0.01
                 assert math.dist((x, y), (lm.x, lm.y)) < lm.radius_m + 2.5
+
+
+def test_in_view_does_not_depend_on_which_way_round_the_heading_is_written(pairs):
+    """A robot 2 m east of a landmark, heading west a little off it, once as yaw pi - 0.05 and
+    once as -pi + 0.05 (the same 0.05 rad off the bearing, on either side of the angle's
+    seam): the landmark is in view in both or in neither, and some landmarks are in view."""
+    from agrivln.world._sight import Sight
+
+    seen = 0
+    for plan in pairs[:6]:
+        sight = Sight(plan.layout)
+        for record in plan.world()["landmarks"]:
+            lm = plan.layout.landmark(record["id"])
+            x, y = lm.x + lm.radius_m + 2.0, lm.y
+            above = sight.in_view(lm, (x, y, math.pi - 0.05))
+            below = sight.in_view(lm, (x, y, -math.pi + 0.05))
+            assert above == below, f"{record['id']}: in view {above} and {below}"
+            seen += above
+    assert seen > 0

@@ -229,9 +229,9 @@ def check_temp_folder() -> None:
     )
     try:
         temp.folder.mkdir(parents=True, exist_ok=True)
-        handle, probe = tempfile.mkstemp(prefix=".agrivln-probe-", dir=temp.folder)
-        os.close(handle)
-        os.unlink(probe)
+        # A probe file that is gone when closed (no write in place: nothing to make atomic).
+        with tempfile.TemporaryFile(prefix=".agrivln-probe-", dir=temp.folder):
+            pass
     except OSError as exc:
         why = exc.strerror or type(exc).__name__
         raise ClusterError(

@@ -38,13 +38,16 @@ test that caught it, the catch rate per area and per set, and in all; exits 1 wh
 stale or a baseline fails. No mutmut is needed, and nothing is forked: every run is a fresh
 ``python -m pytest``, so MuJoCo's EGL context and Ray are safe there.
 
-``--confirm`` checks each catch: the test that caught a bug is run again alone on the
-unchanged copy (its file put back). A catch is *sure* when that test passes there; when it
-fails there too (a timing test on a loaded box, a test broken without any bug) the catch is
-*unsure* and not counted as caught, and a catch whose failure names no test (a crash before
-any test ran) is unsure as well. It costs one short pytest run per catch, far less than a
-baseline of every area, so ``--no-baseline --confirm`` is the cheap way to figures that a
-loaded box cannot inflate.
+``--confirm`` checks each catch in two halves: the test that caught a bug is run again alone,
+first *with the bug* written in again (it must fail there: a failure that a run of the test
+alone does not repeat was the load, a test left behind by an earlier one, not the bug), then
+on the *unchanged* copy (it must pass there: a test that fails without any bug, a timing test
+on a loaded box, "catches" every bug after it). A catch is *sure* only when both hold;
+otherwise it is *transient*: printed with the half that failed, and not counted as caught. A
+failure that names no test (a crash before any test ran) is transient too: there is nothing
+to run again. It costs at most two short pytest runs per catch, far less than a baseline of
+every area, so ``--no-baseline --confirm`` is the cheap way to figures that a loaded box
+cannot inflate.
 """
 
 from __future__ import annotations
@@ -288,16 +291,31 @@ _NODE = re.compile(r"^tests/\S+\.py(?:::\S.*)?$")
 failed to collect), which pytest takes back as an argument."""
 
 
-def _confirm(scratch: Path, by: str, timeout_s: float) -> tuple[str, str]:
-    """Run the test ``by`` alone on the unchanged ``scratch``: (``sure``/``unsure``, why)."""
+def _confirm(scratch: Path, bug: HandBug, by: str, timeout_s: float) -> tuple[str, str]:
+    """Run the test ``by`` alone with ``bug`` written into the unchanged ``scratch``, then
+    alone without it: (``sure``, "") when it fails with the bug and passes without it, else
+    (``transient``, which half did not hold). ``scratch`` is unchanged again on return."""
     if not _NODE.match(by):
-        return "unsure", "its failure names no test to run again"
+        return "transient", "its failure names no test to run again"
+    path = scratch / bug.file
+    original = path.read_text(encoding="utf-8") if path.is_file() else ""
+    problem = _apply(scratch, bug)
+    if problem is not None:
+        return "transient", f"the bug cannot be written in again ({problem})"
+    try:
+        outcome, again, _ = _pytest(scratch, [by], timeout_s)
+    finally:
+        path.write_text(original, encoding="utf-8")
+    if outcome == "passed":
+        return "transient", "its test passes alone with the bug"
+    if outcome == "timeout":
+        return "transient", f"its test, alone with the bug: {again}"
     outcome, again, _ = _pytest(scratch, [by], timeout_s)
     if outcome == "passed":
         return "sure", ""
     if outcome == "timeout":
-        return "unsure", f"its test, alone without the bug: {again}"
-    return "unsure", "its test fails without the bug too"
+        return "transient", f"its test, alone without the bug: {again}"
+    return "transient", "its test fails without the bug too"
 
 
 def _run_bugs(
@@ -321,12 +339,12 @@ def _run_bugs(
         status = {"passed": "missed", "failed": "caught", "timeout": "timeout"}[outcome]
         why = ""
         if status == "caught" and confirm:  # the file is back: the unchanged tree
-            sure, why = _confirm(scratch, by, timeout_s)
-            status = "caught" if sure == "sure" else "unsure"
+            sure, why = _confirm(scratch, bug, by, timeout_s)
+            status = "caught" if sure == "sure" else "transient"
         results.append({"bug": bug, "status": status, "by": by, "wall_s": wall, "why": why})
-        shown = {"caught": f"caught by {by}" + (" (sure: it passes alone without the bug)"
-                                                if confirm else ""),
-                 "unsure": f"UNSURE: caught by {by}, but {why} (not counted as caught)",
+        shown = {"caught": f"caught by {by}" + (" (sure: alone, it fails with the bug and "
+                                                "passes without it)" if confirm else ""),
+                 "transient": f"TRANSIENT: caught by {by}, but {why} (not counted as caught)",
                  "missed": "MISSED: every test passed",
                  "timeout": f"TIMED OUT: {by} (not counted as caught)"}[status]  # fmt: skip
         print(f"  {bug.id} ({bug.area}, {wall:.0f} s): {shown}", flush=True)
@@ -338,9 +356,9 @@ def _rate(results: list[dict]) -> str:
     applied = sum(1 for r in results if r["status"] != "stale")
     stale = len(results) - applied
     timeouts = sum(1 for r in results if r["status"] == "timeout")
-    unsure = sum(1 for r in results if r["status"] == "unsure")
+    transient = sum(1 for r in results if r["status"] == "transient")
     text = f"{caught} of {applied} caught ({caught / max(1, applied):.0%})"
-    text += f", {unsure} unsure (not caught)" if unsure else ""
+    text += f", {transient} transient (not caught)" if transient else ""
     text += f", {timeouts} timed out (not caught)" if timeouts else ""
     return text + (f", {stale} stale" if stale else "")
 
@@ -400,9 +418,9 @@ def handmade(args: argparse.Namespace) -> int:
     missed = [r for r in results if r["status"] != "caught"]
     for r in missed:
         bug = r["bug"]
-        print(f"  {r['status']}: {bug.id} ({bug.file}): {bug.bug}" +
-              (f" [{r['by']}]" if r["status"] in ("stale", "timeout") else "") +
-              (f" [caught by {r['by']}, but {r['why']}]" if r["status"] == "unsure" else ""))  # fmt: skip
+        note = {"stale": f" [{r['by']}]", "timeout": f" [{r['by']}]",
+                "transient": f" [caught by {r['by']}, but {r.get('why', '')}]"}  # fmt: skip
+        print(f"  {r['status']}: {bug.id} ({bug.file}): {bug.bug}{note.get(r['status'], '')}")
     if any(r["status"] == "stale" for r in results):
         exit_code = 1
     if args.keep is None:
@@ -435,8 +453,9 @@ def main() -> None:
     hand.add_argument("--no-baseline", action="store_true",
                       help="do not first run each area's tests on the unchanged tree")  # fmt: skip
     hand.add_argument("--confirm", action="store_true",
-                      help="run each catching test again alone on the unchanged tree: a catch "
-                           "counts only when it passes there")  # fmt: skip
+                      help="run each catching test again alone, with the bug and on the "
+                           "unchanged tree: a catch counts only when it fails with the bug and "
+                           "passes without it")  # fmt: skip
     args = parser.parse_args()
     if args.handmade:
         raise SystemExit(handmade(args))

@@ -71,33 +71,101 @@ def test_a_timeout_is_counted_apart_not_as_a_catch():
     assert mutation._rate(results) == "1 of 3 caught (33%), 1 timed out (not caught), 1 stale"
 
 
-def test_an_unsure_catch_is_counted_apart_not_as_a_catch():
+def test_a_transient_catch_is_counted_apart_not_as_a_catch():
     bug = mutation.HandBug("b", "fresh", "live", "m.py", "a", "b", "c", 1)
-    results = [{"bug": bug, "status": s} for s in ("caught", "unsure", "caught", "missed")]
-    assert mutation._rate(results) == "2 of 4 caught (50%), 1 unsure (not caught)"
+    results = [{"bug": bug, "status": s} for s in ("caught", "transient", "caught", "missed")]
+    assert mutation._rate(results) == "2 of 4 caught (50%), 1 transient (not caught)"
 
 
-def test_confirm_runs_the_catching_test_alone_on_the_unchanged_tree(tmp_path):
-    """--confirm: a catch is sure only when its test passes without the bug; a test that
-    fails on the unchanged tree (a timing test under load) or a failure naming no test is
-    unsure. The tests are run for real, in a scratch tree of their own."""
+def _one_module_tree(tmp_path: Path) -> Path:
     (tmp_path / "src").mkdir()
     (tmp_path / "src" / "m.py").write_text("def f():\n    return 1\n", encoding="utf-8")
     (tmp_path / "tests").mkdir()
     (tmp_path / "tests" / "test_m.py").write_text(
         "import m\n\n\ndef test_value():\n    assert m.f() == 1\n\n\n"
-        "def test_broken():\n    assert m.f() == 2\n",
+        "def test_unrelated():\n    assert 1 + 1 == 2\n",
         encoding="utf-8",
     )
-    assert mutation._confirm(tmp_path, "tests/test_m.py::test_value", 900) == ("sure", "")
-    assert mutation._confirm(tmp_path, "tests/test_m.py::test_broken", 900) == (
-        "unsure", "its test fails without the bug too")  # fmt: skip
-    assert mutation._confirm(tmp_path, "Segmentation fault / exit 139", 900) == (
-        "unsure", "its failure names no test to run again")  # fmt: skip
-    # With the bug written in, the same test would fail: the check is of the unchanged tree.
+    return tmp_path
+
+
+def test_confirm_runs_the_catching_test_alone_with_the_bug_and_without_it(tmp_path):
+    """--confirm, for real (pytest in a scratch tree of its own): a catch is sure when its
+    test fails alone with the bug and passes alone without it; a test that passes alone with
+    the bug (its failure in the area's run was the load, not the bug) or a failure naming no
+    test is transient. The tree is unchanged afterwards."""
+    tree = _one_module_tree(tmp_path)
     bug = mutation.HandBug("b", "fresh", "live", "src/m.py", "return 1", "return 2", "c", 1)
-    assert mutation._apply(tmp_path, bug) is None
-    assert mutation._confirm(tmp_path, "tests/test_m.py::test_value", 900)[0] == "unsure"
+    assert mutation._confirm(tree, bug, "tests/test_m.py::test_value", 900) == ("sure", "")
+    assert mutation._confirm(tree, bug, "tests/test_m.py::test_unrelated", 900) == (
+        "transient", "its test passes alone with the bug")  # fmt: skip
+    assert mutation._confirm(tree, bug, "Segmentation fault / exit 139", 900) == (
+        "transient", "its failure names no test to run again")  # fmt: skip
+    assert (tree / "src" / "m.py").read_text() == "def f():\n    return 1\n"
+
+
+@pytest.mark.parametrize(
+    ("with_bug", "without_bug", "expected"),
+    [
+        ("failed", "passed", ("sure", "")),
+        ("passed", None, ("transient", "its test passes alone with the bug")),
+        ("timeout", None, ("transient", "its test, alone with the bug: no result")),
+        ("failed", "failed", ("transient", "its test fails without the bug too")),
+        ("failed", "timeout", ("transient", "its test, alone without the bug: no result")),
+    ],
+)  # fmt: skip
+def test_confirm_needs_a_failure_with_the_bug_and_a_pass_without_it(
+    tmp_path, monkeypatch, with_bug, without_bug, expected
+):
+    """Each of the two halves decides: the test is run with the bug first (the file as the
+    bug leaves it), and only when it fails there, on the unchanged file."""
+    tree = _one_module_tree(tmp_path)
+    bug = mutation.HandBug("b", "fresh", "live", "src/m.py", "return 1", "return 2", "c", 1)
+    seen: list[str] = []
+
+    def fake_pytest(scratch, tests, timeout_s, leave_out=()):
+        assert scratch == tree and tests == ["tests/test_m.py::test_value"]
+        has_bug = "return 2" in (tree / "src" / "m.py").read_text()
+        seen.append("with" if has_bug else "without")
+        outcome = with_bug if has_bug else without_bug
+        return outcome, "no result" if outcome == "timeout" else "", 0.1
+
+    monkeypatch.setattr(mutation, "_pytest", fake_pytest)
+    assert mutation._confirm(tree, bug, "tests/test_m.py::test_value", 900) == expected
+    assert seen == (["with", "without"] if without_bug else ["with"])
+    assert (tree / "src" / "m.py").read_text() == "def f():\n    return 1\n"
+
+
+def test_a_catch_the_test_alone_does_not_repeat_is_printed_transient_not_caught(
+    tmp_path, monkeypatch, capsys
+):
+    """The whole hand-made run with --confirm: a test that failed in the area's run only
+    (here: it fails the first time it runs, whatever the tree) is a transient catch, printed
+    with why and left out of the caught; a real catch stays caught."""
+    tree = _one_module_tree(tmp_path)
+    (tree / "src" / "n.py").write_text("X = 1\n", encoding="utf-8")
+    (tree / "tests" / "test_once.py").write_text(
+        "from pathlib import Path\n\n\ndef test_fails_the_first_time():\n"
+        "    mark = Path(__file__).with_name('ran-once')\n"
+        "    first = not mark.exists()\n    mark.write_text('')\n    assert not first\n",
+        encoding="utf-8",
+    )
+    monkeypatch.setitem(mutation.AREAS, "live", ["tests/test_m.py"])
+    monkeypatch.setitem(mutation.AREAS, "data", ["tests/test_once.py"])
+    real = mutation.HandBug("real", "fresh", "live", "src/m.py", "return 1", "return 2", "c", 1)
+    load = mutation.HandBug("load", "fresh", "data", "src/n.py", "X = 1", "X = 2", "c", 2)
+    results = mutation._run_bugs(tree, [real, load], 900, confirm=True)
+    assert [(r["bug"].id, r["status"], r["by"]) for r in results] == [
+        ("real", "caught", "tests/test_m.py::test_value"),
+        ("load", "transient", "tests/test_once.py::test_fails_the_first_time"),
+    ]
+    assert results[1]["why"] == "its test passes alone with the bug"
+    assert (
+        "TRANSIENT: caught by tests/test_once.py::test_fails_the_first_time, but its test "
+        "passes alone with the bug (not counted as caught)" in capsys.readouterr().out
+    )
+    assert mutation._rate(results) == "1 of 2 caught (50%), 1 transient (not caught)"
+    assert (tree / "src" / "n.py").read_text() == "X = 1\n"
 
 
 def test_every_listed_bug_still_applies_to_the_source(tmp_path):

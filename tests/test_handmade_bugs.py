@@ -82,23 +82,19 @@ def _one_module_tree(tmp_path: Path) -> Path:
     (tmp_path / "src" / "m.py").write_text("def f():\n    return 1\n", encoding="utf-8")
     (tmp_path / "tests").mkdir()
     (tmp_path / "tests" / "test_m.py").write_text(
-        "import m\n\n\ndef test_value():\n    assert m.f() == 1\n\n\n"
-        "def test_unrelated():\n    assert 1 + 1 == 2\n",
-        encoding="utf-8",
+        "import m\n\n\ndef test_value():\n    assert m.f() == 1\n", encoding="utf-8"
     )
     return tmp_path
 
 
 def test_confirm_runs_the_catching_test_alone_with_the_bug_and_without_it(tmp_path):
     """--confirm, for real (pytest in a scratch tree of its own): a catch is sure when its
-    test fails alone with the bug and passes alone without it; a test that passes alone with
-    the bug (its failure in the area's run was the load, not the bug) or a failure naming no
-    test is transient. The tree is unchanged afterwards."""
+    test fails alone with the bug and passes alone without it (the other outcomes of the two
+    halves are the test below); a failure naming no test is transient. The tree is unchanged
+    afterwards."""
     tree = _one_module_tree(tmp_path)
     bug = mutation.HandBug("b", "fresh", "live", "src/m.py", "return 1", "return 2", "c", 1)
     assert mutation._confirm(tree, bug, "tests/test_m.py::test_value", 900) == ("sure", "")
-    assert mutation._confirm(tree, bug, "tests/test_m.py::test_unrelated", 900) == (
-        "transient", "its test passes alone with the bug")  # fmt: skip
     assert mutation._confirm(tree, bug, "Segmentation fault / exit 139", 900) == (
         "transient", "its failure names no test to run again")  # fmt: skip
     assert (tree / "src" / "m.py").read_text() == "def f():\n    return 1\n"
@@ -140,31 +136,41 @@ def test_a_catch_the_test_alone_does_not_repeat_is_printed_transient_not_caught(
     tmp_path, monkeypatch, capsys
 ):
     """The whole hand-made run with --confirm: a test that failed in the area's run only
-    (here: it fails the first time it runs, whatever the tree) is a transient catch, printed
-    with why and left out of the caught; a real catch stays caught."""
+    (the load, whatever the tree) is a transient catch, printed with why and left out of the
+    caught; a real catch stays caught. pytest is stood in for by what each test would do on
+    the tree as it stands when run (the real runs are the test above)."""
     tree = _one_module_tree(tmp_path)
     (tree / "src" / "n.py").write_text("X = 1\n", encoding="utf-8")
-    (tree / "tests" / "test_once.py").write_text(
-        "from pathlib import Path\n\n\ndef test_fails_the_first_time():\n"
-        "    mark = Path(__file__).with_name('ran-once')\n"
-        "    first = not mark.exists()\n    mark.write_text('')\n    assert not first\n",
-        encoding="utf-8",
-    )
     monkeypatch.setitem(mutation.AREAS, "live", ["tests/test_m.py"])
     monkeypatch.setitem(mutation.AREAS, "data", ["tests/test_once.py"])
+    once = "tests/test_once.py::test_fails_in_the_areas_run"
+    runs: list[tuple[str, str]] = []
+
+    def fake_pytest(scratch, tests, timeout_s, leave_out=()):
+        m_bug = "return 2" in (tree / "src" / "m.py").read_text()
+        n_bug = "X = 2" in (tree / "src" / "n.py").read_text()
+        runs.append((tests[0], "m" if m_bug else "n" if n_bug else "-"))
+        if tests[0].startswith("tests/test_m.py"):
+            return ("failed", "tests/test_m.py::test_value", 0.1) if m_bug else ("passed", "", 0.1)
+        return ("failed", once, 0.1) if tests == ["tests/test_once.py"] else ("passed", "", 0.1)
+
+    monkeypatch.setattr(mutation, "_pytest", fake_pytest)
     real = mutation.HandBug("real", "fresh", "live", "src/m.py", "return 1", "return 2", "c", 1)
     load = mutation.HandBug("load", "fresh", "data", "src/n.py", "X = 1", "X = 2", "c", 2)
     results = mutation._run_bugs(tree, [real, load], 900, confirm=True)
     assert [(r["bug"].id, r["status"], r["by"]) for r in results] == [
         ("real", "caught", "tests/test_m.py::test_value"),
-        ("load", "transient", "tests/test_once.py::test_fails_the_first_time"),
+        ("load", "transient", once),
     ]
+    assert runs == [("tests/test_m.py", "m"), ("tests/test_m.py::test_value", "m"),
+                    ("tests/test_m.py::test_value", "-"), ("tests/test_once.py", "n"),
+                    (once, "n")]  # fmt: skip
     assert results[1]["why"] == "its test passes alone with the bug"
-    assert (
-        "TRANSIENT: caught by tests/test_once.py::test_fails_the_first_time, but its test "
-        "passes alone with the bug (not counted as caught)" in capsys.readouterr().out
-    )
+    out = capsys.readouterr().out
+    assert f"TRANSIENT: caught by {once}, but its test passes alone with the bug" in out
+    assert "caught by tests/test_m.py::test_value (sure: alone, it fails with the bug" in out
     assert mutation._rate(results) == "1 of 2 caught (50%), 1 transient (not caught)"
+    assert (tree / "src" / "m.py").read_text() == "def f():\n    return 1\n"
     assert (tree / "src" / "n.py").read_text() == "X = 1\n"
 
 

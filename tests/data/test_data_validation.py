@@ -62,6 +62,32 @@ def test_missing_length_is_a_warning_and_none(episode_factory):
     assert warning.location == "key 'length'" and "walking-speed rule" in str(warning)
 
 
+def test_a_length_of_null_is_the_same_warning_as_no_length(episode_factory):
+    """``"length": null`` is a length not known, as a missing key is: the episode loads, NE
+    falls back to the walking-speed rule, and the warning says so (it is no type error)."""
+    episode_factory("farm_1", length=None, info_extra={"length": None})
+    assert '"length": null' in (episode_factory.root / "farm_1" / "info.json").read_text()
+    dataset = load_dataset(episode_factory.root)
+    assert dataset.errors == [] and dataset.skipped == []
+    assert dataset.episodes[0].length_m is None
+    (warning,) = dataset.warnings
+    assert warning.location == "key 'length'" and "walking-speed rule" in str(warning)
+
+
+def test_json_files_saved_with_a_byte_order_mark_load_as_without_one(episode_factory):
+    """Windows Notepad writes UTF-8 with a byte-order mark: an info.json and a label.json
+    that start with one are the same episode, with no problem reported."""
+    folder = episode_factory("farm_1", instruction="walk to the shed", length=7.5)
+    plain = load_dataset(episode_factory.root)
+    for name in ("info.json", "label.json"):
+        path = folder / name
+        path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    marked = load_dataset(episode_factory.root)
+    assert marked.problems == [] and marked.skipped == []
+    assert marked.episodes == plain.episodes and marked.episodes[0].length_m == 7.5
+    assert marked.episodes[0].instruction == "walk to the shed"
+
+
 def test_missing_info_json(episode_factory):
     folder = episode_factory("farm_3")
     (folder / "info.json").unlink()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from types import SimpleNamespace
 
 import pytest
 from live_kit import (
@@ -20,7 +21,8 @@ from live_kit import (
 from agrivln.actions import Action
 from agrivln.agents import make_agent
 from agrivln.data import check_dataset
-from agrivln.live import LiveOptions, run_live
+from agrivln.live import LiveOptions, _world, run_live
+from agrivln.live._commands import Command
 from agrivln.protocol import ProtocolConfig
 from agrivln.world import plan_episode
 
@@ -34,6 +36,27 @@ def _straight_start_seed(steps: int) -> int:
         if all(a is Action.FORWARD for a in actions[:steps]):
             return seed
     raise AssertionError("no farm seed starts with a straight leg")
+
+
+def test_a_world_robot_driven_into_an_obstacle_counts_one_collision_and_stays_put(monkeypatch):
+    """world:'s robot driven FORWARD until it meets a solid or the area's edge: that is one
+    collision (the count live.json's closed-loop metrics report), and it stays where it
+    touched however many pose updates follow (each camera frame reads one), until a new
+    command. A clock of the test's own, so the load cannot decide it."""
+    clock = [1000.0]
+    monkeypatch.setattr(_world, "time", SimpleNamespace(monotonic=lambda: clock[0]))
+    robot = _world.WorldRobot("farm", 0, size=(32, 18), fps=0)
+    robot.send(Command(0, 0.0, 0.0, Action.FORWARD, 1.3, 0.0, "decision"))
+    poses = []
+    for _ in range(200):  # 100 s at 1.3 m/s: far past any solid or edge of a scene
+        clock[0] += 0.5
+        poses.append(robot.pose)
+    assert robot.collisions == 1
+    assert poses[-1] == poses[-100]
+    robot.send(Command(1, 0.0, 0.0, Action.LEFT_ROTATE, 0.0, 0.5, "decision"))
+    clock[0] += 1.0
+    assert robot.pose[:2] == poses[-1][:2] and robot.pose[2] != poses[-1][2]
+    assert robot.collisions == 1
 
 
 def test_world_source_moves_the_robot_as_commanded_and_the_record_passes_data_check(tmp_path):

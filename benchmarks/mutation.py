@@ -443,7 +443,7 @@ def main() -> None:
     hand.add_argument(
         "--set",
         action="append",
-        help="only the bugs of this set (issue-32, fresh, fresh-2, fresh-3, fresh-4, fresh-5)",
+        help="only the bugs of this set (issue-32, fresh, fresh-2, fresh-3, fresh-4, fresh-5, fresh-6)",
     )
     hand.add_argument("--area", action="append", choices=sorted(AREAS))
     hand.add_argument("--bug", action="append", help="only the bug with this id")

@@ -16,9 +16,9 @@ import mutation  # noqa: E402
 def test_the_list_reads_with_every_set_and_every_area():
     bugs = mutation.read_bugs()
     sets = {b.set for b in bugs}
-    assert sets == {"issue-32", "fresh", "fresh-2", "fresh-3", "fresh-4", "fresh-5"}
+    assert sets == {"issue-32", "fresh", "fresh-2", "fresh-3", "fresh-4", "fresh-5", "fresh-6"}
     assert sum(b.set == "issue-32" for b in bugs) == 20
-    for fresh in ("fresh", "fresh-2", "fresh-3", "fresh-4", "fresh-5"):
+    for fresh in ("fresh", "fresh-2", "fresh-3", "fresh-4", "fresh-5", "fresh-6"):
         assert sum(b.set == fresh for b in bugs) >= 20
         assert {b.area for b in bugs if b.set == fresh} == set(mutation.AREAS)
     assert all(b.bug and b.file.startswith("src/agrivln/") for b in bugs)

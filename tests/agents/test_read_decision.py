@@ -3,10 +3,18 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from agrivln.actions import Action
 from agrivln.agents import StateChange, read_decision
-from agrivln.agents._read_decision import read_state_changes
+from agrivln.agents._read_decision import (
+    ReadDecision,
+    _read_any,
+    _read_changes_any,
+    _read_plain,
+    read_state_changes,
+)
 
 F, L, R, S = Action.FORWARD, Action.LEFT_ROTATE, Action.RIGHT_ROTATE, Action.STOP
 
@@ -293,3 +301,75 @@ def test_read_state_changes_in_plain_text() -> None:
         StateChange(1, "done", "doing"),
         StateChange(2, "pending", keep=True),
     )
+
+
+# ---------------------------------------------------------------- the paper's form, at once
+_STATES = ("pending", "doing", "done", "in progress", "Done", "completed")
+_TEXT = st.text(st.characters(blacklist_characters="<", blacklist_categories=("Cs",)), max_size=40)
+_SPACE = st.sampled_from(["", " ", "\n", "  \t", "\r\n"])
+_ACTIONS = st.sampled_from(
+    ["[FORWARD]", "[STOP]", "[LEFT ROTATE]", "[RIGHT ROTATE]", "forward", "[WAIT]", "", " x ",
+     "[FORWARD] [STOP]", "do not stop", "[STOP]\n"]
+)  # fmt: skip
+_SENTENCES = st.one_of(
+    st.builds(
+        lambda k, a, b, pad: f"{pad}Subtask NO.{k} changes from {a} to {b}{pad}",
+        st.sampled_from(["1", "2", "12", "0", "0007", "12345", "x"]),
+        st.sampled_from(_STATES),
+        st.sampled_from(_STATES),
+        _SPACE,
+    ),
+    st.sampled_from(["Subtask NO.1 keeps state of doing", "subtask 2 -> done", "", "nothing"]),
+    _TEXT,
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(_TEXT, _ACTIONS, st.one_of(st.none(), _SENTENCES), st.lists(_SPACE, min_size=4, max_size=4),
+       st.booleans())  # fmt: skip
+def test_a_reply_in_the_papers_form_is_read_at_once_as_the_rules_read_it(
+    thought, action, state, spaces, with_states
+):
+    """The quick reading of the paper's form (``_read_plain``) gives what the general rules
+    give for the same reply, whatever the thought, the action's words and the state's
+    sentence; a reply it does not take (an action or a state it cannot read) goes to them."""
+    a, b, c, d = spaces
+    reply = f"{a}<thought>{thought}</thought>{b}<action>{action}</action>{c}"
+    if state is not None:
+        reply += f"<state>{state}</state>{d}"
+    quick = _read_plain(reply, with_states)
+    assert read_decision(reply, with_states=with_states) == (quick or _read_any(reply, with_states))
+    if quick is not None:
+        assert quick == _read_any(reply, with_states)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_SENTENCES)
+def test_the_papers_state_sentence_is_read_at_once_as_the_rules_read_it(sentence):
+    """``read_state_changes`` reads the paper's sentence alone at once: the same changes as
+    the general rules find in it, and anything else by those rules."""
+    assert read_state_changes(sentence) == _read_changes_any(sentence)
+
+
+def test_the_papers_form_is_taken_at_once_and_only_it():
+    """The bench server's reply, the paper's form, is read quickly; a reply with anything
+    more (a reasoning block, a second action tag, a tag in capitals) is read by the rules."""
+    plain = (
+        "<thought>the row goes on ahead</thought> <action>[FORWARD]</action> "
+        "<state>Subtask NO.1 changes from pending to doing</state>"
+    )
+    read = _read_plain(plain, True)
+    changes = (StateChange(1, "doing", "pending"),)
+    assert read == ReadDecision(F, "the row goes on ahead", changes, (), "tag")
+    for other in (
+        "<think>stop?</think>" + plain,
+        plain + " <action>[STOP]</action>",
+        plain.replace("<action>", "<ACTION>"),
+        plain.replace("pending to doing", "pending to <b>doing</b>"),
+    ):
+        assert _read_plain(other, True) is None
+        assert read_decision(other, with_states=True) == _read_any(other, True)
+    assert read_state_changes(" Subtask NO.3 changes from doing to done\n") == (
+        StateChange(3, "done", "doing"),
+    )
+

@@ -160,11 +160,27 @@ def _normalise_states(text: str) -> str:
     return low
 
 
+_PLAIN_CHANGE = re.compile(
+    rf"\s*Subtask NO\.(\d{{1,4}}) changes from {_ST} to {_ST}\s*"
+)
+"""The paper's own sentence, alone: read at once (what the general reading finds in it is
+this one change; ``tests/agents/test_read_decision.py`` holds the two readings together)."""
+
+
 def read_state_changes(text: str) -> tuple[StateChange, ...]:
     """Every state proposal in ``text``, in order (``Subtask NO.2 changes from pending to doing``).
 
     At most [`MAX_PROPOSALS`][] are read (only the first legal change is ever applied).
     """
+    plain = _PLAIN_CHANGE.fullmatch(text)
+    if plain is not None:
+        old, new = plain.group(2), plain.group(3)
+        return (StateChange(int(plain.group(1)), new, old),)  # type: ignore[arg-type]
+    return _read_changes_any(text)
+
+
+def _read_changes_any(text: str) -> tuple[StateChange, ...]:
+    """[`read_state_changes`][] by the general rules (any wording)."""
     if "task" not in text.lower():
         return ()  # every proposal names a "sub task" (``_SUBTASK_REF``)
     low = _normalise_states(text)
@@ -199,6 +215,12 @@ def _outside(text: str, spans: list[tuple[int, int, str]]) -> str:
     return " ".join(parts)
 
 
+_PLAIN_REPLY = re.compile(
+    r"\s*<thought>([^<]*)</thought>\s*<action>([^<]*)</action>\s*(?:<state>([^<]*)</state>\s*)?"
+)
+"""A reply in the paper's form and nothing else (no other tag, no ``<`` in a tag's text)."""
+
+
 def read_decision(text: str | None, *, with_states: bool = True) -> ReadDecision:
     """Read thought, action and state proposals from one reply; never raises.
 
@@ -209,6 +231,37 @@ def read_decision(text: str | None, *, with_states: bool = True) -> ReadDecision
     Returns:
         A [`ReadDecision`][]; its ``action`` is ``None`` when nothing could be read.
     """
+    plain = _read_plain(text, with_states)
+    return plain if plain is not None else _read_any(text, with_states)
+
+
+def _read_plain(text: str | None, with_states: bool) -> ReadDecision | None:
+    """A reply in the paper's form, read at once: ``<thought>`` then ``<action>`` (then
+    ``<state>``), closed, lower case, with only spaces around them and no ``<`` within; its
+    action readable, and its state too when ``with_states``. ``None`` for any other reply
+    (read by the rules above). What it reads is what the rules read from the same reply
+    (``tests/agents/test_read_decision.py`` holds the two readings together)."""
+    if text is None or len(text) > MAX_READ_CHARS:
+        return None
+    m = _PLAIN_REPLY.fullmatch(text)
+    if m is None:
+        return None
+    action = parse_action(m.group(2))
+    if action is None:
+        return None
+    changes: tuple[StateChange, ...] = ()
+    if with_states:
+        state = m.group(3)
+        if state is None:
+            return None
+        changes = read_state_changes(state)
+        if not changes:
+            return None
+    return ReadDecision(action, m.group(1).strip(), changes, (), "tag")
+
+
+def _read_any(text: str | None, with_states: bool) -> ReadDecision:
+    """Every reply, by the rules of the module docstring."""
     notes: list[str] = []
     raw = text or ""
     if not raw.strip():

@@ -198,3 +198,38 @@ def test_an_agents_record_holds_only_the_keys_it_declares():
         declared(RandomRecord, {**record, "surprise": 1})
     with pytest.raises(ValidationError, match="seed"):
         declared(RandomRecord, {**record, "seed": "not a number"})
+
+
+@pytest.mark.parametrize("name", ["agrivln", "sia", "blind", "random", "vlm"])
+def test_an_agents_record_is_checked_once_against_its_own_declaration(name, monkeypatch):
+    """``episode_record`` checks the whole section once, against the agent class's own
+    declaration (its fields and its parents'): a key only a parent declares passes, a key no
+    class declares is refused, and a field the agent class itself adds is typed there."""
+    from pydantic import BaseModel, ValidationError
+
+    from agrivln.agents import DeclaredRecord, declared
+
+    models = _models()
+    info = method_info(name)
+    agent = make_agent(
+        name,
+        llm=models["llm"] if info.needs_llm else None,
+        vlm=models["vlm"] if info.needs_vlm else None,
+        options={"steps": 2} if "steps" in info.own_options else None,
+    )
+    model = type(agent)._record_model
+    record = agent.episode_record()
+    assert declared(model, dict(record)) == record
+    checks: list[type] = []
+    real = BaseModel.model_validate.__func__  # type: ignore[attr-defined]
+
+    def counted(cls, data, **kwargs):
+        checks.append(cls)
+        return real(cls, data, **kwargs)
+
+    monkeypatch.setattr(DeclaredRecord, "model_validate", classmethod(counted))
+    assert agent.episode_record() == record and checks == [model]
+    fields = type(agent)._record_fields
+    monkeypatch.setattr(type(agent), "_record_fields", lambda self: {**fields(self), "surprise": 1})
+    with pytest.raises(ValidationError, match="surprise"):
+        agent.episode_record()

@@ -557,3 +557,18 @@ def test_generation_settings_at_their_bounds_are_kept() -> None:
     )
     assert (opts.temperature, opts.max_tokens, opts.stl_max_tokens) == (2.0, 10_000_000, 1)
     assert AgentOptions.from_value({"temperature": "0", "max_tokens": "none"}).max_tokens is None
+
+
+def test_the_options_record_holds_each_field_as_its_plain_value():
+    """``AgentOptions.to_record`` copies no field (each is a plain value: a str, number,
+    bool or None), so the record is what ``dataclasses.asdict`` made, and a field of another
+    kind added later fails here before it is shared between a record and the options."""
+    from dataclasses import asdict
+
+    from agrivln.agents import AgentOptions
+
+    options = AgentOptions(depth="matrix", stop_guard=True, temperature=0.3)
+    record = options.to_record()
+    assert record == asdict(options)
+    assert all(v is None or type(v) in (str, int, float, bool) for v in record.values())
+    assert {f for f in record} == set(AgentOptions.__dataclass_fields__)

@@ -16,14 +16,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from agrivln._time import STEP_MS
 from agrivln.actions import Action
 from agrivln.agents._base import Decision, EpisodeStart
 from agrivln.agents._methods import BaseAgentRecord, _BaseAgent
 from agrivln.agents._options import AgentOptions
-from agrivln.agents._record import declared
+from agrivln.agents._record import DeclaredRecord
 from agrivln.data import LabelInterval, Observation
 from agrivln.models import NO_USAGE
 
@@ -62,11 +62,13 @@ class BlindAgent(_BaseAgent):
         self.steps_taken += 1
         return Decision(action=action, raw_text="", usage=NO_USAGE)
 
-    def episode_record(self) -> dict[str, Any]:
+    _record_model: ClassVar[type[DeclaredRecord]] = BlindRecord
+
+    def _record_fields(self) -> dict[str, Any]:
         """As for every agent, plus the timer's ``blind_steps``."""
-        record = super().episode_record()
+        record = super()._record_fields()
         record["blind_steps"] = self.steps
-        return declared(BlindRecord, record)
+        return record
 
 
 class ExpertAgent(_BaseAgent):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import random
 from dataclasses import asdict, replace
-from typing import Any
+from typing import Any, ClassVar
 
 from pydantic import JsonValue
 
@@ -119,6 +119,8 @@ class _BaseAgent:
 
     method: str = ""
     _prompt_names: tuple[str, ...] = ()
+    _record_model: ClassVar[type[DeclaredRecord]] = BaseAgentRecord
+    """The declaration [`episode_record`][] is checked against (one check per episode)."""
 
     def __init__(
         self,
@@ -137,11 +139,23 @@ class _BaseAgent:
         self.subtask_list: SubtaskList | None = None
         self.decomposition: Decomposition | None = None
         self.steps_taken = 0
+        self._config: tuple[AgentOptions, GenerationConfig] | None = None
 
     @property
     def prompt_names(self) -> tuple[str, ...]:
         """The prompt templates this agent uses, with its options."""
         return self._prompt_names
+
+    def _decision_config(self) -> GenerationConfig:
+        """The generation settings of a decision call, from the options; made once for the
+        options object (both are frozen), not at every step."""
+        made = self._config
+        if made is None or made[0] is not self.options:
+            config = GenerationConfig(
+                temperature=self.options.temperature, max_tokens=self.options.max_tokens
+            )
+            made = self._config = (self.options, config)
+        return made[1]
 
     @property
     def prompt_hashes(self) -> dict[str, str]:
@@ -175,8 +189,15 @@ class _BaseAgent:
         ``decomposition_source``, ``decomposition_raw_reply``, ``decomposition_thought``,
         ``decomposition_attempts``, ``warnings``, ``fallback_used``, ``fallback_reason``,
         ``prompt_hashes``, ``prompt_versions``, ``start_usage``, ``final_states``,
-        ``state_changes_applied``, ``state_changes_rejected``, ``steps``.
+        ``state_changes_applied``, ``state_changes_rejected``, ``steps``; and those each
+        agent class adds. Checked once, against the class's own declaration
+        (``_record_model``), which holds its parents' fields too.
         """
+        return declared(self._record_model, self._record_fields())
+
+    def _record_fields(self) -> dict[str, Any]:
+        """The keys of [`episode_record`][] before the check: a subclass adds its own to its
+        parent's (and declares them in its ``_record_model``)."""
         dec = self.decomposition
         stl = self.subtask_list
         applied = sum(1 for r in stl.history if r.applied is not None) if stl else 0
@@ -203,7 +224,7 @@ class _BaseAgent:
             "state_changes_rejected": stl.rejected_count() if stl else 0,
             "steps": self.steps_taken,
         }
-        return declared(BaseAgentRecord, record)
+        return record
 
 
 class _ListAgent(_BaseAgent):
@@ -237,10 +258,12 @@ class _ListAgent(_BaseAgent):
             names.append(self.alarm.recheck_prompt.name)
         return tuple(names)
 
-    def episode_record(self) -> dict[str, Any]:
+    _record_model: ClassVar[type[DeclaredRecord]] = ListAgentRecord
+
+    def _record_fields(self) -> dict[str, Any]:
         """As for every agent, plus ``modules``: the depth hint and the traversability alarm
         switched on (estimator, segmenter, classifier, thresholds)."""
-        record = super().episode_record()
+        record = super()._record_fields()
         modules: dict[str, Any] = {}
         if self.depth_hint is not None:
             modules["depth_hint"] = {
@@ -260,7 +283,7 @@ class _ListAgent(_BaseAgent):
                 "settings": asdict(self.alarm.settings),
             }
         record["modules"] = modules
-        return declared(ListAgentRecord, record)
+        return record
 
     async def _decompose(self, instruction: str) -> Decomposition:
         raise NotImplementedError
@@ -290,9 +313,7 @@ class _ListAgent(_BaseAgent):
             hint = await self.depth_hint.addition(observation.image_jpeg)
             messages = with_addition(messages, hint)
             extra["depth_hint"] = hint.record
-        config = GenerationConfig(
-            temperature=self.options.temperature, max_tokens=self.options.max_tokens
-        )
+        config = self._decision_config()
         reply = await ask(self.vlm, messages, config)
         self.steps_taken += 1
         read = read_decision(reply.text, with_states=True)
@@ -308,7 +329,8 @@ class _ListAgent(_BaseAgent):
         result = stl.step(read.changes)
         notes += list(read.notes)
         notes.extend(cut_note(reply))
-        for rejected in result.rejected:
+        rejections = result.rejected
+        for rejected in rejections:
             kind = "state claim wrong" if rejected.change.keep else "state change rejected"
             notes.append(f"{kind}: {rejected.change} ({rejected.reason})")
         if not read.changes:
@@ -333,7 +355,7 @@ class _ListAgent(_BaseAgent):
             notes=tuple(notes),
             extra={
                 "state_change": str(applied) if applied else None,
-                "rejected_changes": [r.to_record() for r in result.rejected],
+                "rejected_changes": [r.to_record() for r in rejections],
                 "action_source": read.action_source,
                 "finish_reason": reply.finish_reason,
                 **extra,
@@ -465,14 +487,16 @@ class AgriVLNAgent(_ListAgent):
             decision = replace(decision, notes=(*start_notes, *decision.notes))
         return decision
 
-    def episode_record(self) -> dict[str, Any]:
+    _record_model: ClassVar[type[DeclaredRecord]] = AgriVLNRecord
+
+    def _record_fields(self) -> dict[str, Any]:
         """As for every agent, plus ``translation``, ``mistake_check``, ``instruction_used``
         and ``models.translator`` (see [`LanguageModules.to_record`][])."""
-        record = super().episode_record()
+        record = super()._record_fields()
         record.update(self.language.to_record())
         if self.options.translate:
             record["models"]["translator"] = self.translator.name
-        return declared(AgriVLNRecord, record)
+        return record
 
 
 class DILLMAgent(_ListAgent):
@@ -555,10 +579,7 @@ class VLMAgent(_BaseAgent):
         assert self.vlm is not None and self.instruction is not None
         template = self.prompts.get("decision_instruction")
         messages = template.render(images=(observation.image_jpeg,), instruction=self.instruction)
-        config = GenerationConfig(
-            temperature=self.options.temperature, max_tokens=self.options.max_tokens
-        )
-        reply = await ask(self.vlm, messages, config)
+        reply = await ask(self.vlm, messages, self._decision_config())
         self.steps_taken += 1
         read = read_decision(reply.text, with_states=False)
         notes = list(read.notes)
@@ -603,8 +624,10 @@ class RandomAgent(_BaseAgent):
         action = self._rng.choice(AGENT_ACTIONS)
         return Decision(action=action, raw_text="", usage=NO_USAGE)
 
-    def episode_record(self) -> dict[str, Any]:
+    _record_model: ClassVar[type[DeclaredRecord]] = RandomRecord
+
+    def _record_fields(self) -> dict[str, Any]:
         """As for every agent, plus the seed."""
-        record = super().episode_record()
+        record = super()._record_fields()
         record["seed"] = self.seed
-        return declared(RandomRecord, record)
+        return record

@@ -10,7 +10,7 @@ from __future__ import annotations
 import types
 import typing
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import Any
 
 __all__ = ["AgentOptions"]
@@ -151,8 +151,9 @@ class AgentOptions:
         return cls(**{k: _coerce(k, v, kinds[k]) for k, v in value.items()})
 
     def to_record(self) -> dict[str, Any]:
-        """A JSON-ready dict."""
-        return asdict(self)
+        """A JSON-ready dict (every field is a plain value: no copy of it is needed, which
+        ``dataclasses.asdict`` makes of each one, at every episode's record)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 def _is_number(value: object) -> bool:

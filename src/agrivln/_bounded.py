@@ -301,10 +301,11 @@ def cap_text(text: str, max_chars: int = MAX_KEPT_TEXT_CHARS) -> str:
 def cap_strings(value: Any, max_chars: int = MAX_KEPT_TEXT_CHARS) -> Any:
     """``value`` (plain JSON data) with every string longer than ``max_chars`` capped by
     [`cap_text`][]; everything else as it is (a new structure; ``value`` is not changed)."""
-    if isinstance(value, str):
+    kind = type(value)  # by the exact type first (plain JSON data), then subclasses
+    if kind is str or isinstance(value, str):
         return cap_text(value, max_chars)
-    if isinstance(value, dict):
+    if kind is dict or isinstance(value, dict):
         return {k: cap_strings(v, max_chars) for k, v in value.items()}
-    if isinstance(value, list):
+    if kind is list or isinstance(value, list):
         return [cap_strings(v, max_chars) for v in value]
     return value

@@ -54,6 +54,25 @@ def test_a_second_frame_header_is_judged_as_a_decoder_reads_it():
     assert "400,000,000 pixels" in (header_problem(two) or "")
 
 
+def test_the_kept_header_answer_never_passes_to_another_frame():
+    """``jpeg_size`` keeps its answer for the last bytes object only: a different frame (of
+    another size, or no JPEG at all) is read anew however the calls alternate, one with
+    equal bytes gets the same answer, and a bytearray changed in place is read anew."""
+    small = jpeg_bytes()
+    big = huge_header_jpeg(1234, 567)
+    assert jpeg_size(small) == jpeg_size(small) != (1234, 567)
+    for _ in range(2):
+        assert jpeg_size(big) == (1234, 567)
+        assert jpeg_size(small) != (1234, 567)
+        assert jpeg_size(b"not a jpeg") is None
+    assert jpeg_size(bytes(bytearray(big))) == (1234, 567)  # equal bytes, another object
+    mutable = bytearray(small)
+    before = jpeg_size(mutable)
+    sof = mutable.index(b"\xff\xc0")
+    mutable[sof + 5 : sof + 9] = (77).to_bytes(2, "big") + (88).to_bytes(2, "big")
+    assert before != (88, 77) and jpeg_size(mutable) == (88, 77)
+
+
 def _good_and(root: Path, bad_id: str = "farm_2", **kwargs) -> Path:
     write_episode(root, "farm_1")
     return write_episode(root, bad_id, **kwargs)

@@ -47,3 +47,35 @@ def test_a_frame_sent_twice_is_encoded_once_and_equal_frames_give_equal_parts(mo
     before = len(encoded)
     assert image_part(frame, 1024) == first and len(encoded) == before + 1
     assert len(_images._memo) <= PART_MEMO_FRAMES
+
+
+def test_the_request_messages_are_the_json_of_every_message_and_part_in_order():
+    """``encode_messages`` (the body's ``messages``, its pieces joined once) is the JSON of
+    each message: text alone, text and frames, frames without text, several messages."""
+    from agrivln.models import Message, ModelSettings, load_model
+
+    model = load_model("vllm:m", ModelSettings(base_url="http://127.0.0.1:9/v1", use_cache=False))
+    a, b = _jpeg(10), _jpeg(200)
+    url = {f: "data:image/jpeg;base64," + base64.b64encode(f).decode() for f in (a, b)}
+    image = {f: {"type": "image_url", "image_url": {"url": url[f]}} for f in (a, b)}
+    cases = [
+        ([Message("user", 'say "hi"\n')], [{"role": "user", "content": 'say "hi"\n'}]),
+        (
+            [Message("system", "rules"), Message("user", "look", (a, b))],
+            [
+                {"role": "system", "content": "rules"},
+                {"role": "user", "content": [{"type": "text", "text": "look"}, image[a], image[b]]},
+            ],
+        ),
+        ([Message("user", "", (b, a))], [{"role": "user", "content": [image[b], image[a]]}]),
+        (
+            [Message("user", "", (a,)), Message("assistant", "ok"), Message("user", "é", (b,))],
+            [
+                {"role": "user", "content": [image[a]]},
+                {"role": "assistant", "content": "ok"},
+                {"role": "user", "content": [{"type": "text", "text": "é"}, image[b]]},
+            ],
+        ),
+    ]
+    for messages, expected in cases:
+        assert json.loads(model.encode_messages(messages)) == expected

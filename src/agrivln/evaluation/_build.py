@@ -104,7 +104,8 @@ def take_decision(record: StepRecord, decision: Decision, *, live: bool = False)
     )
     record.usage = decision.usage
     record.notes = [*record.notes, *decision.notes]
-    record.extra = dict(jsonable(dict(decision.extra))) if decision.extra else {}
+    # jsonable makes a new dict of a mapping (its keys as strings): no copy before or after.
+    record.extra = jsonable(decision.extra) if decision.extra else {}
     if live:
         record.agent_action = action
     else:
@@ -127,7 +128,7 @@ def decided_step(episode: Episode, observation: Observation, decision: Decision)
     record = new_step(observation.step, observation.time_ms)
     take_decision(record, decision)
     if observation.extra:
-        record.observation = dict(jsonable(dict(observation.extra)))
+        record.observation = jsonable(observation.extra)
     return judge_step(record, episode.labels)
 
 

@@ -86,21 +86,34 @@ def release_folder(fd: int) -> None:
         os.close(fd)
 
 
+# The kinds jsonable tests for, as tuples made once (``bool | int | str`` written in the
+# function builds a new union at every call, and jsonable runs on every value of a record).
+_PLAIN = (str, bool, int)
+_SEQUENCES = (list, tuple, set, frozenset)
+
+
 def jsonable(value: Any) -> Any:
     """``value`` as plain JSON data: dataclasses, pydantic models, enums, tuples, paths, bytes.
 
     NaN and infinities become ``None`` (JSON has no such numbers; writing one would fail the
     whole record, and with it the episode's steps).
     """
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if value is None or isinstance(value, bool | int | float | str):
+    kind = type(value)  # the plain kinds first, by their exact type: most of a record
+    if kind is str or kind is int or kind is bool or value is None:
+        return value
+    if kind is dict:
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if kind is list:
+        return [jsonable(v) for v in value]
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if value is None or isinstance(value, _PLAIN):
         return value
     if isinstance(value, enum.Enum):
         return jsonable(value.value)
     if isinstance(value, Mapping):
         return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple | set | frozenset):
+    if isinstance(value, _SEQUENCES):
         return [jsonable(v) for v in value]
     if isinstance(value, Path):
         return str(value)

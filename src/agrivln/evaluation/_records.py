@@ -234,8 +234,10 @@ class StepRecord(Record):
     """Whether the answer is correct (spec §3); ``None`` when the episode has no label."""
     usage: RecordedUsage = Usage(calls=0)
     """The usage of every model call of the step."""
-    notes: list[str] = []
+    notes: list[str] = Field(default_factory=list, json_schema_extra={"default": []})
     """Anything worth recording (rejected state changes, parse problems)."""
+    # A factory, not ``= []``: pydantic deep-copies a list default at every record made
+    # (most of a step record's making); the schema still says the default is [].
     extra: dict[str, JsonValue] = when_set({})
     """What the agent's modules did in the step (``Decision.extra``: the state change, where
     the action was read from, a mistake check, an alarm); an open place, declared by each

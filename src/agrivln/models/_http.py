@@ -202,8 +202,10 @@ class HTTPClient:
         query = f"?{o.query}" if o.query else ""
         return f"{o.scheme}://{o.authority}{o.prefix}{path}{query}"
 
-    async def post(self, path: str, body: bytes, timeout_s: float) -> HTTPReply:
-        """POST ``body`` (JSON) to ``path`` under the base URL; the answer within the bound.
+    async def post(self, path: str, body: bytes | tuple[bytes, ...], timeout_s: float) -> HTTPReply:
+        """POST ``body`` (JSON; or its pieces, in order) to ``path`` under the base URL; the
+        answer within the bound. The request goes out as one piece of bytes, the head and
+        the body's pieces joined once.
 
         Raises:
             HTTPStatusError: status 400 or more.
@@ -216,14 +218,16 @@ class HTTPClient:
             if self.proxy and self.origin.scheme == "http"
             else (self.origin.prefix + path + query)
         )
+        pieces = body if isinstance(body, tuple) else (body,)
+        length = sum(map(len, pieces))
         head = (
-            f"POST {target} HTTP/1.1\r\n{self._fixed}Content-Length: {len(body)}\r\n\r\n"
+            f"POST {target} HTTP/1.1\r\n{self._fixed}Content-Length: {length}\r\n\r\n"
         ).encode("latin-1")
         conn: _Connection | None = None
         try:
             async with asyncio.timeout(timeout_s):
                 conn = await self._connection()
-                conn.writer.write(head + body)
+                conn.writer.write(b"".join((head, *pieces)))
                 reply, keep = await self._read_reply(conn.reader)
         except TimeoutError:
             if conn is not None:

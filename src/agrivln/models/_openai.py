@@ -15,6 +15,7 @@ load do send those) and then raises [`ModelEmptyReplyError`][]. A reply cut by
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import logging
 import random
@@ -283,22 +284,28 @@ class OpenAICompatModel:
     def encode_messages(self, messages: list[Message]) -> bytes:
         """The JSON of a request's ``messages`` field: text, and images as JPEG data URLs
         (each image's part made once per frame and size bound), built as bytes."""
-        out: list[bytes] = []
+        # The pieces are joined once: each ``+`` of the frame's part copied its 30 to 60 kB.
+        out: list[bytes] = [b"["]
         for index, m in enumerate(messages):
+            if index:
+                out.append(b",")
             if not m.images:
-                out.append(_json({"role": m.role, "content": m.text}).encode())
+                out.append(_text_json(m.role, m.text))
                 continue
-            parts = [_json({"type": "text", "text": m.text}).encode()] if m.text else []
+            out += (b'{"role":', _json(m.role).encode(), b',"content":[')
+            if m.text:
+                out.append(_text_json(None, m.text))
             for j, image in enumerate(m.images):
                 try:
-                    parts.append(image_part(image, self.settings.image_max_side_px))
+                    part = image_part(image, self.settings.image_max_side_px)
                 except ValueError as exc:
                     raise ModelRequestError(
                         f"message {index} ({m.role}), image {j}: {exc}"
                     ) from None
-            role = _json(m.role).encode()
-            out.append(b'{"role":' + role + b',"content":[' + b",".join(parts) + b"]}")
-        return b"[" + b",".join(out) + b"]"
+                out += (b"," if m.text or j else b"", part)
+            out.append(b"]}")
+        out.append(b"]")
+        return b"".join(out)
 
     def params(self, config: GenerationConfig) -> dict[str, Any]:
         """The request's fields besides ``messages``, the parameters this model rejects left
@@ -345,7 +352,9 @@ class OpenAICompatModel:
         return changed
 
     # -- one attempt ------------------------------------------------------------------------
-    async def _attempt(self, body: bytes, timeout_s: float, server: _Server) -> dict[str, Any]:
+    async def _attempt(
+        self, body: tuple[bytes, ...], timeout_s: float, server: _Server
+    ) -> dict[str, Any]:
         reply = await self._client(server).post("/chat/completions", body, timeout_s)
         content = reply.body
         if reply.truncated:
@@ -485,7 +494,6 @@ class OpenAICompatModel:
             encoded = await asyncio.to_thread(self.encode_messages, messages)
         else:
             encoded = self.encode_messages(messages)
-        tail = b"," + b'"messages":' + encoded + b"}"
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -504,8 +512,12 @@ class OpenAICompatModel:
             try:
                 try:
                     async with server.limiter:
+                        # The body's pieces go to the HTTP client, which joins them once
+                        # with the request's head (the frame is not copied here).
                         data = await self._attempt(
-                            _json(body)[:-1].encode("utf-8") + tail, timeout_s, server
+                            (_json(body)[:-1].encode("utf-8"), b',"messages":', encoded, b"}"),
+                            timeout_s,
+                            server,
                         )
                 finally:
                     server.waiting -= 1
@@ -603,6 +615,16 @@ def _json(value: Any) -> str:
     """Compact JSON (what goes on the wire); one encoder made once (``json.dumps`` with
     ``separators`` makes a new one at every call)."""
     return _COMPACT.encode(value)
+
+
+@functools.lru_cache(maxsize=256)
+def _text_json(role: str | None, text: str) -> bytes:
+    """The JSON of a text message (``role`` given) or of a message's text part (``None``),
+    by value: a prompt's system message is the same text at every step, and escaping its
+    2 kB again cost more than the rest of the body's encoding but the frame's."""
+    if role is None:
+        return _json({"type": "text", "text": text}).encode()
+    return _json({"role": role, "content": text}).encode()
 
 
 __all__ = ["OpenAICompatModel"]

@@ -331,18 +331,20 @@ def large_and_small(
     extra: list[str] | tuple[str, ...] = (),
     wrap: Callable[[list[str], int], list[str]] | None = None,
     window: tuple[float, float] | None = (0.15, 0.85),
+    env: dict[str, str] | None = None,
 ) -> tuple[RunCost, RunCost]:
     """The large and the small ``agrivln eval --method METHOD`` run (``sizes``: their
     episodes), each written under ``folder`` and measured; ``wrap(cmd, episodes)`` gives the
     command line that runs ``cmd`` (a profiler before it); ``window``: the steady middle
-    measured too (:func:`run_measured`). A run that fails ends the benchmark with its log's
+    measured too (:func:`run_measured`); ``env``: added to the runs' environment (another
+    checkout's ``PYTHONPATH``). A run that fails ends the benchmark with its log's
     end (a failed run's CPU would make a figure of nothing)."""
     costs = []
     log = folder / "eval.log"
     for n in sizes:
         out = folder / f"{method}-{'-'.join(extra) or 'local'}-{n}-{len(list(folder.glob('*-*')))}"
         cmd = eval_command(dataset, out, url, method=method, limit=n, extra=extra)
-        cost = run_measured(wrap(cmd, n) if wrap else cmd, out, log=log, window=window)
+        cost = run_measured(wrap(cmd, n) if wrap else cmd, out, env=env, log=log, window=window)
         if cost.exit_code != 0 or cost.errors:
             tail = log.read_text(errors="replace")[-3000:] if log.exists() else ""
             raise SystemExit(

@@ -2,6 +2,7 @@
 
     python benchmarks/client_cost.py [--dataset DIR] [--method vlm,agrivln] [--big 24]
         [--small 4] [--calls 800] [--repeat 3] [--ray] [--skip-model] [--verdict]
+        [--src PATH ...]
 
 Every call carries its own 640x360 JPEG (a memo of one frame cannot make the figure), and the
 server is the lean benchmark server (``_bench_server.py``) in a process of its own, so the CPU
@@ -23,6 +24,12 @@ counted is the client's. Two parts, each repeated ``--repeat`` times, alternatin
    workers' and Ray's own processes' CPU, each counted). The large and small runs are the
    loop ``client_profile.py`` runs too (``_eval_runs.large_and_small``).
 
+``--src PATH`` (repeatable) runs the eval part with each checkout's ``src`` in turn, every
+repeat running each tree once, back to back, so that a change is measured against main's
+code at the same moment: each tree's rows, then each tree against the first (the marginals
+of the medians, and the steady middles repeat by repeat: on a busy box the ratio is the
+figure, not the milliseconds).
+
 ``--verdict`` ends with each method's figure against issue 26's bar (at most 1.0 ms a call):
 the marginal as the issue defines it (a 24- and a 4-episode run), of the median large and
 the median small run (``marginal_of_medians``: on 300 calls one start-up a few tenths of a
@@ -37,6 +44,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -183,6 +191,62 @@ def marginal_of_medians(bigs: list[RunCost], smalls: list[RunCost]) -> float:
     return 1000 * (big_cpu - small_cpu) / calls
 
 
+def _tree_env(tree: Path | None) -> dict[str, str] | None:
+    """The environment of an eval run of another checkout's ``src`` (``--src``)."""
+    if tree is None:
+        return None
+    return {"PYTHONPATH": os.pathsep.join(p for p in (str(tree), os.environ.get("PYTHONPATH")) if p)}
+
+
+def _figures(
+    name: str, pairs: list[tuple[RunCost, RunCost]]
+) -> tuple[str, float, list[float], list[float]]:
+    """One tree's runs of one mode: its table row (after the first cell), the marginal of
+    the medians, each pair's marginal, each large run's steady middle."""
+    per_call, shares, rates, middle = [], [], [], []
+    for big, small in pairs:
+        per_call.append(marginal(big, small))
+        calls = big.calls - small.calls
+        shares.append(
+            {
+                k: 1000 * (big.cpu_by_kind.get(k, 0) - small.cpu_by_kind.get(k, 0)) / calls
+                for k in ("driver", "ray workers", "ray services")
+            }
+        )
+        rates.append(big.calls_per_s)
+        if big.window is not None:
+            middle.append(big.window.ms_per_call())
+    robust = marginal_of_medians([b for b, _ in pairs], [s for _, s in pairs])
+    row = (
+        f"{_spread(per_call)} | "
+        + " | ".join(
+            _spread([s[k] for s in shares]) for k in ("driver", "ray workers", "ray services")
+        )
+        + f" | {_spread(middle) if middle else '-'} | {_spread(rates)} | {pairs[-1][0].calls} |"
+    )
+    return row, robust, per_call, middle
+
+
+def _print_ratios(
+    name: str,
+    trees: list[Path | None],
+    figures: dict[Path | None, tuple[str, float, list[float], list[float]]],
+) -> None:
+    """Each tree against the first (``--src`` given first): the marginals of the medians,
+    and the steady middles repeat by repeat (the two runs of a repeat ran back to back, at
+    the same load: the ratio is the steadier figure on a busy box)."""
+    _, base_robust, _, base_middle = figures[trees[0]]
+    for tree in trees[1:]:
+        _, robust, _, middle = figures[tree]
+        pairs = [m / b for m, b in zip(middle, base_middle, strict=False) if b > 0]
+        print(
+            f"ratio {tree} / {trees[0]} ({name}): marginal of the medians "
+            f"{robust / base_robust:.2f}; steady middle, repeat by repeat "
+            f"{' '.join(f'{r:.2f}' for r in pairs)} (median {_spread(pairs) if pairs else '-'})",
+            flush=True,
+        )
+
+
 def _spread(values: list[float]) -> str:
     if len(values) == 1:
         return f"{values[0]:.3f}"
@@ -199,6 +263,14 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--ray", action="store_true", help="also the eval runs with --ray")
     parser.add_argument("--skip-model", action="store_true", help="only the eval part")
+    parser.add_argument(
+        "--src",
+        type=Path,
+        action="append",
+        default=None,
+        help="a checkout's src to run the eval part with (repeatable; every repeat runs each "
+        "tree back to back, and each is given against the first); the verdict is the last's",
+    )
     parser.add_argument(
         "--verdict",
         action="store_true",
@@ -231,6 +303,7 @@ def main() -> None:
         if args.dataset is None:
             return
         modes = [("local", [])] + ([("ray", ["--ray"])] if args.ray else [])
+        trees = [src.resolve() for src in args.src] if args.src else [None]
         local: dict[str, tuple[float, list[float], list[float]]] = {}
         for method in args.method.split(","):
             print(f"\neval --method {method}: marginal CPU per call ({args.big} - {args.small})")
@@ -240,51 +313,34 @@ def main() -> None:
             )
             print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
             for name, extra in modes:
-                per_call, shares, rates, middle, calls = [], [], [], [], 0
-                bigs, smalls = [], []
+                runs: dict[Path | None, list[tuple[RunCost, RunCost]]] = {t: [] for t in trees}
                 for _ in range(args.repeat):
-                    big, small = large_and_small(
-                        args.dataset,
-                        server.url,
-                        method,
-                        (args.big, args.small),
-                        Path(tmp),
-                        extra=extra,
+                    for tree in trees:  # every tree once a repeat, back to back
+                        runs[tree].append(
+                            large_and_small(
+                                args.dataset,
+                                server.url,
+                                method,
+                                (args.big, args.small),
+                                Path(tmp),
+                                extra=extra,
+                                env=_tree_env(tree),
+                            )
+                        )
+                figures = {t: _figures(name, pairs) for t, pairs in runs.items()}
+                for tree, (row, robust, per_call, middle) in figures.items():
+                    label = name if tree is None else f"{name}, {tree}"
+                    print(f"| {label} | {row}", flush=True)
+                    print(
+                        f"marginal of the medians ({label}: median CPU of the {len(per_call)} "
+                        f"large runs less that of the {len(per_call)} small ones, over the calls "
+                        f"between): {robust:.3f} ms per call",
+                        flush=True,
                     )
-                    per_call.append(marginal(big, small))
-                    bigs.append(big)
-                    smalls.append(small)
-                    calls = big.calls - small.calls
-                    shares.append(
-                        {
-                            k: 1000
-                            * (big.cpu_by_kind.get(k, 0) - small.cpu_by_kind.get(k, 0))
-                            / calls
-                            for k in ("driver", "ray workers", "ray services")
-                        }
-                    )
-                    rates.append(big.calls_per_s)
-                    if big.window is not None:
-                        middle.append(big.window.ms_per_call())
-                    calls = big.calls
-                robust = marginal_of_medians(bigs, smalls)
-                if name == "local":
-                    local[method] = (robust, per_call, middle)
-                print(
-                    f"| {name} | {_spread(per_call)} | "
-                    + " | ".join(
-                        _spread([s[k] for s in shares])
-                        for k in ("driver", "ray workers", "ray services")
-                    )
-                    + f" | {_spread(middle) if middle else '-'} | {_spread(rates)} | {calls} |",
-                    flush=True,
-                )
-                print(
-                    f"marginal of the medians ({name}: median CPU of the {len(bigs)} large "
-                    f"runs less that of the {len(smalls)} small ones, over the calls between): "
-                    f"{robust:.3f} ms per call",
-                    flush=True,
-                )
+                    if name == "local" and tree == trees[-1]:
+                        local[method] = (robust, per_call, middle)
+                if len(trees) > 1:
+                    _print_ratios(name, trees, figures)
             print(box_load())
         if args.verdict:
             print()

@@ -71,7 +71,10 @@ def decision_time(name: str, frames: list[bytes], instruction: str, steps: int) 
     ort = []
     for _ in range(steps):
         w = time.perf_counter()
-        _, hidden = policy.step(tensor, tokens, hidden)
+        if policy.modular:  # the network alone, its outputs checked
+            policy.perceive(tensor, tokens)
+        else:
+            _, hidden = policy.step(tensor, tokens, hidden)
         ort.append(time.perf_counter() - w)
     return {
         "file_mb": round(policy.path.stat().st_size / 1e6, 3),

@@ -32,7 +32,9 @@ run is an ordinary, resumable run folder under ``--out/runs``):
 
 The renamed and swapped runs are made for the agents that read (not random, blind, expert:
 they ignore the words). A second call resumes: finished runs are read, not run again.
-Ctrl-C or SIGTERM stops it (exit 130 or 143) with every finished episode kept.
+``--only NAME`` measures only the named agents (two calls side by side share one ``--out``);
+``--skip-swapped`` leaves out the swapped-instruction runs. Ctrl-C or SIGTERM stops it (exit
+130 or 143) with every finished episode kept.
 Prints Markdown tables; writes ``summary.json`` and ``grounding.md`` into ``--out``.
 """
 
@@ -290,12 +292,9 @@ def renamed_result(run_dir: Path, renamed: Path, rows: list[dict[str, Any]]) -> 
     }
 
 
-def measure(args: argparse.Namespace) -> dict[str, Any]:
-    out = Path(args.out)
-    data, runs = out / "data", out / "runs"
-    data.mkdir(parents=True, exist_ok=True)
-    fit = ensure_data(data / f"fit-seed{BLIND_FIT_SEED}-{FIT_EPISODES}ep", BLIND_FIT_SEED,
-                      FIT_EPISODES, (320, 180), frames=False, workers=args.workers)  # fmt: skip
+def agents_of(args: argparse.Namespace, fit: Path) -> list[Agent]:
+    """The agents of a call: the baselines, ``compact``, each ``--checkpoint`` and
+    ``--method``, then only those ``--only`` names (an unknown name ends the call, exit 2)."""
     agents = [
         Agent("random", "random"),
         Agent("blind", "blind", {"fit": str(fit)}),
@@ -306,13 +305,32 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         name, _, path = spec.partition("=")
         agents.append(Agent(name, "compact", {"checkpoint": str(Path(path).resolve())}))
     agents += [Agent(m, m) for m in args.method]
+    if args.only:
+        unknown = sorted(set(args.only) - {a.name for a in agents})
+        if unknown:
+            print(f"--only {', '.join(unknown)}: no such agent in this call; agents: "
+                  f"{', '.join(a.name for a in agents)}", file=sys.stderr)  # fmt: skip
+            raise SystemExit(2)
+        agents = [a for a in agents if a.name in args.only]
+    return agents
+
+
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    out = Path(args.out)
+    data, runs = out / "data", out / "runs"
+    data.mkdir(parents=True, exist_ok=True)
+    fit = ensure_data(data / f"fit-seed{BLIND_FIT_SEED}-{FIT_EPISODES}ep", BLIND_FIT_SEED,
+                      FIT_EPISODES, (320, 180), frames=False, workers=args.workers)  # fmt: skip
+    agents = agents_of(args, fit)
     summary: dict[str, Any] = {"command": " ".join(sys.argv), "sets": {}}
     for test_set in args.sets:
         start = time.perf_counter()
         test = ensure_data(data / test_set.name, test_set.seed, test_set.episodes,
                            test_set.size, frames=True, workers=args.workers)  # fmt: skip
         renamed = renamed_dataset(test, data / f"{test_set.name}-renamed")
-        swapped = swapped_dataset(test, data / f"{test_set.name}-swapped")
+        swapped = (
+            None if args.skip_swapped else swapped_dataset(test, data / f"{test_set.name}-swapped")
+        )
         layouts = {e.id: e.extra["world"]["layout_id"] for e in load_dataset(test).episodes}
         result: dict[str, Any] = {
             "seed": test_set.seed, "size": list(test_set.size), "episodes": test_set.episodes,
@@ -335,6 +353,9 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
                 renamed_rows = run(agent, renamed, where / "renamed-closed-loop", True)
                 cell["renamed"] = renamed_result(where / "renamed-closed-loop", renamed,
                                                  renamed_rows)  # fmt: skip
+                if swapped is None:
+                    result["agents"][agent.name] = cell
+                    continue
                 cell["swapped"] = {
                     "replay": replay_cell(run(agent, swapped, where / "swapped-replay", False)),
                     "closed_loop": closed_cell(
@@ -416,6 +437,14 @@ def main() -> None:
         help="Also measure this registered method with its defaults (repeatable).",
     )  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="Rendering processes.")
+    parser.add_argument(
+        "--only", action="append", default=[], metavar="NAME",
+        help="Measure only this agent of the call (repeatable; e.g. two calls side by side).",
+    )  # fmt: skip
+    parser.add_argument(
+        "--skip-swapped", action="store_true",
+        help="No swapped-instruction runs (two runs an agent fewer).",
+    )  # fmt: skip
     args = parser.parse_args()
     args.sets = args.sets or default_sets(args.quick)
     summary = measure(args)

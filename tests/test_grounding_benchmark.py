@@ -40,3 +40,18 @@ def test_a_signal_ends_the_benchmark_with_the_runs_exit_code(monkeypatch, tmp_pa
     assert calls == [tmp_path / "runs" / "closed-loop"]
     said = capsys.readouterr().err
     assert "interrupted in" in said and "run the same command again" in said
+
+
+def test_only_keeps_the_named_agents_and_refuses_an_unknown_one(tmp_path, capsys):
+    grounding = _grounding()
+    args = SimpleNamespace(checkpoint=["v2=x.onnx"], method=["compact-nolang"], only=[])
+    names = [a.name for a in grounding.agents_of(args, tmp_path)]
+    assert names == ["random", "blind", "expert", "compact", "v2", "compact-nolang"]
+    args.only = ["v2", "compact-nolang"]
+    chosen = grounding.agents_of(args, tmp_path)
+    assert [a.name for a in chosen] == ["v2", "compact-nolang"]
+    assert chosen[0].options["checkpoint"] == str((Path("x.onnx")).resolve())
+    args.only = ["v3"]
+    with pytest.raises(SystemExit) as stopped:
+        grounding.agents_of(args, tmp_path)
+    assert stopped.value.code == 2 and "--only v3: no such agent" in capsys.readouterr().err

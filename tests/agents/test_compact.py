@@ -79,21 +79,22 @@ def test_shipped_checkpoints_never_trained_on_the_demo_seed():
 
 
 def test_each_method_runs_its_shipped_checkpoint_and_v1_stays_loadable():
-    """compact runs compact-v1 (reads words; the best measured), compact-nolang the
-    language-free policy (no tokens input), and checkpoint=compact-v2 (a shipped name) loads
-    the second version; every shipped file is under 5 MB."""
+    """compact-nolang runs the language-free modular network (no tokens input),
+    checkpoint=compact-v2 and checkpoint=compact-v1 (shipped names) load the modular network
+    that reads words and the first end-to-end policy; every shipped file is under 5 MB."""
     for name in SHIPPED_CHECKPOINTS:
         assert shipped_checkpoint(name).stat().st_size < 5_000_000, name
     compact = make_agent("compact")
     nolang = make_agent("compact-nolang")
-    v1 = compact
+    v1 = make_agent("compact", options={"checkpoint": "compact-v1"})
     v2 = make_agent("compact", options={"checkpoint": "compact-v2"})
-    assert compact.policy.path == shipped_checkpoint("compact-v1") and compact.policy.language
-    assert v2.policy.metadata["version"] == 2 and v2.policy.language
+    assert compact.policy.path == shipped_checkpoint(method_info("compact").checkpoint)
+    assert v2.policy.metadata["version"] == 3 and v2.policy.language and v2.policy.modular
     assert nolang.policy.path == shipped_checkpoint("compact-nolang")
     assert not nolang.policy.language and nolang.method == "compact-nolang"
-    assert sorted(i.name for i in nolang.policy._session.get_inputs()) == ["frame", "hidden"]
-    assert v1.policy.metadata["version"] == 1 and v1.policy.language
+    assert nolang.policy.modular
+    assert sorted(i.name for i in nolang.policy._session.get_inputs()) == ["frame"]
+    assert v1.policy.metadata["version"] == 1 and v1.policy.language and not v1.policy.modular
     assert not method_info("compact-nolang").needs_vlm
 
 
@@ -126,9 +127,9 @@ def test_bad_checkpoints_get_clear_errors(tmp_path):
     (tmp_path / "p.json").write_text(json.dumps({**meta, "format": "other"}))
     with pytest.raises(CompactCheckpointError, match="'format' is not 'agrivln-compact'"):
         CompactPolicy.load(onnx)
-    (tmp_path / "p.json").write_text(json.dumps({**meta, "version": 3}))
+    (tmp_path / "p.json").write_text(json.dumps({**meta, "version": 4}))
     with pytest.raises(
-        CompactCheckpointError, match="version 3, but this agrivln reads versions 1, 2"
+        CompactCheckpointError, match="version 4, but this agrivln reads versions 1, 2, 3"
     ):
         CompactPolicy.load(onnx)
     (tmp_path / "p.json").write_text(json.dumps({**meta, "language": False}))
@@ -246,3 +247,33 @@ def test_a_checkpoint_that_is_not_a_regular_file_or_too_large_is_refused(tmp_pat
     os.mkfifo(tmp_path / "p.json")
     with pytest.raises(CompactCheckpointError, match=r"p\.json is a named pipe"):
         CompactPolicy.load(onnx)
+
+
+@pytest.mark.parametrize(("method", "name"), [("compact", "compact-v2"),
+                                              ("compact-nolang", "compact-nolang")])  # fmt: skip
+def test_shipped_modular_checkpoints_drive_a_world_episode(tmp_path, method, name):
+    """The shipped modular networks, run by their controller, answer every step of a world
+    episode closed loop; each step records the controller's reason and the network's checked
+    outputs (12 strips of goal probability and distance, five sectors of free steps)."""
+    from agrivln.evaluation import EvalOptions, run_eval
+    from agrivln.world import generate_dataset
+
+    data = tmp_path / "data"
+    generate_dataset(data, 2, scenes=["garden"], seed=4243, size=(160, 90), workers=1,
+                     progress=False, goals_per_layout=2)  # fmt: skip
+    out = tmp_path / "run"
+    summary = run_eval(
+        EvalOptions(dataset=data, method=method, out=out, closed_loop=True, progress=False,
+                    concurrency=1, agent_options={"checkpoint": name})
+    )  # fmt: skip
+    assert summary.errors == 0 and summary.finished == 2
+    for episode in ("garden_1", "garden_2"):
+        record = json.loads((out / "episodes" / f"{episode}.json").read_text())
+        assert record["agent"]["checkpoint"]["version"] == 3
+        assert record["agent"]["checkpoint"]["name"] == name
+        assert record["steps"]
+        for step in record["steps"]:
+            assert step["action"] is not None and step["thought"]
+            seen = json.loads(step["raw_reply"])
+            assert len(seen["goal"]) == 12 and len(seen["free_steps"]) == 5
+            assert all(0 <= p <= 1 for p in seen["goal"])

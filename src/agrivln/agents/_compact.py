@@ -1,8 +1,11 @@
 """The compact agent: a small policy of agrivln's own, run with onnxruntime (no torch, no server).
 
-A checkpoint is two files side by side: ``<name>.onnx`` (the step function) and
-``<name>.json`` (its metadata: format and version, input size, the vocabulary, whether it reads
-words, how it was trained). The step function maps ``(frame, tokens, hidden)`` to
+A checkpoint is two files side by side: ``<name>.onnx`` (the graph) and ``<name>.json`` (its
+metadata: format and version, input size, the vocabulary, whether it reads words, how it was
+trained). A version-3 checkpoint is a modular network run by a controller
+(`agrivln.agents._modular`: ``compact-v2``, ``compact-nolang``). A version 1 or 2 checkpoint is
+an end-to-end policy (``compact-v1``, what ``agrivln train`` writes): its step function maps
+``(frame, tokens, hidden)`` to
 ``(logits, hidden_out)``; a language-free checkpoint (``"language": false``, the
 ``compact-nolang`` ablation) takes no ``tokens``:
 
@@ -46,6 +49,16 @@ from agrivln._bounded import (
 from agrivln._limits import MAX_CHECKPOINT_BYTES, MAX_JSON_FILE_BYTES
 from agrivln.actions import AGENT_ACTIONS
 from agrivln.agents._base import Decision, EpisodeStart
+from agrivln.agents._modular import (
+    MODULAR_VERSION,
+    OUTPUT_NAMES,
+    Controller,
+    ControllerSettings,
+    Perception,
+    column_bearings_deg,
+    modular_problem,
+    read_perception,
+)
 from agrivln.agents._options import AgentOptions
 from agrivln.agents._record import DeclaredRecord, declared
 from agrivln.data import Observation
@@ -71,17 +84,18 @@ CHECKPOINT_FORMAT = "agrivln-compact"
 """The ``format`` of a compact checkpoint's metadata."""
 CHECKPOINT_VERSION = 2
 """The metadata layout ``agrivln train`` writes; bumped when it or the graph's changes."""
-READABLE_VERSIONS = (1, 2)
+READABLE_VERSIONS = (1, 2, MODULAR_VERSION)
 """Versions this runtime reads: 1 (compact-v1), 2 (adds ``language``; no ``tokens`` input
-when it is false)."""
+when it is false), 3 (a modular network and its controller: `agrivln.agents._modular`)."""
 PAD, UNK = "<pad>", "<unk>"
 """The two reserved words: id 0 pads, id 1 stands for a word outside the vocabulary."""
 SHIPPED_CHECKPOINTS: dict[str, str] = {
     "compact-v1": "run by default by compact: the first compact policy (one goal per layout), "
     "the fewest collisions measured so far",
-    "compact-v2": "trained on counterfactual layouts (400 episodes, 12 epochs, two closed-loop "
-    "rounds): about compact-v1's closed-loop success, about twice its collisions",
-    "compact-nolang": "run by default by compact-nolang: compact-v2's network and recipe, no words",
+    "compact-v2": "modular: a network that finds the landmark the words name, how far it is and "
+    "what ahead is solid, and a controller that acts on it",
+    "compact-nolang": "run by default by compact-nolang: compact-v2's network and controller, its "
+    "words part trained on blank instructions",
 }
 """The checkpoints shipped as package data, by name; ``--agent-option checkpoint=NAME``
 takes a name as well as a path."""
@@ -224,8 +238,22 @@ class CompactPolicy:
 
     @property
     def hidden_size(self) -> int:
-        """Size of the recurrent state."""
-        return int(self.metadata["hidden_size"])
+        """Size of the recurrent state (0 for a modular network, which keeps none)."""
+        return 0 if self.modular else int(self.metadata["hidden_size"])
+
+    @property
+    def modular(self) -> bool:
+        """Whether this is a modular network run by a controller (version 3), not a policy."""
+        return self.metadata.get("version") == MODULAR_VERSION
+
+    def controller(self) -> Controller:
+        """A fresh controller for a modular network, with the checkpoint's settings."""
+        m = self.metadata
+        return Controller(
+            ControllerSettings.from_record(m.get("controller", {})),
+            column_bearings_deg(int(m["columns"]), float(m["hfov_deg"])),
+            [int(k) for k in m["sector_turns"]],
+        )
 
     @property
     def language(self) -> bool:
@@ -280,7 +308,10 @@ class CompactPolicy:
             ) from None
         names = sorted(i.name for i in session.get_inputs())
         language = metadata.get("language", True)
-        expected = ["frame", "hidden", "tokens"] if language else ["frame", "hidden"]
+        if metadata.get("version") == MODULAR_VERSION:
+            expected = ["frame", "tokens"] if language else ["frame"]
+        else:
+            expected = ["frame", "hidden", "tokens"] if language else ["frame", "hidden"]
         if names != expected:
             raise CompactCheckpointError(
                 f"compact checkpoint {onnx_path}: graph inputs are {names}, but its metadata "
@@ -291,6 +322,24 @@ class CompactPolicy:
         with _LOCK:
             _CACHE[key] = policy
         return policy
+
+    def perceive(self, frame: np.ndarray, tokens: np.ndarray) -> Perception | str:
+        """A modular network's outputs for one frame, checked (`read_perception`), or why
+        they are no answer.
+
+        Args:
+            frame: float32 ``[3, H, W]`` from [`frame_tensor`][].
+            tokens: int64 ``[1, L]`` from [`encode`][] (not fed to a language-free network).
+        """
+        feed = {"frame": frame[None].astype(np.float32, copy=False)}
+        if self.language:
+            feed["tokens"] = tokens
+        outputs = self._session.run(list(OUTPUT_NAMES), feed)
+        m = self.metadata
+        return read_perception(
+            outputs, int(m["columns"]), len(m["sector_turns"]), int(m["free_limit"]),
+            len(m["kinds"]), len(m["colours"]),
+        )  # fmt: skip
 
     def initial_state(self) -> np.ndarray:
         """The recurrent state before the first step."""
@@ -397,12 +446,15 @@ def read_metadata(path: Path) -> dict[str, Any]:
             )
         size = metadata["input"]
         int(size["width"]), int(size["height"]), int(size["max_tokens"])
-        int(metadata["hidden_size"])
+        if version != MODULAR_VERSION:
+            int(metadata["hidden_size"])
         actions = metadata["actions"]
     except (KeyError, TypeError, ValueError) as exc:
         raise CompactCheckpointError(
             f"compact checkpoint metadata {path}: missing or bad field {exc}"
         ) from None
+    if version == MODULAR_VERSION and (problem := modular_problem(metadata)) is not None:
+        raise CompactCheckpointError(f"compact checkpoint metadata {path}: {problem}")
     if list(actions) != [a.value for a in AGENT_ACTIONS]:
         raise CompactCheckpointError(
             f"compact checkpoint metadata {path}: 'actions' is {actions}, expected "
@@ -471,6 +523,7 @@ class CompactAgent:
         self.steps_taken = 0
         self._tokens: np.ndarray | None = None
         self._hidden = self.policy.initial_state()
+        self._controller = self.policy.controller() if self.policy.modular else None
 
     @property
     def start_usage(self) -> Usage:
@@ -492,6 +545,8 @@ class CompactAgent:
         self.instruction = episode_start.instruction
         self._tokens = self.policy.encode(episode_start.instruction)
         self._hidden = self.policy.initial_state()
+        if self._controller is not None:
+            self._controller.reset()
         self.steps_taken = 0
 
     async def act(self, observation: Observation) -> Decision:
@@ -503,6 +558,8 @@ class CompactAgent:
             frame = frame_tensor(observation.image_jpeg, self.policy.width, self.policy.height)
         except ValueError as exc:
             return Decision(action=None, notes=(f"frame at {observation.time_ms} ms: {exc}",))
+        if self._controller is not None:
+            return self._act_modular(frame, observation.time_ms)
         probs, self._hidden = self.policy.step(frame, self._tokens, self._hidden)
         table = {
             a.value: round(float(p), 4) if np.isfinite(p) else None
@@ -525,6 +582,28 @@ class CompactAgent:
             usage=NO_USAGE,
             extra={"probabilities": table},
         )
+
+    def _act_modular(self, frame: np.ndarray, time_ms: int) -> Decision:
+        """The controller's action on the network's checked outputs; outputs that fail the
+        check are no answer (no action, the reason in the notes)."""
+        assert self._controller is not None and self._tokens is not None
+        seen = self.policy.perceive(frame, self._tokens)
+        if isinstance(seen, str):
+            return Decision(
+                action=None, usage=NO_USAGE, notes=(f"step at {time_ms} ms: {seen}: no answer",)
+            )
+        action, why = self._controller.decide(seen)
+        table = {
+            "goal": [round(float(v), 3) for v in seen.goal],
+            "distance_m": [round(float(v), 2) for v in seen.distance_m],
+            "free_steps": [round(float(v), 2) for v in seen.free_steps],
+            "words_name": f"{self.policy.metadata['colours'][int(np.argmax(seen.words_colour))]} "
+            f"{self.policy.metadata['kinds'][int(np.argmax(seen.words_kind))]}",
+        }
+        return Decision(
+            action=action, thought=why, raw_text=json.dumps(table), usage=NO_USAGE,
+            extra={"perception": table},
+        )  # fmt: skip
 
     def episode_record(self) -> dict[str, Any]:
         """The method, its checkpoint (path, SHA-256, version, how it was trained), the steps."""

@@ -40,8 +40,9 @@ class AgentOptions:
     """The ``blind`` method's timer fitted on this dataset folder: the k with the best replay
     SR there (``agrivln eval`` fits it once, records it, and refuses the dataset it evaluates)."""
     checkpoint: str | None = None
-    """The ``compact`` methods' policy: a shipped name (``compact-v2``, ``compact-nolang``,
-    ``compact-v1``) or an ``.onnx`` from ``agrivln train``; ``None``: the method's shipped one."""
+    """The ``compact`` methods' checkpoint: a shipped name (``compact-v2``, ``compact-nolang``,
+    ``compact-v1``) or an ``.onnx`` from ``agrivln train`` or ``scripts/train_compact.sh``;
+    ``None``: the method's shipped one."""
     depth: str | None = None
     """MDE's depth hint: ``matrix``, ``map`` or ``hybrid`` (``mde`` defaults to ``matrix``)."""
     depth_grid: str = "16x9"

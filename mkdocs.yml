@@ -113,6 +113,7 @@ nav:
       - "The world's expert episodes": world-expert.md
       - "The world's instructions": world-instructions.md
       - The compact agent: compact-agent.md
+      - "compact-v2: the network and the controller": compact-modular.md
       - Training the compact agent: compact-training.md
       - The shipped compact checkpoints: compact-checkpoints.md
       - Viewer and figures: viewer.md

@@ -20,10 +20,10 @@ DATA=${DATA:-/tmp/compact-data}
 RUN=${RUN:-/tmp/compact-run}
 TRAIN_SEEDS=${TRAIN_SEEDS:-111,121,131,141}
 VAL_SEED=${VAL_SEED:-112}
-LAYOUTS=${LAYOUTS:-30}
-POSES=${POSES:-60}
+LAYOUTS=${LAYOUTS:-40}
+POSES=${POSES:-50}
 VAL_LAYOUTS=${VAL_LAYOUTS:-10}
-EPOCHS=${EPOCHS:-12}
+EPOCHS=${EPOCHS:-40}
 TEXT_EPOCHS=${TEXT_EPOCHS:-40}
 
 python3 -m agrivln.train._percept --out "$RUN" --data "$DATA" --train-seeds "$TRAIN_SEEDS" \

@@ -33,15 +33,17 @@ def _frames(n: int = 6) -> tuple[str, list[bytes]]:
 
 
 def test_shipped_checkpoint_loads_and_answers_in_time():
-    """The checkpoint shipped as package data loads without torch, answers one of the four
-    actions with probabilities that sum to one, records them, and decides within 10 ms of CPU
-    (median over 20 decisions on 640x360 frames, onnxruntime on one thread)."""
-    assert shipped_checkpoint().is_file() and shipped_checkpoint().with_suffix(".json").is_file()
-    assert shipped_checkpoint().stat().st_size < 5_000_000
+    """The end-to-end checkpoint shipped as package data (compact-v1) loads without torch,
+    answers one of the four actions with probabilities that sum to one, records them, and
+    decides within 10 ms of CPU (median over 20 decisions on 640x360 frames, onnxruntime on
+    one thread)."""
+    v1 = shipped_checkpoint("compact-v1")
+    assert v1.is_file() and v1.with_suffix(".json").is_file()
+    assert v1.stat().st_size < 5_000_000
     info = method_info("compact")
     assert not info.needs_llm and not info.needs_vlm and not info.has_subtask_list
     instruction, frames = _frames()
-    agent = make_agent("compact")
+    agent = make_agent("compact", options={"checkpoint": "compact-v1"})
 
     async def go():
         first = Observation("farm_3", 0, 0, frames[0])
@@ -120,10 +122,10 @@ def test_bad_checkpoints_get_clear_errors(tmp_path):
     with pytest.raises(CompactCheckpointError, match=r"nothere\.onnx: no such file"):
         make_agent("compact", options={"checkpoint": str(tmp_path / "nothere.onnx")})
     onnx = tmp_path / "p.onnx"
-    shutil.copy(shipped_checkpoint(), onnx)
+    shutil.copy(shipped_checkpoint("compact-v1"), onnx)
     with pytest.raises(CompactCheckpointError, match=r"p\.json: no such file"):
         CompactPolicy.load(onnx)
-    meta = json.loads(shipped_checkpoint().with_suffix(".json").read_text())
+    meta = json.loads(shipped_checkpoint("compact-v1").with_suffix(".json").read_text())
     (tmp_path / "p.json").write_text(json.dumps({**meta, "format": "other"}))
     with pytest.raises(CompactCheckpointError, match="'format' is not 'agrivln-compact'"):
         CompactPolicy.load(onnx)
@@ -149,8 +151,9 @@ def test_bad_checkpoints_get_clear_errors(tmp_path):
 
 @pytest.mark.parametrize("closed_loop", [False, True])
 def test_eval_runs_compact_and_records_probabilities(tmp_path, closed_loop):
-    """agrivln eval --method compact, in replay and in closed loop, records every step's action
-    and the four probabilities (raw_reply), and scores the episodes."""
+    """agrivln eval --method compact with the end-to-end compact-v1, in replay and in closed
+    loop, records every step's action and the four probabilities (raw_reply), and scores the
+    episodes."""
     from agrivln.evaluation import EvalOptions, run_eval
     from agrivln.world import generate_dataset
 
@@ -160,11 +163,11 @@ def test_eval_runs_compact_and_records_probabilities(tmp_path, closed_loop):
     out = tmp_path / "run"
     summary = run_eval(
         EvalOptions(dataset=data, method="compact", out=out, closed_loop=closed_loop,
-                    progress=False, concurrency=1)
+                    progress=False, concurrency=1, agent_options={"checkpoint": "compact-v1"})
     )  # fmt: skip
     assert summary.errors == 0 and summary.finished == 2
     record = json.loads((out / "episodes" / "garden_1.json").read_text())
-    assert record["agent"]["checkpoint"]["sha256"] == CompactPolicy.load().sha256
+    assert record["agent"]["checkpoint"]["sha256"] == CompactPolicy.load("compact-v1").sha256
     for step in record["steps"]:
         probs = json.loads(step["raw_reply"])
         assert step["action"] == max(probs, key=probs.get)
@@ -277,3 +280,41 @@ def test_shipped_modular_checkpoints_drive_a_world_episode(tmp_path, method, nam
             seen = json.loads(step["raw_reply"])
             assert len(seen["goal"]) == 12 and len(seen["free_steps"]) == 5
             assert all(0 <= p <= 1 for p in seen["goal"])
+
+
+@pytest.mark.parametrize(("goal", "why"), [(float("nan"), "goal is not finite"),
+                                           (2.0, "goal is not a probability")])  # fmt: skip
+def test_a_modular_network_output_that_fails_its_check_is_no_answer(tmp_path, goal, why):
+    """The modular network's outputs are checked before the controller sees them: a NaN or a
+    probability of 2 is no action for that step, the reason in its notes."""
+    from broken_policy import fixed_perception_checkpoint
+
+    agent = make_agent(
+        "compact", options={"checkpoint": str(fixed_perception_checkpoint(tmp_path, goal))}
+    )
+    assert agent.policy.modular
+    instruction, frames = _frames(1)
+    obs = Observation("farm_3", 0, 0, frames[0])
+    asyncio.run(agent.start(EpisodeStart(instruction, "farm_3", "farm", obs)))
+    decision = asyncio.run(agent.act(obs))
+    assert decision.action is None and why in decision.notes[0] and "no answer" in decision.notes[0]
+    sound = fixed_perception_checkpoint(tmp_path, 0.0, name="sound")
+    agent = make_agent("compact", options={"checkpoint": str(sound)})
+    asyncio.run(agent.start(EpisodeStart(instruction, "farm_3", "farm", obs)))
+    assert asyncio.run(agent.act(obs)).action is not None
+
+
+def test_a_modular_checkpoint_with_bad_metadata_is_refused(tmp_path):
+    """A version-3 checkpoint whose metadata lacks a field, or has a bad controller setting,
+    is refused with the file and the field."""
+    onnx = tmp_path / "m.onnx"
+    shutil.copy(shipped_checkpoint("compact-v2"), onnx)
+    meta = json.loads(shipped_checkpoint("compact-v2").with_suffix(".json").read_text())
+    for bad, message in (
+        ({k: v for k, v in meta.items() if k != "sector_turns"}, "'sector_turns'"),
+        ({**meta, "controller": {"see": "high"}}, "'controller.see' must be a number"),
+        ({**meta, "language": False}, r"graph inputs are \['frame', 'tokens'\]"),
+    ):
+        (tmp_path / "m.json").write_text(json.dumps(bad))
+        with pytest.raises(CompactCheckpointError, match=message):
+            CompactPolicy.load(onnx)

@@ -196,13 +196,13 @@ def test_a_reused_agent_plays_the_second_episode_as_a_fresh_one(method):
 
 
 def test_the_compact_agent_s_decisions_depend_on_its_recurrent_state():
-    """The check above means something for the compact agent only if its state matters: the
-    same frame with the same instruction gives other probabilities after six steps than at
-    the first step."""
+    """The check above means something for the end-to-end compact-v1 only if its recurrent
+    state matters: the same frame with the same instruction gives other probabilities after
+    six steps than at the first step."""
     probe = Observation("farm_1", 1200, 6, _frame((90, 160, 60), 3))
 
     async def after(steps: int) -> str:
-        agent = make_agent("compact")
+        agent = make_agent("compact", options={"checkpoint": "compact-v1"})
         await _play(agent, "A", steps=steps)
         return (await agent.act(probe)).raw_text
 

@@ -41,7 +41,7 @@ def test_strip_bearings_are_symmetric_and_left_is_positive():
 
 def test_walks_to_a_goal_ahead_and_stops_by_it():
     c = controller()
-    assert c.decide(seen(5, distance=4.0))[0] is Action.FORWARD  # 5 degrees left: ahead
+    assert c.decide(seen(5, distance=4.0))[0] is Action.FORWARD  # 8 degrees left: ahead
     assert c.decide(seen(6, distance=2.0))[0] is Action.FORWARD
     action, why = c.decide(seen(6, distance=0.5))
     assert action is Action.STOP and "stop" in why
@@ -85,7 +85,7 @@ def test_side_steps_round_an_obstacle_on_the_freer_side_then_turns_back():
     assert actions == [Action.LEFT_ROTATE] * 6
     # after the three turns of the side sector, the side-step walks
     assert c.decide(seen(8, distance=4.0))[0] is Action.FORWARD
-    assert c.decide(seen(8, distance=4.0))[0] is Action.FORWARD
+    assert c.decide(seen(8, distance=3.9))[0] is Action.FORWARD  # it moved: a new frame
     # then, side-step done, it turns back to the goal on its right
     assert c.decide(seen(9, distance=4.0))[0] is Action.RIGHT_ROTATE
 
@@ -168,7 +168,8 @@ def test_the_search_starts_on_the_side_the_words_say_to_turn():
 def test_words_that_say_straight_on_first_walk_before_searching():
     c = controller(straight_steps=3)
     straight = (0.1, 0.2, 0.7)
-    actions = [c.decide(seen(None, turn=straight))[0] for _ in range(5)]
+    frames = [seen(None, turn=straight, free=(8, 8, 8 - i / 10, 8, 8)) for i in range(5)]
+    actions = [c.decide(f)[0] for f in frames]  # each a new frame: the robot moves
     assert actions == [Action.FORWARD] * 3 + [Action.RIGHT_ROTATE] * 2
     c.reset()  # blocked: no walk, the search starts at once
     assert c.decide(seen(None, turn=straight, free=(8, 8, 0, 8, 8)))[0] is Action.RIGHT_ROTATE
@@ -195,3 +196,30 @@ def test_modular_metadata_problems_name_the_field():
     assert "columns" in modular_problem({k: v for k, v in good.items() if k != "columns"})
     assert "sector_turns" in modular_problem({**good, "sector_turns": [-3, 3]})
     assert "unknown key" in modular_problem({**good, "controller": {"x": 1}})
+
+
+def test_a_forward_that_did_not_move_counts_as_blocked():
+    """The same outputs again right after a FORWARD: the robot did not move, so the way is
+    blocked whatever the network says: a close goal is a stop, a far one a side-step."""
+    c = controller()
+    same = seen(6, distance=1.2)
+    assert c.decide(same)[0] is Action.FORWARD
+    assert c.decide(same)[0] is Action.STOP  # within near_m, and the step did not move
+    c = controller()
+    far = seen(6, distance=4.0)
+    assert c.decide(far)[0] is Action.FORWARD
+    assert c.decide(far)[0] is not Action.FORWARD
+    # a turn in between: a repeated frame after a turn is no sign of a collision
+    c = controller()
+    c.decide(seen(1))
+    assert c.decide(seen(6, distance=4.0))[0] is Action.FORWARD
+
+
+def test_a_lost_goal_once_faced_is_searched_for_steadily():
+    """Lost on the right, the controller turns right to where it was; once it faces that
+    bearing without seeing it, it searches on in one direction (no turning back and forth)."""
+    c = controller()
+    c.decide(seen(7, distance=4.0))  # about -16 degrees: turns right
+    actions = [c.decide(seen(None))[0] for _ in range(12)]
+    assert Action.LEFT_ROTATE not in actions and actions[0] is Action.RIGHT_ROTATE
+    assert actions[-8:] == [Action.RIGHT_ROTATE] * 8

@@ -90,9 +90,8 @@ when it is false), 3 (a modular network and its controller: `agrivln.agents._mod
 PAD, UNK = "<pad>", "<unk>"
 """The two reserved words: id 0 pads, id 1 stands for a word outside the vocabulary."""
 SHIPPED_CHECKPOINTS: dict[str, str] = {
-    "compact-v1": "run by default by compact: the first compact policy (one goal per layout), "
-    "the fewest collisions measured so far",
-    "compact-v2": "modular: a network that finds the landmark the words name, how far it is and "
+    "compact-v1": "the first compact policy, end to end (one goal per layout)",
+    "compact-v2": "run by default by compact; modular: a network that finds the landmark the words name, how far it is and "
     "what ahead is solid, and a controller that acts on it",
     "compact-nolang": "run by default by compact-nolang: compact-v2's network and controller, its "
     "words part trained on blank instructions",

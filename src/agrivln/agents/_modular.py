@@ -32,7 +32,8 @@ world. At every 0.2 s step, in this order:
    ``search_turns`` turns (a full circle) without it, turn to the freest sector and walk
    ``explore_steps``, then search again.
 
-A FORWARD step is never answered when the network says the way ahead is blocked.
+A FORWARD step is never answered when the network says the way ahead is blocked, nor right
+after a FORWARD that did not move the robot (the network saw the very same frame again).
 """
 
 from __future__ import annotations
@@ -67,13 +68,13 @@ TURN_DEG = 6.0
 class ControllerSettings:
     """The controller's thresholds (chosen on the validation seed, stored in the checkpoint)."""
 
-    see: float = 0.3
+    see: float = 0.4
     """A strip's goal probability from which the goal counts as in view."""
     align_deg: float = 9.0
     """Turn towards the goal when its bearing is off by more than this."""
-    stop_m: float = 0.6
+    stop_m: float = 0.9
     """STOP when the goal's base is predicted this close (the expert stops at 0.32 m)."""
-    near_m: float = 1.2
+    near_m: float = 1.5
     """... or this close with the way ahead blocked."""
     stop_align_deg: float = 25.0
     """A stop needs the goal's bearing within this."""
@@ -227,6 +228,8 @@ class Controller:
         self.search_left = True
         """The side to search on: the words' first turn until the goal is seen."""
         self.words_read = False
+        self.previous: tuple[Action, Perception] | None = None
+        """The last answer and the perception it answered."""
 
     def goal_in_view(self, p: Perception) -> tuple[float, float] | None:
         """``(bearing in degrees, distance in m)`` of the goal, or ``None`` when not in view:
@@ -284,13 +287,33 @@ class Controller:
 
     def _next(self, p: Perception, why: str) -> tuple[Action, str]:
         action = self.plan.pop(0)
-        if action is Action.FORWARD and not self._free(p, self.centre):
+        if action is Action.FORWARD and (not self._free(p, self.centre) or self._stuck(p)):
             self.plan = []
             return self._answer(self._turn(self.search_left), why + "; blocked, turning")
         return self._answer(action, why)
 
+    def _stuck(self, p: Perception) -> bool:
+        """Whether the last FORWARD did not move the robot: the network saw the very same
+        frame again (all its outputs unchanged), so something blocks the way."""
+        if self.previous is None or self.previous[0] is not Action.FORWARD:
+            return False
+        q = self.previous[1]
+        return all(
+            np.array_equal(a, b)
+            for a, b in (
+                (p.goal, q.goal),
+                (p.distance_m, q.distance_m),
+                (p.free_steps, q.free_steps),
+            )
+        )
+
     def decide(self, p: Perception) -> tuple[Action, str]:
         """The action for this frame's perception, and why (one line)."""
+        action, why = self._decide(p)
+        self.previous = (action, p)
+        return action, why
+
+    def _decide(self, p: Perception) -> tuple[Action, str]:
         s = self.settings
         if not self.words_read:
             self.search_left = bool(p.words_turn[0] >= p.words_turn[1])
@@ -298,7 +321,7 @@ class Controller:
                 self.explore_left = s.straight_steps
             self.words_read = True
         seen = self.goal_in_view(p)
-        ahead_free = self._free(p, self.centre)
+        ahead_free = self._free(p, self.centre) and not self._stuck(p)
         if seen is not None:
             bearing, distance = seen
             self.last_bearing_deg, self.lost, self.turned, self.explore_left = bearing, 0, 0, 0
@@ -329,6 +352,9 @@ class Controller:
                 return self._answer(Action.FORWARD, f"goal lost {self.lost} steps ago, ahead")
             if abs(last) > s.align_deg:
                 return self._answer(self._turn(last > 0), f"goal lost, last at {last:+.0f} deg")
+            self.last_bearing_deg = None  # faced where it was and not found: search on
+        elif last is not None:
+            self.last_bearing_deg = None
         self.turned += 1
         if self.turned > s.search_turns:
             self.turned = 0

@@ -291,7 +291,8 @@ METHOD_TABLE: tuple[MethodInfo, ...] = (
     ),
     MethodInfo(
         "compact-nolang",
-        "the compact network trained without the instruction (the language-free baseline)",
+        "compact-v2's network and controller, its words part trained on blank instructions "
+        "(the language-free baseline)",
         lambda p: CompactAgent(options=p.options, method="compact-nolang", language_free=True),
         paper="agrivln (the field's language-free baseline)",
         demo=True,
@@ -299,15 +300,15 @@ METHOD_TABLE: tuple[MethodInfo, ...] = (
     ),
     MethodInfo(
         "compact",
-        "agrivln's own small policy (CNN + GRU, ONNX on one CPU core, no model server)",
+        "agrivln's own small agent: a network that finds the named landmark and the free "
+        "ground, a controller that acts (ONNX on one CPU core, no model server)",
         lambda p: CompactAgent(options=p.options),
         paper="agrivln",
         demo=True,
-        # compact-v1 until a newer policy measures better closed loop on the grounding
-        # benchmark's held-out sets (compact-v2, after two closed-loop rounds, reaches about
-        # compact-v1's closed-loop success there with about twice its collisions;
-        # benchmarks/README.md, "Grounding").
-        checkpoint="compact-v1",
+        # compact-v2 (modular) beats compact-v1 closed loop on the validation seed 112 (6 of 20
+        # episodes against 4, 0.25 collisions an episode against 5.9; benchmarks/README.md,
+        # "Grounding"); compact-v1 stays loadable by --agent-option checkpoint=compact-v1.
+        checkpoint="compact-v2",
     ),
     MethodInfo(
         "mde",

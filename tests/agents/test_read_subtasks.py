@@ -119,6 +119,20 @@ def test_steps_are_renumbered_with_a_warning() -> None:
     assert any("renumbered" in w for w in read.warnings)
 
 
+def test_subtasks_after_a_skipped_item_are_numbered_on_without_a_gap() -> None:
+    """A malformed item (not an object, no description, an empty string) is skipped, and the
+    subtasks after it are numbered on from the last one kept: 1, 2, 3, never 1, 3 (the agent's
+    prompts and every state record name subtasks by these numbers)."""
+    read = read_subtask_list(
+        '<subtask_list>[{"step": 1, "subtask": "A"}, 42, {"step": 2, "subtask": "B"}, '
+        '{"step": 3}, "", {"step": 3, "subtask": "C"}]</subtask_list>'
+    )
+    assert [(s.step, s.description) for s in read.subtasks] == [(1, "A"), (2, "B"), (3, "C")]
+    assert not any("renumbered" in w for w in read.warnings)  # the model's numbers were right
+    assert any("item 2 is not an object" in w for w in read.warnings)
+    assert any("item 4 has no subtask description" in w for w in read.warnings)
+
+
 def test_wording_warnings_cover_the_three_principles() -> None:
     subtasks = [
         Subtask(1, "Walk to the tree and then turn left", "when ready", "at the tree"),

@@ -83,6 +83,26 @@ def test_step_record_fields(tmp_path):
     assert record["usage"]["input_tokens"] == 10 * len(record["steps"])
 
 
+def test_the_run_summary_scores_the_scored_episodes_not_the_errored_ones(tmp_path):
+    """SR and NE printed at the end of a run are the means over the episodes that were scored:
+    an episode that ended in an error has no score, and is neither a failure nor a zero."""
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    ds = load_dataset(root)
+
+    def flaky(episode):
+        return kit.TimeAgent(episode, fail_at_ms=1000 if episode.id == "forest_1" else None)
+
+    store = RunStore(tmp_path / "run")
+    summary = evaluate(
+        ds, flaky, store=store, manifest=kit.manifest(ds, root, protocol=ProtocolConfig()),
+        progress=False,
+    )  # fmt: skip
+    rows = [r for r in kit.lines_json(store) if r["error"] is None]
+    assert summary.errors == 1 and len(rows) == 4 and any(r["sr"] for r in rows)
+    assert summary.sr == pytest.approx(sum(r["sr"] for r in rows) / 4)
+    assert summary.ne_m == pytest.approx(sum(r["ne_m"] for r in rows) / 4)
+
+
 def test_error_episode_recorded_then_rerun(tmp_path):
     root = kit.write_varied_dataset(tmp_path / "ds")
     ds = load_dataset(root)

@@ -207,3 +207,31 @@ def test_an_observation_at_once_is_the_observation_or_nothing():
     assert bare.observation_now() is None
     with pytest.raises(ValueError, match="no frames"):
         bare.observation()
+
+
+def test_a_session_settled_from_the_start_still_shows_frame_0():
+    """T_stop before the first scan time settles the outcome before any answer, yet the
+    agent's start still gets the frame at 0.0 s (and only that one)."""
+    import dataclasses
+
+    short = dataclasses.replace(episode(labels((F, 0, 1.8), (S, 1.8, 3))), frames=_Frames({0}))
+    s = ReplaySession(short)
+    assert s.finished and s.steps_taken == 0
+    obs = s.observation()
+    assert (obs.time_ms, obs.step, obs.image_jpeg) == (0, 0, b"frame 0")
+    assert s.observation_now() == obs
+
+
+def test_a_second_begin_keeps_the_one_record_at_0_and_its_n():
+    """``begin`` makes the all-pending record at 0.0 once: called again, or after N came
+    with the session, it neither adds a record nor changes N."""
+    s = ReplaySession(episode(DEFAULT))
+    s.begin(2)
+    s.begin(3)
+    assert s.state_records == [StateRecord(0, ("pending", "pending"))]
+    assert s.subtask_count == 2
+    known = ReplaySession(episode(DEFAULT), subtask_count=2)
+    known.begin(2)
+    assert known.state_records == [StateRecord(0, ("pending", "pending"))]
+    known.begin(None)
+    assert known.subtask_count == 2

@@ -54,6 +54,13 @@ def test_a_second_frame_header_is_judged_as_a_decoder_reads_it():
     assert "400,000,000 pixels" in (header_problem(two) or "")
 
 
+def test_jpeg_size_is_width_then_height():
+    """``jpeg_size`` answers (width, height), as PIL does: a wide 64x36 frame reads 64x36."""
+    wide, tall = jpeg_bytes(64, 36), jpeg_bytes(20, 50)
+    assert jpeg_size(wide) == (64, 36)
+    assert jpeg_size(tall) == (20, 50)
+
+
 def test_the_kept_header_answer_never_passes_to_another_frame():
     """``jpeg_size`` keeps its answer for the last bytes object only: a different frame (of
     another size, or no JPEG at all) is read anew however the calls alternate, one with

@@ -309,3 +309,13 @@ def test_hf_cache_identity_changes_when_the_folder_is_saved_again(tmp_path):
     (tmp_path / "model.safetensors").write_bytes(b"new weights")
     os.utime(tmp_path / "config.json", ns=(1, 1))
     assert model.cache_identity() != before
+
+
+def test_the_cache_env_path_expands_the_home_folder(tmp_path, monkeypatch):
+    """``AGRIVLN_CACHE=~/...`` names a file under the home folder, never a folder called
+    ``~`` in the current one."""
+    from agrivln.models._settings import default_cache_path
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.setenv("AGRIVLN_CACHE", "~/agrivln/c.sqlite")
+    assert default_cache_path() == tmp_path / "agrivln" / "c.sqlite"

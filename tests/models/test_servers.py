@@ -110,3 +110,15 @@ def test_a_server_that_answered_again_is_left_out_for_the_first_spell_after_its_
         failing[0] = False
         time.sleep(SERVER_DOWN_FIRST_S + 0.4)
         assert answered_by_first(4) >= 1
+
+
+def test_with_servers_lists_each_base_url_once():
+    """``--base-url`` given n times makes ``base_url`` the first and the other n - 1
+    ``more_base_urls``: the first server is never listed twice, one gives no extra."""
+    base = ModelSettings()
+    three = base.with_servers(["http://a", "http://b", "http://c"])
+    assert (three.base_url, three.more_base_urls) == ("http://a", ("http://b", "http://c"))
+    one = base.with_servers(["http://a"])
+    assert (one.base_url, one.more_base_urls) == ("http://a", ())
+    none = base.with_servers([])
+    assert (none.base_url, none.more_base_urls) == (None, ())

@@ -214,6 +214,74 @@ def test_an_actor_reports_at_once_after_a_quiet_spell_and_batches_what_follows()
     assert times[1] >= 0.2  # the rest waited for the interval
 
 
+def test_a_result_takes_the_waiting_calls_and_the_stream_then_sends_nothing_of_them():
+    """An episode's result takes every call counted so far (``take_now``: it goes to the
+    driver anyway). The stream sends nothing while nothing new is counted, nor when a result
+    took the calls before the interval passed (no empty report, no call twice); a call
+    counted after a quiet interval goes at once."""
+
+    async def go() -> list[object]:
+        reports = CallReports(interval_s=0.2)
+        seen: list[object] = []
+        reports.add(1, _calls(2))
+        reports.add(2, _calls(1))
+        seen.append(reports.take_now())  # a result took them
+        stream = asyncio.create_task(reports.take())
+        await asyncio.sleep(0.05)
+        seen.append(stream.done())  # nothing new counted
+        reports.add(2, _calls(1))
+        await asyncio.sleep(0.05)
+        seen.append(reports.take_now())  # the next result, within the interval
+        await asyncio.sleep(0.25)  # the stream's wait is over: it finds nothing left
+        seen.append(stream.done())
+        start = time.monotonic()
+        reports.add(1, _calls(1))
+        seen.append(await stream)
+        seen.append(time.monotonic() - start)
+        return seen
+
+    seen = asyncio.run(go())
+    assert seen[:5] == [{1: _calls(2), 2: _calls(1)}, False, {2: _calls(1)}, False, {1: _calls(1)}]
+    assert seen[5] < 0.15  # at once after the quiet interval (a loaded box is slow)
+
+
+def test_a_result_sent_as_text_is_written_as_the_local_run_writes_it(tmp_path):
+    """What an actor sends (``Played.packed``: the record's text and results line, made
+    where it was played) is written byte for byte as the local runner writes the same
+    record; after a discarded attempt its text, line and counts say so."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from records_kit import record_json
+
+    from agrivln.evaluation._build import after_discarded
+    from agrivln.evaluation._records import DiscardedAttempt, EpisodeRecord
+    from agrivln.evaluation._runner import Played, record_played, record_played_text
+    from agrivln.evaluation._store import RunStore
+
+    record = EpisodeRecord.model_validate(record_json())
+    played = Played(record, [], [_calls(1)] * 3, NO_USAGE, False)
+    folders = []
+    for name, write in (("local", record_played), ("sent", record_played_text)):
+        store = RunStore(tmp_path / name)
+        store.run_dir.mkdir()
+        (store.run_dir / "episodes").mkdir()
+        sent = played if write is record_played else played.packed()
+        row = write(sent, store, False, 200)  # type: ignore[arg-type]
+        folders.append((store.episode_path(record.episode).read_bytes(),
+                        store.results_path.read_bytes(), row))  # fmt: skip
+    assert folders[0] == folders[1]
+    packed = played.packed()
+    assert (packed.steps, packed.usage, packed.discarded_calls) == (3, played.usage, 0)
+    assert packed.usage.calls == 3
+    assert packed.record() == record
+    lost = [DiscardedAttempt(attempt=1, reason="its Ray actor died on n1", usage=_calls(4))]
+    again = packed.with_discarded(lost)
+    assert again.record() == after_discarded(record, lost)
+    assert again.discarded_calls == 4 and again.row == packed.row
+    assert packed.with_discarded([]) is packed
+
+
 def test_a_discarded_attempt_is_kept_in_the_record_and_read_back():
     """The driver's record of an episode played again keeps each given-up attempt with its
     usage; it validates as an episode record, reads back the same, and the record of an

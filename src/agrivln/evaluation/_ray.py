@@ -10,14 +10,16 @@ cannot build (a missing key) stops the run there, in one sentence, before any ep
 
 - **Episodes**: each goes to the actor with the fewest episodes in flight (a tie to the next
   in turn), so the ``--concurrency`` episodes in flight are split evenly across the actors;
-  each actor plays its share at once on its own event loop, with its own model clients.
+  each actor plays its share at once on its own event loop, with its own model clients, and
+  sends each result back as its record's text and results line (``PlayedText``), which the
+  driver writes as they came.
 - **Requests**: each actor's models get their share of ``--max-in-flight`` (the shares add up
   to it), and each actor sends a call to the server or replica with the fewest of *its own*
   calls in flight (a tie to the next in turn): per-actor shares, no coordinator, no message
   per call. The bound holds run-wide; the balance is the sum of balanced shares.
 - **Every call counted**: an actor reports the usage of each answered call as it happens,
-  under the attempt that made it (a stream per actor, at most every
-  ``REPORT_INTERVAL_S``). When an actor dies, the driver
+  under the attempt that made it: with the next episode result it sends, or, when none has
+  gone for ``REPORT_INTERVAL_S``, on a stream per actor. When an actor dies, the driver
   plays its episodes again on another actor (up to ``TASK_RETRIES`` more times); the
   calls of the given-up attempt go into the episode's record (``discarded``) and the run's
   totals. Ray restarts the dead actor, which is used again once it says it has started.
@@ -49,7 +51,7 @@ from agrivln.evaluation._ray_actors import (
 )
 from agrivln.evaluation._ray_env import read_runtime_env
 from agrivln.evaluation._records import DiscardedAttempt
-from agrivln.evaluation._runner import Played, play_episode
+from agrivln.evaluation._runner import PlayedText, play_episode
 from agrivln.evaluation._setup import classifier_spec
 from agrivln.models import NO_USAGE, ChatModel, Usage
 
@@ -487,8 +489,9 @@ class RayExecutor:
             return any(m.alive for m in self.members) or all(m.dead for m in self.members)
 
         async with changed:
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(changed.wait_for(ready), RESTART_TIMEOUT_S)
+            if not ready():  # (no timer and task made per episode while actors are up)
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(changed.wait_for(ready), RESTART_TIMEOUT_S)
             live = [m for m in self.members if m.alive]
             if not live:
                 return None
@@ -499,7 +502,7 @@ class RayExecutor:
             member.load += 1
             return member
 
-    async def play(self, episode: Episode, on_usage: Callable[[Usage], None]) -> Played:
+    async def play(self, episode: Episode, on_usage: Callable[[Usage], None]) -> PlayedText:
         """Play ``episode`` on an actor, again on another if that one dies; its calls reach
         ``on_usage`` as the actors report them. A cancelled wait cancels the episode."""
         errors = self.ray.exceptions
@@ -513,7 +516,8 @@ class RayExecutor:
             incarnation, ended = member.incarnation, member.stream_ended
             ref = member.handle.play.remote(episode, attempt)
             try:
-                played: Played = await ref
+                played: PlayedText
+                played, reports = await ref
             except asyncio.CancelledError:
                 self.ray.cancel(ref)
                 self.ledger.close(attempt)
@@ -536,7 +540,9 @@ class RayExecutor:
                 return (await _failed(episode, self.method, exc)).with_discarded(discarded)
             finally:
                 member.load -= 1
-            # What the reports have not brought yet (they travel beside the result).
+            # The calls of the actor's attempts not reported yet came with the result; then
+            # what the reports have not brought of this one (they travel beside it).
+            self.ledger.add(reports)
             on_usage(usage_less(played.usage, self.ledger.close(attempt)))
             return played.with_discarded(discarded)
         why = RuntimeError(f"the Ray actors playing it died {TASK_RETRIES + 1} times")
@@ -587,7 +593,7 @@ def plain_error(exc: BaseException) -> BaseException:
     return RuntimeError(_ANSI.sub("", str(exc)))
 
 
-async def _failed(episode: Episode, method: str, exc: BaseException) -> Played:
+async def _failed(episode: Episode, method: str, exc: BaseException) -> PlayedText:
     """The record of an episode Ray could not play (the same record shape as any error);
     the recorded error is the actor's exception as plain text."""
     cause = plain_error(exc)
@@ -598,7 +604,7 @@ async def _failed(episode: Episode, method: str, exc: BaseException) -> Played:
     def factory(_episode: Episode) -> Any:
         raise error
 
-    return await play_episode(episode, factory, factory, method)
+    return (await play_episode(episode, factory, factory, method)).packed()
 
 
 __all__ = [

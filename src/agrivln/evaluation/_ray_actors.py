@@ -4,9 +4,10 @@
   factory and sessions once, when it starts (so a model that cannot be built there, or a
   dataset its node lacks, is said once, before any episode), then plays many episodes at once
   on its own event loop. It writes nothing: each episode comes back as a
-  ``Played``. Every call answered in it is reported to the
-  driver as it happens (``CallReports``), under the attempt that made it, so the calls
-  of an attempt whose actor died are known.
+  ``PlayedText`` (its record's text, made here once). Every call answered in it is
+  reported to the driver as it happens (``CallReports``: with the next result, or by the
+  actor's report stream), under the attempt that made it, so the calls of an attempt whose
+  actor died are known.
 - ``CacheOwner`` and ``RemoteCache``: the run's one response-cache file, owned by
   an async actor on the driver's node.
 - ``Replica`` and ``ReplicaModel``: an ``hf:`` model loaded in an actor of its own,
@@ -28,7 +29,7 @@ from typing import Any, NamedTuple
 
 from agrivln.data import Episode
 from agrivln.evaluation._options import EvalOptions
-from agrivln.evaluation._runner import Played, play_episode
+from agrivln.evaluation._runner import PlayedText, play_episode
 from agrivln.evaluation._setup import (
     agent_factory_for,
     build_models,
@@ -38,9 +39,12 @@ from agrivln.evaluation._setup import (
 from agrivln.models import NO_USAGE, ChatModel, ChatReply, GenerationConfig, Message, Usage
 
 REPORT_INTERVAL_S = 0.1
-"""Least time between two reports of an actor's calls to the driver: a report costs about as
-much CPU as a model call (a Ray message each way), so the calls answered within it travel
-together; the first call after a quiet spell goes at once."""
+"""Most time a call answered on an actor waits before the driver has its usage, and least
+time between two reports of the actor's own stream: a Ray message costs more CPU than a
+model call (about 2.8 ms for both processes, measured), so the calls answered within it
+travel together; the first call after a quiet spell goes at once. Each episode's result
+takes what is waiting with it (it goes to the driver anyway), so while episodes end more
+often than this, the stream sends nothing."""
 
 
 # ------------------------------------------------------------------ the one response cache
@@ -160,8 +164,9 @@ def replica_models(
 # ------------------------------------------------------------------ every call counted
 class CallReports:
     """The usage of the calls answered in this actor, summed per attempt, until the driver
-    takes them (``take``): at once after a quiet spell, else at most every
-    ``interval_s``.
+    takes them: with an episode's result (``take_now``), or by the actor's report stream
+    (``take``): at once after a quiet spell, else once ``interval_s`` has passed since the
+    last take of either kind.
 
     Args:
         interval_s: the least time between two takes.
@@ -179,11 +184,18 @@ class CallReports:
         self._ready.set()
 
     async def take(self) -> dict[int, Usage]:
-        """What was counted since the last take (waits for at least one call)."""
-        await self._ready.wait()
-        wait_s = self._last_s + self.interval_s - time.monotonic()
-        if wait_s > 0:
+        """What was counted since the last take (waits for at least one call, and until
+        ``interval_s`` has passed since the last take)."""
+        while True:
+            await self._ready.wait()
+            wait_s = self._last_s + self.interval_s - time.monotonic()
+            if wait_s <= 0:
+                return self.take_now()
             await asyncio.sleep(wait_s)
+            # A result may have taken them meanwhile: then wait for the next call.
+
+    def take_now(self) -> dict[int, Usage]:
+        """What was counted since the last take, at once (possibly nothing)."""
         self._ready.clear()
         batch, self.pending = self.pending, {}
         self._last_s = time.monotonic()
@@ -310,8 +322,9 @@ class EpisodeActor:
         """Where this actor runs, and what stops it from playing (``None``: nothing)."""
         return ActorStart(_node(), os.getpid(), self.problem, _node_id())
 
-    async def play(self, episode: Episode, attempt: int) -> Played:
-        """Play ``episode`` as ``attempt`` (its calls are reported under that number)."""
+    async def play(self, episode: Episode, attempt: int) -> tuple[PlayedText, dict[int, Usage]]:
+        """Play ``episode`` as ``attempt`` (its calls are reported under that number); its
+        result, and the calls of every attempt on this actor not yet reported."""
         if self.problem is not None:
             raise RuntimeError(self.problem)
 
@@ -325,7 +338,7 @@ class EpisodeActor:
         }
         factory = agent_factory_for(self.setup.options, models, self.setup.prompts)
         played = await play_episode(episode, factory, self.sessions, self.setup.options.method)
-        return played.without_session()
+        return played.packed(), self.reports.take_now()
 
     async def calls(self) -> Any:
         """The calls answered here, per attempt, as they happen (a Ray streaming generator

@@ -37,7 +37,7 @@ from agrivln._atomic import write_atomic
 from agrivln._text import error_sentence
 from agrivln.agents import Agent, EpisodeStart, require_agent
 from agrivln.data import Dataset, Episode, Observation
-from agrivln.evaluation._build import after_discarded, build_episode, decided_step
+from agrivln.evaluation._build import after_discarded, build_episode, decided_step, result_row
 from agrivln.evaluation._official import write_official_episode, write_official_from_record
 from agrivln.evaluation._progress import RunProgress
 from agrivln.evaluation._records import (
@@ -47,7 +47,7 @@ from agrivln.evaluation._records import (
     ResultRow,
     StepRecord,
 )
-from agrivln.evaluation._store import OpenReport, RunStore
+from agrivln.evaluation._store import OpenReport, RunStore, fitted_record_text
 from agrivln.models import NO_USAGE, Usage
 from agrivln.options import DEFAULT_CONCURRENCY, at_least_one
 from agrivln.protocol import EpisodeScore, ProtocolConfig, ReplaySession, Session
@@ -63,11 +63,11 @@ default. The session says its own kind (``replay`` or ``closed_loop``)."""
 class EpisodeExecutor(Protocol):
     """Plays episodes somewhere else (Ray workers) and gives back what to record.
 
-    The runner stays the only writer of the run folder: it records each [`Played`][] it
-    gets back. Cancelling [`play`][] cancels the remote work.
+    The runner stays the only writer of the run folder: it records each [`PlayedText`][]
+    it gets back. Cancelling [`play`][] cancels the remote work.
     """
 
-    async def play(self, episode: Episode, on_usage: Callable[[Usage], None]) -> Played:
+    async def play(self, episode: Episode, on_usage: Callable[[Usage], None]) -> PlayedText:
         """Play ``episode`` to its end (again, elsewhere, if the worker playing it died).
 
         ``on_usage`` is called with the usage of calls as they are answered elsewhere, those
@@ -249,10 +249,11 @@ class _Interrupt:
 
 @dataclass
 class Played:
-    """One episode played to its end, not yet written: what the driver records.
+    """One episode played to its end, not yet written: what the runner records.
 
-    A Ray worker returns it to the driver (the only writer of the run folder); locally the
-    runner records it at once. ``session`` is kept only in the process that played it.
+    Locally the runner records it at once; a Ray actor sends it to the driver (the only
+    writer of the run folder) as a [`PlayedText`][] ([`packed`][Played.packed]).
+    ``session`` is kept only in the process that played it.
     """
 
     record: EpisodeRecord
@@ -267,14 +268,6 @@ class Played:
     """Its error would fail every other episode too (see [`run_stopping_error`][])."""
     session: Session | None = None
 
-    def without_session(self) -> Played:
-        """The same result without the live session (to send between processes)."""
-        return dataclasses.replace(self, session=None)
-
-    def with_discarded(self, discarded: Sequence[DiscardedAttempt]) -> Played:
-        """The same result after the attempts ``discarded`` (in its record too)."""
-        return dataclasses.replace(self, record=after_discarded(self.record, discarded))
-
     @property
     def usage(self) -> Usage:
         """The usage of the played attempt: its steps' and the agent's outside them."""
@@ -282,6 +275,78 @@ class Played:
         for usage in self.step_usages:
             total = total + usage
         return total
+
+    def packed(self) -> PlayedText:
+        """What is sent to the writer in another process (the session stays here)."""
+        return PlayedText.of(
+            self.record, self.frames, len(self.step_usages), self.usage, self.stops_run
+        )
+
+
+@dataclass(frozen=True)
+class PlayedText:
+    """One episode played in another process (a Ray actor), as it travels to the one writer
+    of the run folder: its record already as the text the folder gets
+    ([`fitted_record_text`][agrivln.evaluation._store.fitted_record_text]) and its results
+    line, both made once where it was played, so the writer neither rebuilds the record's
+    objects from a pickle nor serialises it again (each cost about as much as the other, per
+    episode, as the JSON itself)."""
+
+    episode: str
+    """The episode's id."""
+    text: str
+    """The record's JSON, as ``episodes/<id>.json`` holds it."""
+    row: ResultRow
+    """Its results.jsonl line."""
+    replies: dict[str, ReplyCount]
+    """Its modules' replies, read and unreadable ([`reply_counts`][])."""
+    official: bool
+    """Whether the record has an official layout (a scored replay without an error)."""
+    discarded_calls: int
+    """The calls of its attempts that were given up (its record's ``discarded``)."""
+    frames: list[tuple[str, bytes]]
+    """Closed-loop frames rendered during the episode: (file name, JPEG bytes)."""
+    steps: int
+    """Its decision steps (the progress bar's count)."""
+    usage: Usage
+    """The usage of the played attempt (see [`Played.usage`][])."""
+    stops_run: bool
+    """Its error would fail every other episode too (see [`run_stopping_error`][])."""
+
+    @classmethod
+    def of(
+        cls,
+        record: EpisodeRecord,
+        frames: list[tuple[str, bytes]],
+        steps: int,
+        usage: Usage,
+        stops_run: bool,
+    ) -> PlayedText:
+        """The travelling form of an episode's ``record`` and the rest."""
+        official = record.closed_loop is None and record.score is not None and not record.error
+        return cls(
+            episode=record.episode,
+            text=fitted_record_text(record),
+            row=result_row(record),
+            replies=reply_counts(record),
+            official=official,
+            discarded_calls=sum(d.usage.calls for d in record.discarded),
+            frames=frames,
+            steps=steps,
+            usage=usage,
+            stops_run=stops_run,
+        )
+
+    def record(self) -> EpisodeRecord:
+        """The record, read back from its text."""
+        return EpisodeRecord.model_validate_json(self.text)
+
+    def with_discarded(self, discarded: Sequence[DiscardedAttempt]) -> PlayedText:
+        """The same result after the attempts ``discarded`` (in its record too)."""
+        if not discarded:
+            return self
+        record = after_discarded(self.record(), discarded)
+        return PlayedText.of(record, self.frames, self.steps, self.usage, self.stops_run)
 
 
 async def play_episode(
@@ -363,6 +428,19 @@ def record_played(
 _writer: tuple[int, ThreadPoolExecutor] | None = None
 
 
+def record_played_text(
+    played: PlayedText, store: RunStore, official_layout: bool, step_ms: int
+) -> ResultRow:
+    """[`record_played`][] for an episode played in another process: its text and line as
+    they came, the record read back only for the official layout."""
+    for name, jpeg in played.frames:
+        write_atomic(store.frames_dir(played.episode) / name, jpeg)
+    store.record_episode_text(played.episode, played.text, played.row)
+    if official_layout and played.official:
+        write_official_from_record(store.official_dir(played.episode), played.record(), step_ms)
+    return played.row
+
+
 def _records_thread() -> ThreadPoolExecutor:
     """The one thread of this process that writes records, one episode at a time.
 
@@ -389,7 +467,7 @@ async def _record(
     """
     session = played.session
     if session is not None and session.kind != "replay":
-        played = played.without_session()
+        played = dataclasses.replace(played, session=None)
     loop = asyncio.get_running_loop()
     return await loop.run_in_executor(
         _records_thread(), record_played, played, store, official_layout, step_ms
@@ -414,19 +492,17 @@ async def _run_one(
 
 
 async def _recorded_elsewhere(
-    played: Played, store: RunStore, progress: RunProgress, official_layout: bool, step_ms: int
+    played: PlayedText, store: RunStore, progress: RunProgress, official_layout: bool, step_ms: int
 ) -> _EpisodeDone:
     """Record an episode played by an executor; its steps count in the progress as here (its
     calls were counted as they were answered: ``EpisodeExecutor.play``)."""
-    for _ in played.step_usages:
+    for _ in range(played.steps):
         progress.on_step(NO_USAGE)
-    row = await _record(played, store, official_layout, step_ms)
-    return _EpisodeDone(
-        row,
-        played.stops_run,
-        sum(d.usage.calls for d in played.record.discarded),
-        reply_counts(played.record),
+    loop = asyncio.get_running_loop()
+    row = await loop.run_in_executor(
+        _records_thread(), record_played_text, played, store, official_layout, step_ms
     )
+    return _EpisodeDone(row, played.stops_run, played.discarded_calls, played.replies)
 
 
 async def _observe(session: Session) -> Observation:

@@ -594,13 +594,18 @@ class RunStore:
             The results.jsonl line written.
         """
         row = result_row(record)
-        text = fitted_record_text(record)
+        self.record_episode_text(record.episode, fitted_record_text(record), row)
+        return row
+
+    def record_episode_text(self, episode_id: str, text: str, row: ResultRow) -> None:
+        """[`record_episode`][RunStore.record_episode] for a record already made into its
+        text (``fitted_record_text``) and its line (``result_row``), where it was played (a
+        Ray actor): the writer does not serialise it again."""
         # Both writes under the lock: a runner opening the folder meanwhile (its repair
         # rebuilds lines from records) sees either both or neither.
         with self._exclusive():
-            write_atomic(self.episode_path(record.episode), text)
+            write_atomic(self.episode_path(episode_id), text)
             append_line_durable(self.results_path, row.model_dump_json())
-        return row
 
     def set_status(self, status: RunStatus, failure: str | None = None) -> None:
         """Set the manifest's ``status`` (``running``, ``finished``, ``interrupted``), and the

@@ -224,3 +224,16 @@ def test_translate_on_a_method_without_a_subtask_list_is_refused() -> None:
 def test_tara_passes_check_agent_with_bad_translations() -> None:
     """The conformance battery, with the translator answering each bad reply too."""
     check_agent(lambda llm, vlm: make_agent("tara", llm=llm, vlm=vlm))
+
+
+def test_only_quotes_wrapping_the_whole_text_are_dropped() -> None:
+    """Quotes come off only in pairs around the whole text: a quote at one end only (a
+    quoted word ending the instruction) keeps every character."""
+    from agrivln.agents._tags import clean_text
+
+    assert clean_text('"Walk to the gate"') == "Walk to the gate"
+    assert clean_text('Stop at the sign that says "gate"') == 'Stop at the sign that says "gate"'
+    assert clean_text('"Gate" is where you stop') == '"Gate" is where you stop'
+    text = 'Walk forward and stop at the sign reading "gate"'
+    read = read_translation(f"<formal_instruction>{text}</formal_instruction>", SPOKEN)
+    assert read.text == text

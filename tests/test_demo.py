@@ -22,7 +22,6 @@ local ``/api/tags`` server, its fast failure and its refusal to probe a non-loop
 from __future__ import annotations
 
 import json
-import shutil
 import socket
 import threading
 import time
@@ -80,25 +79,37 @@ def first_run(demo_env, tmp_path_factory):
     return result.output, out, time.perf_counter() - start
 
 
-def _fit_from(first_run, out: Path) -> Path:
-    """``out`` holding a copy of the first run's ``blind-fit/`` (the labels ``blind`` is fitted
-    on): a demo into this new folder reuses it, as a second run into the same folder does,
-    instead of writing 60 episodes' labels again (the first run covers writing them)."""
-    out.mkdir(parents=True, exist_ok=True)
-    shutil.copytree(first_run[1] / "blind-fit", out / "blind-fit")
-    return out
-
-
 def _dataset_dir(demo_env) -> Path:
-    folders = [p for p in Path(demo_env["AGRIVLN_DEMO_CACHE"]).iterdir() if p.is_dir()]
+    """The module's demo dataset in the demo cache (beside the labels blind is fitted on, its
+    kept fits and the tiny datasets of other tests)."""
+    cache = Path(demo_env["AGRIVLN_DEMO_CACHE"])
+    folders = [
+        p for p in cache.iterdir() if p.is_dir() and p.name.endswith(f"-{SIZE}-{EPISODES}ep")
+    ]
     assert len(folders) == 1, folders
     return folders[0]
+
+
+def _fit_reused(output: str, runs: int) -> None:
+    """The labels blind is fitted on came from the demo cache, and each of the ``runs`` blind
+    runs took its fit from there too (not fitted again)."""
+    assert "to fit blind" not in output
+    assert output.count("blind: fitted on") == runs
+    assert output.count("not fitted again") == runs
 
 
 def test_demo_prints_tables_and_writes_report(first_run, demo_env) -> None:
     output, out, _ = first_run
     assert f"dataset: generating {EPISODES} episodes at {SIZE}" in output
     assert "episodes (seed 1) to fit blind" in output
+    # Fitted once, by the replay run, into the demo cache; the closed-loop run reused it.
+    assert output.count("blind: fitted on") == 2 and output.count("not fitted again") == 1
+    cache = Path(demo_env["AGRIVLN_DEMO_CACHE"])
+    fit = cache / f"blind-fit-world-{GENERATOR_VERSION}" / "seed1-60ep"
+    assert (fit / "agrivln-demo.json").is_file()
+    assert "(fit on seed1-60ep)" in (out / "report.md").read_text()
+    assert len(list((cache / "blind-fits").glob("blind-fit-*.json"))) == 1
+    assert not (out / "blind-fit").exists()
     assert "Replay (A2A protocol): Comparison (paper layout)" in output
     assert "Closed loop in the synthetic world" in output
     for header in ("subtask = 2", "subtask >= 3", "success", "SPL", "nDTW"):
@@ -145,9 +156,33 @@ def test_second_run_reuses_dataset_and_resumes(first_run, demo_env) -> None:
     assert f"dataset: reusing {dataset}" in result.output
     assert "generating" not in result.output
     assert f"{EPISODES} of {EPISODES} selected episode(s) already finished" in result.output
+    _fit_reused(result.output, runs=2)
     assert (dataset / "agrivln-demo.json").stat().st_mtime_ns == marker_mtime
     assert frame.stat().st_mtime_ns == frame_mtime
     assert "Replay (A2A protocol)" in result.output
+
+
+def test_a_demo_into_another_folder_reuses_the_blind_fit_and_gives_the_same_tables(
+    first_run, demo_env, tmp_path
+) -> None:
+    """Another --out: the labels and the fit come from the demo cache (nothing fitted or
+    written again), and blind's runs and tables are those of the first run, whose replay run
+    fitted k afresh."""
+    from agrivln.report import build_tables, load_run, tables_to_dict
+
+    _, first, _ = first_run
+    out = tmp_path / "other"
+    result = _invoke(demo_env, *SMALL, "--out", out, "--no-view", "--agents", "blind")
+    _fit_reused(result.output, runs=2)
+    for name in ("blind-replay", "blind-closed-loop"):
+        old, new = first / "runs" / name, out / "runs" / name
+        fits = [json.loads((r / "manifest.json").read_text())["config"]["blind_fit"]
+                for r in (old, new)]  # fmt: skip
+        assert fits[0] == fits[1] and fits[0]["episodes"] == 60
+        rows = [sorted((r / "results.jsonl").read_text().splitlines()) for r in (old, new)]
+        assert rows[0] == rows[1] and len(rows[0]) == EPISODES
+        tables = [tables_to_dict(build_tables([load_run(r)]))["tables"] for r in (old, new)]
+        assert tables[0] == tables[1] and tables[0]
 
 
 def test_other_settings_set_old_runs_aside_and_broken_cache_regenerates(
@@ -189,12 +224,13 @@ def test_a_site_that_cannot_be_written_fails_the_demo_but_keeps_the_runs(
     first_run, demo_env, tmp_path
 ) -> None:
     """The runs and the report are kept, the note says why, and the exit status is 1."""
-    out = _fit_from(first_run, tmp_path / "demo")
+    out = tmp_path / "demo"
+    out.mkdir()
     (out / "site").write_text("a file where the site's folder belongs")
     tiny = ["--episodes", "1", "--size", "64x36", "--no-progress", "--no-closed-loop"]
     result = CliRunner().invoke(app, ["demo", *tiny, "--out", str(out)], env=demo_env)
     assert result.exit_code == 1, result.output
-    assert "to fit blind" not in result.output  # the copy of blind-fit/ was reused
+    _fit_reused(result.output, runs=1)  # another --out: the demo cache's fit
     assert "note: site not written" in result.output
     assert "the runs and the report are kept" in result.output
     assert (out / "report.md").is_file() and (out / "runs" / "random-replay").is_dir()
@@ -272,11 +308,11 @@ def test_a_model_that_does_not_answer_is_skipped_not_fatal(
 
     chat_server.responder = lambda request: Fault.status(404, "model 'gone' not found")
     env = dict(demo_env, OPENAI_BASE_URL=chat_server.url, AGRIVLN_CACHE=str(tmp_path / "r.sqlite"))
-    out = _fit_from(first_run, tmp_path / "demo")
+    out = tmp_path / "demo"
     result = _invoke(
         env, *SMALL, "--out", out, "--no-view", "--no-closed-loop", "--vlm", "openai:gone"
     )
-    assert "to fit blind" not in result.output  # the copy of blind-fit/ was reused
+    _fit_reused(result.output, runs=1)
     assert "openai:gone did not answer" in result.output
     assert "Skipped: agrivln, vlm, sia, dillm" in result.output
     assert "agrivln models check openai:gone --image" in result.output
@@ -295,12 +331,12 @@ def test_a_model_error_with_markup_and_control_characters_is_printed_as_text(
 
     chat_server.responder = lambda request: Fault.status(404, "model [/gone] \x1b[2J not found")
     env = dict(demo_env, OPENAI_BASE_URL=chat_server.url, AGRIVLN_CACHE=str(tmp_path / "r.sqlite"))
-    out = _fit_from(first_run, tmp_path / "demo")
+    out = tmp_path / "demo"
     tiny = ["--episodes", "1", "--size", "64x36", "--no-progress"]
     result = _invoke(
         env, *tiny, "--out", out, "--no-view", "--no-closed-loop", "--vlm", "openai:gone"
     )
-    assert "to fit blind" not in result.output  # the copy of blind-fit/ was reused
+    _fit_reused(result.output, runs=1)
     assert "Traceback" not in result.output and "\x1b" not in result.output
     assert "[/gone] \\x1b[2J not found" in result.output, result.output
     assert "Skipped: agrivln, vlm, sia, dillm" in result.output
@@ -412,3 +448,25 @@ def test_a_method_the_demo_does_not_run_is_refused_by_name(tmp_path, monkeypatch
     with pytest.raises(DemoError, match=r"--agents tara: not in the demo; choose among random, "):
         run_demo(DemoOptions(out=tmp_path / "d", agents=("tara",)))
     assert not (tmp_path / "d").exists()
+
+
+def test_blinds_labels_go_to_the_output_folder_when_the_demo_cache_cannot_hold_them(
+    tmp_path, monkeypatch
+) -> None:
+    """A demo cache that cannot be written (here a file where its folder belongs; a ``--data``
+    demo needs no cached dataset): blind's labels are written into ``--out``'s ``blind-fit/``
+    instead, with a line saying why, and the cache is left as it was."""
+    import io
+
+    from agrivln.demo._run import _fit_labels
+
+    blocker = tmp_path / "cache-file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("AGRIVLN_DEMO_CACHE", str(blocker))
+    log = io.StringIO()
+    path = _fit_labels(0, tmp_path / "out", log, episodes=2)
+    assert path == tmp_path / "out" / "blind-fit"
+    assert (path / "agrivln-demo.json").is_file()
+    assert sorted(p.name for p in path.iterdir() if p.is_dir()) == ["farm_1", "greenhouse_1"]
+    assert "the demo cache cannot hold blind's labels" in log.getvalue()
+    assert blocker.read_text() == "not a folder"

@@ -118,3 +118,94 @@ def test_the_fit_picks_the_k_with_the_best_replay_sr(tmp_path):
                 n += 1
             total += session.score().sr
         assert total / 3 <= fit.sr + 1e-9
+
+
+SHORT = [("[FORWARD]", 0.0, 3.0), ("[STOP]", 3.0, 4.0)]
+LONG = [("[FORWARD]", 0.0, 6.0), ("[STOP]", 6.0, 7.0)]
+
+
+def test_a_kept_fit_is_reused_for_the_same_labels_and_made_again_when_they_change(tmp_path):
+    """With a cache folder the fit is written once and read back (the same k, SR and record,
+    the folder it was asked for); other labels, another preset, or a kept file that holds
+    anything a fit could not (not JSON, k out of range, another fingerprint) fit again."""
+    root = _labels_dataset(tmp_path / "fit", {"farm_1": SHORT, "farm_2": SHORT, "farm_3": LONG})
+    cache = tmp_path / "fits"
+    first = fit_blind_steps(root, cache=cache)
+    assert not first.reused and (first.steps, first.sr) == (8, pytest.approx(2 / 3))
+    (kept,) = cache.iterdir()
+    again = fit_blind_steps(root, cache=cache)
+    assert again.reused and again.to_record() == first.to_record()
+    # The same labels in another folder: the same fit, recorded with that folder.
+    elsewhere = _labels_dataset(
+        tmp_path / "copy", {"farm_1": SHORT, "farm_2": SHORT, "farm_3": LONG}
+    )
+    moved = fit_blind_steps(elsewhere, cache=cache)
+    assert moved.reused and moved.steps == 8 and moved.dataset == str(elsewhere.resolve())
+    # What the file says is what a reuse returns (it is read, not fitted again) ...
+    record = json.loads(kept.read_text())
+    kept.write_text(json.dumps({**record, "steps": 9}))
+    assert fit_blind_steps(root, cache=cache).steps == 9
+    # ... while a value no fit of these labels could give is fitted again and written anew.
+    for bad in ({**record, "steps": -1}, {**record, "steps": True}, {**record, "sr": 1.5},
+                {**record, "sr": "0.5"}, {**record, "episodes": 2},
+                {**record, "fingerprint": "0" * 64}, {**record, "key": "x"}, "[1, 2]"):  # fmt: skip
+        kept.write_text(bad if isinstance(bad, str) else json.dumps(bad))
+        refit = fit_blind_steps(root, cache=cache)
+        assert not refit.reused and refit.steps == 8, bad
+        assert json.loads(kept.read_text()) == record
+    kept.write_text("not json{")
+    assert not fit_blind_steps(root, cache=cache).reused
+    # Changed labels (farm_2 now long): another fingerprint, so another key and a new fit.
+    (root / "farm_2" / "label.json").write_text(
+        json.dumps([{"action": a, "time_range": [s, e]} for a, s, e in LONG])
+    )
+    changed = fit_blind_steps(root, cache=cache)
+    assert not changed.reused and changed.fingerprint != first.fingerprint
+    assert (changed.steps, changed.sr) == (19, pytest.approx(2 / 3))  # the long ones win now
+    assert len(list(cache.iterdir())) == 2
+    # Another protocol preset is another setting of the replay: not reused either.
+    assert not fit_blind_steps(elsewhere, "a2a-tara", cache=cache).reused
+    assert fit_blind_steps(elsewhere, "a2a-tara", cache=cache).reused
+
+
+def test_the_key_of_a_kept_fit_names_the_labels_every_protocol_setting_and_the_code(tmp_path):
+    """An edit to the fit's code (this module, a protocol file, the actions) changes the
+    digest of that code, and so the key; so does any protocol setting or fingerprint."""
+    import dataclasses
+    import shutil
+
+    import agrivln
+    from agrivln.agents._baselines import _fit_code_digest, blind_fit_key
+    from agrivln.protocol import ProtocolConfig
+
+    source = Path(agrivln.__file__).parent
+    copy = tmp_path / "agrivln"
+    shutil.copytree(
+        source / "protocol", copy / "protocol", ignore=shutil.ignore_patterns("__pycache__")
+    )
+    (copy / "agents").mkdir()
+    for name in ("agents/_baselines.py", "actions.py", "_time.py"):
+        shutil.copy(source / name, copy / name)
+    assert _fit_code_digest(copy) == _fit_code_digest()
+    seen = {_fit_code_digest()}
+    for name in ("protocol/_score.py", "agents/_baselines.py", "actions.py", "_time.py"):
+        path = copy / name
+        path.write_text(path.read_text() + "\n# an edit\n")
+        seen.add(_fit_code_digest(copy))
+    assert len(seen) == 5
+    config = ProtocolConfig.preset("a2a")
+    keys = {
+        blind_fit_key("a" * 64, config),
+        blind_fit_key("b" * 64, config),
+        blind_fit_key("a" * 64, dataclasses.replace(config, success_distance_m=3.0)),
+        blind_fit_key("a" * 64, ProtocolConfig.preset("a2a-tara")),
+    }
+    assert len(keys) == 4 and blind_fit_key("a" * 64, config) in keys
+
+
+def test_a_cache_that_cannot_be_written_leaves_the_fit_standing(tmp_path):
+    root = _labels_dataset(tmp_path / "fit", {"farm_1": SHORT, "farm_2": SHORT, "farm_3": LONG})
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    fit = fit_blind_steps(root, cache=blocker / "fits")
+    assert (fit.steps, fit.reused) == (8, False) and blocker.read_text() == "not a folder"

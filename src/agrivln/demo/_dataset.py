@@ -32,6 +32,23 @@ def dataset_key(seed: int, size: tuple[int, int], episodes: int) -> str:
     return f"world-{GENERATOR_VERSION}-seed{seed}-{width}x{height}-{episodes}ep"
 
 
+def fit_dataset_dir(seed: int, episodes: int) -> Path:
+    """Where the labels-only dataset (seed ``seed + 1``) that the demo of seed ``seed`` fits
+    the blind timer on is kept: ``blind-fit-world-<generator version>/seed<S+1>-<N>ep`` of
+    the demo cache (the folder's own name is what the tables show: ``k=8 (fit on
+    seed1-60ep)``)."""
+    from agrivln.world import GENERATOR_VERSION
+
+    folder = f"seed{int(seed) + 1}-{episodes}ep"
+    return demo_cache_dir() / f"blind-fit-world-{GENERATOR_VERSION}" / folder
+
+
+def blind_fit_cache_dir() -> Path:
+    """Where the demo keeps its blind fits (`agrivln.agents.fit_blind_steps`'s ``cache``),
+    beside its datasets."""
+    return demo_cache_dir() / "blind-fits"
+
+
 def layout_digest(seed: int, episodes: int) -> str:
     """A SHA-256 of the scenes the installed generator builds for a demo dataset.
 

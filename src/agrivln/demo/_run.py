@@ -13,7 +13,12 @@ from typing import TextIO
 
 from agrivln._atomic import write_atomic
 from agrivln._text import error_sentence
-from agrivln.demo._dataset import ensure_dataset, ensure_fit_dataset
+from agrivln.demo._dataset import (
+    blind_fit_cache_dir,
+    ensure_dataset,
+    ensure_fit_dataset,
+    fit_dataset_dir,
+)
 from agrivln.demo._models import _plan_agents, _split_agents, check_model, choose_model
 from agrivln.demo._options import (
     BLIND_FIT_EPISODES,
@@ -56,6 +61,17 @@ def _fitted(method: str) -> bool:
     return "fit" in method_info(method).own_options
 
 
+def _fit_labels(seed: int, out: Path, log: TextIO, episodes: int = BLIND_FIT_EPISODES) -> Path:
+    """The labels blind is fitted on: kept in the demo cache, or in ``out/blind-fit`` when the
+    cache cannot be written (a ``--data`` demo with a read-only cache still runs blind)."""
+    try:
+        return ensure_fit_dataset(fit_dataset_dir(seed, episodes), seed, episodes, log=log)
+    except OSError as exc:
+        why = error_sentence(exc)
+        print(f"dataset: the demo cache cannot hold blind's labels ({why}); using {out}", file=log)
+        return ensure_fit_dataset(out / "blind-fit", seed, episodes, log=log)
+
+
 def _evaluate(
     options: DemoOptions,
     dataset: Path,
@@ -90,6 +106,7 @@ def _evaluate(
         closed_loop=closed_loop,
         progress=options.progress,
         agent_options={"fit": str(fit)} if fit is not None and _fitted(method) else {},
+        fit_cache=blind_fit_cache_dir() if fit is not None and _fitted(method) else None,
     )
     resumed = (run_dir / "manifest.json").exists()
     print(f"run: {method} ({'closed loop' if closed_loop else 'replay'}) -> {run_dir}", file=log)
@@ -226,7 +243,7 @@ def run_demo(options: DemoOptions | None = None, *, log: TextIO | None = None) -
     )  # fmt: skip
     fit = None
     if any(_fitted(m) for m in methods):
-        fit = ensure_fit_dataset(out / "blind-fit", options.seed, BLIND_FIT_EPISODES, log=log)
+        fit = _fit_labels(options.seed, out, log)
     runs: list[DemoRun] = []
     modes = [False, True] if options.closed_loop else [False]
     for closed_loop in modes:

@@ -5,7 +5,8 @@ machinery of every command's options, ``agrivln.options``): its flag, help text,
 the part it plays in the run folder (recorded in the manifest's ``config`` or not; compared on
 resume or a runtime setting). The command line (``agrivln eval``'s flags), the manifest's
 ``config``, the resume comparison ([`RUNTIME_KEYS`][]) and the checks are all derived from
-these declarations, so a new setting is one field.
+these declarations, so a new setting is one field. ``fit_cache`` alone is a setting of library
+callers (the demo), not a flag.
 """
 
 from __future__ import annotations
@@ -179,6 +180,10 @@ class EvalOptions(ModelFlags):
         help="GPUs per replica (fractions share a GPU, 0 runs on CPU).",
         check=non_negative,
     )
+    fit_cache: Path | None = dataclasses.field(default=None)
+    """Where ``blind``'s fit (``--agent-option fit=DIR``) is kept and reused while DIR, the
+    protocol's settings and the fit's code stay the same (`agrivln.agents.fit_blind_steps`'s
+    ``cache``; the demo passes its cache); ``None``: fitted at every run (not a flag)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -405,7 +405,7 @@ def fit_blind(options: EvalOptions, dataset: Dataset, log: TextIO) -> dict[str, 
             "the test episodes would tell it their answers; fit it on another seed"
         )
     try:
-        result = fit_blind_steps(folder, options.protocol)
+        result = fit_blind_steps(folder, options.protocol, cache=options.fit_cache)
     except (DatasetError, ValueError) as exc:
         raise EvalSetupError(f"--agent-option fit={fit}: {exc}") from None
     if result.fingerprint == dataset_fingerprint(dataset):
@@ -413,9 +413,10 @@ def fit_blind(options: EvalOptions, dataset: Dataset, log: TextIO) -> dict[str, 
             f"--agent-option fit={fit} holds the same episodes as --dataset {options.dataset}: "
             "fit the timer on another seed"
         )
+    kept = f"; kept in {options.fit_cache}, not fitted again" if result.reused else ""
     print(
         f"blind: fitted on {fit}: {result.steps} FORWARD steps then STOP "
-        f"(replay SR {result.sr:.3f} over {result.episodes} episodes there)",
+        f"(replay SR {result.sr:.3f} over {result.episodes} episodes there{kept})",
         file=log,
     )
     return result.to_record()

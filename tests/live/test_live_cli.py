@@ -173,7 +173,7 @@ def _refused(tmp_path, *args: str):
 
 def test_every_bad_input_of_live_is_a_sentence_and_exit_2(tmp_path):
     """Instruction files that are a FIFO, a device or too large, an instruction over the
-    limit, a budget or a command rate out of range, a FIFO as the video, a jsonl sink into a
+    limit, a budget, a command rate or a final stop's time out of range, a FIFO as the video, a jsonl sink into a
     missing folder and a checkpoint that is a FIFO: each is refused before the robot is
     driven, in one sentence naming the input, with exit status 2 (nothing hangs)."""
     import os
@@ -201,6 +201,9 @@ def test_every_bad_input_of_live_is_a_sentence_and_exit_2(tmp_path):
         (["--source", "world:farm", "--budget-ms", "0"], "from 100 to 10000"),
         (["--source", "world:farm", "--command-hz", "51"], "--command-hz must be 0"),
         (["--source", "world:farm", "--command-hz", "0.5"], "or from 1 to 50"),
+        (["--source", "world:farm", "--final-stop-s", "0"], "--final-stop-s must be a number"),
+        (["--source", "world:farm", "--final-stop-s", "nan"], "above 0 and at most 600"),
+        (["--source", "world:farm", "--final-stop-s", "601"], "above 0 and at most 600"),
         (["--source", str(fifo), "--instruction", "go"], "is a named pipe (FIFO)"),
         (["--source", f"file:{tmp_path / 'none.mp4'}", "--instruction", "go"],
          "no such video file"),
@@ -224,14 +227,15 @@ def test_a_sink_that_delivers_nothing_exits_3_with_a_sentence(tmp_path):
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]  # closed again when the block ends: nobody listens
-    # The two runs go side by side: each waits out its sink's few seconds of retrying the
-    # final stop, which costs no CPU.
+    # The two runs go side by side; each sink retries the final stop for 0.5 s, not the
+    # default 5 s (test_live_exits.py and test_live_sinks.py test that retrying).
     runs = {}
     for sink in ("jsonl:/dev/full", f"http://127.0.0.1:{port}/cmd"):
         record = tmp_path / sink.replace("/", "_").replace(":", "_")
         runs[sink] = record, subprocess.Popen(
             _live("--source", "world:farm", "--method", "random", "--sink", sink,
-                  "--record", str(record), "--frame-size", "160x90", "--max-seconds", "1"),
+                  "--record", str(record), "--frame-size", "160x90", "--max-seconds", "1",
+                  "--final-stop-s", "0.5"),
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
         )  # fmt: skip
     try:

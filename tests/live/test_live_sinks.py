@@ -81,10 +81,10 @@ class _StopRefusingSink(ThreadedSink):
 
     name = "refuses-stops"
 
-    def __init__(self) -> None:
+    def __init__(self, **kw) -> None:
         self.got: list[int] = []
         self.refused = threading.Event()
-        super().__init__(command_hz=0)
+        super().__init__(command_hz=0, **kw)
 
     def _deliver(self, command) -> None:
         if command.is_stop:
@@ -115,3 +115,29 @@ def test_a_sink_that_never_delivered_the_final_stop_says_so_in_its_report():
         (failure,) = command_failures([report])
         assert "never delivered the final stop" in failure and "stop it by hand" in failure
     assert sink.got == [forward.seq]
+
+
+def test_a_sink_retries_what_it_owes_for_its_final_stop_s_when_it_closes():
+    """``close()`` keeps sending the refused stop (every 0.1 s) for the sink's ``final_stop_s``
+    (``--final-stop-s``, 5 s by default) and then gives up; out-of-range values are refused."""
+    import math
+    import time
+
+    import pytest
+
+    from agrivln.live._sinks import DEFAULT_FINAL_STOP_S, SinkError
+
+    default = _StopRefusingSink()
+    default.close()  # nothing owed: at once
+    assert default.final_stop_s == DEFAULT_FINAL_STOP_S == 5.0
+    sink = _StopRefusingSink(final_stop_s=0.6)
+    sink.send(_commands(4)[3])
+    assert sink.refused.wait(10)
+    start = time.monotonic()
+    sink.close()
+    took = time.monotonic() - start
+    assert 0.55 <= took < 5.0, took
+    assert sink.report().sends >= 3  # retried while closing, not given up at once
+    for bad in (0, -1.0, math.nan, math.inf, 601):
+        with pytest.raises(SinkError, match="--final-stop-s must be above 0 and at most 600"):
+            _StopRefusingSink(final_stop_s=bad)

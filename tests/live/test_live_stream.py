@@ -173,8 +173,10 @@ def test_command_hz_0_sends_only_on_change_and_retries_a_refused_send(tmp_path):
 def test_a_sink_that_cannot_command_the_robot_fails_the_run(tmp_path, policy, why):
     """A receiver that refuses everything, or hangs up on every other command: the run
     reports, in a sentence, that the robot could not be commanded."""
-    with CommandServer(policy) as server:
-        summary = _run(tmp_path, server, TimedModel([step_reply("[FORWARD]")]), seconds=1.5)
+    with CommandServer(policy) as server:  # the final stop retried for 0.5 s, not 5
+        summary = _run(
+            tmp_path, server, TimedModel([step_reply("[FORWARD]")]), seconds=1.5, final_stop_s=0.5
+        )
     assert len(summary.command_failures) == 1
     assert why in summary.command_failures[0] and server.url in summary.command_failures[0]
     record = json.loads((tmp_path / "rec" / "live.json").read_text())

@@ -11,7 +11,12 @@ from typing import Any
 from agrivln._bounded import FileKindError, FileTooLargeError, read_bytes_bounded
 from agrivln._limits import MAX_INSTRUCTION_CHARS, MAX_INSTRUCTION_FILE_BYTES
 from agrivln.live._commands import Speeds
-from agrivln.live._sinks import DEFAULT_COMMAND_HZ, MAX_COMMAND_HZ
+from agrivln.live._sinks import (
+    DEFAULT_COMMAND_HZ,
+    DEFAULT_FINAL_STOP_S,
+    MAX_COMMAND_HZ,
+    MAX_FINAL_STOP_S,
+)
 from agrivln.models import seed_problem
 from agrivln.options import (
     ModelFlags,
@@ -71,6 +76,12 @@ def _command_hz_problem(value: Any) -> str | None:
         isinstance(value, int | float) and (value == 0 or 1 <= value <= MAX_COMMAND_HZ)
     ):
         return f"must be 0 (send only on change) or from 1 to {MAX_COMMAND_HZ:g} (got {value})"
+    return None
+
+
+def _final_stop_problem(value: Any) -> str | None:
+    if not (isinstance(value, int | float) and 0 < value <= MAX_FINAL_STOP_S):
+        return f"must be a number of seconds above 0 and at most {MAX_FINAL_STOP_S:g} (got {value})"
     return None
 
 
@@ -162,6 +173,15 @@ class LiveOptions(ModelFlags):
         f"fresh, a stop while stopped (1 to {MAX_COMMAND_HZ:g}, default "
         f"{DEFAULT_COMMAND_HZ:g}; 0 sends only on change).",
         check=_command_hz_problem,
+    )
+    final_stop_s: float = option(
+        recorded=True,
+        default=DEFAULT_FINAL_STOP_S,
+        flag="--final-stop-s",
+        help="At the end, how many SECONDS each sink keeps sending the final stop until it is "
+        f"delivered (default {DEFAULT_FINAL_STOP_S:g}); a sink that has not delivered it by "
+        "then fails the run (exit 3).",
+        check=_final_stop_problem,
     )
     forward_speed_m_s: float = option(
         recorded=True,

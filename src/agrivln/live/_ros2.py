@@ -29,7 +29,13 @@ from functools import lru_cache
 from typing import IO, Any
 
 from agrivln.live._commands import Command
-from agrivln.live._sinks import DEFAULT_COMMAND_HZ, SinkError, ThreadedSink, missing_extra
+from agrivln.live._sinks import (
+    DEFAULT_COMMAND_HZ,
+    DEFAULT_FINAL_STOP_S,
+    SinkError,
+    ThreadedSink,
+    missing_extra,
+)
 
 __all__ = [
     "DEFAULT_TOPIC",
@@ -173,6 +179,7 @@ class ZenohTwistSink(ThreadedSink):
         session: Any = None,
         log: IO[str] | None = None,
         command_hz: float = DEFAULT_COMMAND_HZ,
+        final_stop_s: float = DEFAULT_FINAL_STOP_S,
     ) -> None:
         try:
             import zenoh
@@ -207,7 +214,7 @@ class ZenohTwistSink(ThreadedSink):
 
         self.gid = hashlib.sha256(self.liveliness_keys[1].encode()).digest()[:16]
         self._sequence = 0
-        super().__init__(log or sys.stderr, command_hz)
+        super().__init__(log or sys.stderr, command_hz, final_stop_s)
 
     @staticmethod
     def _warn_without_router(session: Any, connect: tuple[str, ...], log: IO[str]) -> None:
@@ -233,8 +240,9 @@ class ZenohTwistSink(ThreadedSink):
             attachment=attachment(self._sequence, time.time_ns(), self.gid),
         )
 
-    def close(self, timeout_s: float = 5.0) -> None:
-        """Deliver what is pending, withdraw the tokens and close the session."""
+    def close(self, timeout_s: float | None = None) -> None:
+        """Deliver what is pending (for at most ``timeout_s``, by default ``final_stop_s``),
+        withdraw the tokens and close the session."""
         super().close(timeout_s)
         try:
             self._publisher.undeclare()

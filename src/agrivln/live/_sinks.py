@@ -55,8 +55,10 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DEFAULT_COMMAND_HZ",
+    "DEFAULT_FINAL_STOP_S",
     "MAX_COMMAND_HZ",
     "MAX_FAILED_SHARE",
+    "MAX_FINAL_STOP_S",
     "RETRY_S",
     "CommandSink",
     "HttpSink",
@@ -91,6 +93,14 @@ RETRY_S = 0.1
 
 MAX_FAILED_SHARE = 0.2
 """The largest share of a sink's sends that may fail in a run that succeeds (20 %)."""
+
+DEFAULT_FINAL_STOP_S = 5.0
+"""``--final-stop-s``: how long a sink, when it closes, keeps sending what it still owes (the
+end stop) until it is delivered; one that has not delivered it by then gives up, and the run
+fails."""
+
+MAX_FINAL_STOP_S = 600.0
+"""The longest ``--final-stop-s`` accepted (ten minutes of repeating the end stop)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -199,17 +209,29 @@ class ThreadedSink:
     Args:
         log: where delivery errors are logged.
         command_hz: sends a second of the current command; 0: new commands only (and retries).
+        final_stop_s: how long `close` keeps delivering what is owed (``--final-stop-s``).
     """
 
     name = "sink"
     keeps_every_command = False
     """Deliver every command in order instead of only the newest pending one."""
 
-    def __init__(self, log: IO[str] | None = None, command_hz: float = DEFAULT_COMMAND_HZ) -> None:
+    def __init__(
+        self,
+        log: IO[str] | None = None,
+        command_hz: float = DEFAULT_COMMAND_HZ,
+        final_stop_s: float = DEFAULT_FINAL_STOP_S,
+    ) -> None:
         if not (command_hz == 0 or 1 <= command_hz <= MAX_COMMAND_HZ):
             raise SinkError(
                 f"--command-hz must be 0 or from 1 to {MAX_COMMAND_HZ:g} (got {command_hz})"
             )
+        if not 0 < final_stop_s <= MAX_FINAL_STOP_S:
+            raise SinkError(
+                f"--final-stop-s must be above 0 and at most {MAX_FINAL_STOP_S:g} "
+                f"(got {final_stop_s})"
+            )
+        self.final_stop_s = final_stop_s
         self._log = log or sys.stderr
         self._period_s = 1.0 / command_hz if command_hz else 0.0
         self._cond = threading.Condition()
@@ -332,13 +354,13 @@ class ThreadedSink:
             and not current.expired(time.monotonic())
         )
 
-    def close(self, timeout_s: float = 5.0) -> None:
-        """Deliver the pending and the current command (retrying for at most ``timeout_s``),
-        then stop the thread and disconnect."""
+    def close(self, timeout_s: float | None = None) -> None:
+        """Deliver the pending and the current command (retrying for at most ``timeout_s``,
+        by default the sink's ``final_stop_s``), then stop the thread and disconnect."""
         with self._cond:
             self._closing = True
             self._cond.notify_all()
-        self._thread.join(timeout=timeout_s)
+        self._thread.join(timeout=self.final_stop_s if timeout_s is None else timeout_s)
         if self._thread.is_alive():
             with self._cond:  # give up: the thread ends at its next wake-up
                 self._pending.clear()
@@ -395,11 +417,12 @@ class JsonlSink(ThreadedSink):
         path: str | None = None,
         log: IO[str] | None = None,
         command_hz: float = DEFAULT_COMMAND_HZ,
+        final_stop_s: float = DEFAULT_FINAL_STOP_S,
     ) -> None:
         self.path = path
         self.name = f"jsonl:{path}" if path else "jsonl"
         self._stream: IO[str] | None = None
-        super().__init__(log, command_hz)
+        super().__init__(log, command_hz, final_stop_s)
 
     def _connect(self) -> None:
         self._stream = open(self.path, "a", encoding="utf-8") if self.path else sys.stdout  # noqa: SIM115
@@ -429,6 +452,7 @@ class HttpSink(ThreadedSink):
         timeout_s: float = 2.0,
         log: IO[str] | None = None,
         command_hz: float = DEFAULT_COMMAND_HZ,
+        final_stop_s: float = DEFAULT_FINAL_STOP_S,
     ) -> None:
         parts = urlsplit(url)
         if parts.scheme not in ("http", "https") or not parts.hostname:
@@ -438,7 +462,7 @@ class HttpSink(ThreadedSink):
         self._parts = parts
         self._timeout_s = timeout_s
         self._conn: http.client.HTTPConnection | None = None
-        super().__init__(log, command_hz)
+        super().__init__(log, command_hz, final_stop_s)
 
     def _connect(self) -> None:
         cls = (
@@ -485,6 +509,7 @@ class WebSocketSink(ThreadedSink):
         timeout_s: float = 5.0,
         log: IO[str] | None = None,
         command_hz: float = DEFAULT_COMMAND_HZ,
+        final_stop_s: float = DEFAULT_FINAL_STOP_S,
     ) -> None:
         try:
             from websockets.sync.client import connect  # noqa: F401
@@ -494,7 +519,7 @@ class WebSocketSink(ThreadedSink):
         self.name = redact_url(url)  # what is printed and recorded: no credential
         self._timeout_s = timeout_s
         self._ws: Any = None
-        super().__init__(log, command_hz)
+        super().__init__(log, command_hz, final_stop_s)
 
     def _connect(self) -> None:
         from websockets.sync.client import connect
@@ -520,19 +545,19 @@ def make_sink(text: str, options: LiveOptions, log: IO[str]) -> CommandSink:
     Raises:
         SinkError: an unknown spelling, or a missing optional package.
     """
-    hz = options.command_hz
+    hz, final = options.command_hz, options.final_stop_s
     if text == "jsonl":
-        return JsonlSink(None, log, command_hz=hz)
+        return JsonlSink(None, log, command_hz=hz, final_stop_s=final)
     if text.startswith("jsonl:"):
         path = text.partition(":")[2]
         if not path:
             raise SinkError("--sink jsonl:PATH needs a file path after the colon")
         _check_jsonl_path(text, Path(path))
-        return JsonlSink(path, log, command_hz=hz)
+        return JsonlSink(path, log, command_hz=hz, final_stop_s=final)
     if text.startswith(("http://", "https://")):
-        return HttpSink(text, log=log, command_hz=hz)
+        return HttpSink(text, log=log, command_hz=hz, final_stop_s=final)
     if text.startswith(("ws://", "wss://")):
-        return WebSocketSink(text, log=log, command_hz=hz)
+        return WebSocketSink(text, log=log, command_hz=hz, final_stop_s=final)
     if text == "ros2" or text.startswith("ros2:"):
         from agrivln.live._ros2 import DEFAULT_TOPIC, ZenohTwistSink
 
@@ -543,6 +568,7 @@ def make_sink(text: str, options: LiveOptions, log: IO[str]) -> CommandSink:
             connect=options.zenoh_connect,
             log=log,
             command_hz=hz,
+            final_stop_s=final,
         )
     raise SinkError(
         f"--sink {text!r}: use jsonl, jsonl:PATH, http://HOST:PORT/PATH, ws://HOST:PORT/PATH, "

@@ -539,6 +539,10 @@ class ModelFlags:
         check=_reply_bytes_problem,
         recorded=True,
     )
+    backoff_base_s: float | None = field(default=None)
+    """The models' first retry delay (`agrivln.models.ModelSettings.backoff_base_s`: it doubles
+    at each retry, with jitter); ``None`` keeps its default. A setting of library callers (a
+    test whose server answers faults at once sets 0), not a flag."""
 
     def __post_init__(self) -> None:
         # One URL given as a string (library callers, as before the flag repeated).
@@ -552,7 +556,7 @@ class ModelFlags:
     def model_flags(self) -> ModelFlags:
         """Only the model settings (of a subclass's options, for example)."""
         return ModelFlags(
-            **{f.name: getattr(self, f.name) for f, _ in declared_options(ModelFlags)}
+            **{f.name: getattr(self, f.name) for f in dataclasses.fields(ModelFlags)}
         )
 
 

@@ -124,3 +124,23 @@ def test_base_url_repeats_and_per_role():
         EvalOptions(dataset=Path("d"), method="random", out=Path("o")).config_record()["base_url"]
         is None
     )
+
+
+def test_the_library_settings_are_no_flags_and_reach_what_they_set():
+    """``backoff_base_s`` (the models' first retry delay) and ``fit_cache`` (where blind's fit
+    is kept) are settings of library callers, not flags nor manifest keys; the backoff
+    reaches the models a run builds (through ``model_flags`` too), ``None`` keeps the
+    models' default."""
+    from agrivln.evaluation import load_method_models
+    from agrivln.models import ModelSettings
+
+    declared = {f.name for f, _ in declared_options(EvalOptions)}
+    assert {"backoff_base_s", "fit_cache"} & declared == set()
+    options = EvalOptions(dataset=Path("d"), method="vlm", out=Path("o"), vlm="openai:m",
+                          base_url="http://127.0.0.1:9/v1", use_cache=False, backoff_base_s=0.0)  # fmt: skip
+    assert "backoff_base_s" not in options.config_record()
+    for flags, expected in ((options.model_flags, 0.0),
+                            (dataclasses.replace(options, backoff_base_s=None).model_flags,
+                             ModelSettings().backoff_base_s)):  # fmt: skip
+        (model,) = [m for m in load_method_models("vlm", flags, max_in_flight=1).values() if m]
+        assert model.settings.backoff_base_s == expected

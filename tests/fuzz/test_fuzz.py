@@ -154,9 +154,12 @@ def test_eval_on_random_datasets_and_replies(server, specs, replies):
         (outside / "keep.txt").write_text("untouched")
         before = snapshot(written.root, outside)
         out = Path(tmp) / "run"
+        # Retries of empty and broken replies go again at once (backoff 0): what is fuzzed
+        # is what the run makes of the replies, not how long the client waits between them.
         options = EvalOptions(
             dataset=written.root, method="vlm", out=out, vlm="openai:fuzz",
             base_url=server.url, use_cache=False, progress=False, concurrency=2,
+            backoff_base_s=0.0,
         )  # fmt: skip
         os.environ["OPENAI_API_KEY"] = "fuzz-key"
         with Bounds():

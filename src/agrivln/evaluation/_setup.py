@@ -110,6 +110,8 @@ def _role_models(
         kwargs["request_timeout_s"] = flags.request_timeout_s
     if flags.max_reply_bytes is not None:
         kwargs["max_reply_bytes"] = flags.max_reply_bytes
+    if flags.backoff_base_s is not None:
+        kwargs["backoff_base_s"] = flags.backoff_base_s
     built: dict[str, Any] = {}
     cache: dict[tuple[str, tuple[str, ...]], Any] = {}
     for role, spec, needed in model_roles(flags, needs_llm, needs_vlm, translator, classifier):

@@ -373,3 +373,15 @@ def test_the_papers_form_is_taken_at_once_and_only_it():
         StateChange(3, "done", "doing"),
     )
 
+
+def test_an_empty_action_tag_before_the_real_one_is_passed_over() -> None:
+    """``tag_text`` takes the first tag with text in it: an empty ``<action></action>``
+    ahead of the answer does not hide it."""
+    from agrivln.agents._tags import tag_text
+
+    assert tag_text("<action></action> <action>[LEFT_ROTATE]</action>", "action") == (
+        "[LEFT_ROTATE]"
+    )
+    assert tag_text("<action> </action>", "action") is None
+    reply = "<thought>x</thought><action></action><action>[LEFT_ROTATE]</action>"
+    assert read_decision(reply).action is L

@@ -188,6 +188,31 @@ def test_progress_counters_and_line():
     assert "err 1" in line and "ETA" in line
 
 
+def test_a_resumed_runs_eta_counts_only_the_episodes_still_to_do(monkeypatch):
+    """The ETA is this call's pace times the episodes not yet done, those finished before
+    the resume included in the done: 6 of 10 done before, 2 more in 20 s, 2 left: 20 s."""
+    from agrivln.evaluation import ResultRow
+    from agrivln.evaluation._progress import RunProgress
+
+    now = [100.0]
+    monkeypatch.setattr("agrivln.evaluation._progress.time.monotonic", lambda: now[0])
+    bar = RunProgress(total=10, done=6, enabled=False)
+    assert bar.eta_s() is None
+    for _ in range(2):
+        now[0] += 10.0
+        bar.on_done(ResultRow(episode="farm_1", sr=1, ne_m=0.5, error=None))
+    assert bar.eta_s() == pytest.approx(20.0)
+
+
+def test_durations_over_an_hour_read_hours_minutes_seconds():
+    from agrivln.evaluation._progress import _fmt_duration
+
+    assert _fmt_duration(3725) == "1:02:05"
+    assert _fmt_duration(7199.9) == "1:59:59"
+    assert _fmt_duration(125) == "02:05"
+    assert _fmt_duration(None) == "--:--"
+
+
 def test_non_finite_numbers_in_a_record_do_not_lose_the_episode(tmp_path):
     root = kit.write_varied_dataset(tmp_path / "ds")
     ds = load_dataset(root)

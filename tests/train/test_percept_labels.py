@@ -147,3 +147,20 @@ def test_a_tiny_training_run_exports_a_network_the_agent_runs_in_the_world(tmp_p
         record = agent.episode_record()
         assert record["checkpoint"]["version"] == 3
         assert record["checkpoint"]["trained"]["dataset_seeds"] == [5151]
+
+
+def test_the_recipe_refuses_a_held_out_seed_before_rendering(tmp_path, capsys):
+    """Training or choosing on a held-out seed of the grounding benchmark is refused with a
+    sentence and exit 2, and nothing is rendered."""
+    from agrivln.train._percept import main
+
+    for seeds, val in (("111,303", "112"), ("111", "9292")):
+        with pytest.raises(SystemExit) as stopped:
+            main(["--out", str(tmp_path / "run"), "--data", str(tmp_path / "data"),
+                  "--train-seeds", seeds, "--val-seed", val])  # fmt: skip
+        assert stopped.value.code == 2 and "held-out seeds" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--out", str(tmp_path / "run"), "--data", str(tmp_path / "data"),
+              "--train-seeds", "1x"])  # fmt: skip
+    assert "give whole numbers" in capsys.readouterr().err
+    assert not (tmp_path / "data").exists()

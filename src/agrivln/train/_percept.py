@@ -655,6 +655,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     """``python -m agrivln.train._percept``: `run_recipe` from the command line."""
     import argparse
 
+    from agrivln.world import HELD_OUT_SEEDS
+
     parser = argparse.ArgumentParser(description="Train the modular compact-v2 and compact-nolang.")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--data", type=Path, required=True, help="Folder of the rendered frames.")
@@ -667,7 +669,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--text-epochs", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    seeds = [int(s) for s in args.train_seeds.split(",") if s]
+    try:
+        seeds = [int(s) for s in args.train_seeds.split(",") if s]
+    except ValueError:
+        parser.error(f"--train-seeds {args.train_seeds!r}: give whole numbers, e.g. 111,121")
+    held_out = sorted(set(HELD_OUT_SEEDS.values()) & {*seeds, args.val_seed})
+    if held_out:
+        parser.error(f"seed(s) {held_out} are the grounding benchmark's held-out seeds: train "
+                     "and choose on others")  # fmt: skip
     run_recipe(
         args.out, args.data, seeds, args.val_seed, args.layouts, args.poses, args.val_layouts,
         args.epochs, args.text_epochs, args.seed, log=lambda m: print(m, flush=True),

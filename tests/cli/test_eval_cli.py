@@ -627,3 +627,15 @@ def test_a_server_that_lies_about_usage_is_paid_once(tmp_path, chat_server, env)
     assert record is not None and any("not a" in n for n in record.steps[0].notes)
     assert _eval(flags).exit_code == 0
     assert chat_server.request_count == asked
+
+
+def test_the_manifest_names_the_models_the_method_uses(tmp_path, chat_server, env):
+    """A VLM-only method's manifest records its VLM, and no LLM even when --llm is given."""
+    root = kit.write_varied_dataset(tmp_path / "ds")
+    out = tmp_path / "run"
+    chat_server.responder = responder
+    flags = eval_args(root, out, chat_server, method="vlm", llm="openai:test-llm")
+    result = _eval([*flags, "--limit", "1"])
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["models"] == {"llm": None, "vlm": "openai:test-vlm"}

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import threading
 
+import pytest
+
 from agrivln.actions import Action
 from agrivln.live._commands import Speeds, command_for
 from agrivln.live._sinks import JsonlSink, ThreadedSink
@@ -141,3 +143,42 @@ def test_a_sink_retries_what_it_owes_for_its_final_stop_s_when_it_closes():
     for bad in (0, -1.0, math.nan, math.inf, 601):
         with pytest.raises(SinkError, match="--final-stop-s must be above 0 and at most 600"):
             _StopRefusingSink(final_stop_s=bad)
+
+
+def test_mcap_log_and_publish_times_are_unix_nanoseconds(tmp_path):
+    """Each MCAP message carries its wall-clock time in nanoseconds since 1970 (what
+    Foxglove places on its timeline), for frames and decisions alike."""
+    pytest.importorskip("mcap")
+    from mcap.reader import make_reader
+
+    from agrivln.live._mcap import McapRecorder
+    from factory import jpeg_bytes
+
+    path = tmp_path / "live.mcap"
+    recorder = McapRecorder(path)
+    recorder.frame(jpeg_bytes(), 1_700_000_000.25)
+    recorder.decision({"step": 0}, 1_700_000_000.5)
+    recorder.close()
+    with path.open("rb") as fh:
+        times = [(m.log_time, m.publish_time) for _, _, m in make_reader(fh).iter_messages()]
+    expected = [1_700_000_000_250_000_000, 1_700_000_000_500_000_000]
+    assert len(times) == 2
+    for (log_time, publish_time), want in zip(times, expected, strict=True):
+        assert log_time == publish_time and abs(log_time - want) < 1000  # float seconds: 1 us
+
+
+def test_a_record_folder_that_exists_and_is_not_empty_is_refused(tmp_path):
+    """``--record`` into a folder holding an earlier run's files (or onto a file) is
+    refused before anything is written; an empty existing folder is taken."""
+    from agrivln.live._record import LiveRecorder, RecordError
+
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "live.json").write_text("{}")
+    with pytest.raises(RecordError, match="not empty"):
+        LiveRecorder(used, "farm_1")
+    assert [p.name for p in used.iterdir()] == ["live.json"]
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    with pytest.raises(RecordError):
+        LiveRecorder(a_file, "farm_1")

@@ -114,3 +114,34 @@ def test_scene_features_are_built_to_be_seen_from_the_camera(seed):
     mountain = build_layout("mountain", seed)
     facings = [p for p in mountain.prims if p.kind == "box" and p.roll_rad > 0.2]
     assert len(facings) > 100
+
+
+def test_a_prims_material_tag_names_its_kind_before_solid_or_group():
+    """Perception's kind of a prim: its ``material`` tag first (a solid fence is a fence),
+    then a group's landmark (a solid landmark stays a landmark), then ``obstacle``."""
+    from agrivln.world._ground_truth import prim_kind
+    from agrivln.world._layout import Prim
+
+    layout = build_layout("farm", 1)
+
+    def kind(**fields) -> str:
+        return prim_kind(Prim("box", (1.0, 1.0, 0.5), (0.5, 0.5, 0.5), **fields), layout)
+
+    assert kind(solid=True, material="fence") == "fence"
+    assert kind(solid=True, material="tree", group="oak") == "tree"
+    assert kind(solid=True, group="bench") == "landmark"
+    assert kind(solid=True) == "obstacle"
+
+
+def test_frame_sizes_past_the_offscreen_buffer_are_refused_either_way():
+    """The world renders from 16x16 to 1280x720: a frame taller than 720 px is refused like
+    one wider than 1280, so ``--size 640x1000`` fails at once."""
+    from agrivln.world import LARGEST_FRAME
+    from agrivln.world._config import frame_size_problem
+
+    assert LARGEST_FRAME == (1280, 720)
+    assert frame_size_problem((1280, 720)) is None
+    assert "640x1000 is outside" in (frame_size_problem((640, 1000)) or "")
+    assert frame_size_problem((640, 721)) is not None
+    assert frame_size_problem((1281, 360)) is not None
+    assert frame_size_problem((16, 15)) is not None

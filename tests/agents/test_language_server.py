@@ -84,7 +84,10 @@ def test_imac_over_http_corrects_at_step_0_and_at_a_step(chat_server) -> None:
                     "<mistake>yes</mistake><corrected_subtask>Turn right at the shed and stop "
                     "by the blue door</corrected_subtask>"
                 )
-            if steps["n"] == 1 and not steps.get("page"):  # once: an error page as the text
+            # Once, to the first check of NO.1 (step 0's or step 1's: decision and check run
+            # at once, so which arrives first varies), an error page as the text; keyed on the
+            # decisions answered so far it was no page at all when the load reordered them.
+            if not steps.get("page"):
                 steps["page"] = 1
                 return "<html><body><h1>502 Bad Gateway</h1></body></html>"
             return "<mistake>no</mistake>"

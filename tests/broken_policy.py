@@ -6,14 +6,17 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from onnx import GraphProto
 
 
 def fixed_logits_checkpoint(folder: Path, logits: list[float], name: str = "broken") -> Path:
     """``folder/<name>.onnx`` (and its ``.json``): a step function that ignores its frame and
     words and answers ``logits`` at every step, its hidden state passed through."""
-    import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     from agrivln.agents import shipped_checkpoint
@@ -38,20 +41,13 @@ def fixed_logits_checkpoint(folder: Path, logits: list[float], name: str = "brok
             helper.make_tensor_value_info("hidden_out", TensorProto.FLOAT, [1, hidden]),
         ],
     )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
-    model.ir_version = 8
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{name}.onnx"
-    onnx.save(model, str(path))
-    path.with_suffix(".json").write_text(json.dumps({**meta, "name": name}))
-    return path
+    return _save(graph, folder, name, meta)
 
 
 def fixed_perception_checkpoint(folder: Path, goal: float, name: str = "broken-modular") -> Path:
     """``folder/<name>.onnx`` (and its ``.json``): a modular network (version 3, the shipped
     compact-v2's metadata) whose every goal probability is ``goal`` (NaN, 2.0 ...), its other
     outputs sound: for the tests that its outputs are checked before the controller acts."""
-    import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     from agrivln.agents import shipped_checkpoint
@@ -86,6 +82,14 @@ def fixed_perception_checkpoint(folder: Path, goal: float, name: str = "broken-m
             for k, v in values.items()
         ],
     )
+    return _save(graph, folder, name, meta)
+
+
+def _save(graph: GraphProto, folder: Path, name: str, meta: dict[str, object]) -> Path:
+    """The graph as ``<folder>/<name>.onnx`` beside its metadata ``<name>.json``."""
+    import onnx
+    from onnx import helper
+
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
     model.ir_version = 8
     folder.mkdir(parents=True, exist_ok=True)

@@ -135,6 +135,7 @@ nav:
       - "Hardening: fuzzing and mutation testing": hardening-fuzzing.md
       - "Hardening: hand-made bugs": hardening-bugs.md
       - "Hardening: fresh sets of hand-made bugs": hardening-fresh.md
+      - "Hardening: the sixth fresh set": hardening-fresh-6.md
   - Reference:
       - The A2A protocol specification: spec.md
       - Run-folder records and schemas: records.md

@@ -323,13 +323,12 @@ class PlayedText:
         stops_run: bool,
     ) -> PlayedText:
         """The travelling form of an episode's ``record`` and the rest."""
-        official = record.closed_loop is None and record.score is not None and not record.error
         return cls(
             episode=record.episode,
             text=fitted_record_text(record),
             row=result_row(record),
             replies=reply_counts(record),
-            official=official,
+            official=_has_official_layout(record),
             discarded_calls=sum(d.usage.calls for d in record.discarded),
             frames=frames,
             steps=steps,
@@ -412,17 +411,26 @@ def record_played(
     files); returns its results.jsonl line. Only the driver calls it."""
     record = played.record
     episode_id = record.episode
-    for name, jpeg in played.frames:
-        write_atomic(store.frames_dir(episode_id) / name, jpeg)
+    _write_frames(store, episode_id, played.frames)
     row = store.record_episode(record)
-    replay = record.closed_loop is None
-    if official_layout and replay and record.score is not None and not record.error:
+    if official_layout and _has_official_layout(record):
         session = played.session
         if session is not None and session.kind == "replay":
             _write_official(store, session, record)
         else:  # played elsewhere: the same files, from the record
             write_official_from_record(store.official_dir(episode_id), record, step_ms)
     return row
+
+
+def _has_official_layout(record: EpisodeRecord) -> bool:
+    """Whether ``record`` gets the official layout's files: a scored replay without an error."""
+    return record.closed_loop is None and record.score is not None and not record.error
+
+
+def _write_frames(store: RunStore, episode_id: str, frames: list[tuple[str, bytes]]) -> None:
+    """The closed-loop frames rendered during an episode, each written atomically."""
+    for name, jpeg in frames:
+        write_atomic(store.frames_dir(episode_id) / name, jpeg)
 
 
 _writer: tuple[int, ThreadPoolExecutor] | None = None
@@ -433,8 +441,7 @@ def record_played_text(
 ) -> ResultRow:
     """[`record_played`][] for an episode played in another process: its text and line as
     they came, the record read back only for the official layout."""
-    for name, jpeg in played.frames:
-        write_atomic(store.frames_dir(played.episode) / name, jpeg)
+    _write_frames(store, played.episode, played.frames)
     store.record_episode_text(played.episode, played.text, played.row)
     if official_layout and played.official:
         write_official_from_record(store.official_dir(played.episode), played.record(), step_ms)
